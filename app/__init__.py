@@ -1,0 +1,1 @@
+"""The viser web app: draws and controls; every algorithm lives in ``pipeline``."""

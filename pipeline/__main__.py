@@ -1,0 +1,161 @@
+"""Command line: ``python -m pipeline COMMAND ...`` (CONTRACTS.md, "Command line").
+
+Every user mistake ends as one line on stderr naming the file and the field,
+and exit status 2; a finished job exits 0 whatever the plan's status.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from pipeline.errors import InputError
+
+
+def _params(args):
+    from pipeline.params import Params
+    return Params.load(getattr(args, "config", None), getattr(args, "set", None) or [])
+
+
+def _add_config(p):
+    p.add_argument("--config", metavar="FILE.toml", help="parameters file (TOML)")
+    p.add_argument("--set", metavar="section.key=value", action="append", default=[],
+                   help="override one parameter (repeatable)")
+
+
+def _frames_slice(text: str | None) -> slice:
+    if text is None:
+        return slice(None)
+    try:
+        parts = [int(p) if p.strip() else None for p in text.split(":")]
+    except ValueError:
+        raise InputError("--frames", None, f"expected A:B (a Python slice of frame numbers), got {text!r}") from None
+    if len(parts) == 1:
+        return slice(parts[0], parts[0] + 1 if parts[0] != -1 else None)
+    if len(parts) > 3:
+        raise InputError("--frames", None, f"expected A:B or A:B:STEP, got {text!r}")
+    return slice(*parts)
+
+
+def cmd_validate(args) -> int:
+    from pipeline.recording import open_recording
+    rec = open_recording(args.recording)
+    print(rec.summary())
+    return 0
+
+
+def cmd_run(args) -> int:
+    from pipeline.session import run_recording
+    run_recording(args.recording, Path(args.out), params=_params(args), frames=_frames_slice(args.frames),
+                  goal_xy=tuple(args.goal) if args.goal else None, progress=not args.quiet)
+    return 0
+
+
+def cmd_disparity(args) -> int:
+    from pipeline.stereo import disparity_files
+    params = _params(args)
+    disparity_files(Path(args.left), Path(args.right), Path(args.out), params=params,
+                    max_disparity=args.max_disparity)
+    return 0
+
+
+def cmd_make_recording(args) -> int:
+    from pipeline.sim.recordings import make_recording
+    make_recording(args.scenario, Path(args.out), seed=args.seed, n_frames=args.frames,
+                   progress=not args.quiet)
+    return 0
+
+
+def cmd_explore(args) -> int:
+    from pipeline.explore import explore_cli
+    explore_cli(args.scenario, tuple(args.goal), Path(args.out), seed=args.seed, params=_params(args),
+                progress=not args.quiet)
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from pipeline.bench import main as bench_main
+    return bench_main(args.what, quick=args.quick, out=args.out)
+
+
+def cmd_import(args) -> int:
+    from pipeline.importers import import_cli
+    return import_cli(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m pipeline",
+                                 description="Stereo-vision local path planning over rough, unknown ground.")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("run", help="process a recording and plan to a goal")
+    p.add_argument("recording")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--frames", metavar="A:B", help="Python-style slice of the frames to process")
+    p.add_argument("--goal", nargs=2, type=float, metavar=("X", "Y"))
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_config(p)
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("disparity", help="disparity of one rectified pair")
+    p.add_argument("left")
+    p.add_argument("right")
+    p.add_argument("--out", required=True, metavar="DISP.npy")
+    p.add_argument("--max-disparity", type=int, metavar="N")
+    _add_config(p)
+    p.set_defaults(func=cmd_disparity)
+
+    p = sub.add_parser("make-recording", help="render a simulated scenario as a recording")
+    p.add_argument("scenario")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--frames", type=int, default=None, metavar="N")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_make_recording)
+
+    p = sub.add_parser("explore", help="closed-loop exploration of a simulated world")
+    p.add_argument("scenario")
+    p.add_argument("--goal", nargs=2, type=float, metavar=("X", "Y"), required=True)
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quiet", action="store_true")
+    _add_config(p)
+    p.set_defaults(func=cmd_explore)
+
+    p = sub.add_parser("validate", help="check a recording and print its summary")
+    p.add_argument("recording")
+    p.set_defaults(func=cmd_validate)
+
+    p = sub.add_parser("bench", help="benchmarks: per-stage times and ratios against peers")
+    p.add_argument("what", nargs="*", default=[],
+                   help="which benchmarks (default: all): render stereo perception elevation planning")
+    p.add_argument("--quick", action="store_true", help="smaller problem sizes")
+    p.add_argument("--out", metavar="FILE.json", help="also write the figures as JSON")
+    p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("import", help="convert a ROS bag / MCAP / image folder into a recording")
+    p.add_argument("source")
+    p.add_argument("--out", required=True, metavar="RECORDING")
+    p.set_defaults(func=cmd_import, _import_parser=p)
+    return ap
+
+
+def main(argv=None) -> int:
+    ap = build_parser()
+    args, extra = ap.parse_known_args(argv)
+    if extra and args.command != "import":
+        ap.error(f"unrecognized arguments: {' '.join(extra)}")
+    args.extra = extra
+    try:
+        return int(args.func(args) or 0)
+    except InputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,36 @@
+"""``python -m pipeline bench [WHAT ...]``: per-stage times and ratios against peers.
+
+Each benchmark lives in ``pipeline/benchmarks/<name>.py`` and exposes
+``run(quick: bool) -> dict`` that prints its own table and returns its figures.
+Peers (plain OpenCV SGBM, grid A*, ...) are always timed in the same run.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import platform
+import time
+from pathlib import Path
+
+from pipeline.errors import InputError
+
+BENCHMARKS = ("render", "stereo", "perception", "elevation", "planning")
+
+
+def main(what: list[str] | None = None, quick: bool = False, out: str | None = None) -> int:
+    names = list(what) if what else list(BENCHMARKS)
+    for n in names:
+        if n not in BENCHMARKS:
+            raise InputError("bench", n, f"unknown benchmark; known: {', '.join(BENCHMARKS)}")
+    print(f"# python -m pipeline bench {' '.join(names)}{' --quick' if quick else ''}")
+    print(f"# {platform.processor() or platform.machine()}, python {platform.python_version()}, "
+          f"{time.strftime('%Y-%m-%d %H:%M')}")
+    results = {}
+    for n in names:
+        mod = importlib.import_module(f"pipeline.benchmarks.{n}")
+        print(f"\n## {n}")
+        results[n] = mod.run(quick=quick)
+    if out:
+        Path(out).write_text(json.dumps(results, indent=1, default=float))
+    return 0

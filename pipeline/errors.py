@@ -1,0 +1,34 @@
+"""The one exception type for a user's mistake.
+
+Every bad recording, bad image, bad configuration value or bad command-line
+argument is raised as :class:`InputError` with a one-line message that names
+the file and the field.  The command line turns it into exit status 2, the app
+into a notification.  Anything else that escapes is a bug in this project.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class InputError(ValueError):
+    """A user's input is wrong; the message says where and why.
+
+    Parameters
+    ----------
+    source : str or Path or None
+        The file (or ``"--set"``, ``"command line"``) the bad value came from.
+    field : str or None
+        The field inside it, e.g. ``"frames[3].T_world_body"``.
+    problem : str
+        What is wrong, in plain words.
+    """
+
+    def __init__(self, source: str | Path | None, field: str | None, problem: str):
+        self.source = str(source) if source is not None else None
+        self.field = field
+        self.problem = problem
+        parts = [p for p in (self.source, self.field) if p]
+        prefix = ": ".join(parts)
+        msg = f"{prefix}: {problem}" if prefix else problem
+        super().__init__(" ".join(msg.split()))  # always one line

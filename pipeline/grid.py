@@ -1,0 +1,137 @@
+"""Grid geometry: the one place where world <-> index math lives.
+
+Conventions (CONTRACTS.md, "Grids"): ``origin_xy`` is the world x, y of the
+outer corner of cell [0, 0]; rows run along y and columns along x, so cell
+[i, j] has its centre at ``x = origin_x + (j + 0.5) * size`` and
+``y = origin_y + (i + 0.5) * size``.  Unknown is NaN in float layers and 0 in
+class layers.  Like grid_map, many named layers share one geometry.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class GridGeometry:
+    """Origin, cell size and shape of a 2-D world-aligned grid.
+
+    Attributes
+    ----------
+    origin_xy : tuple of float
+        World (x, y) in metres of the outer corner of cell [0, 0].
+    resolution_m : float
+        Cell edge length in metres.
+    shape : tuple of int
+        (rows, cols) = (cells along y, cells along x).
+    """
+
+    origin_xy: tuple[float, float]
+    resolution_m: float
+    shape: tuple[int, int]
+
+    def __post_init__(self):
+        object.__setattr__(self, "origin_xy", (float(self.origin_xy[0]), float(self.origin_xy[1])))
+        object.__setattr__(self, "resolution_m", float(self.resolution_m))
+        object.__setattr__(self, "shape", (int(self.shape[0]), int(self.shape[1])))
+        if not self.resolution_m > 0:
+            raise ValueError(f"resolution_m must be > 0, got {self.resolution_m}")
+        if self.shape[0] < 0 or self.shape[1] < 0:
+            raise ValueError(f"shape must be non-negative, got {self.shape}")
+
+    # ------------------------------------------------------------------ size
+    @property
+    def rows(self) -> int:
+        return self.shape[0]
+
+    @property
+    def cols(self) -> int:
+        return self.shape[1]
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        """(x_min, x_max, y_min, y_max) of the outer edges, metres."""
+        x0, y0 = self.origin_xy
+        r = self.resolution_m
+        return (x0, x0 + self.cols * r, y0, y0 + self.rows * r)
+
+    # ------------------------------------------------------------ conversions
+    def world_to_index(self, xy) -> tuple[np.ndarray, np.ndarray]:
+        """Cell indices (i, j) containing world points.
+
+        Parameters
+        ----------
+        xy : array_like, shape (..., 2)
+            World x, y in metres.
+
+        Returns
+        -------
+        i, j : ndarray of int64, shape (...)
+            Row and column; may lie outside the grid (check with ``contains``).
+        """
+        xy = np.asarray(xy, dtype=np.float64)
+        j = np.floor((xy[..., 0] - self.origin_xy[0]) / self.resolution_m).astype(np.int64)
+        i = np.floor((xy[..., 1] - self.origin_xy[1]) / self.resolution_m).astype(np.int64)
+        return i, j
+
+    def index_to_world(self, i, j) -> np.ndarray:
+        """World (x, y) of cell centres; returns shape (..., 2) float64."""
+        i = np.asarray(i, dtype=np.float64)
+        j = np.asarray(j, dtype=np.float64)
+        x = self.origin_xy[0] + (j + 0.5) * self.resolution_m
+        y = self.origin_xy[1] + (i + 0.5) * self.resolution_m
+        return np.stack(np.broadcast_arrays(x, y), axis=-1)
+
+    def contains(self, i, j) -> np.ndarray:
+        """True where (i, j) is inside the grid."""
+        i = np.asarray(i)
+        j = np.asarray(j)
+        return (i >= 0) & (i < self.rows) & (j >= 0) & (j < self.cols)
+
+    def contains_xy(self, xy) -> np.ndarray:
+        """True where world points fall inside the grid."""
+        return self.contains(*self.world_to_index(xy))
+
+    def cell_centers(self) -> tuple[np.ndarray, np.ndarray]:
+        """World x and y of every cell centre, each float64 of ``shape``."""
+        x = self.origin_xy[0] + (np.arange(self.cols) + 0.5) * self.resolution_m
+        y = self.origin_xy[1] + (np.arange(self.rows) + 0.5) * self.resolution_m
+        return np.meshgrid(x, y)
+
+    # -------------------------------------------------------------- derived
+    def coarsen(self, factor: int) -> "GridGeometry":
+        """The grid whose cells are ``factor`` x ``factor`` blocks of this one.
+
+        Trailing rows/cols that do not fill a whole block are dropped.
+        """
+        factor = int(factor)
+        if factor < 1:
+            raise ValueError(f"factor must be >= 1, got {factor}")
+        return GridGeometry(self.origin_xy, self.resolution_m * factor,
+                            (self.rows // factor, self.cols // factor))
+
+    def refine(self, factor: int) -> "GridGeometry":
+        """The grid whose cells split each cell of this one into factor x factor."""
+        factor = int(factor)
+        if factor < 1:
+            raise ValueError(f"factor must be >= 1, got {factor}")
+        return GridGeometry(self.origin_xy, self.resolution_m / factor,
+                            (self.rows * factor, self.cols * factor))
+
+    def to_npz_fields(self, size_key: str = "resolution_m") -> dict:
+        """The contract fields ``origin_xy`` and ``resolution_m``/``cell_size_m``."""
+        return {"origin_xy": np.asarray(self.origin_xy, dtype=np.float64),
+                size_key: np.float64(self.resolution_m)}
+
+    @staticmethod
+    def covering(xy_min, xy_max, resolution_m: float, anchor_xy=(0.0, 0.0)) -> "GridGeometry":
+        """Smallest grid aligned to ``anchor_xy + k * resolution`` covering a box."""
+        r = float(resolution_m)
+        ax, ay = anchor_xy
+        j0 = int(np.floor((xy_min[0] - ax) / r))
+        i0 = int(np.floor((xy_min[1] - ay) / r))
+        j1 = int(np.floor((xy_max[0] - ax) / r)) + 1
+        i1 = int(np.floor((xy_max[1] - ay) / r)) + 1
+        return GridGeometry((ax + j0 * r, ay + i0 * r), r, (max(i1 - i0, 0), max(j1 - j0, 0)))

@@ -1,0 +1,294 @@
+"""One typed tree of parameters: defaults, units, ranges, TOML and ``--set``.
+
+This is the single source of defaults.  The command line (``--config``,
+``--set section.key=value``), TOML files and the app's sliders are all
+generated from, or checked against, the dataclasses below.  Every field
+carries ``metadata`` with ``help`` (and, where it applies, ``min``/``max``
+bounds or ``choices``); units are in the names (``_m``, ``_deg``, ``_px``).
+
+Adding a parameter: add a field with a default and ``_meta(...)`` to the
+section it belongs to.  Nothing else needs to change.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from pipeline.errors import InputError
+
+
+def _meta(help: str, min: float | None = None, max: float | None = None,
+          choices: tuple | None = None, min_exclusive: bool = False):
+    return {"help": help, "min": min, "max": max, "choices": choices,
+            "min_exclusive": min_exclusive}
+
+
+def _f(default, help, **kw):
+    return field(default=default, metadata=_meta(help, **kw))
+
+
+# ----------------------------------------------------------------- sections
+@dataclass(frozen=True)
+class StereoParams:
+    algorithm: str = _f("sgbm", "correlation method: 'sgbm' (semi-global) or 'bm' (block matching)",
+                        choices=("sgbm", "bm"))
+    num_disparities: int = _f(128, "disparity search range in pixels (rounded up to a multiple of 16)",
+                              min=16, max=512)
+    min_disparity: int = _f(0, "smallest disparity searched, pixels", min=-256, max=256)
+    block_size: int = _f(5, "correlation window edge in pixels (odd)", min=3, max=31)
+    uniqueness_ratio: int = _f(10, "percent margin by which the best match must win", min=0, max=100)
+    texture_threshold: int = _f(10, "StereoBM texture threshold (sum of |dI/dx| in the window)", min=0, max=1000)
+    speckle_window_px: int = _f(100, "largest blob of disparity removed as a speckle, pixels", min=0, max=10000)
+    speckle_range_px: float = _f(1.0, "disparity spread inside one connected blob, pixels", min=0, max=64)
+    lr_check: bool = _f(True, "invalidate pixels whose left and right disparities disagree")
+    lr_max_diff_px: float = _f(1.0, "largest left-right disagreement kept, pixels", min=0, max=64)
+    edge_suppression: bool = _f(True, "invalidate a band around depth discontinuities found by edge detection")
+    edge_jump_px: float = _f(2.0, "disparity jump between neighbours that counts as a discontinuity, pixels",
+                             min=0.1, max=256)
+    edge_band_scale: float = _f(0.5, "suppressed band half-width as a fraction of the correlation window",
+                                min=0, max=4)
+    sigma_disparity_px: float = _f(0.3, "disparity standard deviation of a good match, pixels",
+                                   min=0.0, max=10, min_exclusive=True)
+    min_range_m: float = _f(0.3, "nearest depth kept, metres", min=0)
+    max_range_m: float = _f(6.0, "farthest depth kept, metres", min=0, min_exclusive=True)
+    point_stride_px: int = _f(2, "keep every n-th pixel in x and y when making points", min=1, max=16)
+
+
+@dataclass(frozen=True)
+class ElevationParams:
+    resolution_m: float = _f(0.05, "elevation-map cell size, metres", min=0.005, max=2.0)
+    tile_cells: int = _f(64, "edge of one storage tile of the growing map, cells", min=8, max=1024)
+    min_height_sigma_m: float = _f(0.005, "floor on one measurement's height standard deviation, metres",
+                                   min=0, max=1, min_exclusive=True)
+    gate_sigma: float = _f(3.0, "Mahalanobis gate: a measurement farther than this many sigmas is inconsistent",
+                           min=0.5, max=100)
+    agree_frames: int = _f(3, "independent agreeing frames for full veridicity", min=1, max=100)
+    good_sigma_m: float = _f(0.02, "height standard deviation at which veridicity is halved, metres",
+                             min=0, max=1, min_exclusive=True)
+    max_points_per_frame: int = _f(400000, "points fused per frame at most (random subsample beyond)",
+                                   min=1000, max=10_000_000)
+
+
+@dataclass(frozen=True)
+class TerrainParams:
+    cell_size_m: float = _f(0.20, "chessboard cell size, metres (a multiple of elevation.resolution_m)",
+                            min=0, max=5.0, min_exclusive=True)
+    h_max_m: float = _f(0.10, "tallest obstacle the rover can pass: a height this far from the cell plane "
+                        "makes the cell an obstacle, metres", min=0, max=2.0, min_exclusive=True)
+    max_slope_deg: float = _f(20.0, "steepest best-fit plane the rover can climb, degrees", min=0, max=89.0,
+                              min_exclusive=True)
+    max_step_m: float = _f(0.08, "largest height step between neighbouring free cells (connection condition), "
+                           "metres", min=0, max=2.0, min_exclusive=True)
+    min_veridicity: float = _f(0.5, "veridicity at or above which a cell's measures are good", min=0, max=1)
+    min_known_fraction: float = _f(0.4, "fraction of a cell's map cells that must be known, else unknown",
+                                   min=0, max=1, min_exclusive=True)
+
+
+@dataclass(frozen=True)
+class PlanningParams:
+    robot_radius_m: float = _f(0.25, "obstacle inflation radius, metres", min=0, max=5.0)
+    sight_distance_m: float = _f(0.5, "distance kept from the unknown frontier for an auxiliary point, metres",
+                                 min=0, max=20.0)
+    via_points: str = _f("funnel", "via-point rule: 'greedy' (closest to the previous via-point, as the "
+                         "method states) or 'funnel' (string-pulling over the same borders)",
+                         choices=("greedy", "funnel"))
+    sample_spacing_m: float = _f(0.05, "largest distance between path samples, metres", min=0.001, max=0.05)
+    footprint_known: bool = _f(True, "the footprint at every pose the robot has occupied is known traversable")
+
+
+@dataclass(frozen=True)
+class ExploreParams:
+    max_linear_speed_mps: float = _f(0.4, "rover top speed, m/s", min=0, max=5, min_exclusive=True)
+    max_angular_speed_radps: float = _f(1.0, "rover top turn rate, rad/s", min=0, max=10, min_exclusive=True)
+    capture_every_m: float = _f(0.3, "capture a new stereo frame after driving this far, metres",
+                                min=0.01, max=10)
+    lookahead_m: float = _f(0.3, "pure-pursuit look-ahead distance, metres", min=0.01, max=5)
+    control_dt_s: float = _f(0.1, "control step, seconds", min=0.001, max=1)
+    max_cycles: int = _f(60, "plan-drive cycles before giving up (budget)", min=1, max=10000)
+    goal_tolerance_m: float = _f(0.15, "distance to the goal that counts as arrival, metres", min=0.01, max=5)
+
+
+@dataclass(frozen=True)
+class Params:
+    stereo: StereoParams = field(default_factory=StereoParams)
+    elevation: ElevationParams = field(default_factory=ElevationParams)
+    terrain: TerrainParams = field(default_factory=TerrainParams)
+    planning: PlanningParams = field(default_factory=PlanningParams)
+    explore: ExploreParams = field(default_factory=ExploreParams)
+
+    # ------------------------------------------------------------ building
+    @classmethod
+    def defaults(cls) -> "Params":
+        return cls()
+
+    @classmethod
+    def load(cls, config: str | Path | None = None, overrides: list[str] | None = None) -> "Params":
+        """Defaults, then a TOML file, then ``section.key=value`` overrides; validated."""
+        p = cls()
+        if config is not None:
+            p = p.merged(read_toml(config), source=str(config))
+        for item in overrides or []:
+            p = p.with_override(item)
+        p.validate(source="--set" if overrides else str(config) if config else "defaults")
+        return p
+
+    def merged(self, tree: dict, source: str = "config") -> "Params":
+        """A copy with the values of a nested dict (as read from TOML) applied."""
+        if not isinstance(tree, dict):
+            raise InputError(source, None, "expected a table of sections")
+        secs = {f.name: f for f in fields(self)}
+        new = {}
+        for sec_name, sec_val in tree.items():
+            if sec_name not in secs:
+                raise InputError(source, sec_name, f"unknown section; known: {', '.join(secs)}")
+            if not isinstance(sec_val, dict):
+                raise InputError(source, sec_name, "expected a table of keys")
+            section = new.get(sec_name, getattr(self, sec_name))
+            kfields = {f.name: f for f in fields(section)}
+            changes = {}
+            for key, val in sec_val.items():
+                if key not in kfields:
+                    raise InputError(source, f"{sec_name}.{key}",
+                                     f"unknown key; known in [{sec_name}]: {', '.join(kfields)}")
+                changes[key] = _coerce(val, kfields[key], f"{sec_name}.{key}", source)
+            new[sec_name] = replace(section, **changes)
+        return replace(self, **new)
+
+    def with_override(self, item: str, source: str = "--set") -> "Params":
+        """Apply one ``section.key=value`` string (value parsed as TOML, else as text)."""
+        if "=" not in item:
+            raise InputError(source, item, "expected section.key=value")
+        path, raw = item.split("=", 1)
+        path = path.strip()
+        if path.count(".") != 1:
+            raise InputError(source, path, "expected section.key (one dot)")
+        sec, key = path.split(".")
+        try:
+            val = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            val = raw.strip()
+        return self.merged({sec: {key: val}}, source=source)
+
+    def set(self, section: str, key: str, value) -> "Params":
+        """A validated copy with one value changed (for the app's controls)."""
+        p = self.merged({section: {key: value}}, source="parameter")
+        p.validate(source="parameter")
+        return p
+
+    # ---------------------------------------------------------- checking
+    def validate(self, source: str = "config") -> None:
+        """Raise :class:`InputError` naming the key of any impossible value."""
+        for sec in fields(self):
+            section = getattr(self, sec.name)
+            for f in fields(section):
+                _check_range(getattr(section, f.name), f, f"{sec.name}.{f.name}", source)
+        ratio = self.terrain.cell_size_m / self.elevation.resolution_m
+        if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+            raise InputError(source, "terrain.cell_size_m",
+                             f"{self.terrain.cell_size_m} m is not a whole multiple of "
+                             f"elevation.resolution_m = {self.elevation.resolution_m} m")
+        if self.stereo.block_size % 2 == 0:
+            raise InputError(source, "stereo.block_size", f"must be odd, got {self.stereo.block_size}")
+        if self.stereo.max_range_m <= self.stereo.min_range_m:
+            raise InputError(source, "stereo.max_range_m",
+                             f"must exceed stereo.min_range_m = {self.stereo.min_range_m}")
+
+    @property
+    def cell_factor(self) -> int:
+        """Map cells along one edge of a chessboard cell."""
+        return int(round(self.terrain.cell_size_m / self.elevation.resolution_m))
+
+    # ------------------------------------------------------------ output
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def to_toml(self) -> str:
+        """The whole tree as TOML text (round-trips through :meth:`load`)."""
+        lines = []
+        for sec in fields(self):
+            lines.append(f"[{sec.name}]")
+            section = getattr(self, sec.name)
+            for f in fields(section):
+                lines.append(f"{f.name} = {_toml_value(getattr(section, f.name))}")
+            lines.append("")
+        return "\n".join(lines)
+
+
+def describe() -> list[tuple[str, str, Any, dict]]:
+    """Every parameter as (section, key, default, metadata), for GUIs and docs."""
+    out = []
+    d = Params()
+    for sec in fields(d):
+        section = getattr(d, sec.name)
+        for f in fields(section):
+            out.append((sec.name, f.name, getattr(section, f.name), dict(f.metadata)))
+    return out
+
+
+def read_toml(path: str | Path) -> dict:
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(path, None, "configuration file not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(path, None, f"cannot read configuration: {e}") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(path, None, f"not valid TOML: {e}") from None
+
+
+# ------------------------------------------------------------ helpers
+def _coerce(val, f: dataclasses.Field, name: str, source: str):
+    typ = f.type if isinstance(f.type, type) else {"float": float, "int": int, "bool": bool, "str": str}[f.type]
+    if typ is bool:
+        if isinstance(val, bool):
+            return val
+        if isinstance(val, str) and val.lower() in ("true", "false"):
+            return val.lower() == "true"
+        raise InputError(source, name, f"expected true or false, got {val!r}")
+    if typ is int:
+        if isinstance(val, bool) or not (isinstance(val, int) or (isinstance(val, float) and val.is_integer())):
+            raise InputError(source, name, f"expected a whole number, got {val!r}")
+        return int(val)
+    if typ is float:
+        if isinstance(val, bool) or not isinstance(val, (int, float)):
+            raise InputError(source, name, f"expected a number, got {val!r}")
+        if not math.isfinite(val):
+            raise InputError(source, name, f"expected a finite number, got {val!r}")
+        return float(val)
+    if typ is str:
+        if not isinstance(val, str):
+            raise InputError(source, name, f"expected text, got {val!r}")
+        return val
+    raise TypeError(f"unsupported parameter type {typ}")  # pragma: no cover
+
+
+def _check_range(val, f: dataclasses.Field, name: str, source: str):
+    m = f.metadata
+    if m.get("choices") is not None and val not in m["choices"]:
+        raise InputError(source, name, f"must be one of {', '.join(map(str, m['choices']))}; got {val!r}")
+    if isinstance(val, bool) or isinstance(val, str):
+        return
+    lo, hi = m.get("min"), m.get("max")
+    if lo is not None:
+        if m.get("min_exclusive") and not val > lo:
+            raise InputError(source, name, f"must be greater than {lo}; got {val}")
+        if not val >= lo:
+            raise InputError(source, name, f"must be at least {lo}; got {val}")
+    if hi is not None and not val <= hi:
+        raise InputError(source, name, f"must be at most {hi}; got {val}")
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    return repr(v)

@@ -1,0 +1,344 @@
+"""Read, validate and write recording folders (CONTRACTS.md, "Recording folder").
+
+:func:`open_recording` checks everything the contract lists before any work
+starts (the JSON, the camera, every pose, every image file's presence, format
+and size from its header) and raises one :class:`~pipeline.errors.InputError`
+naming the file and the field.  Pixels are read lazily, when a frame is used.
+:func:`write_recording` writes the same format (simulator, importers, explore).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable
+
+import cv2
+import numpy as np
+
+from pipeline.errors import InputError
+from pipeline.types import CameraModel, is_rigid
+
+FORMAT = "stereo-recording"
+VERSION = 1
+_CAMERA_KEYS = ("width", "height", "fx", "fy", "cx", "cy", "baseline_m")
+
+
+@dataclass(frozen=True)
+class RecordingFrame:
+    """One stereo pair of a recording; pixels load on demand."""
+
+    index: int
+    t: float
+    left_path: Path
+    right_path: Path
+    T_world_body: np.ndarray  # (4, 4) float64
+    camera: CameraModel = field(repr=False)
+
+    def load_pair(self, grey: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """The (left, right) images as uint8 arrays, (H, W) grey or (H, W, 3) RGB."""
+        return (_read_image(self.left_path, self.camera, grey),
+                _read_image(self.right_path, self.camera, grey))
+
+
+@dataclass(frozen=True)
+class Recording:
+    """A validated recording folder.
+
+    Attributes
+    ----------
+    root : Path
+        The folder.
+    name : str
+    camera : CameraModel
+    T_body_camera : ndarray (4, 4) float64
+    frames : list of RecordingFrame
+    goal_xy : tuple of float or None
+    """
+
+    root: Path
+    name: str
+    camera: CameraModel
+    T_body_camera: np.ndarray
+    frames: list[RecordingFrame]
+    goal_xy: tuple[float, float] | None
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    @property
+    def ground_truth_path(self) -> Path | None:
+        p = self.root / "ground_truth.npz"
+        return p if p.exists() else None
+
+    def load_ground_truth(self) -> dict | None:
+        """The optional ``ground_truth.npz`` as a dict of arrays, validated, or None."""
+        p = self.ground_truth_path
+        if p is None:
+            return None
+        try:
+            with np.load(p) as z:
+                gt = {k: z[k] for k in z.files}
+        except Exception as e:  # noqa: BLE001 - any unreadable npz is a user's file problem
+            raise InputError(p, None, f"cannot read ground truth: {e}") from None
+        for key in ("height", "origin_xy", "resolution_m"):
+            if key not in gt:
+                raise InputError(p, key, "missing")
+        if gt["height"].ndim != 2:
+            raise InputError(p, "height", f"expected a 2-D array, got shape {gt['height'].shape}")
+        return gt
+
+    def positions_xy(self) -> np.ndarray:
+        """Body positions of every frame, float64 (N, 2)."""
+        return np.array([f.T_world_body[:2, 3] for f in self.frames], dtype=np.float64).reshape(-1, 2)
+
+    def path_length_m(self) -> float:
+        xy = self.positions_xy()
+        return float(np.sum(np.linalg.norm(np.diff(xy, axis=0), axis=1))) if len(xy) > 1 else 0.0
+
+    def summary(self) -> str:
+        ts = [f.t for f in self.frames]
+        dur = ts[-1] - ts[0] if ts else 0.0
+        gt = "yes" if self.ground_truth_path else "no"
+        goal = f"({self.goal_xy[0]:.2f}, {self.goal_xy[1]:.2f})" if self.goal_xy else "none"
+        return (f"{self.root}: '{self.name}', {len(self.frames)} frames, {dur:.2f} s, "
+                f"{self.camera.width}x{self.camera.height} px, path driven {self.path_length_m():.2f} m, "
+                f"goal {goal}, ground truth {gt}")
+
+
+# -------------------------------------------------------------------- reading
+def open_recording(path: str | Path) -> Recording:
+    """Open and fully validate a recording folder (or its ``recording.json``).
+
+    Raises
+    ------
+    InputError
+        For every bad case CONTRACTS.md lists, naming the file and the field.
+    """
+    path = Path(path)
+    root = path.parent if path.name == "recording.json" else path
+    jpath = root / "recording.json"
+    if not root.exists():
+        raise InputError(root, None, "recording folder not found")
+    if not jpath.is_file():
+        raise InputError(jpath, None, "not found (a recording folder must hold recording.json)")
+    try:
+        doc = json.loads(jpath.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(jpath, None, f"cannot read: {e}") from None
+    except json.JSONDecodeError as e:
+        raise InputError(jpath, None, f"not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})") from None
+    if not isinstance(doc, dict):
+        raise InputError(jpath, None, "expected a JSON object")
+
+    fmt = doc.get("format")
+    if fmt != FORMAT:
+        raise InputError(jpath, "format", f"expected \"{FORMAT}\", got {fmt!r}")
+    ver = doc.get("version")
+    if isinstance(ver, bool) or not isinstance(ver, int):
+        raise InputError(jpath, "version", f"expected a whole number, got {ver!r}")
+    if ver > VERSION:
+        raise InputError(jpath, "version", f"version {ver} is newer than this program reads ({VERSION}); "
+                                           "update the program")
+    if ver < 1:
+        raise InputError(jpath, "version", f"expected 1, got {ver}")
+
+    name = doc.get("name", root.name)
+    if not isinstance(name, str):
+        raise InputError(jpath, "name", "expected text")
+
+    camera = _parse_camera(doc.get("camera"), jpath)
+    if "T_body_camera" not in doc:
+        raise InputError(jpath, "T_body_camera", "missing")
+    T_bc = _parse_pose(doc["T_body_camera"], jpath, "T_body_camera")
+
+    frames_doc = doc.get("frames")
+    if not isinstance(frames_doc, list) or not frames_doc:
+        raise InputError(jpath, "frames", "expected a non-empty list of frames")
+    frames = []
+    prev_t = -math.inf
+    for k, fr in enumerate(frames_doc):
+        where = f"frames[{k}]"
+        if not isinstance(fr, dict):
+            raise InputError(jpath, where, "expected an object")
+        t = fr.get("t")
+        if isinstance(t, bool) or not isinstance(t, (int, float)):
+            raise InputError(jpath, f"{where}.t", f"expected a number, got {t!r}")
+        if not math.isfinite(t):
+            raise InputError(jpath, f"{where}.t", f"not finite: {t}")
+        if not t > prev_t:
+            raise InputError(jpath, f"{where}.t", f"time {t} does not increase (previous frame: {prev_t})")
+        prev_t = float(t)
+        if "T_world_body" in fr:
+            T_wb = _parse_pose(fr["T_world_body"], jpath, f"{where}.T_world_body")
+        elif len(frames_doc) == 1:
+            T_wb = np.eye(4)
+        else:
+            raise InputError(jpath, f"{where}.T_world_body", "missing (optional only for a one-frame recording)")
+        paths = []
+        for side in ("left", "right"):
+            rel = fr.get(side)
+            if not isinstance(rel, str) or not rel:
+                raise InputError(jpath, f"{where}.{side}", f"expected an image file name, got {rel!r}")
+            p = root / rel
+            _check_image_file(p, camera, jpath, f"{where}.{side}")
+            paths.append(p)
+        frames.append(RecordingFrame(k, float(t), paths[0], paths[1], T_wb, camera))
+
+    goal = doc.get("goal_xy")
+    if goal is not None:
+        goal = _parse_numbers(goal, 2, jpath, "goal_xy")
+        goal = (float(goal[0]), float(goal[1]))
+    return Recording(root, name, camera, T_bc, frames, goal)
+
+
+def _parse_numbers(v, n, jpath, fieldname):
+    if not isinstance(v, (list, tuple)) or len(v) != n:
+        raise InputError(jpath, fieldname, f"expected a list of {n} numbers, got {v!r}")
+    for x in v:
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            raise InputError(jpath, fieldname, f"expected numbers, got {x!r}")
+        if not math.isfinite(x):
+            raise InputError(jpath, fieldname, f"not finite: {x}")
+    return v
+
+
+def _parse_camera(cam, jpath) -> CameraModel:
+    if not isinstance(cam, dict):
+        raise InputError(jpath, "camera", "missing or not an object")
+    vals = {}
+    for key in _CAMERA_KEYS + ("doffs_px",):
+        if key not in cam:
+            if key == "doffs_px":
+                vals[key] = 0.0
+                continue
+            raise InputError(jpath, f"camera.{key}", "missing")
+        v = cam[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise InputError(jpath, f"camera.{key}", f"expected a number, got {v!r}")
+        if not math.isfinite(v):
+            raise InputError(jpath, f"camera.{key}", f"not finite: {v}")
+        vals[key] = v
+    for key in ("width", "height"):
+        if not float(vals[key]).is_integer() or vals[key] < 1:
+            raise InputError(jpath, f"camera.{key}", f"expected a positive whole number, got {vals[key]}")
+    for key in ("fx", "fy", "baseline_m"):
+        if not vals[key] > 0:
+            raise InputError(jpath, f"camera.{key}", f"must be positive, got {vals[key]}")
+    return CameraModel(int(vals["width"]), int(vals["height"]), float(vals["fx"]), float(vals["fy"]),
+                       float(vals["cx"]), float(vals["cy"]), float(vals["baseline_m"]),
+                       float(vals["doffs_px"]))
+
+
+def _parse_pose(v, jpath, fieldname) -> np.ndarray:
+    if (not isinstance(v, list) or len(v) != 4
+            or not all(isinstance(r, list) and len(r) == 4 for r in v)):
+        raise InputError(jpath, fieldname, "expected a 4x4 matrix (a list of 4 rows of 4 numbers)")
+    for r in v:
+        for x in r:
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                raise InputError(jpath, fieldname, f"expected numbers, got {x!r}")
+            if not math.isfinite(x):
+                raise InputError(jpath, fieldname, f"not finite: {x}")
+    T = np.array(v, dtype=np.float64)
+    if not is_rigid(T):
+        raise InputError(jpath, fieldname, "not a rigid transform (rotation must be orthonormal with "
+                                           "determinant 1, last row 0 0 0 1)")
+    return T
+
+
+def _image_size_from_header(p: Path) -> tuple[int, int] | None:
+    """(width, height) from a PNG header, or None when it is not a PNG."""
+    with open(p, "rb") as fh:
+        head = fh.read(33)
+    if len(head) >= 24 and head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+        w, h = struct.unpack(">II", head[16:24])
+        bit_depth, colour = head[24], head[25]
+        if bit_depth != 8:
+            return (-1, bit_depth)
+        return (w, h)
+    return None
+
+
+def _check_image_file(p: Path, camera: CameraModel, jpath, fieldname):
+    if not p.is_file():
+        raise InputError(jpath, fieldname, f"image file not found: {p}")
+    try:
+        size = _image_size_from_header(p)
+    except OSError as e:
+        raise InputError(p, fieldname, f"cannot read image: {e}") from None
+    if size is None:
+        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise InputError(p, fieldname, "not a readable image")
+        size = (img.shape[1], img.shape[0])
+    if size[0] == -1:
+        raise InputError(p, fieldname, f"expected an 8-bit image, got {size[1]}-bit")
+    if size != (camera.width, camera.height):
+        raise InputError(p, fieldname, f"image is {size[0]}x{size[1]} px but camera says "
+                                       f"{camera.width}x{camera.height}")
+
+
+def _read_image(p: Path, camera: CameraModel, grey: bool) -> np.ndarray:
+    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise InputError(p, None, "not a readable image (corrupt or truncated)")
+    if img.dtype != np.uint8:
+        raise InputError(p, None, f"expected an 8-bit image, got {img.dtype}")
+    if img.shape[:2] != (camera.height, camera.width):
+        raise InputError(p, None, f"image is {img.shape[1]}x{img.shape[0]} px but camera says "
+                                  f"{camera.width}x{camera.height}")
+    if img.ndim == 3 and img.shape[2] == 4:
+        img = img[:, :, :3]
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if grey else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    return img
+
+
+# -------------------------------------------------------------------- writing
+def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, frames: Iterable,
+                    name: str = "recording", goal_xy=None, ground_truth: dict | None = None,
+                    extra: dict | None = None) -> Path:
+    """Write a contract recording folder.
+
+    Parameters
+    ----------
+    out_dir : path
+        Created if missing; an existing ``recording.json`` is overwritten.
+    frames : iterable of (t, left, right, T_world_body)
+        ``left``/``right`` uint8 (H, W) grey or (H, W, 3) RGB arrays.
+    ground_truth : dict, optional
+        Arrays for ``ground_truth.npz`` (``height``, ``origin_xy``,
+        ``resolution_m``, optionally ``obstacle``).
+    extra : dict, optional
+        Additional top-level JSON keys (readers ignore unknown keys).
+    """
+    out = Path(out_dir)
+    (out / "left").mkdir(parents=True, exist_ok=True)
+    (out / "right").mkdir(parents=True, exist_ok=True)
+    doc_frames = []
+    for k, (t, left, right, T_wb) in enumerate(frames):
+        names = {}
+        for side, img in (("left", left), ("right", right)):
+            rel = f"{side}/{k:06d}.png"
+            arr = np.asarray(img)
+            if arr.ndim == 3:
+                arr = cv2.cvtColor(arr, cv2.COLOR_RGB2BGR)
+            if not cv2.imwrite(str(out / rel), arr):
+                raise OSError(f"could not write {out / rel}")
+            names[side] = rel
+        doc_frames.append({"t": float(t), "left": names["left"], "right": names["right"],
+                           "T_world_body": np.asarray(T_wb, dtype=float).tolist()})
+    doc = {"format": FORMAT, "version": VERSION, "name": name, "camera": camera.to_json(),
+           "T_body_camera": np.asarray(T_body_camera, dtype=float).tolist(), "frames": doc_frames}
+    if goal_xy is not None:
+        doc["goal_xy"] = [float(goal_xy[0]), float(goal_xy[1])]
+    if extra:
+        doc.update(extra)
+    (out / "recording.json").write_text(json.dumps(doc, indent=1), encoding="utf-8")
+    if ground_truth is not None:
+        np.savez_compressed(out / "ground_truth.npz", **ground_truth)
+    return out
