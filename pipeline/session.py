@@ -1,0 +1,318 @@
+"""The stateful driver: frames in order, a stage cache, timings.
+
+A :class:`Session` owns one recording and runs the pure stages over it:
+
+* per frame (incremental, in order): stereo -> points -> elevation fusion; the
+  fused map is snapshotted after every frame so any frame can be shown again;
+* per request: terrain (chessboard) -> occupancy -> decomposition, cached by
+  (frame, terrain/planning parameters); planning, cached by (frame, goal,
+  parameters).  An edit of h_max therefore reruns only terrain and what
+  follows, a new goal only planning.
+
+Changing stereo or elevation parameters invalidates the fused maps (they are
+rebuilt from the first frame on the next request).  All public methods are
+thread-safe (one lock); the app calls them from a single worker thread.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.errors import InputError
+from pipeline.params import Params
+from pipeline.recording import Recording, open_recording
+from pipeline.types import yaw_of
+
+
+@dataclass(frozen=True)
+class FrameProducts:
+    """What one frame's perception produced (for display and inspection)."""
+
+    index: int
+    left: np.ndarray            # uint8 (H, W)
+    disparity: object           # pipeline.stereo.DisparityResult
+    T_world_body: np.ndarray    # (4, 4)
+    T_world_camera: np.ndarray  # (4, 4)
+    n_points: int
+    valid_fraction: float       # fraction of pixels with a disparity
+
+
+@dataclass(frozen=True)
+class Analysis:
+    """Terrain analysis of the map at one frame under one parameter set."""
+
+    frame: int
+    chessboard: object          # pipeline.terrain.Chessboard
+    occupancy: object           # pipeline.occupancy.OccupancyGrid
+    decomposition: object       # pipeline.decomposition.CellDecomposition
+    timings_ms: dict = field(default_factory=dict)
+
+
+class _LRU(OrderedDict):
+    def __init__(self, size: int):
+        super().__init__()
+        self.size = size
+
+    def get_or(self, key, make):
+        if key in self:
+            self.move_to_end(key)
+            return self[key]
+        val = make()
+        self[key] = val
+        while len(self) > self.size:
+            self.popitem(last=False)
+        return val
+
+
+def _ms(t0: float) -> float:
+    return (time.perf_counter() - t0) * 1000.0
+
+
+class Session:
+    """Run the pipeline over a recording, incrementally and with caching.
+
+    Parameters
+    ----------
+    recording : Recording
+        An opened (validated) recording.
+    params : Params, optional
+        Defaults when omitted.
+    frame_indices : sequence of int, optional
+        Which of the recording's frames to use, in order (default: all).
+    """
+
+    def __init__(self, recording: Recording, params: Params | None = None, frame_indices=None):
+        self.recording = recording
+        self.params = params or Params()
+        self.frame_indices = list(range(len(recording))) if frame_indices is None else list(frame_indices)
+        if not self.frame_indices:
+            raise InputError(recording.root, "frames", "the frame selection is empty")
+        self._lock = threading.RLock()
+        self._products = _LRU(12)
+        self._analysis = _LRU(24)
+        self._plans = _LRU(64)
+        self.timings: dict[str, list[float]] = {}
+        self.warnings: list[str] = []
+        self._reset_fusion()
+
+    # ------------------------------------------------------------ basics
+    @property
+    def n_frames(self) -> int:
+        return len(self.frame_indices)
+
+    @property
+    def n_processed(self) -> int:
+        return len(self._snapshots)
+
+    def frame(self, k: int):
+        return self.recording.frames[self.frame_indices[self._check_k(k)]]
+
+    def T_world_camera(self, k: int) -> np.ndarray:
+        return self.frame(k).T_world_body @ self.recording.T_body_camera
+
+    def robot_pose(self, k: int) -> tuple[float, float, float]:
+        T = self.frame(k).T_world_body
+        return float(T[0, 3]), float(T[1, 3]), yaw_of(T)
+
+    def trajectory(self, k: int) -> np.ndarray:
+        """Body positions of frames 0..k, float64 (k+1, 2)."""
+        k = self._check_k(k)
+        return np.array([self.recording.frames[i].T_world_body[:2, 3] for i in self.frame_indices[:k + 1]])
+
+    def _check_k(self, k: int) -> int:
+        k = int(k)
+        if k < 0:
+            k += self.n_frames
+        if not 0 <= k < self.n_frames:
+            raise IndexError(f"frame {k} outside 0..{self.n_frames - 1}")
+        return k
+
+    def _time(self, stage: str, ms: float):
+        self.timings.setdefault(stage, []).append(ms)
+
+    # ------------------------------------------------------------ params
+    def set_params(self, params: Params) -> None:
+        """Use new parameters; refuse the fused maps only when perception changed."""
+        with self._lock:
+            old = self.params
+            self.params = params
+            if (params.stereo, params.elevation) != (old.stereo, old.elevation):
+                self._reset_fusion()
+
+    def _reset_fusion(self):
+        from pipeline.elevation import ElevationMapper
+        self._mapper = ElevationMapper(self.params.elevation)
+        self._snapshots = []
+        self._products.clear()
+        self._analysis.clear()
+        self._plans.clear()
+
+    # ------------------------------------------------------------ perception
+    def _perceive(self, k: int) -> tuple[FrameProducts, object]:
+        from pipeline.stereo import compute_disparity, disparity_to_points
+        fr = self.frame(k)
+        t0 = time.perf_counter()
+        left, right = fr.load_pair(grey=True)
+        self._time("load_ms", _ms(t0))
+        t0 = time.perf_counter()
+        disp = compute_disparity(left, right, self.params.stereo)
+        self._time("stereo_ms", _ms(t0))
+        t0 = time.perf_counter()
+        pts = disparity_to_points(disp, self.recording.camera, self.params.stereo)
+        self._time("points_ms", _ms(t0))
+        valid = float(np.isfinite(disp.disparity).mean())
+        T_wc = fr.T_world_body @ self.recording.T_body_camera
+        prod = FrameProducts(k, left, disp, fr.T_world_body, T_wc, int(len(pts.xyz)), valid)
+        if valid < 0.02:
+            self.warnings.append(f"{fr.left_path}: almost no valid disparity ({valid:.1%} of pixels); "
+                                 "this frame adds (almost) nothing to the map")
+        return prod, pts
+
+    def process(self, upto: int) -> None:
+        """Fuse frames 0..upto (those already fused are skipped)."""
+        upto = self._check_k(upto)
+        with self._lock:
+            while len(self._snapshots) <= upto:
+                k = len(self._snapshots)
+                t_frame = time.perf_counter()
+                prod, pts = self._perceive(k)
+                t0 = time.perf_counter()
+                self._mapper.integrate(pts, prod.T_world_camera, frame_index=k,
+                                       camera_position_world=prod.T_world_camera[:3, 3])
+                self._time("fusion_ms", _ms(t0))
+                t0 = time.perf_counter()
+                self._snapshots.append(self._mapper.snapshot())
+                self._time("snapshot_ms", _ms(t0))
+                self._products[k] = prod
+                while len(self._products) > self._products.size:
+                    self._products.popitem(last=False)
+                self._time("frame_ms", _ms(t_frame))
+
+    def elevation(self, k: int):
+        """The fused elevation map as it was after frame k."""
+        k = self._check_k(k)
+        self.process(k)
+        return self._snapshots[k]
+
+    def frame_products(self, k: int) -> FrameProducts:
+        """Left image and disparity of frame k (recomputed if evicted)."""
+        k = self._check_k(k)
+        with self._lock:
+            self.process(k)
+            if k in self._products:
+                self._products.move_to_end(k)
+                return self._products[k]
+            prod, _ = self._perceive(k)
+            self._products[k] = prod
+            while len(self._products) > self._products.size:
+                self._products.popitem(last=False)
+            return prod
+
+    # ------------------------------------------------------------ analysis
+    def analysis(self, k: int, params: Params | None = None) -> Analysis:
+        """Chessboard, occupancy and cell decomposition of the map at frame k."""
+        params = params or self.params
+        k = self._check_k(k)
+        with self._lock:
+            if (params.stereo, params.elevation) != (self.params.stereo, self.params.elevation):
+                self.set_params(params)
+            emap = self.elevation(k)
+            key = (k, params.terrain, params.planning)
+            return self._analysis.get_or(key, lambda: self._analyse(k, emap, params))
+
+    def _analyse(self, k: int, emap, params: Params) -> Analysis:
+        from pipeline.decomposition import decompose
+        from pipeline.occupancy import build_occupancy
+        from pipeline.terrain import build_chessboard
+        t = {}
+        t0 = time.perf_counter()
+        cb = build_chessboard(emap, params.terrain)
+        t["terrain_ms"] = _ms(t0)
+        t0 = time.perf_counter()
+        x, y, _ = self.robot_pose(k)
+        occ = build_occupancy(cb, params, robot_xy=(x, y), visited_xy=self.trajectory(k))
+        t["occupancy_ms"] = _ms(t0)
+        t0 = time.perf_counter()
+        dec = decompose(~occ.occupied, occ.geometry)
+        t["decomposition_ms"] = _ms(t0)
+        for name, ms in t.items():
+            self._time(name, ms)
+        return Analysis(k, cb, occ, dec, t)
+
+    def plan(self, k: int, goal_xy, params: Params | None = None):
+        """Plan from the robot's pose at frame k to ``goal_xy`` (cached)."""
+        from pipeline.planning import plan_path
+        params = params or self.params
+        k = self._check_k(k)
+        goal = (float(goal_xy[0]), float(goal_xy[1]))
+        if not all(np.isfinite(goal)):
+            raise InputError("goal", None, f"goal must be finite, got {goal}")
+        with self._lock:
+            an = self.analysis(k, params)
+            key = (k, goal, params.terrain, params.planning)
+
+            def make():
+                t0 = time.perf_counter()
+                p = plan_path(an.occupancy, an.decomposition, self.robot_pose(k), goal, params.planning)
+                self._time("planning_ms", _ms(t0))
+                return p
+            return self._plans.get_or(key, make)
+
+    def timing_summary(self) -> dict:
+        """Median and mean ms per stage over everything timed so far."""
+        return {k: {"median": float(np.median(v)), "mean": float(np.mean(v)), "n": len(v)}
+                for k, v in self.timings.items() if v}
+
+
+# ------------------------------------------------------------------- run
+def run_recording(recording_path, out_dir: Path, *, params: Params | None = None, frames: slice = slice(None),
+                  goal_xy=None, progress: bool = True) -> dict:
+    """``python -m pipeline run``: process frames, plan, write every contract file.
+
+    Returns the dict written to ``timings.json``.
+    """
+    params = params or Params()
+    rec = open_recording(recording_path)
+    idx = list(range(len(rec)))[frames]
+    if not idx:
+        raise InputError("--frames", None, f"the slice selects no frame of the {len(rec)} in {rec.root}")
+    out_dir = Path(out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(out_dir, None, f"cannot create output folder: {e}") from None
+    sess = Session(rec, params, idx)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=sess.n_frames, desc="frames", unit="frame", leave=False)
+    for k in range(sess.n_frames):
+        sess.process(k)
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    for w in sess.warnings:
+        print(f"warning: {w}", file=__import__("sys").stderr)
+    last = sess.n_frames - 1
+    emap = sess.elevation(last)
+    emap.save_npz(out_dir / "elevation.npz")
+    an = sess.analysis(last)
+    an.chessboard.save_npz(out_dir / "chessboard.npz")
+    an.occupancy.save_npz(out_dir / "occupancy.npz")
+    goal = goal_xy if goal_xy is not None else rec.goal_xy
+    if goal is not None:
+        plan = sess.plan(last, goal)
+        (out_dir / "plan.json").write_text(json.dumps(plan.to_json(), indent=1))
+    per_stage = {k: [round(x, 3) for x in v] for k, v in sess.timings.items()}
+    timings = {"unit": "ms", "frames": idx, "per_frame": per_stage,
+               "summary": {k: round(v["median"], 3) for k, v in sess.timing_summary().items()}}
+    (out_dir / "timings.json").write_text(json.dumps(timings, indent=1))
+    return timings

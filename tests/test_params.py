@@ -1,0 +1,76 @@
+"""The parameter tree: defaults, TOML, --set overrides and refusals naming the key."""
+
+import pytest
+
+from pipeline.errors import InputError
+from pipeline.params import Params, describe
+
+
+def test_defaults_match_the_small_rover():
+    p = Params()
+    assert p.planning.robot_radius_m == 0.25
+    assert p.terrain.h_max_m == 0.10
+    assert p.terrain.max_slope_deg == 20.0
+    assert p.terrain.max_step_m == 0.08
+    assert p.elevation.resolution_m == 0.05
+    assert p.terrain.cell_size_m == 0.20
+    assert p.planning.sight_distance_m == 0.5
+    assert p.cell_factor == 4
+
+
+def test_contract_keys_exist():
+    keys = {f"{s}.{k}" for s, k, _, _ in describe()}
+    for key in ("elevation.resolution_m", "terrain.cell_size_m", "terrain.h_max_m", "terrain.max_slope_deg",
+                "terrain.max_step_m", "terrain.min_veridicity", "planning.robot_radius_m",
+                "planning.sight_distance_m"):
+        assert key in keys
+
+
+def test_toml_and_overrides(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[terrain]\nh_max_m = 0.2\nmax_slope_deg = 15\n[planning]\nvia_points = 'greedy'\n")
+    p = Params.load(cfg, ["terrain.h_max_m=0.15", "stereo.lr_check=false"])
+    assert p.terrain.h_max_m == 0.15          # --set wins over the file
+    assert p.terrain.max_slope_deg == 15.0    # int in TOML becomes float
+    assert p.planning.via_points == "greedy"
+    assert p.stereo.lr_check is False
+
+
+def test_toml_round_trip(tmp_path):
+    p = Params().set("terrain", "h_max_m", 0.123)
+    f = tmp_path / "p.toml"
+    f.write_text(p.to_toml())
+    assert Params.load(f) == p
+
+
+@pytest.mark.parametrize("override, key", [
+    ("terrain.cell_size_m=0.23", "terrain.cell_size_m"),      # not a multiple of the map cell
+    ("terrain.h_max_m=-0.1", "terrain.h_max_m"),              # negative size
+    ("elevation.resolution_m=0", "elevation.resolution_m"),
+    ("planning.robot_radius_m=-1", "planning.robot_radius_m"),
+    ("terrain.max_slope_deg=95", "terrain.max_slope_deg"),
+    ("terrain.nope=1", "terrain.nope"),                       # unknown key
+    ("nosuch.key=1", "nosuch"),                               # unknown section
+    ("terrain.h_max_m=tall", "terrain.h_max_m"),              # wrong type
+    ("stereo.block_size=2.5", "stereo.block_size"),
+    ("stereo.lr_check=3", "stereo.lr_check"),
+    ("planning.via_points=zigzag", "planning.via_points"),    # not a choice
+    ("terrain.h_max_m", "terrain.h_max_m"),                   # no value
+])
+def test_bad_values_are_refused_naming_the_key(override, key):
+    with pytest.raises(InputError) as e:
+        Params.load(overrides=[override])
+    assert key in str(e.value)
+    assert "\n" not in str(e.value)
+
+
+def test_bad_toml_file_names_the_file(tmp_path):
+    f = tmp_path / "bad.toml"
+    f.write_text("[terrain\nh_max_m = 1")
+    with pytest.raises(InputError, match="bad.toml"):
+        Params.load(f)
+    f.write_text("[terrain]\nh_max_m = '0.1'\n")
+    with pytest.raises(InputError, match=r"bad.toml: terrain.h_max_m"):
+        Params.load(f)
+    with pytest.raises(InputError, match="not found"):
+        Params.load(tmp_path / "missing.toml")

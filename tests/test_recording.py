@@ -1,0 +1,128 @@
+"""The recording reader refuses every bad case of CONTRACTS.md with one message naming file and field."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import edit_json, make_tiny_recording
+from pipeline.errors import InputError
+from pipeline.recording import open_recording
+
+
+def test_valid_recording_reads_lazily(tiny_recording):
+    rec = open_recording(tiny_recording)
+    assert len(rec) == 3 and rec.name == "tiny" and rec.goal_xy == (3.0, 0.5)
+    assert rec.camera.width == 64 and rec.camera.doffs_px == 0.0
+    assert rec.path_length_m() == pytest.approx(0.4)
+    left, right = rec.frames[1].load_pair()
+    assert left.shape == (48, 64) and left.dtype == np.uint8
+    assert np.array_equal(np.roll(left, -3, axis=1), right)
+    # also accepts the json path itself
+    assert len(open_recording(tiny_recording / "recording.json")) == 3
+
+
+def test_single_frame_needs_no_pose(tmp_path):
+    rec = make_tiny_recording(tmp_path / "one", n_frames=1)
+    edit_json(rec, lambda d: d["frames"][0].pop("T_world_body"))
+    assert np.array_equal(open_recording(rec).frames[0].T_world_body, np.eye(4))
+
+
+def _rot_not_rigid(d):
+    d["frames"][1]["T_world_body"][0][0] = 2.0
+
+
+BAD_CASES = {
+    "format": (lambda d: d.update(format="something-else"), "format"),
+    "newer version": (lambda d: d.update(version=2), "version"),
+    "no camera": (lambda d: d.pop("camera"), "camera"),
+    "camera field missing": (lambda d: d["camera"].pop("fx"), "camera.fx"),
+    "camera negative baseline": (lambda d: d["camera"].update(baseline_m=-0.1), "camera.baseline_m"),
+    "camera non-finite": (lambda d: d["camera"].update(cx=float("nan")), "camera.cx"),
+    "camera text": (lambda d: d["camera"].update(fy="450"), "camera.fy"),
+    "no T_body_camera": (lambda d: d.pop("T_body_camera"), "T_body_camera"),
+    "T_body_camera 3x3": (lambda d: d.update(T_body_camera=[[1, 0, 0], [0, 1, 0], [0, 0, 1]]), "T_body_camera"),
+    "pose not rigid": (_rot_not_rigid, "frames[1].T_world_body"),
+    "pose non-finite": (lambda d: d["frames"][2]["T_world_body"][0].__setitem__(3, float("inf")),
+                        "frames[2].T_world_body"),
+    "pose missing": (lambda d: d["frames"][1].pop("T_world_body"), "frames[1].T_world_body"),
+    "no frames": (lambda d: d.update(frames=[]), "frames"),
+    "t non-increasing": (lambda d: d["frames"][2].update(t=0.1), "frames[2].t"),
+    "t non-finite": (lambda d: d["frames"][0].update(t=float("nan")), "frames[0].t"),
+    "t missing": (lambda d: d["frames"][0].pop("t"), "frames[0].t"),
+    "missing image file": (lambda d: d["frames"][1].update(left="left/nope.png"), "frames[1].left"),
+    "image name not text": (lambda d: d["frames"][1].update(right=5), "frames[1].right"),
+    "goal not two numbers": (lambda d: d.update(goal_xy=[1.0]), "goal_xy"),
+    "goal non-finite": (lambda d: d.update(goal_xy=[1.0, float("nan")]), "goal_xy"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_CASES))
+def test_bad_json_cases(tiny_recording, case):
+    fn, fieldname = BAD_CASES[case]
+    edit_json(tiny_recording, fn)
+    with pytest.raises(InputError) as e:
+        open_recording(tiny_recording)
+    msg = str(e.value)
+    assert "recording.json" in msg and fieldname in msg and "\n" not in msg
+
+
+def test_not_json(tiny_recording):
+    (tiny_recording / "recording.json").write_text("{not json")
+    with pytest.raises(InputError, match="recording.json: not valid JSON"):
+        open_recording(tiny_recording)
+
+
+def test_missing_folder_and_json(tmp_path):
+    with pytest.raises(InputError, match="not found"):
+        open_recording(tmp_path / "nowhere")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(InputError, match="recording.json: not found"):
+        open_recording(tmp_path / "empty")
+
+
+def test_wrong_image_size(tiny_recording):
+    import cv2
+    cv2.imwrite(str(tiny_recording / "right" / "000001.png"), np.zeros((40, 64), np.uint8))
+    with pytest.raises(InputError, match=r"000001.png: frames\[1\].right: image is 64x40"):
+        open_recording(tiny_recording)
+
+
+def test_unreadable_image(tiny_recording):
+    (tiny_recording / "left" / "000002.png").write_bytes(b"this is not an image")
+    with pytest.raises(InputError, match=r"000002.png: frames\[2\].left: not a readable image"):
+        open_recording(tiny_recording)
+
+
+def test_truncated_png_fails_when_used_not_silently(tiny_recording):
+    p = tiny_recording / "left" / "000000.png"
+    p.write_bytes(p.read_bytes()[:60])  # header intact, pixels gone
+    rec = open_recording(tiny_recording)  # header is valid
+    with pytest.raises(InputError, match="000000.png"):
+        rec.frames[0].load_pair()
+
+
+def test_16_bit_image_refused(tiny_recording):
+    import cv2
+    cv2.imwrite(str(tiny_recording / "left" / "000001.png"), np.zeros((48, 64), np.uint16))
+    with pytest.raises(InputError, match="8-bit"):
+        open_recording(tiny_recording)
+
+
+def test_unknown_keys_ignored(tiny_recording):
+    edit_json(tiny_recording, lambda d: d.update(robot="rover-7", extra={"a": 1}))
+    assert len(open_recording(tiny_recording)) == 3
+
+
+def test_validate_cli(tiny_recording):
+    ok = subprocess.run([sys.executable, "-m", "pipeline", "validate", str(tiny_recording)],
+                        capture_output=True, text=True)
+    assert ok.returncode == 0
+    assert "3 frames" in ok.stdout and "64x48" in ok.stdout and "path driven 0.40 m" in ok.stdout
+    edit_json(tiny_recording, lambda d: d.update(version=7))
+    bad = subprocess.run([sys.executable, "-m", "pipeline", "validate", str(tiny_recording)],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2
+    assert bad.stderr.count("\n") == 1 and "version" in bad.stderr and "Traceback" not in bad.stderr
