@@ -72,6 +72,20 @@ class ElevationParams:
                              min=0, max=1, min_exclusive=True)
     max_points_per_frame: int = _f(400000, "points fused per frame at most (random subsample beyond)",
                                    min=1000, max=10_000_000)
+    horizontal_slope: float = _f(0.3, "terrain slope assumed when a point's horizontal (along-ray) error is "
+                                 "turned into height variance (penalises grazing rays)", min=0, max=5)
+    independent_points: int = _f(4, "points of one frame in one cell counted as independent at most "
+                                 "(stereo errors of neighbouring pixels are correlated)", min=1, max=10000)
+    mixed_spread_m: float = _f(0.03, "spread of one frame's heights in a cell beyond which the cell holds two "
+                               "surfaces and its upper one is kept, metres", min=0, max=5, min_exclusive=True)
+    switch_frames: int = _f(2, "agreeing frames a competing taller hypothesis needs to replace a cell's estimate "
+                            "(a lower one needs twice as many)", min=1, max=100)
+    independent_move_m: float = _f(0.05, "camera displacement since the cell's last independent frame that makes a "
+                                   "frame independent, metres", min=0)
+    independent_turn_deg: float = _f(3.0, "camera rotation since the cell's last independent frame that makes a "
+                                     "frame independent, degrees", min=0, max=180)
+    motion_var_per_m: float = _f(1e-5, "height variance added to a cell per metre the camera travelled since its "
+                                 "last update (pose drift), m^2/m", min=0, max=1)
 
 
 @dataclass(frozen=True)
