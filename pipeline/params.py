@@ -47,6 +47,12 @@ class StereoParams:
     speckle_range_px: float = _f(1.0, "disparity spread inside one connected blob, pixels", min=0, max=64)
     lr_check: bool = _f(True, "invalidate pixels whose left and right disparities disagree")
     lr_max_diff_px: float = _f(1.0, "largest left-right disagreement kept, pixels", min=0, max=64)
+    lr_matcher: str = _f("bm", "right-view matcher of the LR check: 'bm' (cheap StereoBM, rejects only explicit "
+                         "disagreement) or 'same' (the main algorithm again: full cost, strict check)",
+                         choices=("bm", "same"))
+    lr_block_size: int = _f(9, "correlation window of the StereoBM right-view matcher (odd)", min=5, max=31)
+    pad_left_border: bool = _f(True, "pad the pair on the left so the leftmost num_disparities columns get "
+                               "disparities too")
     edge_suppression: bool = _f(True, "invalidate a band around depth discontinuities found by edge detection")
     edge_jump_px: float = _f(2.0, "disparity jump between neighbours that counts as a discontinuity, pixels",
                              min=0.1, max=256)
@@ -101,6 +107,11 @@ class TerrainParams:
     min_veridicity: float = _f(0.5, "veridicity at or above which a cell's measures are good", min=0, max=1)
     min_known_fraction: float = _f(0.4, "fraction of a cell's map cells that must be known, else unknown",
                                    min=0, max=1, min_exclusive=True)
+    robust_fit: bool = _f(True, "refit each cell's plane to its lower part (points more than h_max/2 above "
+                          "the plane left out), so the plane is the ground and the residual the obstacle")
+    obstacle_footprint: str = _f("points", "what an obstacle cell marks occupied: 'points' (only its map cells "
+                                 "h_max or more from the ground plane, plus its unknown ones) or 'cell' "
+                                 "(the whole cell)", choices=("points", "cell"))
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,468 @@
+"""Rectified stereo pair -> disparity + confidence -> 3-D points.
+
+Area-based correlation with OpenCV's block matcher (``StereoBM``, K. Konolige,
+"Small vision systems: hardware and implementation", ISRR 1997) or
+semi-global matcher (``StereoSGBM``, H. Hirschmueller, "Stereo processing by
+semiglobal matching and mutual information", IEEE PAMI 30(2), 2008), followed
+by the filters a correlation stereo needs before its depths can be fused into
+a map:
+
+1. **texture test** -- windows with almost no horizontal intensity gradient
+   (sky, shadow, saturated paint) carry no match; they are dropped
+   (``texture_threshold``; StereoBM applies it itself, we apply the same test
+   to SGBM).
+2. **left-right consistency** -- the right view's disparity is computed by
+   matching the horizontally flipped pair (headless OpenCV has no
+   ``cv2.ximgproc``) and a left pixel is kept only when the right pixel it maps
+   to agrees within ``lr_max_diff_px`` (occlusions, mismatches).  With
+   ``lr_matcher="bm"`` the right view comes from the cheap StereoBM and only an
+   explicit disagreement rejects (a pixel BM could not match is kept); with
+   ``"same"`` the main matcher runs twice and the check is strict.
+3. **discontinuity suppression by edge detection** -- a correlation window that
+   straddles a depth jump mixes foreground and background and returns a false
+   depth between them ("foreground fattening").  Jumps are found with a fast
+   edge detector on the disparity itself (morphological gradient: the range of
+   valid disparities in a 3x3 neighbourhood exceeding ``edge_jump_px``) and a
+   band of half-width ``int(block_size * edge_band_scale)`` pixels, i.e. as wide
+   as the part of the window that can straddle the jump, is invalidated around
+   them.  (A slanted ground plane seen from a rover changes disparity by well
+   under 1 px per row, far below the threshold.)
+4. **speckle removal** -- small connected blobs of disparity
+   (``cv2.filterSpeckles``) are isolated mismatches.
+
+Confidence in [0, 1] per pixel is the product of a texture term, a distance to
+the nearest invalid/edge pixel term (in correlation windows) and a left-right
+agreement term; it is 0 where the disparity is NaN.
+
+Depth of a pixel with disparity ``d``: ``Z = fx * B / (d + doffs)``; its
+standard deviation from a disparity standard deviation ``sigma_d`` is
+``sigma_Z = Z**2 / (fx * B) * sigma_d`` (first-order propagation), inflated
+where the confidence is low.
+
+Everything is vectorised with OpenCV/numpy; there are no Python loops over
+pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from pipeline.errors import InputError
+from pipeline.params import Params, StereoParams
+from pipeline.types import CameraModel
+
+__all__ = ["DisparityResult", "PointCloud", "compute_disparity", "disparity_to_points", "disparity_files",
+           "raw_disparity", "to_grey"]
+
+#: confidence of a pixel the LR check could not test (the right view had no value there)
+UNCHECKED_LR_CONFIDENCE = 0.6
+#: mean |Sobel x| (grey levels * 8) of a window at which the texture term reaches one half
+TEXTURE_HALF = 12.0
+#: lowest confidence used when inflating the depth variance (variance / max(confidence, this))
+MIN_VARIANCE_CONFIDENCE = 0.05
+
+
+@dataclass(frozen=True)
+class DisparityResult:
+    """Disparity of the left image of a rectified pair.
+
+    Attributes
+    ----------
+    disparity : float32 (H, W)
+        Left-image disparity in pixels (``x_left - x_right``); NaN where no
+        trustworthy value exists.
+    confidence : float32 (H, W)
+        Trust in each value, in [0, 1]; exactly 0 where ``disparity`` is NaN.
+    """
+
+    disparity: np.ndarray
+    confidence: np.ndarray
+
+    @property
+    def valid(self) -> np.ndarray:
+        """bool (H, W): pixels holding a disparity."""
+        return np.isfinite(self.disparity)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.disparity.shape
+
+
+@dataclass(frozen=True)
+class PointCloud:
+    """3-D points reprojected from a disparity image.
+
+    Attributes
+    ----------
+    xyz : float32 (N, 3)
+        Points in the (left, rectified) camera frame, metres: x right, y down,
+        z forward.
+    depth_var : float32 (N,)
+        Variance of each point's depth Z, m^2.
+    confidence : float32 (N,)
+        The disparity confidence of the pixel, in (0, 1].
+    uv : int32 (N, 2)
+        The pixel each point came from, (column, row).
+    """
+
+    xyz: np.ndarray
+    depth_var: np.ndarray
+    confidence: np.ndarray
+    uv: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.xyz.shape[0])
+
+
+# ------------------------------------------------------------------ helpers
+def to_grey(img: np.ndarray) -> np.ndarray:
+    """uint8 (H, W) grey image of a uint8 grey (H, W), (H, W, 1), RGB or RGBA image."""
+    if img.ndim == 2:
+        return img
+    if img.shape[2] == 1:
+        return img[:, :, 0]
+    if img.shape[2] == 3:
+        return cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+    return cv2.cvtColor(img, cv2.COLOR_RGBA2GRAY)
+
+
+def _check_image(img, name: str) -> np.ndarray:
+    if not isinstance(img, np.ndarray):
+        raise InputError(name, None, f"expected a numpy array, got {type(img).__name__}")
+    if img.dtype != np.uint8:
+        raise InputError(name, None, f"expected 8-bit (uint8) pixels, got {img.dtype}")
+    if not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] in (1, 3, 4))):
+        raise InputError(name, None, f"expected a grey (H, W) or colour (H, W, 3) image, got shape {img.shape}")
+    if img.shape[0] < 8 or img.shape[1] < 8:
+        raise InputError(name, None, f"image too small: {img.shape[1]}x{img.shape[0]}")
+    return img
+
+
+def _search_range(params: StereoParams, max_disparity: int | None, width: int) -> tuple[int, int]:
+    """(min_disparity, num_disparities) with num a positive multiple of 16."""
+    lo = int(params.min_disparity)
+    if max_disparity is not None:
+        if int(max_disparity) != max_disparity or max_disparity <= lo:
+            raise InputError("--max-disparity", None,
+                             f"must be a whole number above stereo.min_disparity = {lo}, got {max_disparity}")
+        n = int(max_disparity) - lo + 1
+    else:
+        n = int(params.num_disparities)
+    n = max(16, -(-n // 16) * 16)
+    if n >= width:
+        raise InputError("--max-disparity" if max_disparity is not None else "stereo.num_disparities", None,
+                         f"disparity range {n} px does not fit an image {width} px wide")
+    return lo, n
+
+
+def _matcher(algorithm: str, lo: int, n: int, block: int, params: StereoParams, channels: int = 1):
+    block = int(block) | 1
+    if algorithm == "sgbm":
+        return cv2.StereoSGBM_create(
+            minDisparity=lo, numDisparities=n, blockSize=block,
+            P1=8 * channels * block * block, P2=32 * channels * block * block,
+            disp12MaxDiff=-1, preFilterCap=15, uniquenessRatio=int(params.uniqueness_ratio),
+            speckleWindowSize=0, speckleRange=0, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    m = cv2.StereoBM_create(numDisparities=n, blockSize=max(5, block))
+    m.setMinDisparity(lo)
+    m.setUniquenessRatio(int(params.uniqueness_ratio))
+    m.setTextureThreshold(int(params.texture_threshold))
+    m.setSpeckleWindowSize(0)
+    m.setSpeckleRange(0)
+    m.setDisp12MaxDiff(-1)
+    return m
+
+
+def _run(matcher, left: np.ndarray, right: np.ndarray, lo: int, n: int, pad: bool) -> np.ndarray:
+    """float32 disparity (NaN invalid) of ``left`` against ``right`` (both grey uint8)."""
+    p = n + max(lo, 0) if pad else 0
+    if p:
+        left = cv2.copyMakeBorder(left, 0, 0, p, 0, cv2.BORDER_REPLICATE)
+        right = cv2.copyMakeBorder(right, 0, 0, p, 0, cv2.BORDER_REPLICATE)
+    raw = matcher.compute(left, right)
+    if p:
+        raw = raw[:, p:]
+    d = raw.astype(np.float32) * np.float32(1.0 / 16.0)
+    d[raw < lo * 16] = np.nan
+    return d
+
+
+def raw_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams, *,
+                  max_disparity: int | None = None, algorithm: str | None = None,
+                  pad: bool | None = None) -> np.ndarray:
+    """Disparity of the bare OpenCV matcher, no filtering (the baseline of the benchmarks).
+
+    Parameters
+    ----------
+    left, right : uint8 (H, W) or (H, W, 3)
+        Rectified pair (RGB if colour).
+    params : StereoParams
+        Uses ``algorithm``, ``block_size``, ``min_disparity``, ``num_disparities``,
+        ``uniqueness_ratio``, ``texture_threshold``.
+    max_disparity : int, optional
+        Largest disparity searched (overrides ``num_disparities``).
+    algorithm : {"sgbm", "bm"}, optional
+        Overrides ``params.algorithm``.
+    pad : bool, optional
+        Overrides ``params.pad_left_border``.
+
+    Returns
+    -------
+    float32 (H, W)
+        Disparity in pixels, NaN where the matcher gave none.
+    """
+    lg, rg = to_grey(_check_image(left, "left image")), to_grey(_check_image(right, "right image"))
+    lo, n = _search_range(params, max_disparity, lg.shape[1])
+    algo = algorithm or params.algorithm
+    return _run(_matcher(algo, lo, n, params.block_size, params), lg, rg, lo, n,
+                params.pad_left_border if pad is None else pad)
+
+
+def _right_view_disparity(lg, rg, lo, n, params: StereoParams) -> np.ndarray:
+    """float32 (H, W) disparity of the RIGHT image (x_left - x_right at right pixels), NaN invalid.
+
+    Matching the mirrored pair (right flipped as the left image, left flipped as
+    the right one) gives the right view's disparity in mirrored coordinates.
+    """
+    if params.lr_matcher == "same":
+        m = _matcher(params.algorithm, lo, n, params.block_size, params)
+    else:
+        m = _matcher("bm", lo, n, params.lr_block_size, params)
+    lf = np.ascontiguousarray(rg[:, ::-1])
+    rf = np.ascontiguousarray(lg[:, ::-1])
+    return _run(m, lf, rf, lo, n, params.pad_left_border)[:, ::-1]
+
+
+def _lr_difference(d_left: np.ndarray, d_right: np.ndarray):
+    """|d_left(x) - d_right(x - d_left(x))| per left pixel (NaN where untestable) and an 'outside' mask."""
+    H, W = d_left.shape
+    xs = np.arange(W, dtype=np.float32)[None, :] - np.nan_to_num(d_left, nan=0.0)
+    xi = np.rint(xs).astype(np.int32)
+    outside = ((xi < 0) | (xi >= W)) & np.isfinite(d_left)
+    np.clip(xi, 0, W - 1, out=xi)
+    dr = np.take_along_axis(d_right, xi, axis=1)
+    diff = np.abs(dr - d_left)
+    return diff, outside
+
+
+def _edge_mask(d: np.ndarray, jump_px: float) -> np.ndarray:
+    """bool (H, W): depth discontinuities, where valid disparities in a 3x3 neighbourhood span > jump_px."""
+    finite = np.isfinite(d)
+    hi = np.where(finite, d, np.float32(-1e6)).astype(np.float32)
+    lo = np.where(finite, d, np.float32(1e6)).astype(np.float32)
+    k = np.ones((3, 3), np.uint8)
+    mx = cv2.dilate(hi, k)
+    mn = cv2.erode(lo, k)
+    return (mx - mn > jump_px) & (mx > -1e5) & (mn < 1e5)
+
+
+def _texture(grey: np.ndarray, block: int) -> np.ndarray:
+    """float32 (H, W): mean |Sobel x| (clipped like StereoBM's prefilter at 4*31) over a block window."""
+    gx = np.abs(cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3))
+    np.minimum(gx, 124.0, out=gx)
+    return cv2.blur(gx, (block, block))
+
+
+def _remove_speckles(d: np.ndarray, window_px: int, range_px: float) -> np.ndarray:
+    """bool (H, W): pixels of connected blobs smaller than ``window_px`` (cv2.filterSpeckles)."""
+    if window_px <= 0:
+        return np.zeros(d.shape, bool)
+    inval = np.int16(-32768)
+    fixed = np.where(np.isfinite(d), np.rint(d * 16.0), inval).astype(np.int16)
+    before = fixed == inval
+    cv2.filterSpeckles(fixed, int(inval), int(window_px), max(1, int(round(range_px * 16.0))))
+    return (fixed == inval) & ~before
+
+
+# ------------------------------------------------------------------ stage
+def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams, *,
+                      max_disparity: int | None = None) -> DisparityResult:
+    """Filtered disparity and confidence of a rectified pair.
+
+    Parameters
+    ----------
+    left, right : uint8 (H, W) grey or (H, W, 3) RGB
+        Rectified images of the same size (epipolar lines are rows).  Colour is
+        converted to grey (measured on Middlebury: the same accuracy, 40 % less time).
+    params : StereoParams
+        Matcher and filter settings (see :mod:`pipeline.params`).
+    max_disparity : int, optional
+        Largest disparity searched, pixels; overrides ``params.num_disparities``
+        (the search range is rounded up to a multiple of 16).
+
+    Returns
+    -------
+    DisparityResult
+        ``disparity`` float32 (H, W) px, NaN where no trustworthy value;
+        ``confidence`` float32 (H, W) in [0, 1], 0 where NaN.
+
+    Raises
+    ------
+    InputError
+        Wrong dtype, shape, or images of different sizes; a search range that does
+        not fit the image.
+    """
+    left = _check_image(left, "left image")
+    right = _check_image(right, "right image")
+    if left.shape[:2] != right.shape[:2]:
+        raise InputError("right image", None, f"size {right.shape[1]}x{right.shape[0]} differs from the left "
+                         f"image's {left.shape[1]}x{left.shape[0]}")
+    lg, rg = to_grey(left), to_grey(right)
+    lo, n = _search_range(params, max_disparity, lg.shape[1])
+    block = int(params.block_size) | 1
+
+    d = _run(_matcher(params.algorithm, lo, n, block, params), lg, rg, lo, n, params.pad_left_border)
+
+    # 1. texture test (StereoBM already applies texture_threshold itself)
+    tex = _texture(lg, block)
+    if params.algorithm == "sgbm" and params.texture_threshold > 0:
+        d[tex * (block * block) < params.texture_threshold] = np.nan
+
+    # 2. left-right consistency
+    c_lr = np.ones(d.shape, np.float32)
+    if params.lr_check:
+        d_right = _right_view_disparity(lg, rg, lo, n, params)
+        diff, outside = _lr_difference(d, d_right)
+        tested = np.isfinite(diff)
+        if params.lr_matcher == "same":
+            reject = ~tested | (diff > params.lr_max_diff_px)
+        else:
+            reject = tested & (diff > params.lr_max_diff_px)
+        d[reject | outside] = np.nan
+        scale = max(float(params.lr_max_diff_px), 0.25)
+        c_lr = np.where(tested, np.exp(-0.5 * (np.nan_to_num(diff) / scale) ** 2),
+                        UNCHECKED_LR_CONFIDENCE).astype(np.float32)
+
+    # 3. discontinuity suppression
+    if params.edge_suppression:
+        edges = _edge_mask(d, params.edge_jump_px)
+        band = int(block * params.edge_band_scale)
+        if band > 0:
+            k = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * band + 1, 2 * band + 1))
+            edges = cv2.dilate(edges.view(np.uint8), k).view(bool)
+        d[edges] = np.nan
+
+    # 4. speckles
+    d[_remove_speckles(d, params.speckle_window_px, params.speckle_range_px)] = np.nan
+
+    # confidence: texture x distance to holes/edges (in windows) x LR agreement
+    valid = np.isfinite(d)
+    dist = cv2.distanceTransform(valid.view(np.uint8), cv2.DIST_L2, 3)
+    c_edge = np.minimum(dist / float(block), 1.0)
+    c_tex = tex / (tex + TEXTURE_HALF)
+    conf = (c_edge * c_tex * c_lr).astype(np.float32)
+    np.clip(conf, 0.0, 1.0, out=conf)
+    conf[~valid] = 0.0
+    return DisparityResult(disparity=d, confidence=conf)
+
+
+def disparity_to_points(disp: DisparityResult, camera: CameraModel, params: StereoParams) -> PointCloud:
+    """Reproject the valid pixels of a disparity image to 3-D camera-frame points.
+
+    Parameters
+    ----------
+    disp : DisparityResult
+        Disparity (H, W) of the camera's left image.
+    camera : CameraModel
+        Intrinsics, baseline and ``doffs_px``: ``Z = fx * B / (d + doffs)``,
+        ``X = (u - cx) Z / fx``, ``Y = (v - cy) Z / fy``.
+    params : StereoParams
+        ``point_stride_px`` (every n-th row and column), ``min_range_m`` /
+        ``max_range_m`` (kept depths Z), ``sigma_disparity_px``.
+
+    Returns
+    -------
+    PointCloud
+        ``depth_var = (Z**2 / (fx B) * sigma_d)**2 / max(confidence, 0.05)``, m^2.
+    """
+    d = disp.disparity
+    H, W = d.shape
+    s = int(params.point_stride_px)
+    rows, cols = np.mgrid[0:H:s, 0:W:s]
+    ds = d[::s, ::s]
+    cs = disp.confidence[::s, ::s]
+    fb = float(camera.fx) * float(camera.baseline_m)
+    denom = ds + np.float32(camera.doffs_px)
+    ok = np.isfinite(ds) & (denom > 0) & (cs > 0)
+    z = np.zeros_like(ds)
+    z[ok] = fb / denom[ok]
+    ok &= (z >= params.min_range_m) & (z <= params.max_range_m)
+    z = z[ok].astype(np.float64)
+    u = cols[ok].astype(np.float64)
+    v = rows[ok].astype(np.float64)
+    conf = cs[ok].astype(np.float32)
+    xyz = np.empty((z.size, 3), np.float32)
+    xyz[:, 0] = (u - camera.cx) * z / camera.fx
+    xyz[:, 1] = (v - camera.cy) * z / camera.fy
+    xyz[:, 2] = z
+    sigma_z = z * z / fb * float(params.sigma_disparity_px)
+    var = (sigma_z * sigma_z / np.maximum(conf, MIN_VARIANCE_CONFIDENCE)).astype(np.float32)
+    uv = np.stack([cols[ok], rows[ok]], axis=1).astype(np.int32)
+    return PointCloud(xyz=xyz, depth_var=var, confidence=conf, uv=uv)
+
+
+# ------------------------------------------------------------------ files
+def _read_image(path: Path) -> np.ndarray:
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, None, "image file not found")
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise InputError(path, None, "cannot read image (not an image file, or damaged)")
+    if img.dtype != np.uint8:
+        raise InputError(path, None, f"expected an 8-bit image, got {img.dtype}")
+    if img.ndim == 3 and img.shape[2] == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    elif img.ndim == 3 and img.shape[2] == 4:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[:, :, 0]
+    if img.shape[0] < 8 or img.shape[1] < 8:
+        raise InputError(path, None, f"image too small: {img.shape[1]}x{img.shape[0]}")
+    return img
+
+
+def disparity_files(left_path, right_path, out_path, *, params: Params, max_disparity: int | None = None) -> Path:
+    """Disparity of one rectified pair of image files, written as a float32 (H, W) ``.npy`` (NaN = none).
+
+    Parameters
+    ----------
+    left_path, right_path : path-like
+        8-bit grey or colour images of the same size.
+    out_path : path-like
+        Output ``.npy`` file (its folder must exist).
+    params : Params
+        Whole parameter tree; ``params.stereo`` is used.
+    max_disparity : int, optional
+        Largest disparity searched, pixels.
+
+    Returns
+    -------
+    Path
+        ``out_path``.
+
+    Raises
+    ------
+    InputError
+        Missing/unreadable image (naming the file), different image sizes, a bad
+        search range, an output folder that does not exist.
+    """
+    left_path, right_path, out_path = Path(left_path), Path(right_path), Path(out_path)
+    left = _read_image(left_path)
+    right = _read_image(right_path)
+    if left.shape[:2] != right.shape[:2]:
+        raise InputError(right_path, None, f"size {right.shape[1]}x{right.shape[0]} differs from "
+                         f"{left_path} ({left.shape[1]}x{left.shape[0]})")
+    if not out_path.parent.is_dir():
+        raise InputError(out_path, None, "output folder does not exist")
+    res = compute_disparity(left, right, params.stereo, max_disparity=max_disparity)
+    try:
+        with open(out_path, "wb") as f:
+            np.save(f, res.disparity.astype(np.float32))
+    except OSError as e:
+        raise InputError(out_path, None, f"cannot write: {e.strerror or e}") from None
+    return out_path
