@@ -1,0 +1,389 @@
+"""Occupancy grid: chessboard -> what the planner may drive through.
+
+Method
+------
+The occupancy step of the chessboard planner (elevation map -> chessboard ->
+**occupancy grid** -> convex cells -> via-points), at the elevation map's
+resolution (``Chessboard.fine_geometry``: ``k = cell_size / resolution`` map
+cells per chessboard cell edge, aligned to world multiples of the cell size):
+
+1. **Raw occupancy** (``raw``): every map cell of a chessboard cell that is
+   not FREE_GOOD -- obstacle or too steep, poorly measured (blue and yellow)
+   or unknown.  With ``terrain.obstacle_footprint = "points"`` (default) a
+   cell that is an obstacle *only* by the h_max test (not too steep, good
+   measures) marks only its map cells lying h_max or more from its robust
+   ground plane, plus its unknown ones: the obstacle band is then the
+   obstacle itself, not the whole chessboard cell (PLANNING_NOTES.md,
+   "Obstacle bands wider than the obstacle").  ``"cell"`` marks the whole cell.
+2. **Connection condition** (``blocked_x``, ``blocked_y``, ``blocked``): two
+   4-neighbouring ground cells (FREE_GOOD, or obstacle-by-points cells whose
+   plane is the ground) are joined only if their planes, evaluated at the
+   midpoint of their shared edge, differ by at most ``terrain.max_step_m``.
+   A blocked border marks the one-map-cell-wide line on *both* sides of the
+   shared edge (a two-map-cell-wide wall, which 4- and 8-connected paths
+   alike cannot cross, and which still leaves both cells' interiors free).
+3. **Footprint** (cold start, PLANNING_NOTES.md "The blind zone at the
+   start"): when ``planning.footprint_known``, the disk of
+   ``planning.robot_radius_m`` around every visited pose (and the map cell
+   holding the pose) is known traversable: it is cleared from ``raw`` and from
+   ``unknown`` *before* inflation.  The robot stood there, so anything seen
+   there is not a true obstacle.  The grid is extended by whole (unknown)
+   chessboard cells so that it covers every visited pose and ``robot_xy``
+   with a margin of the radius plus one cell; the robot never starts off the
+   grid.
+4. **Inflation** (``inflated``): map cells whose centre is within
+   ``robot_radius_m`` (``<=``) of the centre of a raw-occupied map cell, by the
+   exact Euclidean distance transform (``scipy.ndimage.distance_transform_edt``).
+   Outside the grid counts as occupied (it is unseen), so free space keeps the
+   radius from the grid edge.  ``clearance_m`` is that distance field (metres
+   from each map cell centre to the nearest raw-occupied centre or to the
+   first centre outside the grid) for the planner's clearance checks.
+5. **Hole filling** (``reachable``): free components (4-connected: the safe
+   choice, regions touching only at a corner are separate) that do not hold
+   the robot become occupied.  The anchor is the map cell holding
+   ``robot_xy`` (else the last visited pose) when it is free; when the robot
+   stands in inflated or unknown space, the anchor is the *nearest free map
+   cell* (Euclidean, centre to ``robot_xy``) and ``robot_free`` is False, so
+   the planner can explain.  Without any robot position no hole is filled.
+
+``unknown`` marks the map cells of UNKNOWN, FREE_POOR and OCCUPIED_POOR cells
+(minus the footprint): the planner's unknown frontier is where free space
+meets it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from pipeline.grid import GridGeometry
+from pipeline.params import Params
+from pipeline.terrain import Chessboard, TerrainClass
+
+#: 4-connectivity used for hole filling.
+FOUR_CONNECTED = ndimage.generate_binary_structure(2, 1)
+
+
+@dataclass(frozen=True, eq=False)
+class OccupancyGrid:
+    """Binary map the planner sees, at the elevation map resolution.
+
+    Attributes
+    ----------
+    geometry : GridGeometry
+        Fine grid (map resolution), shape ``(H, W)``, aligned to world multiples of
+        the chessboard cell size; covers the chessboard and the visited poses.
+    occupied : ndarray of bool, shape (H, W)
+        Final: raw, inflated by the robot radius, holes filled.
+    raw : ndarray of bool, shape (H, W)
+        Before inflation: occupied/poor/unknown cells, blocked borders, footprint cleared.
+    unknown : ndarray of bool, shape (H, W)
+        Map cells of UNKNOWN or poorly measured chessboard cells (footprint excluded).
+    inflated : ndarray of bool, shape (H, W)
+        ``raw`` inflated by ``robot_radius_m``, before hole filling.
+    reachable : ndarray of bool, shape (H, W)
+        Free map cells of the component the robot is in (or nearest to); ``~occupied``.
+    clearance_m : ndarray of float32, shape (H, W)
+        Distance from each map cell centre to the nearest raw-occupied centre (or the
+        grid's outside), metres; 0 on raw-occupied cells, inf when nothing is occupied.
+    blocked : ndarray of bool, shape (H, W)
+        Map cells marked by the connection condition.
+    footprint : ndarray of bool, shape (H, W)
+        Map cells cleared as the footprint of visited poses.
+    cell_geometry : GridGeometry
+        The chessboard grid extended to this grid, shape ``(h, w)``, ``H = h*k``.
+    blocked_x : ndarray of bool, shape (h, w-1)
+        Border between cells [i, j] and [i, j+1] fails the connection condition.
+    blocked_y : ndarray of bool, shape (h-1, w)
+        Border between cells [i, j] and [i+1, j] fails the connection condition.
+    cell_offset : tuple of int
+        (di, dj): chessboard cell [i, j] is ``cell_geometry`` cell [i+di, j+dj].
+    robot_ij : tuple of int or None
+        Map cell holding the robot position used for hole filling.
+    anchor_ij : tuple of int or None
+        Free map cell whose component is kept (the robot's own cell when it is free).
+    robot_free : bool or None
+        Whether the robot's map cell is free after inflation (None without a robot).
+    """
+
+    geometry: GridGeometry
+    occupied: np.ndarray
+    raw: np.ndarray
+    unknown: np.ndarray
+    inflated: np.ndarray = None
+    reachable: np.ndarray = None
+    clearance_m: np.ndarray = None
+    blocked: np.ndarray = None
+    footprint: np.ndarray = None
+    cell_geometry: GridGeometry = None
+    blocked_x: np.ndarray = None
+    blocked_y: np.ndarray = None
+    cell_offset: tuple = (0, 0)
+    robot_ij: tuple | None = None
+    anchor_ij: tuple | None = None
+    robot_free: bool | None = None
+
+    @property
+    def free(self) -> np.ndarray:
+        """bool (H, W): ``~occupied``."""
+        return ~self.occupied
+
+    def free_at(self, xy) -> np.ndarray:
+        """True where world points (..., 2) fall in a free map cell (False off the grid)."""
+        i, j = self.geometry.world_to_index(xy)
+        inside = self.geometry.contains(i, j)
+        if self.occupied.size == 0:
+            return np.zeros(np.shape(inside), bool)
+        ic = np.clip(i, 0, self.geometry.rows - 1)
+        jc = np.clip(j, 0, self.geometry.cols - 1)
+        return inside & ~self.occupied[ic, jc]
+
+    def blocked_segments(self) -> np.ndarray:
+        """World end points of every blocked border, float64 (K, 2, 2) ([[x0, y0], [x1, y1]])."""
+        g = self.cell_geometry
+        s = g.resolution_m
+        ox, oy = g.origin_xy
+        i, j = np.nonzero(self.blocked_x)
+        x = ox + (j + 1) * s
+        sx = np.stack([np.stack([x, oy + i * s], -1), np.stack([x, oy + (i + 1) * s], -1)], 1)
+        i, j = np.nonzero(self.blocked_y)
+        y = oy + (i + 1) * s
+        sy = np.stack([np.stack([ox + j * s, y], -1), np.stack([ox + (j + 1) * s, y], -1)], 1)
+        return np.concatenate([sx, sy]).astype(np.float64)
+
+    def save_npz(self, path) -> None:
+        """Write ``occupancy.npz`` (CONTRACTS.md).
+
+        Fields: ``occupied`` bool (H, W); ``raw`` bool (H, W); ``origin_xy``
+        float64 (2,); ``resolution_m`` float64; optional extras ``unknown``
+        bool (H, W) and ``clearance_m`` float32 (H, W).
+        """
+        extra = {}
+        if self.clearance_m is not None:
+            extra["clearance_m"] = self.clearance_m.astype(np.float32)
+        np.savez_compressed(Path(path), occupied=self.occupied.astype(bool), raw=self.raw.astype(bool),
+                            unknown=self.unknown.astype(bool), **extra,
+                            **self.geometry.to_npz_fields("resolution_m"))
+
+
+# ------------------------------------------------------------------ helpers
+def _up(a: np.ndarray, k: int) -> np.ndarray:
+    """Cell layer (h, w) -> map-cell layer (h*k, w*k) by repetition."""
+    return np.repeat(np.repeat(a, k, axis=0), k, axis=1)
+
+
+def _as_xy(v) -> np.ndarray:
+    """Finite world (x, y) rows of a point or an (N, >=2) array; extra columns dropped."""
+    if v is None:
+        return np.zeros((0, 2))
+    a = np.asarray(v, dtype=np.float64)
+    if a.size == 0:
+        return np.zeros((0, 2))
+    a = np.atleast_2d(a)
+    if a.shape[-1] < 2:
+        raise ValueError(f"expected points of shape (N, 2), got {a.shape}")
+    a = a.reshape(-1, a.shape[-1])[:, :2]
+    return a[np.all(np.isfinite(a), axis=1)]
+
+
+def _extension(cb: Chessboard, pts: np.ndarray, margin_m: float) -> tuple[int, int, int, int]:
+    """Cells to add (top, bottom, left, right) so that ``pts`` +- margin lie on the grid."""
+    g = cb.geometry
+    if len(pts) == 0:
+        return 0, 0, 0, 0
+    s = g.resolution_m
+    lo = pts.min(0) - margin_m
+    hi = pts.max(0) + margin_m
+    j0 = int(np.floor((lo[0] - g.origin_xy[0]) / s))
+    i0 = int(np.floor((lo[1] - g.origin_xy[1]) / s))
+    j1 = int(np.floor((hi[0] - g.origin_xy[0]) / s)) + 1
+    i1 = int(np.floor((hi[1] - g.origin_xy[1]) / s)) + 1
+    if g.rows == 0 or g.cols == 0:       # empty chessboard: the grid is just the poses' box
+        return max(-i0, 0), max(i1, 0), max(-j0, 0), max(j1, 0)
+    return max(-i0, 0), max(i1 - g.rows, 0), max(-j0, 0), max(j1 - g.cols, 0)
+
+
+def _footprint(geo: GridGeometry, poses: np.ndarray, radius: float) -> np.ndarray:
+    """Map cells whose centre lies within ``radius`` of a pose, or that hold a pose."""
+    fp = np.zeros(geo.shape, bool)
+    if len(poses) == 0 or fp.size == 0:
+        return fp
+    i, j = geo.world_to_index(poses)
+    ok = geo.contains(i, j)
+    fp[i[ok], j[ok]] = True
+    if radius <= 0:
+        return fp
+    n = int(np.ceil(radius / geo.resolution_m)) + 1
+    r0 = max(int(i.min()) - n, 0)
+    r1 = min(int(i.max()) + n + 1, geo.rows)
+    c0 = max(int(j.min()) - n, 0)
+    c1 = min(int(j.max()) + n + 1, geo.cols)
+    if r0 >= r1 or c0 >= c1:
+        return fp
+    x = geo.origin_xy[0] + (np.arange(c0, c1) + 0.5) * geo.resolution_m
+    y = geo.origin_xy[1] + (np.arange(r0, r1) + 0.5) * geo.resolution_m
+    X, Y = np.meshgrid(x, y)
+    d, _ = cKDTree(poses).query(np.stack([X.ravel(), Y.ravel()], -1), k=1,
+                                distance_upper_bound=radius * (1 + 1e-9) + 1e-12)
+    fp[r0:r1, c0:c1] |= (d <= radius + 1e-9).reshape(X.shape)
+    return fp
+
+
+def inflate(raw: np.ndarray, resolution_m: float, radius_m: float, *, outside_occupied: bool = True):
+    """Exact Euclidean inflation of an occupancy mask.
+
+    Parameters
+    ----------
+    raw : ndarray of bool, shape (H, W)
+        Occupied map cells.
+    resolution_m : float
+        Map cell edge, metres.
+    radius_m : float
+        Inflation radius, metres: a cell is inflated when its centre is within
+        ``radius_m`` (``<=``) of an occupied cell's centre.
+    outside_occupied : bool
+        Treat the ring of cells just outside the grid as occupied.
+
+    Returns
+    -------
+    inflated : ndarray of bool, shape (H, W)
+    clearance_m : ndarray of float32, shape (H, W)
+        Distance to the nearest occupied centre, metres (inf when there is none).
+    """
+    raw = np.asarray(raw, bool)
+    if raw.size == 0:
+        return raw.copy(), np.zeros(raw.shape, np.float32)
+    src = np.pad(raw, 1, constant_values=True) if outside_occupied else raw
+    if not src.any():
+        return raw.copy(), np.full(raw.shape, np.inf, np.float32)
+    d = ndimage.distance_transform_edt(~src)
+    if outside_occupied:
+        d = d[1:-1, 1:-1]
+    d = d * resolution_m
+    return (d <= radius_m + 1e-9) | raw, d.astype(np.float32)
+
+
+# ------------------------------------------------------------------ building
+def build_occupancy(cb: Chessboard, params: Params, *, robot_xy=None, visited_xy=None) -> OccupancyGrid:
+    """Occupancy grid of a chessboard: raw, connection condition, footprint, inflation, holes.
+
+    Parameters
+    ----------
+    cb : Chessboard
+        From :func:`pipeline.terrain.build_chessboard`.
+    params : Params
+        Uses ``terrain.max_step_m``, ``terrain.obstacle_footprint``,
+        ``planning.robot_radius_m``, ``planning.footprint_known``.
+    robot_xy : array_like (2,), optional
+        World position of the robot: anchor of hole filling.
+    visited_xy : array_like (N, 2), optional
+        Poses the robot has occupied (x, y first; extra columns such as yaw ignored).
+
+    Returns
+    -------
+    OccupancyGrid
+    """
+    radius = float(params.planning.robot_radius_m)
+    k = cb.cell_factor
+    robot = _as_xy(robot_xy)[:1]
+    visited = _as_xy(visited_xy)
+    if not params.planning.footprint_known:
+        visited_fp = np.zeros((0, 2))
+    else:
+        visited_fp = visited
+
+    # ---- cell layers, extended by unknown cells to hold the robot and its footprints
+    cs = cb.geometry.resolution_m
+    top, bottom, left, right = _extension(cb, np.concatenate([robot, visited_fp]), radius + cs)
+    pad = ((top, bottom), (left, right))
+    cls = np.pad(cb.cls, pad, constant_values=TerrainClass.UNKNOWN)
+    plane = np.pad(cb.plane.astype(np.float64), pad + ((0, 0),), constant_values=np.nan)
+    obstacle = np.pad(cb.obstacle, pad, constant_values=False)
+    too_steep = np.pad(cb.too_steep, pad, constant_values=False)
+    fpad = ((top * k, bottom * k), (left * k, right * k))
+    opts = cb.obstacle_points if cb.obstacle_points is not None else np.zeros(_up(cb.cls, k).shape, bool)
+    opts = np.pad(opts, fpad, constant_values=False)
+    resid = cb.residual if cb.residual is not None else np.full(opts.shape, np.nan, np.float32)
+    resid = np.pad(resid, fpad, constant_values=np.nan)
+    h, w = cls.shape
+    cgeo = GridGeometry((cb.geometry.origin_xy[0] - left * cs, cb.geometry.origin_xy[1] - top * cs), cs, (h, w))
+    res = cs / k if cb.fine_geometry is None else cb.fine_geometry.resolution_m
+    fgeo = GridGeometry(cgeo.origin_xy, res, (h * k, w * k))
+
+    # ---- 1. raw occupancy from the classes
+    free_cell = cls == TerrainClass.FREE_GOOD
+    if params.terrain.obstacle_footprint == "points":
+        pts_cell = (cls == TerrainClass.OBSTACLE_GOOD) & obstacle & ~too_steep
+    else:
+        pts_cell = np.zeros_like(free_cell)
+    raw = _up(~free_cell & ~pts_cell, k)
+    raw |= _up(pts_cell, k) & (opts | np.isnan(resid))
+    unknown = _up((cls == TerrainClass.UNKNOWN) | (cls == TerrainClass.FREE_POOR)
+                  | (cls == TerrainClass.OCCUPIED_POOR), k)
+
+    # ---- 2. connection condition at the midpoints of shared edges
+    ground = free_cell | pts_cell
+    a, b, c = plane[..., 0], plane[..., 1], plane[..., 2]
+    xe = cgeo.origin_xy[0] + np.arange(1, w) * cs               # x of vertical edges (w-1,)
+    yc = cgeo.origin_xy[1] + (np.arange(h) + 0.5) * cs          # (h,)
+    zl = a[:, :-1] * xe + b[:, :-1] * yc[:, None] + c[:, :-1]
+    zr = a[:, 1:] * xe + b[:, 1:] * yc[:, None] + c[:, 1:]
+    ye = cgeo.origin_xy[1] + np.arange(1, h) * cs               # y of horizontal edges (h-1,)
+    xc = cgeo.origin_xy[0] + (np.arange(w) + 0.5) * cs          # (w,)
+    zb = a[:-1] * xc + b[:-1] * ye[:, None] + c[:-1]
+    zt = a[1:] * xc + b[1:] * ye[:, None] + c[1:]
+    with np.errstate(invalid="ignore"):
+        blocked_x = ground[:, :-1] & ground[:, 1:] & (np.abs(zl - zr) > params.terrain.max_step_m)
+        blocked_y = ground[:-1] & ground[1:] & (np.abs(zb - zt) > params.terrain.max_step_m)
+    F = np.zeros((h, k, w, k), bool)
+    if w > 1:
+        F[:, :, :-1, k - 1] |= blocked_x[:, None, :]   # right column of the left cell
+        F[:, :, 1:, 0] |= blocked_x[:, None, :]        # left column of the right cell
+    if h > 1:
+        F[:-1, k - 1, :, :] |= blocked_y[:, :, None]   # top row of the lower cell
+        F[1:, 0, :, :] |= blocked_y[:, :, None]        # bottom row of the upper cell
+    blocked = F.reshape(h * k, w * k)
+    raw |= blocked
+
+    # ---- 3. footprint of visited poses is known traversable
+    footprint = _footprint(fgeo, visited_fp, radius)
+    raw &= ~footprint
+    unknown &= ~footprint
+
+    # ---- 4. inflation (exact EDT)
+    inflated, clearance = inflate(raw, res, radius)
+
+    # ---- 5. hole filling from the robot (or the last visited pose)
+    free = ~inflated
+    anchor_xy = robot[0] if len(robot) else (visited[-1] if len(visited) else None)
+    robot_ij = anchor_ij = robot_free = None
+    if anchor_xy is None or not free.any():
+        reachable = free.copy() if anchor_xy is None else np.zeros_like(free)
+        if anchor_xy is not None:
+            i, j = fgeo.world_to_index(anchor_xy)
+            robot_ij, robot_free = (int(i), int(j)), False
+    else:
+        i, j = fgeo.world_to_index(anchor_xy)
+        robot_ij = (int(i), int(j))
+        robot_free = bool(fgeo.contains(i, j) and free[i, j])
+        if robot_free:
+            anchor_ij = robot_ij
+        else:
+            fi, fj = np.nonzero(free)
+            ctr = fgeo.index_to_world(fi, fj)
+            n = int(np.argmin(((ctr - anchor_xy) ** 2).sum(-1)))
+            anchor_ij = (int(fi[n]), int(fj[n]))
+        labels, _ = ndimage.label(free, structure=FOUR_CONNECTED)
+        reachable = labels == labels[anchor_ij]
+    occupied = ~reachable
+
+    return OccupancyGrid(
+        geometry=fgeo, occupied=occupied, raw=raw, unknown=unknown, inflated=inflated,
+        reachable=reachable, clearance_m=clearance, blocked=blocked, footprint=footprint,
+        cell_geometry=cgeo, blocked_x=blocked_x, blocked_y=blocked_y, cell_offset=(top, left),
+        robot_ij=robot_ij, anchor_ij=anchor_ij, robot_free=robot_free,
+    )
