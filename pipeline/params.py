@@ -136,6 +136,19 @@ class ExploreParams:
     control_dt_s: float = _f(0.1, "control step, seconds", min=0.001, max=1)
     max_cycles: int = _f(60, "plan-drive cycles before giving up (budget)", min=1, max=10000)
     goal_tolerance_m: float = _f(0.15, "distance to the goal that counts as arrival, metres", min=0.01, max=5)
+    turn_in_place_deg: float = _f(50.0, "heading error to the look-ahead point above which the rover turns "
+                                  "in place, degrees", min=1, max=180)
+    start_apron_m: float = _f(0.6, "cold start: the strip this far straight ahead of the start pose (the "
+                              "camera's blind zone) is assumed traversable, metres; 0 disables", min=0, max=5)
+    max_no_path_cycles: int = _f(3, "consecutive no_path plans after a look-around that end the run",
+                                 min=1, max=100)
+    max_time_s: float = _f(900.0, "simulated time budget, seconds", min=1, max=1e6)
+    retarget_m: float = _f(0.25, "a new plan whose target moved more than this replaces a still-free path, "
+                           "metres", min=0, max=10)
+    guard_fraction: float = _f(0.8, "the rover stops before a step that brings a mapped raw obstacle within "
+                               "this fraction of robot_radius_m", min=0, max=2)
+    perception: str = _f("stereo", "explore's perception: 'stereo' (match the rendered pair) or 'truth' "
+                         "(the renderer's true disparity)", choices=("stereo", "truth"))
 
 
 @dataclass(frozen=True)

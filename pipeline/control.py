@@ -1,0 +1,230 @@
+"""Rover motion: unicycle kinematics, a pure-pursuit path tracker, footprint checks.
+
+References
+----------
+- Unicycle (differential-drive) kinematics, integrated exactly along an arc:
+  x' = v cos(yaw), y' = v sin(yaw), yaw' = w.
+- Pure pursuit: R. C. Coulter, "Implementation of the Pure Pursuit Path
+  Tracking Algorithm", CMU-RI-TR-92-01, 1992.  Curvature to a look-ahead point
+  at distance L and bearing alpha is ``k = 2 sin(alpha) / L``.  Where the
+  bearing is large the tracker turns in place instead (a unicycle can).
+- Footprint collision against a mask through a Euclidean distance transform
+  (scipy.ndimage.distance_transform_edt): a disk of radius r centred at p
+  overlaps a blocked cell when the distance from p's cell to the nearest
+  blocked cell centre is below r.
+
+All poses are world (x, y, yaw) in metres and radians; speeds in m/s and rad/s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from pipeline.grid import GridGeometry
+
+
+def wrap_angle(a):
+    """Angle(s) wrapped to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+# ------------------------------------------------------------------ kinematics
+def unicycle_step(pose, v: float, w: float, dt: float, *, max_v: float, max_w: float):
+    """Advance a unicycle by ``dt`` seconds with speed limits.
+
+    Parameters
+    ----------
+    pose : (x, y, yaw)
+        World metres and radians.
+    v, w : float
+        Commanded linear (m/s, forward positive) and angular (rad/s, counter-
+        clockwise positive) speed; clipped to ``[-max_v, max_v]`` and
+        ``[-max_w, max_w]``.
+    dt : float
+        Step, seconds.
+
+    Returns
+    -------
+    (x, y, yaw) : tuple of float
+        The exact arc end pose (yaw wrapped to [-pi, pi)).
+    """
+    v = float(np.clip(v, -max_v, max_v))
+    w = float(np.clip(w, -max_w, max_w))
+    x, y, th = (float(p) for p in pose)
+    dth = w * dt
+    if abs(dth) < 1e-9:
+        x += v * dt * math.cos(th)
+        y += v * dt * math.sin(th)
+    else:
+        r = v / w
+        x += r * (math.sin(th + dth) - math.sin(th))
+        y += -r * (math.cos(th + dth) - math.cos(th))
+    return (x, y, float(wrap_angle(th + dth)))
+
+
+# ------------------------------------------------------------------ tracking
+@dataclass
+class TrackCommand:
+    """One control output of :class:`PurePursuit`.
+
+    Attributes
+    ----------
+    v, w : float
+        Linear (m/s) and angular (rad/s) speed.
+    done : bool
+        The end of the path is reached (within the tolerance); v = w = 0.
+    turning_in_place : bool
+    progress_index : int
+        Index of the path sample the rover is closest to (never decreases).
+    """
+
+    v: float
+    w: float
+    done: bool
+    turning_in_place: bool
+    progress_index: int
+
+
+class PurePursuit:
+    """Pure-pursuit tracker for a path of (x, y[, yaw]) samples, with in-place turns.
+
+    Parameters
+    ----------
+    path : array (M, 2) or (M, 3)
+        World metres; samples closely spaced (<= 0.05 m is typical).
+    lookahead_m : float
+        Look-ahead distance L along the path.
+    max_v, max_w : float
+        Speed limits (m/s, rad/s).
+    turn_in_place_rad : float
+        Heading error to the look-ahead point above which the rover stops and
+        turns in place.
+    goal_tolerance_m : float
+        Distance to the last sample that ends tracking.
+    """
+
+    def __init__(self, path, *, lookahead_m: float, max_v: float, max_w: float,
+                 turn_in_place_rad: float = math.radians(50), goal_tolerance_m: float = 0.05,
+                 dt: float = 0.1):
+        p = np.asarray(path, dtype=np.float64)
+        if p.ndim != 2 or p.shape[0] < 1 or p.shape[1] < 2:
+            raise ValueError(f"path must be (M, 2|3) with M >= 1, got shape {p.shape}")
+        self.xy = p[:, :2].copy()
+        seg = np.linalg.norm(np.diff(self.xy, axis=0), axis=1)
+        self.s = np.concatenate([[0.0], np.cumsum(seg)])  # arc length at each sample
+        self.L = float(lookahead_m)
+        self.max_v = float(max_v)
+        self.max_w = float(max_w)
+        self.turn_rad = float(turn_in_place_rad)
+        self.tol = float(goal_tolerance_m)
+        self.dt = float(dt)
+        self.k = 0
+
+    @property
+    def length_m(self) -> float:
+        return float(self.s[-1])
+
+    def remaining(self) -> np.ndarray:
+        """Path samples from the current progress index to the end, (K, 2)."""
+        return self.xy[self.k:]
+
+    def _advance(self, xy) -> None:
+        # progress never goes backwards; look in a window ahead so a path that
+        # passes close to itself does not make the index jump.
+        hi = int(np.searchsorted(self.s, self.s[self.k] + 2.0 * self.L + 0.5, side="right"))
+        win = self.xy[self.k:max(hi, self.k + 1)]
+        d = np.linalg.norm(win - xy, axis=1)
+        self.k += int(np.argmin(d))
+
+    def command(self, pose) -> TrackCommand:
+        """Speeds that steer ``pose`` along the path."""
+        x, y, yaw = (float(v) for v in pose)
+        xy = np.array([x, y])
+        self._advance(xy)
+        end = self.xy[-1]
+        d_end = float(np.linalg.norm(end - xy))
+        s_left = self.s[-1] - self.s[self.k]
+        if d_end <= self.tol and s_left <= self.L:
+            return TrackCommand(0.0, 0.0, True, False, self.k)
+        # look-ahead point: first sample at least L ahead of the closest one
+        # (along the path) and at least L away, else the end.
+        j = int(np.searchsorted(self.s, self.s[self.k] + self.L, side="left"))
+        j = min(j, len(self.xy) - 1)
+        target = self.xy[j]
+        dx, dy = target - xy
+        dist = math.hypot(dx, dy)
+        if dist < 1e-9:
+            return TrackCommand(0.0, 0.0, True, False, self.k)
+        alpha = float(wrap_angle(math.atan2(dy, dx) - yaw))
+        if abs(alpha) > self.turn_rad:
+            # in-place turn, slowing so as not to overshoot within one step
+            w = math.copysign(min(self.max_w, abs(alpha) / self.dt), alpha)
+            return TrackCommand(0.0, w, False, True, self.k)
+        Ld = max(dist, 1e-6)
+        kappa = 2.0 * math.sin(alpha) / Ld
+        # slow down toward the end so the rover stops on it
+        v = min(self.max_v, max(d_end, 0.0) / self.dt, max(0.05, d_end) * 2.0)
+        v = min(v, self.max_v)
+        w = kappa * v
+        if abs(w) > self.max_w:
+            v *= self.max_w / abs(w)
+            w = math.copysign(self.max_w, w)
+        return TrackCommand(v, w, False, False, self.k)
+
+
+def turn_command(yaw: float, target_yaw: float, *, max_w: float, dt: float,
+                 tol_rad: float = math.radians(2.0)) -> tuple[float, bool]:
+    """Angular speed of an in-place turn toward ``target_yaw``; (w, done)."""
+    err = float(wrap_angle(target_yaw - yaw))
+    if abs(err) <= tol_rad:
+        return 0.0, True
+    return math.copysign(min(max_w, abs(err) / dt), err), False
+
+
+# ------------------------------------------------------------------ footprint
+class ClearanceMap:
+    """Distance from every cell to the nearest blocked cell, for disk footprints.
+
+    Parameters
+    ----------
+    blocked : bool (H, W)
+        Cells the footprint must not overlap.
+    geometry : GridGeometry
+        Geometry of ``blocked``.
+    outside_blocked : bool
+        Whether points outside the grid count as blocked (clearance 0).
+
+    Notes
+    -----
+    Distances are between cell centres (exact Euclidean distance transform), so
+    a disk of radius r at a point overlaps a blocked cell when
+    ``clearance(point) < r``; the error is at most half a cell diagonal.
+    """
+
+    def __init__(self, blocked, geometry: GridGeometry, *, outside_blocked: bool = True):
+        blocked = np.asarray(blocked, dtype=bool)
+        if blocked.shape != tuple(geometry.shape):
+            raise ValueError(f"mask shape {blocked.shape} != geometry shape {geometry.shape}")
+        self.geometry = geometry
+        self.outside_blocked = outside_blocked
+        if blocked.any():
+            self.dist_m = (ndimage.distance_transform_edt(~blocked) * geometry.resolution_m).astype(np.float32)
+        else:
+            self.dist_m = np.full(blocked.shape, np.inf, dtype=np.float32)
+
+    def clearance(self, xy) -> np.ndarray:
+        """Distance (m) from points (N, 2) to the nearest blocked cell centre, (N,)."""
+        xy = np.atleast_2d(np.asarray(xy, dtype=np.float64))[:, :2]
+        i, j = self.geometry.world_to_index(xy)
+        inside = self.geometry.contains(i, j)
+        out = np.full(len(xy), 0.0 if self.outside_blocked else np.inf, dtype=np.float64)
+        out[inside] = self.dist_m[i[inside], j[inside]]
+        return out
+
+    def collides(self, xy, radius_m: float) -> np.ndarray:
+        """True where a disk of ``radius_m`` at the points (N, 2) overlaps a blocked cell."""
+        return self.clearance(xy) < radius_m

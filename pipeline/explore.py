@@ -1,0 +1,838 @@
+"""Closed-loop exploration of a simulated world: see, map, plan, drive, repeat.
+
+The loop follows the method's use of auxiliary points (a reachable known point
+``planning.sight_distance_m`` from the unknown frontier, toward a goal that lies
+in unknown space): drive there, turn to look toward the goal, capture, replan.
+Frames are also captured while driving (every ``explore.capture_every_m``) so
+the map keeps growing, and the remaining path is re-checked against every new
+map.
+
+Cycle
+-----
+One *cycle* is: render the stereo pair at the current pose -> disparity ->
+points -> elevation fusion -> chessboard -> occupancy -> decomposition -> plan,
+then one action: follow the path until the next capture point (or its end), or
+an in-place turn (face the goal at an auxiliary point; look around).
+
+Decisions after each plan
+-------------------------
+* ``reached``/``auxiliary``: keep the current path while its remainder is free
+  in the new occupancy grid and the target has not moved; otherwise adopt the
+  new plan (a *replan*).
+* at the end of an auxiliary path: turn toward the goal, capture, replan.  If
+  the planner keeps proposing an auxiliary point the rover has already stood
+  at and looked from, it looks around (in-place turns, one capture each); when
+  that brings nothing new either, the run ends ``no_path``.
+* ``no_path``: not final at once.  The rover keeps a still-free current path;
+  otherwise it looks around (captures toward other headings) and replans.  Only
+  ``explore.max_no_path_cycles`` consecutive ``no_path`` cycles after a
+  completed look-around end the run, with the planner's reason.
+
+Cold start (PLANNING_NOTES.md, "The blind zone at the start")
+------------------------------------------------------------
+A camera 0.5 m up, pitched 20 deg down, first sees the ground ~0.55 m ahead of
+the rover's centre, so the ground between the rover and the first seen ground
+is never measured before the first move.  The convention chosen here:
+
+1. *Footprint known*: every pose the rover has occupied is passed to
+   ``build_occupancy`` as ``visited_xy`` (its footprint is known traversable,
+   ``planning.footprint_known``).
+2. *Start apron*: at a cold start the strip straight ahead of the start pose,
+   up to ``explore.start_apron_m`` (default 0.6 m, the blind zone plus a
+   margin), is declared traversable too, by adding poses along it to
+   ``visited_xy``: the rover was put down facing clear ground by its operator.
+   This is an assumption about the start, not a measurement; the ground-truth
+   safety check below still counts any collision it causes.
+
+Safety
+------
+At every control step the rover's footprint (a disk of
+``planning.robot_radius_m``) is checked against the *ground truth*: placed
+obstacles taller than ``terrain.h_max_m`` above the surrounding ground, ground
+steeper than ``terrain.max_slope_deg`` (plane over a ``terrain.cell_size_m``
+window), and steps larger than ``terrain.max_step_m`` between neighbouring
+cells.  A step where it overlaps is counted in ``summary["collisions"]``; the
+simulation does not stop the rover (a real one would not know).  The rover's
+own guard uses only what it mapped: it stops and replans before a step whose
+footprint would overlap a mapped (raw, un-inflated) obstacle.
+
+``shortest_m`` is the length of the shortest path on the ground truth from the
+start to the goal for the centre of the disk: 16-connected Dijkstra on the GT
+grid cells whose clearance from every untraversable cell is at least the robot
+radius.  16-connected grid paths overestimate Euclidean lengths by at most
+1/cos(13.3 deg) - 1 = 2.7 %, and clearance is measured between cell centres.
+
+References
+----------
+- J. Fernandez, A. Casals, "Autonomous navigation in ill-structured outdoor
+  environments" style stereo local planning with auxiliary points (the method
+  this project implements; see ARCHITECTURE.md).
+- R. C. Coulter, "Implementation of the Pure Pursuit Path Tracking Algorithm",
+  CMU-RI-TR-92-01, 1992 (pipeline.control).
+- E. W. Dijkstra, "A note on two problems in connexion with graphs", 1959
+  (scipy.sparse.csgraph.dijkstra).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+from scipy import ndimage, sparse
+from scipy.sparse import csgraph
+
+from pipeline.control import ClearanceMap, PurePursuit, turn_command, unicycle_step, wrap_angle
+from pipeline.errors import InputError
+from pipeline.grid import GridGeometry
+from pipeline.params import Params
+
+__all__ = ["GroundTruthSafety", "ground_truth_untraversable", "shortest_path_length", "ExploreState",
+           "Explorer", "explore", "explore_cli"]
+
+
+# =========================================================== ground truth
+def ground_truth_untraversable(height, geometry: GridGeometry, obstacle=None, *, h_max_m: float,
+                               max_slope_deg: float, max_step_m: float, slope_window_m: float):
+    """Cells of a ground-truth heightfield the rover must not overlap.
+
+    Parameters
+    ----------
+    height : float32 (H, W)
+        World z of the surface, obstacles included, metres.
+    geometry : GridGeometry
+        Its grid.
+    obstacle : bool (H, W), optional
+        Cells covered by placed objects.
+    h_max_m, max_slope_deg, max_step_m : float
+        The rover's limits (``terrain`` parameters).
+    slope_window_m : float
+        Edge of the window over which the ground slope is measured.
+
+    Returns
+    -------
+    untraversable : bool (H, W)
+        ``tall_obstacle | steep | step`` where ``tall_obstacle`` are obstacle
+        cells higher than ``h_max_m`` above the nearest obstacle-free ground,
+        ``steep`` ground whose slope (height smoothed over the window) exceeds
+        ``max_slope_deg`` and ``step`` cells with a neighbour (8-connected) more
+        than ``max_step_m`` higher or lower; slope and step are measured on the
+        ground with obstacles replaced by their nearest free ground.
+    parts : dict of bool (H, W)
+        The three masks, keys ``"obstacle"``, ``"slope"``, ``"step"``.
+    """
+    h = np.asarray(height, dtype=np.float64)
+    r = geometry.resolution_m
+    finite = np.isfinite(h)
+    if not finite.all():  # holes: nearest finite value
+        idx = ndimage.distance_transform_edt(~finite, return_distances=False, return_indices=True)
+        h = h[tuple(idx)]
+    if obstacle is not None and np.any(obstacle):
+        obstacle = np.asarray(obstacle, dtype=bool)
+        idx = ndimage.distance_transform_edt(obstacle, return_distances=False, return_indices=True)
+        ground = h[tuple(idx)]
+        tall = obstacle & (h - ground > h_max_m)
+    else:
+        ground = h
+        tall = np.zeros(h.shape, dtype=bool)
+    # steps between 8-neighbours on the ground surface
+    hi = ndimage.maximum_filter(ground, size=3, mode="nearest")
+    lo = ndimage.minimum_filter(ground, size=3, mode="nearest")
+    step = np.maximum(hi - ground, ground - lo) > max_step_m
+    # slope of the ground smoothed over the window (a best-fit plane's slope
+    # equals the mean gradient for a box window on a plane)
+    n = max(1, int(round(slope_window_m / r)))
+    sm = ndimage.uniform_filter(ground, size=n, mode="nearest")
+    gy, gx = np.gradient(sm, r)
+    slope = np.degrees(np.arctan(np.hypot(gx, gy))) > max_slope_deg
+    return tall | step | slope, {"obstacle": tall, "slope": slope, "step": step}
+
+
+def _world_untraversable(world, params: Params):
+    geom = world.geometry
+    mask = getattr(world, "traversable_mask", None)
+    if mask is not None:
+        m = mask() if callable(mask) else mask
+        m = np.asarray(m, dtype=bool)
+        if m.shape == tuple(geom.shape):
+            return ~m
+    t = params.terrain
+    un, _ = ground_truth_untraversable(world.height, geom, getattr(world, "obstacle", None),
+                                       h_max_m=t.h_max_m, max_slope_deg=t.max_slope_deg,
+                                       max_step_m=t.max_step_m, slope_window_m=t.cell_size_m)
+    return un
+
+
+class GroundTruthSafety:
+    """Footprint collision check of the rover against a world's ground truth.
+
+    Parameters
+    ----------
+    world : pipeline.sim.World
+    params : Params
+        ``terrain`` limits and ``planning.robot_radius_m``.
+
+    Notes
+    -----
+    Leaving the world's grid counts as a collision (nothing is known there).
+    """
+
+    def __init__(self, world, params: Params):
+        self.geometry = world.geometry
+        self.radius_m = float(params.planning.robot_radius_m)
+        self.untraversable = _world_untraversable(world, params)
+        self.clearance = ClearanceMap(self.untraversable, self.geometry, outside_blocked=True)
+
+    def collides(self, xy) -> np.ndarray:
+        """True where the footprint at the points (N, 2) overlaps untraversable ground."""
+        return self.clearance.collides(xy, self.radius_m)
+
+    def free_for_centre(self) -> np.ndarray:
+        """bool (H, W): cells where the footprint's centre may be."""
+        return self.clearance.dist_m >= self.radius_m
+
+    def ground_z(self, world, xy) -> float:
+        return float(world.height_at(np.asarray(xy, dtype=np.float64).reshape(1, 2))[0])
+
+
+_OFFSETS_16 = [(0, 1), (1, 0), (1, 1), (1, -1), (1, 2), (2, 1), (1, -2), (2, -1)]
+
+
+def shortest_path_length(free, geometry: GridGeometry, start_xy, goal_xy) -> float:
+    """Length of the shortest 16-connected grid path through free cells, metres.
+
+    Parameters
+    ----------
+    free : bool (H, W)
+        Cells the path may use (e.g. robot-centre free space).
+    geometry : GridGeometry
+    start_xy, goal_xy : (x, y)
+        World metres; each snaps to the nearest free cell within 0.1 m.
+
+    Returns
+    -------
+    float
+        ``inf`` when no path exists.  A step to one of the 16 neighbours (king
+        and knight moves) needs every cell its segment crosses to be free;
+        lengths exceed the Euclidean shortest path by at most 2.7 %.
+    """
+    free = np.asarray(free, dtype=bool)
+    H, W = free.shape
+    ids = np.arange(H * W).reshape(H, W)
+    rows, cols, wts = [], [], []
+    for di, dj in _OFFSETS_16:
+        a = free & _shift(free, di, dj)
+        if abs(dj) == 2:  # knight move: the segment crosses these two cells
+            a &= _shift(free, 0, dj // 2) & _shift(free, di, dj // 2)
+        elif abs(di) == 2:
+            a &= _shift(free, di // 2, 0) & _shift(free, di // 2, dj)
+        i0, j0 = np.nonzero(a)
+        rows.append(ids[i0, j0])
+        cols.append(ids[i0 + di, j0 + dj])
+        wts.append(np.full(len(i0), math.hypot(di, dj) * geometry.resolution_m))
+    g = sparse.coo_matrix((np.concatenate(wts), (np.concatenate(rows), np.concatenate(cols))),
+                          shape=(H * W, H * W)).tocsr()
+    s = _snap(free, geometry, start_xy)
+    t = _snap(free, geometry, goal_xy)
+    if s is None or t is None:
+        return math.inf
+    d = csgraph.dijkstra(g, directed=False, indices=ids[s])
+    return float(d[ids[t]])
+
+
+def _shift(mask, di, dj):
+    """out[i, j] = mask[i + di, j + dj] (False outside)."""
+    H, W = mask.shape
+    out = np.zeros_like(mask)
+    out[max(0, -di):H - max(0, di), max(0, -dj):W - max(0, dj)] = \
+        mask[max(0, di):H + min(0, di), max(0, dj):W + min(0, dj)]
+    return out
+
+
+def _snap(free, geometry, xy, max_m: float = 0.1):
+    i, j = geometry.world_to_index(np.asarray(xy, dtype=np.float64))
+    i, j = int(i), int(j)
+    H, W = free.shape
+    if 0 <= i < H and 0 <= j < W and free[i, j]:
+        return (i, j)
+    n = int(math.ceil(max_m / geometry.resolution_m))
+    i0, i1, j0, j1 = max(0, i - n), min(H, i + n + 1), max(0, j - n), min(W, j + n + 1)
+    sub = free[i0:i1, j0:j1]
+    if not sub.any():
+        return None
+    ii, jj = np.nonzero(sub)
+    d = (ii + i0 - i) ** 2 + (jj + j0 - j) ** 2
+    k = int(np.argmin(d))
+    return (int(ii[k] + i0), int(jj[k] + j0))
+
+
+# =========================================================== state
+@dataclass
+class ExploreState:
+    """What the loop did in one cycle (yielded by :meth:`Explorer.step`).
+
+    Attributes
+    ----------
+    cycle : int
+        1-based cycle number.
+    t : float
+        Simulated time, seconds.
+    pose : (x, y, yaw)
+        Pose after the cycle's action, world metres and radians.
+    status : str
+        ``"running"`` or the final ``"reached" | "no_path" | "budget"``.
+    event : str
+        What the cycle did, in words.
+    plan : pipeline.planning.Plan or None
+        The plan made this cycle.
+    path : float (M, 3) or None
+        The path the rover is following after this cycle.
+    elevation, chessboard, occupancy
+        The map products of this cycle's capture.
+    trajectory : float (N, 4)
+        (t, x, y, yaw) of every control step so far.
+    n_frames : int
+        Frames captured so far.
+    collisions : int
+        Ground-truth collisions so far.
+    """
+
+    cycle: int
+    t: float
+    pose: tuple
+    status: str
+    event: str
+    plan: object = None
+    path: np.ndarray | None = None
+    elevation: object = None
+    chessboard: object = None
+    occupancy: object = None
+    trajectory: np.ndarray | None = None
+    n_frames: int = 0
+    collisions: int = 0
+
+
+@dataclass
+class _Capture:
+    t: float
+    left: np.ndarray
+    right: np.ndarray
+    T_world_body: np.ndarray
+
+
+@dataclass
+class _Products:
+    emap: object
+    chessboard: object
+    occupancy: object
+    decomposition: object
+    raw_clearance: ClearanceMap | None
+    ms: dict = field(default_factory=dict)
+
+
+# =========================================================== explorer
+class Explorer:
+    """Closed-loop exploration of one simulated world.
+
+    Parameters
+    ----------
+    world : pipeline.sim.World
+        The world (ground truth, start pose, default goal).
+    goal_xy : (x, y), optional
+        World metres; default ``world.goal_xy``.
+    params : Params, optional
+    camera : CameraModel, optional
+        Default ``pipeline.sim.recordings.DEFAULT_CAMERA``.
+    T_body_camera : (4, 4), optional
+        Default ``pipeline.sim.recordings.DEFAULT_MOUNT``.
+    seed : int
+        Seeds the renderer's noise.
+    perception : {"stereo", "truth"}
+        ``"stereo"`` matches the rendered pair (the real pipeline);
+        ``"truth"`` uses the renderer's true disparity (fast tests, isolating
+        the planner from stereo errors).
+
+    Use :meth:`step` (a generator yielding an :class:`ExploreState` after every
+    cycle, so an app can show and pause it) or :meth:`run`; then
+    :meth:`summary` and :meth:`write`.
+    """
+
+    def __init__(self, world, goal_xy=None, params: Params | None = None, *, camera=None,
+                 T_body_camera=None, seed: int = 0, perception: str | None = None):
+        self.world = world
+        self.params = params or Params()
+        ep = self.params.explore
+        self.goal = tuple(float(v) for v in (goal_xy if goal_xy is not None else world.goal_xy))
+        if camera is None or T_body_camera is None:
+            from pipeline.sim.recordings import DEFAULT_CAMERA, DEFAULT_MOUNT
+            camera = camera or DEFAULT_CAMERA
+            T_body_camera = DEFAULT_MOUNT if T_body_camera is None else T_body_camera
+        self.camera = camera
+        self.T_body_camera = np.asarray(T_body_camera, dtype=np.float64)
+        self.perception = perception or getattr(ep, "perception", "stereo")
+        if self.perception not in ("stereo", "truth"):
+            raise InputError("explore", "perception", f"must be 'stereo' or 'truth', got {self.perception!r}")
+        self.rng = np.random.default_rng(seed)
+        self.safety = GroundTruthSafety(world, self.params)
+        self.pose = tuple(float(v) for v in world.start_pose)
+        self.start_pose = self.pose
+        self.t = 0.0
+        self.traj = [(0.0, *self.pose)]
+        self.distance_m = 0.0
+        self.collisions = 0
+        self.collision_steps: list[tuple] = []
+        self.captures: list[_Capture] = []
+        self.plans: list[dict] = []
+        self.cycle = 0
+        self.replans = 0
+        self.aux_targets: list[tuple] = []
+        self.cycle_ms: list[float] = []
+        self.status = "running"
+        self.reason = ""
+        self.mapper = None
+        self._visited = [self.pose[:2]]
+        self._apron = self._apron_points() if ep.start_apron_m > 0 else np.zeros((0, 2))
+        self._path: np.ndarray | None = None
+        self._plan = None
+        self._tracker: PurePursuit | None = None
+        self._since_capture = 0.0
+        self._no_path_run = 0
+        self._looked_from: list[tuple] = []  # aux points where the rover looked toward the goal
+        self._stuck = 0
+        self._look_queue: list[float] = []
+        self._products: _Products | None = None
+
+    # ----------------------------------------------------------- perception
+    def _T_world_body(self, pose=None) -> np.ndarray:
+        """Rover pose on the true ground: z at the ground, tilted with the ground plane."""
+        x, y, yaw = pose or self.pose
+        r = self.params.planning.robot_radius_m
+        off = np.array([[0, 0], [r, 0], [-r, 0], [0, r], [0, -r]], dtype=np.float64)
+        zs = np.asarray(self.world.height_at(np.array([x, y]) + off), dtype=np.float64)
+        z = float(np.median(zs))
+        if not np.all(np.isfinite(zs)):
+            zs = np.where(np.isfinite(zs), zs, z if np.isfinite(z) else 0.0)
+            z = float(np.median(zs))
+        gx = (zs[1] - zs[2]) / (2 * r)
+        gy = (zs[3] - zs[4]) / (2 * r)
+        # keep tilt modest (a real chassis rests on its wheels, not on rocks)
+        lim = math.tan(math.radians(self.params.terrain.max_slope_deg + 10))
+        gx, gy = float(np.clip(gx, -lim, lim)), float(np.clip(gy, -lim, lim))
+        nz = np.array([-gx, -gy, 1.0])
+        nz /= np.linalg.norm(nz)
+        head = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+        xb = head - nz * (head @ nz)
+        xb /= np.linalg.norm(xb)
+        yb = np.cross(nz, xb)
+        T = np.eye(4)
+        T[:3, :3] = np.column_stack([xb, yb, nz])
+        T[:3, 3] = [x, y, z]
+        return T
+
+    def _capture(self) -> _Products:
+        from pipeline.elevation import ElevationMapper
+        from pipeline.sim.render import render_stereo
+        from pipeline.stereo import DisparityResult, compute_disparity, disparity_to_points
+
+        p = self.params
+        ms = {}
+        t0 = time.perf_counter()
+        if self.mapper is None:
+            self.mapper = ElevationMapper(p.elevation)
+        if self.captures and self.t <= self.captures[-1].t:
+            self.t = self.captures[-1].t + p.explore.control_dt_s  # frame times strictly increase
+        T_wb = self._T_world_body()
+        T_wc = T_wb @ self.T_body_camera
+        r = render_stereo(self.world, self.camera, T_wc, rng=self.rng, noise=True)
+        ms["render"] = _ms(t0)
+        t1 = time.perf_counter()
+        if self.perception == "stereo":
+            disp = compute_disparity(r.left, r.right, p.stereo)
+        else:
+            d = np.asarray(r.disparity, dtype=np.float32)
+            ok = np.isfinite(d) & (d > 0)
+            disp = DisparityResult(np.where(ok, d, np.nan).astype(np.float32), ok.astype(np.float32))
+        pts = disparity_to_points(disp, self.camera, p.stereo)
+        ms["stereo"] = _ms(t1)
+        t1 = time.perf_counter()
+        self.mapper.integrate(pts, T_wc, frame_index=len(self.captures), camera_position_world=T_wc[:3, 3])
+        self.captures.append(_Capture(self.t, r.left, r.right, T_wb))
+        emap = self.mapper.snapshot()
+        ms["elevation"] = _ms(t1)
+        prod = self._analyse(emap)
+        prod.ms = {**ms, **prod.ms}
+        self._since_capture = 0.0
+        self._products = prod
+        return prod
+
+    def _visited_xy(self) -> np.ndarray:
+        v = np.asarray(self._visited, dtype=np.float64).reshape(-1, 2)
+        return np.concatenate([v, self._apron]) if len(self._apron) else v
+
+    def _apron_points(self) -> np.ndarray:
+        x, y, yaw = self.start_pose
+        s = np.arange(0.1, self.params.explore.start_apron_m + 1e-9, 0.1)
+        return np.column_stack([x + s * math.cos(yaw), y + s * math.sin(yaw)])
+
+    def _analyse(self, emap) -> _Products:
+        from pipeline.decomposition import decompose
+        from pipeline.occupancy import build_occupancy
+        from pipeline.terrain import build_chessboard
+
+        p = self.params
+        ms = {}
+        t0 = time.perf_counter()
+        cb = build_chessboard(emap, p.terrain)
+        ms["terrain"] = _ms(t0)
+        t0 = time.perf_counter()
+        occ = build_occupancy(cb, p, robot_xy=self.pose[:2], visited_xy=self._visited_xy())
+        ms["occupancy"] = _ms(t0)
+        t0 = time.perf_counter()
+        dec = decompose(~occ.occupied, occ.geometry)
+        ms["decomposition"] = _ms(t0)
+        raw = getattr(occ, "raw", None)
+        rc = ClearanceMap(raw, occ.geometry, outside_blocked=False) if raw is not None else None
+        return _Products(emap, cb, occ, dec, rc, ms)
+
+    def _make_plan(self, prod: _Products):
+        from pipeline.planning import plan_path
+        t0 = time.perf_counter()
+        plan = plan_path(prod.occupancy, prod.decomposition, self.pose, self.goal, self.params.planning)
+        prod.ms["planning"] = _ms(t0)
+        return plan
+
+    # ----------------------------------------------------------- motion
+    def _move(self, v: float, w: float) -> None:
+        ep = self.params.explore
+        new = unicycle_step(self.pose, v, w, ep.control_dt_s, max_v=ep.max_linear_speed_mps,
+                            max_w=ep.max_angular_speed_radps)
+        d = math.hypot(new[0] - self.pose[0], new[1] - self.pose[1])
+        self.pose = new
+        self.t += ep.control_dt_s
+        self.distance_m += d
+        self._since_capture += d
+        self.traj.append((self.t, *new))
+        if math.hypot(new[0] - self._visited[-1][0], new[1] - self._visited[-1][1]) >= 0.1:
+            self._visited.append(new[:2])
+        if bool(self.safety.collides(np.array([new[:2]]))[0]):
+            self.collisions += 1
+            self.collision_steps.append((self.t, *new))
+
+    def _guard_blocks(self, v: float, w: float) -> bool:
+        """True when the next step's footprint would overlap a mapped raw obstacle."""
+        prod = self._products
+        if prod is None or prod.raw_clearance is None or v <= 0:
+            return False
+        ep = self.params.explore
+        nxt = unicycle_step(self.pose, v, w, ep.control_dt_s, max_v=ep.max_linear_speed_mps,
+                            max_w=ep.max_angular_speed_radps)
+        r = self.params.planning.robot_radius_m
+        c_now = float(prod.raw_clearance.clearance(np.array([self.pose[:2]]))[0])
+        c_next = float(prod.raw_clearance.clearance(np.array([nxt[:2]]))[0])
+        # block only a step that enters (or goes deeper into) a mapped obstacle's reach
+        return c_next < r * ep.guard_fraction and c_next < c_now
+
+    def _turn_to(self, yaw_target: float) -> None:
+        ep = self.params.explore
+        for _ in range(int(4 * math.pi / (ep.max_angular_speed_radps * ep.control_dt_s)) + 5):
+            w, done = turn_command(self.pose[2], yaw_target, max_w=ep.max_angular_speed_radps,
+                                   dt=ep.control_dt_s)
+            if done:
+                return
+            self._move(0.0, w)
+
+    def _drive(self) -> str:
+        """Follow the current path until the next capture point or its end; returns what happened."""
+        ep = self.params.explore
+        tr = self._tracker
+        max_steps = int(10 * ep.capture_every_m / (ep.max_linear_speed_mps * ep.control_dt_s)) + 200
+        for _ in range(max_steps):
+            cmd = tr.command(self.pose)
+            if cmd.done:
+                return "end"
+            if self._guard_blocks(cmd.v, cmd.w):
+                return "guard"
+            self._move(cmd.v, cmd.w)
+            if self._since_capture >= ep.capture_every_m:
+                return "capture"
+            if self._at_goal():
+                return "end"
+        return "capture"
+
+    def _at_goal(self) -> bool:
+        return math.hypot(self.pose[0] - self.goal[0], self.pose[1] - self.goal[1]) \
+            <= self.params.explore.goal_tolerance_m
+
+    def _goal_yaw(self) -> float:
+        return math.atan2(self.goal[1] - self.pose[1], self.goal[0] - self.pose[0])
+
+    # ----------------------------------------------------------- decisions
+    def _path_still_free(self, occ) -> bool:
+        if self._tracker is None:
+            return False
+        rem = self._tracker.remaining()
+        # skip the samples under the rover itself (its footprint is known free)
+        d = np.linalg.norm(rem - np.asarray(self.pose[:2]), axis=1)
+        rem = rem[d > self.params.planning.robot_radius_m * 0.5]
+        if len(rem) == 0:
+            return True
+        g = occ.geometry
+        i, j = g.world_to_index(rem)
+        inside = g.contains(i, j)
+        if not inside.all():
+            return False
+        return not bool(np.any(occ.occupied[i, j]))
+
+    def _adopt(self, plan) -> None:
+        if self._path is not None:
+            self.replans += 1
+        self._plan = plan
+        self._path = np.asarray(plan.path, dtype=np.float64)
+        ep = self.params.explore
+        self._tracker = PurePursuit(self._path, lookahead_m=ep.lookahead_m, max_v=ep.max_linear_speed_mps,
+                                    max_w=ep.max_angular_speed_radps,
+                                    turn_in_place_rad=math.radians(ep.turn_in_place_deg),
+                                    goal_tolerance_m=min(0.05, ep.goal_tolerance_m), dt=ep.control_dt_s)
+        if plan.status == "auxiliary" and plan.target is not None:
+            tgt = tuple(float(v) for v in plan.target)
+            if all(math.hypot(tgt[0] - a[0], tgt[1] - a[1]) > 0.3 for a in self.aux_targets):
+                self.aux_targets.append(tgt)
+
+    def _near(self, xy, pts, tol) -> bool:
+        return any(math.hypot(xy[0] - p[0], xy[1] - p[1]) <= tol for p in pts)
+
+    def _look_around_headings(self) -> list[float]:
+        g = self._goal_yaw()
+        return [g + math.radians(a) for a in (60, -60, 120, -120, 180, 0)]
+
+    def _record_plan(self, plan, adopted: bool, prod: _Products) -> None:
+        doc = plan.to_json() if hasattr(plan, "to_json") else {}
+        self.plans.append({"cycle": self.cycle, "t": round(self.t, 3), "adopted": bool(adopted),
+                           "frame": len(self.captures) - 1, "pose": [float(v) for v in self.pose],
+                           "ms": {k: round(v, 2) for k, v in prod.ms.items()}, "plan": doc})
+
+    def _finish(self, status: str, reason: str) -> None:
+        self.status = status
+        self.reason = reason
+
+    def _state(self, event: str, plan=None) -> ExploreState:
+        prod = self._products
+        return ExploreState(self.cycle, self.t, self.pose, self.status, event, plan,
+                            None if self._path is None else self._path.copy(),
+                            prod.emap if prod else None, prod.chessboard if prod else None,
+                            prod.occupancy if prod else None, np.asarray(self.traj, dtype=np.float64),
+                            len(self.captures), self.collisions)
+
+    # ----------------------------------------------------------- loop
+    def step(self) -> Iterator[ExploreState]:
+        """Run the loop, yielding the state after every cycle (capture + plan + action)."""
+        ep = self.params.explore
+        t_start = time.perf_counter()
+        while self.status == "running":
+            if self.cycle >= ep.max_cycles:
+                self._finish("budget", f"cycle budget of {ep.max_cycles} cycles used up "
+                             f"{math.hypot(self.pose[0] - self.goal[0], self.pose[1] - self.goal[1]):.2f} m "
+                             "from the goal")
+                yield self._state("budget")
+                return
+            if self.t >= ep.max_time_s:
+                self._finish("budget", f"time budget of {ep.max_time_s:.0f} s (simulated) used up")
+                yield self._state("budget")
+                return
+            self.cycle += 1
+            c0 = time.perf_counter()
+            prod = self._capture()
+            if self._at_goal():
+                self.cycle_ms.append(_ms(c0))
+                self._finish("reached", f"arrived within {ep.goal_tolerance_m:.2f} m of the goal after "
+                             f"{self.distance_m:.2f} m")
+                yield self._state("arrived")
+                return
+            plan = self._make_plan(prod)
+            self.cycle_ms.append(_ms(c0))
+            event, adopted = self._decide(plan, prod)
+            self._record_plan(plan, adopted, prod)
+            state = self._state(event, plan)
+            yield state
+        del t_start
+
+    def _decide(self, plan, prod) -> tuple[str, bool]:
+        """Choose and carry out this cycle's action; returns (event, adopted)."""
+        ep = self.params.explore
+        # a pending look-around turn always runs first (its capture is the next cycle)
+        if plan.status == "no_path":
+            return self._on_no_path(plan, prod)
+        self._no_path_run = 0
+        same_target = (self._plan is not None and self._plan.status == plan.status
+                       and self._plan.target is not None and plan.target is not None
+                       and math.hypot(plan.target[0] - self._plan.target[0],
+                                      plan.target[1] - self._plan.target[1]) <= ep.retarget_m)
+        keep = same_target and self._path_still_free(prod.occupancy) and not self._look_queue
+        adopted = False
+        if not keep:
+            if len(plan.path) == 0:
+                return self._on_no_path(plan, prod)
+            self._adopt(plan)
+            adopted = True
+        if self._look_queue:
+            self._look_queue = []
+        # at an auxiliary point already?
+        tgt = self._plan.target
+        at_target = tgt is not None and math.hypot(self.pose[0] - tgt[0], self.pose[1] - tgt[1]) <= 0.2
+        if self._plan.status == "auxiliary" and (at_target or self._tracker.length_m < 0.05):
+            return self._at_auxiliary(adopted)
+        self._stuck = 0
+        what = self._drive()
+        if what == "end" and self._plan.status == "auxiliary" and not self._at_goal():
+            self._turn_to(self._goal_yaw())
+            self._looked_from.append(self.pose[:2])
+            return "auxiliary point reached; turned toward the goal", adopted
+        if what == "guard":
+            self._tracker = None  # force adoption of the next plan
+            self._path = self._path if self._path is not None else None
+            return "stopped: a mapped obstacle ahead", adopted
+        return {"end": "path end", "capture": "drove to the next capture"}.get(what, what), adopted
+
+    def _at_auxiliary(self, adopted: bool) -> tuple[str, bool]:
+        """The rover stands at the proposed auxiliary point: look toward the goal, then around."""
+        ep = self.params.explore
+        if not self._near(self.pose[:2], self._looked_from, 0.3):
+            self._turn_to(self._goal_yaw())
+            self._looked_from.append(self.pose[:2])
+            return "at the auxiliary point; turned toward the goal", adopted
+        self._stuck += 1
+        heads = self._look_around_headings()
+        if self._stuck <= len(heads):
+            self._turn_to(heads[self._stuck - 1])
+            return f"no new auxiliary point; looking around ({self._stuck}/{len(heads)})", adopted
+        self._finish("no_path", "every auxiliary point toward the goal has been visited and looked from, "
+                     "and no known route to the goal exists: the goal is unreachable from the explored "
+                     f"free space (it lies {math.hypot(self.pose[0] - self.goal[0], self.pose[1] - self.goal[1]):.2f}"
+                     " m from the last auxiliary point)")
+        del ep
+        return "no_path", adopted
+
+    def _on_no_path(self, plan, prod) -> tuple[str, bool]:
+        ep = self.params.explore
+        # a still-free current path is kept: the planner's no_path may be a transient
+        if self._tracker is not None and self._path_still_free(prod.occupancy) and self._no_path_run < 2:
+            self._no_path_run += 1
+            what = self._drive()
+            return f"planner found no path; kept the current path ({what})", False
+        self._no_path_run += 1
+        self._tracker = None
+        self._path = None
+        self._plan = None
+        if not self._look_queue and self._no_path_run == 1:
+            self._look_queue = self._look_around_headings()
+        if self._look_queue:
+            self._turn_to(self._look_queue.pop(0))
+            return "planner found no path; looking around", False
+        if self._no_path_run >= ep.max_no_path_cycles:
+            reason = getattr(plan, "reason", "") or "no path"
+            self._finish("no_path", f"no path after looking around: {reason}")
+            return "no_path", False
+        # try again from the same place (the map may still settle)
+        self._turn_to(self._goal_yaw())
+        return "planner found no path; retrying", False
+
+    def run(self, progress=None) -> dict:
+        """Run to the end; returns :meth:`summary`.  ``progress(state)`` is called per cycle."""
+        for st in self.step():
+            if progress is not None:
+                progress(st)
+        return self.summary()
+
+    # ----------------------------------------------------------- outputs
+    def shortest_m(self) -> float:
+        """Ground-truth shortest collision-free path length from the start to the goal, metres."""
+        if not hasattr(self, "_shortest"):
+            self._shortest = shortest_path_length(self.safety.free_for_centre(), self.safety.geometry,
+                                                  self.start_pose[:2], self.goal)
+        return self._shortest
+
+    def summary(self) -> dict:
+        """summary.json (CONTRACTS.md) plus a few extra fields."""
+        sp = self.shortest_m()
+        return {"status": self.status if self.status != "running" else "budget",
+                "reason": self.reason or "stopped before the end",
+                "collisions": int(self.collisions),
+                "distance_m": round(float(self.distance_m), 4),
+                "shortest_m": round(float(sp), 4) if math.isfinite(sp) else None,
+                "replans": int(self.replans),
+                "auxiliary_points": len(self.aux_targets),
+                "cycle_ms_median": round(float(np.median(self.cycle_ms)), 2) if self.cycle_ms else 0.0,
+                # extras (readers ignore unknown keys)
+                "cycles": int(self.cycle), "frames": len(self.captures), "sim_time_s": round(self.t, 3),
+                "goal": [float(v) for v in self.goal], "start": [float(v) for v in self.start_pose],
+                "final_pose": [float(v) for v in self.pose],
+                "final_distance_to_goal_m": round(math.hypot(self.pose[0] - self.goal[0],
+                                                             self.pose[1] - self.goal[1]), 4),
+                "distance_ratio": (round(self.distance_m / sp, 4) if math.isfinite(sp) and sp > 0 else None),
+                "perception": self.perception,
+                "scenario": getattr(self.world, "scenario", None), "seed": getattr(self.world, "seed", None),
+                "cold_start": f"footprint-known + start apron {self.params.explore.start_apron_m:.2f} m"}
+
+    def write(self, out_dir) -> Path:
+        """Write recording/, trajectory.json, plans.json and summary.json into ``out_dir``."""
+        from pipeline.recording import write_recording
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        gt = self.world.ground_truth()
+        write_recording(out / "recording", camera=self.camera, T_body_camera=self.T_body_camera,
+                        frames=[(c.t, c.left, c.right, c.T_world_body) for c in self.captures],
+                        name=f"explore {getattr(self.world, 'scenario', 'world')} "
+                             f"seed {getattr(self.world, 'seed', 0)}",
+                        goal_xy=self.goal, ground_truth=gt)
+        traj = np.asarray(self.traj, dtype=np.float64)
+        (out / "trajectory.json").write_text(json.dumps({
+            "columns": ["t", "x", "y", "yaw"], "poses": np.round(traj, 5).tolist(),
+            "collisions": [list(map(float, c)) for c in self.collision_steps]}), encoding="utf-8")
+        (out / "plans.json").write_text(json.dumps(self.plans), encoding="utf-8")
+        (out / "summary.json").write_text(json.dumps(self.summary(), indent=1), encoding="utf-8")
+        return out
+
+
+def _ms(t0: float) -> float:
+    return (time.perf_counter() - t0) * 1000.0
+
+
+# =========================================================== entry points
+def explore(scenario: str, goal_xy=None, *, seed: int = 0, params: Params | None = None,
+            camera=None, perception: str | None = None, progress=None) -> Explorer:
+    """Make a world and run the loop to the end; returns the finished :class:`Explorer`."""
+    from pipeline.sim.world import make_world
+    world = make_world(scenario, seed)
+    ex = Explorer(world, goal_xy, params, camera=camera, seed=seed, perception=perception)
+    ex.run(progress)
+    return ex
+
+
+def explore_cli(scenario: str, goal_xy, out_dir, *, seed: int = 0, params: Params | None = None,
+                progress: bool = True) -> dict:
+    """``python -m pipeline explore``: run and write the outputs into ``out_dir``."""
+    from pipeline.sim.world import make_world
+    if goal_xy is not None and not all(math.isfinite(float(v)) for v in goal_xy):
+        raise InputError("--goal", None, f"expected finite numbers, got {goal_xy}")
+    world = make_world(scenario, seed)
+    g = world.geometry
+    if goal_xy is not None and not bool(g.contains_xy(np.asarray(goal_xy, dtype=float))):
+        x0, x1, y0, y1 = g.extent
+        raise InputError("--goal", None, f"({goal_xy[0]}, {goal_xy[1]}) is outside the world "
+                         f"[{x0:.2f}, {x1:.2f}] x [{y0:.2f}, {y1:.2f}] m")
+    ex = Explorer(world, goal_xy, params, seed=seed)
+
+    def show(st: ExploreState):
+        if progress:
+            print(f"cycle {st.cycle:3d}  t {st.t:6.1f} s  pose ({st.pose[0]:6.2f}, {st.pose[1]:6.2f}, "
+                  f"{math.degrees(st.pose[2]):6.1f} deg)  {st.event}", flush=True)
+
+    summ = ex.run(show)
+    ex.write(out_dir)
+    if progress:
+        print(json.dumps(summ))
+    return summ

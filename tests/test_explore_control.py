@@ -1,0 +1,160 @@
+"""Known-answer tests of the rover's motion pieces and the ground-truth checks.
+
+Unicycle arcs against closed forms, pure pursuit on straight and L-shaped
+paths, footprint clearance against hand-computed distances, the ground-truth
+untraversable mask on synthetic heightfields, and the 16-connected shortest
+path against Euclidean lengths.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pipeline.control import ClearanceMap, PurePursuit, turn_command, unicycle_step, wrap_angle
+from pipeline.explore import ground_truth_untraversable, shortest_path_length
+from pipeline.grid import GridGeometry
+
+
+def test_unicycle_straight_and_arc():
+    p = unicycle_step((1.0, 2.0, 0.0), 0.4, 0.0, 0.5, max_v=1, max_w=1)
+    assert p == pytest.approx((1.2, 2.0, 0.0))
+    # quarter circle of radius 1: v = 1, w = 1 for pi/2 seconds -> (1, 1, pi/2)
+    pose = (0.0, 0.0, 0.0)
+    n = 100
+    for _ in range(n):
+        pose = unicycle_step(pose, 1.0, 1.0, (math.pi / 2) / n, max_v=2, max_w=2)
+    assert pose == pytest.approx((1.0, 1.0, math.pi / 2), abs=1e-9)
+
+
+def test_unicycle_speed_limits():
+    p = unicycle_step((0, 0, 0), 5.0, 0.0, 1.0, max_v=0.4, max_w=1)
+    assert p[0] == pytest.approx(0.4)
+    p = unicycle_step((0, 0, 0), 0.0, -9.0, 1.0, max_v=0.4, max_w=1)
+    assert p == pytest.approx((0, 0, -1.0))
+
+
+def test_wrap_and_turn_command():
+    assert float(wrap_angle(3 * math.pi / 2)) == pytest.approx(-math.pi / 2)
+    w, done = turn_command(0.0, math.radians(170), max_w=1.0, dt=0.1)
+    assert w == 1.0 and not done
+    w, done = turn_command(0.0, math.radians(-0.5), max_w=1.0, dt=0.1)
+    assert done and w == 0.0
+    w, _ = turn_command(0.0, math.radians(-3), max_w=1.0, dt=0.1)  # no overshoot within a step
+    assert w == pytest.approx(math.radians(-3) / 0.1)
+
+
+def _drive(path, pose, steps=2000, dt=0.1, max_v=0.4, max_w=1.0):
+    tr = PurePursuit(path, lookahead_m=0.3, max_v=max_v, max_w=max_w, goal_tolerance_m=0.05, dt=dt)
+    traj = [pose]
+    for _ in range(steps):
+        c = tr.command(pose)
+        if c.done:
+            break
+        assert abs(c.v) <= max_v + 1e-12 and abs(c.w) <= max_w + 1e-12
+        pose = unicycle_step(pose, c.v, c.w, dt, max_v=max_v, max_w=max_w)
+        traj.append(pose)
+    return np.array(traj), c
+
+
+def test_pure_pursuit_straight_line_converges():
+    xs = np.arange(0, 3.0001, 0.05)
+    path = np.column_stack([xs, np.zeros_like(xs)])
+    traj, c = _drive(path, (0.0, 0.2, 0.0))
+    assert c.done
+    assert np.hypot(traj[-1, 0] - 3.0, traj[-1, 1]) <= 0.05
+    assert np.abs(traj[len(traj) // 2:, 1]).max() < 0.03  # settled on the line
+    # driving 3 m at <= 0.4 m/s takes at least 7.5 s
+    assert len(traj) - 1 >= 75
+
+
+def test_pure_pursuit_turns_in_place_when_facing_away():
+    xs = np.arange(0, 2.0001, 0.05)
+    path = np.column_stack([xs, np.zeros_like(xs)])
+    tr = PurePursuit(path, lookahead_m=0.3, max_v=0.4, max_w=1.0)
+    c = tr.command((0.0, 0.0, math.pi))  # facing backwards
+    assert c.turning_in_place and c.v == 0.0 and abs(c.w) == 1.0
+    traj, c = _drive(path, (0.0, 0.0, math.pi))
+    assert c.done
+    # the in-place turn keeps the rover near the start instead of a wide loop
+    assert np.abs(traj[:, 1]).max() < 0.1
+    assert traj[:, 0].min() > -0.1
+
+
+def test_pure_pursuit_l_path_stays_close():
+    a = np.arange(0, 2.0001, 0.05)
+    path = np.concatenate([np.column_stack([a, 0 * a]), np.column_stack([2 + 0 * a[1:], a[1:]])])
+    traj, c = _drive(path, (0.0, 0.0, 0.0))
+    assert c.done and np.hypot(traj[-1, 0] - 2, traj[-1, 1] - 2) <= 0.05
+    # corner cutting is bounded by the look-ahead: distance from path < 0.15 m
+    d = np.min(np.linalg.norm(traj[:, None, :2] - path[None], axis=2), axis=1)
+    assert d.max() < 0.15
+
+
+def test_clearance_map_known_distances():
+    g = GridGeometry((0.0, 0.0), 0.1, (50, 50))
+    blocked = np.zeros(g.shape, bool)
+    blocked[25, 25] = True  # cell centre (2.55, 2.55)
+    cm = ClearanceMap(blocked, g)
+    c = cm.clearance([[2.55, 2.55], [2.55 + 0.5, 2.55], [2.55 + 0.3, 2.55 + 0.4]])
+    assert c == pytest.approx([0.0, 0.5, 0.5])
+    assert cm.collides([[2.95, 2.55]], 0.5).tolist() == [True]  # 0.4 m away
+    assert cm.collides([[3.15, 2.55]], 0.5).tolist() == [False]  # 0.6 m away
+    # outside the grid counts as blocked
+    assert cm.collides([[-1.0, 0.0]], 0.1).tolist() == [True]
+    assert ClearanceMap(blocked, g, outside_blocked=False).collides([[-1.0, 0.0]], 0.1).tolist() == [False]
+
+
+def test_ground_truth_untraversable_parts():
+    r = 0.02
+    g = GridGeometry((0.0, 0.0), r, (100, 300))  # 2 m x 6 m
+    x, y = g.cell_centers()
+    h = np.zeros(g.shape)
+    # ramp 10 deg from x = 1 to 2 (climbable), then 30 deg from 3 to 4 (not)
+    h += np.clip(x - 1, 0, 1) * math.tan(math.radians(10))
+    h += np.clip(x - 3, 0, 1) * math.tan(math.radians(30))
+    # kerb step of 0.15 m at x = 5
+    h += np.where(x >= 5, 0.15, 0.0)
+    obstacle = np.zeros(g.shape, bool)
+    # a small rock (0.06 m, passable) and a box (0.3 m) on the flat start
+    rock = (np.hypot(x - 0.3, y - 0.5) < 0.08)
+    box = (np.abs(x - 0.5) < 0.1) & (np.abs(y - 1.5) < 0.1)
+    h = h + 0.06 * rock + 0.3 * box
+    obstacle |= rock | box
+    un, parts = ground_truth_untraversable(h, g, obstacle, h_max_m=0.1, max_slope_deg=20,
+                                           max_step_m=0.08, slope_window_m=0.2)
+    def at(px, py):
+        i, j = g.world_to_index(np.array([px, py]))
+        return bool(un[i, j])
+    assert at(0.5, 1.5) and parts["obstacle"][g.world_to_index(np.array([0.5, 1.5]))]
+    assert not at(0.3, 0.5)          # small rock: passable
+    assert not at(1.5, 1.0)          # 10 deg ramp
+    assert at(3.5, 1.0) and not parts["step"][g.world_to_index(np.array([3.5, 1.0]))]
+    assert at(5.0, 1.0)              # the kerb
+    assert parts["step"][g.world_to_index(np.array([5.0, 1.0]))]
+    assert not at(5.5, 1.0) and not at(2.5, 1.0)
+
+
+def test_shortest_path_open_and_around_a_wall():
+    g = GridGeometry((0.0, 0.0), 0.05, (80, 120))  # 4 m x 6 m
+    free = np.ones(g.shape, bool)
+    # open space: a diagonal of (5, 3) m -> within 2.7 % above Euclidean
+    d = shortest_path_length(free, g, (0.5, 0.5), (5.5, 3.5))
+    e = math.hypot(5.0, 3.0)
+    assert e - 1e-9 <= d <= e * 1.027
+    # a straight line along a knight direction is exact
+    d = shortest_path_length(free, g, (0.525, 0.525), (0.525 + 2 * 0.05 * 20, 0.525 + 0.05 * 20))
+    assert d == pytest.approx(math.hypot(2.0, 1.0), rel=1e-9)
+    # a wall at x = 3 from y = 0 to 3.5 m: path goes around its top end (x=3, y=3.5)
+    x, y = g.cell_centers()
+    free &= ~((np.abs(x - 3.0) < 0.05) & (y < 3.5))
+    d = shortest_path_length(free, g, (1.0, 1.0), (5.0, 1.0))
+    corner = (3.0, 3.55)
+    expect = math.dist((1.0, 1.0), corner) + math.dist(corner, (5.0, 1.0))
+    assert expect * 0.98 <= d <= expect * 1.04
+    # enclosed goal: no path
+    free2 = np.ones(g.shape, bool)
+    free2 &= ~((np.abs(np.hypot(x - 4, y - 2) - 0.6)) < 0.06)
+    assert shortest_path_length(free2, g, (1.0, 1.0), (4.0, 2.0)) == math.inf
