@@ -1,0 +1,334 @@
+"""What every importer shares: frame selection, camera mounting, validity checks, writing.
+
+An importer (:mod:`.folder`, :mod:`.rosbag`) turns its source into a
+:class:`Source`: the rectified camera, a list of :class:`FrameDesc` (time,
+optional pose) and a loader that yields the selected image pairs in order.
+:func:`convert` then
+
+1. subsamples the frames (``max_fps``, ``min_distance_m``, ``max_frames``),
+2. fills missing poses (identity for one frame, or with ``static``),
+3. decides ``T_body_camera``: given height and pitch
+   (:func:`pipeline.types.camera_mount`), else the source's own (e.g. tf),
+   else estimated from the ground plane of the first frames' stereo points
+   (:mod:`.ground_plane`), with given values overriding estimated ones,
+4. writes the recording with :func:`pipeline.recording.write_recording` and a
+   tqdm progress bar, warning on stderr about pairs with almost no valid
+   disparity (:func:`check_pair_validity`).
+"""
+
+from __future__ import annotations
+
+import itertools
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable, Iterator
+
+import cv2
+import numpy as np
+
+from pipeline.errors import InputError
+from pipeline.importers.ground_plane import MountEstimate, estimate_mount, mount_matrix
+from pipeline.types import CameraModel, invert
+
+MIN_VALID_FRACTION = 0.05
+
+
+@dataclass
+class FrameDesc:
+    """One stereo pair of a source before its pixels are read.
+
+    Attributes
+    ----------
+    t : float
+        Seconds (any origin; increasing).
+    pose : ndarray (4, 4) float64 or None
+        ``T_world_body`` (or, for a source with ``pose_kind == "camera"``,
+        the left camera's pose in the first camera's frame, KITTI style).
+    key : object
+        Whatever the source's loader needs to find the pixels.
+    """
+
+    t: float
+    pose: np.ndarray | None
+    key: object = None
+
+
+@dataclass
+class Source:
+    """A readable source of rectified stereo pairs.
+
+    Attributes
+    ----------
+    description : str
+    camera : CameraModel
+        Rectified left camera.
+    frames : list of FrameDesc
+    load : callable(list of FrameDesc) -> iterator of (left, right)
+        uint8 (H, W) or (H, W, 3) RGB arrays of the given frames, in order.
+    pose_kind : "body" or "camera"
+    T_body_camera : ndarray (4, 4) or None
+        The mount when the source knows it (e.g. from tf).
+    notes : list of str
+        Printed after the import.
+    extra : dict
+        Saved under ``"import"`` in recording.json.
+    """
+
+    description: str
+    camera: CameraModel
+    frames: list[FrameDesc]
+    load: Callable[[list[FrameDesc]], Iterator[tuple[np.ndarray, np.ndarray]]]
+    pose_kind: str = "body"
+    T_body_camera: np.ndarray | None = None
+    notes: list[str] = field(default_factory=list)
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass
+class ImportOptions:
+    """Options common to every importer (see ``python -m pipeline import`` flags)."""
+
+    max_fps: float | None = None
+    min_distance_m: float | None = None
+    max_frames: int | None = None
+    camera_height_m: float | None = None
+    camera_pitch_deg: float | None = None
+    static: bool = False
+    scale: float = 1.0
+    mount_frames: int = 3
+    check: bool = True
+    min_valid_fraction: float = MIN_VALID_FRACTION
+    name: str | None = None
+    goal_xy: tuple[float, float] | None = None
+    progress: bool = True
+
+
+@dataclass
+class ImportReport:
+    out: Path
+    n_frames: int
+    n_source_frames: int
+    camera: CameraModel
+    T_body_camera: np.ndarray
+    mount_source: str
+    mount: MountEstimate | None
+    valid_fractions: list[float]
+    warnings: list[str]
+    notes: list[str]
+
+    def describe(self) -> str:
+        lines = [f"wrote {self.out}: {self.n_frames} frames (of {self.n_source_frames} in the source), "
+                 f"{self.camera.width}x{self.camera.height} px, fx {self.camera.fx:.2f}, "
+                 f"baseline {self.camera.baseline_m:.4f} m, doffs {self.camera.doffs_px:.3f} px",
+                 f"T_body_camera from {self.mount_source}"
+                 + (f": {self.mount.describe()}" if self.mount is not None else "")]
+        if self.valid_fractions:
+            v = np.asarray(self.valid_fractions)
+            lines.append(f"valid disparity per pair: median {100 * np.median(v):.1f}%, min {100 * v.min():.1f}%"
+                         f" ({len(self.warnings)} pairs below the warning threshold)")
+        lines += self.notes
+        return "\n".join(lines)
+
+
+# ----------------------------------------------------------- validity
+def check_pair_validity(disparity, min_fraction: float = MIN_VALID_FRACTION) -> tuple[float, str | None]:
+    """Fraction of pixels with a valid disparity, and a warning when it is too small.
+
+    Parameters
+    ----------
+    disparity : ndarray (H, W) float, or an object with a ``disparity`` attribute
+        Disparity in pixels, NaN (or non-finite, or negative) where unknown.
+    min_fraction : float
+        Below this fraction the pair is reported.
+
+    Returns
+    -------
+    fraction_valid : float
+        In [0, 1].
+    warning : str or None
+        A one-line explanation when ``fraction_valid < min_fraction``, else None.
+        Such pairs are still used: their unmatched pixels simply stay unknown.
+    """
+    d = np.asarray(getattr(disparity, "disparity", disparity), dtype=np.float32)
+    if d.size == 0:
+        return 0.0, "empty disparity image"
+    valid = np.isfinite(d) & (d >= 0)
+    frac = float(valid.mean())
+    if frac < min_fraction:
+        return frac, (f"only {100 * frac:.1f}% of the pixels have a valid disparity (low texture, glare, "
+                      f"darkness, a covered lens or a wrong calibration?); the rest stays unknown")
+    return frac, None
+
+
+def _stereo():
+    try:
+        from pipeline import stereo
+    except ImportError:
+        return None
+    return stereo if hasattr(stereo, "compute_disparity") and hasattr(stereo, "disparity_to_points") else None
+
+
+def _max_disparity(camera: CameraModel, params) -> int:
+    n = int(params.stereo.num_disparities)
+    cap = max(16, (camera.width // 2) // 16 * 16)
+    return int(min(-(-n // 16) * 16, cap))
+
+
+def pair_disparity(left, right, camera: CameraModel, params):
+    """``pipeline.stereo.compute_disparity`` with a search range fitted to the image width."""
+    stereo = _stereo()
+    if stereo is None:
+        return None
+    return stereo.compute_disparity(left, right, params.stereo, max_disparity=_max_disparity(camera, params))
+
+
+# ----------------------------------------------------------- selection
+def select_frames(frames: list[FrameDesc], opts: ImportOptions) -> list[FrameDesc]:
+    """Subsample by frame rate, distance travelled and count (in that order)."""
+    out = []
+    last_t, last_xyz = None, None
+    min_dt = 1.0 / opts.max_fps if opts.max_fps else 0.0
+    for f in frames:
+        if last_t is not None and min_dt and f.t - last_t < min_dt - 1e-6:
+            continue
+        if opts.min_distance_m and last_xyz is not None and f.pose is not None:
+            if np.linalg.norm(f.pose[:3, 3] - last_xyz) < opts.min_distance_m:
+                continue
+        out.append(f)
+        last_t = f.t
+        last_xyz = f.pose[:3, 3] if f.pose is not None else None
+    if opts.max_frames is not None:
+        out = out[:opts.max_frames]
+    return out
+
+
+def _scale_camera(cam: CameraModel, s: float, w: int, h: int) -> CameraModel:
+    # pixel centres: x' + 0.5 = s (x + 0.5)
+    return CameraModel(w, h, cam.fx * s, cam.fy * s, (cam.cx + 0.5) * s - 0.5, (cam.cy + 0.5) * s - 0.5,
+                       cam.baseline_m, cam.doffs_px * s)
+
+
+# ----------------------------------------------------------- mounting
+def decide_mount(pairs: list[tuple[np.ndarray, np.ndarray]], camera: CameraModel, params, opts: ImportOptions,
+                 source_T: np.ndarray | None) -> tuple[np.ndarray, str, MountEstimate | None]:
+    """``T_body_camera``, where it came from, and the ground-plane estimate (or None)."""
+    h, p = opts.camera_height_m, opts.camera_pitch_deg
+    if h is not None and p is not None:
+        return mount_matrix(h, p), f"--camera-height {h} --camera-pitch-deg {p}", None
+    if source_T is not None and h is None and p is None:
+        return np.asarray(source_T, dtype=np.float64), "the source (tf)", None
+    stereo = _stereo()
+    hint = ("pass --camera-height METRES and --camera-pitch-deg DEGREES (the camera's mounting) to "
+            "import without estimating it")
+    if stereo is None:
+        raise InputError("T_body_camera", None, f"cannot estimate the camera mounting (pipeline.stereo is not "
+                                                f"available); {hint}")
+    pts = []
+    for left, right in pairs:
+        disp = pair_disparity(left, right, camera, params)
+        cloud = stereo.disparity_to_points(disp, camera, params.stereo)
+        pts.append(np.asarray(cloud.xyz, dtype=np.float64).reshape(-1, 3))
+    pts = np.concatenate(pts) if pts else np.zeros((0, 3))
+    est = estimate_mount(pts)
+    if est is None:
+        raise InputError("T_body_camera", None,
+                         f"no ground plane found in the first {len(pairs)} frames ({len(pts)} stereo points); "
+                         f"{hint}")
+    h_used = h if h is not None else est.height_m
+    p_used = p if p is not None else est.pitch_down_deg
+    src = "the ground plane of the first frames"
+    if h is not None or p is not None:
+        src += " with " + (f"--camera-height {h}" if h is not None else f"--camera-pitch-deg {p}")
+    return mount_matrix(h_used, p_used, est.roll_deg), src, est
+
+
+# ----------------------------------------------------------- conversion
+def convert(source: Source, out: str | Path, opts: ImportOptions, params=None,
+            log: Callable[[str], None] | None = None) -> ImportReport:
+    """Write ``source`` as a contract recording in ``out`` (see the module docstring)."""
+    from tqdm import tqdm
+
+    from pipeline.params import Params
+    from pipeline.recording import write_recording
+
+    params = params or Params()
+    log = log or (lambda msg: tqdm.write(msg, file=sys.stderr))
+    frames = select_frames(source.frames, opts)
+    if not frames:
+        raise InputError(source.description, None, "no frames left to import after subsampling")
+    if any(f.pose is None for f in frames):
+        if len(frames) == 1 or opts.static:
+            for f in frames:
+                f.pose = np.eye(4)
+            source.pose_kind = "body"
+        else:
+            missing = sum(f.pose is None for f in frames)
+            raise InputError(source.description, "poses",
+                             f"{missing} of {len(frames)} frames have no pose; give poses (e.g. --poses FILE, "
+                             f"/tf or --odom-topic), import one pair (--max-frames 1), or pass --static if the "
+                             f"camera did not move")
+
+    camera = source.camera
+    if opts.scale != 1.0:
+        w, h = int(round(camera.width * opts.scale)), int(round(camera.height * opts.scale))
+        s = w / camera.width
+        camera = _scale_camera(camera, s, w, h)
+
+    def pixels() -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        for left, right in source.load(frames):
+            if opts.scale != 1.0:
+                left = cv2.resize(left, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
+                right = cv2.resize(right, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
+            yield left, right
+
+    it = pixels()
+    need_mount = not (opts.camera_height_m is not None and opts.camera_pitch_deg is not None) and not (
+        source.T_body_camera is not None and opts.camera_height_m is None and opts.camera_pitch_deg is None)
+    head = list(itertools.islice(it, max(1, opts.mount_frames))) if need_mount else []
+    T_bc, mount_src, est = decide_mount(head, camera, params, opts, source.T_body_camera)
+    if est is not None:
+        log(f"estimated mounting: {est.describe()}")
+
+    poses = [np.asarray(f.pose, dtype=np.float64) for f in frames]
+    if source.pose_kind == "camera":
+        # KITTI-style camera poses P_k = T_cam0_camk; world = body frame of the first frame
+        Tcb = invert(T_bc)
+        poses = [T_bc @ P @ Tcb for P in poses]
+
+    valid, warnings = [], []
+    check = opts.check and _stereo() is not None
+    t0 = frames[0].t
+
+    def rows() -> Iterable:
+        bar = tqdm(total=len(frames), desc="import", unit="pair", file=sys.stderr, disable=not opts.progress)
+        try:
+            for k, (left, right) in enumerate(itertools.chain(head, it)):
+                if k >= len(frames):
+                    break
+                if left.shape[:2] != (camera.height, camera.width) or right.shape[:2] != left.shape[:2]:
+                    raise InputError(source.description, f"frame {k}",
+                                     f"images are {left.shape[1]}x{left.shape[0]} and {right.shape[1]}x"
+                                     f"{right.shape[0]} px but the camera is {camera.width}x{camera.height}")
+                if check:
+                    frac, warn = check_pair_validity(pair_disparity(left, right, camera, params),
+                                                     opts.min_valid_fraction)
+                    valid.append(frac)
+                    if warn:
+                        warnings.append(f"frame {k}: {warn}")
+                        log(f"warning: frame {k} (t={frames[k].t - t0:.3f} s): {warn}")
+                yield frames[k].t - t0, left, right, poses[k]
+                bar.update(1)
+        finally:
+            bar.close()
+
+    extra = {"import": {"source": source.description, "T_body_camera_from": mount_src, **source.extra}}
+    if est is not None:
+        extra["import"]["mount_estimate"] = {"height_m": est.height_m, "pitch_down_deg": est.pitch_down_deg,
+                                             "roll_deg": est.roll_deg,
+                                             "inlier_fraction": est.plane.inlier_fraction}
+    name = opts.name or Path(str(source.description)).name or "imported"
+    out = write_recording(out, camera=camera, T_body_camera=T_bc, frames=rows(), name=name,
+                          goal_xy=opts.goal_xy, extra=extra)
+    return ImportReport(Path(out), len(frames), len(source.frames), camera, T_bc, mount_src, est, valid, warnings,
+                        list(source.notes))

@@ -1,0 +1,186 @@
+"""Folders of rectified stereo pairs plus a calibration file -> :class:`~.core.Source`.
+
+Layouts (first match wins):
+
+- ``im0.png`` + ``im1.png`` (Middlebury: one pair; any image extension),
+- ``left/`` + ``right/`` sub-folders,
+- ``image_2/`` + ``image_3/`` (KITTI colour) or ``image_0/`` + ``image_1/`` (KITTI grey).
+
+Pairs are matched by file name (stem) when the two sides share names, else by
+sorted order when both sides hold the same number of images.  The calibration
+is ``--calib FILE`` or the first of :data:`.calib.CALIB_NAMES` in the folder
+(or its parent); see :mod:`.calib` for the formats.
+
+Poses (optional): ``--poses FILE`` or ``poses.txt``/``poses.json`` in the
+folder.  Text: one pose per line, 12 numbers (a 3x4 row-major matrix) or 16
+(4x4).  JSON: a list of 4x4 matrices.  ``--poses-frame camera`` (the default
+for 12-number lines: KITTI odometry ground truth, the left camera's pose in the
+first camera's frame) or ``body`` (``T_world_body`` directly, the default
+otherwise).  Times: ``times.txt`` (KITTI, one number per line) or ``k / --fps``.
+
+Without poses a single pair gets the identity pose; several pairs without
+poses are refused unless ``--static`` says the camera did not move (then every
+frame gets the identity).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from pipeline.errors import InputError
+from pipeline.importers.calib import find_calib, read_calib
+from pipeline.importers.core import FrameDesc, Source
+
+IMAGE_EXT = (".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".bmp", ".tif", ".tiff")
+LAYOUTS = (("left", "right"), ("image_2", "image_3"), ("image_0", "image_1"))
+
+
+def _images(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXT)
+
+
+def read_image(path: Path) -> np.ndarray:
+    """An 8-bit grey (H, W) or RGB (H, W, 3) image; 16-bit images are scaled to 8 bits."""
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise InputError(path, None, "not a readable image (corrupt, truncated or not an image)")
+    if img.dtype == np.uint16:
+        img = (img >> 8).astype(np.uint8)
+    elif img.dtype != np.uint8:
+        raise InputError(path, None, f"expected an 8- or 16-bit image, got {img.dtype}")
+    if img.ndim == 3 and img.shape[2] == 4:
+        img = img[:, :, :3]
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[:, :, 0]
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    return np.ascontiguousarray(img)
+
+
+def _image_size(path: Path) -> tuple[int, int]:
+    img = read_image(path)
+    return img.shape[1], img.shape[0]
+
+
+def find_pairs(src: Path) -> tuple[list[tuple[Path, Path]], str]:
+    """Left/right image paths of a folder and the layout's name."""
+    singles = {p.stem.lower(): p for p in _images(src)}
+    if "im0" in singles and "im1" in singles:
+        return [(singles["im0"], singles["im1"])], "Middlebury im0/im1"
+    for lname, rname in LAYOUTS:
+        ld, rd = src / lname, src / rname
+        if ld.is_dir() and rd.is_dir():
+            L, R = _images(ld), _images(rd)
+            if not L or not R:
+                raise InputError(ld if not L else rd, None, "no images in this folder")
+            ls, rs = {p.stem: p for p in L}, {p.stem: p for p in R}
+            common = sorted(set(ls) & set(rs))
+            if common and len(common) >= min(len(L), len(R)) // 2:
+                return [(ls[s], rs[s]) for s in common], f"{lname}/ + {rname}/ (matched by name)"
+            if len(L) == len(R):
+                return list(zip(L, R)), f"{lname}/ + {rname}/ (matched by sorted order)"
+            raise InputError(src, f"{lname}/, {rname}/", f"{len(L)} left and {len(R)} right images with no "
+                                                         "common names: cannot pair them")
+    raise InputError(src, None, "no stereo pairs found: expected im0.png + im1.png, left/ + right/, "
+                                "image_2/ + image_3/ or image_0/ + image_1/ (or a ROS bag: .bag, .mcap, .db3, "
+                                "or a rosbag2 folder with metadata.yaml)")
+
+
+def read_poses(path: Path, n: int, frame: str | None) -> tuple[list[np.ndarray], str]:
+    """Poses of ``n`` frames from a text or JSON file; returns (poses, 'camera' | 'body')."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(path, None, "poses file not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(path, None, f"cannot read poses: {e}") from None
+    mats = []
+    if text.lstrip().startswith("["):
+        try:
+            doc = json.loads(text)
+            mats = [np.asarray(m, dtype=np.float64) for m in doc]
+        except (json.JSONDecodeError, ValueError, TypeError) as e:
+            raise InputError(path, None, f"expected a JSON list of 4x4 matrices: {e}") from None
+        kind = frame or "body"
+    else:
+        ncols = None
+        for i, line in enumerate(l for l in text.splitlines() if l.strip() and not l.startswith("#")):
+            try:
+                v = np.array([float(x) for x in line.replace(",", " ").split()])
+            except ValueError:
+                raise InputError(path, f"line {i + 1}", "expected numbers") from None
+            if v.size not in (12, 16):
+                raise InputError(path, f"line {i + 1}", f"expected 12 (3x4) or 16 (4x4) numbers, got {v.size}")
+            ncols = ncols or v.size
+            M = np.eye(4)
+            M[:v.size // 4] = v.reshape(-1, 4)
+            mats.append(M)
+        kind = frame or ("camera" if ncols == 12 else "body")
+    for i, M in enumerate(mats):
+        from pipeline.types import is_rigid
+        if M.shape != (4, 4) or not is_rigid(M, tol=1e-3):
+            raise InputError(path, f"pose {i}", "not a rigid 4x4 transform")
+        # re-orthonormalise small numeric drift of text files
+        u, _, vt = np.linalg.svd(M[:3, :3])
+        M[:3, :3] = u @ vt
+    if len(mats) < n:
+        raise InputError(path, None, f"{len(mats)} poses for {n} image pairs")
+    return mats[:n], kind
+
+
+def _times(src: Path, n: int, fps: float) -> list[float]:
+    tp = src / "times.txt"
+    if tp.is_file():
+        try:
+            t = [float(x) for x in tp.read_text().split()]
+        except ValueError:
+            raise InputError(tp, None, "expected one time (seconds) per line") from None
+        if len(t) >= n and np.all(np.diff(t[:n]) > 0):
+            return t[:n]
+        raise InputError(tp, None, f"need {n} increasing times, got {len(t)}")
+    return [k / fps for k in range(n)]
+
+
+def open_folder(src: str | Path, *, calib: str | Path | None = None, poses: str | Path | None = None,
+                poses_frame: str | None = None, fps: float = 10.0,
+                kitti_pair: tuple[int, int] | None = None) -> Source:
+    """A :class:`~.core.Source` over an image folder (see the module docstring)."""
+    src = Path(src)
+    if not src.is_dir():
+        raise InputError(src, None, "not found" if not src.exists() else "not a folder or a known bag file")
+    pairs, layout = find_pairs(src)
+    size = _image_size(pairs[0][0])
+    rsize = _image_size(pairs[0][1])
+    if rsize != size:
+        raise InputError(pairs[0][1], None, f"right image is {rsize[0]}x{rsize[1]} px, left is {size[0]}x{size[1]}")
+    cpath = Path(calib) if calib else find_calib(src)
+    if cpath is None:
+        raise InputError(src, "calibration", "no calibration file: put calib.txt (Middlebury or KITTI) or "
+                                             "calib.json (fx, fy, cx, cy, baseline_m) in the folder, or pass "
+                                             "--calib FILE")
+    if kitti_pair is None and "image_0" in layout:
+        kitti_pair = (0, 1)
+    camera = read_calib(cpath, image_size=size, kitti_pair=kitti_pair)
+
+    ppath = Path(poses) if poses else next((src / n for n in ("poses.txt", "poses.json") if (src / n).is_file()),
+                                           None)
+    kind = "body"
+    if ppath is not None:
+        mats, kind = read_poses(ppath, len(pairs), poses_frame)
+    else:
+        mats = [None] * len(pairs)
+    times = _times(src, len(pairs), fps)
+    frames = [FrameDesc(t, M, key) for t, M, key in zip(times, mats, pairs)]
+
+    def load(selected):
+        for f in selected:
+            yield read_image(f.key[0]), read_image(f.key[1])
+
+    notes = [f"folder layout: {layout}; calibration: {cpath}"
+             + (f"; poses: {ppath} ({kind} frame)" if ppath else "")]
+    return Source(description=str(src), camera=camera, frames=frames, load=load, pose_kind=kind, notes=notes,
+                  extra={"layout": layout, "calibration": str(cpath), "poses": str(ppath) if ppath else None})
