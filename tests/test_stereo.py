@@ -1,0 +1,235 @@
+"""Known-answer tests of pipeline.stereo: shifted textures, planes, depth steps, Middlebury accuracy."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+
+from pipeline.errors import InputError
+from pipeline.params import StereoParams
+from pipeline.stereo import (DisparityResult, compute_disparity, disparity_to_points, raw_disparity)
+from pipeline.types import CameraModel
+
+
+def texture(h, w, seed=0, sigma=1.0):
+    """uint8 (h, w) random texture with a correlation length of about a pixel."""
+    rng = np.random.default_rng(seed)
+    t = cv2.GaussianBlur(rng.random((h, w)).astype(np.float32), (0, 0), sigma)
+    t = (t - t.min()) / (t.max() - t.min())
+    return (t * 255).astype(np.uint8)
+
+
+def shifted_pair(d, h=120, w=200, seed=0):
+    """A pair whose left image is the right one shifted right by d px: true disparity d everywhere."""
+    tex = texture(h, w + d, seed)
+    return np.ascontiguousarray(tex[:, :w]), np.ascontiguousarray(tex[:, d:d + w])
+
+
+def step_pair(h=160, w=240, d_fg=30, d_bg=10, box=(40, 120, 80, 170), seed=1):
+    """A textured fronto-parallel rectangle (disparity d_fg) in front of a textured wall (d_bg).
+
+    Returns left, right (uint8 (h, w)) and the true left disparity (float32 (h, w)).
+    ``box`` = (row0, row1, col0, col1) of the foreground in the left image.
+    """
+    fg = texture(h, w + 64, seed).astype(np.float32)
+    bg = texture(h, w + 64, seed + 1).astype(np.float32)
+    r0, r1, c0, c1 = box
+    rows, cols = np.mgrid[0:h, 0:w]
+    in_box_left = (rows >= r0) & (rows < r1) & (cols >= c0) & (cols < c1)
+    left = np.where(in_box_left, fg[rows, cols], bg[rows, cols])
+    # right pixel x shows the foreground point at left column x + d_fg if it lies in the box, else the
+    # background point at left column x + d_bg
+    xf = cols + d_fg
+    in_box_right = (rows >= r0) & (rows < r1) & (xf >= c0) & (xf < c1)
+    right = np.where(in_box_right, fg[rows, np.minimum(xf, w + 63)], bg[rows, cols + d_bg])
+    gt = np.where(in_box_left, d_fg, d_bg).astype(np.float32)
+    return left.astype(np.uint8), right.astype(np.uint8), gt
+
+
+P = StereoParams()
+
+
+@pytest.mark.parametrize("algorithm,block", [("sgbm", 5), ("bm", 11)])
+def test_constant_shift_is_recovered(algorithm, block):
+    left, right = shifted_pair(12)
+    res = compute_disparity(left, right, replace(P, algorithm=algorithm, block_size=block), max_disparity=31)
+    d = res.disparity
+    assert d.dtype == np.float32 and d.shape == left.shape
+    v = np.isfinite(d)
+    assert v.mean() > 0.7
+    assert abs(np.median(d[v]) - 12.0) < 0.1
+    assert np.mean(np.abs(d[v] - 12.0) <= 0.5) > 0.99
+
+
+def test_left_border_is_covered_with_padding():
+    """Columns left of num_disparities carry values when the true disparity fits inside the image."""
+    left, right = shifted_pair(6, w=160)
+    res = compute_disparity(left, right, P, max_disparity=47)
+    strip = res.disparity[:, 10:40]  # x >= d (6): matchable, but inside the 48-column band plain SGBM leaves empty
+    assert np.isfinite(strip).mean() > 0.8
+    assert np.nanmedian(np.abs(strip - 6.0)) < 0.2
+    plain = raw_disparity(left, right, P, max_disparity=47, pad=False)
+    assert np.isfinite(plain[:, 10:40]).mean() < 0.05
+
+
+def test_grey_and_rgb_inputs_agree():
+    left, right = shifted_pair(9)
+    a = compute_disparity(left, right, P, max_disparity=31).disparity
+    rgb = lambda g: np.repeat(g[:, :, None], 3, axis=2)  # noqa: E731
+    b = compute_disparity(rgb(left), rgb(right), P, max_disparity=31).disparity
+    np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
+    np.testing.assert_allclose(a[np.isfinite(a)], b[np.isfinite(b)])
+
+
+def test_confidence_range_and_zero_where_nan():
+    left, right, _ = step_pair()
+    res = compute_disparity(left, right, P, max_disparity=47)
+    c = res.confidence
+    assert c.dtype == np.float32 and c.shape == left.shape
+    assert np.all((c >= 0) & (c <= 1))
+    assert np.all(c[~np.isfinite(res.disparity)] == 0)
+    assert np.all(c[np.isfinite(res.disparity)] > 0)
+
+
+def test_edge_suppression_removes_false_depths_at_a_step():
+    left, right, gt = step_pair()
+    r0, r1, c0, c1 = 40, 120, 80, 170
+    rows, cols = np.mgrid[0:gt.shape[0], 0:gt.shape[1]]
+    # the band of +-8 px around the rectangle's outline
+    near = np.zeros(gt.shape, bool)
+    near[r0 - 8:r1 + 8, c0 - 8:c1 + 8] = True
+    near[r0 + 8:r1 - 8, c0 + 8:c1 - 8] = False
+    plain = raw_disparity(left, right, P, max_disparity=47)
+    ours = compute_disparity(left, right, P, max_disparity=47).disparity
+
+    def wrong(d):  # pixels near the step that hold a value more than 2 px off
+        return np.isfinite(d) & (np.abs(d - gt) > 2) & near
+
+    frac_plain = wrong(plain).sum() / near.sum()
+    frac_ours = wrong(ours).sum() / near.sum()
+    assert frac_plain > 0.02  # the baseline does fatten the foreground (about 4 % of the band)
+    assert frac_ours < 0.3 * frac_plain
+    # ... and among the values it keeps, ours is right far more often
+    assert wrong(ours).sum() / (np.isfinite(ours) & near).sum() < 0.5 * wrong(plain).sum() / (
+        np.isfinite(plain) & near).sum()
+    # away from the step, both planes stay measured
+    far = ~cv2.dilate(near.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    far[:, :56] = False  # left border: background occluded or outside the right image
+    assert np.isfinite(ours[far]).mean() > 0.9
+    assert np.mean(np.abs(ours[far & np.isfinite(ours)] - gt[far & np.isfinite(ours)]) <= 1) > 0.99
+
+
+def test_edge_suppression_off_keeps_more_pixels():
+    left, right, _ = step_pair()
+    on = compute_disparity(left, right, P, max_disparity=47).disparity
+    off = compute_disparity(left, right, replace(P, edge_suppression=False), max_disparity=47).disparity
+    assert np.isfinite(off).sum() > np.isfinite(on).sum()
+
+
+def test_lr_check_rejects_occluded_pixels():
+    """Background pixels just left of the rectangle are not visible in the right image."""
+    left, right, gt = step_pair()
+    occl = np.zeros(gt.shape, bool)
+    occl[45:115, 62:78] = True  # [c0 - (d_fg - d_bg), c0) minus the edge band, rows inside the box
+    p = replace(P, edge_suppression=False, speckle_window_px=0)
+    with_lr = compute_disparity(left, right, p, max_disparity=47).disparity
+    without = compute_disparity(left, right, replace(p, lr_check=False), max_disparity=47).disparity
+    for m in ("bm", "same"):
+        d = compute_disparity(left, right, replace(p, lr_matcher=m), max_disparity=47).disparity
+        assert np.isfinite(d[occl]).mean() < 0.5 * np.isfinite(without[occl]).mean()
+    assert np.isfinite(with_lr[occl]).mean() < np.isfinite(without[occl]).mean()
+
+
+def test_textureless_area_gives_no_values():
+    left, right = shifted_pair(10)
+    left[:, 100:160] = 128
+    right[:, 90:150] = 128
+    d = compute_disparity(left, right, P, max_disparity=31).disparity
+    assert np.isfinite(d[:, 115:145]).mean() < 0.05
+
+
+def test_input_errors():
+    left, right = shifted_pair(5)
+    with pytest.raises(InputError, match="differs"):
+        compute_disparity(left, right[:, :-2], P)
+    with pytest.raises(InputError, match="uint8"):
+        compute_disparity(left.astype(np.float32), right, P)
+    with pytest.raises(InputError, match="max-disparity"):
+        compute_disparity(left, right, P, max_disparity=0)
+    with pytest.raises(InputError, match="does not fit"):
+        compute_disparity(left, right, P, max_disparity=400)
+
+
+# ------------------------------------------------------------ reprojection
+CAM = CameraModel(width=200, height=120, fx=400.0, fy=410.0, cx=99.5, cy=59.5, baseline_m=0.12, doffs_px=2.0)
+
+
+def _const(d, h=120, w=200, conf=1.0):
+    return DisparityResult(disparity=np.full((h, w), d, np.float32), confidence=np.full((h, w), conf, np.float32))
+
+
+def test_fronto_parallel_plane_reprojects_to_its_depth():
+    z_true = 2.0
+    d = CAM.fx * CAM.baseline_m / z_true - CAM.doffs_px  # 22 px
+    pts = disparity_to_points(_const(d), CAM, replace(P, point_stride_px=1))
+    assert len(pts) == 120 * 200
+    assert pts.xyz.dtype == np.float32 and pts.uv.dtype == np.int32
+    np.testing.assert_allclose(pts.xyz[:, 2], z_true, rtol=1e-6)
+    u, v = pts.uv[:, 0], pts.uv[:, 1]
+    np.testing.assert_allclose(pts.xyz[:, 0], (u - CAM.cx) * z_true / CAM.fx, atol=1e-5)
+    np.testing.assert_allclose(pts.xyz[:, 1], (v - CAM.cy) * z_true / CAM.fy, atol=1e-5)
+    sigma_z = z_true ** 2 / (CAM.fx * CAM.baseline_m) * P.sigma_disparity_px
+    np.testing.assert_allclose(pts.depth_var, sigma_z ** 2, rtol=1e-5)
+
+
+def test_stride_nan_and_range_limits():
+    disp = np.full((120, 200), 22.0, np.float32)
+    disp[:, :50] = np.nan                       # no value
+    disp[:10] = CAM.fx * CAM.baseline_m / 9.0 - CAM.doffs_px    # 9 m: beyond max_range_m
+    disp[10:20] = CAM.fx * CAM.baseline_m / 0.2 - CAM.doffs_px  # 0.2 m: nearer than min_range_m
+    conf = np.where(np.isfinite(disp), 1.0, 0.0).astype(np.float32)
+    pts = disparity_to_points(DisparityResult(disp, conf), CAM, replace(P, point_stride_px=2))
+    assert np.all(pts.uv % 2 == 0)
+    assert np.all(pts.uv[:, 0] >= 50) and np.all(pts.uv[:, 1] >= 20)
+    assert len(pts) == (200 - 50) // 2 * (120 - 20) // 2
+    assert np.all((pts.xyz[:, 2] >= P.min_range_m) & (pts.xyz[:, 2] <= P.max_range_m))
+
+
+def test_low_confidence_inflates_variance():
+    hi = disparity_to_points(_const(22.0, conf=1.0), CAM, P)
+    lo = disparity_to_points(_const(22.0, conf=0.25), CAM, P)
+    np.testing.assert_allclose(lo.depth_var, 4.0 * hi.depth_var, rtol=1e-5)
+    np.testing.assert_allclose(lo.confidence, 0.25)
+
+
+def test_confidence_ranks_errors_on_the_step_pair():
+    left, right, gt = step_pair()
+    res = compute_disparity(left, right, P, max_disparity=47)
+    v = res.valid
+    err = np.abs(res.disparity - gt)
+    edge_dist = cv2.distanceTransform((np.abs(cv2.Laplacian(gt, cv2.CV_32F)) == 0).astype(np.uint8),
+                                      cv2.DIST_L2, 3)
+    # confidence grows away from the step
+    assert res.confidence[v & (edge_dist > 12)].mean() > res.confidence[v & (edge_dist <= 6)].mean()
+    assert np.all(err[v & (res.confidence > 0.5)] < 2)
+
+
+# ------------------------------------------------------------ Middlebury 2014 Motorcycle
+def test_middlebury_motorcycle_accuracy_and_coverage():
+    skdata = pytest.importorskip("skimage.data")
+    left, right, gt = skdata.stereo_motorcycle()
+    has_gt = np.isfinite(gt)
+    max_d = int(np.ceil(gt[has_gt].max()))
+
+    def figures(d):
+        m = np.isfinite(d) & has_gt
+        return (np.abs(d[m] - gt[m]) > 2).mean(), 1 - m.sum() / has_gt.sum()
+
+    bad, invalid = figures(compute_disparity(left, right, P, max_disparity=max_d).disparity)
+    bad_plain, _ = figures(raw_disparity(left, right, P, max_disparity=max_d, pad=False))
+    assert bad <= 0.035, bad
+    assert invalid <= 0.20, invalid
+    assert bad_plain > 0.05  # the plain matcher is what we improve on

@@ -1,0 +1,78 @@
+"""``python -m pipeline disparity`` and ``disparity_files``: known shift in, .npy out, bad input exits 2."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from pipeline.errors import InputError
+from pipeline.params import Params
+from pipeline.stereo import disparity_files
+
+
+def _pair(tmp_path, d=8, h=100, w=160, colour=False):
+    rng = np.random.default_rng(3)
+    tex = cv2.GaussianBlur(rng.random((h, w + d)).astype(np.float32), (0, 0), 1.0)
+    tex = ((tex - tex.min()) / (tex.max() - tex.min()) * 255).astype(np.uint8)
+    left, right = tex[:, :w], tex[:, d:d + w]
+    if colour:
+        left, right = (np.repeat(x[:, :, None], 3, axis=2) for x in (left, right))
+    lp, rp = tmp_path / "left.png", tmp_path / "right.png"
+    cv2.imwrite(str(lp), left)
+    cv2.imwrite(str(rp), right)
+    return lp, rp
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "pipeline", "disparity", *map(str, args)],
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_cli_writes_float32_disparity_with_nan(tmp_path):
+    lp, rp = _pair(tmp_path, d=8, colour=True)
+    out = tmp_path / "d.npy"
+    r = _cli(lp, rp, "--out", out, "--max-disparity", "31")
+    assert r.returncode == 0, r.stderr
+    d = np.load(out)
+    assert d.dtype == np.float32 and d.shape == (100, 160)
+    assert np.isnan(d).any()                      # no value somewhere (image border at least)
+    v = np.isfinite(d)
+    assert v.mean() > 0.6
+    assert abs(np.median(d[v]) - 8.0) < 0.1
+
+
+def test_cli_bad_input_exits_2_with_one_line(tmp_path):
+    lp, _ = _pair(tmp_path)
+    missing = tmp_path / "nope.png"
+    r = _cli(lp, missing, "--out", tmp_path / "d.npy")
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "nope.png" in lines[0]
+    assert "Traceback" not in r.stderr
+    assert not (tmp_path / "d.npy").exists()
+
+
+def test_cli_bad_max_disparity_exits_2(tmp_path):
+    lp, rp = _pair(tmp_path)
+    r = _cli(lp, rp, "--out", tmp_path / "d.npy", "--max-disparity", "0")
+    assert r.returncode == 2
+    assert len(r.stderr.strip().splitlines()) == 1 and "max-disparity" in r.stderr
+
+
+def test_files_errors_name_the_file(tmp_path):
+    lp, rp = _pair(tmp_path)
+    p = Params()
+    junk = tmp_path / "junk.png"
+    junk.write_bytes(b"not an image")
+    with pytest.raises(InputError, match="junk.png"):
+        disparity_files(lp, junk, tmp_path / "d.npy", params=p)
+    small = tmp_path / "small.png"
+    cv2.imwrite(str(small), np.zeros((50, 80), np.uint8))
+    with pytest.raises(InputError, match="small.png.*differs"):
+        disparity_files(lp, small, tmp_path / "d.npy", params=p)
+    with pytest.raises(InputError, match="output folder"):
+        disparity_files(lp, rp, tmp_path / "no" / "d.npy", params=p)
