@@ -1,0 +1,663 @@
+"""Points + pose -> a growing, fused 2.5-D elevation map (height, variance, veridicity).
+
+References
+----------
+* P. Fankhauser, M. Bloesch, C. Gehring, M. Hutter, R. Siegwart, "Robot-centric
+  elevation mapping with uncertainty estimates", CLAWAR 2014 (per-cell 1-D
+  Kalman fusion, Mahalanobis gate, variance that grows with robot motion).
+* P. Fankhauser, M. Hutter, "A universal grid map library", ROS book 2016
+  (grid_map: many named float layers over one geometry, NaN = unknown).
+* The veridicity of a cell ("how far its measures can be trusted") follows the
+  stereo local-planning method this project implements: it grows with the
+  number of independent views that agree and falls with variance and
+  disagreement.
+
+Method
+------
+1. **World frame.**  A frame's camera-frame points ``p_c`` go to the world with
+   ``T_world_camera = T_world_body @ T_body_camera``: ``p_w = R p_c + t``.
+
+2. **Height variance of a point.**  Stereo error lies along the viewing ray:
+   ``p_c = Z * r_c`` with ``r_c = p_c / Z`` (its z component is 1), so an
+   error ``dZ`` moves the world point by ``R r_c dZ``.  Its vertical part is
+   ``(R r_c)_z dZ = (ray_z_world / ray_z_cam) dZ``; its horizontal part
+   ``|(R r_c)_xy| dZ`` lands the point in a wrong cell, which on terrain of
+   slope ``s`` (``horizontal_slope``) is a height error ``s |(R r_c)_xy| dZ``::
+
+       var_z = depth_var * ((R r_c)_z ** 2 + s**2 * |(R r_c)_xy| ** 2)
+               + min_height_sigma_m ** 2
+
+   The second term is what makes grazing rays poor: far away, a ray that
+   skims the ground has a small vertical but a large horizontal error.
+
+3. **Per-frame, per-cell reduction** (one measurement per cell and frame,
+   vectorised with ``np.bincount`` / ``np.maximum.at``).  For ground mapping
+   the highest surface in a cell matters (a rock top must not be averaged
+   with the ground beside it), yet a plain per-cell maximum is biased upward by
+   noise (the max of 100 noisy samples is ~2.5 sigma too high).  So:
+
+   * the inverse-variance weighted mean ``mu`` and weighted spread ``s`` of
+     the frame's points in the cell are computed;
+   * if ``s`` is no larger than ``max(2 * sigma_points, mixed_spread_m)`` the
+     cell holds one surface and the measurement is ``mu`` (unbiased);
+   * otherwise the cell is *mixed* (two surfaces, e.g. a rock edge): the
+     points above the mid-level ``(mu + max) / 2`` form the upper cluster and
+     the measurement is their weighted mean, provided the cluster holds at
+     least ``max(2, 10 %)`` of the cell's points; a smaller upper cluster is
+     treated as stray points and the lower points' mean is used instead.
+
+   The measurement variance is the mean point variance divided by
+   ``min(n, independent_points)`` (neighbouring stereo pixels share their
+   correlation window, so their errors are not independent), floored at
+   ``min_height_sigma_m ** 2``.
+
+   The benchmark script resamples ground truth to map cells with the same rule
+   (noise-free), so map and truth are compared like for like.
+
+4. **Recursive fusion with motion-based filtering** (per cell, vectorised over
+   the cells a frame touched).  The prior variance first grows with the
+   distance ``d`` the camera travelled since the cell's last update,
+   ``P- = P + motion_var_per_m * d`` (pose drift makes old heights less
+   certain).  A measurement ``(z, R)`` is *consistent* when its Mahalanobis
+   distance ``(z - h)^2 / (P- + R + min_height_sigma_m^2) <= gate_sigma^2``:
+
+   * consistent: Kalman update ``K = P-/(P- + R)``, ``h += K (z - h)``,
+     ``P = (1 - K) P-``; the agreement counters grow and the competing
+     hypothesis loses one vote;
+   * inconsistent: the estimate is left untouched (so **one outlier frame
+     cannot corrupt a good cell**); the measurement goes to a competing
+     hypothesis ``(h_alt, P_alt, n_alt)`` (Kalman-fused into it when
+     consistent with it, else restarting it) and the disagreement counter
+     grows;
+   * **obstacles**: when the competing hypothesis has ``switch_frames``
+     agreeing frames and is *higher* than the estimate, it replaces the
+     estimate (a taller consistent surface wins over time: a rock first seen
+     blurred from afar); a *lower* one needs ``2 * switch_frames``;
+   * **occlusions**: a cell no point of a frame fell in is not touched;
+     a cell never measured stays unknown (NaN).  Nothing is interpolated.
+
+5. **Veridicity** in [0, 1] of a cell with ``n_i`` independent agreeing frames
+   (a frame counts as independent only if the camera moved at least
+   ``independent_move_m`` or turned ``independent_turn_deg`` since the frame
+   that last counted for this cell), ``n_a`` agreeing frames, ``n_d``
+   disagreeing frames and variance ``P``::
+
+       veridicity = min(n_i, A) / A                       # A = agree_frames
+                    * g^2 / (g^2 + P)                     # g = good_sigma_m
+                    * n_a / (n_a + n_d)
+
+   A cell seen once (``n_i = 1``), from far and at a grazing angle (large
+   ``P``), is therefore poor (< 1/A and lower still), while a cell seen by
+   ``A`` near frames that agree approaches 1.
+
+Storage
+-------
+The map grows without bounds: cells live in square tiles of
+``tile_cells x tile_cells`` allocated on first touch (a dict from tile index to
+a slot of one pooled array), so memory is proportional to the area seen and
+one frame's update costs O(points of the frame) (plus an amortised O(1) pool
+growth).  :meth:`ElevationMapper.snapshot` copies the touched tiles into a
+dense :class:`ElevationMap` cropped to the bounding box of the cells seen.
+Origins are multiples of the resolution from world (0, 0).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.errors import InputError
+from pipeline.grid import GridGeometry
+from pipeline.params import ElevationParams
+
+__all__ = ["ElevationMap", "ElevationMapper", "elevation_mesh", "reduce_cells", "point_height_variance"]
+
+
+# ------------------------------------------------------------------ the map
+@dataclass(frozen=True)
+class ElevationMap:
+    """A dense 2.5-D elevation map (layers share one :class:`GridGeometry`).
+
+    Attributes
+    ----------
+    geometry : GridGeometry
+        Origin (outer corner of cell [0, 0], world metres), resolution, shape (H, W).
+    height : ndarray, float32 (H, W)
+        World z of the highest surface in the cell, metres; NaN unknown.
+    variance : ndarray, float32 (H, W)
+        Variance of ``height``, m^2; NaN unknown.
+    veridicity : ndarray, float32 (H, W)
+        Trust in the cell's measures, 0..1; NaN unknown.
+    n_frames : ndarray, float32 (H, W) or None
+        Distinct frames that measured the cell (0 unknown).
+    """
+
+    geometry: GridGeometry
+    height: np.ndarray
+    variance: np.ndarray
+    veridicity: np.ndarray
+    n_frames: np.ndarray | None = None
+
+    def __post_init__(self):
+        for name in ("height", "variance", "veridicity", "n_frames"):
+            a = getattr(self, name)
+            if a is None:
+                continue
+            if a.shape != self.geometry.shape:
+                raise ValueError(f"{name} has shape {a.shape}, geometry says {self.geometry.shape}")
+
+    @property
+    def known(self) -> np.ndarray:
+        """bool (H, W): cells with a height."""
+        return np.isfinite(self.height)
+
+    def save_npz(self, path: str | Path) -> None:
+        """Write ``elevation.npz`` (CONTRACTS.md): height, variance, veridicity float32 (H, W),
+        origin_xy float64 (2,), resolution_m; plus the optional ``n_frames`` layer."""
+        out = {"height": self.height.astype(np.float32, copy=False),
+               "variance": self.variance.astype(np.float32, copy=False),
+               "veridicity": self.veridicity.astype(np.float32, copy=False),
+               **self.geometry.to_npz_fields("resolution_m")}
+        if self.n_frames is not None:
+            out["n_frames"] = self.n_frames.astype(np.float32, copy=False)
+        np.savez_compressed(path, **out)
+
+    @classmethod
+    def load_npz(cls, path: str | Path) -> "ElevationMap":
+        """Read a file written by :meth:`save_npz`; a bad file raises InputError."""
+        try:
+            with np.load(path) as z:
+                d = {k: z[k] for k in z.files}
+        except Exception as e:  # noqa: BLE001 - any unreadable file is the user's
+            raise InputError(path, None, f"cannot read elevation map: {e}") from None
+        for k in ("height", "variance", "veridicity", "origin_xy", "resolution_m"):
+            if k not in d:
+                raise InputError(path, k, "missing")
+        h = d["height"].astype(np.float32)
+        geom = GridGeometry(tuple(d["origin_xy"]), float(d["resolution_m"]), h.shape)
+        try:
+            return cls(geom, h, d["variance"].astype(np.float32), d["veridicity"].astype(np.float32),
+                       d["n_frames"].astype(np.float32) if "n_frames" in d else None)
+        except ValueError as e:
+            raise InputError(path, None, str(e)) from None
+
+
+# ------------------------------------------------------------ point model
+def point_height_variance(xyz_cam: np.ndarray, depth_var: np.ndarray, R_world_camera: np.ndarray,
+                          min_sigma_m: float, horizontal_slope: float) -> np.ndarray:
+    """Height variance of camera points once in the world frame (module docstring, step 2).
+
+    Parameters
+    ----------
+    xyz_cam : ndarray, float32 (N, 3)
+        Points in the camera (optical) frame, metres, z > 0.
+    depth_var : ndarray, float32 (N,)
+        Variance of each point's depth Z, m^2.
+    R_world_camera : ndarray (3, 3)
+        Rotation of ``T_world_camera``.
+    min_sigma_m : float
+        Floor on a point's height standard deviation, metres.
+    horizontal_slope : float
+        Terrain slope turning the horizontal (along-ray) error into height error.
+
+    Returns
+    -------
+    ndarray, float32 (N,)
+        Height variance, m^2.
+    """
+    R = np.asarray(R_world_camera, dtype=np.float32)
+    ray = xyz_cam / xyz_cam[:, 2:3]          # r_c, z component 1
+    rw = ray @ R.T                            # R r_c
+    f2 = rw[:, 2] ** 2 + np.float32(horizontal_slope ** 2) * (rw[:, 0] ** 2 + rw[:, 1] ** 2)
+    return (depth_var * f2 + np.float32(min_sigma_m ** 2)).astype(np.float32, copy=False)
+
+
+def reduce_cells(key: np.ndarray, z: np.ndarray, var: np.ndarray, n_bins: int, *,
+                 independent_points: int, mixed_spread_m: float, min_var: float):
+    """One measurement per cell from many points (module docstring, step 3).
+
+    Parameters
+    ----------
+    key : ndarray, int64 (N,)
+        Cell bin of each point, in ``[0, n_bins)``.
+    z : ndarray, float32 (N,)
+        Point heights, metres.
+    var : ndarray, float32 (N,)
+        Point height variances, m^2 (> 0).
+    n_bins : int
+        Number of bins.
+    independent_points : int
+        Points counted as independent at most.
+    mixed_spread_m : float
+        Spread beyond which a cell holds two surfaces (also compared with 2 sigma).
+    min_var : float
+        Floor on the measurement variance, m^2.
+
+    Returns
+    -------
+    bins : ndarray, int64 (M,)
+        Occupied bins.
+    z_m, var_m : ndarray, float64 (M,)
+        Measurement height (metres) and variance (m^2) of each occupied bin.
+    mixed : ndarray, bool (M,)
+        Bins reduced to their upper cluster.
+    """
+    z = z.astype(np.float64, copy=False)
+    w = 1.0 / var.astype(np.float64, copy=False)
+    cnt = np.bincount(key, minlength=n_bins)
+    bins = np.flatnonzero(cnt)
+    cnt_b = cnt[bins].astype(np.float64)
+    sw = np.bincount(key, w, minlength=n_bins)
+    wz = w * z
+    swz = np.bincount(key, wz, minlength=n_bins)
+    swzz = np.bincount(key, wz * z, minlength=n_bins)
+    sv = np.bincount(key, var, minlength=n_bins)
+    mu = np.zeros(n_bins)
+    mu[bins] = swz[bins] / sw[bins]
+    spread2 = np.maximum(swzz[bins] / sw[bins] - mu[bins] ** 2, 0.0)
+    meanvar = sv[bins] / cnt_b
+    thr2 = np.maximum(4.0 * meanvar, mixed_spread_m ** 2)
+    mixed_b = (spread2 > thr2) & (cnt_b >= 3)
+    z_m = mu[bins].copy()
+    var_m = meanvar / np.minimum(cnt_b, independent_points)
+    if np.any(mixed_b):
+        zmax = np.full(n_bins, -np.inf)
+        np.maximum.at(zmax, key, z)
+        mid = np.full(n_bins, np.inf)       # only mixed bins get a finite mid-level
+        mb = bins[mixed_b]
+        mid[mb] = 0.5 * (mu[mb] + zmax[mb])
+        up = z > mid[key]
+        lo = ~up & np.isfinite(mid[key])
+        cu = np.bincount(key[up], minlength=n_bins)[mb].astype(np.float64)
+        swu = np.bincount(key[up], w[up], minlength=n_bins)[mb]
+        swzu = np.bincount(key[up], wz[up], minlength=n_bins)[mb]
+        svu = np.bincount(key[up], var[up], minlength=n_bins)[mb]
+        swl = np.bincount(key[lo], w[lo], minlength=n_bins)[mb]
+        swzl = np.bincount(key[lo], wz[lo], minlength=n_bins)[mb]
+        svl = np.bincount(key[lo], var[lo], minlength=n_bins)[mb]
+        cl = cnt_b[mixed_b] - cu
+        big = cu >= np.maximum(2.0, 0.1 * cnt_b[mixed_b])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            zu = np.where(big, swzu / swu, swzl / swl)
+            vu = np.where(big, svu / np.maximum(cu, 1) / np.minimum(np.maximum(cu, 1), independent_points),
+                          svl / np.maximum(cl, 1) / np.minimum(np.maximum(cl, 1), independent_points))
+        z_m[mixed_b] = zu
+        var_m[mixed_b] = vu
+    var_m = np.maximum(var_m, min_var)
+    return bins, z_m, var_m, mixed_b
+
+
+# ---------------------------------------------------------------- mapper
+# channels of the tile pool (all float32; counters and indices are exact integers)
+_H, _P, _NA, _NI, _ND, _AH, _AP, _AN, _LF, _LC, _ODO, _NF = range(12)
+_NCH = 12
+_DEFAULTS = np.array([np.nan, np.nan, 0, 0, 0, np.nan, np.nan, 0, -1, -1, 0, 0], dtype=np.float32)
+
+
+class ElevationMapper:
+    """Recursive fusion of stereo point clouds into a growing tiled elevation map.
+
+    Parameters
+    ----------
+    params : ElevationParams
+        Resolution, tile size, noise floor, gate and veridicity settings.
+
+    Notes
+    -----
+    See the module docstring for the measurement model, the per-cell reduction,
+    the fusion rules and the veridicity formula.
+    """
+
+    def __init__(self, params: ElevationParams | None = None):
+        self.params = params if params is not None else ElevationParams()
+        self.res = float(self.params.resolution_m)
+        self.T = int(self.params.tile_cells)
+        self._slot_of: dict[tuple[int, int], int] = {}
+        self._tile_ij = np.zeros((0, 2), dtype=np.int64)
+        self._pool = np.empty((_NCH, 0, self.T, self.T), dtype=np.float32)
+        self._n_slots = 0
+        self._cam_pos = np.zeros((0, 3))
+        self._cam_dir = np.zeros((0, 3))
+        self._n_cams = 0
+        self._odometer = 0.0
+        self._bbox = None  # (i0, i1, j0, j1) inclusive, global cell indices
+        self.frames_integrated = 0
+
+    # ------------------------------------------------------------ storage
+    @property
+    def n_tiles(self) -> int:
+        """Tiles allocated so far."""
+        return self._n_slots
+
+    @property
+    def memory_bytes(self) -> int:
+        """Bytes held by the tile pool (allocated capacity)."""
+        return int(self._pool.nbytes)
+
+    def _grow_pool(self, need: int) -> None:
+        cap = self._pool.shape[1]
+        if need <= cap:
+            return
+        new_cap = max(need, 2 * cap, 4)
+        pool = np.empty((_NCH, new_cap, self.T, self.T), dtype=np.float32)
+        pool[:, :cap] = self._pool
+        pool[:, cap:] = _DEFAULTS[:, None, None, None]
+        self._pool = pool
+        tij = np.zeros((new_cap, 2), dtype=np.int64)
+        tij[:cap] = self._tile_ij
+        self._tile_ij = tij
+
+    def _slots_for(self, ti: np.ndarray, tj: np.ndarray) -> np.ndarray:
+        """Slot of each (ti, tj) tile, allocating new tiles (loop over tiles only)."""
+        ti0, tj0 = int(ti.min()), int(tj.min())
+        tw = int(tj.max()) - tj0 + 1
+        tkey = (ti - ti0) * tw + (tj - tj0)
+        uk = np.flatnonzero(np.bincount(tkey))
+        table = np.empty(int(uk.max()) + 1, dtype=np.int64)
+        new = []
+        for k in uk.tolist():
+            ij = (ti0 + k // tw, tj0 + k % tw)
+            s = self._slot_of.get(ij)
+            if s is None:
+                s = self._n_slots + len(new)
+                new.append(ij)
+                self._slot_of[ij] = s
+            table[k] = s
+        if new:
+            self._grow_pool(self._n_slots + len(new))
+            self._tile_ij[self._n_slots:self._n_slots + len(new)] = new
+            self._n_slots += len(new)
+        return table[tkey]
+
+    def _camera_index(self, pos: np.ndarray, direction: np.ndarray) -> int:
+        if self._n_cams == self._cam_pos.shape[0]:
+            cap = max(16, 2 * self._n_cams)
+            p = np.zeros((cap, 3))
+            d = np.zeros((cap, 3))
+            p[:self._n_cams] = self._cam_pos[:self._n_cams]
+            d[:self._n_cams] = self._cam_dir[:self._n_cams]
+            self._cam_pos, self._cam_dir = p, d
+        if self._n_cams:
+            self._odometer += float(np.linalg.norm(pos - self._cam_pos[self._n_cams - 1]))
+        self._cam_pos[self._n_cams] = pos
+        self._cam_dir[self._n_cams] = direction
+        self._n_cams += 1
+        return self._n_cams - 1
+
+    # ------------------------------------------------------------ update
+    def integrate(self, points, T_world_camera, frame_index: int, camera_position_world=None) -> dict:
+        """Fuse one frame's points into the map.
+
+        Parameters
+        ----------
+        points : PointCloud
+            ``xyz`` float32 (N, 3) camera frame, metres; ``depth_var`` float32 (N,) m^2
+            (``confidence`` and ``uv`` are not needed).
+        T_world_camera : array_like (4, 4)
+            Rigid pose of the left camera, ``T_world_body @ T_body_camera``.
+        frame_index : int
+            Index of the frame (a frame integrated twice counts once).
+        camera_position_world : array_like (3,), optional
+            Camera position used for independence and odometry; default the pose's translation.
+
+        Returns
+        -------
+        dict
+            ``n_points`` (used), ``n_cells`` (updated), ``n_new``, ``n_fused``, ``n_inconsistent``,
+            ``n_switched``, ``n_mixed``, ``n_tiles``, ``ms``.
+        """
+        t0 = time.perf_counter()
+        p = self.params
+        T = _check_pose(T_world_camera)
+        xyz, dvar = _check_points(points)
+        if camera_position_world is None:
+            cam_pos = T[:3, 3].copy()
+        else:
+            cam_pos = np.asarray(camera_position_world, dtype=np.float64).reshape(3)
+        cam_idx = self._camera_index(cam_pos, T[:3, 2])
+        self.frames_integrated += 1
+        stats = {"n_points": 0, "n_cells": 0, "n_new": 0, "n_fused": 0, "n_inconsistent": 0,
+                 "n_switched": 0, "n_mixed": 0, "n_tiles": self._n_slots, "ms": 0.0}
+
+        # world frame, column by column (faster than an (N,3)@(3,3) matmul)
+        R = T[:3, :3].astype(np.float32)
+        t = T[:3, 3].astype(np.float32)
+        cx, cy, cz = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+        dx = R[0, 0] * cx + R[0, 1] * cy + R[0, 2] * cz      # R p_c (world offset from camera)
+        dy = R[1, 0] * cx + R[1, 1] * cy + R[1, 2] * cz
+        dz = R[2, 0] * cx + R[2, 1] * cy + R[2, 2] * cz
+        ok = (cz > 0) & np.isfinite(dx + dy + dz) & (dvar >= 0) & (dvar < np.inf)
+        n_ok = int(np.count_nonzero(ok))
+        if n_ok > p.max_points_per_frame:
+            rng = np.random.default_rng(int(frame_index) & 0xFFFFFFFF)
+            ok &= rng.random(ok.shape[0]) < (p.max_points_per_frame / n_ok)
+            n_ok = int(np.count_nonzero(ok))
+        if n_ok == 0:
+            stats["ms"] = (time.perf_counter() - t0) * 1e3
+            return stats
+        if n_ok < ok.shape[0]:
+            dx, dy, dz, cz, dvar = dx[ok], dy[ok], dz[ok], cz[ok], dvar[ok]
+        # height variance (module docstring, step 2): R r_c = (R p_c) / Z
+        iz2 = 1.0 / (cz * cz)
+        f2 = (dz * dz + np.float32(p.horizontal_slope ** 2) * (dx * dx + dy * dy)) * iz2
+        var = dvar * f2
+        var += np.float32(p.min_height_sigma_m ** 2)
+        wx, wy, wz = dx + t[0], dy + t[1], dz + t[2]
+
+        inv = np.float32(1.0 / self.res)
+        gj = np.floor(wx * inv).astype(np.int64)
+        gi = np.floor(wy * inv).astype(np.int64)
+        i0, j0 = int(gi.min()), int(gj.min())
+        w = int(gj.max()) - j0 + 1
+        h = int(gi.max()) - i0 + 1
+        key = (gi - i0) * w + (gj - j0)
+        if h * w <= max(4_000_000, 8 * key.shape[0]):
+            n_bins = h * w
+            bins, z_m, var_m, mixed = reduce_cells(key, wz, var, n_bins,
+                                                   independent_points=p.independent_points,
+                                                   mixed_spread_m=p.mixed_spread_m,
+                                                   min_var=p.min_height_sigma_m ** 2)
+            ci = bins // w + i0
+            cj = bins % w + j0
+        else:  # very sparse frame spread over a huge area: compact the keys by sorting
+            ukey, key_c = np.unique(key, return_inverse=True)
+            bins, z_m, var_m, mixed = reduce_cells(key_c.ravel(), wz, var, ukey.shape[0],
+                                                   independent_points=p.independent_points,
+                                                   mixed_spread_m=p.mixed_spread_m,
+                                                   min_var=p.min_height_sigma_m ** 2)
+            ci = ukey[bins] // w + i0
+            cj = ukey[bins] % w + j0
+        stats["n_points"] = n_ok
+        stats["n_mixed"] = int(np.count_nonzero(mixed))
+        stats.update(self._fuse(ci, cj, z_m, var_m, int(frame_index), cam_idx))
+        bb = (int(ci.min()), int(ci.max()), int(cj.min()), int(cj.max()))
+        if self._bbox is None:
+            self._bbox = bb
+        else:
+            a = self._bbox
+            self._bbox = (min(a[0], bb[0]), max(a[1], bb[1]), min(a[2], bb[2]), max(a[3], bb[3]))
+        stats["n_tiles"] = self._n_slots
+        stats["ms"] = (time.perf_counter() - t0) * 1e3
+        return stats
+
+    def _fuse(self, ci, cj, z, R, frame_index: int, cam_idx: int) -> dict:
+        p = self.params
+        Tc = self.T
+        ti, tj = ci // Tc, cj // Tc
+        slots = self._slots_for(ti, tj)
+        flat = slots * (Tc * Tc) + (ci - ti * Tc) * Tc + (cj - tj * Tc)
+        pool = self._pool.reshape(_NCH, -1)
+        g = pool[:, flat].astype(np.float64)
+        h, P, na, ni, nd, ah, aP, an, lf, lc, odo, nf = g
+
+        new = ~np.isfinite(h)
+        old = ~new
+        distinct = lf != frame_index
+        # independence: camera moved or turned enough since the cell's last independent frame
+        lci = np.where(lc >= 0, lc, cam_idx).astype(np.int64)
+        moved = np.linalg.norm(self._cam_pos[lci] - self._cam_pos[cam_idx], axis=1) >= p.independent_move_m
+        cosang = np.clip(self._cam_dir[lci] @ self._cam_dir[cam_idx], -1.0, 1.0)
+        turned = np.degrees(np.arccos(cosang)) >= p.independent_turn_deg
+        indep = distinct & (new | moved | turned | (lc < 0))
+
+        Pp = np.where(old, P + p.motion_var_per_m * np.maximum(self._odometer - odo, 0.0), P)
+        S = Pp + R + p.min_height_sigma_m ** 2
+        g2 = p.gate_sigma ** 2
+        with np.errstate(invalid="ignore"):
+            cons = old & ((z - h) ** 2 <= g2 * S)
+        incon = old & ~cons
+
+        hn, Pn = h.copy(), P.copy()
+        # new cells
+        hn[new] = z[new]
+        Pn[new] = R[new]
+        na[new], ni[new], nd[new], an[new] = 1, 1, 0, 0
+        ah[new], aP[new] = np.nan, np.nan
+        # consistent: Kalman update
+        K = Pp[cons] / (Pp[cons] + R[cons])
+        hn[cons] = h[cons] + K * (z[cons] - h[cons])
+        Pn[cons] = (1.0 - K) * Pp[cons]
+        na[cons] += distinct[cons]
+        ni[cons] += indep[cons]
+        an[cons] = np.maximum(an[cons] - 1, 0)
+        # inconsistent: competing hypothesis
+        with np.errstate(invalid="ignore"):
+            alt_ok = incon & (an > 0) & ((z - ah) ** 2 <= g2 * (aP + R + p.min_height_sigma_m ** 2))
+        alt_new = incon & ~alt_ok
+        Ka = aP[alt_ok] / (aP[alt_ok] + R[alt_ok])
+        ah[alt_ok] = ah[alt_ok] + Ka * (z[alt_ok] - ah[alt_ok])
+        aP[alt_ok] = (1.0 - Ka) * aP[alt_ok]
+        an[alt_ok] += distinct[alt_ok]
+        ah[alt_new], aP[alt_new], an[alt_new] = z[alt_new], R[alt_new], 1
+        nd[incon] += distinct[incon]
+        switch = incon & (((ah > h) & (an >= p.switch_frames)) | (an >= 2 * p.switch_frames))
+        hn[switch], Pn[switch] = ah[switch], aP[switch]
+        na[switch], ni[switch], nd[switch], an[switch] = an[switch], 1, 0, 0
+        ah[switch], aP[switch] = np.nan, np.nan
+        # independence bookkeeping
+        lc = np.where(indep | switch, cam_idx, lc)
+        nf += distinct
+        lf[:] = frame_index
+        odo[:] = self._odometer
+
+        out = np.stack([hn, Pn, na, ni, nd, ah, aP, an, lf, lc, odo, nf]).astype(np.float32)
+        pool[:, flat] = out
+        return {"n_cells": int(flat.shape[0]), "n_new": int(new.sum()), "n_fused": int(cons.sum()),
+                "n_inconsistent": int(incon.sum()), "n_switched": int(switch.sum())}
+
+    # ------------------------------------------------------------ output
+    def snapshot(self) -> ElevationMap:
+        """The fused map as a dense :class:`ElevationMap` over the bounding box of the cells seen.
+
+        Cost is one copy of the touched tiles plus a few vectorised operations over the
+        box (no per-point work).  An empty mapper gives a (0, 0) map at the world origin.
+        """
+        if self._bbox is None:
+            z = np.zeros((0, 0), dtype=np.float32)
+            return ElevationMap(GridGeometry((0.0, 0.0), self.res, (0, 0)), z, z.copy(), z.copy(), z.copy())
+        Tc = self.T
+        i0, i1, j0, j1 = self._bbox
+        ti0, ti1, tj0, tj1 = i0 // Tc, i1 // Tc, j0 // Tc, j1 // Tc
+        nti, ntj = ti1 - ti0 + 1, tj1 - tj0 + 1
+        ns = self._n_slots
+        tij = self._tile_ij[:ns]
+        chans = (_H, _P, _NA, _NI, _ND, _ODO, _NF)
+        dense = np.empty((len(chans), nti, Tc, ntj, Tc), dtype=np.float32)
+        dense[...] = _DEFAULTS[list(chans)][:, None, None, None, None]
+        src = self._pool[list(chans), :ns]                      # (C, ns, T, T)
+        dense[:, tij[:, 0] - ti0, :, tij[:, 1] - tj0, :] = src.transpose(1, 0, 2, 3)
+        dense = dense.reshape(len(chans), nti * Tc, ntj * Tc)
+        r0, c0 = i0 - ti0 * Tc, j0 - tj0 * Tc
+        dense = dense[:, r0:r0 + (i1 - i0 + 1), c0:c0 + (j1 - j0 + 1)]
+        h, P, na, ni, nd, odo, nf = dense
+        p = self.params
+        var = P + np.float32(p.motion_var_per_m) * np.maximum(np.float32(self._odometer) - odo, 0)
+        g2 = np.float32(p.good_sigma_m ** 2)
+        A = np.float32(p.agree_frames)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ver = (np.minimum(ni, A) / A) * (g2 / (g2 + var)) * (na / np.maximum(na + nd, 1))
+        ver = np.where(np.isfinite(h), ver, np.nan).astype(np.float32)
+        geom = GridGeometry((j0 * self.res, i0 * self.res), self.res, h.shape)
+        return ElevationMap(geom, np.ascontiguousarray(h), np.ascontiguousarray(var, dtype=np.float32),
+                            ver, np.ascontiguousarray(nf))
+
+
+def _check_pose(T) -> np.ndarray:
+    from pipeline.types import is_rigid
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4) or not is_rigid(T, tol=1e-3):
+        raise InputError("T_world_camera", None, f"expected a rigid 4x4 transform, got shape {T.shape}"
+                         if T.shape != (4, 4) else "expected a rigid 4x4 transform (rotation + translation)")
+    return T
+
+
+def _check_points(points):
+    try:
+        xyz = np.asarray(points.xyz, dtype=np.float32)
+        dvar = np.asarray(points.depth_var, dtype=np.float32)
+    except AttributeError as e:
+        raise InputError("points", None, f"expected a PointCloud with xyz and depth_var: {e}") from None
+    if xyz.ndim != 2 or xyz.shape[1] != 3:
+        raise InputError("points", "xyz", f"expected shape (N, 3), got {xyz.shape}")
+    if dvar.shape != (xyz.shape[0],):
+        raise InputError("points", "depth_var", f"expected shape ({xyz.shape[0]},), got {dvar.shape}")
+    return xyz, dvar
+
+
+# ------------------------------------------------------------------ mesh
+def elevation_mesh(emap: ElevationMap, vertex_colors=None):
+    """Triangle mesh of the known surface of an elevation map.
+
+    Vertices sit at the centres of known cells (world x, y, height); each 2x2 block of
+    cells gives two triangles when all four are known, one when exactly three are, and
+    none otherwise, so no face spans an unknown cell.  Faces wind counter-clockwise seen
+    from above (normals up).
+
+    Parameters
+    ----------
+    emap : ElevationMap
+    vertex_colors : ndarray (H, W, 3|4) uint8 or float in [0, 1], optional
+        Colour of each cell.
+
+    Returns
+    -------
+    trimesh.Trimesh
+        ``vertices`` float64 (V, 3), ``faces`` int64 (F, 3); empty when nothing is known.
+    """
+    import trimesh
+
+    h = emap.height
+    H, W = h.shape
+    known = np.isfinite(h)
+    vid = np.full((H, W), -1, dtype=np.int64)
+    n = int(known.sum())
+    vid[known] = np.arange(n)
+    ii, jj = np.nonzero(known)
+    xy = emap.geometry.index_to_world(ii, jj)
+    verts = np.column_stack([xy, h[known].astype(np.float64)])
+    faces = np.zeros((0, 3), dtype=np.int64)
+    if H >= 2 and W >= 2:
+        a, b = vid[:-1, :-1].ravel(), vid[:-1, 1:].ravel()
+        d, c = vid[1:, :-1].ravel(), vid[1:, 1:].ravel()
+        ka, kb, kc, kd = a >= 0, b >= 0, c >= 0, d >= 0
+        nk = ka.astype(int) + kb + kc + kd
+        f4 = nk == 4
+        three = nk == 3
+        tris = [np.column_stack([a[f4], b[f4], c[f4]]), np.column_stack([a[f4], c[f4], d[f4]])]
+        for miss, tri in ((~ka, (b, c, d)), (~kb, (a, c, d)), (~kc, (a, b, d)), (~kd, (a, b, c))):
+            m = three & miss
+            tris.append(np.column_stack([t[m] for t in tri]))
+        faces = np.concatenate(tris, axis=0).astype(np.int64)
+    colors = None
+    if vertex_colors is not None:
+        vc = np.asarray(vertex_colors)
+        if vc.shape[:2] != (H, W) or vc.ndim != 3 or vc.shape[2] not in (3, 4):
+            raise ValueError(f"vertex_colors must be (H, W, 3|4) = ({H}, {W}, 3|4), got {vc.shape}")
+        vc = vc[known]
+        if vc.dtype != np.uint8:
+            vc = np.clip(np.round(vc.astype(np.float64) * 255), 0, 255).astype(np.uint8)
+        colors = vc
+    return trimesh.Trimesh(vertices=verts, faces=faces, vertex_colors=colors, process=False)

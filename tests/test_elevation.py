@@ -1,0 +1,365 @@
+"""Known-answer tests of pipeline.elevation: fusion, gating, occlusion, veridicity, growth, mesh."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from pipeline.elevation import ElevationMap, ElevationMapper, elevation_mesh, reduce_cells
+from pipeline.errors import InputError
+from pipeline.grid import GridGeometry
+from pipeline.params import ElevationParams
+from pipeline.types import CameraModel, camera_mount, invert, pose_2d, transform_points
+
+CAM = CameraModel(640, 480, 450.0, 450.0, 319.5, 239.5, 0.12)
+MOUNT = camera_mount(0.5, 20.0)
+SIGMA_D = 0.3
+
+
+@dataclass(frozen=True)
+class Cloud:
+    xyz: np.ndarray
+    depth_var: np.ndarray
+    confidence: np.ndarray
+    uv: np.ndarray
+
+
+def cast(T_world_camera, boxes=(), stride=4, max_range=6.0, rng=None, sigma_d=SIGMA_D, bias_m=0.0):
+    """Ray-cast a flat ground z=0 plus axis-aligned boxes; return a noisy stereo-like Cloud.
+
+    boxes: (xmin, xmax, ymin, ymax, zmax) each, standing on the ground.  Depth noise is
+    the stereo model sigma_Z = Z^2 / (fx B) sigma_d along the ray; ``bias_m`` adds a
+    constant to every world height (an outlier frame).
+    """
+    T = np.asarray(T_world_camera, dtype=np.float64)
+    u, v = np.meshgrid(np.arange(0, CAM.width, stride), np.arange(0, CAM.height, stride))
+    u, v = u.ravel(), v.ravel()
+    rc = np.column_stack([(u - CAM.cx) / CAM.fx, (v - CAM.cy) / CAM.fy, np.ones(u.size)])
+    rw = rc @ T[:3, :3].T
+    o = T[:3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(rw[:, 2] < 0, -o[2] / rw[:, 2], np.inf)  # ground hit, in units of Z
+        for (x0, x1, y0, y1, z1) in boxes:
+            lo = np.array([x0, y0, -1.0])
+            hi = np.array([x1, y1, z1])
+            ta = (lo - o) / rw
+            tb = (hi - o) / rw
+            tmin = np.nanmax(np.minimum(ta, tb), axis=1)
+            tmax = np.nanmin(np.maximum(ta, tb), axis=1)
+            hit = (tmax >= tmin) & (tmin > 0)
+            s = np.where(hit & (tmin < s), tmin, s)
+    keep = np.isfinite(s) & (s < max_range)
+    Z = s[keep]
+    rc = rc[keep]
+    rng = rng if rng is not None else np.random.default_rng(0)
+    sz = Z ** 2 / (CAM.fx * CAM.baseline_m) * sigma_d
+    Zn = Z + rng.normal(0.0, 1.0, Z.size) * sz
+    xyz = rc * Zn[:, None]
+    if bias_m:
+        pw = transform_points(T, xyz)
+        pw[:, 2] += bias_m
+        xyz = transform_points(invert(T), pw)
+    n = Z.size
+    return Cloud(xyz.astype(np.float32), (sz ** 2).astype(np.float32), np.ones(n, np.float32),
+                 np.column_stack([u[keep], v[keep]]).astype(np.int32))
+
+
+def cam_pose(x, y, yaw=0.0):
+    return pose_2d(x, y, yaw) @ MOUNT
+
+
+def cell_value(emap: ElevationMap, layer: str, x: float, y: float) -> float:
+    i, j = emap.geometry.world_to_index([x, y])
+    assert emap.geometry.contains(i, j), (x, y)
+    return float(getattr(emap, layer)[i, j])
+
+
+def region(emap: ElevationMap, layer: str, x0, x1, y0, y1) -> np.ndarray:
+    X, Y = emap.geometry.cell_centers()
+    m = (X > x0) & (X < x1) & (Y > y0) & (Y < y1)
+    return getattr(emap, layer)[m]
+
+
+# ---------------------------------------------------------------- transform
+def test_world_transform_lands_points_in_known_cells():
+    p = ElevationParams(resolution_m=0.1, tile_cells=8)
+    m = ElevationMapper(p)
+    T = cam_pose(2.0, -1.0, np.pi / 2)        # camera at (2, -1), looking along +y
+    world = np.array([[2.05, 1.05, 0.30],      # cell j=20, i=10
+                      [-0.35, 0.25, -0.10],    # cell j=-4, i=2
+                      [2.05, 1.05, 0.30]])
+    xyz = transform_points(invert(T), world).astype(np.float32)
+    m.integrate(Cloud(xyz, np.full(3, 1e-6, np.float32), np.ones(3, np.float32), np.zeros((3, 2), np.int32)),
+                T, frame_index=0)
+    e = m.snapshot()
+    assert e.geometry.origin_xy == pytest.approx((-0.4, 0.2))
+    assert e.geometry.shape == (9, 25)          # rows i=2..10, cols j=-4..20
+    assert e.height[10 - 2, 20 + 4] == pytest.approx(0.30, abs=1e-5)
+    assert e.height[2 - 2, -4 + 4] == pytest.approx(-0.10, abs=1e-5)
+    assert np.count_nonzero(e.known) == 2
+    # origin is a multiple of the resolution from world (0, 0)
+    assert np.allclose(np.array(e.geometry.origin_xy) / 0.1, np.round(np.array(e.geometry.origin_xy) / 0.1))
+
+
+def test_height_variance_follows_the_ray():
+    """A point straight below a downward camera has var_z = depth_var + floor^2; a horizontal
+    ray has var_z = slope^2 * depth_var + floor^2."""
+    from pipeline.elevation import point_height_variance
+    R_down = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])   # optical z -> world -z
+    xyz = np.array([[0.0, 0.0, 2.0], [1.0, 0.0, 2.0]], np.float32)
+    dv = np.array([0.01, 0.01], np.float32)
+    v = point_height_variance(xyz, dv, R_down, 0.005, 0.3)
+    assert v[0] == pytest.approx(0.01 + 0.005 ** 2, rel=1e-5)
+    # oblique ray (x/z = 0.5): R r_c = (0.5, 0, -1) -> 0.01 * (1 + 0.09 * 0.25)
+    assert v[1] == pytest.approx(0.01 * (1 + 0.09 * 0.25) + 0.005 ** 2, rel=1e-5)
+    R_fwd = camera_mount(0.5, 0.0)[:3, :3]                            # level camera
+    v = point_height_variance(np.array([[0.0, 0.0, 3.0]], np.float32), dv[:1], R_fwd, 0.005, 0.3)
+    assert v[0] == pytest.approx(0.09 * 0.01 + 0.005 ** 2, rel=1e-5)
+
+
+# ---------------------------------------------------------------- fusion
+def test_flat_plane_converges_and_variance_shrinks():
+    m = ElevationMapper(ElevationParams())
+    rng = np.random.default_rng(1)
+    errs, vars_ = [], []
+    for k in range(6):
+        T = cam_pose(0.1 * k, 0.05 * ((-1) ** k))
+        m.integrate(cast(T, rng=rng, sigma_d=1.0, stride=2), T, frame_index=k)
+        e = m.snapshot()
+        if k == 0:
+            X, Y = e.geometry.cell_centers()
+            sel = (X > 1.5) & (X < 2.5) & (np.abs(Y) < 0.5) & e.known
+            assert sel.sum() > 0.95 * np.count_nonzero((X > 1.5) & (X < 2.5) & (np.abs(Y) < 0.5))
+            xy = np.column_stack([X[sel], Y[sel]])
+        i, j = e.geometry.world_to_index(xy)
+        h, var = e.height[i, j], e.variance[i, j]
+        assert np.isfinite(h).all()
+        errs.append(np.sqrt(np.mean(h ** 2)))
+        vars_.append(np.median(var))
+    assert errs[-1] < 0.6 * errs[0]
+    assert errs[-1] < 0.01
+    assert all(b < a for a, b in zip(vars_, vars_[1:]))
+    assert vars_[-1] < vars_[0] / 4
+
+
+def test_occluded_region_stays_unknown():
+    box = (2.0, 2.3, -0.3, 0.3, 0.5)
+    m = ElevationMapper(ElevationParams())
+    T = cam_pose(0.0, 0.0)
+    m.integrate(cast(T, boxes=[box], stride=2), T, frame_index=0)
+    e = m.snapshot()
+    # shadow: the ray from the camera (0.5 m high) over the 0.5 m box top never comes down
+    shadow = region(e, "height", 2.45, 3.5, -0.15, 0.15)
+    assert shadow.size > 0 and np.isnan(shadow).all()
+    sides = region(e, "height", 2.45, 3.5, 0.6, 0.9)
+    assert np.isfinite(sides).mean() > 0.9 and np.nanmax(np.abs(sides)) < 0.05
+    front = region(e, "height", 1.2, 1.9, -0.2, 0.2)
+    assert np.isfinite(front).all()
+
+
+def test_rock_top_is_not_averaged_away():
+    box = (2.0, 2.3, -0.15, 0.15, 0.3)
+    m = ElevationMapper(ElevationParams())
+    rng = np.random.default_rng(2)
+    for k in range(4):
+        T = cam_pose(0.1 * k, 0.0)
+        m.integrate(cast(T, boxes=[box], stride=2, rng=rng), T, frame_index=k)
+    e = m.snapshot()
+    top = region(e, "height", 2.0, 2.3, -0.15, 0.15)   # every cell touching the box
+    assert np.isfinite(top).mean() > 0.9
+    assert np.nanmin(top) > 0.22                          # edge cells keep the upper surface
+    inner = region(e, "height", 2.05, 2.25, -0.1, 0.1)
+    assert np.nanmedian(inner) == pytest.approx(0.3, abs=0.02)
+    ground = region(e, "height", 1.0, 1.8, -0.5, 0.5)
+    assert np.nanmax(np.abs(ground)) < 0.05
+
+
+def test_outlier_frame_does_not_corrupt_good_cells():
+    m = ElevationMapper(ElevationParams())
+    rng = np.random.default_rng(3)
+    for k in range(5):
+        T = cam_pose(0.1 * k, 0.0)
+        m.integrate(cast(T, rng=rng), T, frame_index=k)
+    before = m.snapshot()
+    T = cam_pose(0.5, 0.0)
+    st = m.integrate(cast(T, rng=rng, bias_m=0.4), T, frame_index=5)   # whole frame 0.4 m too high
+    assert st["n_inconsistent"] > 0.9 * st["n_cells"] - st["n_new"]
+    after = m.snapshot()
+    h0 = region(before, "height", 1.0, 2.5, -0.5, 0.5)
+    h1 = region(after, "height", 1.0, 2.5, -0.5, 0.5)
+    assert np.nanmax(np.abs(h1 - h0)) < 1e-6
+    v0 = region(before, "veridicity", 1.0, 2.5, -0.5, 0.5)
+    v1 = region(after, "veridicity", 1.0, 2.5, -0.5, 0.5)
+    assert np.all(v1 <= v0 + 1e-6) and np.nanmean(v1) < np.nanmean(v0)   # disagreement lowers trust
+
+
+def test_repeated_taller_surface_wins():
+    """A cell first mapped as ground that then shows a consistent 0.3 m surface (an obstacle
+    placed or seen only now) switches to the taller surface after switch_frames frames."""
+    p = ElevationParams(resolution_m=0.1, tile_cells=8, switch_frames=2)
+    m = ElevationMapper(p)
+    T = cam_pose(0.0, 0.0)
+    target = np.array([[2.05, 0.05, 0.0]])
+
+    def one(z, k):
+        w = target.copy()
+        w[0, 2] = z
+        xyz = transform_points(invert(T), w).astype(np.float32)
+        return m.integrate(Cloud(xyz, np.full(1, 1e-4, np.float32), np.ones(1, np.float32),
+                                 np.zeros((1, 2), np.int32)), T, frame_index=k)
+
+    for k in range(4):
+        one(0.0, k)
+    one(0.3, 4)
+    assert cell_value(m.snapshot(), "height", 2.05, 0.05) == pytest.approx(0.0, abs=1e-4)
+    st = one(0.3, 5)
+    assert st["n_switched"] == 1
+    assert cell_value(m.snapshot(), "height", 2.05, 0.05) == pytest.approx(0.3, abs=1e-3)
+
+
+def test_veridicity_far_grazing_single_view_below_near_repeated_views():
+    m_far = ElevationMapper(ElevationParams())
+    m_near = ElevationMapper(ElevationParams())
+    rng = np.random.default_rng(4)
+    # cell at x = 5.5: seen once from 5.5 m (grazing, ~5 deg)
+    T = cam_pose(0.0, 0.0)
+    m_far.integrate(cast(T, rng=rng), T, frame_index=0)
+    for k in range(4):  # same cell seen from ~1.5 m by moving cameras
+        T = cam_pose(3.7 + 0.1 * k, 0.02 * k)
+        m_near.integrate(cast(T, rng=rng), T, frame_index=k)
+    ef, en = m_far.snapshot(), m_near.snapshot()
+    X, Y = ef.geometry.cell_centers()
+    sel = (X > 5.3) & (X < 5.7) & (np.abs(Y) < 0.3) & ef.known
+    assert sel.sum() >= 5
+    xy = np.column_stack([X[sel], Y[sel]])
+    i, j = en.geometry.world_to_index(xy)
+    v_far = ef.veridicity[sel]
+    v_near = en.veridicity[i, j]
+    assert np.all(np.isfinite(v_near))
+    assert v_far.max() < 0.2
+    assert np.median(v_near) > 0.6
+    assert np.all(v_far < v_near)
+    assert v_far.min() >= 0.0 and v_near.max() <= 1.0
+
+
+def test_frames_from_the_same_viewpoint_are_not_independent():
+    p = ElevationParams()
+    m = ElevationMapper(p)
+    rng = np.random.default_rng(5)
+    T = cam_pose(0.0, 0.0)
+    for k in range(4):
+        m.integrate(cast(T, rng=rng), T, frame_index=k)
+    e1 = m.snapshot()
+    m2 = ElevationMapper(p)
+    for k in range(4):
+        T = cam_pose(0.1 * k, 0.0)
+        m2.integrate(cast(T, rng=rng), T, frame_index=k)
+    e2 = m2.snapshot()
+    assert cell_value(e1, "n_frames", 1.525, 0.025) == 4
+    assert cell_value(e1, "veridicity", 1.525, 0.025) < 0.5 * cell_value(e2, "veridicity", 1.525, 0.025)
+
+
+# ---------------------------------------------------------------- growth
+def test_map_grows_beyond_initial_bounds_with_tiles():
+    p = ElevationParams(tile_cells=16)
+    m = ElevationMapper(p)
+    rng = np.random.default_rng(6)
+    T = cam_pose(0.0, 0.0)
+    m.integrate(cast(T, stride=8, rng=rng), T, frame_index=0)
+    e0 = m.snapshot()
+    tiles0 = m.n_tiles
+    T = cam_pose(-20.0, 15.0, np.pi)            # far away, looking towards -x
+    m.integrate(cast(T, stride=8, rng=rng), T, frame_index=1)
+    e1 = m.snapshot()
+    x0, x1, y0, y1 = e1.geometry.extent
+    assert x0 < -25 and y1 > 15 and x1 > 5
+    assert e1.geometry.extent[1] >= e0.geometry.extent[1] - 1e-9
+    # memory follows the area seen, not the bounding box
+    assert m.n_tiles <= 2 * tiles0 + 4
+    box_tiles = (e1.geometry.rows / 16 + 1) * (e1.geometry.cols / 16 + 1)
+    assert m.n_tiles < 0.3 * box_tiles
+    # first frame's cells are intact in the grown map
+    assert cell_value(e1, "height", 2.0, 0.0) == pytest.approx(cell_value(e0, "height", 2.0, 0.0))
+    # the gap between the two views is unknown, not interpolated
+    assert np.isnan(region(e1, "height", -12, -8, 5, 10)).all()
+
+
+def test_empty_and_bad_input():
+    m = ElevationMapper()
+    e = m.snapshot()
+    assert e.geometry.shape == (0, 0)
+    with pytest.raises(InputError):
+        m.integrate(Cloud(np.zeros((2, 3), np.float32), np.zeros(2, np.float32), np.ones(2, np.float32),
+                          np.zeros((2, 2), np.int32)), np.ones((4, 4)), frame_index=0)
+    with pytest.raises(InputError):
+        m.integrate(object(), np.eye(4), frame_index=0)
+    # NaN points and points behind the camera are dropped, not fused
+    xyz = np.array([[np.nan, 0, 1], [0, 0, -1], [0, 0, 2]], np.float32)
+    st = m.integrate(Cloud(xyz, np.full(3, 1e-4, np.float32), np.ones(3, np.float32), np.zeros((3, 2), np.int32)),
+                     np.eye(4), frame_index=0)
+    assert st["n_points"] == 1 and st["n_cells"] == 1
+
+
+# ---------------------------------------------------------------- reduction
+def test_reduction_mean_for_one_surface_upper_cluster_for_two():
+    rng = np.random.default_rng(7)
+    z1 = rng.normal(0.0, 0.005, 100)                                 # one surface
+    z2 = np.concatenate([rng.normal(0.0, 0.005, 90), rng.normal(0.3, 0.005, 10)])  # ground + rock top
+    z3 = np.concatenate([rng.normal(0.0, 0.005, 99), [1.0]])        # ground + one stray point
+    z = np.concatenate([z1, z2, z3]).astype(np.float32)
+    key = np.repeat([0, 1, 2], 100)
+    var = np.full(300, 0.005 ** 2, np.float32)
+    bins, zm, vm, mixed = reduce_cells(key, z, var, 3, independent_points=4, mixed_spread_m=0.03, min_var=1e-6)
+    assert list(bins) == [0, 1, 2]
+    assert zm[0] == pytest.approx(0.0, abs=0.003) and not mixed[0]
+    assert zm[1] == pytest.approx(0.3, abs=0.005) and mixed[1]
+    assert zm[2] == pytest.approx(0.0, abs=0.003)
+    assert vm[0] == pytest.approx(0.005 ** 2 / 4)
+
+
+# ---------------------------------------------------------------- files
+def test_save_npz_layout(tmp_path):
+    m = ElevationMapper()
+    T = cam_pose(0.0, 0.0)
+    m.integrate(cast(T, stride=8), T, frame_index=0)
+    e = m.snapshot()
+    e.save_npz(tmp_path / "elevation.npz")
+    with np.load(tmp_path / "elevation.npz") as z:
+        for k in ("height", "variance", "veridicity"):
+            assert z[k].dtype == np.float32 and z[k].shape == e.geometry.shape
+        assert z["origin_xy"].dtype == np.float64 and z["origin_xy"].shape == (2,)
+        assert float(z["resolution_m"]) == pytest.approx(0.05)
+        assert np.array_equal(np.isnan(z["height"]), np.isnan(z["veridicity"]))
+    e2 = ElevationMap.load_npz(tmp_path / "elevation.npz")
+    assert e2.geometry == e.geometry
+    np.testing.assert_array_equal(e2.height, e.height)
+    with pytest.raises(InputError):
+        ElevationMap.load_npz(tmp_path / "missing.npz")
+
+
+def test_mesh_faces_only_between_known_cells(tmp_path):
+    import trimesh
+    h = np.array([[0.0, 0.1, 0.2],
+                  [0.0, np.nan, 0.2],
+                  [0.0, 0.1, 0.2]], np.float32)
+    g = GridGeometry((1.0, 2.0), 0.5, (3, 3))
+    e = ElevationMap(g, h, np.zeros_like(h), np.ones_like(h))
+    mesh = elevation_mesh(e)
+    assert len(mesh.vertices) == 8
+    assert len(mesh.faces) == 4                 # each of the four 2x2 blocks has 3 known cells
+    assert np.allclose(mesh.vertices.min(axis=0), [1.25, 2.25, 0.0])
+    assert np.all(mesh.face_normals[:, 2] > 0)  # wound counter-clockwise seen from above
+    h2 = np.zeros((3, 4), np.float32)
+    h2[:, 2] = np.nan                           # an unknown column splits the surface
+    e2 = ElevationMap(GridGeometry((0, 0), 1.0, (3, 4)), h2, h2.copy(), h2.copy())
+    mesh2 = elevation_mesh(e2, vertex_colors=np.full((3, 4, 3), 200, np.uint8))
+    assert len(mesh2.faces) == 4                # the 2x2 blocks of cols 0-1 only
+    assert mesh2.vertices[mesh2.faces][:, :, 0].max() <= 1.5
+    for ext in ("ply", "glb"):
+        path = tmp_path / f"m.{ext}"
+        mesh2.export(path)
+        back = trimesh.load(path, force="mesh", process=False)
+        assert len(back.faces) == 4 and len(back.vertices) == 9
+        assert np.allclose(np.sort(back.vertices[:, 0]), np.sort(mesh2.vertices[:, 0]), atol=1e-6)
