@@ -35,12 +35,19 @@ Tests (all per cell, vectorised over every cell at once):
 Robust plane ("obstacle bands wider than the obstacle", PLANNING_NOTES.md)
 --------------------------------------------------------------------------
 A plain least-squares plane through a cell holding a box edge tilts toward
-the box: the residual then under-states the box (a 0.15 m box covering half a
-cell can leave every residual under 0.1 m) and the plane no longer represents
-the ground.  With ``terrain.robust_fit`` (default) the plane is refitted
-``ROBUST_ITERATIONS`` times to the *lower part* of the cell: points lying more
-than ``h_max_m / 2`` above the current plane are excluded from the next fit
-(a positive obstacle is what sticks up from the ground).  The final residual
+the box: the residual then under-states the box (a 0.2 m box over half a
+0.2 m cell leaves every residual under 0.06 m and turns the cell into a 55 deg
+"ramp"; a 0.15 m box in a chequer pattern leaves a level plane at 0.075 m and
+residuals of 0.075 m) and the plane no longer represents the ground.  With
+``terrain.robust_fit`` (default) the plane is fitted to the *lower part* of the
+cell instead (a positive obstacle is what sticks up from the ground): starting
+from the level plane through the cell's lowest known height, the plane is
+refitted ``ROBUST_ITERATIONS`` times to the points lying less than
+``h_max_m / 2`` above the current plane.  A true plane (ramp) is recovered
+exactly, because any non-collinear subset of a plane gives that plane, and
+the later iterations take back all its points; when the first subset is
+degenerate (a steep ramp whose lowest band is one row) the plain
+least-squares plane is the starting point instead.  The final residual
 is then measured over *all* known points, so it is the obstacle's height
 above the ground plane.  Side effect, documented: in a ditch covering most of
 a cell the plane follows the ditch floor and the rim is what exceeds h_max;
@@ -375,15 +382,19 @@ def build_chessboard(emap, params: TerrainParams) -> Chessboard:
     U = np.tile(off, k)                                  # column offset -> x
     V = np.repeat(off, k)                                # row offset -> y
 
-    # ---- plane fit (robust: refit to the lower part)
+    # ---- plane fit (robust: refit to the lower part, starting from the lowest height)
     coef, fitted = _fit(known, z0, U, V)
     if params.robust_fit and h * w > 0:
         tau = ROBUST_EXCLUDE_FRACTION * params.h_max_m
-        for _ in range(ROBUST_ITERATIONS):
-            pred = coef[..., 0:1] * U + coef[..., 1:2] * V + coef[..., 2:3]
-            inl = known & ((zc - pred) < tau)
+        zmin = np.where(known, zc, np.inf).min(-1)
+        ref = np.stack([np.zeros_like(zmin), np.zeros_like(zmin), zmin], -1)   # level plane at the lowest point
+        for it in range(ROBUST_ITERATIONS):
+            pred = ref[..., 0:1] * U + ref[..., 1:2] * V + ref[..., 2:3]
+            with np.errstate(invalid="ignore"):
+                inl = known & ((zc - pred) < tau)
             new, ok = _fit(inl, z0, U, V)
-            coef = np.where(ok[..., None], new, coef)
+            ref = np.where(ok[..., None], new, coef if it == 0 else ref)
+        coef = np.where(fitted[..., None], ref, coef)
     pred = coef[..., 0:1] * U + coef[..., 1:2] * V + coef[..., 2:3]
     r = np.where(known, zc - pred, np.nan)               # (h, w, n)
     with np.errstate(invalid="ignore"):
