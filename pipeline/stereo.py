@@ -228,25 +228,37 @@ def _right_view_disparity(lg, rg, lo, n, params: StereoParams) -> np.ndarray:
     Matching the mirrored pair (right flipped as the left image, left flipped as
     the right one) gives the right view's disparity in mirrored coordinates.
     """
-    if params.lr_matcher == "same":
-        m = _matcher(params.algorithm, lo, n, params.block_size, params)
-    else:
-        m = _matcher("bm", lo, n, params.lr_block_size, params)
     lf = np.ascontiguousarray(rg[:, ::-1])
     rf = np.ascontiguousarray(lg[:, ::-1])
-    return _run(m, lf, rf, lo, n, params.pad_left_border)[:, ::-1]
+    if params.lr_matcher == "same":
+        m = _matcher(params.algorithm, lo, n, params.block_size, params)
+        return _run(m, lf, rf, lo, n, params.pad_left_border)[:, ::-1]
+    # cheap check: StereoBM, unpadded (its empty band is the right image's right border, whose
+    # left pixels then count as untested, which the soft check keeps): 20 % less work
+    m = _matcher("bm", lo, n, params.lr_block_size, params)
+    return _run(m, lf, rf, lo, n, False)[:, ::-1]
 
 
 def _lr_difference(d_left: np.ndarray, d_right: np.ndarray):
-    """|d_left(x) - d_right(x - d_left(x))| per left pixel (NaN where untestable) and an 'outside' mask."""
+    """Left-right disagreement per left pixel.
+
+    Returns
+    -------
+    diff : float32 (H, W)
+        ``|d_left(x) - d_right(x - d_left(x))|`` (nearest right pixel); NaN where
+        either has no value (untestable).
+    outside : bool (H, W)
+        Left pixels with a disparity that maps outside the right image.
+    """
     H, W = d_left.shape
-    xs = np.arange(W, dtype=np.float32)[None, :] - np.nan_to_num(d_left, nan=0.0)
-    xi = np.rint(xs).astype(np.int32)
-    outside = ((xi < 0) | (xi >= W)) & np.isfinite(d_left)
-    np.clip(xi, 0, W - 1, out=xi)
-    dr = np.take_along_axis(d_right, xi, axis=1)
-    diff = np.abs(dr - d_left)
-    return diff, outside
+    map_x = np.arange(W, dtype=np.float32)[None, :] - d_left  # NaN stays NaN
+    outside = (map_x < -0.5) | (map_x > W - 0.5)
+    np.nan_to_num(map_x, copy=False, nan=-8.0)
+    map_y = np.empty((H, W), np.float32)
+    map_y[:] = np.arange(H, dtype=np.float32)[:, None]
+    dr = cv2.remap(d_right, map_x, map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                   borderValue=float("nan"))
+    return np.abs(dr - d_left), outside
 
 
 def _edge_mask(d: np.ndarray, jump_px: float) -> np.ndarray:

@@ -1,0 +1,158 @@
+"""Stereo accuracy and speed: ours against plain OpenCV matchers, timed in the same run.
+
+Accuracy on Middlebury 2014 *Motorcycle* (quarter resolution, as shipped by
+scikit-image: ``skimage.data.stereo_motorcycle()``; D. Scharstein et al.,
+"High-resolution stereo datasets with subpixel-accurate ground truth", GCPR
+2014):
+
+- **bad-2.0**: fraction of the pixels a method gives a value (and that have
+  ground truth) whose disparity is more than 2 px off;
+- **invalid**: fraction of the pixels with ground truth left without a value.
+
+The search range is the same for every method (the ground truth's maximum,
+rounded up to a multiple of 16).  Speed: the same methods on the pair resized
+to the rover's 640x480 with the rover's default search range
+(``StereoParams.num_disparities``), best of N runs.  When the simulator is
+present, also the accuracy on a simulated 640x480 pair against its true
+disparity.
+
+Run: ``python -m pipeline bench stereo [--quick]``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import cv2
+import numpy as np
+
+from pipeline.params import StereoParams
+from pipeline.stereo import compute_disparity, raw_disparity, to_grey
+
+
+def _methods(p: StereoParams) -> dict:
+    """name -> f(left, right, max_disparity) -> float32 disparity (NaN none)."""
+    bm = replace(p, algorithm="bm", block_size=11)
+    return {
+        "plain SGBM": lambda l, r, m: raw_disparity(l, r, p, max_disparity=m, algorithm="sgbm", pad=False),
+        "plain SGBM (RGB)": lambda l, r, m: _plain_sgbm_rgb(l, r, p, m),
+        "plain BM": lambda l, r, m: raw_disparity(l, r, bm, max_disparity=m, algorithm="bm", pad=False),
+        "ours-SGBM": lambda l, r, m: compute_disparity(l, r, p, max_disparity=m).disparity,
+        "ours-SGBM, LR same": lambda l, r, m: compute_disparity(
+            l, r, replace(p, lr_matcher="same"), max_disparity=m).disparity,
+        "ours-SGBM, no LR": lambda l, r, m: compute_disparity(
+            l, r, replace(p, lr_check=False), max_disparity=m).disparity,
+        "ours-BM": lambda l, r, m: compute_disparity(l, r, bm, max_disparity=m).disparity,
+    }
+
+
+def _plain_sgbm_rgb(left, right, p: StereoParams, max_disparity):
+    """Plain OpenCV SGBM on the colour pair (3-way, block 5, P1/P2 = 8/32 * 3 * block^2)."""
+    if left.ndim == 2:
+        left, right = (np.repeat(x[:, :, None], 3, axis=2) for x in (left, right))
+    n = max(16, -(-(int(max_disparity) - p.min_disparity + 1) // 16) * 16) if max_disparity is not None \
+        else max(16, -(-p.num_disparities // 16) * 16)
+    b = p.block_size
+    m = cv2.StereoSGBM_create(minDisparity=p.min_disparity, numDisparities=n, blockSize=b, P1=24 * b * b,
+                              P2=96 * b * b, uniquenessRatio=p.uniqueness_ratio, preFilterCap=15,
+                              mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    raw = m.compute(left, right)
+    d = raw.astype(np.float32) / 16.0
+    d[raw < p.min_disparity * 16] = np.nan
+    return d
+
+
+def _figures(d, gt) -> tuple[float, float]:
+    has = np.isfinite(gt)
+    m = np.isfinite(d) & has
+    bad = float((np.abs(d[m] - gt[m]) > 2.0).mean()) if m.any() else float("nan")
+    return bad, float(1.0 - m.sum() / has.sum())
+
+
+def _best_time(fns: dict, args, repeats: int) -> dict:
+    """Best-of-``repeats`` seconds per function, runs interleaved so load affects all alike."""
+    ts = {k: [] for k in fns}
+    for _ in range(repeats):
+        for k, f in fns.items():
+            t0 = time.perf_counter()
+            f(*args)
+            ts[k].append(time.perf_counter() - t0)
+    return {k: (min(v), float(np.median(v))) for k, v in ts.items()}
+
+
+def _sim_pair():
+    """(left, right, true disparity) of one simulated 640x480 frame, or None if the simulator is absent."""
+    try:
+        from pipeline.sim.recordings import DEFAULT_CAMERA, DEFAULT_MOUNT
+        from pipeline.sim.render import render_stereo
+        from pipeline.sim.world import make_world
+        from pipeline.types import pose_2d
+    except ImportError:
+        return None
+    world = make_world("field", seed=0)
+    x, y, yaw = world.start_pose
+    T = pose_2d(x, y, yaw, z=float(world.height_at(np.array([[x, y]]))[0])) @ DEFAULT_MOUNT
+    rs = render_stereo(world, DEFAULT_CAMERA, T, rng=np.random.default_rng(0), noise=True)
+    return rs.left, rs.right, rs.disparity
+
+
+def run(quick: bool = False) -> dict:
+    from skimage import data as skdata
+
+    p = StereoParams()
+    repeats = 3 if quick else 10
+    out: dict = {"middlebury": {}, "timing_640x480": {}, "sim": {}}
+    methods = _methods(p)
+
+    # ---- accuracy, Middlebury 2014 Motorcycle (quarter resolution)
+    left, right, gt = skdata.stereo_motorcycle()
+    max_d = int(np.ceil(gt[np.isfinite(gt)].max()))
+    lg, rg = to_grey(left), to_grey(right)
+    times = _best_time({k: (lambda f: (lambda: f(left, right, max_d)))(f) for k, f in methods.items()}, (),
+                       max(1, repeats // 2))
+    print(f"Middlebury 2014 Motorcycle, {left.shape[1]}x{left.shape[0]}, disparities 0..{max_d} "
+          f"(search range {-(-(max_d + 1) // 16) * 16}); bad-2.0 among matched pixels, invalid among GT pixels")
+    print(f"{'method':22s} {'bad-2.0':>8s} {'invalid':>8s} {'ms/pair':>8s}")
+    for k, f in methods.items():
+        src = (left, right) if "RGB" in k else (lg, rg)
+        bad, inv = _figures(f(*src, max_d), gt)
+        out["middlebury"][k] = {"bad2": bad, "invalid": inv, "ms": times[k][0] * 1e3}
+        print(f"{k:22s} {bad * 100:7.2f}% {inv * 100:7.1f}% {times[k][0] * 1e3:8.1f}")
+
+    # ---- speed at the rover's size and default search range
+    l6 = cv2.resize(lg, (640, 480), interpolation=cv2.INTER_AREA)
+    r6 = cv2.resize(rg, (640, 480), interpolation=cv2.INTER_AREA)
+    l6c = cv2.resize(left, (640, 480), interpolation=cv2.INTER_AREA)
+    r6c = cv2.resize(right, (640, 480), interpolation=cv2.INTER_AREA)
+    fns = {k: (lambda f, rgb: (lambda: f(l6c, r6c, None) if rgb else f(l6, r6, None)))(f, "RGB" in k)
+           for k, f in methods.items()}
+    times = _best_time(fns, (), repeats)
+    base = times["plain SGBM"][0]
+    print(f"\nspeed, 640x480 grey (Motorcycle resized), search range {p.num_disparities} px, "
+          f"best of {repeats} (median), {cv2.getNumThreads()} OpenCV threads")
+    print(f"{'method':22s} {'ms/pair':>8s} {'median':>8s} {'x plain SGBM':>13s}")
+    for k, (tmin, tmed) in times.items():
+        out["timing_640x480"][k] = {"ms": tmin * 1e3, "ms_median": tmed * 1e3, "ratio": tmin / base}
+        print(f"{k:22s} {tmin * 1e3:8.1f} {tmed * 1e3:8.1f} {tmin / base:12.2f}x")
+
+    # ---- simulated rover pair
+    sim = _sim_pair()
+    if sim is None:
+        print("\nsimulated pair: pipeline.sim.render not available, skipped")
+    else:
+        sl, sr, sgt = sim
+        print(f"\nsimulated 640x480 pair ('field', seed 0, start pose), default search range; "
+              f"bad-2.0 among matched, invalid among pixels with true disparity")
+        print(f"{'method':22s} {'bad-2.0':>8s} {'invalid':>8s}")
+        for k, f in methods.items():
+            if "RGB" in k:
+                continue
+            bad, inv = _figures(f(sl, sr, None), sgt)
+            out["sim"][k] = {"bad2": bad, "invalid": inv}
+            print(f"{k:22s} {bad * 100:7.2f}% {inv * 100:7.1f}%")
+    return out
+
+
+if __name__ == "__main__":  # pragma: no cover
+    run(quick=True)
