@@ -245,45 +245,45 @@ def reduce_cells(key: np.ndarray, z: np.ndarray, var: np.ndarray, n_bins: int, *
     mixed : ndarray, bool (M,)
         Bins reduced to their upper cluster.
     """
-    z = z.astype(np.float64, copy=False)
-    w = 1.0 / var.astype(np.float64, copy=False)
+    w = 1.0 / var.astype(np.float64)
+    wz = w * z
     cnt = np.bincount(key, minlength=n_bins)
     bins = np.flatnonzero(cnt)
     cnt_b = cnt[bins].astype(np.float64)
-    sw = np.bincount(key, w, minlength=n_bins)
-    wz = w * z
-    swz = np.bincount(key, wz, minlength=n_bins)
-    swzz = np.bincount(key, wz * z, minlength=n_bins)
-    sv = np.bincount(key, var, minlength=n_bins)
-    mu = np.zeros(n_bins)
-    mu[bins] = swz[bins] / sw[bins]
-    spread2 = np.maximum(swzz[bins] / sw[bins] - mu[bins] ** 2, 0.0)
-    meanvar = sv[bins] / cnt_b
-    thr2 = np.maximum(4.0 * meanvar, mixed_spread_m ** 2)
-    mixed_b = (spread2 > thr2) & (cnt_b >= 3)
-    z_m = mu[bins].copy()
-    var_m = meanvar / np.minimum(cnt_b, independent_points)
+    sw = np.bincount(key, w, minlength=n_bins)[bins]
+    swz = np.bincount(key, wz, minlength=n_bins)[bins]
+    swzz = np.bincount(key, wz * z, minlength=n_bins)[bins]
+    mu_b = swz / sw
+    spread2 = np.maximum(swzz / sw - mu_b ** 2, 0.0)
+    hvar = cnt_b / sw                      # harmonic mean of the point variances
+    mixed_b = (spread2 > np.maximum(4.0 * hvar, mixed_spread_m ** 2)) & (cnt_b >= 3)
+    z_m = mu_b
+    # variance of the weighted mean (1/sw) inflated for correlated neighbours
+    var_m = hvar / np.minimum(cnt_b, independent_points)
     if np.any(mixed_b):
-        zmax = np.full(n_bins, -np.inf)
-        np.maximum.at(zmax, key, z)
-        mid = np.full(n_bins, np.inf)       # only mixed bins get a finite mid-level
         mb = bins[mixed_b]
-        mid[mb] = 0.5 * (mu[mb] + zmax[mb])
-        up = z > mid[key]
-        lo = ~up & np.isfinite(mid[key])
-        cu = np.bincount(key[up], minlength=n_bins)[mb].astype(np.float64)
-        swu = np.bincount(key[up], w[up], minlength=n_bins)[mb]
-        swzu = np.bincount(key[up], wz[up], minlength=n_bins)[mb]
-        svu = np.bincount(key[up], var[up], minlength=n_bins)[mb]
-        swl = np.bincount(key[lo], w[lo], minlength=n_bins)[mb]
-        swzl = np.bincount(key[lo], wz[lo], minlength=n_bins)[mb]
-        svl = np.bincount(key[lo], var[lo], minlength=n_bins)[mb]
+        sel = np.zeros(n_bins, dtype=bool)
+        sel[mb] = True
+        pm = sel[key]                           # points of mixed cells only
+        kp, zp, wp = key[pm], z[pm], w[pm]
+        zmax = np.full(n_bins, -np.inf, dtype=np.float32)
+        np.maximum.at(zmax, kp, zp)
+        mid = np.zeros(n_bins)
+        mid[mb] = 0.5 * (mu_b[mixed_b] + zmax[mb])
+        up = zp > mid[kp]
+        ku, kl = kp[up], kp[~up]
+        cu = np.bincount(ku, minlength=n_bins)[mb].astype(np.float64)
+        swu = np.bincount(ku, wp[up], minlength=n_bins)[mb]
+        swzu = np.bincount(ku, wp[up] * zp[up], minlength=n_bins)[mb]
         cl = cnt_b[mixed_b] - cu
+        swl = sw[mixed_b] - swu
+        swzl = swz[mixed_b] - swzu
         big = cu >= np.maximum(2.0, 0.1 * cnt_b[mixed_b])
         with np.errstate(invalid="ignore", divide="ignore"):
             zu = np.where(big, swzu / swu, swzl / swl)
-            vu = np.where(big, svu / np.maximum(cu, 1) / np.minimum(np.maximum(cu, 1), independent_points),
-                          svl / np.maximum(cl, 1) / np.minimum(np.maximum(cl, 1), independent_points))
+            cc = np.maximum(np.where(big, cu, cl), 1.0)
+            vu = np.where(big, cu / swu, cl / swl) / np.minimum(cc, independent_points)
+        z_m = z_m.copy()
         z_m[mixed_b] = zu
         var_m[mixed_b] = vu
     var_m = np.maximum(var_m, min_var)
@@ -422,14 +422,13 @@ class ElevationMapper:
         stats = {"n_points": 0, "n_cells": 0, "n_new": 0, "n_fused": 0, "n_inconsistent": 0,
                  "n_switched": 0, "n_mixed": 0, "n_tiles": self._n_slots, "ms": 0.0}
 
-        # world frame, column by column (faster than an (N,3)@(3,3) matmul)
+        # world frame on contiguous coordinate rows (3, N): R p_c is the offset from the camera
         R = T[:3, :3].astype(np.float32)
         t = T[:3, 3].astype(np.float32)
-        cx, cy, cz = xyz[:, 0], xyz[:, 1], xyz[:, 2]
-        dx = R[0, 0] * cx + R[0, 1] * cy + R[0, 2] * cz      # R p_c (world offset from camera)
-        dy = R[1, 0] * cx + R[1, 1] * cy + R[1, 2] * cz
-        dz = R[2, 0] * cx + R[2, 1] * cy + R[2, 2] * cz
-        ok = (cz > 0) & np.isfinite(dx + dy + dz) & (dvar >= 0) & (dvar < np.inf)
+        xt = np.ascontiguousarray(xyz.T)
+        dx, dy, dz = R @ xt
+        cz = xt[2]
+        ok = (cz > 0) & (np.abs(dx) + np.abs(dy) < 1e4) & np.isfinite(dz) & (dvar >= 0) & (dvar < np.inf)
         n_ok = int(np.count_nonzero(ok))
         if n_ok > p.max_points_per_frame:
             rng = np.random.default_rng(int(frame_index) & 0xFFFFFFFF)
@@ -448,21 +447,23 @@ class ElevationMapper:
         wx, wy, wz = dx + t[0], dy + t[1], dz + t[2]
 
         inv = np.float32(1.0 / self.res)
-        gj = np.floor(wx * inv).astype(np.int64)
-        gi = np.floor(wy * inv).astype(np.int64)
+        gj = np.floor(wx * inv).astype(np.int32)     # float32 -> int32 is much faster than -> int64
+        gi = np.floor(wy * inv).astype(np.int32)
         i0, j0 = int(gi.min()), int(gj.min())
         w = int(gj.max()) - j0 + 1
         h = int(gi.max()) - i0 + 1
-        key = (gi - i0) * w + (gj - j0)
-        if h * w <= max(4_000_000, 8 * key.shape[0]):
+        if h * w <= max(4_000_000, 8 * gi.shape[0]):
+            key = (gi - np.int32(i0)) * np.int32(w) + (gj - np.int32(j0))
             n_bins = h * w
             bins, z_m, var_m, mixed = reduce_cells(key, wz, var, n_bins,
                                                    independent_points=p.independent_points,
                                                    mixed_spread_m=p.mixed_spread_m,
                                                    min_var=p.min_height_sigma_m ** 2)
+            bins = bins.astype(np.int64)
             ci = bins // w + i0
             cj = bins % w + j0
         else:  # very sparse frame spread over a huge area: compact the keys by sorting
+            key = (gi.astype(np.int64) - i0) * w + (gj.astype(np.int64) - j0)
             ukey, key_c = np.unique(key, return_inverse=True)
             bins, z_m, var_m, mixed = reduce_cells(key_c.ravel(), wz, var, ukey.shape[0],
                                                    independent_points=p.independent_points,
@@ -492,61 +493,57 @@ class ElevationMapper:
         pool = self._pool.reshape(_NCH, -1)
         g = pool[:, flat].astype(np.float64)
         h, P, na, ni, nd, ah, aP, an, lf, lc, odo, nf = g
+        where = np.where
 
-        new = ~np.isfinite(h)
+        new = np.isnan(h)
         old = ~new
         distinct = lf != frame_index
         # independence: camera moved or turned enough since the cell's last independent frame
-        lci = np.where(lc >= 0, lc, cam_idx).astype(np.int64)
-        moved = np.linalg.norm(self._cam_pos[lci] - self._cam_pos[cam_idx], axis=1) >= p.independent_move_m
-        cosang = np.clip(self._cam_dir[lci] @ self._cam_dir[cam_idx], -1.0, 1.0)
-        turned = np.degrees(np.arccos(cosang)) >= p.independent_turn_deg
-        indep = distinct & (new | moved | turned | (lc < 0))
+        lci = where(lc >= 0, lc, cam_idx).astype(np.int64)
+        moved = np.sum((self._cam_pos[lci] - self._cam_pos[cam_idx]) ** 2, axis=1) >= p.independent_move_m ** 2
+        cos_turn = np.cos(np.radians(p.independent_turn_deg))
+        turned = self._cam_dir[lci] @ self._cam_dir[cam_idx] <= cos_turn
+        indep = distinct & (new | moved | turned)
 
-        Pp = np.where(old, P + p.motion_var_per_m * np.maximum(self._odometer - odo, 0.0), P)
-        S = Pp + R + p.min_height_sigma_m ** 2
+        floor2 = p.min_height_sigma_m ** 2
         g2 = p.gate_sigma ** 2
+        Pp = P + p.motion_var_per_m * np.maximum(self._odometer - odo, 0.0)   # NaN for new cells
+        dz = z - h
         with np.errstate(invalid="ignore"):
-            cons = old & ((z - h) ** 2 <= g2 * S)
-        incon = old & ~cons
-
-        hn, Pn = h.copy(), P.copy()
-        # new cells
-        hn[new] = z[new]
-        Pn[new] = R[new]
-        na[new], ni[new], nd[new], an[new] = 1, 1, 0, 0
-        ah[new], aP[new] = np.nan, np.nan
-        # consistent: Kalman update
-        K = Pp[cons] / (Pp[cons] + R[cons])
-        hn[cons] = h[cons] + K * (z[cons] - h[cons])
-        Pn[cons] = (1.0 - K) * Pp[cons]
-        na[cons] += distinct[cons]
-        ni[cons] += indep[cons]
-        an[cons] = np.maximum(an[cons] - 1, 0)
-        # inconsistent: competing hypothesis
-        with np.errstate(invalid="ignore"):
-            alt_ok = incon & (an > 0) & ((z - ah) ** 2 <= g2 * (aP + R + p.min_height_sigma_m ** 2))
+            cons = dz * dz <= g2 * (Pp + R + floor2)                             # False for new cells
+            incon = old & ~cons
+            # competing hypothesis: fuse into it when consistent with it, else restart it
+            dza = z - ah
+            alt_ok = incon & (an > 0) & (dza * dza <= g2 * (aP + R + floor2))
+        K = Pp / (Pp + R)
+        Ka = aP / (aP + R)
         alt_new = incon & ~alt_ok
-        Ka = aP[alt_ok] / (aP[alt_ok] + R[alt_ok])
-        ah[alt_ok] = ah[alt_ok] + Ka * (z[alt_ok] - ah[alt_ok])
-        aP[alt_ok] = (1.0 - Ka) * aP[alt_ok]
-        an[alt_ok] += distinct[alt_ok]
-        ah[alt_new], aP[alt_new], an[alt_new] = z[alt_new], R[alt_new], 1
-        nd[incon] += distinct[incon]
-        switch = incon & (((ah > h) & (an >= p.switch_frames)) | (an >= 2 * p.switch_frames))
-        hn[switch], Pn[switch] = ah[switch], aP[switch]
-        na[switch], ni[switch], nd[switch], an[switch] = an[switch], 1, 0, 0
-        ah[switch], aP[switch] = np.nan, np.nan
-        # independence bookkeeping
-        lc = np.where(indep | switch, cam_idx, lc)
-        nf += distinct
-        lf[:] = frame_index
-        odo[:] = self._odometer
+        ah = where(alt_ok, ah + Ka * dza, where(alt_new, z, ah))
+        aP = where(alt_ok, (1.0 - Ka) * aP, where(alt_new, R, aP))
+        an = where(alt_ok, an + distinct, where(alt_new, 1.0, where(cons, np.maximum(an - 1.0, 0.0), an)))
+        nd = where(incon, nd + distinct, nd)
+        with np.errstate(invalid="ignore"):
+            switch = incon & (((ah > h) & (an >= p.switch_frames)) | (an >= 2 * p.switch_frames))
+        # main estimate
+        hn = where(new, z, where(cons, h + K * dz, where(switch, ah, h)))
+        Pn = where(new, R, where(cons, (1.0 - K) * Pp, where(switch, aP, P)))
+        na = where(new, 1.0, where(cons, na + distinct, where(switch, an, na)))
+        ni = where(new | switch, 1.0, where(cons, ni + indep, ni))
+        nd = where(new | switch, 0.0, nd)
+        reset_alt = new | switch
+        an = where(reset_alt, 0.0, an)
+        ah = where(reset_alt, np.nan, ah)
+        aP = where(reset_alt, np.nan, aP)
+        lc = where(indep | switch, float(cam_idx), lc)
+        nf = nf + distinct
+        lf = np.full_like(lf, frame_index)
+        odo = np.full_like(odo, self._odometer)
 
         out = np.stack([hn, Pn, na, ni, nd, ah, aP, an, lf, lc, odo, nf]).astype(np.float32)
         pool[:, flat] = out
-        return {"n_cells": int(flat.shape[0]), "n_new": int(new.sum()), "n_fused": int(cons.sum()),
-                "n_inconsistent": int(incon.sum()), "n_switched": int(switch.sum())}
+        new_n, cons_n = int(np.count_nonzero(new)), int(np.count_nonzero(cons))
+        return {"n_cells": int(flat.shape[0]), "n_new": new_n, "n_fused": cons_n,
+                "n_inconsistent": int(np.count_nonzero(incon)), "n_switched": int(np.count_nonzero(switch))}
 
     # ------------------------------------------------------------ output
     def snapshot(self) -> ElevationMap:
