@@ -1,0 +1,45 @@
+"""``python -m app [RECORDING] [--host 127.0.0.1] [--port 8080]``: the web app.
+
+Without RECORDING the bundled demo is used (generated on first use, with a
+progress bar).  A bad recording or configuration ends with one line on stderr
+and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from pipeline.errors import InputError
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m app", description="Stereo terrain planner: the viser web app.")
+    ap.add_argument("recording", nargs="?", help="recording folder or demo name (default: the first demo)")
+    ap.add_argument("--host", default="127.0.0.1")
+    ap.add_argument("--port", type=int, default=8080)
+    ap.add_argument("--config", metavar="FILE.toml", help="parameters file (TOML)")
+    ap.add_argument("--set", metavar="section.key=value", action="append", default=[])
+    ap.add_argument("--light", action="store_true", help="cheap rendering (no environment map), for software WebGL")
+    args = ap.parse_args(argv)
+    try:
+        from pipeline.params import Params
+        params = Params.load(args.config, args.set)
+        from app.core import App, default_recording, resolve_recording
+        rec = resolve_recording(args.recording, progress=True) if args.recording else default_recording(progress=True)
+        app = App(rec, host=args.host, port=args.port, params=params, light=args.light, verbose=False)
+    except InputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"stereo planner app: {app.url}  (recording {rec}; Ctrl+C to stop)", flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        app.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

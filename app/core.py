@@ -1,0 +1,450 @@
+"""The app's core: one session, one worker, one scene, shared by every browser tab.
+
+Callbacks (GUI, clicks, the playback ticker) only change small pieces of state
+and ask the :class:`~app.worker.LatestWorker` for a render; the worker reads the
+*current* state when it starts a render, so a burst of edits costs one
+computation, and it hands the result to :class:`~app.scene.SceneView`, which
+sends only what changed.  Every stage is the pipeline's (``pipeline.session``);
+this module computes nothing itself.
+"""
+
+from __future__ import annotations
+
+import io
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from app import layers
+from app.scene import FrameView, SceneView
+from app.state import Timeline, Tuning
+from app.worker import LatestWorker
+from pipeline.errors import InputError
+from pipeline.params import Params
+
+
+# ------------------------------------------------------------ recordings
+def recordings_root() -> Path:
+    try:
+        from pipeline.sim.recordings import recordings_dir
+        return Path(recordings_dir())
+    except ImportError:
+        return Path(__file__).resolve().parent.parent / "recordings"
+
+
+def demo_names() -> list[str]:
+    try:
+        from pipeline.sim.recordings import DEMOS
+        return list(DEMOS)
+    except ImportError:
+        return []
+
+
+def list_recordings() -> list[str]:
+    """Dropdown choices: the bundled demos, then every folder of recordings/ with a recording.json."""
+    names = demo_names()
+    root = recordings_root()
+    if root.is_dir():
+        for p in sorted(root.iterdir()):
+            if (p / "recording.json").is_file() and p.name not in names:
+                names.append(p.name)
+    return names
+
+
+def resolve_recording(name_or_path: str, progress: bool = False) -> Path:
+    """A demo name (generated on first use), a name in recordings/, or a path."""
+    text = str(name_or_path).strip()
+    if not text:
+        raise InputError("recording", None, "no recording given")
+    if text in demo_names():
+        from pipeline.sim.recordings import ensure_demo
+        return Path(ensure_demo(text, progress=progress))
+    p = Path(text).expanduser()
+    if not p.exists() and (recordings_root() / text).exists():
+        p = recordings_root() / text
+    return p
+
+
+def default_recording(progress: bool = True) -> Path:
+    names = demo_names()
+    if not names:
+        raise InputError("recording", None, "no recording given and the bundled demos are not available")
+    return resolve_recording(names[0], progress=progress)
+
+
+# ------------------------------------------------------------ the app
+class App:
+    """The viser app around one :class:`pipeline.session.Session`.
+
+    Parameters
+    ----------
+    recording : str or Path or None
+        Recording folder (or a demo name); the first demo when None.
+    host, port : where to serve.
+    params : Params, optional
+    light : bool
+        Cheap rendering for software WebGL (no shadows, no environment map).
+    session_factory : callable(Recording, Params) -> Session, optional
+        For tests.
+    """
+
+    def __init__(self, recording=None, *, host: str = "127.0.0.1", port: int = 8080,
+                 params: Params | None = None, light: bool = False, session_factory=None,
+                 prefetch: bool = True, verbose: bool = True):
+        import viser
+
+        self.server = viser.ViserServer(host=host, port=port, label="stereo planner", verbose=verbose)
+        self.server.scene.configure_default_lights(cast_shadow=False)
+        if light:
+            self.server.scene.configure_environment_map(hdri=None)
+        self.session_factory = session_factory
+        self.prefetch = prefetch
+        self.tuning = Tuning(params)
+        self.timeline = Timeline(1, fps=10.0, loop=False)
+        self.session = None
+        self.recording = None
+        self.recording_label = ""
+        self.goal: tuple[float, float] | None = None
+        self.color_mode = "height"
+        self.click_mode = "goal"
+        self.show_raw = True
+        self.show_inflated = True
+        self.zrange = None
+        self.view: FrameView | None = None        # what the scene shows now
+        self.render_count = 0
+        self.render_times: list[float] = []       # wall times of finished renders (playback fps)
+        self.timing_rows: list[dict] = []
+        self.last_request_t = None
+        self.last_latency_ms = None
+        self._lock = threading.RLock()
+        self.scene = SceneView(self.server)
+        self.worker = LatestWorker(on_error=self._on_error, idle=self._idle if prefetch else None)
+        from app.gui import Panel
+        self.panel = Panel(self)
+        self.server.scene.on_click()(self._on_click)
+        self.server.scene.on_click(modifier="shift")(lambda ev: self._on_click(ev, force_inspect=True))
+        self._stop = threading.Event()
+        self._ticker = threading.Thread(target=self._tick_loop, name="app-ticker", daemon=True)
+        self._ticker.start()
+        if recording is not None:
+            self.load_recording(recording, block=True)
+
+    # ------------------------------------------------------------ lifecycle
+    @property
+    def url(self) -> str:
+        return f"http://{self.server.get_host()}:{self.server.get_port()}"
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.worker.stop()
+        self.server.stop()
+
+    def notify(self, title: str, body: str, client=None, color="red", seconds: float | None = 8.0) -> None:
+        """A notification on one tab (``client``) or on every tab."""
+        targets = [client] if client is not None else list(self.server.get_clients().values())
+        for c in targets:
+            try:
+                c.add_notification(title, body, color=color, auto_close_seconds=seconds)
+            except Exception:  # noqa: BLE001 - a closed tab must not break the others
+                pass
+        self.panel.set_status(f"**{title}**: {body}")
+
+    def _on_error(self, slot: str, e: BaseException) -> None:
+        if isinstance(e, InputError):
+            self.notify("Input problem", str(e))
+        else:
+            self.notify(f"Error in {slot}", f"{type(e).__name__}: {e}")
+
+    # ------------------------------------------------------------ recordings
+    def load_recording(self, name_or_path, *, block: bool = False, client=None) -> None:
+        """Open a recording in the worker; on an InputError keep the current one and say why."""
+        def job():
+            try:
+                self.panel.set_status(f"opening {name_or_path} …")
+                path = resolve_recording(str(name_or_path))
+                from pipeline.recording import open_recording
+                rec = open_recording(path)
+                sess = self._make_session(rec)
+            except InputError as e:
+                self.notify("Cannot open recording", str(e), client)
+                self.panel.set_status(f"kept {self.recording_label or 'nothing'}: {e}")
+                if block:
+                    raise
+                return
+            with self._lock:
+                self.recording = rec
+                self.session = sess
+                self.recording_label = str(name_or_path)
+                self.timeline.pause()
+                self.timeline.set_n_frames(sess.n_frames)
+                self.timeline.seek(0)
+                self.goal = tuple(rec.goal_xy) if rec.goal_xy is not None else None
+                self.zrange = None
+                self.view = None
+                self.timing_rows.clear()
+            self.scene.clear()
+            self.panel.on_recording(rec, sess)
+            self._set_initial_camera(rec)
+            self.request_render()
+        if block:
+            job()
+        else:
+            self.worker.submit("load", job)
+
+    def _make_session(self, rec):
+        if self.session_factory is not None:
+            return self.session_factory(rec, self.tuning.params)
+        from pipeline.session import Session
+        return Session(rec, self.tuning.params)
+
+    def _set_initial_camera(self, rec) -> None:
+        xy = rec.positions_xy()
+        start = xy[0] if len(xy) else np.zeros(2)
+        goal = np.asarray(rec.goal_xy) if rec.goal_xy is not None else (xy[-1] if len(xy) else start + [3, 0])
+        look = 0.5 * (start + goal) if np.linalg.norm(goal - start) > 0.1 else start + [2.0, 0]
+        d = goal - start
+        d = d / (np.linalg.norm(d) + 1e-9) if np.linalg.norm(d) > 0.1 else np.array([1.0, 0.0])
+        span = max(float(np.linalg.norm(goal - start)), 3.0)
+        eye = np.array([start[0] - 0.6 * span * d[0], start[1] - 0.6 * span * d[1] - 0.3 * span, 0.9 * span])
+        self.server.initial_camera.position = tuple(eye)
+        self.server.initial_camera.look_at = (float(look[0]), float(look[1]), 0.0)
+        self.server.initial_camera.up = (0.0, 0.0, 1.0)
+        for c in self.server.get_clients().values():
+            try:
+                c.camera.position = tuple(eye)
+                c.camera.look_at = (float(look[0]), float(look[1]), 0.0)
+            except Exception:  # noqa: BLE001
+                pass
+
+    # ------------------------------------------------------------ requests
+    def request_render(self) -> None:
+        """Ask the worker to show the current state (newest request wins)."""
+        if self.last_request_t is None:
+            self.last_request_t = time.perf_counter()
+        self.worker.submit("render", self._render)
+
+    def set_frame(self, k: int) -> None:
+        self.timeline.seek(k)
+        self.request_render()
+
+    def set_goal(self, xy) -> None:
+        self.goal = (float(xy[0]), float(xy[1]))
+        self.request_render()
+
+    def edit_param(self, section: str, key: str, value, client=None) -> bool:
+        ok, msg = self.tuning.edit(section, key, value)
+        if not ok:
+            self.notify("Parameter refused", msg, client, color="yellow")
+            return False
+        self.request_render()
+        return True
+
+    def _idle(self) -> bool:
+        """Fuse one more frame ahead while nothing else waits (scrubbing becomes instant)."""
+        sess = self.session
+        if sess is None or not hasattr(sess, "n_processed"):
+            return False
+        n = sess.n_processed
+        if n >= sess.n_frames:
+            return False
+        sess.process(n)
+        self.panel.set_progress(n + 1, sess.n_frames)
+        return True
+
+    # ------------------------------------------------------------ render (worker thread)
+    def _render(self) -> None:
+        sess = self.session
+        if sess is None:
+            return
+        t_req = self.last_request_t
+        self.last_request_t = None
+        t0 = time.perf_counter()
+        k = self.timeline.frame
+        params = self.tuning.params
+        goal = self.goal
+        sess.process(k)
+        t_fuse = time.perf_counter()
+        emap = sess.elevation(k)
+        an = sess.analysis(k, params)
+        t_an = time.perf_counter()
+        plan = None
+        if goal is not None:
+            try:
+                plan = sess.plan(k, goal, params)
+            except ImportError as e:          # a stage not installed: show the rest
+                self.panel.set_status(f"planning unavailable: {e}")
+        t_plan = time.perf_counter()
+        if self.zrange is None or not np.isfinite(emap.height).any():
+            self.zrange = layers.height_range(emap.height)
+        else:   # widen only: tiles keep their colours while the map grows
+            lo, hi = layers.height_range(emap.height)
+            self.zrange = (min(self.zrange[0], lo), max(self.zrange[1], hi))
+        prod = sess.frame_products(k)
+        view = FrameView(k=k, emap=emap, analysis=an, plan=plan, T_world_camera=prod.T_world_camera,
+                         camera=self.recording.camera, pose=sess.robot_pose(k), trajectory=sess.trajectory(k),
+                         goal=goal, color_mode=self.color_mode, zrange=self.zrange,
+                         show_raw=self.show_raw, show_inflated=self.show_inflated,
+                         budget_limited=self.timeline.playing)
+        st = self.scene.update(view)
+        self.view = view
+        self.panel.on_frame(view, prod)
+        t_end = time.perf_counter()
+        row = {"fuse": (t_fuse - t0) * 1e3, **{k_: v for k_, v in an.timings_ms.items()},
+               "plan": (t_plan - t_an) * 1e3, "draw": st["draw_ms"], "total": (t_end - t0) * 1e3}
+        self.timing_rows.append(row)
+        del self.timing_rows[:-120]
+        self.render_count += 1
+        self.render_times.append(time.monotonic())
+        del self.render_times[:-60]
+        if t_req is not None:
+            self.last_latency_ms = (t_end - t_req) * 1e3
+        self.panel.on_stats(view, row)
+
+    def playback_fps(self, window_s: float = 2.0) -> float:
+        now = time.monotonic()
+        ts = [t for t in self.render_times if now - t <= window_s]
+        if len(ts) < 2:
+            return 0.0
+        return (len(ts) - 1) / max(ts[-1] - ts[0], 1e-6)
+
+    def _tick_loop(self) -> None:
+        shown = None
+        while not self._stop.wait(0.02):
+            if not self.timeline.playing:
+                shown = None
+                continue
+            k = self.timeline.tick()
+            if k != shown:
+                shown = k
+                self.panel.sync_frame(k)
+                self.worker.submit("render", self._render)
+            if not self.timeline.playing:
+                self.panel.sync_playing(False)
+
+    # ------------------------------------------------------------ clicks
+    def pick(self, origin, direction):
+        """World point under a click ray: the known surface, else the z = 0 plane."""
+        from pipeline.raycast import ray_heightfield_intersection
+        v = self.view
+        if v is None or v.emap is None:
+            o = np.asarray(origin, float)
+            d = np.asarray(direction, float)
+            if abs(d[2]) < 1e-9 or (-o[2] / d[2]) < 0:
+                return None
+            return o + (-o[2] / d[2]) * d, False
+        return ray_heightfield_intersection(v.emap, origin, direction, fallback_z=0.0)
+
+    def _on_click(self, ev, force_inspect: bool = False) -> None:
+        hit = self.pick(ev.ray_origin, ev.ray_direction)
+        if hit is None:
+            return
+        p, on_surface = hit
+        if force_inspect or self.click_mode == "inspect":
+            self.scene.mark_inspect(p)
+            self.panel.show_inspect(self.inspect(p[:2]))
+        else:
+            self.set_goal(p[:2])
+
+    def inspect(self, xy) -> str:
+        """Markdown describing the map cell and chessboard cell under ``xy``."""
+        v = self.view
+        if v is None:
+            return "nothing shown yet"
+        x, y = float(xy[0]), float(xy[1])
+        lines = [f"**({x:.2f}, {y:.2f}) m**"]
+        em = v.emap
+        i, j = em.geometry.world_to_index(np.array([x, y]))
+        if em.geometry.contains(i, j):
+            h, var, ver = em.height[i, j], em.variance[i, j], em.veridicity[i, j]
+            lines.append(f"map cell [{int(i)}, {int(j)}]: height {h:.3f} m, σ {np.sqrt(var):.3f} m, "
+                         f"veridicity {ver:.2f}" if np.isfinite(h) else f"map cell [{int(i)}, {int(j)}]: unknown")
+        else:
+            lines.append("outside the map")
+        if v.analysis is not None:
+            cb = v.analysis.chessboard
+            ci, cj = cb.geometry.world_to_index(np.array([x, y]))
+            if cb.geometry.contains(ci, cj):
+                from pipeline.terrain import TerrainClass
+                c = int(cb.cls[ci, cj])
+                lines.append(f"chessboard cell [{int(ci)}, {int(cj)}]: **{TerrainClass(c).name}**, "
+                             f"slope {cb.slope_deg[ci, cj]:.1f}°, residual {cb.residual_max_m[ci, cj]:.3f} m, "
+                             f"veridicity {cb.veridicity[ci, cj]:.2f}")
+                try:
+                    lines.append(cb.explain(int(ci), int(cj)))
+                except InputError as e:
+                    lines.append(str(e))
+        return "\n\n".join(lines)
+
+    # ------------------------------------------------------------ exports (worker thread)
+    def export_bytes(self, what: str) -> list[tuple[str, bytes]]:
+        """The files of one export button as (filename, bytes)."""
+        v = self.view
+        if v is None:
+            raise InputError("export", what, "nothing to export yet")
+        out = []
+        with tempfile.TemporaryDirectory() as td:
+            td = Path(td)
+            if what == "elevation":
+                v.emap.save_npz(td / "elevation.npz")
+                out.append(("elevation.npz", (td / "elevation.npz").read_bytes()))
+            elif what == "chessboard":
+                v.analysis.chessboard.save_npz(td / "chessboard.npz")
+                out.append(("chessboard.npz", (td / "chessboard.npz").read_bytes()))
+            elif what == "occupancy":
+                v.analysis.occupancy.save_npz(td / "occupancy.npz")
+                out.append(("occupancy.npz", (td / "occupancy.npz").read_bytes()))
+            elif what == "plan":
+                if v.plan is None:
+                    raise InputError("export", "plan", "no goal set, so there is no plan")
+                import json
+                out.append(("plan.json", json.dumps(v.plan.to_json(), indent=1).encode()))
+            elif what in ("glb", "ply"):
+                from pipeline.elevation import elevation_mesh
+                mesh = elevation_mesh(v.emap)
+                mesh.visual.vertex_colors = layers.vertex_colors_by_height(mesh.vertices, *v.zrange)
+                buf = io.BytesIO()
+                mesh.export(buf, file_type=what)
+                out.append((f"elevation_mesh.{what}", buf.getvalue()))
+            elif what == "pgm":
+                pgm, yaml = map_server_files(v.analysis.occupancy, "occupancy.pgm")
+                out += [("occupancy.pgm", pgm), ("occupancy.yaml", yaml)]
+            elif what == "params":
+                out.append(("params.toml", self.tuning.params.to_toml().encode()))
+            else:
+                raise InputError("export", what, "unknown export")
+        return out
+
+    def load_params_bytes(self, name: str, content: bytes) -> None:
+        with tempfile.TemporaryDirectory() as td:
+            p = Path(td) / (Path(name).name or "params.toml")
+            p.write_bytes(content)
+            try:
+                params = Params.load(p)
+            except InputError as e:
+                raise InputError(name, e.field, e.problem) from None
+        self.tuning.replace(params)
+        self.panel.sync_params()
+        self.request_render()
+
+
+def map_server_files(occ, image_name: str) -> tuple[bytes, bytes]:
+    """ROS map_server files of an occupancy grid: binary PGM and its YAML.
+
+    PGM: 0 = occupied, 254 = free, 205 = unknown; the image's top row is the grid's
+    largest y (map_server convention), origin = world of the lower-left corner.
+    """
+    grid = np.full(occ.occupied.shape, 254, np.uint8)
+    unknown = getattr(occ, "unknown", None)
+    if unknown is not None:
+        grid[np.asarray(unknown, bool) & occ.occupied] = 205
+    grid[occ.occupied & ~(grid == 205)] = 0
+    img = grid[::-1]
+    H, W = img.shape
+    pgm = f"P5\n{W} {H}\n255\n".encode() + img.tobytes()
+    x0, y0 = occ.geometry.origin_xy
+    yaml = (f"image: {image_name}\nresolution: {occ.geometry.resolution_m}\norigin: [{x0}, {y0}, 0.0]\n"
+            "negate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\nmode: trinary\n").encode()
+    return pgm, yaml

@@ -1,0 +1,349 @@
+"""The side panel: timeline, layers and legends, tuning, goal/inspect, stats, files.
+
+All controls are created once on the server's shared GUI, so every tab sees
+(and drives) the same session.  Callbacks only edit state and ask the app for
+a render; values the server itself assigns (``event.client is None``) are
+ignored so that syncing a control never triggers work.
+"""
+
+from __future__ import annotations
+
+import time
+
+import cv2
+import numpy as np
+
+from app import colors
+from app.scene import LAYERS
+from app.state import tunables
+
+LAYER_LABELS = {"terrain": "elevation mesh", "chessboard": "chessboard (cell planes)",
+                "occupancy": "occupancy grid", "cells": "convex cells", "graph": "connectivity graph",
+                "via_points": "via-points", "path": "path (spline)", "robot": "robot + camera frustum",
+                "trajectory": "driven trajectory", "goal": "goal", "auxiliary": "auxiliary point",
+                "inspect": "inspected point"}
+TIMING_SERIES = ("fuse", "terrain_ms", "occupancy_ms", "decomposition_ms", "plan", "draw", "total")
+SERIES_COLORS = ("#888", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf", "#d62728", "#000")
+
+
+def _thumb(img: np.ndarray, width: int = 320) -> np.ndarray:
+    if img.ndim == 2:
+        img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+    h, w = img.shape[:2]
+    if w > width:
+        img = cv2.resize(img, (width, int(round(h * width / w))), interpolation=cv2.INTER_AREA)
+    return np.ascontiguousarray(img)
+
+
+class Panel:
+    """Builds the GUI of one :class:`app.core.App` and keeps it in sync."""
+
+    def __init__(self, app):
+        self.app = app
+        gui = app.server.gui
+        self.gui = gui
+        gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
+        self.status = gui.add_markdown("starting …")
+        self.progress = gui.add_progress_bar(0.0, visible=False)
+
+        # ---------------------------------------------------- timeline
+        with gui.add_folder("Timeline"):
+            self.frame = gui.add_slider("frame", 0, 1, 1, 0, hint="frame of the recording (map as it was then)")
+            self.buttons = gui.add_button_group("playback", ("⏮", "◀", "▶ / ⏸", "▶|", "⏭"),
+                                                hint="first, step back, play/pause, step forward, last "
+                                                     "(keys: Home, ←, Space, →, End)")
+            self.speed = gui.add_slider("speed (frames/s)", 1, 30, 1, 10)
+            self.loop = gui.add_checkbox("loop", False)
+            self.frame_info = gui.add_markdown("")
+        self.frame.on_update(self._on_frame_slider)
+        self.buttons.on_click(self._on_buttons)
+        self.speed.on_update(lambda ev: self.app.timeline.set_fps(float(self.speed.value)))
+        self.loop.on_update(lambda ev: setattr(self.app.timeline, "loop", bool(self.loop.value)))
+        for label, key, fn in (("Play / pause", "space", self._toggle), ("Step back", "arrowleft", lambda: self._step(-1)),
+                               ("Step forward", "arrowright", lambda: self._step(1)),
+                               ("First frame", "home", lambda: self._seek(0)),
+                               ("Last frame", "end", lambda: self._seek(10**9))):
+            cmd = gui.add_command(label, hotkey=key)
+            cmd.on_trigger(lambda ev, fn=fn: fn())
+
+        tabs = gui.add_tab_group()
+        # ---------------------------------------------------- view
+        with tabs.add_tab("View"):
+            self.rec_dropdown = gui.add_dropdown("recording", ["(none)"], initial_value="(none)")
+            self.rec_path = gui.add_text("path", "", hint="a recording folder; press Open")
+            self.rec_open = gui.add_button("Open path")
+            self.rec_info = gui.add_markdown("")
+            self.rec_dropdown.on_update(self._on_rec_dropdown)
+            self.rec_open.on_click(lambda ev: self.app.load_recording(self.rec_path.value, client=ev.client))
+            with gui.add_folder("Layers"):
+                self.layer_boxes = {}
+                for name in LAYERS:
+                    cb = gui.add_checkbox(LAYER_LABELS[name], self.app.scene.visible[name])
+                    cb.on_update(lambda ev, name=name: self.app.scene.set_visible(name, ev.target.value))
+                    self.layer_boxes[name] = cb
+                self.color_mode = gui.add_dropdown("mesh colour", ("height", "chessboard class"),
+                                                   initial_value="height")
+                self.color_mode.on_update(self._on_color_mode)
+                self.occ_raw = gui.add_checkbox("occupancy: raw", True)
+                self.occ_infl = gui.add_checkbox("occupancy: inflated", True)
+                self.occ_raw.on_update(self._on_occ)
+                self.occ_infl.on_update(self._on_occ)
+            with gui.add_folder("Legend"):
+                self.legend_height = gui.add_html(colors.height_legend_html(0.0, 1.0))
+                self.legend_class = gui.add_html(colors.class_legend_html())
+                self.legend_occ = gui.add_html(colors.occupancy_legend_html())
+            with gui.add_folder("Camera"):
+                blank = np.zeros((60, 80, 3), np.uint8)
+                self.img_left = gui.add_image(blank, label="left image", format="jpeg", jpeg_quality=80)
+                self.img_disp = gui.add_image(blank, label="disparity (warm = near)", format="jpeg",
+                                              jpeg_quality=85)
+
+        # ---------------------------------------------------- tuning
+        with tabs.add_tab("Tune"):
+            self.sliders = {}
+            for t in tunables(self.app.tuning.params):
+                v = min(max(self.app.tuning.value(t.section, t.key), t.min), t.max)
+                s = gui.add_slider(t.label, t.min, t.max, t.step, v, hint=t.help)
+                s.on_update(lambda ev, t=t: self._on_param(ev, t))
+                self.sliders[t.path] = (t, s)
+            self.param_values = gui.add_markdown("")
+            self.reset = gui.add_button("Reset parameters")
+            self.reset.on_click(self._on_reset)
+        # ---------------------------------------------------- goal / inspect
+        with tabs.add_tab("Goal"):
+            self.click_mode = gui.add_dropdown("click sets", ("goal", "inspect"), initial_value="goal",
+                                               hint="what a click on the terrain does (Shift+click always inspects)")
+            self.click_mode.on_update(lambda ev: setattr(self.app, "click_mode", self.click_mode.value))
+            self.goal_md = gui.add_markdown("no goal: click on the terrain")
+            self.plan_md = gui.add_markdown("")
+            self.clear_goal = gui.add_button("Clear goal")
+            self.clear_goal.on_click(self._on_clear_goal)
+            self.inspect_md = gui.add_markdown("*Shift+click (or 'click sets: inspect') a cell to see its "
+                                               "measures and why it got its class.*")
+        # ---------------------------------------------------- stats
+        with tabs.add_tab("Stats"):
+            self.stats_md = gui.add_markdown("")
+            z = np.zeros(2)
+            self.plot = gui.add_uplot(
+                tuple([np.arange(2.0)] + [z] * len(TIMING_SERIES)),
+                tuple([{"label": "update"}] + [{"label": s.replace("_ms", ""), "stroke": c, "width": 1.5}
+                                               for s, c in zip(TIMING_SERIES, SERIES_COLORS)]),
+                title="per-stage time (ms) per update", aspect=1.3,
+                scales={"x": {"time": False}})
+            self.timing_md = gui.add_markdown("")
+        # ---------------------------------------------------- files
+        with tabs.add_tab("Files"):
+            gui.add_markdown("Download the current frame's products (contract formats):")
+            self.exports = {}
+            for what, label in (("elevation", "elevation.npz"), ("chessboard", "chessboard.npz"),
+                                ("occupancy", "occupancy.npz"), ("plan", "plan.json"),
+                                ("glb", "mesh (GLB)"), ("ply", "mesh (PLY)"),
+                                ("pgm", "occupancy map_server PGM + YAML"), ("params", "parameters (TOML)")):
+                b = gui.add_button(label, icon=None)
+                b.on_click(lambda ev, what=what: self._on_export(ev, what))
+                self.exports[what] = b
+            self.upload = gui.add_upload_button("Load parameters (TOML)", mime_type=".toml")
+            self.upload.on_upload(self._on_upload)
+        self._refresh_param_md()
+        self._last_img_t = 0.0
+
+    # ------------------------------------------------------------ from the app
+    def set_status(self, text: str) -> None:
+        self.status.content = text
+
+    def set_progress(self, n: int, total: int) -> None:
+        self.progress.value = 100.0 * n / max(total, 1)
+        self.progress.visible = n < total
+        if n >= total:
+            self.set_status(f"all {total} frames fused")
+        else:
+            self.set_status(f"fusing frames ahead: {n}/{total}")
+
+    def on_recording(self, rec, sess) -> None:
+        from app.core import list_recordings
+        choices = list_recordings()
+        label = self.app.recording_label
+        name = label if label in choices else rec.root.name
+        if name not in choices:
+            choices = choices + [name]
+        self._suppress_rec = True
+        self.rec_dropdown.options = tuple(choices)
+        self.rec_dropdown.value = name
+        self._suppress_rec = False
+        self.rec_path.value = str(rec.root)
+        self.rec_info.content = rec.summary().replace(f"{rec.root}: ", "")
+        self.frame.max = max(sess.n_frames - 1, 1)
+        self.frame.value = 0
+        self.set_status(f"opened **{rec.name}** ({sess.n_frames} frames)")
+
+    def sync_frame(self, k: int) -> None:
+        self.frame.value = int(k)
+
+    def sync_playing(self, playing: bool) -> None:
+        pass
+
+    def sync_params(self) -> None:
+        for path, (t, s) in self.sliders.items():
+            s.value = min(max(self.app.tuning.value(t.section, t.key), t.min), t.max)
+        self._refresh_param_md()
+
+    def on_frame(self, v, prod) -> None:
+        sess = self.app.session
+        self.frame.value = int(v.k)
+        x, y, yaw = v.pose
+        self.frame_info.content = (f"frame **{v.k + 1} / {sess.n_frames}** · robot ({x:.2f}, {y:.2f}) m, "
+                                   f"yaw {np.degrees(yaw):.0f}°")
+        now = time.monotonic()
+        if prod is not None and (not self.app.timeline.playing or now - self._last_img_t > 0.2):
+            self._last_img_t = now
+            self.img_left.image = _thumb(prod.left)
+            self.img_disp.image = _thumb(colors.disparity_image(prod.disparity.disparity))
+        self.legend_height.content = colors.height_legend_html(*v.zrange)
+        p = v.plan
+        if v.goal is None:
+            self.goal_md.content = "no goal: click on the terrain"
+        else:
+            self.goal_md.content = f"goal ({v.goal[0]:.2f}, {v.goal[1]:.2f}) m"
+        if p is None:
+            self.plan_md.content = ""
+        else:
+            icon = {"reached": "✅ reached", "auxiliary": "🟣 auxiliary point", "no_path": "⛔ no path"}
+            tgt = f" → target ({p.target[0]:.2f}, {p.target[1]:.2f})" if p.target is not None else ""
+            self.plan_md.content = (f"**{icon.get(p.status, p.status)}**{tgt} · length **{p.length_m:.2f} m** · "
+                                    f"{len(p.via_points)} via-points\n\n{p.reason}")
+
+    def on_stats(self, v, row: dict) -> None:
+        an = v.analysis
+        em = v.emap
+        res = em.geometry.resolution_m
+        known = int(np.isfinite(em.height).sum())
+        lines = [f"**coverage** {known * res * res:.1f} m² ({known} map cells)"]
+        if an is not None:
+            from pipeline.terrain import TerrainClass
+            cls = np.asarray(an.chessboard.cls)
+            counts = np.bincount(cls.ravel(), minlength=5)
+            lines.append("**chessboard** " + " · ".join(f"{TerrainClass(c).name.lower()}: {counts[c]}"
+                                                         for c in range(1, 5)))
+            ncells = int(getattr(an.decomposition, "n_cells", 0))
+            nedges = int(getattr(an.decomposition, "n_edges", 0))
+            lines.append(f"**decomposition** {ncells} convex cells, {nedges} borders")
+        if v.plan is not None:
+            lines.append(f"**path** {v.plan.status}, {v.plan.length_m:.2f} m")
+        st = self.app.scene.last_stats
+        lines.append(f"**last update** {row['total']:.0f} ms (draw {row['draw']:.0f} ms, "
+                     f"{st.get('tiles_sent', 0)}/{st.get('tiles_total', 0)} mesh tiles sent)")
+        if self.app.timeline.playing:
+            lines.append(f"**playback** {self.app.playback_fps():.1f} frames/s shown")
+        if self.app.last_latency_ms is not None:
+            lines.append(f"**request → sent** {self.app.last_latency_ms:.0f} ms")
+        self.stats_md.content = "\n\n".join(lines)
+        rows = self.app.timing_rows[-60:]
+        if len(rows) >= 2 and (not self.app.timeline.playing or self.app.render_count % 5 == 0):
+            x = np.arange(len(rows), dtype=np.float64)
+            data = [x] + [np.array([r.get(s, 0.0) for r in rows], dtype=np.float64) for s in TIMING_SERIES]
+            self.plot.data = tuple(data)
+            med = {s: float(np.median(d)) for s, d in zip(TIMING_SERIES, data[1:])}
+            self.timing_md.content = ("| stage | median ms |\n|---|---|\n" +
+                                      "\n".join(f"| {s.replace('_ms', '')} | {m:.1f} |" for s, m in med.items()))
+
+    def show_inspect(self, md: str) -> None:
+        self.inspect_md.content = md
+
+    # ------------------------------------------------------------ callbacks
+    _suppress_rec = False
+
+    def _on_rec_dropdown(self, ev) -> None:
+        if ev.client is None or self._suppress_rec:
+            return
+        if self.rec_dropdown.value != self.app.recording_label:
+            self.app.load_recording(self.rec_dropdown.value, client=ev.client)
+
+    def _on_frame_slider(self, ev) -> None:
+        if ev.client is None:
+            return
+        self.app.timeline.pause()
+        self.app.set_frame(int(self.frame.value))
+
+    def _on_buttons(self, ev) -> None:
+        v = ev.target.value
+        if v.startswith("⏮"):
+            self._seek(0)
+        elif v == "◀":
+            self._step(-1)
+        elif v.startswith("▶ /"):
+            self._toggle()
+        elif v == "▶|":
+            self._step(1)
+        elif v == "⏭":
+            self._seek(10**9)
+
+    def _toggle(self) -> None:
+        self.app.timeline.toggle()
+        self.app.request_render()
+
+    def _step(self, d: int) -> None:
+        k = self.app.timeline.step(d)
+        self.frame.value = k
+        self.app.request_render()
+
+    def _seek(self, k: int) -> None:
+        self.app.timeline.pause()
+        k = self.app.timeline.seek(k)
+        self.frame.value = k
+        self.app.request_render()
+
+    def _on_color_mode(self, ev) -> None:
+        self.app.color_mode = "class" if self.color_mode.value.startswith("chessboard") else "height"
+        self.app.request_render()
+
+    def _on_occ(self, ev) -> None:
+        self.app.show_raw = bool(self.occ_raw.value)
+        self.app.show_inflated = bool(self.occ_infl.value)
+        self.app.request_render()
+
+    def _on_param(self, ev, t) -> None:
+        if ev.client is None:
+            return
+        ok = self.app.edit_param(t.section, t.key, ev.target.value, client=ev.client)
+        if not ok:      # put the slider back on the value in force
+            ev.target.value = min(max(self.app.tuning.value(t.section, t.key), t.min), t.max)
+        self._refresh_param_md()
+
+    def _on_reset(self, ev) -> None:
+        self.app.tuning.reset()
+        self.sync_params()
+        self.app.request_render()
+
+    def _refresh_param_md(self) -> None:
+        rows = []
+        for path, (t, s) in self.sliders.items():
+            cur = self.app.tuning.value(t.section, t.key)
+            mark = "" if abs(cur - t.default) < 1e-12 else " ✎"
+            rows.append(f"| `{path}` | {cur:g}{mark} | {t.default:g} |")
+        self.param_values.content = "| parameter | value | default |\n|---|---|---|\n" + "\n".join(rows)
+
+    def _on_clear_goal(self, ev) -> None:
+        self.app.goal = None
+        self.app.scene._remove("/goal/marker")
+        self.app.request_render()
+
+    def _on_export(self, ev, what: str) -> None:
+        client = ev.client
+
+        def job():
+            for name, data in self.app.export_bytes(what):
+                if client is not None:
+                    client.send_file_download(name, data, save_immediately=True)
+        self.app.worker.submit(f"export-{what}-{getattr(client, 'client_id', 0)}", job)
+
+    def _on_upload(self, ev) -> None:
+        f = ev.target.value
+        client = ev.client
+
+        def job():
+            try:
+                self.app.load_params_bytes(f.name, f.content)
+                self.app.notify("Parameters loaded", f.name, client, color="green", seconds=4)
+            except Exception as e:  # noqa: BLE001 - shown to the user
+                self.app.notify("Cannot load parameters", str(e), client)
+        self.app.worker.submit("upload-params", job)

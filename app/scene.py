@@ -1,0 +1,280 @@
+"""The 3-D scene: one viser node per layer, updated only where something changed.
+
+Every layer lives under its own group node (``/terrain``, ``/chessboard``,
+``/occupancy``, ``/cells``, ``/graph``, ``/via_points``, ``/path``, ``/robot``,
+``/trajectory``, ``/goal``, ``/auxiliary``) so a visibility toggle is one
+message.  The elevation mesh is split into world-anchored tiles and a tile is
+resent only when its heights (or its colouring) changed (VISER_NOTES.md);
+grids are PNG image quads upscaled with ``np.repeat``; every other layer is
+compared with what was last sent and skipped when equal.
+"""
+
+from __future__ import annotations
+
+import io
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import trimesh
+
+from app import colors, layers
+
+LAYERS = ("terrain", "chessboard", "occupancy", "cells", "graph", "via_points", "path", "robot",
+          "trajectory", "goal", "auxiliary", "inspect")
+DEFAULT_VISIBLE = {"occupancy": False, "graph": False}
+TILE_CELLS = 32
+
+
+@dataclass
+class FrameView:
+    """Everything the scene shows for one frame (built by the worker)."""
+
+    k: int
+    emap: object = None                 # ElevationMap
+    analysis: object = None             # Analysis (chessboard, occupancy, decomposition)
+    plan: object = None                 # Plan or None
+    T_world_camera: np.ndarray | None = None
+    camera: object = None               # CameraModel
+    pose: tuple | None = None           # (x, y, yaw)
+    trajectory: np.ndarray | None = None
+    goal: tuple | None = None
+    color_mode: str = "height"          # "height" | "class"
+    zrange: tuple = (0.0, 1.0)
+    show_raw: bool = True
+    show_inflated: bool = True
+    budget_limited: bool = False        # playing: bound the mesh tiles sent per update
+    stats: dict = field(default_factory=dict)
+
+
+def glb_bytes(mesh: trimesh.Trimesh) -> bytes:
+    with io.BytesIO() as buf:
+        mesh.export(buf, file_type="glb")
+        return buf.getvalue()
+
+
+class SceneView:
+    """Owns the scene nodes of one viser server (shared by every tab)."""
+
+    def __init__(self, server, tile_cells: int = TILE_CELLS, height_tol_m: float = 0.01, tile_budget: int = 8):
+        self.server = server
+        self.height_tol_m = height_tol_m
+        self.tile_budget = tile_budget
+        self.scene = server.scene
+        self.tile_cells = tile_cells
+        self.visible = {name: DEFAULT_VISIBLE.get(name, True) for name in LAYERS}
+        self._groups = {}
+        self._tiles: dict[tuple[int, int], tuple] = {}   # key -> (heights sent, handle, colouring)
+        self._sent: dict[str, object] = {}                            # layer -> fingerprint of last send
+        self.last_stats: dict = {}
+        for name in LAYERS:
+            self._groups[name] = self.scene.add_frame(f"/{name}", show_axes=False, visible=self.visible[name])
+
+    # ------------------------------------------------------------ control
+    def set_visible(self, name: str, on: bool) -> None:
+        self.visible[name] = bool(on)
+        self._groups[name].visible = bool(on)
+
+    def clear(self) -> None:
+        """Forget everything drawn (a new recording)."""
+        for t in self._tiles.values():
+            t[1].remove()
+        self._tiles.clear()
+        for key in list(self._sent):
+            h = self.scene.get_handle_by_name(key)
+            if h is not None:
+                h.remove()
+        self._sent.clear()
+
+    def _changed(self, node: str, fp) -> bool:
+        if self._sent.get(node) == fp:
+            return False
+        self._sent[node] = fp
+        return True
+
+    # ------------------------------------------------------------ drawing
+    def update(self, v: FrameView) -> dict:
+        """Send what changed since the last update; returns counts and ms."""
+        t0 = time.perf_counter()
+        st = {"tiles_sent": 0, "tiles_total": 0}
+        with self.server.atomic():
+            if v.emap is not None:
+                self._draw_terrain(v, st)
+            if v.analysis is not None:
+                self._draw_analysis(v)
+            self._draw_plan(v)
+            self._draw_robot(v)
+        st["draw_ms"] = (time.perf_counter() - t0) * 1000.0
+        self.last_stats = st
+        return st
+
+    def _draw_terrain(self, v: FrameView, st: dict) -> None:
+        """Resend the tiles whose heights moved by more than ``height_tol_m`` (or whose
+        known cells or colouring changed); at most ``tile_budget`` per update, most
+        changed first, the rest follow in the next updates."""
+        from pipeline.elevation import elevation_mesh
+        emap = v.emap
+        cb = v.analysis.chessboard if (v.analysis is not None and v.color_mode == "class") else None
+        mode_fp = (v.color_mode, v.zrange, None if cb is None else hash(np.asarray(cb.cls).tobytes()))
+        keys = layers.tile_keys(emap.geometry, self.tile_cells)
+        seen = set()
+        todo = []
+        for ti, tj, rows, cols in keys:
+            key = (ti, tj)
+            seen.add(key)
+            h = emap.height[rows, cols]
+            old = self._tiles.get(key)
+            score = layers.tile_change(None if old is None else old[0], h, self.height_tol_m)
+            if old is not None and old[2] != mode_fp:
+                score = max(score, 1.0)
+            if score > 0 and np.isfinite(h).any():
+                todo.append((score, key, rows, cols))
+        todo.sort(key=lambda t: -t[0])
+        budget = self.tile_budget if v.budget_limited else len(todo)
+        for score, key, rows, cols in todo[:budget]:
+            sub = layers.sub_map(emap, rows, cols)
+            mesh = elevation_mesh(sub)
+            if len(mesh.faces) == 0:
+                continue
+            vc = (layers.vertex_colors_by_class(mesh.vertices, cb) if cb is not None else
+                  layers.vertex_colors_by_height(mesh.vertices, *v.zrange))
+            mesh.visual.vertex_colors = vc
+            name = f"/terrain/tile_{key[0]}_{key[1]}".replace("-", "m")
+            h = self.scene.add_glb(name, glb_bytes(mesh), cast_shadow=False, receive_shadow=False)
+            self._tiles[key] = (sub.height.copy(), h, mode_fp)
+            st["tiles_sent"] += 1
+        st["tiles_pending"] = max(len(todo) - budget, 0)
+        for key in [k for k in self._tiles if k not in seen]:   # map shrank (scrubbed back)
+            self._tiles.pop(key)[1].remove()
+        st["tiles_total"] = len(self._tiles)
+
+    def _draw_analysis(self, v: FrameView) -> None:
+        an = v.analysis
+        cb = an.chessboard
+        zlift = 0.02
+        fp = hash((np.asarray(cb.cls).tobytes(), np.asarray(cb.plane).tobytes(), cb.geometry))
+        if self._changed("/chessboard/planes", fp):
+            verts, faces, vcol = layers.chessboard_quads(cb, lift=zlift)
+            if len(faces):
+                m = trimesh.Trimesh(verts, faces, vertex_colors=vcol, process=False)
+                self.scene.add_glb("/chessboard/planes", glb_bytes(m), cast_shadow=False, receive_shadow=False)
+            else:
+                self._remove("/chessboard/planes")
+        occ = an.occupancy
+        z_over = float(v.zrange[1]) + 0.05
+        fp = hash((np.asarray(occ.occupied).tobytes(), np.asarray(occ.raw).tobytes(), occ.geometry,
+                   v.show_raw, v.show_inflated, z_over))
+        if self._changed("/occupancy/grid", fp):
+            img = layers.occupancy_image(occ.occupied, occ.raw, v.show_inflated, v.show_raw, occ.unknown)
+            f = layers.upscale_factor(img.shape, 1024, 4)
+            pl = layers.image_placement(occ.geometry, z_over)
+            self.scene.add_image("/occupancy/grid", layers.upscale(img, f), pl["render_width"],
+                                 pl["render_height"], format="png", position=pl["position"],
+                                 cast_shadow=False, receive_shadow=False)
+        dec = an.decomposition
+        polys = layers.cell_polygons(dec)
+        fp = hash((np.asarray(polys).tobytes(), id(v.emap)))
+        if self._changed("/cells/outlines", fp):
+            segs = layers.lift_segments(v.emap, layers.polygon_segments(polys, step=0.1), 0.05)
+            if len(segs):
+                self.scene.add_line_segments("/cells/outlines", segs, colors.CELL_OUTLINE_RGB,
+                                             thickness=1.5, thickness_units="screen")
+            else:
+                self._remove("/cells/outlines")
+            gsegs = layers.graph_segments(dec)
+            gseg3 = layers.lift_segments(v.emap, gsegs, 0.08)
+            if len(gseg3):
+                self.scene.add_line_segments("/graph/edges", gseg3, colors.GRAPH_RGB, thickness=2.0,
+                                             thickness_units="screen")
+            else:
+                self._remove("/graph/edges")
+
+    def _draw_plan(self, v: FrameView) -> None:
+        p = v.plan
+        emap = v.emap
+        if v.goal is not None:
+            g = layers.drape(emap, np.asarray([v.goal]), 0.1)[0]
+            if self._changed("/goal/marker", tuple(np.round(g, 4))):
+                self.scene.add_icosphere("/goal/marker", radius=0.08, color=colors.GOAL_RGB, position=g,
+                                         cast_shadow=False)
+        if p is None:
+            for n in ("/path/spline", "/via_points/points", "/auxiliary/marker"):
+                self._remove(n)
+            return
+        path = np.asarray(p.path, dtype=np.float64).reshape(-1, 3)
+        fp = hash((path.tobytes(), p.status, id(emap)))
+        if self._changed("/path/spline", fp):
+            if len(path) >= 2:
+                pts = layers.drape(emap, path[:, :2], 0.08).astype(np.float32)
+                # thin to <= 400 control points: the spline is smooth between them
+                if len(pts) > 400:
+                    pts = pts[np.linspace(0, len(pts) - 1, 400).round().astype(int)]
+                self.scene.add_spline_catmull_rom("/path/spline", pts, color=colors.PATH_RGB.get(p.status, (0, 230, 255)),
+                                                  thickness=4.0, thickness_units="screen")
+            else:
+                self._remove("/path/spline")
+        via = np.asarray(p.via_points, dtype=np.float64).reshape(-1, 2)
+        fp = hash((via.tobytes(), id(emap)))
+        if self._changed("/via_points/points", fp):
+            if len(via):
+                pts = layers.drape(emap, via, 0.1).astype(np.float32)
+                self.scene.add_point_cloud("/via_points/points", pts, colors.VIA_RGB, point_size=0.07,
+                                           point_shape="circle")
+            else:
+                self._remove("/via_points/points")
+        aux = p.target if p.status == "auxiliary" and p.target is not None else None
+        if aux is not None:
+            a = layers.drape(emap, np.asarray([aux]), 0.1)[0]
+            if self._changed("/auxiliary/marker", tuple(np.round(a, 4))):
+                self.scene.add_icosphere("/auxiliary/marker", radius=0.07, color=colors.AUX_RGB, position=a,
+                                         cast_shadow=False)
+        else:
+            self._remove("/auxiliary/marker")
+
+    def _draw_robot(self, v: FrameView) -> None:
+        if v.pose is not None:
+            x, y, yaw = v.pose
+            z = layers.drape(v.emap, np.asarray([[x, y]]), 0.0, default_z=0.0)[0, 2] if v.emap is not None else 0.0
+            if not np.isfinite(z):
+                z = 0.0
+            if "/robot/body" not in self._sent:
+                self.scene.add_box("/robot/body", color=colors.ROBOT_RGB, dimensions=(0.5, 0.35, 0.2),
+                                   position=(0, 0, 0.1), cast_shadow=False)
+                self.scene.add_frame("/robot/body/axes", axes_length=0.4, axes_radius=0.015)
+                self._sent["/robot/body"] = True
+            h = self.scene.get_handle_by_name("/robot/body")
+            h.position = (x, y, float(z) + 0.1)
+            h.wxyz = layers.yaw_wxyz(yaw)
+        if v.T_world_camera is not None and v.camera is not None:
+            cam = v.camera
+            fov = 2 * np.arctan2(cam.height / 2, cam.fy)
+            T = np.asarray(v.T_world_camera)
+            if "/robot/frustum" not in self._sent:
+                self.scene.add_camera_frustum("/robot/frustum", fov=float(fov), aspect=cam.width / cam.height,
+                                              scale=0.35, color=(255, 255, 255), thickness=2.0,
+                                              thickness_units="screen", cast_shadow=False)
+                self._sent["/robot/frustum"] = True
+            h = self.scene.get_handle_by_name("/robot/frustum")
+            h.position = T[:3, 3]
+            h.wxyz = layers.wxyz_from_matrix(T[:3, :3])
+        if v.trajectory is not None and len(v.trajectory) >= 2:
+            tr = np.asarray(v.trajectory, dtype=np.float64)
+            fp = hash((tr.tobytes(), id(v.emap)))
+            if self._changed("/trajectory/line", fp):
+                pts = layers.drape(v.emap, tr, 0.03)
+                segs = np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32)
+                self.scene.add_line_segments("/trajectory/line", segs, colors.TRAJ_RGB, thickness=3.0,
+                                             thickness_units="screen")
+        elif v.trajectory is not None:
+            self._remove("/trajectory/line")
+
+    def mark_inspect(self, xyz) -> None:
+        self.scene.add_icosphere("/inspect/marker", radius=0.05, color=(255, 255, 255),
+                                 position=np.asarray(xyz, dtype=np.float64) + [0, 0, 0.05], cast_shadow=False)
+
+    def _remove(self, name: str) -> None:
+        if name in self._sent:
+            self._sent.pop(name)
+            h = self.scene.get_handle_by_name(name)
+            if h is not None:
+                h.remove()
