@@ -23,14 +23,15 @@ cells per chessboard cell edge, aligned to world multiples of the cell size):
    shared edge (a two-map-cell-wide wall, which 4- and 8-connected paths
    alike cannot cross, and which still leaves both cells' interiors free).
 3. **Footprint** (cold start, PLANNING_NOTES.md "The blind zone at the
-   start"): when ``planning.footprint_known``, the disk of
-   ``planning.robot_radius_m`` around every visited pose (and the map cell
-   holding the pose) is known traversable: it is cleared from ``raw`` and from
-   ``unknown`` *before* inflation.  The robot stood there, so anything seen
-   there is not a true obstacle.  The grid is extended by whole (unknown)
-   chessboard cells so that it covers every visited pose and ``robot_xy``
-   with a margin of the radius plus one cell; the robot never starts off the
-   grid.
+   start"): when ``planning.footprint_known``, every map cell that the disk of
+   ``planning.robot_radius_m`` around a visited pose overlaps is known
+   traversable: it is cleared from ``raw`` and from ``unknown`` *before*
+   inflation.  The robot stood there, so anything seen there is not a true
+   obstacle.  Overlap (not "centre inside the disk") guarantees that the
+   pose's own map cell stays free after inflation by the same radius.  The
+   grid is extended by whole (unknown) chessboard cells so that it covers
+   every visited pose and ``robot_xy`` with a margin of the radius plus two
+   map cells: the robot never starts off the grid.
 4. **Inflation** (``inflated``): map cells whose centre is within
    ``robot_radius_m`` (``<=``) of the centre of a raw-occupied map cell, by the
    exact Euclidean distance transform (``scipy.ndimage.distance_transform_edt``).
@@ -58,7 +59,6 @@ from pathlib import Path
 
 import numpy as np
 from scipy import ndimage
-from scipy.spatial import cKDTree
 
 from pipeline.grid import GridGeometry
 from pipeline.params import Params
@@ -208,28 +208,31 @@ def _extension(cb: Chessboard, pts: np.ndarray, margin_m: float) -> tuple[int, i
 
 
 def _footprint(geo: GridGeometry, poses: np.ndarray, radius: float) -> np.ndarray:
-    """Map cells whose centre lies within ``radius`` of a pose, or that hold a pose."""
+    """Map cells whose square the disk of ``radius`` around a pose overlaps.
+
+    A cell is in the footprint when the distance from a pose to the nearest
+    point of the cell's square is ``<= radius`` (the cell holding the pose always
+    is).  Since that distance never exceeds the distance between the two cells'
+    centres, every raw-occupied centre left outside lies more than ``radius``
+    from the centre of the pose's own cell: inflation by the same radius leaves
+    the pose's cell free.  Vectorised over poses x window offsets.
+    """
     fp = np.zeros(geo.shape, bool)
     if len(poses) == 0 or fp.size == 0:
         return fp
-    i, j = geo.world_to_index(poses)
-    ok = geo.contains(i, j)
-    fp[i[ok], j[ok]] = True
-    if radius <= 0:
-        return fp
-    n = int(np.ceil(radius / geo.resolution_m)) + 1
-    r0 = max(int(i.min()) - n, 0)
-    r1 = min(int(i.max()) + n + 1, geo.rows)
-    c0 = max(int(j.min()) - n, 0)
-    c1 = min(int(j.max()) + n + 1, geo.cols)
-    if r0 >= r1 or c0 >= c1:
-        return fp
-    x = geo.origin_xy[0] + (np.arange(c0, c1) + 0.5) * geo.resolution_m
-    y = geo.origin_xy[1] + (np.arange(r0, r1) + 0.5) * geo.resolution_m
-    X, Y = np.meshgrid(x, y)
-    d, _ = cKDTree(poses).query(np.stack([X.ravel(), Y.ravel()], -1), k=1,
-                                distance_upper_bound=radius * (1 + 1e-9) + 1e-12)
-    fp[r0:r1, c0:c1] |= (d <= radius + 1e-9).reshape(X.shape)
+    res = geo.resolution_m
+    n = int(np.ceil(max(radius, 0.0) / res)) + 1
+    off = np.arange(-n, n + 1)
+    di, dj = [a.ravel() for a in np.meshgrid(off, off, indexing="ij")]      # (M,)
+    pi, pj = geo.world_to_index(poses)                                       # (N,)
+    ci = pi[:, None] + di[None]                                              # (N, M)
+    cj = pj[:, None] + dj[None]
+    cx = geo.origin_xy[0] + (cj + 0.5) * res
+    cy = geo.origin_xy[1] + (ci + 0.5) * res
+    gx = np.maximum(np.abs(cx - poses[:, :1]) - res / 2, 0.0)
+    gy = np.maximum(np.abs(cy - poses[:, 1:2]) - res / 2, 0.0)
+    hit = (np.hypot(gx, gy) <= radius + 1e-9) & geo.contains(ci, cj)
+    fp[ci[hit], cj[hit]] = True
     return fp
 
 
@@ -298,7 +301,8 @@ def build_occupancy(cb: Chessboard, params: Params, *, robot_xy=None, visited_xy
 
     # ---- cell layers, extended by unknown cells to hold the robot and its footprints
     cs = cb.geometry.resolution_m
-    top, bottom, left, right = _extension(cb, np.concatenate([robot, visited_fp]), radius + cs)
+    res_map = cs / k if cb.fine_geometry is None else cb.fine_geometry.resolution_m
+    top, bottom, left, right = _extension(cb, np.concatenate([robot, visited_fp]), radius + 2 * res_map)
     pad = ((top, bottom), (left, right))
     cls = np.pad(cb.cls, pad, constant_values=TerrainClass.UNKNOWN)
     plane = np.pad(cb.plane.astype(np.float64), pad + ((0, 0),), constant_values=np.nan)
@@ -311,7 +315,7 @@ def build_occupancy(cb: Chessboard, params: Params, *, robot_xy=None, visited_xy
     resid = np.pad(resid, fpad, constant_values=np.nan)
     h, w = cls.shape
     cgeo = GridGeometry((cb.geometry.origin_xy[0] - left * cs, cb.geometry.origin_xy[1] - top * cs), cs, (h, w))
-    res = cs / k if cb.fine_geometry is None else cb.fine_geometry.resolution_m
+    res = res_map
     fgeo = GridGeometry(cgeo.origin_xy, res, (h * k, w * k))
 
     # ---- 1. raw occupancy from the classes
