@@ -112,7 +112,8 @@ def is_bag(path: Path) -> bool:
     if path.is_file():
         return path.suffix.lower() in (".bag", ".db3", ".mcap")
     if path.is_dir():
-        return (path / "metadata.yaml").is_file() or any(path.glob("*.mcap")) or any(path.glob("*.db3"))
+        return ((path / "metadata.yaml").is_file() or any(path.glob("*.bag")) or any(path.glob("*.mcap"))
+                or any(path.glob("*.db3")))
     return False
 
 
