@@ -51,6 +51,8 @@ class StereoParams:
                          "disagreement) or 'same' (the main algorithm again: full cost, strict check)",
                          choices=("bm", "same"))
     lr_block_size: int = _f(9, "correlation window of the StereoBM right-view matcher (odd)", min=5, max=31)
+    min_texture_snr: float = _f(1.25, "a window's mean horizontal gradient must exceed this many times that of "
+                                "the image's own noise (robust estimate), else no value; 0 = off", min=0, max=20)
     pad_left_border: bool = _f(True, "pad the pair on the left so the leftmost num_disparities columns get "
                                "disparities too")
     edge_suppression: bool = _f(True, "invalidate a band around depth discontinuities found by edge detection")

@@ -279,6 +279,26 @@ def _texture(grey: np.ndarray, block: int) -> np.ndarray:
     return cv2.blur(gx, (block, block))
 
 
+_IMMERKAER = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
+
+
+def noise_sigma(grey: np.ndarray) -> float:
+    """Robust estimate of an image's noise standard deviation, grey levels.
+
+    J. Immerkaer, "Fast noise variance estimation", CVIU 64(2), 1996: the mean
+    |Laplacian-difference| response times sqrt(pi/2)/6, taken over 9x9 windows
+    and summarised by the 5th percentile (the flattest windows, where texture
+    does not inflate the estimate).
+    """
+    resp = np.abs(cv2.filter2D(grey.astype(np.float32), -1, _IMMERKAER))
+    loc = cv2.blur(resp, (9, 9))[4:-4:3, 4:-4:3]
+    return float(np.percentile(loc, 5.0)) * float(np.sqrt(np.pi / 2.0) / 6.0)
+
+
+#: mean |Sobel x| of pure Gaussian noise of unit sigma (the Sobel x kernel's L2 norm sqrt(12) x sqrt(2/pi))
+SOBEL_NOISE_GAIN = float(np.sqrt(12.0) * np.sqrt(2.0 / np.pi))
+
+
 def _remove_speckles(d: np.ndarray, window_px: int, range_px: float) -> np.ndarray:
     """bool (H, W): pixels of connected blobs smaller than ``window_px`` (cv2.filterSpeckles)."""
     if window_px <= 0:
@@ -328,11 +348,19 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
     block = int(params.block_size) | 1
 
     d = _run(_matcher(params.algorithm, lo, n, block, params), lg, rg, lo, n, params.pad_left_border)
+    # a best match on either end of the search range is no verified minimum of the cost (typically a
+    # textureless region, e.g. the sky, pulled to the range's end): drop it
+    d[(d < lo + 1) | (d > lo + n - 2)] = np.nan
 
     # 1. texture test (StereoBM already applies texture_threshold itself)
     tex = _texture(lg, block)
     if params.algorithm == "sgbm" and params.texture_threshold > 0:
         d[tex * (block * block) < params.texture_threshold] = np.nan
+    # ... and relative to the image noise: a window whose gradients are no stronger than the sensor noise
+    # carries no match (it only inherits one from a textured neighbour: e.g. sky above a wall)
+    if params.min_texture_snr > 0:
+        floor = params.min_texture_snr * SOBEL_NOISE_GAIN * noise_sigma(lg)
+        d[tex < floor] = np.nan
 
     # 2. left-right consistency
     c_lr = np.ones(d.shape, np.float32)
