@@ -1,0 +1,59 @@
+"""pipeline.stereo on a simulated rover pair: disparity against the renderer's true disparity, points on the terrain."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.params import StereoParams
+from pipeline.stereo import compute_disparity, disparity_to_points, raw_disparity
+from pipeline.types import CameraModel, camera_mount, pose_2d, transform_points
+
+render = pytest.importorskip("pipeline.sim.render")
+world_mod = pytest.importorskip("pipeline.sim.world")
+
+# the rover camera of the project (CONTRACTS.md example; pipeline.sim.recordings.DEFAULT_CAMERA is alike)
+CAM = CameraModel(640, 480, 450.0, 450.0, 319.5, 239.5, 0.12)
+P = StereoParams()
+
+
+@pytest.fixture(scope="module")
+def field_pair():
+    w = world_mod.make_world("field", seed=1)
+    x, y, yaw = w.start_pose
+    T = pose_2d(x, y, yaw, float(w.height_at(np.array([[x, y]]))[0])) @ camera_mount(0.5, 20.0)
+    rs = render.render_stereo(w, CAM, T, rng=np.random.default_rng(5), noise=True)
+    return w, T, rs
+
+
+def test_sim_disparity_against_truth(field_pair):
+    _, _, rs = field_pair
+    gt = rs.disparity
+    has = np.isfinite(gt)
+    res = compute_disparity(rs.left, rs.right, P)   # rover defaults: no max_disparity
+    m = res.valid & has
+    err = np.abs(res.disparity[m] - gt[m])
+    assert (err > 2).mean() < 0.005
+    assert (err > 1).mean() < 0.02
+    assert 1 - m.sum() / has.sum() < 0.15
+    # the sky (no true disparity) stays empty: no phantom points above the horizon
+    assert (res.valid & ~has).sum() < 0.002 * (~has).sum()
+    plain = raw_disparity(rs.left, rs.right, P, pad=False)
+    mp = np.isfinite(plain) & has
+    assert (np.abs(plain[mp] - gt[mp]) > 2).mean() > 2 * (err > 2).mean()
+    assert np.isfinite(plain[~has]).sum() > 10 * max(1, (res.valid & ~has).sum())
+
+
+def test_sim_points_lie_on_the_terrain(field_pair):
+    w, T, rs = field_pair
+    res = compute_disparity(rs.left, rs.right, P)
+    pts = disparity_to_points(res, CAM, P)
+    assert len(pts) > 20000
+    pw = transform_points(T, pts.xyz)
+    dz = np.abs(pw[:, 2] - w.height_at(pw[:, :2]))
+    assert np.median(dz) < 0.01
+    assert np.percentile(dz, 90) < 0.03
+    # the variance model is honest: most points are within 3 sigma of the true depth (Z along the ray)
+    true_z = rs.depth[pts.uv[:, 1], pts.uv[:, 0]]
+    ok = np.isfinite(true_z)
+    assert np.mean(np.abs(pts.xyz[ok, 2] - true_z[ok]) <= 3 * np.sqrt(pts.depth_var[ok])) > 0.9
