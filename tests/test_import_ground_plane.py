@@ -57,3 +57,44 @@ def test_no_ground_gives_none():
     assert fit_ground_plane(wall) is None or estimate_mount(wall) is None
     assert estimate_mount(np.zeros((10, 3))) is None
     assert estimate_mount(np.full((500, 3), np.nan)) is None
+
+
+# ------------------------------------------------------------------ on rendered stereo pairs
+def _render_points(scenario, height, pitch):
+    sim_world = pytest.importorskip("pipeline.sim.world")
+    sim_render = pytest.importorskip("pipeline.sim.render")
+    from pipeline.importers.core import pair_disparity
+    from pipeline.params import Params
+    from pipeline.stereo import disparity_to_points
+    from pipeline.types import CameraModel, pose_2d
+
+    cam = CameraModel(320, 240, 225.0, 225.0, 159.5, 119.5, 0.12)
+    w = sim_world.make_world(scenario, 0)
+    x, y, yaw = w.start_pose
+    z = float(w.height_at(np.array([[x, y]]))[0])
+    r = sim_render.render_stereo(w, cam, pose_2d(x, y, yaw, z) @ camera_mount(height, pitch))
+    params = Params()
+    pc = disparity_to_points(pair_disparity(r.left, r.right, cam, params), cam, params.stereo)
+    v = np.isfinite(r.depth)
+    rr, cc = np.nonzero(v)
+    Z = r.depth[v].astype(float)
+    true_pts = np.column_stack([(cc - cam.cx) * Z / cam.fx, (rr - cam.cy) * Z / cam.fy, Z])
+    return pc.xyz, true_pts
+
+
+@pytest.mark.parametrize("scenario,height,pitch", [("hidden_goal", 0.5, 20.0), ("passage", 0.5, 20.0)])
+def test_rendered_pair_recovers_mount(scenario, height, pitch):
+    pts, _ = _render_points(scenario, height, pitch)
+    est = estimate_mount(pts)
+    assert est is not None
+    assert abs(est.height_m - height) < 0.02
+    assert abs(est.pitch_down_deg - pitch) < 1.0
+
+
+def test_rendered_rough_field_matches_true_depth_plane():
+    # the rough field tilts ~1 deg ahead of the start: compare with the plane of the TRUE depth
+    pts, true_pts = _render_points("field", 0.5, 20.0)
+    est, ref = estimate_mount(pts), estimate_mount(true_pts)
+    assert abs(est.height_m - ref.height_m) < 0.01
+    assert abs(est.pitch_down_deg - ref.pitch_down_deg) < 0.5
+    assert abs(est.height_m - 0.5) < 0.02
