@@ -286,7 +286,7 @@ def _uncells(a: np.ndarray, h: int, w: int, k: int) -> np.ndarray:
     return a.reshape(h, w, k, k).transpose(0, 2, 1, 3).reshape(h * k, w * k)
 
 
-def _fit(mask: np.ndarray, z0: np.ndarray, U: np.ndarray, V: np.ndarray):
+def _fit(mask: np.ndarray, z0: np.ndarray, U: np.ndarray, V: np.ndarray, which: np.ndarray | None = None):
     """Batched least-squares planes ``z = al*u + be*v + ga`` over masked points.
 
     Parameters
@@ -297,6 +297,8 @@ def _fit(mask: np.ndarray, z0: np.ndarray, U: np.ndarray, V: np.ndarray):
         Heights, any finite value where ``mask`` is False.
     U, V : float64 (n,)
         In-cell offsets of the points, cell units, centred on the cell centre.
+    which : bool (h, w), optional
+        Cells to solve (default all); the others get NaN and ``ok`` False.
 
     Returns
     -------
@@ -310,17 +312,19 @@ def _fit(mask: np.ndarray, z0: np.ndarray, U: np.ndarray, V: np.ndarray):
     n = m.sum(-1)
     su, sv = m @ U, m @ V
     suu, svv, suv = m @ (U * U), m @ (V * V), m @ (U * V)
-    sz, suz, svz = zm.sum(-1), zm @ U, zm @ V
-    A = np.stack([np.stack([suu, suv, su], -1),
-                  np.stack([suv, svv, sv], -1),
-                  np.stack([su, sv, n], -1)], -2)          # (h, w, 3, 3)
-    rhs = np.stack([suz, svz, sz], -1)                    # (h, w, 3)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        det = np.linalg.det(A) / np.maximum(n, 1.0) ** 3
-    ok = (n >= 3) & (det > _DET_EPS)
-    coef = np.full(rhs.shape, np.nan)
+    # determinant of the symmetric normal matrix [[suu, suv, su], [suv, svv, sv], [su, sv, n]], by cofactors
+    det = suu * (svv * n - sv * sv) - suv * (suv * n - sv * su) + su * (suv * sv - svv * su)
+    ok = (n >= 3) & (det > _DET_EPS * np.maximum(n, 1.0) ** 3)
+    if which is not None:
+        ok &= which
+    coef = np.full(mask.shape[:-1] + (3,), np.nan)
     if ok.any():
-        coef[ok] = np.linalg.solve(A[ok], rhs[ok][..., None])[..., 0]
+        A = np.stack([np.stack([suu[ok], suv[ok], su[ok]], -1),
+                      np.stack([suv[ok], svv[ok], sv[ok]], -1),
+                      np.stack([su[ok], sv[ok], n[ok]], -1)], -2)          # (q, 3, 3)
+        zq = zm[ok]
+        rhs = np.stack([zq @ U, zq @ V, zq.sum(-1)], -1)                   # (q, 3)
+        coef[ok] = np.linalg.solve(A, rhs[..., None])[..., 0]
     return coef, ok
 
 
@@ -388,12 +392,18 @@ def build_chessboard(emap, params: TerrainParams) -> Chessboard:
         tau = ROBUST_EXCLUDE_FRACTION * params.h_max_m
         zmin = np.where(known, zc, np.inf).min(-1)
         ref = np.stack([np.zeros_like(zmin), np.zeros_like(zmin), zmin], -1)   # level plane at the lowest point
+        prev_mask, prev_coef, prev_ok = known, coef, fitted
         for it in range(ROBUST_ITERATIONS):
             pred = ref[..., 0:1] * U + ref[..., 1:2] * V + ref[..., 2:3]
             with np.errstate(invalid="ignore"):
                 inl = known & ((zc - pred) < tau)
-            new, ok = _fit(inl, z0, U, V)
+            # a fit depends only on its point set: solve only the cells whose set changed
+            changed = np.any(inl != prev_mask, axis=-1)
+            new, ok = _fit(inl, z0, U, V, which=changed)
+            new = np.where(changed[..., None], new, prev_coef)
+            ok = np.where(changed, ok, prev_ok)
             ref = np.where(ok[..., None], new, coef if it == 0 else ref)
+            prev_mask, prev_coef, prev_ok = inl, new, ok
         coef = np.where(fitted[..., None], ref, coef)
     pred = coef[..., 0:1] * U + coef[..., 1:2] * V + coef[..., 2:3]
     r = np.where(known, zc - pred, np.nan)               # (h, w, n)
