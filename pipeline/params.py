@@ -126,6 +126,8 @@ class PlanningParams:
                          choices=("greedy", "funnel"))
     sample_spacing_m: float = _f(0.05, "largest distance between path samples, metres", min=0.001, max=0.05)
     footprint_known: bool = _f(True, "the footprint at every pose the robot has occupied is known traversable")
+    start_escape_m: float = _f(0.5, "a start inside an obstacle margin escapes straight to the nearest free cell "
+                               "when it is at most this far, metres", min=0, max=5.0)
 
 
 @dataclass(frozen=True)

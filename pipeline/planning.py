@@ -1,0 +1,751 @@
+"""Cells + start/goal -> via-points, auxiliary point, smooth collision-checked path.
+
+Method
+------
+The local planner of the stereo rough-terrain method: the free space is cut
+into convex cells (:mod:`pipeline.decomposition`); a graph search over the
+cells finds a corridor from the start cell to the goal cell; one *via-point* is
+placed on each border crossed; a spline through the via-points is the path.
+When the goal lies in unknown space an *auxiliary point* in known, reachable
+free space, ``sight_distance_m`` from the unknown frontier, replaces it.
+
+What this module adds to the method (see PLANNING_NOTES.md for the measurements
+behind each choice):
+
+* **Search** -- A* over *borders* (states are "entered cell c through border
+  e"), carrying the actual entry point: the cost of crossing a border is the
+  Euclidean distance from the current entry point to the border's point
+  closest to it (Kallmann's "entry point" refinement of channel search; the
+  notes measured a much better worst tenth than border-midpoint costs).
+* **Via-points** -- ``'greedy'``: on each border the point closest to the
+  previous via-point (the method's rule).  ``'funnel'``: string pulling over the
+  same border sequence, the simple stupid funnel algorithm (M. Mononen, 2010;
+  Lee & Preparata 1984, "Euclidean shortest paths in the presence of
+  rectilinear barriers"), which gives the shortest path inside the corridor.
+  Either way, each straight piece joins two points of one convex cell, so the
+  polyline through the via-points is collision-free by construction.
+* **Spline** -- a cubic spline (``scipy.interpolate.CubicSpline``, chord-length
+  parameter) through the via-points, starting along the robot's heading when
+  that heading points less than 90 degrees away from the first leg.  Every
+  sample, and every segment between consecutive samples, is checked exactly
+  against the grid (supercover rasterisation).  A leg whose curve leaves free
+  space is repaired by pinning the curve to the straight leg near its ends
+  (two knots on the leg, moved closer to the corners on each retry); a leg that
+  still collides becomes the straight leg, with an in-place turn at its
+  corners.  A path that collides is never returned.
+* **Unicycle** -- the path starts at the robot's position with its heading.
+  When the first leg points elsewhere (or a straight leg was needed), the path
+  holds two samples at the same position with different yaws: an in-place turn
+  (a differential drive can do it; the reason says so).
+
+Coordinates inside are pixel coordinates of the grid (``x`` = column, ``y`` =
+row, see :mod:`pipeline.decomposition`); everything in and out is world metres.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage as ndi
+from scipy.interpolate import CubicSpline
+
+from pipeline.decomposition import segments_hit
+from pipeline.errors import InputError
+
+__all__ = ["Plan", "plan_path", "route_cells", "funnel", "auxiliary_point", "path_collides"]
+
+_EPS = 1e-3          # pixels kept between a via-point and a border's end
+_TURN_EPS = 1e-3     # radians: smaller yaw jumps are not in-place turns
+
+
+# ------------------------------------------------------------------ result
+@dataclass(frozen=True)
+class Plan:
+    """A planned path (CONTRACTS.md ``plan.json``).
+
+    Attributes
+    ----------
+    status : str
+        ``"reached"`` (path to the goal), ``"auxiliary"`` (path to an auxiliary
+        point, the goal is in unknown space) or ``"no_path"``.
+    start : tuple of float
+        Robot pose ``(x, y, yaw)``, metres and radians, world frame.
+    goal : tuple of float
+        Requested goal ``(x, y)``, metres.
+    target : tuple of float or None
+        Where the path ends: the goal, or the auxiliary point; None for no_path.
+    via_points : ndarray of float64, shape (K, 2)
+        One point on each cell border crossed, in order, metres.
+    path : ndarray of float64, shape (M, 3)
+        ``x, y, yaw`` samples from start to target, at most
+        ``sample_spacing_m`` apart; two samples at one position are an
+        in-place turn.  Empty (0, 3) for no_path.
+    length_m : float
+        Length of ``path`` (sum of sample-to-sample distances).
+    reason : str
+        One human-readable sentence (or two) saying what was planned and why.
+    cell_sequence : list of int
+        Cells from the start cell to the target cell.
+    curvature : ndarray of float64, shape (M,)
+        Signed curvature of the path at each sample, 1/m (0 on straight legs).
+    polyline : ndarray of float64, shape (P, 2)
+        The collision-free straight path through the via-points (start and
+        target included), metres.
+    auxiliary_point : tuple of float or None
+        The auxiliary point when status is ``"auxiliary"``.
+    """
+
+    status: str
+    start: tuple
+    goal: tuple
+    target: tuple | None
+    via_points: np.ndarray
+    path: np.ndarray
+    length_m: float
+    reason: str
+    cell_sequence: list = field(default_factory=list)
+    curvature: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    polyline: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    auxiliary_point: tuple | None = None
+    method: str = "funnel"
+
+    def to_json(self) -> dict:
+        """The ``plan.json`` document of CONTRACTS.md (plain Python types)."""
+        return {
+            "status": str(self.status),
+            "start": [float(v) for v in self.start],
+            "goal": [float(v) for v in self.goal],
+            "target": None if self.target is None else [float(v) for v in self.target],
+            "via_points": [[float(x), float(y)] for x, y in np.asarray(self.via_points).reshape(-1, 2)],
+            "path": [[float(x), float(y), float(t)] for x, y, t in np.asarray(self.path).reshape(-1, 3)],
+            "length_m": float(self.length_m),
+            "reason": str(self.reason),
+        }
+
+
+# ------------------------------------------------------------ graph search
+def route_cells(decomp, s_cell: int, s_pt, t_cell: int, t_pt):
+    """A* over borders with the entry point carried through the search.
+
+    Parameters
+    ----------
+    decomp : CellDecomposition
+    s_cell, t_cell : int
+        Start and target cells.
+    s_pt, t_pt : tuple of float
+        Start and target points, pixel coordinates, inside their cells.
+
+    Returns
+    -------
+    list of (int, int) or None
+        ``(edge, direction)`` per border crossed in order (direction 1: into the
+        edge's upper cell ``edge_b``, 0: into its lower cell ``edge_a``); None when
+        the target cell is not reachable.
+    """
+    if s_cell == t_cell:
+        return []
+    indptr, nb, ed = decomp.adjacency_lists
+    lists = _portal_lists(decomp)
+    ey, x0, x1, eb = lists
+    gx, gy = float(t_pt[0]), float(t_pt[1])
+    sx, sy = float(s_pt[0]), float(s_pt[1])
+    hyp = math.hypot
+    best = {}
+    parent = {}
+    GOAL = -2
+    cnt = 0
+    heap = [(hyp(gx - sx, gy - sy), 0.0, cnt, s_cell, sx, sy, -1)]
+    while heap:
+        f, g, _, c, x, y, st = heapq.heappop(heap)
+        if st == GOAL:
+            seq = []
+            s = parent[GOAL]
+            while s >= 0:
+                seq.append((s >> 1, s & 1))
+                s = parent[s]
+            seq.reverse()
+            return seq
+        if st >= 0 and best.get(st, math.inf) < g:
+            continue
+        if c == t_cell:
+            gg = g + hyp(gx - x, gy - y)
+            if gg < best.get(GOAL, math.inf):
+                best[GOAL] = gg
+                parent[GOAL] = st
+                cnt += 1
+                heapq.heappush(heap, (gg, gg, cnt, c, gx, gy, GOAL))
+            continue
+        back = st ^ 1 if st >= 0 else -5
+        for k in range(indptr[c], indptr[c + 1]):
+            e = ed[k]
+            o = nb[k]
+            st2 = 2 * e + (1 if o == eb[e] else 0)
+            if st2 == back:
+                continue
+            qx = x0[e] if x < x0[e] else (x1[e] if x > x1[e] else x)
+            qy = ey[e]
+            g2 = g + hyp(qx - x, qy - y)
+            if g2 < best.get(st2, math.inf):
+                best[st2] = g2
+                parent[st2] = st
+                cnt += 1
+                heapq.heappush(heap, (g2 + hyp(gx - qx, gy - qy), g2, cnt, o, qx, qy, st2))
+    return None
+
+
+def _portal_lists(decomp):
+    cache = decomp.__dict__.get("_planning_portals")
+    if cache is None:
+        x0 = decomp.portal_x0 + _EPS
+        x1 = decomp.portal_x1 - _EPS
+        mid = 0.5 * (decomp.portal_x0 + decomp.portal_x1)
+        thin = x1 < x0
+        x0 = np.where(thin, mid, x0)
+        x1 = np.where(thin, mid, x1)
+        cache = (decomp.edge_y.astype(np.float64).tolist(), x0.tolist(), x1.tolist(),
+                 decomp.edge_b.tolist())
+        decomp.__dict__["_planning_portals"] = cache
+    return cache
+
+
+def _portals(decomp, seq):
+    """Left/right end points (pixel coords) of each crossed border, as seen moving along."""
+    ey, x0, x1, _ = _portal_lists(decomp)
+    out = []
+    for e, up in seq:
+        y = ey[e]
+        if up:      # moving +y: left is -x
+            out.append(((x0[e], y), (x1[e], y)))
+        else:
+            out.append(((x1[e], y), (x0[e], y)))
+    return out
+
+
+def _greedy(start, portals):
+    """Method's rule: on each border the point closest to the previous via-point."""
+    pts = []
+    x, y = start
+    for (lx, ly), (rx, ry) in portals:
+        lo, hi = min(lx, rx), max(lx, rx)
+        x = min(max(x, lo), hi)
+        y = ly
+        pts.append((x, y))
+    return pts
+
+
+def _cross(o, a, b):
+    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+
+def funnel(start, goal, portals):
+    """Simple stupid funnel algorithm (string pulling) through a portal sequence.
+
+    Parameters
+    ----------
+    start, goal : tuple of float
+        End points (any consistent 2-D coordinates, y up / counter-clockwise positive).
+    portals : list of ((lx, ly), (rx, ry))
+        Left and right end of each portal as seen travelling from start to goal.
+
+    Returns
+    -------
+    corners : list of tuple
+        The shortest path inside the corridor: start, bending corners, goal.
+    corner_portal : list of int
+        Index of the portal (``-1`` start, ``len(portals)`` goal) each corner lies on.
+    """
+    pts = [((start[0], start[1]), (start[0], start[1]))] + list(portals) + \
+          [((goal[0], goal[1]), (goal[0], goal[1]))]
+    n = len(pts)
+    apex = left = right = pts[0][0]
+    ai = li = ri = 0
+    corners = [apex]
+    cidx = [-1]
+    i = 1
+    while i < n:
+        lp, rp = pts[i]
+        # right side
+        if _cross(apex, right, rp) >= 0.0:
+            if apex == right or _cross(apex, left, rp) < 0.0:
+                right, ri = rp, i
+            else:
+                apex, ai = left, li
+                corners.append(apex); cidx.append(ai - 1)
+                left = right = apex
+                li = ri = ai
+                i = ai + 1
+                continue
+        # left side
+        if _cross(apex, left, lp) <= 0.0:
+            if apex == left or _cross(apex, right, lp) > 0.0:
+                left, li = lp, i
+            else:
+                apex, ai = right, ri
+                corners.append(apex); cidx.append(ai - 1)
+                left = right = apex
+                li = ri = ai
+                i = ai + 1
+                continue
+        i += 1
+    g = (goal[0], goal[1])
+    if corners[-1] != g:
+        corners.append(g); cidx.append(len(portals))
+    else:
+        cidx[-1] = len(portals)
+    return corners, cidx
+
+
+def _crossings(corners, cidx, portals):
+    """Point where the funnel path crosses each portal (one per portal)."""
+    out = []
+    for c in range(len(corners) - 1):
+        a, b = corners[c], corners[c + 1]
+        i0, i1 = cidx[c], cidx[c + 1]
+        if 0 <= i0 < len(portals):
+            out.append(a)
+        for k in range(max(i0 + 1, 0), min(i1, len(portals))):
+            (lx, y), (rx, _) = portals[k]
+            dy = b[1] - a[1]
+            x = a[0] + (b[0] - a[0]) * ((y - a[1]) / dy) if dy != 0 else 0.5 * (a[0] + b[0])
+            lo, hi = min(lx, rx), max(lx, rx)
+            out.append((min(max(x, lo), hi), y))
+    return out
+
+
+# ------------------------------------------------------------ smoothing
+def _sample_curve(cs, t0, t1, spacing):
+    n = max(int(math.ceil((t1 - t0) / (0.6 * spacing))), 1)
+    for _ in range(6):
+        t = np.linspace(t0, t1, n + 1)
+        p = cs(t)
+        step = np.hypot(*np.diff(p, axis=0).T).max() if n else 0.0
+        if step <= spacing:
+            return t, p
+        n *= 2
+    return t, p
+
+
+def _smooth(poly, yaw0, blocked, spacing, exempt_first, max_iter=8):
+    """Curve through the polyline vertices, repaired leg by leg (pixel coordinates).
+
+    Returns (xy (M,2), yaw (M,), curvature_px (M,), n_straight_legs).
+    """
+    poly = np.asarray(poly, dtype=np.float64)
+    n = poly.shape[0]
+    if n == 1:
+        return poly.copy(), np.array([yaw0]), np.zeros(1), 0
+    legs = np.diff(poly, axis=0)
+    L = np.hypot(legs[:, 0], legs[:, 1])
+    u = legs / L[:, None]
+    nl = n - 1
+    delta = [None] * nl
+    straight = [False] * nl
+    if exempt_first:
+        straight[0] = True
+    head = np.array([math.cos(yaw0), math.sin(yaw0)])
+    min_delta = 0.05  # pixels
+
+    def build():
+        """Pieces: list of (kind, data, legs) with sampled xy, yaw, curvature, leg id per sample-segment."""
+        pieces = []
+        j = 0
+        while j < nl:
+            if straight[j]:
+                pieces.append(("line", j))
+                j += 1
+                continue
+            k = j
+            while k < nl and not straight[k]:
+                k += 1
+            pieces.append(("curve", j, k))  # legs j..k-1
+            j = k
+        out = []
+        for pc in pieces:
+            if pc[0] == "line":
+                jj = pc[1]
+                m = max(int(math.ceil(L[jj] / spacing)), 1)
+                t = np.linspace(0.0, 1.0, m + 1)
+                xy = poly[jj] + t[:, None] * legs[jj]
+                yaw = np.full(m + 1, math.atan2(legs[jj, 1], legs[jj, 0]))
+                out.append((xy, yaw, np.zeros(m + 1), np.full(m, jj)))
+                continue
+            j0, j1 = pc[1], pc[2]
+            knots, kleg = [poly[j0]], []
+            for jj in range(j0, j1):
+                d = delta[jj]
+                if d is not None:
+                    if 2 * d < L[jj] - 1e-9:
+                        knots += [poly[jj] + d * u[jj], poly[jj + 1] - d * u[jj]]
+                        kleg += [jj, jj, jj]
+                    else:
+                        knots += [0.5 * (poly[jj] + poly[jj + 1])]
+                        kleg += [jj, jj]
+                else:
+                    kleg += [jj]
+                knots.append(poly[jj + 1])
+            K = np.asarray(knots)
+            ch = np.hypot(*np.diff(K, axis=0).T)
+            t = np.concatenate([[0.0], np.cumsum(ch)])
+            # end conditions: the robot's heading at the start (if it points forward), the
+            # direction of the neighbouring straight leg at a junction, else natural
+            if j0 == 0:
+                bc0 = (1, head) if float(head @ u[0]) > 0.0 else (2, np.zeros(2))
+            else:
+                bc0 = (1, u[j0 - 1]) if straight[j0 - 1] else (2, np.zeros(2))
+            bc1 = (1, u[j1]) if j1 < nl and straight[j1] else (2, np.zeros(2))
+            if len(K) == 2 and bc0[0] == 2 and bc1[0] == 2:
+                bc0 = bc1 = (1, u[j0])
+            cs = CubicSpline(t, K, bc_type=(bc0, bc1))
+            d1, d2 = cs.derivative(1), cs.derivative(2)
+            xs, ys, ks, lg = [], [], [], []
+            for q in range(len(K) - 1):
+                tt, p = _sample_curve(cs, t[q], t[q + 1], spacing)
+                if q:
+                    tt, p = tt[1:], p[1:]
+                v = d1(tt)
+                a = d2(tt)
+                sp = np.hypot(v[:, 0], v[:, 1])
+                xs.append(p)
+                ys.append(np.arctan2(v[:, 1], v[:, 0]))
+                ks.append((v[:, 0] * a[:, 1] - v[:, 1] * a[:, 0]) / np.maximum(sp, 1e-12) ** 3)
+                lg.append(np.full(len(tt) - (0 if q else 1), kleg[q]))
+            out.append((np.concatenate(xs), np.concatenate(ys), np.concatenate(ks), np.concatenate(lg)))
+        return out
+
+    for it in range(max_iter + 3):
+        out = build()
+        bad_legs = set()
+        for xy, yaw, kap, lg in out:
+            if len(xy) < 2:
+                continue
+            hit = segments_hit(xy[:-1], xy[1:], blocked)
+            if hit.any():
+                bad_legs.update(int(v) for v in np.unique(lg[hit]))
+        if exempt_first:
+            bad_legs.discard(0)
+        if not bad_legs:
+            break
+        if it >= max_iter:
+            for jj in bad_legs:      # last resort: the straight (safe) leg
+                straight[jj] = True
+            if it >= max_iter + 1:
+                for jj in range(nl):
+                    straight[jj] = True
+            continue
+        grow = set()
+        for jj in bad_legs:
+            grow.update(x for x in (jj - 1, jj, jj + 1) if 0 <= x < nl and not straight[x])
+        for jj in grow:
+            if delta[jj] is None:
+                delta[jj] = min(L[jj] / 3.0, 20.0)
+            elif jj in bad_legs:
+                delta[jj] *= 0.5
+                if delta[jj] < min_delta:
+                    straight[jj] = True
+    xy = np.concatenate([o[0] for o in out])
+    yaw = np.concatenate([o[1] for o in out])
+    kap = np.concatenate([o[2] for o in out])
+    # drop duplicate points whose yaw also agrees (joins between pieces)
+    keep = np.ones(len(xy), dtype=bool)
+    same = (np.hypot(*np.diff(xy, axis=0).T) < 1e-9) & (np.abs(_wrap(np.diff(yaw))) < _TURN_EPS)
+    keep[1:] = ~same
+    return xy[keep], yaw[keep], kap[keep], int(sum(straight) - (1 if exempt_first else 0))
+
+
+def _wrap(a):
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def path_collides(path_xy, occ_or_blocked, geometry) -> bool:
+    """True when a world-metre polyline (M, 2) touches a blocked cell or leaves the grid."""
+    blocked = getattr(occ_or_blocked, "occupied", occ_or_blocked)
+    px = (np.asarray(path_xy, dtype=np.float64)[:, :2] - np.asarray(geometry.origin_xy)) / geometry.resolution_m
+    if len(px) == 1:
+        return bool(segments_hit(px, px, blocked)[0])
+    return bool(segments_hit(px[:-1], px[1:], blocked).any())
+
+
+# ------------------------------------------------------------ unknown goals
+def auxiliary_point(decomp, reach_px: np.ndarray, unknown: np.ndarray, goal_px, sight_px: float,
+                    reach_gap_px: float):
+    """Auxiliary point toward a goal in unknown space.
+
+    The unknown frontier is the set of unknown pixels (or pixels just outside
+    the grid) within ``reach_gap_px`` of reachable free space: the
+    occupancy grid inflates unknown space by the robot radius, so reachable
+    free space never touches unknown pixels directly.  Distances are measured
+    from the frontier's edge (half a pixel from the frontier pixels' centres).
+    Among the reachable pixels at least ``sight_px`` from the frontier the one
+    nearest (Euclidean) to the goal is chosen; when no pixel is that far from
+    the frontier, the nearest to the goal among those farthest from it.
+
+    Parameters
+    ----------
+    decomp : CellDecomposition
+    reach_px : ndarray of bool, shape (H, W)
+        Free pixels reachable from the start.
+    unknown : ndarray of bool, shape (H, W)
+    goal_px : tuple of float
+        Goal, pixel coordinates.
+    sight_px, reach_gap_px : float
+        Pixels.
+
+    Returns
+    -------
+    (i, j, d_frontier_px) or None
+        Chosen pixel and its distance to the frontier; None if no frontier is reachable.
+    """
+    H, W = reach_px.shape
+    m = int(math.ceil(reach_gap_px)) + 2
+    R = np.zeros((H + 2 * m, W + 2 * m), dtype=bool)
+    R[m:m + H, m:m + W] = reach_px
+    U = np.ones_like(R)
+    U[m:m + H, m:m + W] = unknown
+    near = ndi.distance_transform_edt(~R) <= reach_gap_px + 1e-9
+    F = U & near
+    if not F.any():
+        return None
+    d = ndi.distance_transform_edt(~F)[m:m + H, m:m + W] - 0.5
+    ii, jj = np.nonzero(reach_px)
+    if ii.size == 0:
+        return None
+    dd = d[ii, jj]
+    ok = dd >= sight_px
+    if not ok.any():
+        ok = dd >= dd.max() - 1e-9
+    ii, jj, dd = ii[ok], jj[ok], dd[ok]
+    dist = np.hypot(jj + 0.5 - goal_px[0], ii + 0.5 - goal_px[1])
+    k = int(np.argmin(dist))
+    return int(ii[k]), int(jj[k]), float(dd[k])
+
+
+# ------------------------------------------------------------------ main
+def _as_planning(params):
+    return getattr(params, "planning", params)
+
+
+def _finite(v, n, name):
+    try:
+        a = np.asarray(v, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise InputError("plan", name, f"expected {n} numbers, got {v!r}") from None
+    if a.shape[0] != n or not np.all(np.isfinite(a)):
+        raise InputError("plan", name, f"expected {n} finite numbers, got {v!r}")
+    return a
+
+
+def _fmt(p):
+    return f"({p[0]:.2f}, {p[1]:.2f})"
+
+
+def plan_path(occ, decomp, start_xyyaw, goal_xy, params) -> "Plan":
+    """Plan from the robot's pose to a goal over the cell decomposition.
+
+    Parameters
+    ----------
+    occ : OccupancyGrid
+        Only ``occupied`` (bool (H, W), final) and optionally ``unknown``
+        (bool (H, W)) are used (duck typing).
+    decomp : CellDecomposition
+        Decomposition of the free space of ``occ`` (``decompose(~occ.occupied, ...)``).
+    start_xyyaw : sequence of 3 float
+        Robot pose, world metres and radians.
+    goal_xy : sequence of 2 float
+        Goal, world metres.
+    params : PlanningParams or Params
+        Uses ``via_points``, ``sight_distance_m``, ``robot_radius_m``,
+        ``sample_spacing_m``, ``start_escape_m``.
+
+    Returns
+    -------
+    Plan
+        ``reached``: a path to the goal.  ``auxiliary``: the goal is unknown,
+        poorly measured or outside the map; the path ends at an auxiliary point.
+        ``no_path``: the goal is in an obstacle (or its robot-radius margin) or
+        in known space not connected to the start, or the start is stuck; the
+        reason names the nearest reachable point.
+    """
+    P = _as_planning(params)
+    start = _finite(start_xyyaw, 3, "start")
+    goal = _finite(goal_xy, 2, "goal")
+    geo = decomp.geometry
+    res = geo.resolution_m
+    occupied = np.asarray(occ.occupied, dtype=bool)
+    if occupied.shape != decomp.labels.shape:
+        raise ValueError(f"occupancy shape {occupied.shape} differs from decomposition {decomp.labels.shape}")
+    unknown = getattr(occ, "unknown", None)
+    unknown = np.zeros_like(occupied) if unknown is None else np.asarray(unknown, dtype=bool)
+    blocked = occupied | (decomp.labels < 0)
+    H, W = occupied.shape
+    start_t = (float(start[0]), float(start[1]), float(start[2]))
+    goal_t = (float(goal[0]), float(goal[1]))
+    method = getattr(P, "via_points", "funnel")
+    spacing_px = float(getattr(P, "sample_spacing_m", 0.05)) / res * 0.999
+
+    def fail(reason, cells=()):
+        return Plan("no_path", start_t, goal_t, None, np.zeros((0, 2)), np.zeros((0, 3)), 0.0, reason,
+                    list(cells), method=method)
+
+    s_px = decomp.to_pixel(start[:2])
+    g_px = decomp.to_pixel(goal)
+    notes = []
+
+    # ---------------- start: the cell under the robot, or a short escape
+    si, sj = int(math.floor(s_px[1])), int(math.floor(s_px[0]))
+    escape = None
+    if 0 <= si < H and 0 <= sj < W and not blocked[si, sj]:
+        s_cell = int(decomp.labels[si, sj])
+        s_in = s_px.copy()
+    else:
+        fi, fj = np.nonzero(~blocked)
+        if fi.size == 0:
+            return fail("No path: the map holds no free space.")
+        cx, cy = fj + 0.5, fi + 0.5
+        dd = np.hypot(cx - s_px[0], cy - s_px[1])
+        k = int(np.argmin(dd))
+        esc_m = float(dd[k]) * res
+        limit = float(getattr(P, "start_escape_m", 0.5))
+        where = "outside the map" if not (0 <= si < H and 0 <= sj < W) else \
+            "inside an obstacle or its robot-radius margin"
+        near = decomp.to_world([cx[k], cy[k]])
+        if esc_m > limit:
+            return fail(f"No path: the start {_fmt(start)} lies {where}, and the nearest free cell "
+                        f"{_fmt(near)} is {esc_m:.2f} m away (more than start_escape_m = {limit:.2f} m).")
+        s_cell = int(decomp.labels[fi[k], fj[k]])
+        s_in = np.array([cx[k], cy[k]])
+        escape = s_in.copy()
+        notes.append(f"The start lies {where}; the path begins with a {esc_m:.2f} m straight escape "
+                     f"to the nearest free cell {_fmt(near)}.")
+    comp = decomp.components
+    reach_cells = comp == comp[s_cell]
+    lab = decomp.labels
+
+    def reach_mask():
+        return (lab >= 0) & reach_cells[np.maximum(lab, 0)]
+
+    def nearest_reachable(px):
+        ri, rj = np.nonzero(reach_mask())
+        d = np.hypot(rj + 0.5 - px[0], ri + 0.5 - px[1])
+        k = int(np.argmin(d))
+        return decomp.to_world([rj[k] + 0.5, ri[k] + 0.5]), float(d[k]) * res
+
+    # ---------------- goal: known free and reachable / unknown / obstacle / cut off
+    gi, gj = int(math.floor(g_px[1])), int(math.floor(g_px[0]))
+    in_map = 0 <= gi < H and 0 <= gj < W
+    status = "reached"
+    if not in_map or unknown[gi, gj]:
+        sight_px = float(P.sight_distance_m) / res
+        gap_px = float(getattr(P, "robot_radius_m", 0.25)) / res + 1.5
+        aux = auxiliary_point(decomp, reach_mask(), unknown, g_px, sight_px, gap_px)
+        what = "outside the map" if not in_map else "in unknown or poorly measured space"
+        if aux is None:
+            near, dist = nearest_reachable(g_px)
+            return fail(f"No path: the goal {_fmt(goal)} is {what} and no frontier to unknown space is "
+                        f"reachable from the start; the nearest reachable point is {_fmt(near)}, "
+                        f"{dist:.2f} m from the goal.")
+        ai, aj, dfr = aux
+        t_px = np.array([aj + 0.5, ai + 0.5])
+        t_cell = int(lab[ai, aj])
+        status = "auxiliary"
+        tw = decomp.to_world(t_px)
+        far = dfr * res
+        if far + 1e-9 >= P.sight_distance_m:
+            notes.insert(0, f"The goal {_fmt(goal)} is {what}; planning to the auxiliary point {_fmt(tw)}, "
+                            f"{far:.2f} m from the unknown frontier (sight distance "
+                            f"{P.sight_distance_m:.2f} m), the reachable known point nearest the goal.")
+        else:
+            notes.insert(0, f"The goal {_fmt(goal)} is {what}; no reachable known point is "
+                            f"{P.sight_distance_m:.2f} m from the unknown frontier, so the auxiliary point "
+                            f"{_fmt(tw)} is the one nearest the goal among the farthest ({far:.2f} m).")
+    elif blocked[gi, gj]:
+        near, dist = nearest_reachable(g_px)
+        return fail(f"No path: the goal {_fmt(goal)} is inside a known obstacle or its robot-radius margin; "
+                    f"the nearest reachable point is {_fmt(near)}, {dist:.2f} m away.")
+    else:
+        t_cell = int(lab[gi, gj])
+        t_px = g_px.copy()
+        if not reach_cells[t_cell]:
+            near, dist = nearest_reachable(g_px)
+            return fail(f"No path: the goal {_fmt(goal)} is in known free space that is not connected to "
+                        f"the start; the nearest reachable point is {_fmt(near)}, {dist:.2f} m away.")
+
+    # ---------------- corridor
+    s_pt = _clamp_into(decomp, s_cell, s_in)
+    t_pt = _clamp_into(decomp, t_cell, t_px)
+    seq = route_cells(decomp, s_cell, s_pt, t_cell, t_pt)
+    if seq is None:  # cannot happen for connected cells; kept as a guard
+        return fail("No path: the cell graph search found no corridor to the target.")
+    ports = _portals(decomp, seq)
+    cells = [s_cell] + [int(decomp.edge_b[e]) if up else int(decomp.edge_a[e]) for e, up in seq]
+    if method == "greedy":
+        vias = _greedy(tuple(s_pt), ports)
+        inner = vias
+    else:
+        corners, cidx = funnel(tuple(s_pt), tuple(t_pt), ports)
+        vias = _crossings(corners, cidx, ports)
+        inner = [c for c in corners[1:-1]]
+    poly = [tuple(s_px)]
+    if escape is not None:
+        poly.append(tuple(escape))
+    poly.append(tuple(s_pt))
+    poly += [tuple(p) for p in inner]
+    poly += [tuple(t_pt), tuple(t_px)]
+    poly = _dedupe(np.asarray(poly, dtype=np.float64))
+
+    # ---------------- smooth, check, repair
+    exempt = escape is not None and len(poly) > 1
+    xy, yaw, kap, n_straight = _smooth(poly, float(start[2]), blocked, spacing_px, exempt)
+    check_from = 0
+    if exempt:
+        check_from = int(np.argmin(np.hypot(xy[:, 0] - poly[1, 0], xy[:, 1] - poly[1, 1])))
+    tail = xy[check_from:]
+    bad = len(tail) > 1 and segments_hit(tail[:-1], tail[1:], blocked).any()
+    if not bad and len(tail) == 1:
+        bad = bool(segments_hit(tail, tail, blocked)[0])
+    if bad:  # never expected: the polyline is safe by construction
+        return fail("No path: the path through the cells failed the collision check (internal error).", cells)
+    # the path begins at the robot's pose: an in-place turn first when needed
+    turn0 = abs(float(_wrap(yaw[0] - start[2]))) > _TURN_EPS
+    if turn0:
+        xy = np.vstack([xy[:1], xy])
+        yaw = np.concatenate([[start[2]], yaw])
+        kap = np.concatenate([[0.0], kap])
+    else:
+        yaw = yaw.copy()
+        yaw[0] = start[2]
+    path = np.column_stack([decomp.to_world(xy), yaw])
+    length = float(np.hypot(*np.diff(path[:, :2], axis=0).T).sum()) if len(path) > 1 else 0.0
+    target = tuple(float(v) for v in decomp.to_world(t_px))
+    n_turns = int(np.count_nonzero((np.hypot(*np.diff(xy, axis=0).T) < 1e-9)))
+    head = (f"Path of {length:.2f} m to the goal {_fmt(goal)}" if status == "reached"
+            else f"Path of {length:.2f} m to the auxiliary point {_fmt(target)}")
+    head += f" through {len(cells)} cells, {len(vias)} via-points ({method})"
+    if n_straight:
+        head += f"; {n_straight} leg(s) kept straight where the spline left free space"
+    if n_turns:
+        head += f"; {n_turns} in-place turn(s) (differential drive)"
+    reason = " ".join(notes + [head + "."])
+    return Plan(status, start_t, goal_t, target,
+                decomp.to_world(np.asarray(vias, dtype=np.float64).reshape(-1, 2)),
+                path, length, reason, cells, kap / res, decomp.to_world(poly),
+                target if status == "auxiliary" else None, method)
+
+
+def _clamp_into(decomp, cell, p):
+    """Move a point of a cell's pixels horizontally into the cell's safe trapezoid (pixel coords)."""
+    x, y = float(p[0]), float(p[1])
+    y = min(max(y, float(decomp.row0[cell])), float(decomp.row1[cell]) + 1.0)
+    L, R = decomp.sides_at(cell, y)
+    L, R = float(L) + _EPS, float(R) - _EPS
+    if L > R:
+        L = R = 0.5 * (L + R)
+    return np.array([min(max(x, L), R), y])
+
+
+def _dedupe(poly):
+    keep = np.ones(len(poly), dtype=bool)
+    keep[1:] = np.hypot(*np.diff(poly, axis=0).T) > 1e-9
+    return poly[keep]
