@@ -49,7 +49,7 @@ class Panel:
         # ---------------------------------------------------- timeline
         with gui.add_folder("Timeline"):
             self.frame = gui.add_slider("frame", 0, 1, 1, 0, hint="frame of the recording (map as it was then)")
-            self.buttons = gui.add_button_group("playback", ("⏮", "◀", "▶ / ⏸", "▶|", "⏭"),
+            self.buttons = gui.add_button_group("playback", ("|◀", "◀", "play/pause", "▶", "▶|"),
                                                 hint="first, step back, play/pause, step forward, last "
                                                      "(keys: Home, ←, Space, →, End)")
             self.speed = gui.add_slider("speed (frames/s)", 1, 30, 1, 10)
@@ -266,15 +266,15 @@ class Panel:
 
     def _on_buttons(self, ev) -> None:
         v = ev.target.value
-        if v.startswith("⏮"):
+        if v == "|◀":
             self._seek(0)
         elif v == "◀":
             self._step(-1)
-        elif v.startswith("▶ /"):
+        elif v == "play/pause":
             self._toggle()
-        elif v == "▶|":
+        elif v == "▶":
             self._step(1)
-        elif v == "⏭":
+        elif v == "▶|":
             self._seek(10**9)
 
     def _toggle(self) -> None:

@@ -174,8 +174,11 @@ def vertex_colors_by_class(vertices: np.ndarray, cb) -> np.ndarray:
 
 
 # ------------------------------------------------------------ chessboard
-def chessboard_quads(cb, lift: float = 0.02):
+def chessboard_quads(cb, lift: float = 0.02, inset: float = 0.06):
     """Per-cell quads on their fitted planes, coloured by class (unknown left out).
+
+    Each quad is shrunk by ``inset`` (fraction of the cell edge) on every side, so
+    the terrain shows through thin gaps between the tiles.
 
     Returns
     -------
@@ -189,10 +192,12 @@ def chessboard_quads(cb, lift: float = 0.02):
         return (np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32), np.zeros((0, 4), np.uint8))
     g = cb.geometry
     s = g.resolution_m
-    x0 = g.origin_xy[0] + jj * s
-    y0 = g.origin_xy[1] + ii * s
-    cx = np.stack([x0, x0 + s, x0 + s, x0], axis=1)           # (n, 4) corners counter-clockwise
-    cy = np.stack([y0, y0, y0 + s, y0 + s], axis=1)
+    d = inset * s
+    x0 = g.origin_xy[0] + jj * s + d
+    y0 = g.origin_xy[1] + ii * s + d
+    e = s - 2 * d
+    cx = np.stack([x0, x0 + e, x0 + e, x0], axis=1)           # (n, 4) corners counter-clockwise
+    cy = np.stack([y0, y0, y0 + e, y0 + e], axis=1)
     plane = np.asarray(cb.plane, dtype=np.float64)[ii, jj]    # (n, 3): z = a x + b y + c
     cz = plane[:, 0:1] * cx + plane[:, 1:2] * cy + plane[:, 2:3]
     bad = ~np.isfinite(cz)

@@ -1,0 +1,170 @@
+"""Browser tests of the viser app (headless Chromium through Playwright).
+
+One app server (in this process, a free port, a 6-frame simulated recording)
+and one page serve every test; the launch recipe is the one of VISER_NOTES.md.
+Run: ``pytest -q -m browser tests/test_browser_app.py``.
+"""
+
+from __future__ import annotations
+
+import socket
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.browser
+playwright_sync = pytest.importorskip("playwright.sync_api")
+
+ROOT = Path(__file__).resolve().parent.parent
+ARTIFACTS = ROOT / "test-artifacts"
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--disable-gpu", "--disable-quic", "--use-angle=swiftshader"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(pred, timeout=20.0, every=0.05, what="condition"):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        v = pred()
+        if v:
+            return v
+        time.sleep(every)
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+# JS helpers evaluated in the page -------------------------------------------------
+NODES_JS = "() => Object.keys(window.__viserSceneTree ? window.__viserSceneTree.getState() : {})"
+DIGEST_JS = """(name) => {
+  const n = (window.__viserSceneTree.getState())[name];
+  if (!n) return null;
+  const p = n.message.props;
+  const d = p.glb_data || p._data || p.points;
+  if (!d) return JSON.stringify(p).length;
+  let h = d.length;
+  for (let i = 0; i < d.length; i += 97) h = (h * 31 + d[i]) % 1000000007;
+  return h;
+}"""
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory):
+    if not Path(CHROMIUM).exists():
+        pytest.skip("no chromium at /usr/bin/chromium")
+    from app.core import App
+    from app_helpers import small_recording
+    rec = small_recording(tmp_path_factory.mktemp("rec") / "field6", n_frames=6)
+    a = App(rec, port=free_port(), light=True, verbose=False)
+    a.worker.wait_idle(60)
+    yield a
+    a.stop()
+
+
+@pytest.fixture(scope="module")
+def page(app):
+    with playwright_sync.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        pg = browser.new_page(viewport={"width": 1280, "height": 720})
+        pg.set_default_timeout(30000)
+        pg.goto(app.url)
+        pg.wait_for_function("() => window.__viserSceneTree && "
+                             "Object.keys(window.__viserSceneTree.getState()).some(k => k.startsWith('/terrain/tile_'))",
+                             timeout=60000)
+        yield pg
+        browser.close()
+
+
+def nodes(page) -> list[str]:
+    return page.evaluate(NODES_JS)
+
+
+def digest(page, name):
+    return page.evaluate(DIGEST_JS, name)
+
+
+def click_tab(page, label: str):
+    page.get_by_role("tab", name=label).click()
+
+
+def test_page_connects_and_layers_exist(app, page):
+    names = set(nodes(page))
+    for layer in ("/terrain", "/chessboard", "/chessboard/planes", "/occupancy/grid", "/cells/outlines",
+                  "/robot/body", "/robot/frustum", "/goal", "/path"):
+        assert layer in names, f"{layer} missing from the client's scene; has {sorted(names)[:40]}"
+    assert any(n.startswith("/terrain/tile_") for n in names)
+
+
+def test_h_max_slider_changes_chessboard(app, page):
+    click_tab(page, "Tune")
+    before = digest(page, "/chessboard/planes")
+    h0 = app.tuning.params.terrain.h_max_m
+    label = page.locator("label", has_text="h_max (m)").first
+    sid = label.get_attribute("for")
+    slider = page.locator(f'[id="{sid}"] [role="slider"]')
+    slider.focus()
+    slider.press("End")
+    wait_for(lambda: app.tuning.params.terrain.h_max_m > h0, what="h_max edit to reach the server")
+    assert app.tuning.params.terrain.h_max_m == pytest.approx(0.5)
+    wait_for(lambda: digest(page, "/chessboard/planes") != before, what="new chessboard bytes in the client")
+    slider.press("Home")
+    wait_for(lambda: app.tuning.params.terrain.h_max_m < 0.05, what="h_max back down")
+
+
+def test_click_on_terrain_sets_goal_and_spline_appears(app, page):
+    page.wait_for_function("() => window.__viserPointer && window.__viserPointer.hasSceneClickFilter()")
+    click_tab(page, "Goal")
+    v = app.view
+    known = np.argwhere(np.isfinite(v.emap.height))
+    ii, jj = known[len(known) // 2]
+    target = v.emap.geometry.index_to_world(ii, jj)
+    z = float(v.emap.height[ii, jj])
+    clients = list(app.server.get_clients().values())
+    for c in clients:   # look straight down on a known cell so the canvas centre ray hits it
+        c.camera.position = (float(target[0]), float(target[1]) - 0.01, z + 5.0)
+        c.camera.look_at = (float(target[0]), float(target[1]), z)
+    time.sleep(0.5)
+    old_goal = app.goal
+    box = page.locator("canvas").first.bounding_box()   # the 3-D canvas fills the page under the panel
+    page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    wait_for(lambda: app.goal is not None and app.goal != old_goal, what="the click to reach the server")
+    assert np.hypot(app.goal[0] - target[0], app.goal[1] - target[1]) < 0.3
+    wait_for(lambda: "/path/spline" in nodes(page) or (app.view.plan is not None and len(app.view.plan.path) < 2),
+             what="a spline node in the client")
+    assert "/goal/marker" in nodes(page)
+
+
+def test_stepping_the_timeline_grows_the_map(app, page):
+    page.get_by_role("button", name="|◀", exact=True).click()
+    wait_for(lambda: app.view is not None and app.view.k == 0 and not app.worker.pending(), what="frame 0")
+    known0 = int(np.isfinite(app.view.emap.height).sum())
+    tiles0 = len([n for n in nodes(page) if n.startswith("/terrain/tile_")])
+    for _ in range(5):
+        page.get_by_role("button", name="▶", exact=True).click()
+        time.sleep(0.15)
+    wait_for(lambda: app.view.k == 5 and not app.worker.pending(), what="frame 5")
+    known5 = int(np.isfinite(app.view.emap.height).sum())
+    assert known5 > known0
+    wait_for(lambda: len([n for n in nodes(page) if n.startswith("/terrain/tile_")]) > tiles0,
+             what="more terrain tiles in the client")
+
+
+def test_screenshot_is_not_blank(app, page):
+    from pipeline.terrain import TerrainClass  # noqa: F401 - the stages are present
+    app._set_initial_camera(app.recording)
+    time.sleep(1.0)
+    ARTIFACTS.mkdir(exist_ok=True)
+    path = ARTIFACTS / "browser_app.png"
+    page.screenshot(path=str(path))
+    import cv2
+    img = cv2.imread(str(path))
+    assert img is not None and img.shape[0] >= 500
+    assert float(img.std()) > 10.0
+    # the 3-D view (left of the panel) holds more than one colour
+    view = img[:, : img.shape[1] // 2]
+    assert len(np.unique(view.reshape(-1, 3) // 32, axis=0)) > 5
