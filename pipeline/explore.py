@@ -39,10 +39,17 @@ is never measured before the first move.  The convention chosen here:
    ``planning.footprint_known``).
 2. *Start apron*: at a cold start the strip straight ahead of the start pose,
    up to ``explore.start_apron_m`` (default 0.6 m, the blind zone plus a
-   margin), is declared traversable too, by adding poses along it to
-   ``visited_xy``: the rover was put down facing clear ground by its operator.
+   margin) and 2 (robot_radius + 0.1) m wide, is declared traversable too, by
+   adding pose centres on it to ``visited_xy``: the rover was put down facing
+   clear ground by its operator.  (Footprints of single poses alone leave the
+   centre no room: the free space for the centre is the footprints shrunk by
+   the radius.)
    This is an assumption about the start, not a measurement; the ground-truth
    safety check below still counts any collision it causes.
+3. *Start scan*: the first cycle captures three frames, at the start heading
+   and ``explore.start_scan_deg`` to either side (in-place turns), so the
+   first map already holds independent agreeing views (a single frame leaves
+   every cell "poorly measured", which the planner treats as unknown).
 
 Safety
 ------
@@ -75,6 +82,7 @@ References
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -97,7 +105,7 @@ __all__ = ["GroundTruthSafety", "ground_truth_untraversable", "shortest_path_len
 
 # =========================================================== ground truth
 def ground_truth_untraversable(height, geometry: GridGeometry, obstacle=None, *, h_max_m: float,
-                               max_slope_deg: float, max_step_m: float, slope_window_m: float):
+                               max_slope_deg: float, max_step_m: float, slope_window_m: float, ground=None):
     """Cells of a ground-truth heightfield the rover must not overlap.
 
     Parameters
@@ -112,6 +120,9 @@ def ground_truth_untraversable(height, geometry: GridGeometry, obstacle=None, *,
         The rover's limits (``terrain`` parameters).
     slope_window_m : float
         Edge of the window over which the ground slope is measured.
+    ground : float (H, W), optional
+        The bare ground without objects; default: obstacle cells take the
+        height of the nearest obstacle-free cell.
 
     Returns
     -------
@@ -133,11 +144,14 @@ def ground_truth_untraversable(height, geometry: GridGeometry, obstacle=None, *,
         h = h[tuple(idx)]
     if obstacle is not None and np.any(obstacle):
         obstacle = np.asarray(obstacle, dtype=bool)
-        idx = ndimage.distance_transform_edt(obstacle, return_distances=False, return_indices=True)
-        ground = h[tuple(idx)]
-        tall = obstacle & (h - ground > h_max_m)
+        if ground is None:
+            idx = ndimage.distance_transform_edt(obstacle, return_distances=False, return_indices=True)
+            ground = h[tuple(idx)]
+        else:
+            ground = np.asarray(ground, dtype=np.float64)
+        tall = obstacle & (np.abs(h - ground) > h_max_m)
     else:
-        ground = h
+        ground = h if ground is None else np.asarray(ground, dtype=np.float64)
         tall = np.zeros(h.shape, dtype=bool)
     # steps between 8-neighbours on the ground surface
     hi = ndimage.maximum_filter(ground, size=3, mode="nearest")
@@ -153,17 +167,18 @@ def ground_truth_untraversable(height, geometry: GridGeometry, obstacle=None, *,
 
 
 def _world_untraversable(world, params: Params):
-    geom = world.geometry
-    mask = getattr(world, "traversable_mask", None)
-    if mask is not None:
-        m = mask() if callable(mask) else mask
-        m = np.asarray(m, dtype=bool)
-        if m.shape == tuple(geom.shape):
-            return ~m
+    """GT untraversable mask of a World (see :func:`ground_truth_untraversable`).
+
+    Placed objects count with their exact outline (cells more than h_max above
+    the bare ground); slope and step are measured on the bare ground
+    (``World.ground``: relief, kerb, ramps, ditch) so that the smoothing of the
+    slope estimate does not widen walls and boxes.
+    """
     t = params.terrain
-    un, _ = ground_truth_untraversable(world.height, geom, getattr(world, "obstacle", None),
+    ground = getattr(world, "ground", None)
+    un, _ = ground_truth_untraversable(world.height, world.geometry, getattr(world, "obstacle", None),
                                        h_max_m=t.h_max_m, max_slope_deg=t.max_slope_deg,
-                                       max_step_m=t.max_step_m, slope_window_m=t.cell_size_m)
+                                       max_step_m=t.max_step_m, slope_window_m=t.cell_size_m, ground=ground)
     return un
 
 
@@ -188,12 +203,15 @@ class GroundTruthSafety:
         self.clearance = ClearanceMap(self.untraversable, self.geometry, outside_blocked=True)
 
     def collides(self, xy) -> np.ndarray:
-        """True where the footprint at the points (N, 2) overlaps untraversable ground."""
-        return self.clearance.collides(xy, self.radius_m)
+        """True where the footprint at the points (N, 2) overlaps untraversable ground.
+
+        Clearance is centre-to-centre; half a cell is added for the cells' extent.
+        """
+        return self.clearance.collides(xy, self.radius_m + 0.5 * self.geometry.resolution_m)
 
     def free_for_centre(self) -> np.ndarray:
-        """bool (H, W): cells where the footprint's centre may be."""
-        return self.clearance.dist_m >= self.radius_m
+        """bool (H, W): cells where the footprint's centre may be (same test as :meth:`collides`)."""
+        return self.clearance.dist_m >= self.radius_m + 0.5 * self.geometry.resolution_m
 
     def ground_z(self, world, xy) -> float:
         return float(world.height_at(np.asarray(xy, dtype=np.float64).reshape(1, 2))[0])
@@ -377,6 +395,11 @@ class Explorer:
         if self.perception not in ("stereo", "truth"):
             raise InputError("explore", "perception", f"must be 'stereo' or 'truth', got {self.perception!r}")
         self.rng = np.random.default_rng(seed)
+        # the loop maps and plans with the radius plus a safety margin (grazing
+        # plans, PLANNING_NOTES.md); the ground-truth check uses the true radius
+        pl = self.params.planning
+        self.plan_params = dataclasses.replace(self.params, planning=dataclasses.replace(
+            pl, robot_radius_m=pl.robot_radius_m + ep.safety_margin_m))
         self.safety = GroundTruthSafety(world, self.params)
         self.pose = tuple(float(v) for v in world.start_pose)
         self.start_pose = self.pose
@@ -404,6 +427,7 @@ class Explorer:
         self._looked_from: list[tuple] = []  # aux points where the rover looked toward the goal
         self._stuck = 0
         self._look_queue: list[float] = []
+        self._exhausted: list[tuple] = []  # points whose surrounding unknown space is out of sight
         self._products: _Products | None = None
 
     # ----------------------------------------------------------- perception
@@ -474,9 +498,18 @@ class Explorer:
         return np.concatenate([v, self._apron]) if len(self._apron) else v
 
     def _apron_points(self) -> np.ndarray:
+        """Pose centres of the start apron: a strip 0.2 m wide from 0.1 m behind the start to ``start_apron_m`` ahead.
+
+        Their footprint disks (radius r) then cover a strip 2 (r + 0.1) m wide,
+        so the rover's centre has a 0.2 m wide corridor through the blind zone
+        (one line of footprints alone would leave the centre no room at all).
+        """
         x, y, yaw = self.start_pose
-        s = np.arange(0.1, self.params.explore.start_apron_m + 1e-9, 0.1)
-        return np.column_stack([x + s * math.cos(yaw), y + s * math.sin(yaw)])
+        s = np.arange(-0.1, self.params.explore.start_apron_m + 1e-9, 0.05)
+        lat = np.array([-0.1, 0.0, 0.1])
+        S, L = np.meshgrid(s, lat)
+        c, sn = math.cos(yaw), math.sin(yaw)
+        return np.column_stack([x + S.ravel() * c - L.ravel() * sn, y + S.ravel() * sn + L.ravel() * c])
 
     def _analyse(self, emap) -> _Products:
         from pipeline.decomposition import decompose
@@ -489,7 +522,15 @@ class Explorer:
         cb = build_chessboard(emap, p.terrain)
         ms["terrain"] = _ms(t0)
         t0 = time.perf_counter()
-        occ = build_occupancy(cb, p, robot_xy=self.pose[:2], visited_xy=self._visited_xy())
+        occ = build_occupancy(cb, self.plan_params, robot_xy=self.pose[:2], visited_xy=self._visited_xy())
+        if self._exhausted and occ.unknown is not None:
+            # unknown space near exhausted auxiliary points is no frontier any more
+            # (it stays occupied: unknown cells are occupied already)
+            x, y = occ.geometry.cell_centers()
+            near = np.zeros(occ.unknown.shape, dtype=bool)
+            for ex, ey in self._exhausted:
+                near |= (x - ex) ** 2 + (y - ey) ** 2 <= p.explore.exhausted_radius_m ** 2
+            occ = dataclasses.replace(occ, unknown=occ.unknown & ~near)
         ms["occupancy"] = _ms(t0)
         t0 = time.perf_counter()
         dec = decompose(~occ.occupied, occ.geometry)
@@ -501,7 +542,7 @@ class Explorer:
     def _make_plan(self, prod: _Products):
         from pipeline.planning import plan_path
         t0 = time.perf_counter()
-        plan = plan_path(prod.occupancy, prod.decomposition, self.pose, self.goal, self.params.planning)
+        plan = plan_path(prod.occupancy, prod.decomposition, self.pose, self.goal, self.plan_params.planning)
         prod.ms["planning"] = _ms(t0)
         return plan
 
@@ -645,6 +686,14 @@ class Explorer:
                 return
             self.cycle += 1
             c0 = time.perf_counter()
+            if self.cycle == 1 and ep.start_scan_deg > 0:
+                # cold start: three views a few degrees apart, so that the
+                # first map has independent agreeing frames (veridicity)
+                yaw0 = self.pose[2]
+                for dy in (ep.start_scan_deg, -ep.start_scan_deg):
+                    self._capture()
+                    self._turn_to(yaw0 + math.radians(dy))
+                    c0 = time.perf_counter()
             prod = self._capture()
             if self._at_goal():
                 self.cycle_ms.append(_ms(c0))
@@ -698,21 +747,32 @@ class Explorer:
         return {"end": "path end", "capture": "drove to the next capture"}.get(what, what), adopted
 
     def _at_auxiliary(self, adopted: bool) -> tuple[str, bool]:
-        """The rover stands at the proposed auxiliary point: look toward the goal, then around."""
+        """The rover stands at the proposed auxiliary point: look toward the goal, then around.
+
+        First visit: turn toward the goal (the next capture looks that way).
+        Proposed again: look 70 deg to either side of the goal; then the
+        unknown space within ``explore.exhausted_radius_m`` of this point is
+        declared explored (it cannot be seen from here: behind obstacles), so
+        the planner's frontier moves elsewhere.  If the planner still insists
+        on the same point the run ends ``no_path``.
+        """
         ep = self.params.explore
         if not self._near(self.pose[:2], self._looked_from, 0.3):
             self._turn_to(self._goal_yaw())
             self._looked_from.append(self.pose[:2])
             return "at the auxiliary point; turned toward the goal", adopted
         self._stuck += 1
-        heads = self._look_around_headings()
-        if self._stuck <= len(heads):
-            self._turn_to(heads[self._stuck - 1])
-            return f"no new auxiliary point; looking around ({self._stuck}/{len(heads)})", adopted
-        self._finish("no_path", "every auxiliary point toward the goal has been visited and looked from, "
-                     "and no known route to the goal exists: the goal is unreachable from the explored "
-                     f"free space (it lies {math.hypot(self.pose[0] - self.goal[0], self.pose[1] - self.goal[1]):.2f}"
-                     " m from the last auxiliary point)")
+        if self._stuck <= 2:
+            self._turn_to(self._goal_yaw() + math.radians(70 if self._stuck == 1 else -70))
+            return f"no new auxiliary point; looking aside ({self._stuck}/2)", adopted
+        if self._stuck <= 4:
+            self._exhausted.append(self.pose[:2])
+            self._turn_to(self._goal_yaw())
+            return "no new auxiliary point; the unseen space around here is out of sight", adopted
+        d = math.hypot(self.pose[0] - self.goal[0], self.pose[1] - self.goal[1])
+        self._finish("no_path", "every auxiliary point toward the goal has been reached and looked from, and "
+                     f"no known route to the goal exists (the goal is {d:.2f} m from the last auxiliary "
+                     "point): it is unreachable from the explored free space")
         del ep
         return "no_path", adopted
 

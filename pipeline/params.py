@@ -151,6 +151,13 @@ class ExploreParams:
                            "metres", min=0, max=10)
     guard_fraction: float = _f(0.8, "the rover stops before a step that brings a mapped raw obstacle within "
                                "this fraction of robot_radius_m", min=0, max=2)
+    start_scan_deg: float = _f(5.0, "cold start: capture at the start heading and this far to either side "
+                               "(three views, so the first map already has agreeing frames), degrees; 0 disables",
+                               min=0, max=90)
+    exhausted_radius_m: float = _f(1.2, "unknown space this close to an auxiliary point that was reached, looked "
+                                   "from and proposed again stops being a frontier, metres", min=0, max=20)
+    safety_margin_m: float = _f(0.08, "the loop maps and plans with planning.robot_radius_m plus this margin "
+                                "(grazing plans), metres", min=0, max=2)
     perception: str = _f("stereo", "explore's perception: 'stereo' (match the rendered pair) or 'truth' "
                          "(the renderer's true disparity)", choices=("stereo", "truth"))
 

@@ -1,0 +1,117 @@
+"""Closed-loop exploration benchmark over seeded simulated worlds.
+
+For every (scenario, seed) the rover starts cold at the world's start pose and
+explores toward the world's default goal (pipeline.explore.Explorer).  The
+table reports per run: status, ground-truth collisions, distance driven, the
+ground-truth shortest path (16-connected Dijkstra on the robot-centre free
+space, <= 2.7 % above Euclidean), their ratio, replans, auxiliary points,
+cycles and the median wall time of one cycle (render + stereo + fusion +
+terrain + occupancy + decomposition + planning).  Totals: success rate,
+collisions, mean distance ratio over successful runs, median cycle time.
+
+Targets (issue "Closed-loop exploration"): >= 90 % success, zero collisions,
+distance <= 1.3 x shortest on average.
+
+Usage::
+
+    python scripts/bench_explore.py                       # 4 kinds x 5 seeds, stereo perception
+    python scripts/bench_explore.py --seeds 2 --scenarios hidden_goal kerb
+    python scripts/bench_explore.py --perception truth    # renderer's true disparity
+    python scripts/bench_explore.py --out bench.json --write runs/   # figures + each run's files
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+from pipeline.explore import Explorer
+from pipeline.params import Params
+from pipeline.sim.world import SCENARIOS, make_world
+
+
+def run_one(scenario: str, seed: int, params: Params, perception: str, write: Path | None) -> dict:
+    world = make_world(scenario, seed)
+    t0 = time.perf_counter()
+    ex = Explorer(world, None, params, seed=seed, perception=perception)
+    s = ex.run()
+    s["wall_s"] = round(time.perf_counter() - t0, 2)
+    if write is not None:
+        ex.write(write / f"{scenario}_{seed}")
+    s["scenario"], s["seed"] = scenario, seed
+    return s
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenarios", nargs="*", default=list(SCENARIOS))
+    ap.add_argument("--seeds", type=int, default=5, help="seeds per scenario (0..N-1)")
+    ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--perception", choices=("stereo", "truth"), default="stereo")
+    ap.add_argument("--set", action="append", default=[], metavar="section.key=value")
+    ap.add_argument("--out", metavar="FILE.json")
+    ap.add_argument("--write", metavar="DIR", help="write each run's explore outputs under DIR")
+    args = ap.parse_args(argv)
+    params = Params.load(None, args.set)
+    write = Path(args.write) if args.write else None
+
+    hdr = (f"{'scenario':<12}{'seed':>5} {'status':<8}{'coll':>5}{'dist_m':>8}{'short_m':>8}{'ratio':>7}"
+           f"{'replan':>7}{'aux':>4}{'cyc':>5}{'ms/cyc':>8}{'wall_s':>8}  reason")
+    print(hdr)
+    print("-" * len(hdr))
+    rows = []
+    for sc in args.scenarios:
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
+            s = run_one(sc, seed, params, args.perception, write)
+            rows.append(s)
+            ratio = s.get("distance_ratio")
+            print(f"{sc:<12}{seed:>5} {s['status']:<8}{s['collisions']:>5}{s['distance_m']:>8.2f}"
+                  f"{(s['shortest_m'] or float('nan')):>8.2f}{(ratio or float('nan')):>7.2f}{s['replans']:>7}"
+                  f"{s['auxiliary_points']:>4}{s['cycles']:>5}{s['cycle_ms_median']:>8.0f}{s['wall_s']:>8.1f}  "
+                  f"{s['reason'][:70]}", flush=True)
+    n = len(rows)
+    ok = [r for r in rows if r["status"] == "reached"]
+    ratios = [r["distance_ratio"] for r in ok if r.get("distance_ratio")]
+    totals = {
+        "runs": n,
+        "kinds": sorted({r["scenario"] for r in rows}),
+        "perception": args.perception,
+        "success_rate": len(ok) / n if n else 0.0,
+        "collisions": int(sum(r["collisions"] for r in rows)),
+        "runs_with_collisions": int(sum(r["collisions"] > 0 for r in rows)),
+        "distance_ratio_mean": float(np.mean(ratios)) if ratios else math.nan,
+        "distance_ratio_max": float(np.max(ratios)) if ratios else math.nan,
+        "replans_mean": float(np.mean([r["replans"] for r in rows])) if rows else 0.0,
+        "auxiliary_points_mean": float(np.mean([r["auxiliary_points"] for r in rows])) if rows else 0.0,
+        "cycle_ms_median": float(np.median([r["cycle_ms_median"] for r in rows])) if rows else 0.0,
+        "wall_s_total": float(sum(r["wall_s"] for r in rows)),
+    }
+    print("-" * len(hdr))
+    print(f"success {len(ok)}/{n} = {100 * totals['success_rate']:.0f} % (target >= 90 %)   "
+          f"collisions {totals['collisions']} in {totals['runs_with_collisions']} runs (target 0)   "
+          f"distance/shortest mean {totals['distance_ratio_mean']:.3f} max {totals['distance_ratio_max']:.3f} "
+          f"(target <= 1.3)")
+    print(f"replans/run {totals['replans_mean']:.1f}   auxiliary points/run {totals['auxiliary_points_mean']:.1f}   "
+          f"cycle median {totals['cycle_ms_median']:.0f} ms   wall {totals['wall_s_total']:.0f} s")
+    by = {}
+    for r in rows:
+        by.setdefault(r["scenario"], []).append(r)
+    for sc, rs in by.items():
+        okk = [r for r in rs if r["status"] == "reached"]
+        rr = [r["distance_ratio"] for r in okk if r.get("distance_ratio")]
+        print(f"  {sc:<12} success {len(okk)}/{len(rs)}  collisions {sum(r['collisions'] for r in rs)}  "
+              f"ratio {np.mean(rr) if rr else float('nan'):.3f}")
+    if args.out:
+        Path(args.out).write_text(json.dumps({"totals": totals, "runs": rows}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
