@@ -38,7 +38,7 @@ def _quat_of(R):
 def _pair_images(k):
     rng = np.random.default_rng(100 + k)
     base = rng.integers(0, 256, (H, W + SHIFT), dtype=np.uint8)
-    return base[:, SHIFT:].copy(), base[:, :W].copy()  # right sees the scene shifted: disparity SHIFT
+    return base[:, :W].copy(), base[:, SHIFT:].copy()  # right sees the scene shifted: disparity SHIFT
 
 
 class BagMaker:

@@ -1,0 +1,237 @@
+"""Image-folder import: Middlebury / KITTI / JSON calibration, layouts, poses, validity warnings."""
+
+import json
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from pipeline.errors import InputError
+from pipeline.importers import check_pair_validity, import_source
+from pipeline.importers.calib import read_calib, write_middlebury_calib
+from pipeline.recording import open_recording
+from pipeline.types import CameraModel, camera_mount
+
+FAST = ["--no-check", "--quiet"]
+# Middlebury 2014 "Motorcycle" full-size calibration; skimage ships the pair at quarter size (741x500)
+MOTO_FULL = dict(f=3979.911, cx0=1244.772, cy=1019.507, doffs=124.343, baseline_mm=193.001)
+
+
+def _write(path, img):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    assert cv2.imwrite(str(path), img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+
+
+def _texture(k=0, h=48, w=64, shift=4):
+    """A textured rectified pair with disparity ``shift`` everywhere (smoothed noise, like a real surface)."""
+    base = cv2.GaussianBlur(np.random.default_rng(k).normal(0, 1, (h, w + shift)), (0, 0), 1.5)
+    base = np.clip(128 + 50 * base / base.std(), 0, 255).astype(np.uint8)
+    return base[:, :w].copy(), base[:, shift:].copy()
+
+
+@pytest.fixture(scope="module")
+def motorcycle(tmp_path_factory):
+    data = pytest.importorskip("skimage.data")
+    left, right, gt = data.stereo_motorcycle()
+    d = tmp_path_factory.mktemp("moto")
+    _write(d / "im0.png", left)
+    _write(d / "im1.png", right)
+    s = 4.0  # full size 2964 px wide -> 741 px
+    assert left.shape[1] * s == 2964
+    m = MOTO_FULL
+    cam = CameraModel(left.shape[1], left.shape[0], m["f"] / s, m["f"] / s, m["cx0"] / s, m["cy"] / s,
+                      m["baseline_mm"] / 1000, m["doffs"] / s)
+    write_middlebury_calib(d / "calib.txt", cam, ndisp=68)
+    return d, gt
+
+
+def test_motorcycle_imports_with_exact_calibration(motorcycle, tmp_path):
+    src, gt = motorcycle
+    rep = import_source(src, tmp_path / "rec", ["--quiet"])
+    rec = open_recording(tmp_path / "rec")
+    assert len(rec) == 1
+    np.testing.assert_array_equal(rec.frames[0].T_world_body, np.eye(4))
+    c = rec.camera
+    assert (c.width, c.height) == (741, 500)
+    assert c.fx == pytest.approx(994.97775) and c.cx == pytest.approx(311.193) and c.cy == pytest.approx(254.87675)
+    assert c.doffs_px == pytest.approx(31.08575) and c.baseline_m == pytest.approx(0.193001)
+    # Middlebury depth Z = baseline * f / (d + doffs) at full size equals ours at quarter size
+    d_q = np.nanmedian(gt[np.isfinite(gt)])
+    z_full = MOTO_FULL["baseline_mm"] * MOTO_FULL["f"] / (4 * d_q + MOTO_FULL["doffs"]) / 1000
+    assert c.depth_from_disparity(d_q) == pytest.approx(z_full, rel=1e-6)
+    left, right = rec.frames[0].load_pair(grey=False)
+    assert left.shape == (500, 741, 3)
+    # mounting estimated from our stereo agrees with the plane of the ground-truth disparity
+    from pipeline.importers.ground_plane import estimate_mount
+    v = np.isfinite(gt) & (gt > 0)
+    rr, cc = np.nonzero(v)
+    Z = c.depth_from_disparity(gt[v])
+    ref = estimate_mount(np.column_stack([(cc - c.cx) * Z / c.fx, (rr - c.cy) * Z / c.fy, Z]))
+    assert rep.mount is not None and ref is not None
+    assert abs(rep.mount.height_m - ref.height_m) < 0.02
+    assert abs(rep.mount.pitch_down_deg - ref.pitch_down_deg) < 1.0
+    assert rep.valid_fractions[0] > 0.5 and not rep.warnings
+    doc = json.loads((tmp_path / "rec" / "recording.json").read_text())
+    assert doc["import"]["mount_estimate"]["height_m"] == pytest.approx(rep.mount.height_m)
+
+
+def test_motorcycle_overrides_and_scale(motorcycle, tmp_path):
+    src, _ = motorcycle
+    import_source(src, tmp_path / "rec", FAST + ["--camera-height", "1.2", "--camera-pitch-deg", "10",
+                                                 "--scale", "0.5"])
+    rec = open_recording(tmp_path / "rec")
+    np.testing.assert_allclose(rec.T_body_camera, camera_mount(1.2, 10.0), atol=1e-12)
+    c = rec.camera
+    assert (c.width, c.height) == (370, 250)
+    s = 370 / 741
+    assert c.fx == pytest.approx(994.97775 * s) and c.doffs_px == pytest.approx(31.08575 * s)
+    assert c.cx == pytest.approx((311.193 + 0.5) * s - 0.5)
+
+
+KITTI_P = {  # KITTI odometry sequence 00 calib.txt (rectified projections)
+    "P0": "7.188560000000e+02 0 6.071928000000e+02 0 0 7.188560000000e+02 1.852157000000e+02 0 0 0 1 0",
+    "P1": "7.188560000000e+02 0 6.071928000000e+02 -3.861448000000e+02 0 7.188560000000e+02 "
+          "1.852157000000e+02 0 0 0 1 0",
+    "P2": "7.188560000000e+02 0 6.071928000000e+02 4.538225000000e+01 0 7.188560000000e+02 "
+          "1.852157000000e+02 -1.130887000000e-01 0 0 1 3.779761000000e-03",
+    "P3": "7.188560000000e+02 0 6.071928000000e+02 -3.372877000000e+02 0 7.188560000000e+02 "
+          "1.852157000000e+02 2.369057000000e+00 0 0 1 4.915215000000e-03",
+}
+
+
+def test_kitti_calib_values(tmp_path):
+    p = tmp_path / "calib.txt"
+    p.write_text("".join(f"{k}: {v}\n" for k, v in KITTI_P.items()) + "Tr: 0 0 0 0 0 0 0 0 0 0 0 0\n")
+    c23 = read_calib(p, image_size=(1241, 376))
+    assert c23.fx == pytest.approx(718.856)
+    assert c23.baseline_m == pytest.approx((45.38225 + 337.2877) / 718.856)
+    c01 = read_calib(p, image_size=(1241, 376), kitti_pair=(0, 1))
+    assert c01.baseline_m == pytest.approx(386.1448 / 718.856)  # 0.537 m, KITTI's grey pair
+    raw = tmp_path / "calib_cam_to_cam.txt"
+    raw.write_text(f"S_rect_02: 1.242000e+03 3.750000e+02\nP_rect_02: {KITTI_P['P2']}\n"
+                   f"P_rect_03: {KITTI_P['P3']}\n")
+    c = read_calib(raw)
+    assert (c.width, c.height) == (1242, 375)
+    with pytest.raises(InputError, match=r"calibration is for 1242x375 px but the images are 64x48"):
+        read_calib(raw, image_size=(64, 48))
+
+
+def test_kitti_folder_with_camera_poses_and_times(tmp_path):
+    src = tmp_path / "seq"
+    for k in range(4):
+        left, right = _texture(k)
+        _write(src / "image_2" / f"{k:06d}.png", left)
+        _write(src / "image_3" / f"{k:06d}.png", right)
+    (src / "calib.txt").write_text("".join(f"{k}: {v}\n" for k, v in KITTI_P.items()))
+    (src / "times.txt").write_text("\n".join(f"{0.1037 * k:.6e}" for k in range(4)))
+    # KITTI ground truth: left camera pose in the first camera's frame, moving 0.5 m/frame along camera z
+    (tmp_path / "00.txt").write_text("\n".join(f"1 0 0 0 0 1 0 0 0 0 1 {0.5 * k}" for k in range(4)))
+    import_source(src, tmp_path / "rec", FAST + ["--poses", str(tmp_path / "00.txt"), "--camera-height", "1.65",
+                                                 "--camera-pitch-deg", "0"])
+    rec = open_recording(tmp_path / "rec")
+    assert len(rec) == 4
+    assert [round(f.t, 4) for f in rec.frames] == [0.0, 0.1037, 0.2074, 0.3111]
+    for k, f in enumerate(rec.frames):  # camera z forward = body x forward
+        np.testing.assert_allclose(f.T_world_body, np.array([[1, 0, 0, 0.5 * k], [0, 1, 0, 0], [0, 0, 1, 0],
+                                                             [0, 0, 0, 1]]), atol=1e-9)
+    assert rec.camera.baseline_m == pytest.approx(0.53233, abs=1e-4)
+
+
+def test_left_right_folders_json_calib_static_and_errors(tmp_path):
+    src = tmp_path / "lr"
+    for k in range(3):
+        left, right = _texture(k)
+        _write(src / "left" / f"a{k}.png", left)
+        _write(src / "right" / f"a{k}.png", right)
+    (src / "calib.json").write_text(json.dumps({"fx": 50, "fy": 50, "cx": 31.5, "cy": 23.5, "baseline_m": 0.1}))
+    with pytest.raises(InputError, match=r"poses: 3 of 3 frames have no pose.*--static"):
+        import_source(src, tmp_path / "r", FAST + ["--camera-height", "0.5", "--camera-pitch-deg", "20"])
+    import_source(src, tmp_path / "r", FAST + ["--static", "--camera-height", "0.5", "--camera-pitch-deg", "20"])
+    rec = open_recording(tmp_path / "r")
+    assert len(rec) == 3 and all(np.array_equal(f.T_world_body, np.eye(4)) for f in rec.frames)
+    np.testing.assert_array_equal(rec.frames[2].load_pair()[0], _texture(2)[0])
+    # body-frame poses as JSON
+    poses = [np.eye(4).tolist() for _ in range(3)]
+    poses[2][0][3] = 1.5
+    (src / "poses.json").write_text(json.dumps(poses))
+    import_source(src, tmp_path / "r2", FAST + ["--camera-height", "0.5", "--camera-pitch-deg", "20"])
+    assert open_recording(tmp_path / "r2").frames[2].T_world_body[0, 3] == 1.5
+    # --max-frames 1 of a posed folder, and --max-fps on the default 10 fps timeline
+    import_source(src, tmp_path / "r3", FAST + ["--camera-height", "0.5", "--camera-pitch-deg", "20",
+                                                "--max-fps", "5"])
+    assert len(open_recording(tmp_path / "r3")) == 2
+
+    (src / "calib.json").write_text(json.dumps({"fx": 50, "fy": 50, "cx": 31.5, "cy": 23.5}))
+    with pytest.raises(InputError, match=r"calib.json: baseline_m: missing"):
+        import_source(src, tmp_path / "r4", FAST)
+    (src / "calib.json").unlink()
+    with pytest.raises(InputError, match=r"no calibration file"):
+        import_source(src, tmp_path / "r4", FAST)
+    (src / "calib.txt").write_text("hello\n")
+    with pytest.raises(InputError, match=r"unknown calibration format"):
+        import_source(src, tmp_path / "r4", FAST)
+    (src / "calib.txt").write_text("cam0=[50 0 31.5; 0 50 23.5; 0 0 1]\ndoffs=0\n")
+    with pytest.raises(InputError, match=r"calib.txt: baseline: missing"):
+        import_source(src, tmp_path / "r4", FAST)
+    (src / "calib.txt").write_text("cam0=[50 0 31.5; 0 50 23.5; 0 0 1]\ndoffs=0\nbaseline=100\n")
+    (src / "right" / "a1.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")
+    with pytest.raises(InputError, match=r"a1.png: not a readable image"):
+        import_source(src, tmp_path / "r4", FAST + ["--camera-height", "0.5", "--camera-pitch-deg", "20"])
+    with pytest.raises(InputError, match=r"no stereo pairs found"):
+        import_source(tmp_path / "lr" / "left", tmp_path / "r5", FAST)
+
+
+def test_check_pair_validity_known_answers():
+    d = np.full((10, 10), np.nan, np.float32)
+    frac, warn = check_pair_validity(d)
+    assert frac == 0.0 and "0.0% of the pixels" in warn
+    d[:5] = 3.0
+    assert check_pair_validity(d) == (0.5, None)
+    d[:, :] = np.nan
+    d[0, :3] = 1.0
+    frac, warn = check_pair_validity(d, min_fraction=0.05)
+    assert frac == pytest.approx(0.03) and warn is not None
+
+
+def test_blank_glare_and_dark_pairs_stay_unknown_and_warn(tmp_path):
+    """Low texture, glare and darkness give no disparity (unknown), a warning per pair, and no crash."""
+    pytest.importorskip("pipeline.stereo")
+    src = tmp_path / "bad"
+    h, w = 120, 160
+    tex_l, tex_r = _texture(5, h, w, 6)
+    blank = np.full((h, w), 128, np.uint8)
+    glare_l, glare_r = tex_l.copy(), tex_r.copy()
+    glare_l[:, 40:] = 255
+    glare_r[:, 34:] = 255
+    dark_l, dark_r = np.zeros((h, w), np.uint8), np.zeros((h, w), np.uint8)  # lens cap / night
+    for k, (lft, rgt) in enumerate([(blank, blank), (glare_l, glare_r), (dark_l, dark_r), (tex_l, tex_r)]):
+        _write(src / "left" / f"{k}.png", lft)
+        _write(src / "right" / f"{k}.png", rgt)
+    (src / "calib.json").write_text(json.dumps({"fx": 120, "fy": 120, "cx": 79.5, "cy": 59.5, "baseline_m": 0.1}))
+    r = subprocess.run([sys.executable, "-m", "pipeline", "import", str(src), "--out", str(tmp_path / "rec"),
+                        "--static", "--camera-height", "0.5", "--camera-pitch-deg", "20", "--quiet"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    warned = [ln for ln in r.stderr.splitlines() if ln.startswith("warning: frame")]
+    # blank and black pairs are reported; the glare pair keeps a valid quarter, the textured pair is fine
+    assert [ln.split()[2] for ln in warned] == ["0", "2"]
+    assert "valid disparity" in warned[0]
+    fr = json.loads((tmp_path / "rec" / "recording.json").read_text())["frames"]
+    assert len(fr) == 4
+    # glare: the saturated columns get no disparity (unknown, not invented ground)
+    from pipeline.importers.core import pair_disparity
+    from pipeline.params import Params
+    cam = CameraModel(w, h, 120, 120, 79.5, 59.5, 0.1)
+    d = pair_disparity(glare_l, glare_r, cam, Params())
+    assert np.isfinite(d.disparity[:, 50:]).mean() < 0.02
+
+
+def test_cli_exit_2_for_bad_folder(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "pipeline", "import", str(tmp_path / "nothing"), "--out",
+                        str(tmp_path / "o")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and r.stderr.strip().endswith("not found") and "Traceback" not in r.stderr
+    r = subprocess.run([sys.executable, "-m", "pipeline", "import", str(tmp_path), "--out", str(tmp_path / "o"),
+                        "--bogus-option"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "unrecognized arguments: --bogus-option" in r.stderr
