@@ -26,7 +26,8 @@ behind each choice):
   polyline through the via-points is collision-free by construction.
 * **Spline** -- a cubic spline (``scipy.interpolate.CubicSpline``, chord-length
   parameter) through the via-points, starting along the robot's heading when
-  that heading points less than 90 degrees away from the first leg.  Every
+  that heading points less than 45 degrees away from the first leg (else
+  along the first leg, after an in-place turn).  Every
   sample, and every segment between consecutive samples, is checked exactly
   against the grid (supercover rasterisation).  A leg whose curve leaves free
   space is repaired by pinning the curve to the straight leg near its ends
@@ -59,6 +60,7 @@ __all__ = ["Plan", "plan_path", "route_cells", "funnel", "auxiliary_point", "pat
 
 _EPS = 1e-3          # pixels kept between a via-point and a border's end
 _TURN_EPS = 1e-3     # radians: smaller yaw jumps are not in-place turns
+_HEAD_COS = math.cos(math.radians(45.0))  # start along the heading if the first leg is this close
 
 
 # ------------------------------------------------------------------ result
@@ -316,16 +318,27 @@ def _crossings(corners, cidx, portals):
 
 
 # ------------------------------------------------------------ smoothing
-def _sample_curve(cs, t0, t1, spacing):
-    n = max(int(math.ceil((t1 - t0) / (0.6 * spacing))), 1)
-    for _ in range(6):
-        t = np.linspace(t0, t1, n + 1)
-        p = cs(t)
-        step = np.hypot(*np.diff(p, axis=0).T).max() if n else 0.0
-        if step <= spacing:
-            return t, p
-        n *= 2
-    return t, p
+def _sample_params(cs, t, spacing):
+    """Parameters sampling every knot interval of a spline at most ``spacing`` apart.
+
+    Returns the parameters (N,) and the knot interval of each sample (interval
+    of the segment ending at that sample, for samples 1..N-1).
+    """
+    dt = np.diff(t)
+    n = np.maximum(np.ceil(dt / (0.6 * spacing)), 1).astype(np.int64)
+    for _ in range(8):
+        iv = np.repeat(np.arange(dt.shape[0]), n)
+        k = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+        tt = np.concatenate([t[iv] + dt[iv] * ((k + 1) / n[iv]), ]) if iv.size else np.zeros(0)
+        tt = np.concatenate([t[:1], tt])
+        p = cs(tt)
+        step = np.hypot(*np.diff(p, axis=0).T)
+        too = np.zeros(dt.shape[0], dtype=bool)
+        too[iv[step > spacing]] = True
+        if not too.any():
+            break
+        n[too] *= 2
+    return tt, np.concatenate([[0], iv])
 
 
 def _smooth(poly, yaw0, blocked, spacing, exempt_first, max_iter=8):
@@ -392,27 +405,20 @@ def _smooth(poly, yaw0, blocked, spacing, exempt_first, max_iter=8):
             # end conditions: the robot's heading at the start (if it points forward), the
             # direction of the neighbouring straight leg at a junction, else natural
             if j0 == 0:
-                bc0 = (1, head) if float(head @ u[0]) > 0.0 else (2, np.zeros(2))
+                bc0 = (1, head) if float(head @ u[0]) > _HEAD_COS else (1, u[0])
             else:
                 bc0 = (1, u[j0 - 1]) if straight[j0 - 1] else (2, np.zeros(2))
             bc1 = (1, u[j1]) if j1 < nl and straight[j1] else (2, np.zeros(2))
             if len(K) == 2 and bc0[0] == 2 and bc1[0] == 2:
                 bc0 = bc1 = (1, u[j0])
             cs = CubicSpline(t, K, bc_type=(bc0, bc1))
-            d1, d2 = cs.derivative(1), cs.derivative(2)
-            xs, ys, ks, lg = [], [], [], []
-            for q in range(len(K) - 1):
-                tt, p = _sample_curve(cs, t[q], t[q + 1], spacing)
-                if q:
-                    tt, p = tt[1:], p[1:]
-                v = d1(tt)
-                a = d2(tt)
-                sp = np.hypot(v[:, 0], v[:, 1])
-                xs.append(p)
-                ys.append(np.arctan2(v[:, 1], v[:, 0]))
-                ks.append((v[:, 0] * a[:, 1] - v[:, 1] * a[:, 0]) / np.maximum(sp, 1e-12) ** 3)
-                lg.append(np.full(len(tt) - (0 if q else 1), kleg[q]))
-            out.append((np.concatenate(xs), np.concatenate(ys), np.concatenate(ks), np.concatenate(lg)))
+            tt, iv = _sample_params(cs, t, spacing)
+            p = cs(tt)
+            v = cs(tt, 1)
+            a = cs(tt, 2)
+            sp = np.hypot(v[:, 0], v[:, 1])
+            kap = (v[:, 0] * a[:, 1] - v[:, 1] * a[:, 0]) / np.maximum(sp, 1e-12) ** 3
+            out.append((p, np.arctan2(v[:, 1], v[:, 0]), kap, np.asarray(kleg)[iv[1:]]))
         return out
 
     for it in range(max_iter + 3):
