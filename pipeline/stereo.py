@@ -288,11 +288,13 @@ def noise_sigma(grey: np.ndarray) -> float:
     J. Immerkaer, "Fast noise variance estimation", CVIU 64(2), 1996: the mean
     |Laplacian-difference| response times sqrt(pi/2)/6, taken over 9x9 windows
     and summarised by the 5th percentile (the flattest windows, where texture
-    does not inflate the estimate).
+    does not inflate the estimate; this under-reads pure noise by about 25 %,
+    which ``min_texture_snr`` absorbs).
     """
     resp = np.abs(cv2.filter2D(grey.astype(np.float32), -1, _IMMERKAER))
     loc = cv2.blur(resp, (9, 9))[4:-4:3, 4:-4:3]
-    return float(np.percentile(loc, 5.0)) * float(np.sqrt(np.pi / 2.0) / 6.0)
+    k = max(0, int(0.05 * loc.size) - 1)
+    return float(np.partition(loc.ravel(), k)[k]) * float(np.sqrt(np.pi / 2.0) / 6.0)
 
 
 #: mean |Sobel x| of pure Gaussian noise of unit sigma (the Sobel x kernel's L2 norm sqrt(12) x sqrt(2/pi))

@@ -84,16 +84,19 @@ def _best_time(fns: dict, args, repeats: int) -> dict:
 def _sim_pair():
     """(left, right, true disparity) of one simulated 640x480 frame, or None if the simulator is absent."""
     try:
-        from pipeline.sim.recordings import DEFAULT_CAMERA, DEFAULT_MOUNT
         from pipeline.sim.render import render_stereo
         from pipeline.sim.world import make_world
-        from pipeline.types import pose_2d
     except ImportError:
         return None
-    world = make_world("field", seed=0)
+    from pipeline.types import CameraModel, camera_mount, pose_2d
+    try:
+        from pipeline.sim.recordings import DEFAULT_CAMERA as cam, DEFAULT_MOUNT as mount
+    except ImportError:
+        cam, mount = CameraModel(640, 480, 450.0, 450.0, 319.5, 239.5, 0.12), camera_mount(0.5, 20.0)
+    world = make_world("field", seed=1)
     x, y, yaw = world.start_pose
-    T = pose_2d(x, y, yaw, z=float(world.height_at(np.array([[x, y]]))[0])) @ DEFAULT_MOUNT
-    rs = render_stereo(world, DEFAULT_CAMERA, T, rng=np.random.default_rng(0), noise=True)
+    T = pose_2d(x, y, yaw, z=float(world.height_at(np.array([[x, y]]))[0])) @ mount
+    rs = render_stereo(world, cam, T, rng=np.random.default_rng(5), noise=True)
     return rs.left, rs.right, rs.disparity
 
 
@@ -142,15 +145,18 @@ def run(quick: bool = False) -> dict:
         print("\nsimulated pair: pipeline.sim.render not available, skipped")
     else:
         sl, sr, sgt = sim
-        print(f"\nsimulated 640x480 pair ('field', seed 0, start pose), default search range; "
-              f"bad-2.0 among matched, invalid among pixels with true disparity")
-        print(f"{'method':22s} {'bad-2.0':>8s} {'invalid':>8s}")
+        print(f"\nsimulated 640x480 pair ('field', seed 1, start pose), default search range; "
+              f"bad-2.0 among matched, invalid among pixels with true disparity, sky = values where "
+              f"there is no surface")
+        print(f"{'method':22s} {'bad-2.0':>8s} {'invalid':>8s} {'sky px':>7s}")
         for k, f in methods.items():
             if "RGB" in k:
                 continue
-            bad, inv = _figures(f(sl, sr, None), sgt)
-            out["sim"][k] = {"bad2": bad, "invalid": inv}
-            print(f"{k:22s} {bad * 100:7.2f}% {inv * 100:7.1f}%")
+            d = f(sl, sr, None)
+            bad, inv = _figures(d, sgt)
+            sky = int((np.isfinite(d) & ~np.isfinite(sgt)).sum())
+            out["sim"][k] = {"bad2": bad, "invalid": inv, "sky_px": sky}
+            print(f"{k:22s} {bad * 100:7.2f}% {inv * 100:7.1f}% {sky:7d}")
     return out
 
 
