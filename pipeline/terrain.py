@@ -45,9 +45,11 @@ from the level plane through the cell's lowest known height, the plane is
 refitted ``ROBUST_ITERATIONS`` times to the points lying less than
 ``h_max_m / 2`` above the current plane.  A true plane (ramp) is recovered
 exactly, because any non-collinear subset of a plane gives that plane, and
-the later iterations take back all its points; when the first subset is
-degenerate (a steep ramp whose lowest band is one row) the plain
-least-squares plane is the starting point instead.  The final residual
+the later iterations take back all its points.  When the lower part is
+degenerate (fewer than three points, or all on one line), the plane is the
+plain least-squares plane if every point lies within ``h_max_m / 2`` of it
+(a steep ramp whose lowest band is one row), else the level plane through
+the lower part's mean height (one line of ground beside a box).  The final residual
 is then measured over *all* known points, so it is the obstacle's height
 above the ground plane.  Side effect, documented: in a ditch covering most of
 a cell the plane follows the ditch floor and the rim is what exceeds h_max;
@@ -390,20 +392,29 @@ def build_chessboard(emap, params: TerrainParams) -> Chessboard:
     coef, fitted = _fit(known, z0, U, V)
     if params.robust_fit and h * w > 0:
         tau = ROBUST_EXCLUDE_FRACTION * params.h_max_m
+        with np.errstate(invalid="ignore"):
+            pred = coef[..., 0:1] * U + coef[..., 1:2] * V + coef[..., 2:3]
+            ls_is_plane = np.where(known, np.abs(zc - pred), 0.0).max(-1, initial=0.0) < tau
         zmin = np.where(known, zc, np.inf).min(-1)
         ref = np.stack([np.zeros_like(zmin), np.zeros_like(zmin), zmin], -1)   # level plane at the lowest point
-        prev_mask, prev_coef, prev_ok = known, coef, fitted
-        for it in range(ROBUST_ITERATIONS):
+        prev_mask, prev_ref = known, coef
+        for _ in range(ROBUST_ITERATIONS):
             pred = ref[..., 0:1] * U + ref[..., 1:2] * V + ref[..., 2:3]
             with np.errstate(invalid="ignore"):
                 inl = known & ((zc - pred) < tau)
-            # a fit depends only on its point set: solve only the cells whose set changed
+            # the next plane depends only on the point set: solve only the cells whose set changed
             changed = np.any(inl != prev_mask, axis=-1)
             new, ok = _fit(inl, z0, U, V, which=changed)
-            new = np.where(changed[..., None], new, prev_coef)
-            ok = np.where(changed, ok, prev_ok)
-            ref = np.where(ok[..., None], new, coef if it == 0 else ref)
-            prev_mask, prev_coef, prev_ok = inl, new, ok
+            # a degenerate lower part (one line of ground beside a box): the level plane through it,
+            # unless the whole cell is a plane anyway (a steep ramp whose lowest band is one row)
+            cnt = inl.sum(-1)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                lvl = np.where(inl, zc, 0.0).sum(-1) / cnt
+            level = np.stack([np.zeros_like(lvl), np.zeros_like(lvl), lvl], -1)
+            fallback = np.where(ls_is_plane[..., None], coef, level)
+            new = np.where(ok[..., None], new, fallback)
+            ref = np.where(changed[..., None], new, prev_ref)
+            prev_mask, prev_ref = inl, ref
         coef = np.where(fitted[..., None], ref, coef)
     pred = coef[..., 0:1] * U + coef[..., 1:2] * V + coef[..., 2:3]
     r = np.where(known, zc - pred, np.nan)               # (h, w, n)

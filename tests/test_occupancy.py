@@ -297,3 +297,22 @@ def test_save_npz_round_trip(tmp_path):
         np.testing.assert_allclose(f["origin_xy"], [1.0, -0.6])
         assert float(f["resolution_m"]) == pytest.approx(RES)
     assert isinstance(occ, OccupancyGrid)
+
+
+# ---------------------------------------------------------------- hard case: bands wider than the obstacle
+def test_goal_between_three_boxes_stays_free_with_point_footprint():
+    """PLANNING_NOTES.md: three 0.4 m boxes 1 m apart; the goal between them must stay free."""
+    g = GridGeometry((0.0, 0.0), RES, (64, 72))
+    x, y = g.cell_centers()
+    z = np.zeros(g.shape, np.float32)
+    centres = [(1.03, 1.03), (2.03, 1.03), (1.53, 1.03 + np.sqrt(0.75))]
+    for cx, cy in centres:
+        z[(np.abs(x - cx) < 0.2) & (np.abs(y - cy) < 0.2)] = 0.3
+    goal = np.mean(centres, axis=0)
+    _, pts = occ_of(z, params(radius=0.25), robot_xy=(0.5, 0.5))
+    _, cell = occ_of(z, params(radius=0.25, obstacle_footprint="cell"), robot_xy=(0.5, 0.5))
+    assert pts.free_at(goal) and not cell.free_at(goal)
+    # false-occupied raw space: map cells marked occupied that hold no box
+    box = z > 0
+    assert (pts.raw & ~box).sum() == 0
+    assert (cell.raw & ~box).sum() > box.sum()        # whole cells: more than doubles the obstacle area

@@ -290,3 +290,21 @@ def test_save_npz_round_trip(tmp_path):
         assert float(f["cell_size_m"]) == pytest.approx(0.2)
         assert set(np.unique(f["cls"])) == {0, 1, 2}
     assert isinstance(cb, Chessboard)
+
+
+def test_one_line_of_ground_beside_a_box_gives_a_level_ground_plane():
+    z = np.zeros((4, 4), np.float32)
+    z[:, 1:] = 0.3                                   # box on 3 of 4 columns: the ground is one line
+    cb = build_chessboard(emap_from(z), P)
+    np.testing.assert_allclose(cb.plane[0, 0], [0, 0, 0], atol=1e-6)
+    assert cb.obstacle[0, 0] and not cb.too_steep[0, 0]
+    np.testing.assert_array_equal(cb.obstacle_points, z > 0)
+
+
+def test_steep_ramp_with_one_row_lower_band_keeps_its_slope():
+    x, y = grid_xy((8, 8))
+    z = np.tan(np.radians(60.0)) * y                 # 0.087 m per map cell > h_max / 2
+    cb = build_chessboard(emap_from(z), P)
+    np.testing.assert_allclose(cb.slope_deg, 60.0, atol=1e-3)
+    assert cb.too_steep.all() and not cb.obstacle.any()
+    assert np.all(cb.cls == TerrainClass.OBSTACLE_GOOD)
