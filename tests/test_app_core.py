@@ -1,0 +1,152 @@
+"""The app's core in-process (a viser server on a free port, no browser)."""
+
+from __future__ import annotations
+
+import io
+import json
+import socket
+
+import numpy as np
+import pytest
+
+from app_helpers import small_recording
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory):
+    from app.core import App
+    rec = small_recording(tmp_path_factory.mktemp("rec") / "field6", n_frames=6)
+    a = App(rec, port=free_port(), light=True, verbose=False, prefetch=False)
+    a.notes = []
+    a.notify = lambda title, body, client=None, color="red", seconds=8.0: a.notes.append((title, body))
+    assert a.worker.wait_idle(60)
+    yield a
+    a.stop()
+
+
+def settle(app):
+    assert app.worker.wait_idle(60)
+    assert not app.worker.errors, app.worker.errors
+
+
+def test_first_frame_is_drawn(app):
+    settle(app)
+    v = app.view
+    assert v is not None and v.k == 0
+    assert np.isfinite(v.emap.height).any()
+    assert app.scene.last_stats["tiles_total"] > 0
+
+
+def test_param_edit_recomputes_only_downstream(app):
+    app.set_frame(2)
+    settle(app)
+    fused = len(app.session.timings["fusion_ms"])
+    an0 = app.view.analysis
+    assert app.edit_param("terrain", "h_max_m", 0.3)
+    settle(app)
+    assert app.view.analysis is not an0
+    assert app.view.analysis.chessboard.params.h_max_m == 0.3
+    assert len(app.session.timings["fusion_ms"]) == fused          # no frame re-fused
+    assert app.scene.last_stats["tiles_sent"] == 0                  # the mesh was not resent
+    # back to the old value: the session's cache serves the first analysis again
+    assert app.edit_param("terrain", "h_max_m", an0.chessboard.params.h_max_m)
+    settle(app)
+    assert app.view.analysis is an0
+
+
+def test_invalid_edit_is_refused_and_notified(app):
+    settle(app)
+    before = app.tuning.params
+    app.notes.clear()
+    assert not app.edit_param("terrain", "cell_size_m", 0.07)
+    assert app.tuning.params == before
+    assert app.notes and "terrain.cell_size_m" in app.notes[0][1]
+
+
+def test_goal_change_replans_without_reanalysing(app):
+    settle(app)
+    an = app.view.analysis
+    x, y, _ = app.session.robot_pose(app.view.k)
+    app.set_goal((x + 1.0, y))
+    settle(app)
+    assert app.view.analysis is an
+    assert app.view.plan is not None and app.view.plan.status in ("reached", "auxiliary", "no_path")
+    assert app.view.plan.goal == pytest.approx((x + 1.0, y))
+
+
+def test_burst_of_frame_requests_renders_the_latest(app):
+    settle(app)
+    n0 = app.render_count
+    for k in [0, 1, 2, 3, 4, 5] * 5:
+        app.set_frame(k)
+    settle(app)
+    assert app.view.k == 5
+    assert app.render_count - n0 < 30
+
+
+def test_bad_recording_keeps_the_current_one(app, tmp_path):
+    settle(app)
+    sess = app.session
+    app.notes.clear()
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "recording.json").write_text("{not json")
+    app.load_recording(bad)
+    settle(app)
+    assert app.session is sess
+    assert app.notes and "recording.json" in app.notes[0][1] and "JSON" in app.notes[0][1]
+    app.load_recording(tmp_path / "missing")
+    settle(app)
+    assert app.session is sess and "not found" in app.notes[-1][1]
+
+
+def test_inspect_names_the_class_and_reason(app):
+    settle(app)
+    em = app.view.emap
+    ii, jj = np.argwhere(np.isfinite(em.height))[0]
+    xy = em.geometry.index_to_world(ii, jj)
+    text = app.inspect(xy)
+    assert "height" in text and "chessboard cell" in text
+    from pipeline.terrain import TerrainClass
+    assert any(c.name in text for c in TerrainClass)
+
+
+def test_exports_are_in_the_contract_formats(app, tmp_path):
+    settle(app)
+    files = dict(app.export_bytes("elevation"))
+    z = np.load(io.BytesIO(files["elevation.npz"]))
+    assert {"height", "variance", "veridicity", "origin_xy", "resolution_m"} <= set(z.files)
+    z = np.load(io.BytesIO(dict(app.export_bytes("chessboard"))["chessboard.npz"]))
+    assert {"cls", "plane", "slope_deg", "origin_xy", "cell_size_m"} <= set(z.files)
+    z = np.load(io.BytesIO(dict(app.export_bytes("occupancy"))["occupancy.npz"]))
+    assert {"occupied", "raw", "origin_xy", "resolution_m"} <= set(z.files)
+    if app.view.plan is not None:
+        plan = json.loads(dict(app.export_bytes("plan"))["plan.json"])
+        assert set(plan) >= {"status", "start", "goal", "via_points", "path", "length_m", "reason"}
+    glb = dict(app.export_bytes("glb"))["elevation_mesh.glb"]
+    assert glb[:4] == b"glTF"
+    ply = dict(app.export_bytes("ply"))["elevation_mesh.ply"]
+    assert ply.startswith(b"ply")
+    f = dict(app.export_bytes("pgm"))
+    assert f["occupancy.pgm"].startswith(b"P5") and b"image: occupancy.pgm" in f["occupancy.yaml"]
+
+
+def test_parameters_round_trip_through_toml(app):
+    settle(app)
+    app.edit_param("planning", "robot_radius_m", 0.4)
+    toml = dict(app.export_bytes("params"))["params.toml"]
+    app.tuning.reset()
+    app.load_params_bytes("p.toml", toml)
+    assert app.tuning.params.planning.robot_radius_m == 0.4
+    from pipeline.errors import InputError
+    with pytest.raises(InputError, match="p.toml"):
+        app.load_params_bytes("p.toml", b"[terrain]\nh_max_m = -1\n")
+    assert app.tuning.params.planning.robot_radius_m == 0.4
+    app.tuning.reset()
+    settle(app)

@@ -1,0 +1,148 @@
+"""Drawable payloads (pure numpy) and the ray / height-field pick, known answers."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+
+from app import colors, layers
+from app.core import map_server_files
+from pipeline.grid import GridGeometry
+from pipeline.raycast import ray_heightfield_intersection
+
+
+def _emap(height, origin=(0.0, 0.0), res=0.1):
+    from pipeline.elevation import ElevationMap
+    h = np.asarray(height, np.float32)
+    return ElevationMap(GridGeometry(origin, res, h.shape), h, np.full_like(h, 0.01), np.full_like(h, 0.9))
+
+
+def test_class_image_colours_and_transparent_unknown():
+    img = layers.class_image(np.array([[0, 1], [2, 4]], np.uint8))
+    assert img.shape == (2, 2, 4)
+    assert img[0, 0, 3] == 0
+    assert tuple(img[0, 1, :3]) == colors.CLASS_COLORS[1][1]
+    assert tuple(img[1, 1, :3]) == colors.CLASS_COLORS[4][1]
+
+
+def test_upscale_is_nearest_neighbour():
+    a = np.arange(6).reshape(2, 3)
+    b = layers.upscale(a, 3)
+    assert b.shape == (6, 9)
+    assert (b[:3, :3] == 0).all() and (b[3:, 6:] == 5).all()
+    assert layers.upscale_factor((100, 50), 1024, 8) == 8
+    assert layers.upscale_factor((400, 50), 1024, 8) == 2
+
+
+def test_image_placement_centres_the_grid():
+    g = GridGeometry((1.0, -2.0), 0.5, (4, 6))       # 3 m along x, 2 m along y
+    pl = layers.image_placement(g, 0.3)
+    assert pl["position"] == (2.5, -1.0, 0.3)
+    assert (pl["render_width"], pl["render_height"]) == (3.0, 2.0)
+
+
+def test_occupancy_image_layers():
+    occ = np.array([[1, 1, 0]], bool)
+    raw = np.array([[1, 0, 0]], bool)
+    img = layers.occupancy_image(occ, raw)
+    assert tuple(img[0, 0]) == colors.OCC_RAW_RGBA
+    assert tuple(img[0, 1]) == colors.OCC_INFLATED_RGBA
+    assert img[0, 2, 3] == 0
+
+
+def test_tiles_are_world_anchored_and_overlap_by_one_cell():
+    g = GridGeometry((0.0, 0.0), 0.05, (10, 70))
+    keys = layers.tile_keys(g, 32)
+    assert [(ti, tj) for ti, tj, _, _ in keys] == [(0, 0), (0, 1), (0, 2)]
+    assert keys[0][3] == slice(0, 33) and keys[1][3] == slice(32, 65) and keys[2][3] == slice(64, 70)
+    # the same world tile keeps its key when the map grows towards -x
+    g2 = GridGeometry((-0.5, 0.0), 0.05, (10, 80))
+    keys2 = {(ti, tj): (r, c) for ti, tj, r, c in layers.tile_keys(g2, 32)}
+    assert (0, 0) in keys2 and keys2[(0, 0)][1] == slice(10, 43)
+    assert (0, -1) in keys2
+
+
+def test_tile_change_scores():
+    a = np.array([[0.0, np.nan], [1.0, 1.0]], np.float32)
+    assert layers.tile_change(None, a, 0.01) == 4.0            # never sent: 3 known + 1
+    assert layers.tile_change(a, a.copy(), 0.01) == 0.0
+    b = a.copy(); b[1, 1] += 0.005
+    assert layers.tile_change(a, b, 0.01) == 0.0               # below tolerance: not resent
+    b[1, 1] += 0.02
+    assert layers.tile_change(a, b, 0.01) == 1.0
+    b[0, 1] = 0.5
+    assert layers.tile_change(a, b, 0.01) == 2.0
+
+
+def test_sub_map_keeps_geometry_consistent():
+    em = _emap(np.arange(20, dtype=np.float32).reshape(4, 5), origin=(1.0, 2.0))
+    sub = layers.sub_map(em, slice(1, 3), slice(2, 5))
+    assert sub.geometry.origin_xy == (1.2, 2.1)
+    assert sub.height.shape == (2, 3) and sub.height[0, 0] == 7
+
+
+def test_chessboard_quads_lie_on_their_planes():
+    g = GridGeometry((0.0, 0.0), 1.0, (1, 2))
+    plane = np.array([[[0.1, 0.0, 1.0], [0.0, 0.2, -1.0]]], np.float32)
+    cb = SimpleNamespace(geometry=g, cls=np.array([[1, 0]], np.uint8), plane=plane)
+    v, f, c = layers.chessboard_quads(cb, lift=0.0, inset=0.0)
+    assert v.shape == (4, 3) and f.shape == (2, 3)         # the unknown cell is left out
+    np.testing.assert_allclose(v[:, 2], 0.1 * v[:, 0] + 1.0, atol=1e-6)
+    assert tuple(c[0, :3]) == colors.CLASS_COLORS[1][1]
+
+
+def test_polygon_segments_close_each_outline():
+    sq = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+    segs = layers.polygon_segments([sq], step=None)
+    assert segs.shape == (4, 2, 2)
+    np.testing.assert_allclose(segs[-1], [[0, 1], [0, 0]])
+    fine = layers.polygon_segments([sq], step=0.25)
+    assert fine.shape == (16, 2, 2)
+    assert np.isclose(np.linalg.norm(fine[:, 1] - fine[:, 0], axis=1).sum(), 4.0)
+
+
+def test_drape_follows_the_surface_with_default_for_unknown():
+    em = _emap([[0.5, np.nan], [0.5, 0.5]])
+    p = layers.drape(em, np.array([[0.05, 0.05], [0.15, 0.05], [9.0, 9.0]]), lift=0.1)
+    np.testing.assert_allclose(p[:, 2], [0.6, 0.6, 0.6])
+
+
+def test_map_server_files():
+    occ = SimpleNamespace(occupied=np.array([[True, False], [False, False]]),
+                          unknown=np.array([[False, False], [False, False]]),
+                          geometry=GridGeometry((-1.0, 2.0), 0.05, (2, 2)))
+    pgm, yaml = map_server_files(occ, "occupancy.pgm")
+    head = b"P5\n2 2\n255\n"
+    assert pgm.startswith(head)
+    px = np.frombuffer(pgm[len(head):], np.uint8).reshape(2, 2)
+    assert px[1, 0] == 0 and px[0, 0] == 254          # row 0 of the grid is the image's bottom row
+    assert b"resolution: 0.05" in yaml and b"origin: [-1.0, 2.0, 0.0]" in yaml
+
+
+# ------------------------------------------------------------------ raycast
+def test_ray_hits_a_flat_known_surface():
+    em = _emap(np.full((20, 20), 0.3, np.float32))       # 2 x 2 m at z = 0.3
+    p, on = ray_heightfield_intersection(em, (1.0, 1.0, 5.0), (0.0, 0.0, -1.0))
+    assert on
+    np.testing.assert_allclose(p, [1.0, 1.0, 0.3], atol=1e-6)
+    p, on = ray_heightfield_intersection(em, (-1.0, 1.05, 1.3), (1.0, 0.0, -0.5))   # oblique: z = 0.3 at x = 1
+    assert on
+    np.testing.assert_allclose(p, [1.0, 1.05, 0.3], atol=0.03)
+
+
+def test_ray_stops_at_a_step_before_the_far_ground():
+    h = np.zeros((10, 40), np.float32)
+    h[:, 20:] = 1.0                                        # a 1 m wall from x = 2 m
+    em = _emap(h)
+    p, on = ray_heightfield_intersection(em, (0.0, 0.5, 0.5), (1.0, 0.0, 0.0))
+    assert on and abs(p[0] - 2.0) <= 0.05 + 1e-9
+
+
+def test_ray_missing_the_map_falls_back_to_the_ground_plane():
+    em = _emap(np.full((5, 5), np.nan, np.float32))
+    p, on = ray_heightfield_intersection(em, (3.0, 4.0, 2.0), (0.0, 0.0, -1.0))
+    assert not on
+    np.testing.assert_allclose(p, [3.0, 4.0, 0.0])
+    assert ray_heightfield_intersection(em, (0, 0, 2.0), (0, 0, 1.0)) is None
+    assert ray_heightfield_intersection(em, (0, 0, 2.0), (0, 0, 0)) is None
