@@ -309,24 +309,32 @@ def _fit(mask: np.ndarray, z0: np.ndarray, U: np.ndarray, V: np.ndarray, which: 
     ok : bool (h, w)
         Where a plane was solved.
     """
-    m = mask.astype(np.float64)
-    zm = np.where(mask, z0, 0.0)
+    shape = mask.shape[:-1]
+    coef = np.full(shape + (3,), np.nan)
+    ok = np.zeros(shape, bool)
+    if which is None:
+        which = np.ones(shape, bool)
+    if not which.any():
+        return coef, ok
+    msk = mask[which]                                                      # (q, n)
+    m = msk.astype(np.float64)
+    zm = np.where(msk, z0[which], 0.0)
     n = m.sum(-1)
     su, sv = m @ U, m @ V
     suu, svv, suv = m @ (U * U), m @ (V * V), m @ (U * V)
     # determinant of the symmetric normal matrix [[suu, suv, su], [suv, svv, sv], [su, sv, n]], by cofactors
     det = suu * (svv * n - sv * sv) - suv * (suv * n - sv * su) + su * (suv * sv - svv * su)
-    ok = (n >= 3) & (det > _DET_EPS * np.maximum(n, 1.0) ** 3)
-    if which is not None:
-        ok &= which
-    coef = np.full(mask.shape[:-1] + (3,), np.nan)
-    if ok.any():
-        A = np.stack([np.stack([suu[ok], suv[ok], su[ok]], -1),
-                      np.stack([suv[ok], svv[ok], sv[ok]], -1),
-                      np.stack([su[ok], sv[ok], n[ok]], -1)], -2)          # (q, 3, 3)
-        zq = zm[ok]
-        rhs = np.stack([zq @ U, zq @ V, zq.sum(-1)], -1)                   # (q, 3)
-        coef[ok] = np.linalg.solve(A, rhs[..., None])[..., 0]
+    good = (n >= 3) & (det > _DET_EPS * np.maximum(n, 1.0) ** 3)
+    if good.any():
+        A = np.stack([np.stack([suu[good], suv[good], su[good]], -1),
+                      np.stack([suv[good], svv[good], sv[good]], -1),
+                      np.stack([su[good], sv[good], n[good]], -1)], -2)    # (g, 3, 3)
+        zq = zm[good]
+        rhs = np.stack([zq @ U, zq @ V, zq.sum(-1)], -1)                   # (g, 3)
+        sol = np.full((len(n), 3), np.nan)
+        sol[good] = np.linalg.solve(A, rhs[..., None])[..., 0]
+        coef[which] = sol
+        ok[which] = good
     return coef, ok
 
 
