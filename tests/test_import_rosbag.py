@@ -87,18 +87,21 @@ class BagMaker:
             data = img.reshape(-1)
             if corrupt:
                 data = data[: data.size // 2]
-            msg = self.T["sensor_msgs/msg/Image"](header=self.header(t, frame), height=H, width=W, encoding="mono8",
-                                                  is_bigendian=0, step=W, data=data)
+            h, w = img.shape[:2]
+            msg = self.T["sensor_msgs/msg/Image"](header=self.header(t, frame), height=h, width=w, encoding="mono8",
+                                                  is_bigendian=0, step=w, data=data)
         self.write(topic, msg, t)
 
-    def info(self, topic, t, right=False, D=(0.0,) * 5, frame="left_optical", P_tx=None):
-        K = np.array([FX, 0, 31.5, 0, FX, 23.5, 0, 0, 1.0])
-        P = np.array([FX, 0, 31.5, -FX * B if right else 0.0, 0, FX, 23.5, 0, 0, 0, 1, 0])
+    def info(self, topic, t, right=False, D=(0.0,) * 5, frame="left_optical", P_tx=None, cam=None):
+        fx, cx, cy, b, w, h = (FX, 31.5, 23.5, B, W, H) if cam is None else (
+            cam.fx, cam.cx, cam.cy, cam.baseline_m, cam.width, cam.height)
+        K = np.array([fx, 0, cx, 0, fx, cy, 0, 0, 1.0])
+        P = np.array([fx, 0, cx, -fx * b if right else 0.0, 0, fx, cy, 0, 0, 0, 1, 0])
         if P_tx is not None:
             P[3] = P_tx
         R = np.eye(3).ravel()
         roi = self.T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
-        kw = dict(header=self.header(t, frame), height=H, width=W, distortion_model="plumb_bob",
+        kw = dict(header=self.header(t, frame), height=h, width=w, distortion_model="plumb_bob",
                   binning_x=0, binning_y=0, roi=roi)
         if self.kind == "ros1":
             kw.update(D=np.array(D, float), K=K, R=R, P=P)
@@ -296,3 +299,71 @@ def test_pose_series_interpolation_known_answer():
     np.testing.assert_allclose(T[0, :3, :3], quat_to_R(np.array([[0, 0, np.sin(np.pi / 8), np.cos(np.pi / 8)]]))[0],
                                atol=1e-12)
     assert ok.tolist() == [True, False]
+
+
+# ------------------------------------------------------------------ rendered frames through a bag
+@pytest.fixture(scope="module")
+def rendered():
+    world_mod = pytest.importorskip("pipeline.sim.world")
+    render_mod = pytest.importorskip("pipeline.sim.render")
+    from pipeline.types import CameraModel, pose_2d
+
+    cam = CameraModel(320, 240, 225.0, 225.0, 159.5, 119.5, 0.12)
+    w = world_mod.make_world("hidden_goal", 0)
+    x, y, yaw = w.start_pose
+    out = []
+    for k in range(2):
+        xk, yk = x + 0.3 * k * np.cos(yaw), y + 0.3 * k * np.sin(yaw)
+        zk = float(w.height_at(np.array([[xk, yk]]))[0])
+        T_wb = pose_2d(xk, yk, yaw, zk)
+        r = render_mod.render_stereo(w, cam, T_wb @ camera_mount(0.45, 18.0))
+        out.append((T_wb, r.left, r.right))
+    return cam, out
+
+
+def _rendered_bag(path, cam, frames, tf_mount=None):
+    bm = BagMaker(path, "mcap")
+    if tf_mount is not None:
+        bm.tf("/tf_static", "base_link", "left_optical", tf_mount, T0)
+    for k, (T_wb, left, right) in enumerate(frames):
+        t = T0 + 0.5 * k
+        bm.info("/cam/left/camera_info", t, cam=cam)
+        bm.info("/cam/right/camera_info", t, right=True, cam=cam)
+        bm.image("/cam/left/image_rect", left, t)
+        bm.image("/cam/right/image_rect", right, t)
+        bm.odom("/odom", T_wb, t)
+    bm.close()
+    return path
+
+
+def test_rendered_bag_estimates_unknown_mount(tmp_path, rendered):
+    cam, frames = rendered
+    bag = _rendered_bag(tmp_path / "sim", cam, frames)
+    rep = import_source(bag, tmp_path / "rec", ["--quiet"])
+    rec = open_recording(tmp_path / "rec")
+    assert len(rec) == 2 and not rep.warnings
+    assert rep.mount is not None
+    assert abs(rep.mount.height_m - 0.45) < 0.02 and abs(rep.mount.pitch_down_deg - 18.0) < 1.0
+    for (T_wb, _, _), fr in zip(frames, rec.frames):
+        np.testing.assert_allclose(fr.T_world_body, T_wb, atol=1e-6)
+    assert rec.camera.baseline_m == pytest.approx(0.12) and rec.camera.fx == pytest.approx(225.0)
+
+
+def test_tf_mount_that_disagrees_with_the_ground_is_reported(tmp_path, rendered):
+    cam, frames = rendered
+    wrong = camera_mount(0.25, 18.0)  # e.g. relative to base_link at axle height, not the ground
+    bag = _rendered_bag(tmp_path / "sim2", cam, frames[:1], tf_mount=wrong)
+    rep = import_source(bag, tmp_path / "rec", ["--quiet", "--max-frames", "1"])
+    np.testing.assert_allclose(rep.T_body_camera, wrong, atol=1e-6)  # the source's mount is kept ...
+    assert any("disagrees with the ground" in n for n in rep.notes)  # ... and questioned
+
+
+def test_unreadable_bag_file(tmp_path):
+    p = tmp_path / "junk.bag"
+    p.write_bytes(b"#ROSBAG V2.0\n" + b"\x00" * 50)
+    with pytest.raises(InputError, match=r"junk.bag: cannot read the bag"):
+        import_source(p, tmp_path / "r", FAST)
+    q = tmp_path / "lone.mcap"
+    q.write_bytes(b"\x89MCAP0\r\n")
+    with pytest.raises(InputError, match=r"metadata.yaml"):
+        import_source(q, tmp_path / "r", FAST)

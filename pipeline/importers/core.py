@@ -216,9 +216,10 @@ def decide_mount(pairs: list[tuple[np.ndarray, np.ndarray]], camera: CameraModel
     h, p = opts.camera_height_m, opts.camera_pitch_deg
     if h is not None and p is not None:
         return mount_matrix(h, p), f"--camera-height {h} --camera-pitch-deg {p}", None
+    stereo = _stereo()
     if source_T is not None and h is None and p is None:
         return np.asarray(source_T, dtype=np.float64), "the source (tf)", None
-    stereo = _stereo()
+
     hint = ("pass --camera-height METRES and --camera-pitch-deg DEGREES (the camera's mounting) to "
             "import without estimating it")
     if stereo is None:
@@ -241,6 +242,29 @@ def decide_mount(pairs: list[tuple[np.ndarray, np.ndarray]], camera: CameraModel
     if h is not None or p is not None:
         src += " with " + (f"--camera-height {h}" if h is not None else f"--camera-pitch-deg {p}")
     return mount_matrix(h_used, p_used, est.roll_deg), src, est
+
+
+def mount_disagreement(pairs, camera: CameraModel, params, T_bc: np.ndarray, *, max_height_m: float = 0.05,
+                       max_pitch_deg: float = 3.0) -> str | None:
+    """A sentence when ``T_bc`` disagrees with the ground plane seen in ``pairs``, else None."""
+    stereo = _stereo()
+    if stereo is None or not pairs:
+        return None
+    pts = [np.asarray(stereo.disparity_to_points(pair_disparity(l, r, camera, params), camera,
+                                                 params.stereo).xyz, dtype=np.float64).reshape(-1, 3)
+           for l, r in pairs]
+    est = estimate_mount(np.concatenate(pts))
+    if est is None:
+        return None
+    h_src = float(T_bc[2, 3])
+    fwd = T_bc[:3, 2]  # optical axis in body
+    p_src = float(np.degrees(np.arcsin(np.clip(-fwd[2], -1, 1))))
+    if abs(h_src - est.height_m) > max_height_m or abs(p_src - est.pitch_down_deg) > max_pitch_deg:
+        return (f"the given mounting (camera {h_src:.3f} m above the body origin, pitched {p_src:.1f} deg down) "
+                f"disagrees with the ground seen in the first pair ({est.height_m:.3f} m, "
+                f"{est.pitch_down_deg:.1f} deg): is the body frame on the ground (e.g. base_footprint rather "
+                f"than base_link)? Override with --camera-height/--camera-pitch-deg")
+    return None
 
 
 # ----------------------------------------------------------- conversion
@@ -289,6 +313,14 @@ def convert(source: Source, out: str | Path, opts: ImportOptions, params=None,
     T_bc, mount_src, est = decide_mount(head, camera, params, opts, source.T_body_camera)
     if est is not None:
         log(f"estimated mounting: {est.describe()}")
+    elif source.T_body_camera is not None and opts.check and _stereo() is not None:
+        # the source's mount (tf) against the ground seen in the first pair: a body frame above the ground
+        # (base_link at axle height instead of base_footprint) would put the map's ground below z = 0
+        head = list(itertools.islice(it, 1))
+        note = mount_disagreement(head, camera, params, T_bc)
+        if note:
+            log(f"warning: {note}")
+            source.notes.append(note)
 
     poses = [np.asarray(f.pose, dtype=np.float64) for f in frames]
     if source.pose_kind == "camera":

@@ -515,7 +515,7 @@ def open_bag(path: str | Path, *, left_topic=None, right_topic=None, left_info=N
         pose_topics = [t for t, ty in topics.items() if ty in POSE_TYPES]
         tf_topics = [t for t, ty in topics.items() if ty in TF_TYPES]
         poses, ok, T_bc = None, np.ones(len(il), bool), None
-        tree = None
+        tree, body_name = None, body_frame.lstrip("/") if body_frame else None
         if tf_topics:
             tree = TfTree()
             for conn, ts, raw in reader.messages(connections=[c for c in reader.connections
@@ -537,6 +537,8 @@ def open_bag(path: str | Path, *, left_topic=None, right_topic=None, left_info=N
             for conn, ts, raw in reader.messages(connections=[c for c in reader.connections
                                                               if c.topic == odom_topic]):
                 m = reader.deserialize(raw, conn.msgtype)
+                if body_name is None:
+                    body_name = str(getattr(m, "child_frame_id", "") or "").lstrip("/") or None
                 p, q = _pose_msg_to_T(m)
                 rows.append((_stamp_ns(m, ts) * 1e-9, *p, *q))
             if not rows:
@@ -576,13 +578,17 @@ def open_bag(path: str | Path, *, left_topic=None, right_topic=None, left_info=N
             if world != body and tree.dynamic:
                 poses, ok = tree.lookup(world, body, t_pairs, pose_tolerance_s)
                 notes.append(f"poses from /tf: {world} -> {body}")
-            if frame_id and frame_id in frames and tree.chain(body, frame_id) is not None:
-                Tb, okb = tree.lookup(body, frame_id, t_pairs[:1], pose_tolerance_s)
-                if okb[0]:
-                    T_rect = np.eye(4)
-                    T_rect[:3, :3] = rect["R_left"].T  # p_raw = R^T p_rect
-                    T_bc = Tb[0] @ T_rect
-                    notes.append(f"T_body_camera from /tf: {body} -> {frame_id}")
+            body_name = body
+        if tree is not None and body_name is None:
+            body_name = next((f for f in BODY_NAMES if f in tree.frames), None)
+        if (tree is not None and body_name and frame_id and frame_id in tree.frames
+                and tree.chain(body_name, frame_id) is not None):
+            Tb, okb = tree.lookup(body_name, frame_id, t_pairs[:1], pose_tolerance_s)
+            if okb[0]:
+                T_rect = np.eye(4)
+                T_rect[:3, :3] = rect["R_left"].T  # p_raw = R^T p_rect
+                T_bc = Tb[0] @ T_rect
+                notes.append(f"T_body_camera from /tf: {body_name} -> {frame_id}")
         if poses is not None and not ok.all():
             if not ok.any():
                 raise InputError(bag, "poses", f"no pose within {pose_tolerance_s * 1e3:g} ms of any image pair "
