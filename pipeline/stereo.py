@@ -17,7 +17,9 @@ a map:
    to agrees within ``lr_max_diff_px`` (occlusions, mismatches).  With
    ``lr_matcher="bm"`` the right view comes from the cheap StereoBM and only an
    explicit disagreement rejects (a pixel BM could not match is kept); with
-   ``"same"`` the main matcher runs twice and the check is strict.
+   ``"same"`` the main matcher runs twice and the check is strict.  (SGBM's
+   built-in ``disp12MaxDiff`` has no effect in OpenCV 5.1 -- measured -- so it
+   cannot be used; StereoBM's works, and ``algorithm="bm"`` uses it for free.)
 3. **discontinuity suppression by edge detection** -- a correlation window that
    straddles a depth jump mixes foreground and background and returns a false
    depth between them ("foreground fattening").  Jumps are found with a fast
@@ -349,7 +351,13 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
     lo, n = _search_range(params, max_disparity, lg.shape[1])
     block = int(params.block_size) | 1
 
-    d = _run(_matcher(params.algorithm, lo, n, block, params), lg, rg, lo, n, params.pad_left_border)
+    matcher = _matcher(params.algorithm, lo, n, block, params)
+    # StereoBM's own left-right check (disp12MaxDiff) works and costs nothing; SGBM's has no effect in
+    # OpenCV 5.1 (measured: identical output for -1, 0, 1 in every mode), so SGBM gets the external one
+    builtin_lr = params.lr_check and params.algorithm == "bm" and params.lr_matcher == "bm"
+    if builtin_lr:
+        matcher.setDisp12MaxDiff(max(1, int(round(params.lr_max_diff_px))))
+    d = _run(matcher, lg, rg, lo, n, params.pad_left_border)
     # a best match on either end of the search range is no verified minimum of the cost (typically a
     # textureless region, e.g. the sky, pulled to the range's end): drop it
     d[(d < lo + 1) | (d > lo + n - 2)] = np.nan
@@ -366,7 +374,7 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
 
     # 2. left-right consistency
     c_lr = np.ones(d.shape, np.float32)
-    if params.lr_check:
+    if params.lr_check and not builtin_lr:
         d_right = _right_view_disparity(lg, rg, lo, n, params)
         diff, outside = _lr_difference(d, d_right)
         tested = np.isfinite(diff)
