@@ -60,6 +60,7 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
+from pipeline.errors import InputError
 from pipeline.grid import GridGeometry
 from pipeline.params import Params
 from pipeline.terrain import Chessboard, TerrainClass
@@ -108,6 +109,15 @@ class OccupancyGrid:
         Free map cell whose component is kept (the robot's own cell when it is free).
     robot_free : bool or None
         Whether the robot's map cell is free after inflation (None without a robot).
+    cell_cls : ndarray of uint8, shape (h, w)
+        Chessboard classes on ``cell_geometry`` (the extension is UNKNOWN).
+    step_x, step_y : ndarray of float32, shapes (h, w-1) and (h-1, w)
+        ``|difference|`` of the two cells' plane heights at the midpoint of their
+        shared edge, metres (NaN unless both are ground cells).
+    chessboard : Chessboard
+        The chessboard this grid was built from (for :meth:`explain`).
+    robot_radius_m, max_step_m : float
+        The inflation radius and connection threshold used.
     """
 
     geometry: GridGeometry
@@ -126,6 +136,12 @@ class OccupancyGrid:
     robot_ij: tuple | None = None
     anchor_ij: tuple | None = None
     robot_free: bool | None = None
+    cell_cls: np.ndarray = None
+    step_x: np.ndarray = None
+    step_y: np.ndarray = None
+    chessboard: Chessboard | None = None
+    robot_radius_m: float = 0.0
+    max_step_m: float = 0.0
 
     @property
     def free(self) -> np.ndarray:
@@ -154,6 +170,71 @@ class OccupancyGrid:
         y = oy + (i + 1) * s
         sy = np.stack([np.stack([ox + j * s, y], -1), np.stack([ox + (j + 1) * s, y], -1)], 1)
         return np.concatenate([sx, sy]).astype(np.float64)
+
+    def explain(self, i: int, j: int) -> str:
+        """One sentence saying why map cell ``[i, j]`` is free or occupied, with the numbers.
+
+        Raises
+        ------
+        InputError
+            When ``(i, j)`` lies outside the grid.
+        """
+        i, j = int(i), int(j)
+        g = self.geometry
+        if not bool(g.contains(i, j)):
+            raise InputError("occupancy", f"map cell ({i}, {j})",
+                             f"outside the occupancy grid of {g.rows} x {g.cols} cells")
+        x, y = g.index_to_world(i, j)
+        where = f"Map cell ({i}, {j}) at x={x:.2f}, y={y:.2f} m"
+        k = int(round(self.cell_geometry.resolution_m / g.resolution_m))
+        ci, cj = i // k, j // k
+        li, lj = i - ci * k, j - cj * k
+        r = self.robot_radius_m
+        clear = float(self.clearance_m[i, j]) if self.clearance_m is not None else float("nan")
+        fp = " (inside the footprint of a visited pose: known traversable)" if self.footprint[i, j] else ""
+        if self.raw[i, j]:
+            if self.blocked[i, j]:
+                steps = []
+                if lj == k - 1 and cj + 1 < self.cell_geometry.cols and self.blocked_x[ci, cj]:
+                    steps.append(((ci, cj), (ci, cj + 1), self.step_x[ci, cj]))
+                if lj == 0 and cj > 0 and self.blocked_x[ci, cj - 1]:
+                    steps.append(((ci, cj - 1), (ci, cj), self.step_x[ci, cj - 1]))
+                if li == k - 1 and ci + 1 < self.cell_geometry.rows and self.blocked_y[ci, cj]:
+                    steps.append(((ci, cj), (ci + 1, cj), self.step_y[ci, cj]))
+                if li == 0 and ci > 0 and self.blocked_y[ci - 1, cj]:
+                    steps.append(((ci - 1, cj), (ci, cj), self.step_y[ci - 1, cj]))
+                txt = "; ".join(f"the planes of cells {self._cb_ij(a)} and {self._cb_ij(b)} differ by {d:.3f} m "
+                                f"at their shared edge" for a, b, d in steps)
+                return (f"{where} is occupied: it lines a blocked border (connection condition: "
+                        f"{txt}, more than max_step {self.max_step_m:.3f} m).")
+            di, dj = self.cell_offset
+            cb = self.chessboard
+            bi, bj = ci - di, cj - dj
+            if cb is not None and bool(cb.geometry.contains(bi, bj)):
+                why = cb.explain(bi, bj)
+                if int(cb.cls[bi, bj]) == TerrainClass.OBSTACLE_GOOD and not self.raw[ci * k:(ci + 1) * k,
+                                                                                      cj * k:(cj + 1) * k].all():
+                    res = cb.residual[bi * k + li, bj * k + lj] if cb.residual is not None else np.nan
+                    what = ("its height is unknown" if not np.isfinite(res) else
+                            f"its height lies {abs(float(res)):.3f} m from the cell's ground plane")
+                    return f"{where} is an obstacle point: {what}. {why}"
+                return f"{where} is occupied because its chessboard cell is. {why}"
+            return f"{where} is occupied: it lies outside the mapped area (unknown)."
+        if self.inflated[i, j]:
+            return (f"{where} is occupied by inflation: the nearest occupied map cell is {clear:.3f} m away, "
+                    f"within the robot radius {r:.3f} m{fp}.")
+        if not self.reachable[i, j]:
+            return (f"{where} is free ground ({clear:.3f} m clearance) but occupied by hole filling: "
+                    f"it cannot be reached from the robot (4-connected).")
+        return f"{where} is free: {clear:.3f} m from the nearest occupied map cell (robot radius {r:.3f} m){fp}."
+
+    def explain_xy(self, xy) -> str:
+        """:meth:`explain` of the map cell holding the world point ``xy`` (2,)."""
+        i, j = self.geometry.world_to_index(np.asarray(xy, dtype=np.float64)[:2])
+        return self.explain(int(i), int(j))
+
+    def _cb_ij(self, ij) -> tuple[int, int]:
+        return (int(ij[0] - self.cell_offset[0]), int(ij[1] - self.cell_offset[1]))
 
     def save_npz(self, path) -> None:
         """Write ``occupancy.npz`` (CONTRACTS.md).
@@ -340,9 +421,11 @@ def build_occupancy(cb: Chessboard, params: Params, *, robot_xy=None, visited_xy
     xc = cgeo.origin_xy[0] + (np.arange(w) + 0.5) * cs          # (w,)
     zb = a[:-1] * xc + b[:-1] * ye[:, None] + c[:-1]
     zt = a[1:] * xc + b[1:] * ye[:, None] + c[1:]
+    step_x = np.where(ground[:, :-1] & ground[:, 1:], np.abs(zl - zr), np.nan)
+    step_y = np.where(ground[:-1] & ground[1:], np.abs(zb - zt), np.nan)
     with np.errstate(invalid="ignore"):
-        blocked_x = ground[:, :-1] & ground[:, 1:] & (np.abs(zl - zr) > params.terrain.max_step_m)
-        blocked_y = ground[:-1] & ground[1:] & (np.abs(zb - zt) > params.terrain.max_step_m)
+        blocked_x = step_x > params.terrain.max_step_m
+        blocked_y = step_y > params.terrain.max_step_m
     F = np.zeros((h, k, w, k), bool)
     if w > 1:
         F[:, :, :-1, k - 1] |= blocked_x[:, None, :]   # right column of the left cell
@@ -389,5 +472,7 @@ def build_occupancy(cb: Chessboard, params: Params, *, robot_xy=None, visited_xy
         geometry=fgeo, occupied=occupied, raw=raw, unknown=unknown, inflated=inflated,
         reachable=reachable, clearance_m=clearance, blocked=blocked, footprint=footprint,
         cell_geometry=cgeo, blocked_x=blocked_x, blocked_y=blocked_y, cell_offset=(top, left),
-        robot_ij=robot_ij, anchor_ij=anchor_ij, robot_free=robot_free,
+        robot_ij=robot_ij, anchor_ij=anchor_ij, robot_free=robot_free, cell_cls=cls,
+        step_x=step_x.astype(np.float32), step_y=step_y.astype(np.float32), chessboard=cb,
+        robot_radius_m=radius, max_step_m=float(params.terrain.max_step_m),
     )

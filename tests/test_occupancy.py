@@ -316,3 +316,23 @@ def test_goal_between_three_boxes_stays_free_with_point_footprint():
     box = z > 0
     assert (pts.raw & ~box).sum() == 0
     assert (cell.raw & ~box).sum() > box.sum()        # whole cells: more than doubles the obstacle area
+
+
+# ---------------------------------------------------------------- inspector
+def test_explain_names_the_reason_with_numbers():
+    z = np.zeros((16, 32), np.float32)            # 4 x 8 cells
+    z[:, 16:] = 0.12                              # kerb at x = 0.8 (a cell border)
+    z[4:6, 4:6] = 0.3                             # a box in cell [1, 1]
+    z[0:4, 28:32] = np.nan                        # cell [0, 7] unknown
+    _, occ = occ_of(z, params(radius=0.1), robot_xy=(0.3, 0.5))
+    assert occ.cell_offset == (0, 0)
+    assert "blocked border" in occ.explain(8, 15) and "differ by 0.120 m" in occ.explain(8, 16)
+    assert "max_step 0.080 m" in occ.explain(8, 16)
+    assert "obstacle point" in occ.explain(4, 4) and "0.300 m" in occ.explain(4, 4)
+    assert "occupied by inflation" in occ.explain(4, 7)
+    assert "unknown" in occ.explain(1, 29)
+    assert "hole filling" in occ.explain(8, 24)   # beyond the kerb, not reachable
+    assert occ.explain_xy((0.3, 0.6)).endswith("(robot radius 0.100 m).") and "is free" in occ.explain(12, 10)
+    np.testing.assert_allclose(occ.step_x[:, 3], 0.12, atol=1e-6)
+    with pytest.raises(Exception, match="outside the occupancy grid"):
+        occ.explain(99, 0)
