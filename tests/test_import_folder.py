@@ -137,6 +137,12 @@ def test_kitti_folder_with_camera_poses_and_times(tmp_path):
         np.testing.assert_allclose(f.T_world_body, np.array([[1, 0, 0, 0.5 * k], [0, 1, 0, 0], [0, 0, 1, 0],
                                                              [0, 0, 0, 1]]), atol=1e-9)
     assert rec.camera.baseline_m == pytest.approx(0.53233, abs=1e-4)
+    # the grey pair image_0/ + image_1/ uses P0/P1
+    (src / "image_2").rename(src / "image_0")
+    (src / "image_3").rename(src / "image_1")
+    import_source(src, tmp_path / "rec0", FAST + ["--poses", str(tmp_path / "00.txt"), "--camera-height", "1.65",
+                                                  "--camera-pitch-deg", "0"])
+    assert open_recording(tmp_path / "rec0").camera.baseline_m == pytest.approx(386.1448 / 718.856)
 
 
 def test_left_right_folders_json_calib_static_and_errors(tmp_path):
@@ -235,3 +241,19 @@ def test_cli_exit_2_for_bad_folder(tmp_path):
     r = subprocess.run([sys.executable, "-m", "pipeline", "import", str(tmp_path), "--out", str(tmp_path / "o"),
                         "--bogus-option"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "unrecognized arguments: --bogus-option" in r.stderr
+
+
+def test_motorcycle_runs_end_to_end(motorcycle, tmp_path):
+    """Imported Middlebury pair -> `python -m pipeline run` -> elevation map with the floor level at z = 0."""
+    pytest.importorskip("pipeline.session")
+    src, _ = motorcycle
+    import_source(src, tmp_path / "rec", ["--quiet", "--no-check"])
+    r = subprocess.run([sys.executable, "-m", "pipeline", "run", str(tmp_path / "rec"), "--out",
+                        str(tmp_path / "run"), "--quiet"], capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stderr
+    with np.load(tmp_path / "run" / "elevation.npz") as z:
+        h = z["height"]
+    known = h[np.isfinite(h)]
+    assert known.size > 100
+    # the estimated mount puts the floor at z = 0: the lowest tenth of the map is within 3 cm of it
+    assert abs(np.percentile(known, 5)) < 0.03
