@@ -43,6 +43,8 @@ def _methods(p: StereoParams) -> dict:
             l, r, replace(p, lr_matcher="same"), max_disparity=m).disparity,
         "ours-SGBM, no LR": lambda l, r, m: compute_disparity(
             l, r, replace(p, lr_check=False), max_disparity=m).disparity,
+        "ours-SGBM, no LR/pad": lambda l, r, m: compute_disparity(
+            l, r, replace(p, lr_check=False, pad_left_border=False), max_disparity=m).disparity,
         "ours-BM": lambda l, r, m: compute_disparity(l, r, bm, max_disparity=m).disparity,
     }
 
