@@ -336,3 +336,25 @@ def test_explain_names_the_reason_with_numbers():
     np.testing.assert_allclose(occ.step_x[:, 3], 0.12, atol=1e-6)
     with pytest.raises(Exception, match="outside the occupancy grid"):
         occ.explain(99, 0)
+
+
+def test_layer_invariants_on_random_terrain():
+    """raw <= inflated <= occupied; reachable is one 4-connected component holding the anchor."""
+    from scipy import ndimage
+    rng = np.random.default_rng(7)
+    g = GridGeometry((-0.35, 0.4), RES, (60, 70))
+    x, y = g.cell_centers()
+    z = 0.05 * np.sin(x * 2) + 0.03 * y + rng.normal(0, 0.004, x.shape)
+    for cx, cy in rng.uniform([-0.3, 0.5], [3.0, 3.3], (8, 2)):
+        z[np.hypot(x - cx, y - cy) < rng.uniform(0.05, 0.25)] += rng.uniform(0.05, 0.4)
+    z[rng.random(z.shape) < 0.15] = np.nan
+    ver = rng.uniform(0.3, 1.0, z.shape)
+    visited = np.array([[0.5, 1.0], [0.7, 1.1]])
+    cb, occ = occ_of(z.astype(np.float32), params(radius=0.2), ver=ver, origin=(-0.35, 0.4),
+                     robot_xy=(0.7, 1.1), visited_xy=visited)
+    assert not (occ.raw & ~occ.inflated).any() and not (occ.inflated & ~occ.occupied).any()
+    np.testing.assert_array_equal(occ.reachable, ~occ.occupied)
+    lab, n = ndimage.label(occ.reachable, structure=ndimage.generate_binary_structure(2, 1))
+    assert n == 1 and occ.reachable[occ.anchor_ij]
+    assert occ.unknown.shape == occ.raw.shape == occ.clearance_m.shape == occ.geometry.shape
+    np.testing.assert_array_equal(occ.inflated, occ.clearance_m <= 0.2 + 1e-6)
