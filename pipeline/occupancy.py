@@ -45,7 +45,17 @@ cells per chessboard cell edge, aligned to world multiples of the cell size):
    ``robot_xy`` (else the last visited pose) when it is free; when the robot
    stands in inflated or unknown space, the anchor is the *nearest free map
    cell* (Euclidean, centre to ``robot_xy``) and ``robot_free`` is False, so
-   the planner can explain.  Without any robot position no hole is filled.
+   the planner can explain.  At a cold start the robot's free component can
+   lie wholly inside the footprint of its visited poses (the ground it has
+   seen begins beyond the blind zone): then the nearest free component beyond
+   it is kept as well (``island_ij`` set), so that the seen ground is not
+   filled as a "hole"; the two are not connected, and the planner or the
+   exploration loop (look-around, start apron) decides what to do.  Without
+   any robot position no hole is filled.
+
+``explain(i, j)`` says in one sentence why a map cell is free or occupied
+(for the app's inspector).  Everything is vectorised: no Python loop over map
+cells, chessboard cells or poses.
 
 ``unknown`` marks the map cells of UNKNOWN, FREE_POOR and OCCUPIED_POOR cells
 (minus the footprint): the planner's unknown frontier is where free space
@@ -109,6 +119,10 @@ class OccupancyGrid:
         Free map cell whose component is kept (the robot's own cell when it is free).
     robot_free : bool or None
         Whether the robot's map cell is free after inflation (None without a robot).
+    island_ij : tuple of int or None
+        Set at a cold start: the robot's free component lies wholly in the footprint of
+        visited poses (no seen ground in it); then ``anchor_ij`` is the nearest free map
+        cell beyond it, whose component is kept as well, and this is the robot's own cell.
     cell_cls : ndarray of uint8, shape (h, w)
         Chessboard classes on ``cell_geometry`` (the extension is UNKNOWN).
     step_x, step_y : ndarray of float32, shapes (h, w-1) and (h-1, w)
@@ -136,6 +150,7 @@ class OccupancyGrid:
     robot_ij: tuple | None = None
     anchor_ij: tuple | None = None
     robot_free: bool | None = None
+    island_ij: tuple | None = None
     cell_cls: np.ndarray = None
     step_x: np.ndarray = None
     step_y: np.ndarray = None
@@ -317,6 +332,14 @@ def _footprint(geo: GridGeometry, poses: np.ndarray, radius: float) -> np.ndarra
     return fp
 
 
+def _nearest(geo: GridGeometry, mask: np.ndarray, xy) -> tuple[int, int]:
+    """Index of the ``mask`` cell whose centre is nearest to the world point ``xy``."""
+    fi, fj = np.nonzero(mask)
+    ctr = geo.index_to_world(fi, fj)
+    n = int(np.argmin(((ctr - np.asarray(xy, dtype=np.float64)) ** 2).sum(-1)))
+    return int(fi[n]), int(fj[n])
+
+
 def inflate(raw: np.ndarray, resolution_m: float, radius_m: float, *, outside_occupied: bool = True):
     """Exact Euclidean inflation of an occupancy mask.
 
@@ -448,6 +471,7 @@ def build_occupancy(cb: Chessboard, params: Params, *, robot_xy=None, visited_xy
     free = ~inflated
     anchor_xy = robot[0] if len(robot) else (visited[-1] if len(visited) else None)
     robot_ij = anchor_ij = robot_free = None
+    island_ij = None
     if anchor_xy is None or not free.any():
         reachable = free.copy() if anchor_xy is None else np.zeros_like(free)
         if anchor_xy is not None:
@@ -457,22 +481,27 @@ def build_occupancy(cb: Chessboard, params: Params, *, robot_xy=None, visited_xy
         i, j = fgeo.world_to_index(anchor_xy)
         robot_ij = (int(i), int(j))
         robot_free = bool(fgeo.contains(i, j) and free[i, j])
+        labels, _ = ndimage.label(free, structure=FOUR_CONNECTED)
         if robot_free:
             anchor_ij = robot_ij
         else:
-            fi, fj = np.nonzero(free)
-            ctr = fgeo.index_to_world(fi, fj)
-            n = int(np.argmin(((ctr - anchor_xy) ** 2).sum(-1)))
-            anchor_ij = (int(fi[n]), int(fj[n]))
-        labels, _ = ndimage.label(free, structure=FOUR_CONNECTED)
+            anchor_ij = _nearest(fgeo, free, anchor_xy)
         reachable = labels == labels[anchor_ij]
+        # cold start: a component lying wholly in the footprint of visited poses holds no seen ground;
+        # keep the nearest component beyond it too, instead of filling every seen free cell
+        if robot_free and not (reachable & ~footprint).any():
+            beyond = free & ~reachable
+            if beyond.any():
+                island_ij = anchor_ij
+                anchor_ij = _nearest(fgeo, beyond, anchor_xy)
+                reachable |= labels == labels[anchor_ij]
     occupied = ~reachable
 
     return OccupancyGrid(
         geometry=fgeo, occupied=occupied, raw=raw, unknown=unknown, inflated=inflated,
         reachable=reachable, clearance_m=clearance, blocked=blocked, footprint=footprint,
         cell_geometry=cgeo, blocked_x=blocked_x, blocked_y=blocked_y, cell_offset=(top, left),
-        robot_ij=robot_ij, anchor_ij=anchor_ij, robot_free=robot_free, cell_cls=cls,
+        robot_ij=robot_ij, anchor_ij=anchor_ij, robot_free=robot_free, island_ij=island_ij, cell_cls=cls,
         step_x=step_x.astype(np.float32), step_y=step_y.astype(np.float32), chessboard=cb,
         robot_radius_m=radius, max_step_m=float(params.terrain.max_step_m),
     )

@@ -358,3 +358,20 @@ def test_layer_invariants_on_random_terrain():
     assert n == 1 and occ.reachable[occ.anchor_ij]
     assert occ.unknown.shape == occ.raw.shape == occ.clearance_m.shape == occ.geometry.shape
     np.testing.assert_array_equal(occ.inflated, occ.clearance_m <= 0.2 + 1e-6)
+
+
+def test_cold_start_keeps_the_seen_ground_beyond_the_footprint_island():
+    """Blind zone: the map starts 0.55 m ahead; the footprint island must not erase the seen ground."""
+    z = np.zeros((40, 40), np.float32)                # map x 0..2 m
+    z[:, :11] = np.nan                                # unseen up to x = 0.55 m
+    start = (0.0, 1.0)                                # robot 0.55 m behind the first seen ground
+    _, occ = occ_of(z, params(radius=0.25), robot_xy=start, visited_xy=[start])
+    assert occ.robot_free and occ.island_ij == occ.robot_ij
+    i, j = occ.geometry.world_to_index([1.5, 1.0])
+    assert occ.reachable[i, j]                        # seen ground kept
+    assert occ.reachable[occ.robot_ij]                # and the robot's own island
+    ai, aj = occ.anchor_ij
+    assert occ.geometry.index_to_world(ai, aj)[0] > 0.55 + 0.25 - 1e-9
+    # once the robot has driven into the seen ground, there is no island
+    _, later = occ_of(z, params(radius=0.25), robot_xy=(1.0, 1.0), visited_xy=[start, (1.0, 1.0)])
+    assert later.island_ij is None and later.robot_free
