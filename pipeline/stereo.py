@@ -62,8 +62,9 @@ __all__ = ["DisparityResult", "PointCloud", "compute_disparity", "disparity_to_p
 
 #: confidence of a pixel the LR check could not test (the right view had no value there)
 UNCHECKED_LR_CONFIDENCE = 0.6
-#: mean |Sobel x| (grey levels * 8) of a window at which the texture term reaches one half
-TEXTURE_HALF = 12.0
+#: texture scale of the confidence: term = 1 - exp(-mean |Sobel x| / this) (Sobel x of grey levels;
+#: pure noise of sigma 1 grey level reads 2.8, well-textured ground 10-20)
+TEXTURE_SCALE = 6.0
 #: lowest confidence used when inflating the depth variance (variance / max(confidence, this))
 MIN_VARIANCE_CONFIDENCE = 0.05
 
@@ -403,7 +404,7 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
     valid = np.isfinite(d)
     dist = cv2.distanceTransform(valid.view(np.uint8), cv2.DIST_L2, 3)
     c_edge = np.minimum(dist / float(block), 1.0)
-    c_tex = tex / (tex + TEXTURE_HALF)
+    c_tex = 1.0 - np.exp(-tex / TEXTURE_SCALE)
     conf = (c_edge * c_tex * c_lr).astype(np.float32)
     np.clip(conf, 0.0, 1.0, out=conf)
     conf[~valid] = 0.0
