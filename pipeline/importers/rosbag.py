@@ -46,6 +46,7 @@ POSE_TYPES = ("nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseStamped",
               "geometry_msgs/msg/PoseWithCovarianceStamped")
 BODY_NAMES = ("base_footprint", "base_link", "body", "base")
 WORLD_NAMES = ("map", "odom", "world")
+SIDE_WORDS = {"left": ("left", "infra1"), "right": ("right", "infra2")}
 
 
 # ------------------------------------------------------------------ opening
@@ -110,7 +111,12 @@ def _choose(bag, topics: dict, given: str | None, types, word: str, what: str, o
             raise InputError(bag, option, f"topic {given!r} is {topics[given]}, not {' or '.join(types)}; "
                                           f"{what} topics: {_listing(topics, types)}")
         return given
-    cands = [t for t, ty in sorted(topics.items()) if ty in types and word in t.lower()]
+    words = SIDE_WORDS.get(word, (word,))
+    cands = []
+    for w in words:  # "left", then the usual alternatives (RealSense infra1, ...)
+        cands = [t for t, ty in sorted(topics.items()) if ty in types and w in t.lower()]
+        if cands:
+            break
     if len(cands) == 1:
         return cands[0]
     if not cands:
