@@ -427,6 +427,11 @@ class Explorer:
         self._looked_from: list[tuple] = []  # aux points where the rover looked toward the goal
         self._stuck = 0
         self._look_queue: list[float] = []
+        self._approached: list[tuple] = []
+        self._last_guard = None
+        self._look_started = False
+        self._no_path_after_look = 0
+        self._path_kind = "plan"
         self._exhausted: list[tuple] = []  # points whose surrounding unknown space is out of sight
         self._products: _Products | None = None
 
@@ -522,29 +527,106 @@ class Explorer:
         cb = build_chessboard(emap, p.terrain)
         ms["terrain"] = _ms(t0)
         t0 = time.perf_counter()
-        occ = build_occupancy(cb, self.plan_params, robot_xy=self.pose[:2], visited_xy=self._visited_xy())
-        if self._exhausted and occ.unknown is not None:
-            # unknown space near exhausted auxiliary points is no frontier any more
-            # (it stays occupied: unknown cells are occupied already)
-            x, y = occ.geometry.cell_centers()
-            near = np.zeros(occ.unknown.shape, dtype=bool)
-            for ex, ey in self._exhausted:
-                near |= (x - ex) ** 2 + (y - ey) ** 2 <= p.explore.exhausted_radius_m ** 2
-            occ = dataclasses.replace(occ, unknown=occ.unknown & ~near)
+        occ = build_occupancy(cb, p, robot_xy=self.pose[:2], visited_xy=self._visited_xy())
+        occ = self._with_margin(occ)
         ms["occupancy"] = _ms(t0)
         t0 = time.perf_counter()
         dec = decompose(~occ.occupied, occ.geometry)
         ms["decomposition"] = _ms(t0)
         raw = getattr(occ, "raw", None)
+        if raw is not None and getattr(occ, "unknown", None) is not None:
+            raw = raw & ~occ.unknown  # the guard stops for mapped obstacles, not for unknown space
         rc = ClearanceMap(raw, occ.geometry, outside_blocked=False) if raw is not None else None
         return _Products(emap, cb, occ, dec, rc, ms)
+
+    def _with_margin(self, occ):
+        """Occupancy with ``explore.safety_margin_m`` more inflation, holes filled again.
+
+        ``build_occupancy`` inflates by the true radius (and clears visited
+        footprints of the true radius); this adds the margin on top, from the
+        grid's ``clearance_m`` (distance to the nearest raw-occupied cell), and
+        keeps only the free component of the rover (or of its nearest free cell).
+        """
+        margin = self.params.explore.safety_margin_m
+        clr = getattr(occ, "clearance_m", None)
+        if margin <= 0 or clr is None:
+            return occ
+        r = self.params.planning.robot_radius_m
+        free = ~occ.occupied & (clr > r + margin)
+        if not free.any():
+            free = ~occ.occupied
+        g = occ.geometry
+        i, j = g.world_to_index(np.asarray(self.pose[:2]))
+        i, j = int(i), int(j)
+        if not (g.contains(i, j) and free[i, j]):
+            fi, fj = np.nonzero(free)
+            if fi.size == 0:
+                return occ
+            k = int(np.argmin((fi - i) ** 2 + (fj - j) ** 2))
+            i, j = int(fi[k]), int(fj[k])
+        lab, _ = ndimage.label(free, structure=np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]]))
+        reach = lab == lab[i, j]
+        return dataclasses.replace(occ, occupied=~reach, reachable=reach)
 
     def _make_plan(self, prod: _Products):
         from pipeline.planning import plan_path
         t0 = time.perf_counter()
-        plan = plan_path(prod.occupancy, prod.decomposition, self.pose, self.goal, self.plan_params.planning)
+        pp = self.plan_params.planning
+        plan = plan_path(prod.occupancy, prod.decomposition, self.pose, self.goal, pp)
+        if plan.status == "auxiliary" and self._exhausted and plan.target is not None \
+                and self._near(plan.target, self._exhausted, self.params.explore.exhausted_radius_m):
+            sub = self._frontier_subgoal(prod.occupancy)
+            if sub is None:
+                plan = dataclasses.replace(plan, status="no_path", path=np.zeros((0, 3)), target=None,
+                                           reason="No path: every part of the unknown frontier reachable from "
+                                                  "the explored free space has been looked at from nearby, and "
+                                                  "the goal is still unknown (it is enclosed or out of sight).")
+            else:
+                p2 = plan_path(prod.occupancy, prod.decomposition, self.pose, sub, pp)
+                if p2.status != "no_path" and len(p2.path):
+                    plan = dataclasses.replace(p2, goal=tuple(self.goal), status="auxiliary",
+                                               reason=f"Toward the frontier at ({sub[0]:.2f}, {sub[1]:.2f}) "
+                                                      f"(the frontier near the goal is out of sight): "
+                                                      f"{p2.reason}")
         prod.ms["planning"] = _ms(t0)
         return plan
+
+    def _frontier_subgoal(self, occ):
+        """A frontier point away from exhausted places, minimising rover->point->goal distance.
+
+        Frontier: unknown map cells (or cells just outside the grid) within the
+        inflation radius plus 1.5 cells of the reachable free space, farther
+        than ``explore.exhausted_radius_m`` from every exhausted point.
+        Returns (x, y) or None.
+        """
+        reach = getattr(occ, "reachable", None)
+        if reach is None:
+            reach = ~occ.occupied
+        g = occ.geometry
+        gap = self.plan_params.planning.robot_radius_m / g.resolution_m + 1.5
+        m = int(math.ceil(gap)) + 2
+        H, W = reach.shape
+        R = np.zeros((H + 2 * m, W + 2 * m), dtype=bool)
+        R[m:m + H, m:m + W] = reach
+        U = np.ones_like(R)
+        U[m:m + H, m:m + W] = occ.unknown
+        F = U & (ndimage.distance_transform_edt(~R) <= gap)
+        ii, jj = np.nonzero(F)
+        if ii.size == 0:
+            return None
+        xy = g.index_to_world(ii - m, jj - m)
+        ok = np.ones(len(xy), dtype=bool)
+        for ex, ey in self._exhausted:
+            ok &= np.hypot(xy[:, 0] - ex, xy[:, 1] - ey) > self.params.explore.exhausted_radius_m
+        # never outside the world itself
+        ok &= self.world.geometry.contains_xy(xy)
+        if not ok.any():
+            return None
+        xy = xy[ok]
+        cost = np.hypot(xy[:, 0] - self.pose[0], xy[:, 1] - self.pose[1]) \
+            + np.hypot(xy[:, 0] - self.goal[0], xy[:, 1] - self.goal[1])
+        k = int(np.argmin(cost))
+        return (float(xy[k, 0]), float(xy[k, 1]))
 
     # ----------------------------------------------------------- motion
     def _move(self, v: float, w: float) -> None:
@@ -575,7 +657,7 @@ class Explorer:
         c_now = float(prod.raw_clearance.clearance(np.array([self.pose[:2]]))[0])
         c_next = float(prod.raw_clearance.clearance(np.array([nxt[:2]]))[0])
         # block only a step that enters (or goes deeper into) a mapped obstacle's reach
-        return c_next < r * ep.guard_fraction and c_next < c_now
+        return c_next < r * ep.guard_fraction + 0.5 * prod.occupancy.geometry.resolution_m and c_next < c_now
 
     def _turn_to(self, yaw_target: float) -> None:
         ep = self.params.explore
@@ -596,7 +678,12 @@ class Explorer:
             if cmd.done:
                 return "end"
             if self._guard_blocks(cmd.v, cmd.w):
-                return "guard"
+                if self._last_guard is not None and math.hypot(self.pose[0] - self._last_guard[0],
+                                                               self.pose[1] - self._last_guard[1]) < 0.02:
+                    self._last_guard = None  # the new plan insists: trust the re-checked plan
+                else:
+                    self._last_guard = self.pose[:2]
+                    return "guard"
             self._move(cmd.v, cmd.w)
             if self._since_capture >= ep.capture_every_m:
                 return "capture"
@@ -716,6 +803,8 @@ class Explorer:
         if plan.status == "no_path":
             return self._on_no_path(plan, prod)
         self._no_path_run = 0
+        self._look_started = False
+        self._no_path_after_look = 0
         same_target = (self._plan is not None and self._plan.status == plan.status
                        and self._plan.target is not None and plan.target is not None
                        and math.hypot(plan.target[0] - self._plan.target[0],
@@ -777,8 +866,15 @@ class Explorer:
         return "no_path", adopted
 
     def _on_no_path(self, plan, prod) -> tuple[str, bool]:
+        """``no_path`` is not final at once (cold start, a goal in a false obstacle band, ...).
+
+        In order: keep a still-free current path (twice at most); drive to the
+        reachable point nearest to the goal and look at the goal from there
+        (once per such point); look around (in-place turns, one capture each);
+        only then ``explore.max_no_path_cycles`` more ``no_path`` plans end the
+        run with the planner's reason.
+        """
         ep = self.params.explore
-        # a still-free current path is kept: the planner's no_path may be a transient
         if self._tracker is not None and self._path_still_free(prod.occupancy) and self._no_path_run < 2:
             self._no_path_run += 1
             what = self._drive()
@@ -787,18 +883,46 @@ class Explorer:
         self._tracker = None
         self._path = None
         self._plan = None
-        if not self._look_queue and self._no_path_run == 1:
+        near = self._nearest_reachable(prod.occupancy)
+        if near is not None and math.hypot(near[0] - self.pose[0], near[1] - self.pose[1]) > 0.3 \
+                and not self._near(near, self._approached, 0.3):
+            from pipeline.planning import plan_path
+            p2 = plan_path(prod.occupancy, prod.decomposition, self.pose, near, self.plan_params.planning)
+            if p2.status == "reached" and len(p2.path):
+                self._approached.append(near)
+                self._adopt(dataclasses.replace(p2, status="auxiliary", goal=tuple(self.goal),
+                                                reason=f"approach: {p2.reason}"))
+                self._path_kind = "approach"
+                what = self._drive()
+                if what == "end":
+                    self._turn_to(self._goal_yaw())
+                    self._looked_from.append(self.pose[:2])
+                return "planner found no path; approaching the reachable point nearest to the goal", True
+        if not self._look_started:
+            self._look_started = True
             self._look_queue = self._look_around_headings()
         if self._look_queue:
             self._turn_to(self._look_queue.pop(0))
             return "planner found no path; looking around", False
-        if self._no_path_run >= ep.max_no_path_cycles:
+        self._no_path_after_look += 1
+        if self._no_path_after_look >= ep.max_no_path_cycles:
             reason = getattr(plan, "reason", "") or "no path"
-            self._finish("no_path", f"no path after looking around: {reason}")
+            self._finish("no_path", f"no path after approaching and looking around: {reason}")
             return "no_path", False
-        # try again from the same place (the map may still settle)
         self._turn_to(self._goal_yaw())
         return "planner found no path; retrying", False
+
+    def _nearest_reachable(self, occ):
+        """The reachable free map cell nearest to the goal, (x, y), or None."""
+        reach = getattr(occ, "reachable", None)
+        if reach is None:
+            reach = ~occ.occupied
+        ii, jj = np.nonzero(reach)
+        if ii.size == 0:
+            return None
+        xy = occ.geometry.index_to_world(ii, jj)
+        k = int(np.argmin(np.hypot(xy[:, 0] - self.goal[0], xy[:, 1] - self.goal[1])))
+        return (float(xy[k, 0]), float(xy[k, 1]))
 
     def run(self, progress=None) -> dict:
         """Run to the end; returns :meth:`summary`.  ``progress(state)`` is called per cycle."""

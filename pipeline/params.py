@@ -149,8 +149,8 @@ class ExploreParams:
     max_time_s: float = _f(900.0, "simulated time budget, seconds", min=1, max=1e6)
     retarget_m: float = _f(0.25, "a new plan whose target moved more than this replaces a still-free path, "
                            "metres", min=0, max=10)
-    guard_fraction: float = _f(0.8, "the rover stops before a step that brings a mapped raw obstacle within "
-                               "this fraction of robot_radius_m", min=0, max=2)
+    guard_fraction: float = _f(1.0, "the rover stops before a step that brings a mapped raw obstacle within "
+                               "this fraction of robot_radius_m (plus half a map cell)", min=0, max=2)
     start_scan_deg: float = _f(5.0, "cold start: capture at the start heading and this far to either side "
                                "(three views, so the first map already has agreeing frames), degrees; 0 disables",
                                min=0, max=90)
