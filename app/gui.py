@@ -35,6 +35,12 @@ def _thumb(img: np.ndarray, width: int = 320) -> np.ndarray:
     return np.ascontiguousarray(img)
 
 
+def _set(handle, attr: str, value) -> None:
+    """Assign a GUI property only when it changed (every assignment is a message)."""
+    if getattr(handle, attr) != value:
+        setattr(handle, attr, value)
+
+
 class Panel:
     """Builds the GUI of one :class:`app.core.App` and keeps it in sync."""
 
@@ -51,7 +57,7 @@ class Panel:
             self.frame = gui.add_slider("frame", 0, 1, 1, 0, hint="frame of the recording (map as it was then)")
             self.buttons = gui.add_button_group("playback", ("|◀", "◀", "play/pause", "▶", "▶|"),
                                                 hint="first, step back, play/pause, step forward, last "
-                                                     "(keys: Home, ←, Space, →, End)")
+                                                     "(keys: H, J, K, L, E)")
             self.speed = gui.add_slider("speed (frames/s)", 1, 30, 1, 10)
             self.loop = gui.add_checkbox("loop", False)
             self.frame_info = gui.add_markdown("")
@@ -59,10 +65,11 @@ class Panel:
         self.buttons.on_click(self._on_buttons)
         self.speed.on_update(lambda ev: self.app.timeline.set_fps(float(self.speed.value)))
         self.loop.on_update(lambda ev: setattr(self.app.timeline, "loop", bool(self.loop.value)))
-        for label, key, fn in (("Play / pause", "space", self._toggle), ("Step back", "arrowleft", lambda: self._step(-1)),
-                               ("Step forward", "arrowright", lambda: self._step(1)),
-                               ("First frame", "home", lambda: self._seek(0)),
-                               ("Last frame", "end", lambda: self._seek(10**9))):
+        # J / K / L as in video players; no arrow or Home/End keys, which sliders use
+        for label, key, fn in (("Play / pause", "K", self._toggle), ("Step back", "J", lambda: self._step(-1)),
+                               ("Step forward", "L", lambda: self._step(1)),
+                               ("First frame", "H", lambda: self._seek(0)),
+                               ("Last frame", "E", lambda: self._seek(10**9))):
             cmd = gui.add_command(label, hotkey=key)
             cmd.on_trigger(lambda ev, fn=fn: fn())
 
@@ -79,7 +86,7 @@ class Panel:
                 self.layer_boxes = {}
                 for name in LAYERS:
                     cb = gui.add_checkbox(LAYER_LABELS[name], self.app.scene.visible[name])
-                    cb.on_update(lambda ev, name=name: self.app.scene.set_visible(name, ev.target.value))
+                    cb.on_update(lambda ev, name=name: self._on_layer(name, ev.target.value))
                     self.layer_boxes[name] = cb
                 self.color_mode = gui.add_dropdown("mesh colour", ("height", "chessboard class"),
                                                    initial_value="height")
@@ -146,6 +153,8 @@ class Panel:
             self.upload.on_upload(self._on_upload)
         self._refresh_param_md()
         self._last_img_t = 0.0
+        self._last_plot_t = 0.0
+        self._img_k = None
 
     # ------------------------------------------------------------ from the app
     def set_status(self, text: str) -> None:
@@ -172,6 +181,7 @@ class Panel:
         self._suppress_rec = False
         self.rec_path.value = str(rec.root)
         self.rec_info.content = rec.summary().replace(f"{rec.root}: ", "")
+        self._img_k = None
         self.frame.max = max(sess.n_frames - 1, 1)
         self.frame.value = 0
         self.set_status(f"opened **{rec.name}** ({sess.n_frames} frames)")
@@ -191,25 +201,26 @@ class Panel:
         sess = self.app.session
         self.frame.value = int(v.k)
         x, y, yaw = v.pose
-        self.frame_info.content = (f"frame **{v.k + 1} / {sess.n_frames}** · robot ({x:.2f}, {y:.2f}) m, "
+        _set(self.frame_info, "content", f"frame **{v.k + 1} / {sess.n_frames}** · robot ({x:.2f}, {y:.2f}) m, "
                                    f"yaw {np.degrees(yaw):.0f}°")
         now = time.monotonic()
-        if prod is not None and (not self.app.timeline.playing or now - self._last_img_t > 0.2):
+        if prod is not None and self._img_k != v.k and (not self.app.timeline.playing or now - self._last_img_t > 0.25):
             self._last_img_t = now
+            self._img_k = v.k
             self.img_left.image = _thumb(prod.left)
             self.img_disp.image = _thumb(colors.disparity_image(prod.disparity.disparity))
-        self.legend_height.content = colors.height_legend_html(*v.zrange)
+        _set(self.legend_height, "content", colors.height_legend_html(*v.zrange))
         p = v.plan
         if v.goal is None:
-            self.goal_md.content = "no goal: click on the terrain"
+            _set(self.goal_md, "content", "no goal: click on the terrain")
         else:
-            self.goal_md.content = f"goal ({v.goal[0]:.2f}, {v.goal[1]:.2f}) m"
+            _set(self.goal_md, "content", f"goal ({v.goal[0]:.2f}, {v.goal[1]:.2f}) m")
         if p is None:
-            self.plan_md.content = ""
+            _set(self.plan_md, "content", "")
         else:
-            icon = {"reached": "✅ reached", "auxiliary": "🟣 auxiliary point", "no_path": "⛔ no path"}
+            icon = {"reached": "goal reached", "auxiliary": "auxiliary point", "no_path": "no path"}
             tgt = f" → target ({p.target[0]:.2f}, {p.target[1]:.2f})" if p.target is not None else ""
-            self.plan_md.content = (f"**{icon.get(p.status, p.status)}**{tgt} · length **{p.length_m:.2f} m** · "
+            _set(self.plan_md, "content", f"**{icon.get(p.status, p.status)}**{tgt} · length **{p.length_m:.2f} m** · "
                                     f"{len(p.via_points)} via-points\n\n{p.reason}")
 
     def on_stats(self, v, row: dict) -> None:
@@ -236,9 +247,11 @@ class Panel:
             lines.append(f"**playback** {self.app.playback_fps():.1f} frames/s shown")
         if self.app.last_latency_ms is not None:
             lines.append(f"**request → sent** {self.app.last_latency_ms:.0f} ms")
-        self.stats_md.content = "\n\n".join(lines)
+        _set(self.stats_md, "content", "\n\n".join(lines))
         rows = self.app.timing_rows[-60:]
-        if len(rows) >= 2 and (not self.app.timeline.playing or self.app.render_count % 5 == 0):
+        now = time.monotonic()
+        if len(rows) >= 2 and now - self._last_plot_t > 1.0:      # the chart redraws whole: at most 1 Hz
+            self._last_plot_t = now
             x = np.arange(len(rows), dtype=np.float64)
             data = [x] + [np.array([r.get(s, 0.0) for r in rows], dtype=np.float64) for s in TIMING_SERIES]
             self.plot.data = tuple(data)
@@ -291,6 +304,11 @@ class Panel:
         k = self.app.timeline.seek(k)
         self.frame.value = k
         self.app.request_render()
+
+    def _on_layer(self, name: str, on: bool) -> None:
+        self.app.scene.set_visible(name, on)
+        if on:
+            self.app.request_render()
 
     def _on_color_mode(self, ev) -> None:
         self.app.color_mode = "class" if self.color_mode.value.startswith("chessboard") else "height"

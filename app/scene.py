@@ -66,14 +66,28 @@ class SceneView:
         self._groups = {}
         self._tiles: dict[tuple[int, int], tuple] = {}   # key -> (heights sent, handle, colouring)
         self._sent: dict[str, object] = {}                            # layer -> fingerprint of last send
+        self._stale: set[str] = set()      # hidden layers that skipped an update
         self.last_stats: dict = {}
+        self.drawn_occupancy = None        # the OccupancyGrid the clients show (tests)
         for name in LAYERS:
             self._groups[name] = self.scene.add_frame(f"/{name}", show_axes=False, visible=self.visible[name])
 
     # ------------------------------------------------------------ control
     def set_visible(self, name: str, on: bool) -> None:
+        """Show or hide a layer.
+
+        A hidden layer is not updated (nothing is sent for it).  Shown again, it
+        appears at once when nothing changed while it was hidden; otherwise it
+        appears with the next :meth:`update`, which first brings it up to date
+        (the user never sees a stale layer).  The caller asks for that update.
+        """
         self.visible[name] = bool(on)
-        self._groups[name].visible = bool(on)
+        if not on or name not in self._stale:
+            self._groups[name].visible = bool(on)
+
+    def is_shown(self, name: str) -> bool:
+        """Whether the layer's group is visible in the clients now."""
+        return bool(self._groups[name].visible)
 
     def clear(self) -> None:
         """Forget everything drawn (a new recording)."""
@@ -85,8 +99,15 @@ class SceneView:
             if h is not None:
                 h.remove()
         self._sent.clear()
+        self._stale.clear()
 
     def _changed(self, node: str, fp) -> bool:
+        layer = node.split("/")[1]
+        if not self.visible.get(layer, True):
+            if self._sent.get(node) != fp:
+                self._sent.pop(node, None)        # stale while hidden: redraw when shown
+                self._stale.add(layer)
+            return False
         if self._sent.get(node) == fp:
             return False
         self._sent[node] = fp
@@ -98,12 +119,18 @@ class SceneView:
         t0 = time.perf_counter()
         st = {"tiles_sent": 0, "tiles_total": 0}
         with self.server.atomic():
-            if v.emap is not None:
+            if v.emap is not None and self.visible["terrain"]:
                 self._draw_terrain(v, st)
+            elif v.emap is not None:
+                self._stale.add("terrain")
             if v.analysis is not None:
                 self._draw_analysis(v)
             self._draw_plan(v)
             self._draw_robot(v)
+            for name in list(self._stale):        # shown again and now up to date
+                if self.visible[name]:
+                    self._stale.discard(name)
+                    self._groups[name].visible = True
         st["draw_ms"] = (time.perf_counter() - t0) * 1000.0
         self.last_stats = st
         return st
@@ -171,16 +198,19 @@ class SceneView:
             self.scene.add_image("/occupancy/grid", layers.upscale(img, f), pl["render_width"],
                                  pl["render_height"], format="png", position=pl["position"],
                                  cast_shadow=False, receive_shadow=False)
+        if self.visible["occupancy"]:
+            self.drawn_occupancy = occ      # what the clients show (sent now or unchanged)
         dec = an.decomposition
         polys = layers.cell_polygons(dec)
         fp = hash((np.asarray(polys).tobytes(), id(v.emap)))
         if self._changed("/cells/outlines", fp):
-            segs = layers.lift_segments(v.emap, layers.polygon_segments(polys, step=0.1), 0.05)
+            segs = layers.lift_segments(v.emap, layers.polygon_segments(polys, step=0.25), 0.05)
             if len(segs):
                 self.scene.add_line_segments("/cells/outlines", segs, colors.CELL_OUTLINE_RGB,
                                              thickness=1.5, thickness_units="screen")
             else:
                 self._remove("/cells/outlines")
+        if self._changed("/graph/edges", fp):
             gsegs = layers.graph_segments(dec)
             gseg3 = layers.lift_segments(v.emap, gsegs, 0.08)
             if len(gseg3):
@@ -194,7 +224,7 @@ class SceneView:
         emap = v.emap
         if v.goal is not None:
             g = layers.drape(emap, np.asarray([v.goal]), 0.1)[0]
-            if self._changed("/goal/marker", tuple(np.round(g, 4))):
+            if self._changed("/goal/marker", tuple(np.round(g, 4))):  # noqa: SIM102
                 self.scene.add_icosphere("/goal/marker", radius=0.08, color=colors.GOAL_RGB, position=g,
                                          cast_shadow=False)
         if p is None:
@@ -206,9 +236,9 @@ class SceneView:
         if self._changed("/path/spline", fp):
             if len(path) >= 2:
                 pts = layers.drape(emap, path[:, :2], 0.08).astype(np.float32)
-                # thin to <= 400 control points: the spline is smooth between them
-                if len(pts) > 400:
-                    pts = pts[np.linspace(0, len(pts) - 1, 400).round().astype(int)]
+                # thin to <= 80 control points: the spline is smooth between them
+                if len(pts) > 80:
+                    pts = pts[np.linspace(0, len(pts) - 1, 80).round().astype(int)]
                 self.scene.add_spline_catmull_rom("/path/spline", pts, color=colors.PATH_RGB.get(p.status, (0, 230, 255)),
                                                   thickness=4.0, thickness_units="screen")
             else:
@@ -273,8 +303,7 @@ class SceneView:
                                  position=np.asarray(xyz, dtype=np.float64) + [0, 0, 0.05], cast_shadow=False)
 
     def _remove(self, name: str) -> None:
-        if name in self._sent:
-            self._sent.pop(name)
-            h = self.scene.get_handle_by_name(name)
-            if h is not None:
-                h.remove()
+        self._sent.pop(name, None)
+        h = self.scene.get_handle_by_name(name)
+        if h is not None:
+            h.remove()

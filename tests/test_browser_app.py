@@ -80,6 +80,16 @@ def page(app):
         browser.close()
 
 
+VISIBILITY_JS = """(name) => {
+  const n = (window.__viserSceneTree.getState())[name];
+  return n ? (n.visibility ?? true) : null;
+}"""
+
+
+def visibility(page, name):
+    return page.evaluate(VISIBILITY_JS, name)
+
+
 def nodes(page) -> list[str]:
     return page.evaluate(NODES_JS)
 
@@ -93,11 +103,35 @@ def click_tab(page, label: str):
 
 
 def test_page_connects_and_layers_exist(app, page):
+    from app.scene import DEFAULT_VISIBLE, LAYERS
+    assert page.get_by_text("stereo planner").first.is_visible()        # the connection label
     names = set(nodes(page))
-    for layer in ("/terrain", "/chessboard", "/chessboard/planes", "/occupancy/grid", "/cells/outlines",
-                  "/robot/body", "/robot/frustum", "/goal", "/path"):
-        assert layer in names, f"{layer} missing from the client's scene; has {sorted(names)[:40]}"
+    for layer in LAYERS:                                                  # every layer's group node
+        assert f"/{layer}" in names, f"/{layer} missing from the client's scene; has {sorted(names)[:40]}"
+    for node in ("/chessboard/planes", "/cells/outlines", "/robot/body", "/robot/frustum", "/goal/marker",
+                 "/path/spline"):                                         # content of the layers shown by default
+        assert node in names, f"{node} missing from the client's scene; has {sorted(names)[:40]}"
     assert any(n.startswith("/terrain/tile_") for n in names)
+    hidden = [n for n, on in DEFAULT_VISIBLE.items() if not on]
+    for layer in hidden:                                                  # hidden layers cost nothing until shown
+        assert visibility(page, f"/{layer}") is False
+
+
+def test_toggling_a_hidden_layer_on_shows_it_up_to_date(app, page):
+    """The occupancy grid is hidden by default (not drawn); its checkbox shows it at once, current."""
+    assert not app.scene.visible["occupancy"]
+    assert "/occupancy/grid" not in nodes(page)
+    label = page.locator("label", has_text="occupancy grid").first
+    box = page.locator(f'[id="{label.get_attribute("for")}"]')
+    box.click()
+    wait_for(lambda: "/occupancy/grid" in nodes(page) and visibility(page, "/occupancy") is True,
+             what="the occupancy grid shown in the client")
+    wait_for(lambda: not app.worker.pending(), what="the worker to settle")
+    occ = app.view.analysis.occupancy           # what the client holds is the current grid
+    assert app.scene.drawn_occupancy is occ
+    box.click()                                 # hide it again: the group is hidden in the client
+    wait_for(lambda: visibility(page, "/occupancy") is False, what="the occupancy layer hidden")
+    assert not app.scene.visible["occupancy"]
 
 
 def test_h_max_slider_changes_chessboard(app, page):
