@@ -314,7 +314,7 @@ def _shade(world, sc: _Scene, pts, raydir, depth, fx):
     gy = np.where(inside, sc._bilin(sc.gy, k, fu, fv), 0.0)
     nrm = np.stack([-gx, -gy, np.ones_like(gx)], axis=1)
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
-    lam = np.clip(nrm @ SUN_DIR, 0.0, None)
+    lam = np.clip(nrm[:, 0] * SUN_DIR[0] + nrm[:, 1] * SUN_DIR[1] + nrm[:, 2] * SUN_DIR[2], 0.0, None)
     shade = 0.38 + 0.62 * lam
     obj = np.where(inside, sc._bilin(sc.obst, k, fu, fv), 0.0)
     base = 0.66 - 0.14 * obj
@@ -351,7 +351,8 @@ def _render_camera(world, sc, camera: CameraModel, T_world_camera, cx):
     T = np.asarray(T_world_camera, dtype=np.float64)
     rays_c = _pixel_rays(camera, cx)
     R = T[:3, :3]
-    dirs = rays_c @ R.T
+    # rays_c @ R.T written out: a BLAS call here costs 5x more when the machine is loaded (thread spinning)
+    dirs = rays_c[:, :1] * R[:, 0] + rays_c[:, 1:2] * R[:, 1] + R[:, 2]
     depth = cast_rays(world, T[:3, 3], dirs)
     img = np.empty(len(dirs), dtype=np.float32)
     ok = np.isfinite(depth)
