@@ -61,6 +61,9 @@ __all__ = ["Plan", "plan_path", "route_cells", "funnel", "auxiliary_point", "pat
 _EPS = 1e-3          # pixels kept between a via-point and a border's end
 _TURN_EPS = 1e-3     # radians: smaller yaw jumps are not in-place turns
 _HEAD_COS = math.cos(math.radians(45.0))  # start along the heading if the first leg is this close
+_BREAK_COS = 0.0     # polyline corners turning more than 90 degrees become in-place turns
+_SAMPLE_TURN = 0.15  # radians of heading change allowed between consecutive spline samples
+_FOLLOW_TOL = 0.25   # radians: largest sample yaw vs chord-to-next-sample difference accepted
 
 
 # ------------------------------------------------------------------ result
@@ -319,7 +322,9 @@ def _crossings(corners, cidx, portals):
 
 # ------------------------------------------------------------ smoothing
 def _sample_params(cs, t, spacing):
-    """Parameters sampling every knot interval of a spline at most ``spacing`` apart.
+    """Parameters sampling every knot interval of a spline at most ``spacing`` apart
+    and at most ``_SAMPLE_TURN`` radians of heading apart (so that each sample's yaw
+    points along the chord to the next sample, within about half that angle).
 
     Returns the parameters (N,) and the knot interval of each sample (interval
     of the segment ending at that sample, for samples 1..N-1).
@@ -333,8 +338,10 @@ def _sample_params(cs, t, spacing):
         tt = np.concatenate([t[:1], tt])
         p = cs(tt)
         step = np.hypot(*np.diff(p, axis=0).T)
+        v = cs(tt, 1)
+        turn = np.abs(_wrap(np.diff(np.arctan2(v[:, 1], v[:, 0]))))
         too = np.zeros(dt.shape[0], dtype=bool)
-        too[iv[step > spacing]] = True
+        too[iv[(step > spacing) | (turn > _SAMPLE_TURN)]] = True
         if not too.any():
             break
         n[too] *= 2
@@ -360,6 +367,8 @@ def _smooth(poly, yaw0, blocked, spacing, exempt_first, max_iter=8):
         straight[0] = True
     head = np.array([math.cos(yaw0), math.sin(yaw0)])
     min_delta = 0.05  # pixels
+    # corners turning by more than 90 degrees: stop, turn in place, go on (no loops)
+    brk = set((np.nonzero(np.einsum("ij,ij->i", u[:-1], u[1:]) < _BREAK_COS)[0] + 1).tolist())
 
     def build():
         """Pieces: list of (kind, data, legs) with sampled xy, yaw, curvature, leg id per sample-segment."""
@@ -370,8 +379,8 @@ def _smooth(poly, yaw0, blocked, spacing, exempt_first, max_iter=8):
                 pieces.append(("line", j))
                 j += 1
                 continue
-            k = j
-            while k < nl and not straight[k]:
+            k = j + 1
+            while k < nl and not straight[k] and k not in brk:
                 k += 1
             pieces.append(("curve", j, k))  # legs j..k-1
             j = k
@@ -406,9 +415,14 @@ def _smooth(poly, yaw0, blocked, spacing, exempt_first, max_iter=8):
             # direction of the neighbouring straight leg at a junction, else natural
             if j0 == 0:
                 bc0 = (1, head) if float(head @ u[0]) > _HEAD_COS else (1, u[0])
+            elif j0 in brk:
+                bc0 = (1, u[j0])
             else:
                 bc0 = (1, u[j0 - 1]) if straight[j0 - 1] else (2, np.zeros(2))
-            bc1 = (1, u[j1]) if j1 < nl and straight[j1] else (2, np.zeros(2))
+            if j1 in brk:
+                bc1 = (1, u[j1 - 1])
+            else:
+                bc1 = (1, u[j1]) if j1 < nl and straight[j1] else (2, np.zeros(2))
             if len(K) == 2 and bc0[0] == 2 and bc1[0] == 2:
                 bc0 = bc1 = (1, u[j0])
             cs = CubicSpline(t, K, bc_type=(bc0, bc1))
@@ -428,6 +442,13 @@ def _smooth(poly, yaw0, blocked, spacing, exempt_first, max_iter=8):
             if len(xy) < 2:
                 continue
             hit = segments_hit(xy[:-1], xy[1:], blocked)
+            # followability: each sample's yaw along the chord to the next one, and the
+            # chord along the yaw it arrives with (a cusp or a too tight bend fails)
+            d = np.diff(xy, axis=0)
+            mv = np.hypot(d[:, 0], d[:, 1]) > 1e-9
+            ch = np.arctan2(d[:, 1], d[:, 0])
+            hit |= mv & ((np.abs(_wrap(yaw[:-1] - ch)) > _FOLLOW_TOL) |
+                         (np.abs(_wrap(yaw[1:] - ch)) > _FOLLOW_TOL))
             if hit.any():
                 bad_legs.update(int(v) for v in np.unique(lg[hit]))
         if exempt_first:
@@ -686,20 +707,37 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params) -> "Plan":
         return fail("No path: the cell graph search found no corridor to the target.")
     ports = _portals(decomp, seq)
     cells = [s_cell] + [int(decomp.edge_b[e]) if up else int(decomp.edge_a[e]) for e, up in seq]
+    # The start and target points may lie in a sliver of their cell's pixels outside its
+    # safe trapezoid; they join the corridor through s_pt / t_pt (moved along their row
+    # into the trapezoid) unless the direct segment is free (checked exactly).
+    s_from = tuple(s_in)
     if method == "greedy":
-        vias = _greedy(tuple(s_pt), ports)
-        inner = vias
+        vias = _greedy(s_from, ports)        # the method's rule, from the robot's position
+        inner = list(vias)
+        first = inner[0] if inner else tuple(t_pt)
+        direct_s = _free_segment(s_from, first, blocked)
+        last = inner[-1] if inner else (s_from if direct_s else tuple(s_pt))
+        direct_t = _free_segment(last, tuple(t_px), blocked)
     else:
         corners, cidx = funnel(tuple(s_pt), tuple(t_pt), ports)
+        direct_s = _free_segment(s_from, corners[1], blocked)
+        if direct_s:
+            corners[0] = s_from
+        direct_t = _free_segment(corners[-2], tuple(t_px), blocked)
+        if direct_t:
+            corners[-1] = tuple(t_px)
         vias = _crossings(corners, cidx, ports)
         inner = [c for c in corners[1:-1]]
     poly = [tuple(s_px)]
     if escape is not None:
         poly.append(tuple(escape))
-    poly.append(tuple(s_pt))
+    if not direct_s:
+        poly.append(tuple(s_pt))
     poly += [tuple(p) for p in inner]
-    poly += [tuple(t_pt), tuple(t_px)]
-    poly = _dedupe(np.asarray(poly, dtype=np.float64))
+    if not direct_t:
+        poly.append(tuple(t_pt))
+    poly.append(tuple(t_px))
+    poly = _lift_edge_legs(_dedupe(np.asarray(poly, dtype=np.float64)), blocked)
 
     # ---------------- smooth, check, repair
     exempt = escape is not None and len(poly) > 1
@@ -749,6 +787,41 @@ def _clamp_into(decomp, cell, p):
     if L > R:
         L = R = 0.5 * (L + R)
     return np.array([min(max(x, L), R), y])
+
+
+def _lift_edge_legs(poly, blocked, h=0.25):
+    """Legs running along a border line (a pixel edge) moved into the cell they cross.
+
+    When a corridor enters and leaves a cell through borders on the same line
+    (a U-turn), two consecutive path points lie on that pixel edge; the segment
+    between them is inside the cell's safe trapezoid, but the exact rasterisation
+    reports the pixels on the far side of the edge, which may be blocked.  Such
+    a leg gets a middle vertex ``h`` pixels off the line, on the side where both
+    halves are free (the cell's side, by convexity of its trapezoid).
+    """
+    if len(poly) < 2:
+        return poly
+    d = np.diff(poly, axis=0)
+    y = poly[:-1, 1]
+    cand = np.nonzero((np.abs(d[:, 1]) < 1e-9) & (np.abs(y - np.round(y)) < 1e-9) & (np.abs(d[:, 0]) > 1e-9))[0]
+    if cand.size == 0:
+        return poly
+    hit = segments_hit(poly[cand], poly[cand + 1], blocked)
+    out = list(poly)
+    for k in cand[hit][::-1]:
+        a, b = poly[k], poly[k + 1]
+        for dy in (-h, h):
+            q = np.array([0.5 * (a[0] + b[0]), a[1] + dy])
+            if not segments_hit(np.stack([a, q]), np.stack([q, b]), blocked).any():
+                out.insert(int(k) + 1, q)
+                break
+    return np.asarray(out)
+
+
+def _free_segment(p, q, blocked) -> bool:
+    """True when the straight segment p-q (pixel coords) touches no blocked pixel."""
+    return not bool(segments_hit(np.asarray(p, dtype=np.float64), np.asarray(q, dtype=np.float64),
+                                 blocked)[0])
 
 
 def _dedupe(poly):

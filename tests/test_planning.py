@@ -1,0 +1,317 @@
+"""Planning: collision-free paths on random maps, funnel/greedy known answers, auxiliary points, plan.json."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from pipeline.benchmarks.planning import SimpleOccupancy, inflate, random_obstacles
+from pipeline.decomposition import decompose
+from pipeline.errors import InputError
+from pipeline.grid import GridGeometry
+from pipeline.params import PlanningParams
+from pipeline.planning import funnel, path_collides, plan_path
+
+RES = 0.05
+P = PlanningParams()
+
+
+def _world(occupied, unknown=None, res=RES):
+    geo = GridGeometry((0.0, 0.0), res, occupied.shape)
+    occ = SimpleOccupancy(geo, occupied, unknown)
+    return occ, decompose(~occ.occupied, geo)
+
+
+def _c(i, j):
+    """World x, y of pixel centre (i, j)."""
+    return ((j + 0.5) * RES, (i + 0.5) * RES)
+
+
+def _wrap(a):
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def _check_path(plan, occ, start, escape_ok=False):
+    path = plan.path
+    assert path.ndim == 2 and path.shape[1] == 3 and len(path) >= 1
+    np.testing.assert_allclose(path[0], start, atol=1e-9)
+    np.testing.assert_allclose(path[-1, :2], plan.target, atol=1e-9)
+    steps = np.hypot(*np.diff(path[:, :2], axis=0).T)
+    assert (steps <= 0.05 + 1e-12).all()
+    assert plan.length_m == pytest.approx(steps.sum(), abs=1e-9)
+    moving = steps > 1e-9
+    heading = np.arctan2(*np.diff(path[:, :2], axis=0).T[::-1])
+    # followable: each sample's yaw points along the next step (in-place turns have zero steps)
+    assert (np.abs(_wrap(path[:-1, 2][moving] - heading[moving])) < 0.35).all()
+    k0 = 0
+    if escape_ok and "escape" in plan.reason:
+        k0 = int(np.argmax(~occ.occupied[np.floor(path[:, 1] / RES).astype(int).clip(0, occ.occupied.shape[0] - 1),
+                                         np.floor(path[:, 0] / RES).astype(int).clip(0, occ.occupied.shape[1] - 1)]))
+    assert not path_collides(path[k0:], occ, occ.geometry)
+
+
+# ------------------------------------------------------------ random queries
+def _random_world(rng, n=100):
+    raw = random_obstacles((n, n), rng.choice([0.05, 0.15, 0.25]), rng, max_rect_px=14, max_disc_px=8)
+    unknown = np.zeros((n, n), bool)
+    if rng.random() < 0.5:  # a block of unknown space
+        i, j = rng.integers(0, n - 30, 2)
+        unknown[i:i + 30, j:j + 30] = True
+    occupied = inflate(raw | unknown, rng.choice([2.0, 5.0]))
+    return _world(occupied, unknown)
+
+
+def test_two_thousand_random_queries_never_collide():
+    """2000 queries over 20 random 100x100 maps (both via-point rules, starts and goals anywhere)."""
+    rng = np.random.default_rng(7)
+    counts = {"reached": 0, "auxiliary": 0, "no_path": 0}
+    for m in range(20):
+        occ, dec = _random_world(rng)
+        free_i, free_j = np.nonzero(~occ.occupied)
+        params = replace(P, via_points="greedy" if m % 4 == 3 else "funnel")
+        for q in range(100):
+            if q % 10 == 0:   # anywhere, even inside an obstacle margin
+                s = (rng.uniform(0, 5), rng.uniform(0, 5), rng.uniform(-4, 4))
+            else:
+                k = rng.integers(free_i.size)
+                s = (*_c(free_i[k], free_j[k]), rng.uniform(-4, 4))
+                s = (s[0] + rng.uniform(-0.024, 0.024), s[1] + rng.uniform(-0.024, 0.024), s[2])
+            if q % 3 == 0:
+                g = (rng.uniform(-1, 6), rng.uniform(-1, 6))
+            else:
+                k = rng.integers(free_i.size)
+                g = _c(free_i[k], free_j[k])
+            plan = plan_path(occ, dec, s, g, params)
+            counts[plan.status] += 1
+            if plan.status == "no_path":
+                assert plan.path.shape == (0, 3) and plan.reason
+                continue
+            _check_path(plan, occ, s, escape_ok=True)
+            if plan.status == "reached":
+                np.testing.assert_allclose(plan.target, g)
+            else:
+                ti, tj = int(plan.target[1] / RES), int(plan.target[0] / RES)
+                assert not occ.occupied[ti, tj] and not occ.unknown[ti, tj]
+    assert min(counts.values()) > 50, counts
+
+
+# ------------------------------------------------------------ known answers
+def test_line_of_sight_gives_the_straight_segment():
+    rng = np.random.default_rng(3)
+    raw = random_obstacles((120, 120), 0.1, rng, max_rect_px=15, max_disc_px=8)
+    occupied = inflate(raw, 3.0)
+    occ, dec = _world(occupied)
+    clear = inflate(occupied, 3.0)  # segments 3 px away from everything
+    fi, fj = np.nonzero(~clear)
+    tested = 0
+    for _ in range(400):
+        a, b = rng.integers(fi.size, size=2)
+        s, g = np.array(_c(fi[a], fj[a])), np.array(_c(fi[b], fj[b]))
+        if np.hypot(*(g - s)) < 0.5 or path_collides(np.stack([s, g]), clear, occ.geometry):
+            continue
+        yaw = math.atan2(g[1] - s[1], g[0] - s[0])
+        plan = plan_path(occ, dec, (*s, yaw), g, P)
+        assert plan.status == "reached"
+        straight = np.hypot(*(g - s))
+        poly = np.hypot(*np.diff(plan.polyline, axis=0).T).sum()
+        assert poly == pytest.approx(straight, abs=1e-9)
+        assert plan.length_m == pytest.approx(straight, abs=1e-6)
+        # via-points (none when start and goal share a cell) lie on the segment
+        v = plan.via_points - s
+        d = g - s
+        assert len(plan.via_points) == len(plan.cell_sequence) - 1
+        assert (np.abs(v[:, 0] * d[1] - v[:, 1] * d[0]) / straight < 1e-9).all()
+        tested += 1
+        if tested >= 40:
+            break
+    assert tested >= 20
+
+
+def test_funnel_bends_at_the_obstacle_corners():
+    """Around a wall the shortest path is start -> corner -> corner -> goal."""
+    occupied = np.zeros((60, 60), bool)
+    occupied[20:40, 0:40] = True
+    occ, dec = _world(occupied)
+    s, g = np.array(_c(10, 10)), np.array(_c(50, 10))
+    plan = plan_path(occ, dec, (*s, 0.0), g, P)
+    c1, c2 = np.array([40, 20]) * RES, np.array([40, 40]) * RES
+    want = np.hypot(*(c1 - s)) + np.hypot(*(c2 - c1)) + np.hypot(*(g - c2))
+    poly = np.hypot(*np.diff(plan.polyline, axis=0).T).sum()
+    assert poly == pytest.approx(want, abs=1e-3 * RES * 4)
+    assert len(plan.polyline) == 4
+    np.testing.assert_allclose(plan.polyline[1:3], [c1, c2], atol=2e-3 * RES)
+    _check_path(plan, occ, (*s, 0.0))
+    assert plan.length_m >= want - 1e-6 and plan.length_m < 1.05 * want
+
+
+def test_funnel_algorithm_on_a_zigzag_corridor():
+    """Portals alternate sides, so the shortest path must bend at (1, 2) and (-1, 4)."""
+    portals = [((-1.0, 1.0), (1.0, 1.0)), ((1.0, 2.0), (3.0, 2.0)), ((-1.0, 3.0), (1.0, 3.0)),
+               ((-3.0, 4.0), (-1.0, 4.0)), ((-1.0, 5.0), (1.0, 5.0))]    # moving +y: left is -x
+    corners, idx = funnel((0.0, 0.0), (0.0, 6.0), portals)
+    assert corners == [(0.0, 0.0), (1.0, 2.0), (-1.0, 4.0), (0.0, 6.0)]
+    assert idx == [-1, 1, 3, 5]
+    # the same corridor travelled downwards (left is +x): the same corners in reverse
+    down = [((r[0], r[1]), (l[0], l[1])) for l, r in reversed(portals)]
+    corners_d, _ = funnel((0.0, 6.0), (0.0, 0.0), down)
+    assert corners_d == corners[::-1]
+
+
+def test_funnel_matches_a_convex_optimum_on_random_corridors():
+    """Length through the portals equals the minimum found by bounded convex optimisation."""
+    from scipy.optimize import minimize
+    rng = np.random.default_rng(5)
+    for _ in range(30):
+        n = int(rng.integers(1, 12))
+        ys = np.cumsum(rng.uniform(0.2, 1.5, n))
+        lo = rng.uniform(-3, 2, n)
+        hi = lo + rng.uniform(0.05, 3, n)
+        s, g = (float(rng.uniform(-2, 2)), 0.0), (float(rng.uniform(-2, 2)), float(ys[-1] + 1.0))
+        portals = [((float(a), float(y)), (float(b), float(y))) for a, b, y in zip(lo, hi, ys)]
+        corners, _ = funnel(s, g, portals)
+        got = sum(math.dist(a, b) for a, b in zip(corners, corners[1:]))
+
+        def length(x):
+            px = np.concatenate([[s[0]], x, [g[0]]])
+            py = np.concatenate([[s[1]], ys, [g[1]]])
+            return np.hypot(np.diff(px), np.diff(py)).sum()
+
+        best = min(minimize(length, x0, method="L-BFGS-B", bounds=list(zip(lo, hi)),
+                            options=dict(ftol=1e-15, gtol=1e-12, maxiter=5000)).fun
+                   for x0 in (0.5 * (lo + hi), lo, hi))
+        assert got == pytest.approx(best, abs=1e-6)
+        # every corner lies on its portal
+        for c in corners[1:-1]:
+            k = int(np.argmin(np.abs(ys - c[1])))
+            assert lo[k] - 1e-12 <= c[0] <= hi[k] + 1e-12
+
+
+def test_greedy_rule_and_funnel_is_never_longer():
+    rng = np.random.default_rng(11)
+    raw = random_obstacles((100, 100), 0.15, rng, max_rect_px=14, max_disc_px=8)
+    occ, dec = _world(inflate(raw, 3.0))
+    fi, fj = np.nonzero(~occ.occupied)
+    n = 0
+    for _ in range(60):
+        a, b = rng.integers(fi.size, size=2)
+        s, g = (*_c(fi[a], fj[a]), 0.0), _c(fi[b], fj[b])
+        pg = plan_path(occ, dec, s, g, replace(P, via_points="greedy"))
+        pf = plan_path(occ, dec, s, g, replace(P, via_points="funnel"))
+        assert pg.status == pf.status
+        if pg.status != "reached":
+            continue
+        assert pg.cell_sequence == pf.cell_sequence
+        assert len(pg.via_points) == len(pf.via_points) == len(pg.cell_sequence) - 1
+        prev = np.array(s[:2])
+        for k, v in enumerate(pg.via_points):   # closest point of each border to the previous via-point
+            c0, c1 = pg.cell_sequence[k], pg.cell_sequence[k + 1]
+            e = [x for x in dec.incident_edges(c0) if {dec.edge_a[x], dec.edge_b[x]} == {c0, c1}][0]
+            por = dec.edges[e].portal
+            lo, hi = por[0, 0] + 1e-3 * RES, por[1, 0] - 1e-3 * RES
+            np.testing.assert_allclose(v, [min(max(prev[0], lo), hi), por[0, 1]], atol=1e-9)
+            prev = v
+        lg = np.hypot(*np.diff(pg.polyline, axis=0).T).sum()
+        lf = np.hypot(*np.diff(pf.polyline, axis=0).T).sum()
+        assert lf <= lg + 1e-9
+        n += 1
+    assert n > 30
+
+
+# ------------------------------------------------------------ unknown goals
+def test_unknown_goal_gives_an_auxiliary_point_at_the_sight_distance():
+    n = 100
+    unknown = np.zeros((n, n), bool)
+    unknown[:, 50:] = True          # right half unknown; frontier at x = 50 px = 2.5 m
+    occupied = inflate(unknown, 5.0)
+    occ, dec = _world(occupied, unknown)
+    start = (*_c(50, 10), 0.0)
+    for goal in [(4.0, 2.5), (30.0, 2.5), (4.0, 0.8)]:   # unknown, outside the map, unknown lower
+        plan = plan_path(occ, dec, start, goal, P)
+        assert plan.status == "auxiliary", plan.reason
+        assert plan.auxiliary_point == plan.target
+        x, y = plan.target
+        assert abs((2.5 - x) - P.sight_distance_m) <= RES        # within one cell of the sight distance
+        assert abs(y - min(max(goal[1], 0.5), 4.5)) <= 0.5 + RES or abs(y - goal[1]) <= RES
+        assert "auxiliary point" in plan.reason
+        _check_path(plan, occ, start)
+    # a goal straight ahead: the auxiliary point is on the goal's row
+    plan = plan_path(occ, dec, start, (4.0, 2.525), P)
+    assert plan.target[1] == pytest.approx(2.525, abs=RES)
+    # sight distance larger than the known space allows: among the reachable points
+    # farthest from the frontier the one nearest the goal.  Beyond the map's edges is
+    # unknown too, so the farthest points are midway between the left edge (x = 0) and
+    # the frontier (x = 2.5 m): pixel columns 24 and 25 (24.5 px from both); the one
+    # nearer the goal is column 25 (x = 1.275 m), on the goal's row 50.
+    plan = plan_path(occ, dec, start, (4.0, 2.525), replace(P, sight_distance_m=5.0))
+    assert plan.status == "auxiliary"
+    np.testing.assert_allclose(plan.target, _c(50, 25), atol=1e-9)
+    assert "no reachable known point is 5.00 m from the unknown frontier" in plan.reason
+
+
+def test_goal_in_obstacle_or_cut_off_gives_no_path_with_reason():
+    occupied = np.zeros((60, 60), bool)
+    occupied[:, 30:34] = True                 # a wall cutting the map in two
+    occupied[10:15, 5:10] = True              # a box
+    occ, dec = _world(occupied)
+    start = (*_c(30, 10), 0.0)
+    plan = plan_path(occ, dec, start, _c(12, 7), P)
+    assert plan.status == "no_path" and plan.path.shape == (0, 3) and plan.target is None
+    assert "obstacle" in plan.reason and "nearest reachable point" in plan.reason
+    plan = plan_path(occ, dec, start, _c(30, 50), P)
+    assert plan.status == "no_path" and "not connected" in plan.reason
+    # the reachable pixel nearest the goal: column 29, row 30, 21 px = 1.05 m from it
+    m = re.search(r"nearest reachable point is \(([-\d.]+), ([-\d.]+)\), ([\d.]+) m", plan.reason)
+    assert m, plan.reason
+    np.testing.assert_allclose([float(v) for v in m.groups()], [*_c(30, 29), 1.05], atol=0.006)
+    doc = plan.to_json()
+    assert doc["path"] == [] and doc["status"] == "no_path"
+
+
+def test_start_in_the_margin_escapes_and_far_inside_is_refused():
+    occupied = np.zeros((80, 80), bool)
+    occupied[20:60, 20:60] = True
+    occ, dec = _world(occupied)
+    s = (*_c(40, 21), 1.0)               # one pixel inside the block's edge
+    plan = plan_path(occ, dec, s, _c(5, 5), P)
+    assert plan.status == "reached" and "escape" in plan.reason
+    assert "0.10 m straight escape to the nearest free cell" in plan.reason
+    np.testing.assert_allclose(plan.path[0], s)
+    np.testing.assert_allclose(plan.polyline[1], _c(40, 19), atol=1e-9)
+    _check_path(plan, occ, s, escape_ok=True)
+    # exactly start_escape_m deep (10 px): still escapes; deeper: refused, with the reason
+    plan = plan_path(occ, dec, (*_c(40, 29), 0.0), _c(5, 5), P)     # to column 19: 10 px
+    assert plan.status == "reached" and "0.50 m straight escape" in plan.reason
+    plan = plan_path(occ, dec, (*_c(40, 30), 0.0), _c(5, 5), P)     # 11 px = 0.55 m deep
+    assert plan.status == "no_path" and plan.path.shape == (0, 3)
+    assert "start" in plan.reason and "0.55 m away" in plan.reason and "start_escape_m" in plan.reason
+
+
+# ------------------------------------------------------------ contract
+def test_plan_json_matches_the_contract():
+    occupied = np.zeros((40, 40), bool)
+    occupied[10:30, 15:20] = True
+    occ, dec = _world(occupied)
+    plan = plan_path(occ, dec, (0.2, 1.0, 3.0), (1.8, 1.0), P)
+    doc = json.loads(json.dumps(plan.to_json()))
+    assert list(doc) == ["status", "start", "goal", "target", "via_points", "path", "length_m", "reason"]
+    assert doc["status"] == "reached" and isinstance(doc["reason"], str) and doc["reason"]
+    assert len(doc["start"]) == 3 and len(doc["goal"]) == 2 and len(doc["target"]) == 2
+    assert all(len(p) == 2 for p in doc["via_points"]) and all(len(p) == 3 for p in doc["path"])
+    assert all(isinstance(v, float) for p in doc["path"] for v in p)
+    assert isinstance(doc["length_m"], float) and doc["length_m"] > 1.6
+    assert doc["path"][0] == [0.2, 1.0, 3.0]
+    # the start heading points away from the goal: the path begins with an in-place turn
+    assert doc["path"][1][:2] == [0.2, 1.0] and "in-place turn" in doc["reason"]
+
+
+def test_bad_start_is_an_input_error():
+    occ, dec = _world(np.zeros((10, 10), bool))
+    with pytest.raises(InputError, match="start"):
+        plan_path(occ, dec, (0.1, float("nan"), 0.0), (0.3, 0.3), P)
+    with pytest.raises(InputError, match="goal"):
+        plan_path(occ, dec, (0.1, 0.1, 0.0), (0.3,), P)
