@@ -142,6 +142,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["import"] and any(a in ("-h", "--help") for a in argv[1:]):
+        from pipeline.importers import build_parser as import_parser
+        import_parser().print_help()  # the importer's own options, not just SOURCE and --out
+        return 0
     ap = build_parser()
     args, extra = ap.parse_known_args(argv)
     if extra and args.command != "import":

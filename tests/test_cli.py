@@ -37,3 +37,10 @@ def test_bad_frame_slice_exits_2(tiny_recording, tmp_path):
 def test_unknown_command_exits_2():
     r = _run("fly")
     assert r.returncode == 2
+
+
+def test_import_help_lists_the_importer_options():
+    r = _run("import", "--help")
+    assert r.returncode == 0
+    for opt in ("--left-topic", "--calib", "--camera-height", "--max-fps", "--min-distance-m"):
+        assert opt in r.stdout
