@@ -79,6 +79,11 @@ def cmd_bench(args) -> int:
     return bench_main(args.what, quick=args.quick, out=args.out)
 
 
+def cmd_config(args) -> int:
+    print(_params(args).to_toml(comments=True), end="")
+    return 0
+
+
 def cmd_import(args) -> int:
     from pipeline.importers import import_cli
     return import_cli(args)
@@ -133,6 +138,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="smaller problem sizes")
     p.add_argument("--out", metavar="FILE.json", help="also write the figures as JSON")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("config", help="print the parameters in effect as commented TOML (a starting config file)")
+    _add_config(p)
+    p.set_defaults(func=cmd_config)
 
     p = sub.add_parser("import", help="convert a ROS bag / MCAP / image folder into a recording")
     p.add_argument("source")

@@ -256,13 +256,15 @@ class Params:
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
-    def to_toml(self) -> str:
-        """The whole tree as TOML text (round-trips through :meth:`load`)."""
+    def to_toml(self, comments: bool = False) -> str:
+        """The whole tree as TOML text (round-trips through :meth:`load`); ``comments`` adds each key's help."""
         lines = []
         for sec in fields(self):
             lines.append(f"[{sec.name}]")
             section = getattr(self, sec.name)
             for f in fields(section):
+                if comments and f.metadata.get("help"):
+                    lines.append(f"# {f.metadata['help']}")
                 lines.append(f"{f.name} = {_toml_value(getattr(section, f.name))}")
             lines.append("")
         return "\n".join(lines)

@@ -44,3 +44,14 @@ def test_import_help_lists_the_importer_options():
     assert r.returncode == 0
     for opt in ("--left-topic", "--calib", "--camera-height", "--max-fps", "--min-distance-m"):
         assert opt in r.stdout
+
+
+def test_config_prints_commented_toml_that_loads_back(tmp_path):
+    r = _run("config", "--set", "terrain.h_max_m=0.25")
+    assert r.returncode == 0 and "# tallest obstacle" in r.stdout and "h_max_m = 0.25" in r.stdout
+    f = tmp_path / "c.toml"
+    f.write_text(r.stdout)
+    again = _run("config", "--config", str(f))
+    assert again.returncode == 0 and again.stdout == r.stdout
+    bad = _run("config", "--set", "terrain.nope=1")
+    assert bad.returncode == 2 and "terrain.nope" in bad.stderr
