@@ -93,7 +93,8 @@ class Plan:
     reason : str
         One human-readable sentence (or two) saying what was planned and why.
     cell_sequence : list of int
-        Cells from the start cell to the target cell.
+        Cells the polyline passes through, from the start cell to the target
+        cell (one more than ``via_points``).
     curvature : ndarray of float64, shape (M,)
         Signed curvature of the path at each sample, 1/m (0 on straight legs).
     polyline : ndarray of float64, shape (P, 2)
@@ -101,6 +102,11 @@ class Plan:
         target included), metres.
     auxiliary_point : tuple of float or None
         The auxiliary point when status is ``"auxiliary"``.
+    method : str
+        Via-point rule used (``"greedy"`` or ``"funnel"``).
+    corridor : list of int
+        Cells of the corridor the graph search chose (the greedy rule's via-points
+        lie on its borders; the funnel path may leave it where it shortcuts).
     """
 
     status: str
@@ -116,6 +122,7 @@ class Plan:
     polyline: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     auxiliary_point: tuple | None = None
     method: str = "funnel"
+    corridor: list = field(default_factory=list)
 
     def to_json(self) -> dict:
         """The ``plan.json`` document of CONTRACTS.md (plain Python types)."""
@@ -738,6 +745,16 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params) -> "Plan":
         poly.append(tuple(t_pt))
     poly.append(tuple(t_px))
     poly = _lift_edge_legs(_dedupe(np.asarray(poly, dtype=np.float64)), blocked)
+    corridor = cells
+    k0 = 1 if escape is not None else 0
+    if method != "greedy":
+        # string pulling on the grid: the funnel gives the shortest path inside the
+        # corridor; where the corridor itself was a detour, skip corners the exact
+        # rasterisation sees past.  Via-points become the path's border crossings.
+        poly = _shortcut(poly, blocked, k0)
+        vias, cells = _border_crossings(poly[k0:], lab)
+        if not cells:      # cannot happen: the path starts on a free pixel
+            cells = corridor
 
     # ---------------- smooth, check, repair
     exempt = escape is not None and len(poly) > 1
@@ -775,7 +792,7 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params) -> "Plan":
     return Plan(status, start_t, goal_t, target,
                 decomp.to_world(np.asarray(vias, dtype=np.float64).reshape(-1, 2)),
                 path, length, reason, cells, kap / res, decomp.to_world(poly),
-                target if status == "auxiliary" else None, method)
+                target if status == "auxiliary" else None, method, corridor)
 
 
 def _clamp_into(decomp, cell, p):
@@ -816,6 +833,81 @@ def _lift_edge_legs(poly, blocked, h=0.25):
                 out.insert(int(k) + 1, q)
                 break
     return np.asarray(out)
+
+
+def _shortcut(poly, blocked, k0=0, window=12):
+    """Greedy line-of-sight shortcut of a safe polyline (pixel coordinates).
+
+    From each kept vertex (starting at ``k0``) jump to the farthest later vertex
+    among the next ``window`` (and the last) whose straight segment touches no
+    blocked pixel; the next vertex is always reachable (the polyline is safe), so
+    the result is safe and never longer (triangle inequality).
+    """
+    n = len(poly)
+    if n - k0 < 3:
+        return poly
+    out = list(range(k0 + 1))
+    i = k0
+    while i < n - 1:
+        if i + 2 > n - 1:
+            j = n - 1
+        elif not segments_hit(poly[i], poly[n - 1], blocked)[0]:
+            j = n - 1
+        else:
+            cand = np.arange(i + 2, min(n - 1, i + 2 + window))
+            j = i + 1
+            if cand.size:
+                hit = segments_hit(np.repeat(poly[i:i + 1], cand.size, axis=0), poly[cand], blocked)
+                free = cand[~hit]
+                if free.size:
+                    j = int(free.max())
+        out.append(j)
+        i = j
+    return poly[out]
+
+
+def _border_crossings(poly, labels):
+    """Where a free polyline (pixel coordinates) crosses from one cell into another.
+
+    Cells change only across the horizontal lines between rows (runs of one row
+    are separated by blocked pixels), so every crossing of a line ``y = k`` is
+    looked up in the labels just below and above it.
+
+    Returns
+    -------
+    vias : list of (x, y)
+        Crossing points, in order.
+    cells : list of int
+        Cells passed through, from the first vertex's cell (``len(vias) + 1``).
+    """
+    H, W = labels.shape
+    p = np.asarray(poly, dtype=np.float64)
+    r0 = int(np.clip(math.floor(p[0, 1]), 0, H - 1))
+    c0 = int(np.clip(math.floor(p[0, 0]), 0, W - 1))
+    if labels[r0, c0] < 0:
+        return [], []
+    if len(p) < 2:
+        return [], [int(labels[r0, c0])]
+    a, b = p[:-1], p[1:]
+    fa, fb = np.floor(a[:, 1]).astype(np.int64), np.floor(b[:, 1]).astype(np.int64)
+    up = fb >= fa
+    n = np.abs(fb - fa)
+    leg = np.repeat(np.arange(len(a)), n)
+    k = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+    line = np.where(up[leg], fa[leg] + 1 + k, fa[leg] - k)      # y of each line crossed, in order
+    dy = b[leg, 1] - a[leg, 1]
+    x = a[leg, 0] + (b[leg, 0] - a[leg, 0]) * (line - a[leg, 1]) / np.where(dy == 0, 1.0, dy)
+    jj = np.clip(np.floor(x).astype(np.int64), 0, W - 1)
+    jl = np.clip(np.floor(x - 1e-7).astype(np.int64), 0, W - 1)
+    lo = np.clip(line - 1, 0, H - 1)
+    hi = np.clip(line, 0, H - 1)
+    below = np.where(labels[lo, jj] >= 0, labels[lo, jj], labels[lo, jl])
+    above = np.where(labels[hi, jj] >= 0, labels[hi, jj], labels[hi, jl])
+    frm, to = np.where(up[leg], below, above), np.where(up[leg], above, below)
+    cross = (frm != to) & (frm >= 0) & (to >= 0)
+    vias = [(float(xx), float(yy)) for xx, yy in zip(x[cross], line[cross])]
+    cells = [int(labels[r0, c0])] + to[cross].astype(int).tolist()
+    return vias, cells
 
 
 def _free_segment(p, q, blocked) -> bool:

@@ -205,8 +205,13 @@ def test_greedy_rule_and_funnel_is_never_longer():
         assert pg.status == pf.status
         if pg.status != "reached":
             continue
-        assert pg.cell_sequence == pf.cell_sequence
-        assert len(pg.via_points) == len(pf.via_points) == len(pg.cell_sequence) - 1
+        assert pg.corridor == pf.corridor == pg.cell_sequence      # one graph search for both
+        assert len(pg.via_points) == len(pg.cell_sequence) - 1
+        assert len(pf.via_points) == len(pf.cell_sequence) - 1
+        # the funnel's via-points are where its polyline crosses from one cell into the next
+        for v, c0, c1 in zip(pf.via_points, pf.cell_sequence, pf.cell_sequence[1:]):
+            i, j = round(v[1] / RES), int(v[0] / RES)
+            assert {int(dec.labels[i - 1, j]), int(dec.labels[i, j])} == {c0, c1}
         prev = np.array(s[:2])
         for k, v in enumerate(pg.via_points):   # closest point of each border to the previous via-point
             c0, c1 = pg.cell_sequence[k], pg.cell_sequence[k + 1]
