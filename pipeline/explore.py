@@ -99,8 +99,23 @@ from pipeline.errors import InputError
 from pipeline.grid import GridGeometry
 from pipeline.params import Params
 
-__all__ = ["GroundTruthSafety", "ground_truth_untraversable", "shortest_path_length", "ExploreState",
+__all__ = ["scaled_camera", "GroundTruthSafety", "ground_truth_untraversable", "shortest_path_length", "ExploreState",
            "Explorer", "explore", "explore_cli"]
+
+
+def scaled_camera(camera, scale: float):
+    """The same camera with ``scale`` times the pixels (image size and focal lengths scaled).
+
+    The field of view, baseline and mount stay the same; ``scale=0.5`` turns
+    640x480 into 320x480/2 (a quarter of the pixels to render and match).
+    """
+    if scale == 1:
+        return camera
+    w, h = int(round(camera.width * scale)), int(round(camera.height * scale))
+    sx, sy = w / camera.width, h / camera.height
+    return dataclasses.replace(camera, width=w, height=h, fx=camera.fx * sx, fy=camera.fy * sy,
+                               cx=(camera.cx + 0.5) * sx - 0.5, cy=(camera.cy + 0.5) * sy - 0.5,
+                               doffs_px=camera.doffs_px * sx)
 
 
 # =========================================================== ground truth
@@ -288,6 +303,30 @@ def _snap(free, geometry, xy, max_m: float = 0.1):
     return (int(ii[k] + i0), int(jj[k] + j0))
 
 
+def _geodesic(free, seeds, resolution_m: float) -> np.ndarray:
+    """8-connected geodesic distance (metres) from seed cells through ``free`` cells; inf elsewhere."""
+    free = np.asarray(free, dtype=bool)
+    H, W = free.shape
+    out = np.full((H, W), np.inf)
+    seeds = [s for s in seeds if s is not None and free[s]]
+    if not seeds:
+        return out
+    ids = np.full((H, W), -1, dtype=np.int64)
+    n = int(free.sum())
+    ids[free] = np.arange(n)
+    rows, cols, wts = [], [], []
+    for di, dj in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        a = free & _shift(free, di, dj)
+        i0, j0 = np.nonzero(a)
+        rows.append(ids[i0, j0])
+        cols.append(ids[i0 + di, j0 + dj])
+        wts.append(np.full(len(i0), math.hypot(di, dj) * resolution_m))
+    g = sparse.coo_matrix((np.concatenate(wts), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n)).tocsr()
+    d = csgraph.dijkstra(g, directed=False, indices=[int(ids[s]) for s in seeds], min_only=True)
+    out[free] = d
+    return out
+
+
 # =========================================================== state
 @dataclass
 class ExploreState:
@@ -433,6 +472,11 @@ class Explorer:
         self._no_path_after_look = 0
         self._path_kind = "plan"
         self._exhausted: list[tuple] = []  # points whose surrounding unknown space is out of sight
+        self._look_xy = None  # where to look at the end of the current path (frontier targets)
+        self._frontier_target = None
+        self._frontier_look = None
+        self._fields = None
+        self._steer_info = {}
         self._products: _Products | None = None
 
     # ----------------------------------------------------------- perception
@@ -569,64 +613,224 @@ class Explorer:
         return dataclasses.replace(occ, occupied=~reach, reachable=reach)
 
     def _make_plan(self, prod: _Products):
+        """The planner's plan to the goal, then the loop's choice of frontier (see :meth:`_steer`)."""
         from pipeline.planning import plan_path
         t0 = time.perf_counter()
-        pp = self.plan_params.planning
-        plan = plan_path(prod.occupancy, prod.decomposition, self.pose, self.goal, pp)
-        if plan.status == "auxiliary" and self._exhausted and plan.target is not None \
-                and self._near(plan.target, self._exhausted, self.params.explore.exhausted_radius_m):
-            sub = self._frontier_subgoal(prod.occupancy)
-            if sub is None:
-                plan = dataclasses.replace(plan, status="no_path", path=np.zeros((0, 3)), target=None,
-                                           reason="No path: every part of the unknown frontier reachable from "
-                                                  "the explored free space has been looked at from nearby, and "
-                                                  "the goal is still unknown (it is enclosed or out of sight).")
-            else:
-                p2 = plan_path(prod.occupancy, prod.decomposition, self.pose, sub, pp)
-                if p2.status != "no_path" and len(p2.path):
-                    plan = dataclasses.replace(p2, goal=tuple(self.goal), status="auxiliary",
-                                               reason=f"Toward the frontier at ({sub[0]:.2f}, {sub[1]:.2f}) "
-                                                      f"(the frontier near the goal is out of sight): "
-                                                      f"{p2.reason}")
+        plan = plan_path(prod.occupancy, prod.decomposition, self.pose, self.goal, self.plan_params.planning)
         prod.ms["planning"] = _ms(t0)
+        t0 = time.perf_counter()
+        plan = self._steer(plan, prod)
+        prod.ms["frontier"] = _ms(t0)
         return plan
 
-    def _frontier_subgoal(self, occ):
-        """A frontier point away from exhausted places, minimising rover->point->goal distance.
+    # ----------------------------------------------------------- frontier choice
+    def _optimistic(self, occ) -> dict:
+        """Optimistic map: unknown space counted as free, known obstacles inflated by the true radius.
 
-        Frontier: unknown map cells (or cells just outside the grid) within the
-        inflation radius plus 1.5 cells of the reachable free space, farther
-        than ``explore.exhausted_radius_m`` from every exhausted point.
-        Returns (x, y) or None.
+        Returns a dict with the world-covering grid ``geo`` (the occupancy grid's
+        cells, extended to the world's extent: the operating area, outside it
+        is blocked), ``off`` (row, col of occupancy cell [0, 0] in ``geo``),
+        ``d_goal`` (geodesic distance of every cell centre to the goal through
+        optimistic free space, metres; inf where cut off), ``d_rover`` (geodesic
+        distance from the rover through the planner's reachable free space, on
+        the occupancy grid), and the frontier: ``f_xy`` (unknown cells next to
+        the reachable space, (N, 2)) with ``f_cost`` (rover -> frontier cell
+        through known space, then -> goal through optimistic space, metres).
         """
-        reach = getattr(occ, "reachable", None)
-        if reach is None:
-            reach = ~occ.occupied
         g = occ.geometry
-        gap = self.plan_params.planning.robot_radius_m / g.resolution_m + 1.5
-        m = int(math.ceil(gap)) + 2
-        H, W = reach.shape
-        R = np.zeros((H + 2 * m, W + 2 * m), dtype=bool)
-        R[m:m + H, m:m + W] = reach
-        U = np.ones_like(R)
-        U[m:m + H, m:m + W] = occ.unknown
-        F = U & (ndimage.distance_transform_edt(~R) <= gap)
-        ii, jj = np.nonzero(F)
-        if ii.size == 0:
+        res = g.resolution_m
+        r = self.params.planning.robot_radius_m
+        x0, x1, y0, y1 = self.world.geometry.extent
+        ox0, ox1, oy0, oy1 = g.extent
+        geo = GridGeometry.covering((min(x0, ox0) + 0.5 * res, min(y0, oy0) + 0.5 * res),
+                                    (max(x1, ox1) - 0.5 * res, max(y1, oy1) - 0.5 * res), res, g.origin_xy)
+        oi = int(round((g.origin_xy[1] - geo.origin_xy[1]) / res))
+        oj = int(round((g.origin_xy[0] - geo.origin_xy[0]) / res))
+        H, W = g.shape
+        sl = (slice(oi, oi + H), slice(oj, oj + W))
+        raw = np.asarray(occ.raw, dtype=bool)
+        unk = np.asarray(occ.unknown, dtype=bool) if getattr(occ, "unknown", None) is not None \
+            else np.zeros(g.shape, bool)
+        known_obst = np.zeros(geo.shape, bool)
+        kobst = raw & ~unk
+        cc = getattr(occ, "cell_cls", None)
+        if cc is not None:
+            # poorly measured obstacle cells (yellow) are unknown to the planner but most likely
+            # obstacles: the optimistic map keeps them (a wall seen only from afar is yellow)
+            k = H // cc.shape[0]
+            if k >= 1 and cc.shape[0] * k == H and cc.shape[1] * k == W:
+                poor_obst = np.repeat(np.repeat(cc == 4, k, axis=0), k, axis=1)
+                fp = getattr(occ, "footprint", None)
+                if fp is not None:
+                    poor_obst &= ~np.asarray(fp, dtype=bool)
+                kobst |= poor_obst
+        known_obst[sl] = kobst
+        unknown = np.ones(geo.shape, bool)
+        unknown[sl] = unk
+        cx, cy = geo.cell_centers()
+        inside = self.world.geometry.contains_xy(np.stack([cx, cy], axis=-1).reshape(-1, 2)).reshape(geo.shape)
+        blocked = known_obst | ~inside
+        opt_free = ndimage.distance_transform_edt(~blocked) * res > r if blocked.any() \
+            else np.ones(geo.shape, bool)
+        gi = _snap(opt_free, geo, self.goal, max_m=r)
+        d_goal = _geodesic(opt_free, [gi] if gi is not None else [], res)
+        reach = getattr(occ, "reachable", None)
+        reach = ~np.asarray(occ.occupied, dtype=bool) if reach is None else np.asarray(reach, dtype=bool)
+        ri = _snap(reach, g, self.pose[:2], max_m=2 * r)
+        d_rover = _geodesic(reach, [ri] if ri is not None else [], res)
+        out = {"geo": geo, "off": (oi, oj), "d_goal": d_goal, "d_rover": d_rover, "opt_free": opt_free,
+               "f_xy": np.zeros((0, 2)), "f_cost": np.zeros(0)}
+        # frontier: unknown optimistic-free cells; candidates are the reachable cells about the sight
+        # distance from them (closer ones are in the camera's blind zone), ranked by the cost to go
+        R = np.zeros(geo.shape, bool)
+        R[sl] = reach & np.isfinite(d_rover)
+        U = unknown & opt_free & np.isfinite(d_goal)
+        if not R.any() or not U.any():
+            return out
+        du = ndimage.distance_transform_edt(~U) * res
+        sight = self.params.planning.sight_distance_m
+        near = R & (du <= sight + 2 * res)
+        band = near & (du >= sight)
+        cand = band if band.any() else near
+        if not cand.any():
+            return out
+        ci, cj = np.nonzero(cand)
+        out["f_xy"] = geo.index_to_world(ci, cj)
+        out["f_cost"] = d_rover[ci - oi, cj - oj] + d_goal[ci, cj]
+        out["U"] = U
+        return out
+
+    def _look_point(self, fields, xy):
+        """The unknown optimistic-free cell within sight distance (+0.3 m) of ``xy`` nearest the goal."""
+        geo = fields["geo"]
+        U = fields.get("U")
+        if U is None:
             return None
-        xy = g.index_to_world(ii - m, jj - m)
-        ok = np.ones(len(xy), dtype=bool)
+        res = geo.resolution_m
+        n = int(math.ceil((self.params.planning.sight_distance_m + 0.3) / res))
+        i, j = geo.world_to_index(np.asarray(xy, dtype=np.float64))
+        i, j = int(i), int(j)
+        i0, i1, j0, j1 = max(0, i - n), min(geo.shape[0], i + n + 1), max(0, j - n), min(geo.shape[1], j + n + 1)
+        sub = U[i0:i1, j0:j1]
+        if not sub.any():
+            return None
+        ii, jj = np.nonzero(sub)
+        dg = fields["d_goal"][ii + i0, jj + j0]
+        k = int(np.argmin(dg))
+        p = geo.index_to_world(np.array([ii[k] + i0]), np.array([jj[k] + j0]))[0]
+        return (float(p[0]), float(p[1]))
+
+    def _opt_cost(self, fields, xy) -> float:
+        """rover -> xy (known space) -> goal (optimistic space), metres; inf when either part is cut off."""
+        g = self._products.occupancy.geometry if self._products is not None else None
+        geo, (oi, oj) = fields["geo"], fields["off"]
+        i, j = geo.world_to_index(np.asarray(xy, dtype=np.float64))
+        i, j = int(i), int(j)
+        if not (0 <= i < geo.shape[0] and 0 <= j < geo.shape[1]):
+            return math.inf
+        dr = fields["d_rover"]
+        if not (0 <= i - oi < dr.shape[0] and 0 <= j - oj < dr.shape[1]):
+            return math.inf
+        del g
+        return float(dr[i - oi, j - oj] + fields["d_goal"][i, j])
+
+    def _best_frontier(self, fields):
+        """(xy, cost) of the cheapest frontier cell away from exhausted places, or None."""
+        xy, cost = fields["f_xy"], fields["f_cost"]
+        if len(xy) == 0:
+            return None
+        ok = np.isfinite(cost)
+        rad = self.params.explore.exhausted_radius_m
         for ex, ey in self._exhausted:
-            ok &= np.hypot(xy[:, 0] - ex, xy[:, 1] - ey) > self.params.explore.exhausted_radius_m
-        # never outside the world itself
-        ok &= self.world.geometry.contains_xy(xy)
+            ok &= np.hypot(xy[:, 0] - ex, xy[:, 1] - ey) > rad
         if not ok.any():
             return None
-        xy = xy[ok]
-        cost = np.hypot(xy[:, 0] - self.pose[0], xy[:, 1] - self.pose[1]) \
-            + np.hypot(xy[:, 0] - self.goal[0], xy[:, 1] - self.goal[1])
-        k = int(np.argmin(cost))
-        return (float(xy[k, 0]), float(xy[k, 1]))
+        k = int(np.flatnonzero(ok)[np.argmin(cost[ok])])
+        return (float(xy[k, 0]), float(xy[k, 1])), float(cost[k])
+
+    def _steer(self, plan, prod: _Products):
+        """Which frontier to explore: the planner's auxiliary point unless the optimistic map says otherwise.
+
+        The planner (the method) puts its auxiliary point toward the goal by
+        straight-line distance.  Behind a mapped obstacle (a wall, a kerb) that
+        point can be a dead end.  The loop therefore also keeps an *optimistic*
+        map (unknown space free, mapped obstacles inflated by the true radius)
+        and the geodesic distance to the goal on it (:meth:`_optimistic`):
+
+        * ``reached``: kept.
+        * the rover is cut off from the goal even through unknown space (the
+          goal is enclosed by mapped obstacles): ``no_path`` with that reason.
+        * ``auxiliary``: kept unless its target is near an exhausted place, or
+          a frontier cell costs at least ``explore.frontier_switch_m`` less
+          (rover -> frontier through known space -> goal through optimistic
+          space) than the auxiliary point; then the path goes to the planner's
+          auxiliary point toward that frontier cell.
+        * ``no_path`` while the optimistic map still connects rover and goal
+          (e.g. the goal is on known ground not connected to the rover, like
+          the top of a kerb): toward the cheapest frontier cell.
+        * no frontier left (all exhausted): ``no_path``.
+        """
+        self._steer_info = {}
+        if plan.status == "reached":
+            return plan
+        occ = prod.occupancy
+        if getattr(occ, "raw", None) is None:
+            return plan
+        f = self._optimistic(occ)
+        self._fields = f
+        ep = self.params.explore
+        ri = _snap(f["opt_free"], f["geo"], self.pose[:2], max_m=2 * self.params.planning.robot_radius_m)
+        if ri is None or not np.isfinite(f["d_goal"][ri]):
+            why = ("No path: mapped obstacles enclose the goal - even counting every unknown cell as free, "
+                   "no route for the rover's footprint leads from its position to the goal.")
+            if plan.status == "no_path" and plan.reason:
+                why = f"{why} (planner: {plan.reason})"
+            return dataclasses.replace(plan, status="no_path", path=np.zeros((0, 3)), target=None, reason=why)
+        best = self._best_frontier(f)
+        prev = getattr(self, "_frontier_target", None)
+        if best is not None and prev is not None and self._plan is not None and self._plan.target is not None \
+                and math.hypot(self._plan.target[0] - prev[0], self._plan.target[1] - prev[1]) < 1e-6 \
+                and not self._near(prev, self._exhausted, ep.exhausted_radius_m):
+            # hysteresis: the frontier target being driven to stays while it is nearly as good
+            c_prev = self._opt_cost(f, prev)
+            if c_prev <= best[1] + ep.frontier_switch_m:
+                best = (prev, c_prev)
+        self._steer_info = {"d_goal_rover": round(float(f["d_goal"][ri]), 3),
+                            "frontier": None if best is None else [round(best[0][0], 3), round(best[0][1], 3)],
+                            "frontier_cost": None if best is None else round(best[1], 3)}
+        if plan.status == "auxiliary" and plan.target is not None:
+            exhausted = self._near(plan.target, self._exhausted, ep.exhausted_radius_m)
+            if not exhausted:
+                if best is None:
+                    return plan
+                c_aux = self._opt_cost(f, plan.target)
+                self._steer_info["aux_cost"] = round(c_aux, 3)
+                if not (c_aux > best[1] + ep.frontier_switch_m):
+                    return plan
+        if best is None:
+            if plan.status == "no_path":
+                return plan
+            return dataclasses.replace(plan, status="no_path", path=np.zeros((0, 3)), target=None,
+                                       reason="No path: every part of the unknown frontier reachable from the "
+                                              "explored free space has been looked at from nearby, and the goal "
+                                              "is still not reachable (it is enclosed or out of sight).")
+        return self._toward_frontier(plan, prod, best)
+
+    def _toward_frontier(self, plan, prod, best):
+        """A path to the frontier cell ``best`` (a reachable known cell), labelled auxiliary."""
+        from pipeline.planning import plan_path
+        (fx, fy), cost = best
+        p2 = plan_path(prod.occupancy, prod.decomposition, self.pose, (fx, fy), self.plan_params.planning)
+        if p2.status == "no_path" or len(p2.path) == 0 or p2.target is None:
+            return plan
+        was = {"auxiliary": "the planner's auxiliary point", "no_path": "the planner's no_path"}.get(plan.status,
+                                                                                                     plan.status)
+        self._frontier_target = (fx, fy)
+        self._frontier_look = self._look_point(self._fields, (fx, fy))
+        return dataclasses.replace(
+            p2, goal=tuple(self.goal), status="auxiliary",
+            reason=f"Toward the frontier at ({fx:.2f}, {fy:.2f}), {cost:.2f} m from the rover to the goal on the "
+                   f"optimistic map (instead of {was}: {plan.reason}) - {p2.reason}")
 
     # ----------------------------------------------------------- motion
     def _move(self, v: float, w: float) -> None:
@@ -648,7 +852,7 @@ class Explorer:
     def _guard_blocks(self, v: float, w: float) -> bool:
         """True when the next step's footprint would overlap a mapped raw obstacle."""
         prod = self._products
-        if prod is None or prod.raw_clearance is None or v <= 0:
+        if prod is None or prod.raw_clearance is None or v == 0:
             return False
         ep = self.params.explore
         nxt = unicycle_step(self.pose, v, w, ep.control_dt_s, max_v=ep.max_linear_speed_mps,
@@ -658,6 +862,15 @@ class Explorer:
         c_next = float(prod.raw_clearance.clearance(np.array([nxt[:2]]))[0])
         # block only a step that enters (or goes deeper into) a mapped obstacle's reach
         return c_next < r * ep.guard_fraction + 0.5 * prod.occupancy.geometry.resolution_m and c_next < c_now
+
+    def _back_off(self) -> None:
+        """Reverse straight up to ``explore.back_off_m``, stopping before a step the guard blocks."""
+        ep = self.params.explore
+        v = -0.5 * ep.max_linear_speed_mps
+        for _ in range(int(math.ceil(ep.back_off_m / (abs(v) * ep.control_dt_s)))):
+            if self._guard_blocks(v, 0.0):
+                return
+            self._move(v, 0.0)
 
     def _turn_to(self, yaw_target: float) -> None:
         ep = self.params.explore
@@ -680,10 +893,13 @@ class Explorer:
             if self._guard_blocks(cmd.v, cmd.w):
                 if self._last_guard is not None and math.hypot(self.pose[0] - self._last_guard[0],
                                                                self.pose[1] - self._last_guard[1]) < 0.02:
-                    self._last_guard = None  # the new plan insists: trust the re-checked plan
+                    # the new plan insists on the blocked step: back off along the heading instead
+                    # (never through the guard), so the next plan starts from a freer pose
+                    self._last_guard = None
+                    self._back_off()
                 else:
                     self._last_guard = self.pose[:2]
-                    return "guard"
+                return "guard"
             self._move(cmd.v, cmd.w)
             if self._since_capture >= ep.capture_every_m:
                 return "capture"
@@ -694,6 +910,13 @@ class Explorer:
     def _at_goal(self) -> bool:
         return math.hypot(self.pose[0] - self.goal[0], self.pose[1] - self.goal[1]) \
             <= self.params.explore.goal_tolerance_m
+
+    def _look_yaw(self) -> float:
+        """Heading to look along at an auxiliary point: toward the goal, or for a frontier target
+        toward its unknown cell nearest the goal on the optimistic map."""
+        if self._look_xy is not None:
+            return math.atan2(self._look_xy[1] - self.pose[1], self._look_xy[0] - self.pose[0])
+        return self._goal_yaw()
 
     def _goal_yaw(self) -> float:
         return math.atan2(self.goal[1] - self.pose[1], self.goal[0] - self.pose[0])
@@ -725,6 +948,11 @@ class Explorer:
                                     max_w=ep.max_angular_speed_radps,
                                     turn_in_place_rad=math.radians(ep.turn_in_place_deg),
                                     goal_tolerance_m=min(0.05, ep.goal_tolerance_m), dt=ep.control_dt_s)
+        ft = getattr(self, "_frontier_target", None)
+        self._look_xy = None
+        if ft is not None and plan.target is not None and math.hypot(plan.target[0] - ft[0],
+                                                                     plan.target[1] - ft[1]) < 0.06:
+            self._look_xy = getattr(self, "_frontier_look", None) or tuple(self.goal)
         if plan.status == "auxiliary" and plan.target is not None:
             tgt = tuple(float(v) for v in plan.target)
             if all(math.hypot(tgt[0] - a[0], tgt[1] - a[1]) > 0.3 for a in self.aux_targets):
@@ -741,7 +969,8 @@ class Explorer:
         doc = plan.to_json() if hasattr(plan, "to_json") else {}
         self.plans.append({"cycle": self.cycle, "t": round(self.t, 3), "adopted": bool(adopted),
                            "frame": len(self.captures) - 1, "pose": [float(v) for v in self.pose],
-                           "ms": {k: round(v, 2) for k, v in prod.ms.items()}, "plan": doc})
+                           "ms": {k: round(v, 2) for k, v in prod.ms.items()}, "plan": doc,
+                           "frontier": dict(getattr(self, "_steer_info", {}) or {})})
 
     def _finish(self, status: str, reason: str) -> None:
         self.status = status
@@ -826,7 +1055,7 @@ class Explorer:
         self._stuck = 0
         what = self._drive()
         if what == "end" and self._plan.status == "auxiliary" and not self._at_goal():
-            self._turn_to(self._goal_yaw())
+            self._turn_to(self._look_yaw())
             self._looked_from.append(self.pose[:2])
             return "auxiliary point reached; turned toward the goal", adopted
         if what == "guard":
@@ -847,9 +1076,14 @@ class Explorer:
         """
         ep = self.params.explore
         if not self._near(self.pose[:2], self._looked_from, 0.3):
-            self._turn_to(self._goal_yaw())
+            self._turn_to(self._look_yaw())
             self._looked_from.append(self.pose[:2])
             return "at the auxiliary point; turned toward the goal", adopted
+        if self._look_xy is not None:
+            # a frontier target looked at and proposed again: its unknown space is out of sight from here
+            self._exhausted.append(self.pose[:2])
+            self._stuck = 0
+            return "at the frontier point again; the unseen space around here is out of sight", adopted
         self._stuck += 1
         if self._stuck <= 2:
             self._turn_to(self._goal_yaw() + math.radians(70 if self._stuck == 1 else -70))

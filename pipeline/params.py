@@ -154,10 +154,15 @@ class ExploreParams:
     start_scan_deg: float = _f(5.0, "cold start: capture at the start heading and this far to either side "
                                "(three views, so the first map already has agreeing frames), degrees; 0 disables",
                                min=0, max=90)
-    exhausted_radius_m: float = _f(1.2, "unknown space this close to an auxiliary point that was reached, looked "
+    exhausted_radius_m: float = _f(0.6, "unknown space this close to an auxiliary point that was reached, looked "
                                    "from and proposed again stops being a frontier, metres", min=0, max=20)
     safety_margin_m: float = _f(0.08, "the loop maps and plans with planning.robot_radius_m plus this margin "
                                 "(grazing plans), metres", min=0, max=2)
+    back_off_m: float = _f(0.15, "when the guard blocks the same step twice the rover reverses this far "
+                           "(guarded) before replanning, metres", min=0, max=2)
+    frontier_switch_m: float = _f(0.25, "the loop drives toward a frontier cell instead of the planner's auxiliary "
+                                  "point when the cell's rover->cell->goal cost on the optimistic map (unknown "
+                                  "counted free) is lower by this much, metres", min=0, max=100)
     perception: str = _f("stereo", "explore's perception: 'stereo' (match the rendered pair) or 'truth' "
                          "(the renderer's true disparity)", choices=("stereo", "truth"))
 

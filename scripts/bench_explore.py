@@ -32,15 +32,18 @@ from pathlib import Path
 import numpy as np
 
 
-from pipeline.explore import Explorer
+from pipeline.explore import Explorer, scaled_camera
+from pipeline.sim.recordings import DEFAULT_CAMERA
 from pipeline.params import Params
 from pipeline.sim.world import SCENARIOS, make_world
 
 
-def run_one(scenario: str, seed: int, params: Params, perception: str, write: Path | None) -> dict:
+def run_one(scenario: str, seed: int, params: Params, perception: str, write: Path | None,
+            camera_scale: float = 1.0) -> dict:
     world = make_world(scenario, seed)
     t0 = time.perf_counter()
-    ex = Explorer(world, None, params, seed=seed, perception=perception)
+    ex = Explorer(world, None, params, seed=seed, perception=perception,
+                  camera=scaled_camera(DEFAULT_CAMERA, camera_scale))
     s = ex.run()
     s["wall_s"] = round(time.perf_counter() - t0, 2)
     if write is not None:
@@ -55,6 +58,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=5, help="seeds per scenario (0..N-1)")
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--perception", choices=("stereo", "truth"), default="stereo")
+    ap.add_argument("--camera-scale", type=float, default=1.0,
+                    help="render the explorer's camera at this fraction of 640x480 (focal lengths scaled too)")
     ap.add_argument("--set", action="append", default=[], metavar="section.key=value")
     ap.add_argument("--out", metavar="FILE.json")
     ap.add_argument("--write", metavar="DIR", help="write each run's explore outputs under DIR")
@@ -69,7 +74,7 @@ def main(argv=None) -> int:
     rows = []
     for sc in args.scenarios:
         for seed in range(args.first_seed, args.first_seed + args.seeds):
-            s = run_one(sc, seed, params, args.perception, write)
+            s = run_one(sc, seed, params, args.perception, write, args.camera_scale)
             rows.append(s)
             ratio = s.get("distance_ratio")
             print(f"{sc:<12}{seed:>5} {s['status']:<8}{s['collisions']:>5}{s['distance_m']:>8.2f}"
@@ -83,6 +88,8 @@ def main(argv=None) -> int:
         "runs": n,
         "kinds": sorted({r["scenario"] for r in rows}),
         "perception": args.perception,
+        "camera": f"{scaled_camera(DEFAULT_CAMERA, args.camera_scale).width}x"
+                  f"{scaled_camera(DEFAULT_CAMERA, args.camera_scale).height}",
         "success_rate": len(ok) / n if n else 0.0,
         "collisions": int(sum(r["collisions"] for r in rows)),
         "runs_with_collisions": int(sum(r["collisions"] > 0 for r in rows)),
