@@ -30,6 +30,7 @@ GOAL_RGB = (255, 40, 40)
 AUX_RGB = (255, 120, 220)
 ROBOT_RGB = (20, 120, 255)
 TRAJ_RGB = (20, 200, 255)
+BOUNDS_RGB = (120, 120, 120)
 
 
 def class_lut_rgba(alpha: int = 255) -> np.ndarray:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app import layers
+from app import colors, layers
 from app.scene import FrameView, SceneView
 from app.state import Timeline, Tuning
 from app.worker import LatestWorker
@@ -119,6 +119,14 @@ class App:
         self.timing_rows: list[dict] = []
         self.last_request_t = None
         self.last_latency_ms = None
+        self.mode = "recording"                   # or "explore" (a live run in a simulated world)
+        self.explore_run = None                   # app.explore.ExploreRun
+        self.runs_dir = recordings_root() / "explore-runs"   # where "save run" writes
+        self._warned = 0                          # session warnings already notified
+        self._thumbs: dict[int, tuple] = {}       # frame -> (left, disparity, valid fraction) for the panel
+        self._analyses: dict = {}                 # (frame, params) -> Analysis
+        self._plans: dict = {}                    # (frame, goal, params) -> Plan
+        self._last_edit_t = 0.0
         self._lock = threading.RLock()
         self.scene = SceneView(self.server)
         self.worker = LatestWorker(on_error=self._on_error, idle=self._idle if prefetch else None)
@@ -174,7 +182,14 @@ class App:
                 if block:
                     raise
                 return
+            if self.explore_run is not None:
+                self.explore_run.pause()
             with self._lock:
+                self.mode = "recording"
+                self._warned = 0
+                self._thumbs.clear()
+                self._analyses.clear()
+                self._plans.clear()
                 self.recording = rec
                 self.session = sess
                 self.recording_label = str(name_or_path)
@@ -235,6 +250,7 @@ class App:
         self.request_render()
 
     def edit_param(self, section: str, key: str, value, client=None) -> bool:
+        self._last_edit_t = time.monotonic()
         ok, msg = self.tuning.edit(section, key, value)
         if not ok:
             self.notify("Parameter refused", msg, client, color="yellow")
@@ -245,17 +261,83 @@ class App:
     def _idle(self) -> bool:
         """Fuse one more frame ahead while nothing else waits (scrubbing becomes instant)."""
         sess = self.session
-        if sess is None or not hasattr(sess, "n_processed"):
+        if self.mode != "recording" or sess is None or not hasattr(sess, "n_processed"):
             return False
         n = sess.n_processed
         if n >= sess.n_frames:
-            return False
+            return self._prefetch_analysis()
         sess.process(n)
+        self._make_thumbs(n)
         self.panel.set_progress(n + 1, sess.n_frames)
+        self._flush_warnings()
         return True
+
+    # ------------------------------------------------------------ display caches
+    def _make_thumbs(self, k: int):
+        """Side-panel images of frame k (left, colour-mapped disparity) and its valid fraction, kept per frame."""
+        from app.gui import _thumb
+        prod = self.session.frame_products(k)
+        t = (_thumb(prod.left), _thumb(colors.disparity_image(prod.disparity.disparity)), prod.valid_fraction)
+        self._thumbs[k] = t
+        return t
+
+    def _analysis_for(self, k: int, params):
+        """The session's analysis of frame k, kept for every frame under the parameters in force
+        (the session's own cache holds fewer entries than a recording has frames: playback would thrash it)."""
+        key = (k, params.terrain, params.planning, params.stereo, params.elevation)
+        an = self._analyses.get(key)
+        if an is None:
+            an = self.session.analysis(k, params)
+            self._analyses[key] = an
+            while len(self._analyses) > self.session.n_frames + 8:
+                self._analyses.pop(next(iter(self._analyses)))
+        return an
+
+    def _plan_for(self, k: int, goal, params):
+        key = (k, tuple(goal), params.terrain, params.planning, params.stereo, params.elevation)
+        p = self._plans.get(key)
+        if p is None:
+            p = self.session.plan(k, goal, params)
+            self._plans[key] = p
+            while len(self._plans) > self.session.n_frames + 8:
+                self._plans.pop(next(iter(self._plans)))
+        return p
+
+    def _prefetch_analysis(self) -> bool:
+        """Idle work once every frame is fused: analyse (and plan) every frame under the parameters
+        in force, so playback only draws.  Waits until edits have been quiet for a second."""
+        if time.monotonic() - self._last_edit_t < 1.0:
+            return False
+        sess = self.session
+        params = self.tuning.params
+        goal = self.goal
+        for k in range(sess.n_frames):
+            key = (k, params.terrain, params.planning, params.stereo, params.elevation)
+            if key not in self._analyses:
+                self._analysis_for(k, params)
+                return True
+            if goal is not None and (k, tuple(goal), *key[1:]) not in self._plans:
+                self._plan_for(k, goal, params)
+                return True
+        return False
+
+    def _flush_warnings(self) -> None:
+        """Notify the pipeline's new warnings (e.g. a pair with almost no valid disparity)."""
+        ws = list(getattr(self.session, "warnings", []) or [])
+        new = ws[self._warned:]
+        self._warned = len(ws)
+        if not new:
+            return
+        body = new[0] if len(new) == 1 else f"{new[0]} (and {len(new) - 1} more: see the status line)"
+        self.notify("Perception warning", body, color="yellow", seconds=12.0)
+        if len(new) > 1:
+            self.panel.set_status("**Perception warnings**: " + "; ".join(new))
 
     # ------------------------------------------------------------ render (worker thread)
     def _render(self) -> None:
+        if self.mode == "explore":
+            self._render_explore()
+            return
         sess = self.session
         if sess is None:
             return
@@ -266,14 +348,15 @@ class App:
         params = self.tuning.params
         goal = self.goal
         sess.process(k)
+        self._flush_warnings()
         t_fuse = time.perf_counter()
         emap = sess.elevation(k)
-        an = sess.analysis(k, params)
+        an = self._analysis_for(k, params)
         t_an = time.perf_counter()
         plan = None
         if goal is not None:
             try:
-                plan = sess.plan(k, goal, params)
+                plan = self._plan_for(k, goal, params)
             except ImportError as e:          # a stage not installed: show the rest
                 self.panel.set_status(f"planning unavailable: {e}")
         t_plan = time.perf_counter()
@@ -282,15 +365,17 @@ class App:
         else:   # widen only: tiles keep their colours while the map grows
             lo, hi = layers.height_range(emap.height)
             self.zrange = (min(self.zrange[0], lo), max(self.zrange[1], hi))
-        prod = sess.frame_products(k)
-        view = FrameView(k=k, emap=emap, analysis=an, plan=plan, T_world_camera=prod.T_world_camera,
+        thumbs = self._thumbs.get(k)
+        if thumbs is None and not self.timeline.playing:     # (re)computing a pair is too slow for playback
+            thumbs = self._make_thumbs(k)
+        view = FrameView(k=k, emap=emap, analysis=an, plan=plan, T_world_camera=sess.T_world_camera(k),
                          camera=self.recording.camera, pose=sess.robot_pose(k), trajectory=sess.trajectory(k),
                          goal=goal, color_mode=self.color_mode, zrange=self.zrange,
                          show_raw=self.show_raw, show_inflated=self.show_inflated,
                          budget_limited=self.timeline.playing)
         st = self.scene.update(view)
         self.view = view
-        self.panel.on_frame(view, prod)
+        self.panel.on_frame(view, thumbs)
         t_end = time.perf_counter()
         row = {"fuse": (t_fuse - t0) * 1e3, **{k_: v for k_, v in an.timings_ms.items()},
                "plan": (t_plan - t_an) * 1e3, "draw": st["draw_ms"], "total": (t_end - t0) * 1e3}
@@ -310,10 +395,180 @@ class App:
             return 0.0
         return (len(ts) - 1) / max(ts[-1] - ts[0], 1e-6)
 
+    # ------------------------------------------------------------ live exploration
+    def open_scenario(self, scenario: str, seed: int = 0, perception: str = "stereo", client=None) -> None:
+        """Switch to a simulated world (nothing known yet); a click on the terrain then starts a run."""
+        def job():
+            from app.explore import ExploreRun
+            try:
+                run = ExploreRun(scenario, seed, self.tuning.params, perception=perception)
+            except InputError as e:
+                self.notify("Cannot open the scenario", str(e), client)
+                return
+            if self.explore_run is not None:
+                self.explore_run.pause()
+            self.timeline.pause()
+            with self._lock:
+                self.mode = "explore"
+                self.explore_run = run
+                self.view = None
+                self.zrange = None
+                self.goal = None
+            self.scene.clear()
+            self.scene.draw_bounds(run.extent)
+            self._set_camera_over(run.world.start_pose[:2], run.world.goal_xy)
+            self.panel.on_explore(None, run)
+        self.worker.submit("load", job)
+
+    def explore_goal(self, xy, client=None) -> bool:
+        """Start a run toward ``xy`` (a new run from the world's start pose)."""
+        run = self.explore_run
+        if run is None:
+            return False
+        try:
+            g = run.check_goal(xy)
+        except InputError as e:
+            self.notify("Goal refused", str(e), client, color="yellow")
+            return False
+        run.pause()                     # the running cycle (if any) is the last of the old run
+
+        def job():
+            self.panel.set_status(f"starting a run to ({g[0]:.2f}, {g[1]:.2f}) …")
+            run.start(g, params=self.tuning.params)
+            with self._lock:
+                self.goal = g
+                self.zrange = None
+                self.view = None
+            self.scene.clear()
+            self.scene.draw_bounds(run.extent)
+            self.panel.on_explore(None, run)
+            self.worker.submit("explore", self._explore_cycle)
+        self.worker.submit("explore", job)
+        return True
+
+    def explore_pause(self, paused: bool | None = None) -> None:
+        """Pause, resume (or toggle, when ``paused`` is None) the live run."""
+        run = self.explore_run
+        if run is None or run.explorer is None:
+            return
+        paused = (not run.paused) if paused is None else paused
+        if paused:
+            run.pause()
+        else:
+            run.resume()
+            self.worker.submit("explore", self._explore_cycle)
+        self.panel.on_explore(self.view, run)
+
+    def _explore_cycle(self) -> None:
+        run = self.explore_run
+        if run is None or self.mode != "explore":
+            return
+        st = run.cycle()
+        if st is not None:
+            self._render_explore()
+        else:
+            self.panel.on_explore(self.view, run)
+        if run.running and not run.paused:
+            self.worker.submit("explore", self._explore_cycle)
+
+    def _render_explore(self) -> None:
+        run = self.explore_run
+        if run is None:
+            return
+        st = run.state
+        if st is None or st.elevation is None:
+            self.panel.on_explore(None, run)
+            return
+        t_req = self.last_request_t
+        self.last_request_t = None
+        t0 = time.perf_counter()
+        emap = st.elevation
+        lo, hi = layers.height_range(emap.height)
+        self.zrange = (lo, hi) if self.zrange is None else (min(self.zrange[0], lo), max(self.zrange[1], hi))
+        an = run.analysis()
+        view = FrameView(k=st.cycle, emap=emap, analysis=an, plan=run.shown_plan(),
+                         T_world_camera=run.T_world_camera(), camera=run.explorer.camera, pose=tuple(st.pose),
+                         trajectory=run.trajectory_xy(), goal=run.goal, color_mode=self.color_mode,
+                         zrange=self.zrange, show_raw=self.show_raw, show_inflated=self.show_inflated)
+        stt = self.scene.update(view)
+        self.view = view
+        self.panel.on_explore(view, run)
+        ms = an.timings_ms if an is not None else {}
+        row = {"fuse": sum(ms.get(k, 0.0) for k in ("render", "stereo", "elevation")),
+               "terrain_ms": ms.get("terrain", 0.0), "occupancy_ms": ms.get("occupancy", 0.0),
+               "decomposition_ms": ms.get("decomposition", 0.0), "plan": ms.get("planning", 0.0),
+               "draw": stt["draw_ms"],
+               "total": (run.explorer.cycle_ms[-1] if run.explorer.cycle_ms else 0.0) + stt["draw_ms"]}
+        self.timing_rows.append(row)
+        del self.timing_rows[:-120]
+        self.render_count += 1
+        self.render_times.append(time.monotonic())
+        del self.render_times[:-60]
+        if t_req is not None:
+            self.last_latency_ms = (time.perf_counter() - t_req) * 1e3
+        self.panel.on_stats(view, row)
+        del t0
+
+    def replay_explore(self, client=None) -> None:
+        """Write the run's captured frames as a recording and open it like any other."""
+        run = self.explore_run
+        if run is None or run.explorer is None or not run.explorer.captures:
+            self.notify("Nothing to replay", "start a run first (click a goal)", client, color="yellow")
+            return
+        run.pause()
+
+        def job():
+            out = Path(self.runs_dir) / f"{run.scenario}-seed{run.seed}"
+            try:
+                run.explorer.write(out)
+            except OSError as e:
+                self.notify("Cannot write the run", f"{out}: {e}", client)
+                return
+            self.notify("Run saved", f"{out} (recording, trajectory, plans, summary)", client,
+                        color="green", seconds=6)
+            self.load_recording(out / "recording", block=True, client=client)
+        self.worker.submit("load", job)
+
+    def leave_explore(self) -> None:
+        """Back to the recording that was open before."""
+        if self.explore_run is not None:
+            self.explore_run.pause()
+
+        def job():
+            with self._lock:
+                self.mode = "recording"
+                self.view = None
+                self.zrange = None
+                self.goal = tuple(self.recording.goal_xy) if (self.recording is not None and
+                                                              self.recording.goal_xy is not None) else None
+            self.scene.clear()
+            if self.recording is not None:
+                self.panel.on_recording(self.recording, self.session)
+                self._set_initial_camera(self.recording)
+            self.panel.on_explore(None, None)
+            self._render()
+        self.worker.submit("load", job)
+
+    def _set_camera_over(self, start, goal) -> None:
+        start = np.asarray(start, float)
+        goal = np.asarray(goal, float)
+        d = goal - start
+        span = max(float(np.linalg.norm(d)), 3.0)
+        d = d / (np.linalg.norm(d) + 1e-9)
+        look = 0.5 * (start + goal)
+        eye = (float(start[0] - 0.5 * span * d[0] + 0.35 * span * d[1]),
+               float(start[1] - 0.5 * span * d[1] - 0.35 * span * d[0]), float(0.9 * span))
+        for c in self.server.get_clients().values():
+            try:
+                c.camera.position = eye
+                c.camera.look_at = (float(look[0]), float(look[1]), 0.0)
+            except Exception:  # noqa: BLE001
+                pass
+
     def _tick_loop(self) -> None:
         shown = None
         while not self._stop.wait(0.02):
-            if not self.timeline.playing:
+            if not self.timeline.playing or self.mode != "recording":
                 shown = None
                 continue
             k = self.timeline.tick()
@@ -345,6 +600,8 @@ class App:
         if force_inspect or self.click_mode == "inspect":
             self.scene.mark_inspect(p)
             self.panel.show_inspect(self.inspect(p[:2]))
+        elif self.mode == "explore":
+            self.explore_goal(p[:2], client=getattr(ev, "client", None))
         else:
             self.set_goal(p[:2])
 

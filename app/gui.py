@@ -21,7 +21,7 @@ LAYER_LABELS = {"terrain": "elevation mesh", "chessboard": "chessboard (cell pla
                 "occupancy": "occupancy grid", "cells": "convex cells", "graph": "connectivity graph",
                 "via_points": "via-points", "path": "path (spline)", "robot": "robot + camera frustum",
                 "trajectory": "driven trajectory", "goal": "goal", "auxiliary": "auxiliary point",
-                "inspect": "inspected point"}
+                "inspect": "inspected point", "bounds": "world bounds (explore)"}
 TIMING_SERIES = ("fuse", "terrain_ms", "occupancy_ms", "decomposition_ms", "plan", "draw", "total")
 SERIES_COLORS = ("#888", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf", "#d62728", "#000")
 
@@ -127,6 +127,30 @@ class Panel:
             self.clear_goal.on_click(self._on_clear_goal)
             self.inspect_md = gui.add_markdown("*Shift+click (or 'click sets: inspect') a cell to see its "
                                                "measures and why it got its class.*")
+        # ---------------------------------------------------- live exploration
+        with tabs.add_tab("Explore"):
+            from app.explore import PERCEPTION, scenarios
+            gui.add_markdown("A simulated rover that knows only the goal and what its stereo head sees: "
+                             "pick a world, then **click a goal anywhere** in it (far outside what is known is "
+                             "fine) and watch it explore.")
+            scs = scenarios()
+            self.ex_scenario = gui.add_dropdown("scenario", scs, initial_value=scs[0])
+            self.ex_seed = gui.add_number("seed", 0, min=0, max=10**6, step=1)
+            self.ex_perception = gui.add_dropdown("perception", tuple(PERCEPTION),
+                                                  initial_value=tuple(PERCEPTION)[0])
+            self.ex_open = gui.add_button("Open world")
+            self.ex_open.on_click(self._on_ex_open)
+            self.ex_start = gui.add_button("Start with the world's goal", disabled=True)
+            self.ex_start.on_click(self._on_ex_start)
+            self.ex_pause = gui.add_button("Pause", disabled=True, hint="pause or resume the run (key P)")
+            self.ex_pause.on_click(lambda ev: self.app.explore_pause())
+            self.ex_replay = gui.add_button("Save run and replay it as a recording", disabled=True)
+            self.ex_replay.on_click(lambda ev: self.app.replay_explore(client=ev.client))
+            self.ex_leave = gui.add_button("Back to the recording", disabled=True)
+            self.ex_leave.on_click(lambda ev: self.app.leave_explore())
+            self.ex_md = gui.add_markdown("")
+        cmd = gui.add_command("Pause / resume exploration", hotkey="P")
+        cmd.on_trigger(lambda ev: self.app.explore_pause())
         # ---------------------------------------------------- stats
         with tabs.add_tab("Stats"):
             self.stats_md = gui.add_markdown("")
@@ -197,31 +221,75 @@ class Panel:
             s.value = min(max(self.app.tuning.value(t.section, t.key), t.min), t.max)
         self._refresh_param_md()
 
-    def on_frame(self, v, prod) -> None:
+    def on_frame(self, v, thumbs) -> None:
+        """``thumbs``: (left RGB, disparity RGB, valid fraction) of the frame, or None (playing, not cached)."""
         sess = self.app.session
-        self.frame.value = int(v.k)
+        _set(self.frame, "value", int(v.k))
         x, y, yaw = v.pose
+        valid = f" · valid disparity {thumbs[2]:.0%}" if thumbs is not None else ""
         _set(self.frame_info, "content", f"frame **{v.k + 1} / {sess.n_frames}** · robot ({x:.2f}, {y:.2f}) m, "
-                                   f"yaw {np.degrees(yaw):.0f}°")
+                                         f"yaw {np.degrees(yaw):.0f}°{valid}")
         now = time.monotonic()
-        if prod is not None and self._img_k != v.k and (not self.app.timeline.playing or now - self._last_img_t > 0.25):
+        if thumbs is not None and self._img_k != v.k and (not self.app.timeline.playing or now - self._last_img_t > 0.25):
             self._last_img_t = now
             self._img_k = v.k
-            self.img_left.image = _thumb(prod.left)
-            self.img_disp.image = _thumb(colors.disparity_image(prod.disparity.disparity))
+            self.img_left.image = thumbs[0]
+            self.img_disp.image = thumbs[1]
         _set(self.legend_height, "content", colors.height_legend_html(*v.zrange))
-        p = v.plan
-        if v.goal is None:
+        self._plan_md(v)
+
+    def _plan_md(self, v) -> None:
+        p = v.plan if v is not None else None
+        goal = v.goal if v is not None else None
+        if goal is None:
             _set(self.goal_md, "content", "no goal: click on the terrain")
         else:
-            _set(self.goal_md, "content", f"goal ({v.goal[0]:.2f}, {v.goal[1]:.2f}) m")
+            _set(self.goal_md, "content", f"goal ({goal[0]:.2f}, {goal[1]:.2f}) m")
         if p is None:
             _set(self.plan_md, "content", "")
         else:
             icon = {"reached": "goal reached", "auxiliary": "auxiliary point", "no_path": "no path"}
             tgt = f" → target ({p.target[0]:.2f}, {p.target[1]:.2f})" if p.target is not None else ""
             _set(self.plan_md, "content", f"**{icon.get(p.status, p.status)}**{tgt} · length **{p.length_m:.2f} m** · "
-                                    f"{len(p.via_points)} via-points\n\n{p.reason}")
+                                          f"{len(p.via_points)} via-points\n\n{p.reason}")
+
+    def on_explore(self, v, run) -> None:
+        """Show where the live run is (``run`` None: back in recording mode)."""
+        exploring = run is not None
+        self.ex_start.disabled = not exploring
+        self.ex_leave.disabled = not exploring
+        self.ex_pause.disabled = not (exploring and run.explorer is not None and not run.finished)
+        self.ex_replay.disabled = not (exploring and run.explorer is not None and run.explorer.captures)
+        if not exploring:
+            _set(self.ex_md, "content", "")
+            return
+        _set(self.ex_pause, "label", "Resume" if run.paused else "Pause")
+        md = run.summary_md()
+        if run.explorer is not None and self.app.tuning.params != run.explorer.params:
+            md += "\n\n*Parameter edits apply to the next run (click a new goal).*"
+        _set(self.ex_md, "content", md)
+        st = run.state
+        if st is not None:
+            x, y, yaw = st.pose
+            _set(self.frame_info, "content", f"exploring **{run.scenario}** · cycle **{st.cycle}** · "
+                                             f"robot ({x:.2f}, {y:.2f}) m, yaw {np.degrees(yaw):.0f}°")
+            left = run.last_left()
+            now = time.monotonic()
+            if left is not None and self._img_k != ("explore", st.n_frames) and now - self._last_img_t > 0.25:
+                if not isinstance(self._img_k, tuple):      # the recording's disparity is not this world's
+                    self.img_disp.image = np.zeros((60, 80, 3), np.uint8)
+                self._last_img_t = now
+                self._img_k = ("explore", st.n_frames)
+                self.img_left.image = _thumb(left)
+        else:
+            _set(self.frame_info, "content", f"exploring **{run.scenario}** (seed {run.seed})")
+        if v is not None:
+            _set(self.legend_height, "content", colors.height_legend_html(*v.zrange))
+            self._plan_md(v)
+        else:
+            self._plan_md(None)
+            if run.goal is not None:
+                _set(self.goal_md, "content", f"goal ({run.goal[0]:.2f}, {run.goal[1]:.2f}) m")
 
     def on_stats(self, v, row: dict) -> None:
         an = v.analysis
@@ -339,6 +407,21 @@ class Panel:
             mark = "" if abs(cur - t.default) < 1e-12 else " ✎"
             rows.append(f"| `{path}` | {cur:g}{mark} | {t.default:g} |")
         self.param_values.content = "| parameter | value | default |\n|---|---|---|\n" + "\n".join(rows)
+
+    def _on_ex_open(self, ev) -> None:
+        from app.explore import PERCEPTION
+        try:
+            seed = int(self.ex_seed.value)
+        except (TypeError, ValueError):
+            self.app.notify("Seed refused", f"expected a whole number, got {self.ex_seed.value!r}", ev.client,
+                            color="yellow")
+            return
+        self.app.open_scenario(self.ex_scenario.value, seed, PERCEPTION[self.ex_perception.value], client=ev.client)
+
+    def _on_ex_start(self, ev) -> None:
+        run = self.app.explore_run
+        if run is not None:
+            self.app.explore_goal(run.world.goal_xy, client=ev.client)
 
     def _on_clear_goal(self, ev) -> None:
         self.app.goal = None

@@ -187,9 +187,31 @@ def chessboard_quads(cb, lift: float = 0.02, inset: float = 0.06):
     """
     cls = np.asarray(cb.cls)
     ii, jj = np.nonzero(cls > 0)
+    verts, faces = _cell_quads(cb, ii, jj, lift, inset)
+    lut = colors.class_lut_rgba(255)
+    vcol = np.repeat(lut[cls[ii, jj]], 4, axis=0)
+    return verts, faces, vcol
+
+
+def chessboard_class_meshes(cb, lift: float = 0.02, inset: float = 0.06) -> dict:
+    """One flat-coloured mesh per known class: ``{class: (vertices float32 (4N, 3), faces int32 (2N, 3))}``.
+
+    Four plain meshes draw at once in the browser (no GLB to parse), each in its
+    class colour (:data:`app.colors.CLASS_COLORS`); classes without cells map to
+    empty arrays.
+    """
+    cls = np.asarray(cb.cls)
+    out = {}
+    for c in (1, 2, 3, 4):
+        ii, jj = np.nonzero(cls == c)
+        out[c] = _cell_quads(cb, ii, jj, lift, inset)
+    return out
+
+
+def _cell_quads(cb, ii, jj, lift, inset):
     n = len(ii)
     if n == 0:
-        return (np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32), np.zeros((0, 4), np.uint8))
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32)
     g = cb.geometry
     s = g.resolution_m
     d = inset * s
@@ -206,9 +228,7 @@ def chessboard_quads(cb, lift: float = 0.02, inset: float = 0.06):
     verts = np.stack([cx, cy, cz + lift], axis=2).reshape(-1, 3).astype(np.float32)
     base = (np.arange(n) * 4)[:, None]
     faces = np.concatenate([base + [0, 1, 2], base + [0, 2, 3]], axis=0).astype(np.int32)
-    lut = colors.class_lut_rgba(255)
-    vcol = np.repeat(lut[cls[ii, jj]], 4, axis=0)
-    return verts, faces, vcol
+    return verts, faces
 
 
 # ------------------------------------------------------------ decomposition

@@ -21,9 +21,11 @@ import trimesh
 from app import colors, layers
 
 LAYERS = ("terrain", "chessboard", "occupancy", "cells", "graph", "via_points", "path", "robot",
-          "trajectory", "goal", "auxiliary", "inspect")
+          "trajectory", "goal", "auxiliary", "inspect", "bounds")
 DEFAULT_VISIBLE = {"occupancy": False, "graph": False}
 TILE_CELLS = 32
+#: chessboard class -> node name under /chessboard (one plain mesh per class colour)
+CLASS_NODES = {1: "free_good", 2: "obstacle_good", 3: "free_poor", 4: "occupied_poor"}
 
 
 @dataclass
@@ -181,12 +183,21 @@ class SceneView:
         zlift = 0.02
         fp = hash((np.asarray(cb.cls).tobytes(), np.asarray(cb.plane).tobytes(), cb.geometry))
         if self._changed("/chessboard/planes", fp):
-            verts, faces, vcol = layers.chessboard_quads(cb, lift=zlift)
-            if len(faces):
-                m = trimesh.Trimesh(verts, faces, vertex_colors=vcol, process=False)
-                self.scene.add_glb("/chessboard/planes", glb_bytes(m), cast_shadow=False, receive_shadow=False)
-            else:
-                self._remove("/chessboard/planes")
+            for c, (verts, faces) in layers.chessboard_class_meshes(cb, lift=zlift).items():
+                name = f"/chessboard/{CLASS_NODES[c]}"
+                h = self.scene.get_handle_by_name(name)
+                if len(faces) == 0:
+                    if h is not None:
+                        h.visible = False
+                    continue
+                if h is None:
+                    self.scene.add_mesh_simple(name, verts, faces, color=colors.CLASS_COLORS[c][1],
+                                               cast_shadow=False, receive_shadow=False)
+                    self._sent[name] = True
+                else:       # same node, new geometry: sent together (atomic), no re-mount in the client
+                    h.vertices = verts
+                    h.faces = faces
+                    h.visible = True
         occ = an.occupancy
         z_over = float(v.zrange[1]) + 0.05
         fp = hash((np.asarray(occ.occupied).tobytes(), np.asarray(occ.raw).tobytes(), occ.geometry,
@@ -297,6 +308,20 @@ class SceneView:
                                              thickness_units="screen")
         elif v.trajectory is not None:
             self._remove("/trajectory/line")
+
+    def draw_bounds(self, extent, z: float = 0.0) -> None:
+        """Outline of a simulated world's extent (x0, x1, y0, y1) at height ``z``: where a goal may go."""
+        x0, x1, y0, y1 = (float(v) for v in extent)
+        c = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+        segs2 = np.stack([c, np.roll(c, -1, axis=0)], axis=1)
+        segs = np.concatenate([segs2, np.full((4, 2, 1), z)], axis=2).astype(np.float32)
+        self._sent["/bounds/outline"] = tuple(extent)
+        self.scene.add_line_segments("/bounds/outline", segs, colors.BOUNDS_RGB, thickness=2.0,
+                                     thickness_units="screen")
+        self.scene.add_grid("/bounds/ground", width=x1 - x0, height=y1 - y0, position=(0.5 * (x0 + x1),
+                            0.5 * (y0 + y1), z - 0.01), cell_size=0.5, section_size=1.0,
+                            cell_color=(200, 200, 200), section_color=(150, 150, 150), shadow_opacity=0.0)
+        self._sent["/bounds/ground"] = True
 
     def mark_inspect(self, xyz) -> None:
         self.scene.add_icosphere("/inspect/marker", radius=0.05, color=(255, 255, 255),

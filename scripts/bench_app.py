@@ -2,11 +2,17 @@
 
 Measures, on the default recording (or the one given), in a real browser:
 
-* edit -> update: an h_max slider key press until the client holds the new
-  chessboard (the node's bytes changed), median over repeats;
-* click -> path: a click on the terrain until the client holds the new spline;
-* playback: frames per second the client actually shows while playing
-  (distinct robot poses applied per second), at the requested speed.
+* edit -> update: from an h_max slider key press until the browser has drawn a
+  frame holding the new chessboard (its meshes changed, then the renderer's
+  frame counter moved), median and max over repeats;
+* click -> path: from a click on the terrain until a frame with the new spline
+  was drawn;
+* playback: distinct robot poses per second in the frames the browser actually
+  drew while playing at the requested speed (after the idle prefetch analysed
+  every frame).
+
+"Data applied" is when the client's scene state held the new data (before it
+was drawn).
 
 Usage::
 
@@ -32,49 +38,84 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--disable-gpu", "--disable-quic", "--use-angle=swiftshader"]
 
-DIGEST_JS = """(name) => {
-  const n = (window.__viserSceneTree.getState())[name];
-  if (!n) return null;
-  const p = n.message.props;
-  const d = p.glb_data || p._data || p.points;
-  if (!d) return JSON.stringify(p).length;
-  let h = d.length;
-  for (let i = 0; i < d.length; i += 97) h = (h * 31 + d[i]) % 1000000007;
-  return h;
-}"""
 
-CHANGED_JS = """([name, old]) => {
-  const n = (window.__viserSceneTree.getState())[name];
-  if (!n) return false;
-  const p = n.message.props;
-  const d = p.glb_data || p._data || p.points;
-  if (!d) return JSON.stringify(p).length !== old;
-  let h = d.length;
-  for (let i = 0; i < d.length; i += 97) h = (h * 31 + d[i]) % 1000000007;
-  return h !== old;
-}"""
 
 RAF_RATE_JS = """(seconds) => new Promise((resolve) => {
-  let n = 0; const t0 = performance.now();
+  const ri = () => (window.__viserTestpoints && window.__viserTestpoints.rendererInfo) ?
+                   window.__viserTestpoints.rendererInfo.render.frame : 0;
+  let n = 0; const t0 = performance.now(); const f0 = ri();
   function step() { n++; if (performance.now() - t0 < seconds * 1000) requestAnimationFrame(step);
-                    else resolve(n / ((performance.now() - t0) / 1000)); }
+                    else resolve({raf: n / ((performance.now() - t0) / 1000),
+                                  rendered: (ri() - f0) / ((performance.now() - t0) / 1000)}); }
   requestAnimationFrame(step);
-  setTimeout(() => resolve(n / seconds), seconds * 1000 + 5000);
+  setTimeout(() => resolve({raf: n / seconds, rendered: 0}), seconds * 1000 + 5000);
 })"""
 
+# window.__digests[kind]() -> a number that changes when the client holds new data for that layer
+SETUP_JS = """() => {
+  const hashArrays = (h, arrs) => {
+    for (const d of arrs) {
+      if (!d) continue;
+      h = (h * 31 + d.length) % 1000000007;
+      for (let i = 0; i < d.length; i += 97) h = (h * 31 + d[i]) % 1000000007;
+    }
+    return h;
+  };
+  window.__digests = {
+    chess: () => {
+      const st = window.__viserSceneTree.getState(); let h = 7;
+      for (const name of Object.keys(st).filter(k => k.startsWith('/chessboard/')).sort()) {
+        const n = st[name]; const p = n.message.props;
+        h = (h * 31 + (n.visibility === false ? 1 : 2)) % 1000000007;
+        h = hashArrays(h, [p.vertices, p.faces, p.glb_data]);
+      }
+      return h;
+    },
+    spline: () => {
+      const n = (window.__viserSceneTree.getState())['/path/spline'];
+      if (!n) return 0;
+      const p = n.message.props;
+      return hashArrays(3, [p.points, p.positions]) + JSON.stringify(p).length;
+    },
+  };
+  window.__frame = () => (window.__viserTestpoints && window.__viserTestpoints.rendererInfo) ?
+                          window.__viserTestpoints.rendererInfo.render.frame : -1;
+}"""
+
+# start watching a layer: resolves with wall-clock ms when its new data was applied and when the
+# first frame after that was rendered (what the user sees)
+WATCH_JS = """([kind, timeoutMs]) => {
+  const old = window.__digests[kind]();
+  window.__watch = new Promise((resolve) => {
+    const t0 = Date.now(); let applied = null; let f0 = null;
+    function step() {
+      if (applied === null) {
+        if (window.__digests[kind]() !== old) { applied = Date.now(); f0 = window.__frame(); }
+      } else if (window.__frame() > f0) { resolve({applied, shown: Date.now()}); return; }
+      if (Date.now() - t0 > timeoutMs) { resolve({applied, shown: null}); return; }
+      requestAnimationFrame(step);
+    }
+    step();
+  });
+}"""
+
+# playback: distinct robot poses in frames the renderer actually drew, per second
 COUNT_POSES_JS = """(seconds) => new Promise((resolve) => {
-  const seen = [];
-  let last = null;
+  let changes = 0, last = null, lastFrame = window.__frame();
   const t0 = performance.now();
   function step() {
-    const e = window.__viserMutable.nodePoseData['/robot/body'];
-    const key = e ? e.position.map(v => v.toFixed(4)).join(',') : null;
-    if (key !== last) { seen.push(performance.now()); last = key; }
+    const f = window.__frame();
+    if (f > lastFrame) {
+      lastFrame = f;
+      const e = window.__viserMutable.nodePoseData['/robot/body'];
+      const key = e ? Array.from(e.position).map(v => v.toFixed(4)).join(',') : null;
+      if (key !== last) { changes++; last = key; }
+    }
     if (performance.now() - t0 < seconds * 1000) requestAnimationFrame(step);
-    else resolve({changes: seen.length, elapsed: (performance.now() - t0) / 1000});
+    else resolve({changes, elapsed: (performance.now() - t0) / 1000});
   }
   requestAnimationFrame(step);
-  setTimeout(() => resolve({changes: seen.length, elapsed: seconds, timeout: true}), seconds * 1000 + 5000);
+  setTimeout(() => resolve({changes, elapsed: seconds, timeout: true}), seconds * 1000 + 5000);
 })"""
 
 
@@ -82,10 +123,6 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def median_ms(xs):
-    return statistics.median(xs) * 1000.0 if xs else float("nan")
 
 
 def main(argv=None) -> int:
@@ -121,31 +158,38 @@ def main(argv=None) -> int:
         page.set_default_timeout(60000)
         page.goto(app.url)
         page.wait_for_function("() => window.__viserSceneTree && window.__viserPointer && "
-                               "window.__viserPointer.hasSceneClickFilter() && "
-                               "Object.keys(window.__viserSceneTree.getState()).includes('/chessboard/planes')")
+                               "window.__viserPointer.hasSceneClickFilter() && window.__viserTestpoints && "
+                               "Object.keys(window.__viserSceneTree.getState()).some(k => k.startsWith('/chessboard/'))")
+        page.evaluate(SETUP_JS)
         time.sleep(2.0)
-        res["idle_raf_fps"] = page.evaluate(RAF_RATE_JS, 2.0)
+        res["idle"] = page.evaluate(RAF_RATE_JS, 2.0)
+
+        def timed(kind, action, timeout_ms=10000):
+            """(applied ms, shown ms) after ``action`` (wall clock from just before it), or None."""
+            page.evaluate(WATCH_JS, [kind, timeout_ms])
+            t = time.time() * 1000.0
+            action()
+            out = page.evaluate("() => window.__watch")
+            if out["shown"] is None:
+                return None
+            return out["applied"] - t, out["shown"] - t
 
         # ---------------------------------------------------------- edit -> update
         page.get_by_role("tab", name="Tune").click()
         label = page.locator("label", has_text="h_max (m)").first
         slider = page.locator(f'[id="{label.get_attribute("for")}"] [role="slider"]')
         slider.focus()
-        lat = []
+        edit = []
         server_ms = []
         for r in range(args.repeats):
             app.worker.wait_idle(30)
-            time.sleep(0.3)
-            old = page.evaluate(DIGEST_JS, "/chessboard/planes")
-            t = time.perf_counter()
-            slider.press("End" if r % 2 == 0 else "Home")
-            page.wait_for_function(CHANGED_JS, arg=["/chessboard/planes", old], polling="raf", timeout=30000)
-            page.evaluate("() => new Promise(r => requestAnimationFrame(() => r()))")   # one frame drawn
-            lat.append(time.perf_counter() - t)
+            time.sleep(0.6)
+            app.last_latency_ms = None
+            out = timed("chess", lambda: slider.press("End" if r % 2 == 0 else "Home"))
+            if out is not None:
+                edit.append(out)
             if app.last_latency_ms is not None:
-                server_ms.append(app.last_latency_ms / 1000)
-        res["edit_to_update_ms"] = median_ms(lat)
-        res["edit_server_ms"] = median_ms(server_ms)
+                server_ms.append(app.last_latency_ms)
         slider.press("Home")
         for _ in range(9):     # back to the default 0.10 m (0.01 + 9 * 0.01)
             slider.press("ArrowRight")
@@ -155,41 +199,37 @@ def main(argv=None) -> int:
         page.get_by_role("tab", name="Goal").click()
         v = app.view
         x, y, _ = sess.robot_pose(v.k)
-        free = np.argwhere(v.analysis.occupancy.free) if hasattr(v.analysis.occupancy, "free") else None
-        og = v.analysis.occupancy.geometry
-        cand = og.index_to_world(free[:, 0], free[:, 1]) if free is not None and len(free) else np.array([[x + 1, y]])
+        occ = v.analysis.occupancy
+        reach = getattr(occ, "reachable", None)
+        free = np.argwhere(reach if reach is not None else ~occ.occupied)
+        cand = occ.geometry.index_to_world(free[:, 0], free[:, 1]) if len(free) else np.array([[x + 1, y]])
         d = np.hypot(cand[:, 0] - x, cand[:, 1] - y)
         target = cand[np.argmin(np.abs(d - 1.5))]
         z = float(np.nanmedian(v.emap.height))
         for c in app.server.get_clients().values():
             c.camera.position = (float(target[0]), float(target[1]) - 0.01, z + 4.0)
             c.camera.look_at = (float(target[0]), float(target[1]), z)
-        time.sleep(1.0)
+        time.sleep(1.5)
         box = page.locator("canvas").first.bounding_box()
         cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
-        lat = []
+        click = []
         statuses = []
         for r in range(args.repeats):
             app.worker.wait_idle(30)
-            time.sleep(0.3)
-            old = page.evaluate(DIGEST_JS, "/path/spline")
-            dx = (r % 3 - 1) * 15
-            t = time.perf_counter()
-            page.mouse.click(cx + dx, cy + 5 * (r % 2))
-            try:
-                page.wait_for_function(CHANGED_JS, arg=["/path/spline", old], polling="raf", timeout=10000)
-            except Exception:   # noqa: BLE001 - no path (no spline) for this click
-                statuses.append(app.view.plan.status if app.view.plan else "none")
-                continue
-            page.evaluate("() => new Promise(r => requestAnimationFrame(() => r()))")
-            lat.append(time.perf_counter() - t)
-            statuses.append(app.view.plan.status)
-        res["click_to_path_ms"] = median_ms(lat)
-        res["click_samples"] = len(lat)
-        res["click_statuses"] = statuses
+            time.sleep(0.6)
+            dx, dy = (r % 3 - 1) * 15, 6 * (r % 2)
+            out = timed("spline", lambda: page.mouse.click(cx + dx, cy + dy))
+            app.worker.wait_idle(30)
+            statuses.append(app.view.plan.status if app.view.plan else "none")
+            if out is not None:
+                click.append(out)
 
         # ---------------------------------------------------------- playback
+        t = time.perf_counter()
+        while len(app._analyses) < sess.n_frames and time.perf_counter() - t < 120:   # idle prefetch
+            time.sleep(0.2)
         app._set_initial_camera(app.recording)
+        time.sleep(1.0)
         app.timeline.set_fps(args.fps)
         app.timeline.loop = True
         app.panel.loop.value = True
@@ -202,17 +242,23 @@ def main(argv=None) -> int:
         app.timeline.pause()
         res["playback_client_fps"] = out["changes"] / out["elapsed"]
         res["playback_server_fps"] = (app.render_count - n0) / el
-        res["requested_fps"] = args.fps
         browser.close()
     app.stop()
 
-    print(f"browser (software WebGL, {args.viewport}) draws {res['idle_raf_fps']:.1f} frames/s with the scene idle")
-    print(f"edit -> update (h_max slider to new chessboard in the browser): median {res['edit_to_update_ms']:.0f} ms "
-          f"(server request -> sent {res['edit_server_ms']:.0f} ms), {args.repeats} repeats")
-    print(f"click -> path (terrain click to new spline in the browser):     median {res['click_to_path_ms']:.0f} ms "
-          f"({res['click_samples']} samples; plan statuses {res['click_statuses']})")
-    print(f"playback at {res['requested_fps']:.0f} frames/s requested: browser shows {res['playback_client_fps']:.1f} "
-          f"frames/s, server renders {res['playback_server_fps']:.1f} frames/s")
+    def fmt(xs, i):
+        v = [x[i] for x in xs]
+        return f"median {statistics.median(v):.0f} ms, max {max(v):.0f} ms" if v else "no sample"
+
+    print(f"browser (software WebGL, {args.viewport}): requestAnimationFrame {res['idle']['raf']:.0f}/s, "
+          f"{res['idle']['rendered']:.1f} frames/s rendered with the scene idle")
+    print(f"edit -> update (h_max key press -> new chessboard drawn in the browser): {fmt(edit, 1)} "
+          f"[data applied: {fmt(edit, 0)}; server request -> sent: median "
+          f"{statistics.median(server_ms) if server_ms else float('nan'):.0f} ms] ({len(edit)}/{args.repeats} samples)"
+          f"  target 200 ms")
+    print(f"click -> path (terrain click -> new spline drawn in the browser): {fmt(click, 1)} "
+          f"[data applied: {fmt(click, 0)}] ({len(click)}/{args.repeats} samples; plans {statuses})  target 150 ms")
+    print(f"playback at {args.fps:.0f} frames/s requested: the browser drew {res['playback_client_fps']:.1f} "
+          f"distinct frames/s, the server sent {res['playback_server_fps']:.1f} frames/s  target >= 10")
     return 0
 
 

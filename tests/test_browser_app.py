@@ -45,10 +45,25 @@ DIGEST_JS = """(name) => {
   const n = (window.__viserSceneTree.getState())[name];
   if (!n) return null;
   const p = n.message.props;
-  const d = p.glb_data || p._data || p.points;
+  const d = p.glb_data || p._data || p.points || p.vertices;
   if (!d) return JSON.stringify(p).length;
   let h = d.length;
   for (let i = 0; i < d.length; i += 97) h = (h * 31 + d[i]) % 1000000007;
+  return h;
+}"""
+# the chessboard: one plain mesh per class under /chessboard/ (vertices, faces, visibility)
+CHESS_JS = """() => {
+  const st = window.__viserSceneTree.getState();
+  let h = 7;
+  for (const name of Object.keys(st).filter(k => k.startsWith('/chessboard/')).sort()) {
+    const n = st[name]; const p = n.message.props;
+    h = (h * 31 + (n.visibility === false ? 1 : 2)) % 1000000007;
+    for (const d of [p.vertices, p.faces, p.glb_data]) {
+      if (!d) continue;
+      h = (h * 31 + d.length) % 1000000007;
+      for (let i = 0; i < d.length; i += 97) h = (h * 31 + d[i]) % 1000000007;
+    }
+  }
   return h;
 }"""
 
@@ -108,7 +123,8 @@ def test_page_connects_and_layers_exist(app, page):
     names = set(nodes(page))
     for layer in LAYERS:                                                  # every layer's group node
         assert f"/{layer}" in names, f"/{layer} missing from the client's scene; has {sorted(names)[:40]}"
-    for node in ("/chessboard/planes", "/cells/outlines", "/robot/body", "/robot/frustum", "/goal/marker",
+    assert any(n.startswith("/chessboard/") for n in names)              # one plain mesh per class present
+    for node in ("/cells/outlines", "/robot/body", "/robot/frustum", "/goal/marker",
                  "/path/spline"):                                         # content of the layers shown by default
         assert node in names, f"{node} missing from the client's scene; has {sorted(names)[:40]}"
     assert any(n.startswith("/terrain/tile_") for n in names)
@@ -135,8 +151,13 @@ def test_toggling_a_hidden_layer_on_shows_it_up_to_date(app, page):
 
 
 def test_h_max_slider_changes_chessboard(app, page):
+    app.set_frame(app.session.n_frames - 1)     # a map of several frames: classes with good measures
+    wait_for(lambda: app.view.k == app.session.n_frames - 1 and not app.worker.pending(), what="the last frame")
+    cls0 = app.view.analysis.chessboard.cls.copy()
     click_tab(page, "Tune")
-    before = digest(page, "/chessboard/planes")
+    wait_for(lambda: page.evaluate(CHESS_JS) == page.evaluate(CHESS_JS), what="a settled chessboard")
+    time.sleep(0.5)
+    before = page.evaluate(CHESS_JS)
     h0 = app.tuning.params.terrain.h_max_m
     label = page.locator("label", has_text="h_max (m)").first
     sid = label.get_attribute("for")
@@ -145,7 +166,10 @@ def test_h_max_slider_changes_chessboard(app, page):
     slider.press("End")
     wait_for(lambda: app.tuning.params.terrain.h_max_m > h0, what="h_max edit to reach the server")
     assert app.tuning.params.terrain.h_max_m == pytest.approx(0.5)
-    wait_for(lambda: digest(page, "/chessboard/planes") != before, what="new chessboard bytes in the client")
+    wait_for(lambda: not app.worker.pending() and app.view.analysis.chessboard.params.h_max_m == 0.5,
+             what="the new chessboard on the server")
+    assert (app.view.analysis.chessboard.cls != cls0).any(), "h_max 0.5 changed no class on this map"
+    wait_for(lambda: page.evaluate(CHESS_JS) != before, what="new chessboard meshes in the client")
     slider.press("Home")
     wait_for(lambda: app.tuning.params.terrain.h_max_m < 0.05, what="h_max back down")
 

@@ -1,0 +1,202 @@
+"""Live exploration in the app: drive :class:`pipeline.explore.Explorer` one cycle at a time.
+
+Free of viser so it is tested without a browser.  The app's worker calls
+:meth:`ExploreRun.cycle` once per job and draws the state it returns; pausing
+simply stops asking for cycles (the explorer's generator waits where it is),
+so a paused run resumes exactly where it stopped.  Everything the run computes
+is the pipeline's (``pipeline.explore``); this module only keeps the generator,
+the goal and the pause flag, and turns an :class:`~pipeline.explore.ExploreState`
+into the pieces the scene draws.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.errors import InputError
+from pipeline.params import Params
+
+PERCEPTION = {"stereo matching": "stereo", "true disparity (fast)": "truth"}
+
+
+def scenarios() -> tuple[str, ...]:
+    from pipeline.sim.world import SCENARIOS
+    return tuple(SCENARIOS)
+
+
+@dataclass(frozen=True)
+class ExploreAnalysis:
+    """What :class:`app.scene.SceneView` reads from an analysis (chessboard, occupancy, cells)."""
+
+    chessboard: object
+    occupancy: object
+    decomposition: object
+    timings_ms: dict
+
+
+class ExploreRun:
+    """One simulated world and (once a goal is set) one exploration run in it.
+
+    Parameters
+    ----------
+    scenario : str
+        One of :data:`pipeline.sim.world.SCENARIOS`.
+    seed : int
+        World layout (and the renderer's noise).
+    params : Params, optional
+        Used for the next run started (a running explorer keeps its own).
+    perception : {"stereo", "truth"}
+        As :class:`pipeline.explore.Explorer`.
+    """
+
+    def __init__(self, scenario: str, seed: int = 0, params: Params | None = None, perception: str = "stereo"):
+        from pipeline.sim.world import make_world
+        self.scenario = scenario
+        self.seed = int(seed)
+        self.params = params or Params()
+        self.perception = perception
+        self.world = make_world(scenario, self.seed)        # InputError for an unknown scenario
+        self.explorer = None
+        self.state = None                                   # last ExploreState
+        self.paused = False
+        self.goal: tuple[float, float] | None = None
+        self._gen = None
+        self._lock = threading.Lock()
+
+    # ------------------------------------------------------------ control
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        return self.world.geometry.extent
+
+    @property
+    def running(self) -> bool:
+        """A run exists and has not ended (paused or not)."""
+        return self._gen is not None and (self.state is None or self.state.status == "running")
+
+    @property
+    def finished(self) -> bool:
+        return self.state is not None and self.state.status != "running"
+
+    def check_goal(self, xy) -> tuple[float, float]:
+        """The goal as floats; InputError when it is not finite or lies outside the world."""
+        try:
+            g = (float(xy[0]), float(xy[1]))
+        except (TypeError, ValueError, IndexError):
+            raise InputError("goal", None, f"expected two numbers, got {xy!r}") from None
+        if not all(np.isfinite(g)):
+            raise InputError("goal", None, f"expected finite numbers, got {g}")
+        if not bool(self.world.geometry.contains_xy(np.asarray(g))):
+            x0, x1, y0, y1 = self.extent
+            raise InputError("goal", None, f"({g[0]:.2f}, {g[1]:.2f}) is outside the simulated world "
+                                           f"[{x0:.1f}, {x1:.1f}] x [{y0:.1f}, {y1:.1f}] m")
+        return g
+
+    def start(self, goal_xy=None, params: Params | None = None) -> None:
+        """A new run from the world's start pose toward ``goal_xy`` (the world's goal when None).
+
+        The explorer is built here (its ground-truth safety map takes a moment):
+        call it from the worker, not from a GUI callback.
+        """
+        from pipeline.explore import Explorer
+        g = self.check_goal(goal_xy if goal_xy is not None else self.world.goal_xy)
+        if params is not None:
+            self.params = params
+        ex = Explorer(self.world, g, self.params, seed=self.seed, perception=self.perception)
+        with self._lock:
+            self.explorer = ex
+            self.goal = g
+            self.state = None
+            self.paused = False
+            self._gen = ex.step()
+
+    def pause(self) -> None:
+        self.paused = True
+
+    def resume(self) -> None:
+        self.paused = False
+
+    def cycle(self):
+        """Run one cycle (capture, map, plan, act); returns the new state, or None when
+        there is nothing to do (no run, paused, or the run has ended)."""
+        with self._lock:
+            if self._gen is None or self.paused or self.finished:
+                return None
+            try:
+                st = next(self._gen)
+            except StopIteration:
+                self._gen = None
+                return None
+            self.state = st
+            return st
+
+    # ------------------------------------------------------------ drawing
+    def analysis(self):
+        """Chessboard, occupancy and cells of the last cycle's map (None before the first)."""
+        ex = self.explorer
+        prod = getattr(ex, "_products", None) if ex is not None else None
+        st = self.state
+        if st is None or st.chessboard is None:
+            return None
+        dec = getattr(st, "decomposition", None)
+        if dec is None and prod is not None:
+            dec = prod.decomposition
+        ms = dict(getattr(prod, "ms", {}) or {})
+        return ExploreAnalysis(st.chessboard, st.occupancy, dec, ms)
+
+    def shown_plan(self):
+        """The cycle's plan, with the path the rover actually follows (kept plans included)."""
+        st = self.state
+        if st is None or st.plan is None:
+            return None
+        p = st.plan
+        if st.path is not None and len(st.path):
+            path = np.asarray(st.path, dtype=np.float64)
+            if path.shape != np.asarray(p.path).shape or not np.allclose(path, p.path):
+                seg = np.diff(path[:, :2], axis=0)
+                p = dataclasses.replace(p, path=path, length_m=float(np.hypot(seg[:, 0], seg[:, 1]).sum()))
+        return p
+
+    def T_world_camera(self) -> np.ndarray | None:
+        """Camera pose of the last capture (where the shown images were taken)."""
+        ex = self.explorer
+        if ex is None or not ex.captures:
+            return None
+        return np.asarray(ex.captures[-1].T_world_body) @ ex.T_body_camera
+
+    def last_left(self):
+        ex = self.explorer
+        if ex is None or not ex.captures:
+            return None
+        return ex.captures[-1].left
+
+    def trajectory_xy(self) -> np.ndarray | None:
+        st = self.state
+        if st is None or st.trajectory is None or len(st.trajectory) == 0:
+            return None
+        return np.asarray(st.trajectory, dtype=np.float64)[:, 1:3]
+
+    def pose(self) -> tuple:
+        if self.state is not None:
+            return tuple(self.state.pose)
+        return tuple(float(v) for v in self.world.start_pose)
+
+    def summary_md(self) -> str:
+        """Markdown line of where the run is."""
+        st = self.state
+        if self.explorer is None:
+            return (f"**{self.scenario}** (seed {self.seed}): click a goal anywhere in the world, "
+                    "or press *Start with the world's goal*.")
+        if st is None:
+            return "starting …"
+        d = float(np.hypot(st.pose[0] - self.goal[0], st.pose[1] - self.goal[1]))
+        state = "paused" if (self.paused and st.status == "running") else st.status
+        line = (f"**{state}** · cycle {st.cycle} · {st.n_frames} frames · "
+                f"{self.explorer.distance_m:.2f} m driven · {d:.2f} m to the goal · "
+                f"collisions **{st.collisions}**\n\n{st.event}")
+        if st.status != "running":
+            line += f"\n\n{self.explorer.reason}"
+        return line

@@ -1,0 +1,97 @@
+"""Live exploration in the app (no browser): a scenario, a click far outside what is known,
+cycles drawn as they come, pause and resume, refused goals, replay as a recording."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from app_helpers import small_recording
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_explore_run_checks_goals_and_pauses():
+    from app.explore import ExploreRun
+    from pipeline.errors import InputError
+    run = ExploreRun("hidden_goal", 0, perception="truth")
+    x0, x1, y0, y1 = run.extent
+    with pytest.raises(InputError, match="outside the simulated world"):
+        run.check_goal((x1 + 5.0, y0))
+    with pytest.raises(InputError, match="finite"):
+        run.check_goal((np.nan, 0.0))
+    assert run.cycle() is None and not run.running            # no goal yet: nothing runs
+    assert "click a goal" in run.summary_md()
+    with pytest.raises(InputError):
+        ExploreRun("no_such_world")
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory):
+    from app.core import App
+    rec = small_recording(tmp_path_factory.mktemp("rec") / "field3", n_frames=3)
+    a = App(rec, port=free_port(), light=True, verbose=False, prefetch=False)
+    a.notes = []
+    a.notify = lambda title, body, client=None, color="red", seconds=8.0: a.notes.append((title, body))
+    assert a.worker.wait_idle(60)
+    yield a
+    a.stop()
+
+
+def wait_for(pred, timeout=120.0, what="condition"):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if pred():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def test_scenario_goal_click_cycles_pause_resume_replay(app, tmp_path):
+    app.open_scenario("hidden_goal", 0, perception="truth")
+    assert app.worker.wait_idle(60)
+    assert app.mode == "explore" and app.view is None
+    run = app.explore_run
+    x0, x1, y0, y1 = run.extent
+    assert "/bounds/outline" in app.scene._sent
+
+    app.notes.clear()
+    assert not app.explore_goal((x1 + 3.0, 0.0))                 # outside the world: refused, said why
+    assert app.notes and "outside" in app.notes[-1][1]
+
+    goal = run.world.goal_xy                                       # far outside what is known at the start
+    assert app.explore_goal(goal)
+    wait_for(lambda: run.state is not None and run.state.cycle >= 2 and app.view is not None, what="two cycles")
+    v = app.view
+    assert v.emap is not None and v.analysis is not None and v.analysis.decomposition is not None
+    assert v.goal == pytest.approx(tuple(goal))
+    assert v.plan is not None and v.plan.status in ("reached", "auxiliary", "no_path")
+    assert "/chessboard/free_good" in app.scene._sent or "/chessboard/free_poor" in app.scene._sent
+    assert app.scene.last_stats["tiles_total"] > 0
+
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    c = run.state.cycle
+    time.sleep(0.5)
+    assert app.worker.wait_idle(60) and run.state.cycle == c      # paused: no cycle runs
+    assert "paused" in run.summary_md()
+    app.explore_pause(False)
+    wait_for(lambda: run.state.cycle > c, what="a cycle after resuming")
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    assert not app.worker.errors, app.worker.errors
+
+    n = len(run.explorer.captures)
+    app.runs_dir = tmp_path
+    app.replay_explore()                                          # the captured frames, opened as a recording
+    assert app.worker.wait_idle(120)
+    assert app.mode == "recording" and app.session.n_frames == n
+    assert (tmp_path / "hidden_goal-seed0" / "summary.json").is_file()
+    assert not app.worker.errors, app.worker.errors
