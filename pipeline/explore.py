@@ -426,7 +426,7 @@ class Explorer:
         self.goal = tuple(float(v) for v in (goal_xy if goal_xy is not None else world.goal_xy))
         if camera is None or T_body_camera is None:
             from pipeline.sim.recordings import DEFAULT_CAMERA, DEFAULT_MOUNT
-            camera = camera or DEFAULT_CAMERA
+            camera = camera or scaled_camera(DEFAULT_CAMERA, ep.camera_scale)
             T_body_camera = DEFAULT_MOUNT if T_body_camera is None else T_body_camera
         self.camera = camera
         self.T_body_camera = np.asarray(T_body_camera, dtype=np.float64)
@@ -820,13 +820,21 @@ class Explorer:
         """A path to the frontier cell ``best`` (a reachable known cell), labelled auxiliary."""
         from pipeline.planning import plan_path
         (fx, fy), cost = best
-        p2 = plan_path(prod.occupancy, prod.decomposition, self.pose, (fx, fy), self.plan_params.planning)
-        if p2.status == "no_path" or len(p2.path) == 0 or p2.target is None:
-            return plan
         was = {"auxiliary": "the planner's auxiliary point", "no_path": "the planner's no_path"}.get(plan.status,
                                                                                                      plan.status)
         self._frontier_target = (fx, fy)
         self._frontier_look = self._look_point(self._fields, (fx, fy))
+        if math.hypot(fx - self.pose[0], fy - self.pose[1]) <= 0.1:
+            # the rover stands on it already: a zero-length path (no planner query for a
+            # start that equals its target)
+            return dataclasses.replace(
+                plan, status="auxiliary", goal=tuple(self.goal), target=(fx, fy),
+                path=np.array([self.pose], dtype=np.float64), length_m=0.0,
+                reason=f"At the frontier point ({fx:.2f}, {fy:.2f}), {cost:.2f} m from the goal on the optimistic "
+                       f"map (instead of {was}: {plan.reason})")
+        p2 = plan_path(prod.occupancy, prod.decomposition, self.pose, (fx, fy), self.plan_params.planning)
+        if p2.status == "no_path" or len(p2.path) == 0 or p2.target is None:
+            return plan
         return dataclasses.replace(
             p2, goal=tuple(self.goal), status="auxiliary",
             reason=f"Toward the frontier at ({fx:.2f}, {fy:.2f}), {cost:.2f} m from the rover to the goal on the "

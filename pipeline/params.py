@@ -158,6 +158,8 @@ class ExploreParams:
                                    "from and proposed again stops being a frontier, metres", min=0, max=20)
     safety_margin_m: float = _f(0.08, "the loop maps and plans with planning.robot_radius_m plus this margin "
                                 "(grazing plans), metres", min=0, max=2)
+    camera_scale: float = _f(1.0, "the explorer renders (and matches) its simulated camera at this fraction of "
+                             "the default 640x480, focal lengths scaled alike (same field of view)", min=0.1, max=2)
     back_off_m: float = _f(0.15, "when the guard blocks the same step twice the rover reverses this far "
                            "(guarded) before replanning, metres", min=0, max=2)
     frontier_switch_m: float = _f(0.25, "the loop drives toward a frontier cell instead of the planner's auxiliary "

@@ -43,7 +43,7 @@ def run_one(scenario: str, seed: int, params: Params, perception: str, write: Pa
     world = make_world(scenario, seed)
     t0 = time.perf_counter()
     ex = Explorer(world, None, params, seed=seed, perception=perception,
-                  camera=scaled_camera(DEFAULT_CAMERA, camera_scale))
+                  camera=scaled_camera(DEFAULT_CAMERA, camera_scale))  # same as explore.camera_scale
     s = ex.run()
     s["wall_s"] = round(time.perf_counter() - t0, 2)
     if write is not None:
@@ -74,7 +74,12 @@ def main(argv=None) -> int:
     rows = []
     for sc in args.scenarios:
         for seed in range(args.first_seed, args.first_seed + args.seeds):
-            s = run_one(sc, seed, params, args.perception, write, args.camera_scale)
+            try:
+                s = run_one(sc, seed, params, args.perception, write, args.camera_scale)
+            except Exception as e:  # a crash is a failed run, reported, never hidden
+                s = {"status": "error", "reason": f"{type(e).__name__}: {e}", "collisions": 0, "distance_m": 0.0,
+                     "shortest_m": None, "distance_ratio": None, "replans": 0, "auxiliary_points": 0, "cycles": 0,
+                     "cycle_ms_median": 0.0, "wall_s": 0.0, "scenario": sc, "seed": seed}
             rows.append(s)
             ratio = s.get("distance_ratio")
             print(f"{sc:<12}{seed:>5} {s['status']:<8}{s['collisions']:>5}{s['distance_m']:>8.2f}"
