@@ -51,6 +51,18 @@ Method
    correlation window, so their errors are not independent), floored at
    ``min_height_sigma_m ** 2``.
 
+   **Steep relief.**  Step 2 turns the horizontal (along-ray) error of a point
+   into height error with a nominal slope ``s``; next to a rock or wall edge
+   the frame's own height gradient ``g`` (largest height difference to a
+   4-neighbour cell of the same frame, per metre) is far steeper, and a point
+   that lands one cell off is off by the whole step.  The excess is charged to
+   the measurement: ``+ mean(var_h) * max(g^2 - s^2, 0) / min(n,
+   independent_points)`` with ``var_h = depth_var * |(R r_c)_xy|^2``.  Edge
+   cells measured from afar thus carry a large variance and are corrected by
+   later, nearer frames through the Kalman update instead of being locked in
+   by the gate (measured by ``scripts/bench_elevation_accuracy.py``: lower
+   RMSE on all four demo recordings).
+
    The benchmark script resamples ground truth to map cells with the same rule
    (noise-free), so map and truth are compared like for like.
 
@@ -290,6 +302,45 @@ def reduce_cells(key: np.ndarray, z: np.ndarray, var: np.ndarray, n_bins: int, *
     return bins, z_m, var_m, mixed_b
 
 
+def _edge_variance(key, hvar, bins, z_m, h, w, res, p) -> np.ndarray:
+    """Extra variance of per-cell measurements on steep local relief (module docstring, step 3).
+
+    The horizontal error of the points (``hvar``, m^2, along the rays) matters in
+    proportion to the local slope; ``horizontal_slope`` already charges a nominal slope,
+    this charges the excess of the frame's own height gradient (largest difference to a
+    4-neighbour, per metre) over it: ``mean(hvar) * (g^2 - s^2)+ / min(n, independent_points)``.
+
+    Parameters
+    ----------
+    key : int (N,)
+        Bin of each point in the frame's dense (h, w) box.
+    hvar : float32 (N,)
+        Horizontal (along-ray) position variance of each point, m^2.
+    bins : int64 (M,)
+        Occupied bins; ``z_m`` float64 (M,) their measurement heights, metres.
+    h, w : int
+        Shape of the frame's box; ``res`` the cell size, metres; ``p`` the ElevationParams.
+
+    Returns
+    -------
+    float64 (M,)
+        Variance to add to each bin's measurement, m^2 (0 on gentle relief).
+    """
+    nb = h * w
+    cnt = np.bincount(key, minlength=nb)[bins].astype(np.float64)
+    hv = np.bincount(key, hvar, minlength=nb)[bins] / cnt
+    dense = np.full((h + 2, w + 2), np.nan)
+    d = np.full(nb, np.nan)
+    d[bins] = z_m
+    dense[1:-1, 1:-1] = d.reshape(h, w)
+    c = dense[1:-1, 1:-1]
+    g = np.fmax(np.fmax(np.abs(c - dense[:-2, 1:-1]), np.abs(c - dense[2:, 1:-1])),
+                np.fmax(np.abs(c - dense[1:-1, :-2]), np.abs(c - dense[1:-1, 2:])))
+    g = np.nan_to_num(g.reshape(-1)[bins] / res, nan=0.0)
+    excess = np.maximum(g * g - p.horizontal_slope ** 2, 0.0)
+    return hv * excess / np.minimum(cnt, p.independent_points)
+
+
 # ---------------------------------------------------------------- mapper
 # channels of the tile pool (all float32; counters and indices are exact integers)
 _H, _P, _NA, _NI, _ND, _AH, _AP, _AN, _LF, _LC, _ODO, _NF = range(12)
@@ -441,8 +492,8 @@ class ElevationMapper:
             dx, dy, dz, cz, dvar = dx[ok], dy[ok], dz[ok], cz[ok], dvar[ok]
         # height variance (module docstring, step 2): R r_c = (R p_c) / Z
         iz2 = 1.0 / (cz * cz)
-        f2 = (dz * dz + np.float32(p.horizontal_slope ** 2) * (dx * dx + dy * dy)) * iz2
-        var = dvar * f2
+        hvar = dvar * (dx * dx + dy * dy) * iz2                 # horizontal (along-ray) variance
+        var = dvar * dz * dz * iz2 + np.float32(p.horizontal_slope ** 2) * hvar
         var += np.float32(p.min_height_sigma_m ** 2)
         wx, wy, wz = dx + t[0], dy + t[1], dz + t[2]
 
@@ -460,6 +511,7 @@ class ElevationMapper:
                                                    mixed_spread_m=p.mixed_spread_m,
                                                    min_var=p.min_height_sigma_m ** 2)
             bins = bins.astype(np.int64)
+            var_m = var_m + _edge_variance(key, hvar, bins, z_m, h, w, self.res, p)
             ci = bins // w + i0
             cj = bins % w + j0
         else:  # very sparse frame spread over a huge area: compact the keys by sorting

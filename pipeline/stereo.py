@@ -47,6 +47,7 @@ pixels.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -315,9 +316,23 @@ def _remove_speckles(d: np.ndarray, window_px: int, range_px: float) -> np.ndarr
     return (fixed == inval) & ~before
 
 
+class _Clock:
+    """Records milliseconds since the previous call under a name (no-op without a dict)."""
+
+    def __init__(self, out: dict | None):
+        self.out = out
+        self.t = time.perf_counter()
+
+    def __call__(self, name: str) -> None:
+        if self.out is not None:
+            t = time.perf_counter()
+            self.out[name] = self.out.get(name, 0.0) + (t - self.t) * 1e3
+            self.t = t
+
+
 # ------------------------------------------------------------------ stage
 def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams, *,
-                      max_disparity: int | None = None) -> DisparityResult:
+                      max_disparity: int | None = None, timings: dict | None = None) -> DisparityResult:
     """Filtered disparity and confidence of a rectified pair.
 
     Parameters
@@ -330,6 +345,9 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
     max_disparity : int, optional
         Largest disparity searched, pixels; overrides ``params.num_disparities``
         (the search range is rounded up to a multiple of 16).
+    timings : dict, optional
+        If given, filled with milliseconds per step: ``match``, ``texture``,
+        ``lr``, ``edges``, ``speckles``, ``confidence``.
 
     Returns
     -------
@@ -351,6 +369,7 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
     lg, rg = to_grey(left), to_grey(right)
     lo, n = _search_range(params, max_disparity, lg.shape[1])
     block = int(params.block_size) | 1
+    clock = _Clock(timings)
 
     matcher = _matcher(params.algorithm, lo, n, block, params)
     # StereoBM's own left-right check (disp12MaxDiff) works and costs nothing; SGBM's has no effect in
@@ -362,6 +381,7 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
     # a best match on either end of the search range is no verified minimum of the cost (typically a
     # textureless region, e.g. the sky, pulled to the range's end): drop it
     d[(d < lo + 1) | (d > lo + n - 2)] = np.nan
+    clock("match")
 
     # 1. texture test (StereoBM already applies texture_threshold itself)
     tex = _texture(lg, block)
@@ -372,6 +392,7 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
     if params.min_texture_snr > 0:
         floor = params.min_texture_snr * SOBEL_NOISE_GAIN * noise_sigma(lg)
         d[tex < floor] = np.nan
+    clock("texture")
 
     # 2. left-right consistency
     c_lr = np.ones(d.shape, np.float32)
@@ -387,6 +408,7 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
         scale = max(float(params.lr_max_diff_px), 0.25)
         c_lr = np.where(tested, np.exp(-0.5 * (np.nan_to_num(diff) / scale) ** 2),
                         UNCHECKED_LR_CONFIDENCE).astype(np.float32)
+    clock("lr")
 
     # 3. discontinuity suppression
     if params.edge_suppression:
@@ -396,9 +418,11 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
             k = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * band + 1, 2 * band + 1))
             edges = cv2.dilate(edges.view(np.uint8), k).view(bool)
         d[edges] = np.nan
+    clock("edges")
 
     # 4. speckles
     d[_remove_speckles(d, params.speckle_window_px, params.speckle_range_px)] = np.nan
+    clock("speckles")
 
     # confidence: texture x distance to holes/edges (in windows) x LR agreement
     valid = np.isfinite(d)
@@ -408,6 +432,7 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
     conf = (c_edge * c_tex * c_lr).astype(np.float32)
     np.clip(conf, 0.0, 1.0, out=conf)
     conf[~valid] = 0.0
+    clock("confidence")
     return DisparityResult(disparity=d, confidence=conf)
 
 
