@@ -1,0 +1,98 @@
+"""Closed-loop exploration (issue "Closed-loop exploration"): end-to-end runs in simulated worlds.
+
+Kept fast: the explorer's camera is rendered at half size (320x240, same field
+of view) and the hidden-goal / enclosure runs use the renderer's true disparity
+(``perception="truth"``), which isolates the loop and the planner from stereo
+errors; the stereo pipeline itself runs in the CLI test and in
+scripts/bench_explore.py.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+from scipy import ndimage
+
+from pipeline.explore import ExploreState, Explorer, scaled_camera
+from pipeline.grid import GridGeometry
+from pipeline.params import Params
+from pipeline.sim.recordings import DEFAULT_CAMERA
+from pipeline.sim.world import World, make_world
+
+HALF = scaled_camera(DEFAULT_CAMERA, 0.5)
+
+
+def _enclosed_world(goal=(3.0, 0.0), half=0.7, thickness=0.2, wall_h=0.3, size=(7.0, 5.0)) -> World:
+    """Gentle rough ground; the goal sits inside a closed square wall (taller than h_max)."""
+    g = GridGeometry((-1.0, -size[1] / 2), 0.02, (int(round(size[1] / 0.02)), int(round(size[0] / 0.02))))
+    x, y = g.cell_centers()
+    rng = np.random.default_rng(3)
+    ground = ndimage.gaussian_filter(0.01 * rng.standard_normal(g.shape), 2).astype(np.float32)
+    cheb = np.maximum(np.abs(x - goal[0]), np.abs(y - goal[1]))
+    ring = np.abs(cheb - half) <= thickness / 2
+    return World(geometry=g, height=ground + wall_h * ring, obstacle=ring, scenario="enclosed", seed=0,
+                 start_pose=(0.0, 0.0, 0.0), goal_xy=goal, ground=ground, texture_seed=5)
+
+
+def test_hidden_goal_reached_via_an_auxiliary_point_without_collision():
+    world = make_world("hidden_goal", 0)
+    ex = Explorer(world, None, Params(), camera=HALF, seed=0, perception="truth")
+    states = list(ex.step())
+    s = ex.summary()
+    assert all(isinstance(st, ExploreState) for st in states)
+    assert [st.cycle for st in states] == sorted(st.cycle for st in states)
+    assert states[-1].status == "reached" and s["status"] == "reached", s["reason"]
+    assert s["collisions"] == 0
+    # the goal starts out of sight behind the wall: at least one auxiliary point was driven to
+    assert s["auxiliary_points"] >= 1
+    assert any(p["adopted"] and p["plan"].get("status") == "auxiliary" for p in ex.plans)
+    assert math.hypot(ex.pose[0] - ex.goal[0], ex.pose[1] - ex.goal[1]) <= Params().explore.goal_tolerance_m
+    # the trajectory went around the wall, not through it (GT check at every control step)
+    traj = states[-1].trajectory
+    assert traj.shape[1] == 4 and not ex.safety.collides(traj[:, 1:3]).any()
+    assert s["shortest_m"] is not None and s["distance_m"] <= 1.5 * s["shortest_m"]
+
+
+def test_enclosed_goal_ends_no_path_with_a_reason():
+    world = _enclosed_world()
+    p = Params()
+    ex = Explorer(world, None, p, camera=HALF, seed=0, perception="truth")
+    s = ex.run()
+    assert s["status"] == "no_path", s
+    assert "enclose" in s["reason"] or "no path" in s["reason"].lower()
+    assert s["cycles"] < p.explore.max_cycles  # ended by the decision, not by the budget
+    assert s["collisions"] == 0
+    assert s["shortest_m"] is None  # the ground truth agrees: no path exists
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, "-m", "pipeline", *args], capture_output=True, text=True, timeout=600)
+
+
+def test_explore_cli_writes_a_valid_recording_and_summary(tmp_path):
+    out = tmp_path / "run"
+    r = _run("explore", "hidden_goal", "--goal", "5.0", "1.5", "--out", str(out), "--seed", "1", "--quiet",
+             "--set", "explore.max_cycles=2", "--set", "explore.camera_scale=0.5")
+    assert r.returncode == 0, r.stderr
+    summ = json.loads((out / "summary.json").read_text())
+    for k in ("status", "reason", "collisions", "distance_m", "shortest_m", "replans", "auxiliary_points",
+              "cycle_ms_median"):
+        assert k in summ
+    assert summ["status"] == "budget" and summ["collisions"] == 0 and summ["cycles"] == 2
+    assert summ["shortest_m"] > 0 and summ["goal"] == [5.0, 1.5]
+    traj = json.loads((out / "trajectory.json").read_text())
+    assert traj["columns"] == ["t", "x", "y", "yaw"] and len(traj["poses"]) > 1
+    plans = json.loads((out / "plans.json").read_text())
+    assert len(plans) == 2 and all("plan" in p for p in plans)
+    rec = json.loads((out / "recording" / "recording.json").read_text())
+    assert len(rec["frames"]) == summ["frames"] and rec["camera"]["width"] == 320
+    assert (out / "recording" / "ground_truth.npz").exists()
+    v = _run("validate", str(out / "recording"))
+    assert v.returncode == 0, v.stderr
+    # a goal outside the world is a user's mistake: exit 2, one line, no traceback
+    bad = _run("explore", "field", "--goal", "50", "0", "--out", str(tmp_path / "bad"), "--quiet")
+    assert bad.returncode == 2 and "--goal" in bad.stderr and "Traceback" not in bad.stderr
