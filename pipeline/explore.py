@@ -16,17 +16,45 @@ an in-place turn (face the goal at an auxiliary point; look around).
 
 Decisions after each plan
 -------------------------
+* Frontier choice (:meth:`Explorer._steer`).  Besides the planner's plan the
+  loop keeps an *optimistic map*: every unknown cell counted free, mapped
+  obstacles (raw occupied cells that are not unknown, blocked borders, and
+  poorly measured obstacle cells) inflated by the true robot radius, the
+  world's extent as the operating area.  On it, the geodesic distance to the
+  goal ``d_goal``; on the planner's reachable free space, the geodesic
+  distance from the rover ``d_rover``.  Frontier candidates are reachable
+  cells about ``planning.sight_distance_m`` from unknown optimistic-free
+  cells (nearer ones would put the unknown cell in the camera's blind zone),
+  ranked by ``d_rover + d_goal``.
+  - ``reached``: the plan is followed.
+  - the rover's cell is cut off from the goal on the optimistic map (mapped
+    obstacles enclose the goal): the plan becomes ``no_path`` with that reason.
+  - ``auxiliary``: the planner's auxiliary point is kept unless it is near an
+    exhausted place or the best frontier candidate is cheaper by
+    ``explore.frontier_switch_m`` (the planner ranks by straight-line distance
+    to the goal, which leads into dead ends behind walls); the frontier target
+    being driven to is kept while it stays within that margin of the best.
+  - planner ``no_path`` while the optimistic map still connects rover and goal
+    (a goal on known ground not yet connected, e.g. on top of a kerb): toward
+    the best frontier candidate.
 * ``reached``/``auxiliary``: keep the current path while its remainder is free
   in the new occupancy grid and the target has not moved; otherwise adopt the
   new plan (a *replan*).
-* at the end of an auxiliary path: turn toward the goal, capture, replan.  If
-  the planner keeps proposing an auxiliary point the rover has already stood
-  at and looked from, it looks around (in-place turns, one capture each); when
-  that brings nothing new either, the run ends ``no_path``.
-* ``no_path``: not final at once.  The rover keeps a still-free current path;
-  otherwise it looks around (captures toward other headings) and replans.  Only
-  ``explore.max_no_path_cycles`` consecutive ``no_path`` cycles after a
-  completed look-around end the run, with the planner's reason.
+* at the end of an auxiliary path: turn toward the goal (a frontier target:
+  toward its unknown cell with the smallest ``d_goal``), capture, replan.  If
+  the same point is proposed again, the unknown space within
+  ``explore.exhausted_radius_m`` of it is declared out of sight (for the
+  planner's own auxiliary points after looking 70 deg to either side), so the
+  frontier moves elsewhere.
+* ``no_path``: not final at once.  The rover keeps a still-free current path
+  (twice at most); drives to the reachable point nearest to the goal and looks
+  at the goal from there; looks around (in-place turns, one capture each).
+  Only ``explore.max_no_path_cycles`` more ``no_path`` cycles after that end
+  the run, with the reason.
+* Guard: the rover stops before a control step that would bring a mapped raw
+  obstacle within the robot radius (plus half a map cell); when the next plan
+  insists on the same step, it reverses up to ``explore.back_off_m`` (guarded)
+  and replans.
 
 Cold start (PLANNING_NOTES.md, "The blind zone at the start")
 ------------------------------------------------------------
@@ -356,6 +384,14 @@ class ExploreState:
         Frames captured so far.
     collisions : int
         Ground-truth collisions so far.
+    frontier : dict
+        The loop's frontier choice this cycle (:meth:`Explorer._steer`):
+        ``d_goal_rover`` (optimistic distance to the goal, m), ``frontier``
+        (best frontier candidate (x, y) or None), ``frontier_cost``,
+        ``aux_cost`` (the planner's auxiliary point's cost); empty when the plan
+        reached the goal.
+    look_xy : (x, y) or None
+        Where the rover will look at the end of its path (frontier targets).
     """
 
     cycle: int
@@ -371,6 +407,8 @@ class ExploreState:
     trajectory: np.ndarray | None = None
     n_frames: int = 0
     collisions: int = 0
+    frontier: dict = field(default_factory=dict)
+    look_xy: tuple | None = None
 
 
 @dataclass
@@ -413,9 +451,22 @@ class Explorer:
         ``"truth"`` uses the renderer's true disparity (fast tests, isolating
         the planner from stereo errors).
 
-    Use :meth:`step` (a generator yielding an :class:`ExploreState` after every
-    cycle, so an app can show and pause it) or :meth:`run`; then
-    :meth:`summary` and :meth:`write`.
+    Use :meth:`step` or :meth:`run`; then :meth:`summary` and :meth:`write`.
+
+    Driving it from an app::
+
+        ex = Explorer(world, goal_xy, params, perception="stereo")
+        it = ex.step()                 # a generator; nothing runs yet
+        st = next(it)                  # one cycle: capture, map, plan, one action
+        ...                            # pause = simply stop calling next(it)
+        st = next(it)                  # resume where it stopped
+        # StopIteration after the final state (st.status != "running");
+        # it.close() abandons a run.  ex.summary() / ex.write(dir) any time.
+
+    Every yielded :class:`ExploreState` is a snapshot (its arrays are copies or
+    new objects), so it can be shown while the next cycle runs in the same
+    thread afterwards.  The Explorer is not thread-safe: call ``next`` from one
+    thread at a time.
     """
 
     def __init__(self, world, goal_xy=None, params: Params | None = None, *, camera=None,
@@ -722,7 +773,6 @@ class Explorer:
 
     def _opt_cost(self, fields, xy) -> float:
         """rover -> xy (known space) -> goal (optimistic space), metres; inf when either part is cut off."""
-        g = self._products.occupancy.geometry if self._products is not None else None
         geo, (oi, oj) = fields["geo"], fields["off"]
         i, j = geo.world_to_index(np.asarray(xy, dtype=np.float64))
         i, j = int(i), int(j)
@@ -731,7 +781,6 @@ class Explorer:
         dr = fields["d_rover"]
         if not (0 <= i - oi < dr.shape[0] and 0 <= j - oj < dr.shape[1]):
             return math.inf
-        del g
         return float(dr[i - oi, j - oj] + fields["d_goal"][i, j])
 
     def _best_frontier(self, fields):
@@ -990,7 +1039,7 @@ class Explorer:
                             None if self._path is None else self._path.copy(),
                             prod.emap if prod else None, prod.chessboard if prod else None,
                             prod.occupancy if prod else None, np.asarray(self.traj, dtype=np.float64),
-                            len(self.captures), self.collisions)
+                            len(self.captures), self.collisions, dict(self._steer_info or {}), self._look_xy)
 
     # ----------------------------------------------------------- loop
     def step(self) -> Iterator[ExploreState]:
