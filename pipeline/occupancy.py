@@ -22,6 +22,14 @@ cells per chessboard cell edge, aligned to world multiples of the cell size):
    A blocked border marks the one-map-cell-wide line on *both* sides of the
    shared edge (a two-map-cell-wide wall, which 4- and 8-connected paths
    alike cannot cross, and which still leaves both cells' interiors free).
+   The same condition at the map resolution (``steps``, :func:`step_points`):
+   free ground map cells where the height changes by more than
+   ``terrain.max_step_m`` over a run of one to a few map cells (only runs over
+   which a climbable slope rises less than three quarters of max_step) are
+   raw-occupied too -- a kerb inside a chessboard cell tilts the cell's plane
+   instead of failing the border test, and the map smooths it over two or
+   three map cells.  Obstacle and unknown map cells are left out of the runs,
+   so a box's edge does not widen the box.
 3. **Footprint** (cold start, PLANNING_NOTES.md "The blind zone at the
    start"): when ``planning.footprint_known``, every map cell that the disk of
    ``planning.robot_radius_m`` around a visited pose overlaps is known
@@ -132,6 +140,9 @@ class OccupancyGrid:
         The chessboard this grid was built from (for :meth:`explain`).
     robot_radius_m, max_step_m : float
         The inflation radius and connection threshold used.
+    steps : ndarray of bool, shape (H, W)
+        Map cells of free ground marked by the map-resolution step test
+        (:func:`step_points`; part of ``raw``).
     """
 
     geometry: GridGeometry
@@ -157,6 +168,7 @@ class OccupancyGrid:
     chessboard: Chessboard | None = None
     robot_radius_m: float = 0.0
     max_step_m: float = 0.0
+    steps: np.ndarray = None
 
     @property
     def free(self) -> np.ndarray:
@@ -208,6 +220,10 @@ class OccupancyGrid:
         clear = float(self.clearance_m[i, j]) if self.clearance_m is not None else float("nan")
         fp = " (inside the footprint of a visited pose: known traversable)" if self.footprint[i, j] else ""
         if self.raw[i, j]:
+            if self.steps is not None and self.steps[i, j] and not self.blocked[i, j]:
+                return (f"{where} is occupied: the ground here rises by more than max_step "
+                        f"{self.max_step_m:.3f} m within a few map cells (a step such as a kerb, "
+                        f"inside or across chessboard cells).")
             if self.blocked[i, j]:
                 steps = []
                 if lj == k - 1 and cj + 1 < self.cell_geometry.cols and self.blocked_x[ci, cj]:
@@ -340,6 +356,65 @@ def _nearest(geo: GridGeometry, mask: np.ndarray, xy) -> tuple[int, int]:
     return int(fi[n]), int(fj[n])
 
 
+def _centres(cgeo: GridGeometry, H: int, W: int, res: float):
+    x = cgeo.origin_xy[0] + (np.arange(W) + 0.5) * res
+    y = cgeo.origin_xy[1] + (np.arange(H) + 0.5) * res
+    return np.broadcast_to(x[None, :], (H, W)), np.broadcast_to(y[:, None], (H, W))
+
+
+def step_points(z: np.ndarray, resolution_m: float, max_step_m: float, max_slope_deg: float) -> np.ndarray:
+    """Map cells where the known ground rises by more than ``max_step_m`` over a short run.
+
+    The connection condition compares neighbouring chessboard cells' planes at
+    their shared edge; a kerb *inside* a cell escapes it (the plane tilts across
+    the step) and, smoothed by the map over two or three map cells, it may also
+    pass the cell's slope test.  This test works at the map resolution: along
+    rows and columns, for runs of ``n = 1, 2, ...`` map cells as long as a
+    climbable slope rises less than ``0.75 * max_step_m`` over the run
+    (``n * res * tan(max_slope) <= 0.75 max_step``), a height difference of more
+    than ``max_step_m`` between the run's two ends is a step.  For ``n = 1`` both
+    cells are marked, for longer runs the cells strictly inside the run (the
+    step's smoothed face).  Every cell of a run must be known (NaN excludes it:
+    callers set obstacle, unknown and already-occupied cells to NaN, so steps
+    into an obstacle do not widen the obstacle).
+
+    Parameters
+    ----------
+    z : ndarray of float, shape (H, W)
+        Ground heights, NaN where not free known ground.
+    resolution_m, max_step_m, max_slope_deg : float
+
+    Returns
+    -------
+    ndarray of bool, shape (H, W)
+    """
+    z = np.asarray(z, dtype=np.float64)
+    out = np.zeros(z.shape, bool)
+    H, W = z.shape
+    rise = resolution_m * np.tan(np.radians(max_slope_deg))
+    n_max = max(1, int(np.floor(0.75 * max_step_m / max(rise, 1e-12))))
+    n_max = min(n_max, 4)
+    for zz, o in ((z, out), (z.T, out.T)):
+        finite = np.isfinite(zz)
+        for n in range(1, n_max + 1):
+            if zz.shape[1] <= n:
+                break
+            with np.errstate(invalid="ignore"):
+                big = np.abs(zz[:, n:] - zz[:, :-n]) > max_step_m
+            # every cell of the run known
+            run_ok = np.ones_like(big)
+            for m in range(n + 1):
+                run_ok &= finite[:, m:zz.shape[1] - n + m]
+            big &= run_ok
+            if n == 1:
+                o[:, :-1] |= big
+                o[:, 1:] |= big
+            else:
+                for m in range(1, n):
+                    o[:, m:zz.shape[1] - n + m] |= big
+    return out
+
+
 def inflate(raw: np.ndarray, resolution_m: float, radius_m: float, *, outside_occupied: bool = True):
     """Exact Euclidean inflation of an occupancy mask.
 
@@ -459,6 +534,14 @@ def build_occupancy(cb: Chessboard, params: Params, *, robot_xy=None, visited_xy
     blocked = F.reshape(h * k, w * k)
     raw |= blocked
 
+    # ---- 2b. steps between free ground map cells (inside cells too)
+    A, B, C = (_up(np.nan_to_num(v, nan=0.0), k) for v in (a, b, c))
+    X, Y = _centres(cgeo, h * k, w * k, res)
+    zf = resid.astype(np.float64) + A * X + B * Y + C
+    zf[raw | ~_up(ground, k)] = np.nan
+    steps = step_points(zf, res, params.terrain.max_step_m, params.terrain.max_slope_deg)
+    raw |= steps
+
     # ---- 3. footprint of visited poses is known traversable
     footprint = _footprint(fgeo, visited_fp, radius)
     raw &= ~footprint
@@ -503,5 +586,5 @@ def build_occupancy(cb: Chessboard, params: Params, *, robot_xy=None, visited_xy
         cell_geometry=cgeo, blocked_x=blocked_x, blocked_y=blocked_y, cell_offset=(top, left),
         robot_ij=robot_ij, anchor_ij=anchor_ij, robot_free=robot_free, island_ij=island_ij, cell_cls=cls,
         step_x=step_x.astype(np.float32), step_y=step_y.astype(np.float32), chessboard=cb,
-        robot_radius_m=radius, max_step_m=float(params.terrain.max_step_m),
+        robot_radius_m=radius, max_step_m=float(params.terrain.max_step_m), steps=steps,
     )

@@ -670,11 +670,17 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params) -> "Plan":
     gi, gj = int(math.floor(g_px[1])), int(math.floor(g_px[0]))
     in_map = 0 <= gi < H and 0 <= gj < W
     status = "reached"
-    if not in_map or unknown[gi, gj]:
+    radius_px = float(getattr(P, "robot_radius_m", 0.25)) / res
+    why_blocked = None
+    if in_map and not unknown[gi, gj] and blocked[gi, gj]:
+        why_blocked = _why_goal_blocked(occ, gi, gj, unknown, radius_px)
+    if not in_map or unknown[gi, gj] or why_blocked == "unknown":
         sight_px = float(P.sight_distance_m) / res
-        gap_px = float(getattr(P, "robot_radius_m", 0.25)) / res + 1.5
+        gap_px = radius_px + 1.5
         aux = auxiliary_point(decomp, reach_mask(), unknown, g_px, sight_px, gap_px)
-        what = "outside the map" if not in_map else "in unknown or poorly measured space"
+        what = ("outside the map" if not in_map else
+                "in unknown or poorly measured space" if unknown[gi, gj] else
+                "within the robot radius of unknown or poorly measured space (no known obstacle is that close)")
         if aux is None:
             near, dist = nearest_reachable(g_px)
             return fail(f"No path: the goal {_fmt(goal)} is {what} and no frontier to unknown space is "
@@ -694,6 +700,11 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params) -> "Plan":
             notes.insert(0, f"The goal {_fmt(goal)} is {what}; no reachable known point is "
                             f"{P.sight_distance_m:.2f} m from the unknown frontier, so the auxiliary point "
                             f"{_fmt(tw)} is the one nearest the goal among the farthest ({far:.2f} m).")
+    elif blocked[gi, gj] and why_blocked == "cut_off":
+        near, dist = nearest_reachable(g_px)
+        return fail(f"No path: the goal {_fmt(goal)} is on known free ground that is not connected to "
+                    f"the start (a step, a wall or an enclosed pocket is in between); the nearest reachable point is {_fmt(near)}, "
+                    f"{dist:.2f} m away.")
     elif blocked[gi, gj]:
         near, dist = nearest_reachable(g_px)
         return fail(f"No path: the goal {_fmt(goal)} is inside a known obstacle or its robot-radius margin; "
@@ -793,6 +804,34 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params) -> "Plan":
                 decomp.to_world(np.asarray(vias, dtype=np.float64).reshape(-1, 2)),
                 path, length, reason, cells, kap / res, decomp.to_world(poly),
                 target if status == "auxiliary" else None, method, corridor)
+
+
+def _why_goal_blocked(occ, gi, gj, unknown, radius_px):
+    """Why a known (not unknown) goal pixel is occupied: ``"obstacle"``, ``"unknown"`` or ``"cut_off"``.
+
+    Uses the occupancy layers when the grid has them (``raw``, ``inflated``):
+    free before hole filling -> ``"cut_off"``; no known raw-occupied pixel (raw
+    and not unknown) within the robot radius -> it is occupied only because
+    unknown space is that close -> ``"unknown"``; else ``"obstacle"``.
+    """
+    inflated = getattr(occ, "inflated", None)
+    if inflated is not None and not bool(np.asarray(inflated)[gi, gj]):
+        return "cut_off"
+    raw = getattr(occ, "raw", None)
+    if raw is None:
+        return "obstacle"
+    raw = np.asarray(raw, dtype=bool)
+    if raw is np.asarray(occ.occupied) or not raw[gi, gj] and not unknown.any():
+        return "obstacle"
+    if raw[gi, gj] and not unknown[gi, gj]:
+        return "obstacle"
+    r = int(math.ceil(radius_px)) + 1
+    H, W = raw.shape
+    i0, i1, j0, j1 = max(gi - r, 0), min(gi + r + 1, H), max(gj - r, 0), min(gj + r + 1, W)
+    ki, kj = np.nonzero(raw[i0:i1, j0:j1] & ~unknown[i0:i1, j0:j1])
+    if ki.size and (np.hypot(ki + i0 - gi, kj + j0 - gj) <= radius_px + 1e-9).any():
+        return "obstacle"
+    return "unknown"
 
 
 def _clamp_into(decomp, cell, p):

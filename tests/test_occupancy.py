@@ -128,6 +128,48 @@ def test_kerb_blocks_border_between_free_cells(step, blocked):
         np.testing.assert_allclose(segs[:, :, 0], 0.4)
 
 
+def _smoothed_kerb(height=0.12):
+    """A kerb at x = 0.6 m (a cell border), smoothed over 4 map cells as the stereo map does."""
+    z = np.zeros((16, 24), np.float32)
+    z[:, 10:16] = np.array([0.0, 0.25, 7 / 12, 11 / 12, 1.0, 1.0]) * height
+    z[:, 16:] = height
+    return z
+
+
+def test_smoothed_kerb_is_a_step_even_when_both_planes_tilt_over_it():
+    """0.12 m kerb read as 0, 0.03, 0.07, 0.11 m over 0.2 m: neither cell test nor border test sees it."""
+    cb, occ = occ_of(_smoothed_kerb(), params(), robot_xy=(0.1, 0.4))
+    # both cells beside the kerb are free, tilted planes under max_slope, residuals under h_max,
+    # and their planes meet at the shared edge: the connection condition passes
+    assert (cb.cls == TerrainClass.FREE_GOOD).all() and (cb.slope_deg < 20).all()
+    assert not occ.blocked_x.any() and not occ.blocked_y.any()
+    # the step test: runs of up to 3 map cells (a 20 deg slope rises 0.055 m over them) rising
+    # more than 0.08 m: columns 10->13 (0.11 m) and 11->14 (0.09 m) mark the cells inside them
+    expect = np.zeros((16, 24), bool)
+    expect[:, 11:14] = True
+    np.testing.assert_array_equal(occ.steps, expect)
+    np.testing.assert_array_equal(occ.raw, expect)
+    assert "rises by more than max_step" in occ.explain(5, 12)
+    assert occ.occupied[:, 14:].all() and not occ.occupied[:, :11].any()   # beyond it: a filled hole
+
+
+@pytest.mark.parametrize("deg", [5.0, 15.0])
+def test_climbable_slopes_and_small_steps_are_not_steps(deg):
+    x, _ = GridGeometry((0, 0), RES, (16, 16)).cell_centers()
+    _, occ = occ_of((np.tan(np.radians(deg)) * x).astype(np.float32), params(), robot_xy=(0.1, 0.4))
+    assert not occ.steps.any() and not occ.raw.any()
+    _, occ = occ_of(_smoothed_kerb(height=0.07), params(), robot_xy=(0.1, 0.4))
+    assert not occ.steps.any() and not occ.raw.any()
+
+
+def test_step_test_does_not_widen_an_obstacle():
+    z = np.zeros((16, 16), np.float32)
+    z[6:10, 6:10] = 0.3                       # a box: obstacle points only
+    _, occ = occ_of(z, params())
+    assert not occ.steps.any()
+    assert occ.raw.sum() == 16 and occ.raw[6:10, 6:10].all()
+
+
 def test_kerb_along_x_blocks_horizontal_borders_and_midpoint_rule():
     x, y = GridGeometry((0, 0), RES, (16, 16)).cell_centers()
     z = np.where(y > 0.4, 0.10, 0.0) + 0.05 * x     # step 0.10 m at y = 0.4, gentle ramp in x

@@ -143,8 +143,10 @@ def run(quick: bool = False) -> dict:
     """Run the benchmark, print a table, return the figures."""
     try:
         import skfmm
-    except ImportError:  # pragma: no cover - the test extra installs it
+    except ImportError:  # pragma: no cover
         skfmm = None
+        print("scikit-fmm is not installed (pip install scikit-fmm): no any-angle reference, "
+              "lengths are given against 8-connected grid A* only")
     from scipy.sparse.csgraph import dijkstra
     rng = np.random.default_rng(2026)
     n_q = 6 if quick else 20
@@ -155,7 +157,7 @@ def run(quick: bool = False) -> dict:
     results = {}
     print(f"{'density':>7} {'cells':>5} {'cells/free':>10} {'decomp':>8} | {'method':>6} {'query med':>9} "
           f"{'p90':>7} {'dec+q med':>9} | {'L/FMM med':>9} {'mean':>6} {'p90':>6} {'max':>6} | "
-          f"{'poly/FMM':>8} {'A*8/FMM':>7} {'straight legs':>13} {'coll':>4}")
+          f"{'poly/FMM':>8} {'L/A*8':>6} {'A*8/FMM':>7} {'straight legs':>13} {'coll':>4}")
     for dens in densities:
         raw = random_obstacles((400, 400), dens, rng)
         occ = inflate(raw, radius_m / res)
@@ -226,7 +228,8 @@ def run(quick: bool = False) -> dict:
                   f"{m['decomp_plus_query_ms_median']:>7.1f}ms | {m['length_over_fmm_median']:>9.3f} "
                   f"{m['length_over_fmm_mean']:>6.3f} {m['length_over_fmm_p90']:>6.3f} "
                   f"{m['length_over_fmm_max']:>6.3f} | {m['polyline_over_fmm_mean']:>8.3f} "
-                  f"{row['astar8_over_fmm_median']:>7.3f} {nst:>13d} {coll:>4d}")
+                  f"{m['length_over_astar8_mean']:>6.3f} {row['astar8_over_fmm_median']:>7.3f} "
+                  f"{nst:>13d} {coll:>4d}")
         results[f"{int(dens * 100)}%"] = row
     print(f"(peers per query: FMM {np.median([r['fmm_ms_median'] or np.nan for r in results.values()]):.1f} ms, "
           f"grid Dijkstra {np.median([r['grid_dijkstra_ms_median'] for r in results.values()]):.1f} ms; "
