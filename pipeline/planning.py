@@ -21,19 +21,39 @@ behind each choice):
   previous via-point (the method's rule).  ``'funnel'``: string pulling over the
   same border sequence, the simple stupid funnel algorithm (M. Mononen, 2010;
   Lee & Preparata 1984, "Euclidean shortest paths in the presence of
-  rectilinear barriers"), which gives the shortest path inside the corridor.
-  Either way, each straight piece joins two points of one convex cell, so the
-  polyline through the via-points is collision-free by construction.
+  rectilinear barriers"), which gives the shortest path inside the corridor;
+  when the target is in plain sight of the start (exact rasterisation) the
+  path goes straight, and the via-points are where a path crosses from one
+  cell into the next.  Either way, each straight piece joins two points of one
+  convex cell (or is checked exactly), so the polyline is collision-free.
+  Default ``'funnel'``: on the planning benchmark (400x400 random maps) its
+  mean length is 1.01-1.03x the fast-marching reference, the greedy rule's
+  1.16-1.20x.  Start and target points lying in a sliver of their cell
+  outside its safe trapezoid join the corridor directly when that segment is
+  free; a leg running along a border line (a U-turn through a cell) is lifted
+  a quarter pixel into the cell, off the pixel edge.
 * **Spline** -- a cubic spline (``scipy.interpolate.CubicSpline``, chord-length
   parameter) through the via-points, starting along the robot's heading when
   that heading points less than 45 degrees away from the first leg (else
-  along the first leg, after an in-place turn).  Every
-  sample, and every segment between consecutive samples, is checked exactly
-  against the grid (supercover rasterisation).  A leg whose curve leaves free
+  along the first leg, after an in-place turn).  Corners turning by more than
+  90 degrees split the spline: the robot arrives along one leg, turns in
+  place and leaves along the next (no loops).  Samples are at most
+  ``sample_spacing_m`` and 0.15 rad of heading apart.  Every sample, and every
+  segment between consecutive samples, is checked exactly against the grid
+  (supercover rasterisation), and so is followability: each sample's yaw must
+  point along the chord to the next sample (and the chord along the yaw it
+  arrives with) within 0.25 rad; a leg failing either is repaired.  A leg whose curve leaves free
   space is repaired by pinning the curve to the straight leg near its ends
   (two knots on the leg, moved closer to the corners on each retry); a leg that
   still collides becomes the straight leg, with an in-place turn at its
   corners.  A path that collides is never returned.
+* **Goal** -- unknown (or poorly measured, or off the map), or occupied only
+  because unknown space is within the robot radius: ``auxiliary``.  Inside a
+  known obstacle's margin, or on known free ground not connected to the
+  start: ``no_path``, the reason naming the nearest reachable point.  A start
+  inside an obstacle's margin escapes straight to the nearest free pixel when
+  that is at most ``start_escape_m`` away (said in the reason), else
+  ``no_path``.
 * **Unicycle** -- the path starts at the robot's position with its heading.
   When the first leg points elsewhere (or a straight leg was needed), the path
   holds two samples at the same position with different yaws: an in-place turn
@@ -759,9 +779,9 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params) -> "Plan":
     corridor = cells
     k0 = 1 if escape is not None else 0
     if method != "greedy":
-        # string pulling on the grid: the funnel gives the shortest path inside the
-        # corridor; where the corridor itself was a detour, skip corners the exact
-        # rasterisation sees past.  Via-points become the path's border crossings.
+        # the funnel gives the shortest path inside the corridor; when the target is in
+        # plain sight the corridor was a detour: go straight.  Via-points are the
+        # path's border crossings (on the corridor's borders unless it went straight).
         poly = _shortcut(poly, blocked, k0)
         vias, cells = _border_crossings(poly[k0:], lab)
         if not cells:      # cannot happen: the path starts on a free pixel
@@ -874,35 +894,19 @@ def _lift_edge_legs(poly, blocked, h=0.25):
     return np.asarray(out)
 
 
-def _shortcut(poly, blocked, k0=0, window=12):
-    """Greedy line-of-sight shortcut of a safe polyline (pixel coordinates).
+def _shortcut(poly, blocked, k0=0):
+    """The straight segment from vertex ``k0`` to the target when it touches no blocked pixel.
 
-    From each kept vertex (starting at ``k0``) jump to the farthest later vertex
-    among the next ``window`` (and the last) whose straight segment touches no
-    blocked pixel; the next vertex is always reachable (the polyline is safe), so
-    the result is safe and never longer (triangle inequality).
+    The funnel path is the shortest inside the corridor the graph search chose;
+    when that corridor bends although the target is in plain sight (the search's
+    entry-point costs are estimates), the straight segment is shorter and safe
+    (exact rasterisation).  Skipping only some corners gains little for its cost
+    (measured on the planning benchmark: 0.3 % of length for twice the query time).
     """
     n = len(poly)
-    if n - k0 < 3:
+    if n - k0 < 3 or segments_hit(poly[k0], poly[n - 1], blocked)[0]:
         return poly
-    out = list(range(k0 + 1))
-    i = k0
-    while i < n - 1:
-        if i + 2 > n - 1:
-            j = n - 1
-        elif not segments_hit(poly[i], poly[n - 1], blocked)[0]:
-            j = n - 1
-        else:
-            cand = np.arange(i + 2, min(n - 1, i + 2 + window))
-            j = i + 1
-            if cand.size:
-                hit = segments_hit(np.repeat(poly[i:i + 1], cand.size, axis=0), poly[cand], blocked)
-                free = cand[~hit]
-                if free.size:
-                    j = int(free.max())
-        out.append(j)
-        i = j
-    return poly[out]
+    return poly[list(range(k0 + 1)) + [n - 1]]
 
 
 def _border_crossings(poly, labels):
