@@ -128,7 +128,7 @@ class App:
         self._plans: dict = {}                    # (frame, goal, params) -> Plan
         self._last_edit_t = 0.0
         self._lock = threading.RLock()
-        self.scene = SceneView(self.server)
+        self.scene = SceneView(self.server, mesh_stride=2 if light else 1)
         self.worker = LatestWorker(on_error=self._on_error, idle=self._idle if prefetch else None)
         from app.gui import Panel
         self.panel = Panel(self)

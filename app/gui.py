@@ -91,6 +91,10 @@ class Panel:
                 self.color_mode = gui.add_dropdown("mesh colour", ("height", "chessboard class"),
                                                    initial_value="height")
                 self.color_mode.on_update(self._on_color_mode)
+                self.mesh_detail = gui.add_dropdown(
+                    "mesh detail", ("full", "half"), initial_value="half" if self.app.scene.mesh_stride > 1 else "full",
+                    hint="half: every other map cell (4x fewer triangles), for slow or software-rendered browsers")
+                self.mesh_detail.on_update(self._on_mesh_detail)
                 self.occ_raw = gui.add_checkbox("occupancy: raw", True)
                 self.occ_infl = gui.add_checkbox("occupancy: inflated", True)
                 self.occ_raw.on_update(self._on_occ)
@@ -380,6 +384,10 @@ class Panel:
 
     def _on_color_mode(self, ev) -> None:
         self.app.color_mode = "class" if self.color_mode.value.startswith("chessboard") else "height"
+        self.app.request_render()
+
+    def _on_mesh_detail(self, ev) -> None:
+        self.app.scene.mesh_stride = 2 if self.mesh_detail.value == "half" else 1
         self.app.request_render()
 
     def _on_occ(self, ev) -> None:

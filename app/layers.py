@@ -101,13 +101,28 @@ def tile_keys(geometry, tile_cells: int) -> list[tuple[int, int, slice, slice]]:
     return out
 
 
-def sub_map(emap, rows: slice, cols: slice):
-    """The part of an ElevationMap (every 2-D layer) inside ``rows`` x ``cols``."""
+def sub_map(emap, rows: slice, cols: slice, stride: int = 1):
+    """The part of an ElevationMap (every 2-D layer) inside ``rows`` x ``cols``.
+
+    ``stride`` > 1 keeps every stride-th cell (a coarser display mesh): the cells
+    kept are those whose *global* index (the map origin in cells plus the local
+    index) is a multiple of ``stride``, so neighbouring tiles still share their
+    border vertices; the coarse geometry puts each kept cell's centre where it was.
+    """
     from pipeline.grid import GridGeometry
     g = emap.geometry
     r = g.resolution_m
-    geo = GridGeometry((g.origin_xy[0] + cols.start * r, g.origin_xy[1] + rows.start * r), r,
-                       (rows.stop - rows.start, cols.stop - cols.start))
+    s = max(int(stride), 1)
+    if s > 1:
+        gi0 = int(round(g.origin_xy[1] / r))
+        gj0 = int(round(g.origin_xy[0] / r))
+        rows = slice(rows.start + (-(gi0 + rows.start)) % s, rows.stop, s)
+        cols = slice(cols.start + (-(gj0 + cols.start)) % s, cols.stop, s)
+    n_i = len(range(rows.start, rows.stop, s))
+    n_j = len(range(cols.start, cols.stop, s))
+    off = 0.5 * r - 0.5 * s * r          # centre of kept cell k stays at the fine cell's centre
+    geo = GridGeometry((g.origin_xy[0] + cols.start * r + off, g.origin_xy[1] + rows.start * r + off), s * r,
+                       (n_i, n_j))
     changes = {"geometry": geo}
     for f in dataclasses.fields(emap):
         v = getattr(emap, f.name)
@@ -260,12 +275,18 @@ def polygon_segments(polys: list[np.ndarray], step: float | None = 0.1) -> np.nd
         P = np.asarray(polys, dtype=np.float64)
         a = P.reshape(-1, 2)
         b = np.roll(P, -1, axis=1).reshape(-1, 2)
+        L = np.linalg.norm(b - a, axis=1)
+        keep = L > 1e-9                                   # degenerate edges (triangles) draw nothing
+        a, b, L = a[keep], b[keep], L[keep]
         if not step:
             return np.stack([a, b], axis=1)
-        n = int(np.clip(np.ceil(np.max(np.linalg.norm(b - a, axis=1)) / step), 1, 16))
-        t = np.linspace(0, 1, n + 1)
-        pts = a[:, None, :] + t[None, :, None] * (b - a)[:, None, :]      # (E, n+1, 2)
-        return np.stack([pts[:, :-1], pts[:, 1:]], axis=2).reshape(-1, 2, 2)
+        k = np.clip(np.ceil(L / step), 1, 16).astype(int)  # pieces per edge, by its own length
+        idx = np.repeat(np.arange(len(a)), k)
+        off = np.arange(int(k.sum())) - np.repeat(np.cumsum(k) - k, k)
+        d = (b - a)[idx]
+        p0 = a[idx] + (off / k[idx])[:, None] * d
+        p1 = a[idx] + ((off + 1) / k[idx])[:, None] * d
+        return np.stack([p0, p1], axis=1)
     segs = []
     for p in polys:
         a = p

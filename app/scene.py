@@ -58,8 +58,10 @@ def glb_bytes(mesh: trimesh.Trimesh) -> bytes:
 class SceneView:
     """Owns the scene nodes of one viser server (shared by every tab)."""
 
-    def __init__(self, server, tile_cells: int = TILE_CELLS, height_tol_m: float = 0.01, tile_budget: int = 8):
+    def __init__(self, server, tile_cells: int = TILE_CELLS, height_tol_m: float = 0.01, tile_budget: int = 8,
+                 mesh_stride: int = 1):
         self.server = server
+        self.mesh_stride = int(mesh_stride)      # 2: every other map cell in the mesh (4x fewer triangles)
         self.height_tol_m = height_tol_m
         self.tile_budget = tile_budget
         self.scene = server.scene
@@ -144,24 +146,25 @@ class SceneView:
         from pipeline.elevation import elevation_mesh
         emap = v.emap
         cb = v.analysis.chessboard if (v.analysis is not None and v.color_mode == "class") else None
-        mode_fp = (v.color_mode, v.zrange, None if cb is None else hash(np.asarray(cb.cls).tobytes()))
+        mode_fp = (v.color_mode, v.zrange, None if cb is None else hash(np.asarray(cb.cls).tobytes()),
+                   self.mesh_stride)
         keys = layers.tile_keys(emap.geometry, self.tile_cells)
         seen = set()
         todo = []
         for ti, tj, rows, cols in keys:
             key = (ti, tj)
             seen.add(key)
-            h = emap.height[rows, cols]
+            sub = layers.sub_map(emap, rows, cols, self.mesh_stride)
+            h = sub.height
             old = self._tiles.get(key)
             score = layers.tile_change(None if old is None else old[0], h, self.height_tol_m)
             if old is not None and old[2] != mode_fp:
                 score = max(score, 1.0)
             if score > 0 and np.isfinite(h).any():
-                todo.append((score, key, rows, cols))
+                todo.append((score, key, sub))
         todo.sort(key=lambda t: -t[0])
         budget = self.tile_budget if v.budget_limited else len(todo)
-        for score, key, rows, cols in todo[:budget]:
-            sub = layers.sub_map(emap, rows, cols)
+        for score, key, sub in todo[:budget]:
             mesh = elevation_mesh(sub)
             if len(mesh.faces) == 0:
                 continue
@@ -215,7 +218,7 @@ class SceneView:
         polys = layers.cell_polygons(dec)
         fp = hash((np.asarray(polys).tobytes(), id(v.emap)))
         if self._changed("/cells/outlines", fp):
-            segs = layers.lift_segments(v.emap, layers.polygon_segments(polys, step=0.25), 0.05)
+            segs = layers.lift_segments(v.emap, layers.polygon_segments(polys, step=0.5), 0.05)
             if len(segs):
                 self.scene.add_line_segments("/cells/outlines", segs, colors.CELL_OUTLINE_RGB,
                                              thickness=1.5, thickness_units="screen")

@@ -132,6 +132,9 @@ def main(argv=None) -> int:
     ap.add_argument("--play-seconds", type=float, default=6.0)
     ap.add_argument("--fps", type=float, default=10.0)
     ap.add_argument("--viewport", default="1280x720", help="browser window, WxH")
+    ap.add_argument("--click-tab", default="Goal", help="side-panel tab open during the click test")
+    ap.add_argument("--only", choices=("edit", "click", "play"), action="append",
+                    help="run only these measurements (repeatable)")
     args = ap.parse_args(argv)
 
     from playwright.sync_api import sync_playwright
@@ -151,6 +154,10 @@ def main(argv=None) -> int:
     app.worker.wait_idle(60)
 
     res = {}
+    edit, server_ms, click, statuses = [], [], [], []
+
+    def want(what):
+        return not args.only or what in args.only
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         vw, vh = (int(t) for t in args.viewport.split("x"))
@@ -175,73 +182,72 @@ def main(argv=None) -> int:
             return out["applied"] - t, out["shown"] - t
 
         # ---------------------------------------------------------- edit -> update
-        page.get_by_role("tab", name="Tune").click()
-        label = page.locator("label", has_text="h_max (m)").first
-        slider = page.locator(f'[id="{label.get_attribute("for")}"] [role="slider"]')
-        slider.focus()
-        edit = []
-        server_ms = []
-        for r in range(args.repeats):
+        if want("edit"):
+            page.get_by_role("tab", name="Tune").click()
+            label = page.locator("label", has_text="h_max (m)").first
+            slider = page.locator(f'[id="{label.get_attribute("for")}"] [role="slider"]')
+            slider.focus()
+            for r in range(args.repeats):
+                app.worker.wait_idle(30)
+                time.sleep(0.6)
+                app.last_latency_ms = None
+                out = timed("chess", lambda: slider.press("End" if r % 2 == 0 else "Home"))
+                if out is not None:
+                    edit.append(out)
+                if app.last_latency_ms is not None:
+                    server_ms.append(app.last_latency_ms)
+            slider.press("Home")
+            for _ in range(9):     # back to the default 0.10 m (0.01 + 9 * 0.01)
+                slider.press("ArrowRight")
             app.worker.wait_idle(30)
-            time.sleep(0.6)
-            app.last_latency_ms = None
-            out = timed("chess", lambda: slider.press("End" if r % 2 == 0 else "Home"))
-            if out is not None:
-                edit.append(out)
-            if app.last_latency_ms is not None:
-                server_ms.append(app.last_latency_ms)
-        slider.press("Home")
-        for _ in range(9):     # back to the default 0.10 m (0.01 + 9 * 0.01)
-            slider.press("ArrowRight")
-        app.worker.wait_idle(30)
 
         # ---------------------------------------------------------- click -> path
-        page.get_by_role("tab", name="Goal").click()
-        v = app.view
-        x, y, _ = sess.robot_pose(v.k)
-        occ = v.analysis.occupancy
-        reach = getattr(occ, "reachable", None)
-        free = np.argwhere(reach if reach is not None else ~occ.occupied)
-        cand = occ.geometry.index_to_world(free[:, 0], free[:, 1]) if len(free) else np.array([[x + 1, y]])
-        d = np.hypot(cand[:, 0] - x, cand[:, 1] - y)
-        target = cand[np.argmin(np.abs(d - 1.5))]
-        z = float(np.nanmedian(v.emap.height))
-        for c in app.server.get_clients().values():
-            c.camera.position = (float(target[0]), float(target[1]) - 0.01, z + 4.0)
-            c.camera.look_at = (float(target[0]), float(target[1]), z)
-        time.sleep(1.5)
-        box = page.locator("canvas").first.bounding_box()
-        cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
-        click = []
-        statuses = []
-        for r in range(args.repeats):
-            app.worker.wait_idle(30)
-            time.sleep(0.6)
-            dx, dy = (r % 3 - 1) * 15, 6 * (r % 2)
-            out = timed("spline", lambda: page.mouse.click(cx + dx, cy + dy))
-            app.worker.wait_idle(30)
-            statuses.append(app.view.plan.status if app.view.plan else "none")
-            if out is not None:
-                click.append(out)
+        if want("click"):
+            page.get_by_role("tab", name=args.click_tab).click()
+            v = app.view
+            x, y, _ = sess.robot_pose(v.k)
+            occ = v.analysis.occupancy
+            reach = getattr(occ, "reachable", None)
+            free = np.argwhere(reach if reach is not None else ~occ.occupied)
+            cand = occ.geometry.index_to_world(free[:, 0], free[:, 1]) if len(free) else np.array([[x + 1, y]])
+            d = np.hypot(cand[:, 0] - x, cand[:, 1] - y)
+            target = cand[np.argmin(np.abs(d - 1.5))]
+            z = float(np.nanmedian(v.emap.height))
+            for c in app.server.get_clients().values():
+                c.camera.position = (float(target[0]), float(target[1]) - 0.01, z + 4.0)
+                c.camera.look_at = (float(target[0]), float(target[1]), z)
+            time.sleep(1.5)
+            box = page.locator("canvas").first.bounding_box()
+            cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+            for r in range(args.repeats):
+                app.worker.wait_idle(30)
+                time.sleep(0.6)
+                dx, dy = (r % 3 - 1) * 15, 6 * (r % 2)
+                out = timed("spline", lambda: page.mouse.click(cx + dx, cy + dy))
+                app.worker.wait_idle(30)
+                statuses.append(app.view.plan.status if app.view.plan else "none")
+                if out is not None:
+                    click.append(out)
 
         # ---------------------------------------------------------- playback
-        t = time.perf_counter()
-        while len(app._analyses) < sess.n_frames and time.perf_counter() - t < 120:   # idle prefetch
-            time.sleep(0.2)
-        app._set_initial_camera(app.recording)
-        time.sleep(1.0)
-        app.timeline.set_fps(args.fps)
-        app.timeline.loop = True
-        app.panel.loop.value = True
-        app.timeline.seek(0)
-        app.timeline.play()
-        n0 = app.render_count
-        t = time.perf_counter()
-        out = page.evaluate(COUNT_POSES_JS, args.play_seconds)
-        el = time.perf_counter() - t
-        app.timeline.pause()
-        res["playback_client_fps"] = out["changes"] / out["elapsed"]
-        res["playback_server_fps"] = (app.render_count - n0) / el
+        if want("play"):
+            t = time.perf_counter()
+            while len(app._analyses) < sess.n_frames and time.perf_counter() - t < 120:   # idle prefetch
+                time.sleep(0.2)
+            app._set_initial_camera(app.recording)
+            time.sleep(1.0)
+            app.timeline.set_fps(args.fps)
+            app.timeline.loop = True
+            app.panel.loop.value = True
+            app.timeline.seek(0)
+            app.timeline.play()
+            n0 = app.render_count
+            t = time.perf_counter()
+            out = page.evaluate(COUNT_POSES_JS, args.play_seconds)
+            el = time.perf_counter() - t
+            app.timeline.pause()
+            res["playback_client_fps"] = out["changes"] / out["elapsed"]
+            res["playback_server_fps"] = (app.render_count - n0) / el
         browser.close()
     app.stop()
 
@@ -251,14 +257,17 @@ def main(argv=None) -> int:
 
     print(f"browser (software WebGL, {args.viewport}): requestAnimationFrame {res['idle']['raf']:.0f}/s, "
           f"{res['idle']['rendered']:.1f} frames/s rendered with the scene idle")
-    print(f"edit -> update (h_max key press -> new chessboard drawn in the browser): {fmt(edit, 1)} "
-          f"[data applied: {fmt(edit, 0)}; server request -> sent: median "
-          f"{statistics.median(server_ms) if server_ms else float('nan'):.0f} ms] ({len(edit)}/{args.repeats} samples)"
-          f"  target 200 ms")
-    print(f"click -> path (terrain click -> new spline drawn in the browser): {fmt(click, 1)} "
-          f"[data applied: {fmt(click, 0)}] ({len(click)}/{args.repeats} samples; plans {statuses})  target 150 ms")
-    print(f"playback at {args.fps:.0f} frames/s requested: the browser drew {res['playback_client_fps']:.1f} "
-          f"distinct frames/s, the server sent {res['playback_server_fps']:.1f} frames/s  target >= 10")
+    if want("edit"):
+        print(f"edit -> update (h_max key press -> new chessboard drawn in the browser): {fmt(edit, 1)} "
+              f"[data applied: {fmt(edit, 0)}; server request -> sent: median "
+              f"{statistics.median(server_ms) if server_ms else float('nan'):.0f} ms] ({len(edit)}/{args.repeats} samples)"
+              f"  target 200 ms")
+    if want("click"):
+        print(f"click -> path (terrain click -> new spline drawn in the browser): {fmt(click, 1)} "
+              f"[data applied: {fmt(click, 0)}] ({len(click)}/{args.repeats} samples; plans {statuses})  target 150 ms")
+    if want("play"):
+        print(f"playback at {args.fps:.0f} frames/s requested: the browser drew {res['playback_client_fps']:.1f} "
+              f"distinct frames/s, the server sent {res['playback_server_fps']:.1f} frames/s  target >= 10")
     return 0
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from app import colors, layers
 from app.core import map_server_files
@@ -90,6 +91,33 @@ def test_chessboard_quads_lie_on_their_planes():
     assert v.shape == (4, 3) and f.shape == (2, 3)         # the unknown cell is left out
     np.testing.assert_allclose(v[:, 2], 0.1 * v[:, 0] + 1.0, atol=1e-6)
     assert tuple(c[0, :3]) == colors.CLASS_COLORS[1][1]
+
+
+def test_sub_map_stride_keeps_cell_centres_and_shared_borders():
+    h = np.random.default_rng(0).normal(0, 0.1, (40, 50)).astype(np.float32)
+    h[5:9, 7:20] = np.nan
+    em = _emap(h, origin=(-0.35, 0.05), res=0.05)      # origin at odd global cell indices
+    keys = layers.tile_keys(em.geometry, 8)
+    subs = [layers.sub_map(em, r, c, 2) for _, _, r, c in keys]
+    for s in subs:
+        assert s.geometry.resolution_m == pytest.approx(0.1)
+        # every kept vertex sits on a fine cell centre whose global index is even, with that cell's height
+        ii, jj = np.nonzero(np.isfinite(s.height))
+        xy = s.geometry.index_to_world(ii, jj)
+        fi, fj = em.geometry.world_to_index(xy)
+        np.testing.assert_allclose(em.geometry.index_to_world(fi, fj), xy, atol=1e-9)
+        gi = np.round(em.geometry.origin_xy[1] / 0.05).astype(int) + fi
+        gj = np.round(em.geometry.origin_xy[0] / 0.05).astype(int) + fj
+        assert (gi % 2 == 0).all() and (gj % 2 == 0).all()
+        np.testing.assert_allclose(s.height[ii, jj], em.height[fi, fj])
+
+
+def test_polygon_segments_split_each_edge_by_its_length():
+    trap = np.array([[0, 0], [2, 0], [2, 0.1], [0, 0.1]], float)
+    segs = layers.polygon_segments([trap], step=0.5)
+    assert segs.shape == (4 + 1 + 4 + 1, 2, 2)
+    tri = np.array([[0, 0], [1, 0], [1, 0], [0, 1]], float)          # a degenerate edge draws nothing
+    assert layers.polygon_segments([tri], step=None).shape == (3, 2, 2)
 
 
 def test_polygon_segments_close_each_outline():
