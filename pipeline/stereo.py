@@ -181,15 +181,19 @@ def _matcher(algorithm: str, lo: int, n: int, block: int, params: StereoParams, 
     return m
 
 
-def _run(matcher, left: np.ndarray, right: np.ndarray, lo: int, n: int, pad: bool) -> np.ndarray:
-    """float32 disparity (NaN invalid) of ``left`` against ``right`` (both grey uint8)."""
+def _run_raw(matcher, left: np.ndarray, right: np.ndarray, lo: int, n: int, pad: bool) -> np.ndarray:
+    """int16 (H, W) fixed-point disparity (x16; below ``lo * 16`` = none) of ``left`` against ``right``."""
     p = n + max(lo, 0) if pad else 0
     if p:
         left = cv2.copyMakeBorder(left, 0, 0, p, 0, cv2.BORDER_REPLICATE)
         right = cv2.copyMakeBorder(right, 0, 0, p, 0, cv2.BORDER_REPLICATE)
     raw = matcher.compute(left, right)
-    if p:
-        raw = raw[:, p:]
+    return raw[:, p:] if p else raw
+
+
+def _run(matcher, left: np.ndarray, right: np.ndarray, lo: int, n: int, pad: bool) -> np.ndarray:
+    """float32 disparity (NaN invalid) of ``left`` against ``right`` (both grey uint8)."""
+    raw = _run_raw(matcher, left, right, lo, n, pad)
     d = raw.astype(np.float32) * np.float32(1.0 / 16.0)
     d[raw < lo * 16] = np.nan
     return d
@@ -265,15 +269,16 @@ def _lr_difference(d_left: np.ndarray, d_right: np.ndarray):
     return np.abs(dr - d_left), outside
 
 
-def _edge_mask(d: np.ndarray, jump_px: float) -> np.ndarray:
-    """bool (H, W): depth discontinuities, where valid disparities in a 3x3 neighbourhood span > jump_px."""
-    finite = np.isfinite(d)
-    hi = np.where(finite, d, np.float32(-1e6)).astype(np.float32)
-    lo = np.where(finite, d, np.float32(1e6)).astype(np.float32)
+def _edge_mask(raw: np.ndarray, valid: np.ndarray, jump_px: float) -> np.ndarray:
+    """bool (H, W): depth discontinuities, where valid disparities in a 3x3 neighbourhood span > jump_px.
+
+    ``raw`` is the matcher's int16 fixed-point disparity (x16), ``valid`` the pixels that hold one.
+    """
     k = np.ones((3, 3), np.uint8)
-    mx = cv2.dilate(hi, k)
-    mn = cv2.erode(lo, k)
-    return (mx - mn > jump_px) & (mx > -1e5) & (mn < 1e5)
+    mx = cv2.dilate(np.where(valid, raw, np.int16(-32768)), k)
+    mn = cv2.erode(np.where(valid, raw, np.int16(32767)), k)
+    # saturating int16 difference: exact wherever both ends are real disparities (|d| < 2048 px)
+    return (cv2.subtract(mx, mn) > int(np.floor(jump_px * 16))) & (mx > -32768) & (mn < 32767)
 
 
 def _texture(grey: np.ndarray, block: int) -> np.ndarray:
@@ -303,17 +308,6 @@ def noise_sigma(grey: np.ndarray) -> float:
 
 #: mean |Sobel x| of pure Gaussian noise of unit sigma (the Sobel x kernel's L2 norm sqrt(12) x sqrt(2/pi))
 SOBEL_NOISE_GAIN = float(np.sqrt(12.0) * np.sqrt(2.0 / np.pi))
-
-
-def _remove_speckles(d: np.ndarray, window_px: int, range_px: float) -> np.ndarray:
-    """bool (H, W): pixels of connected blobs smaller than ``window_px`` (cv2.filterSpeckles)."""
-    if window_px <= 0:
-        return np.zeros(d.shape, bool)
-    inval = np.int16(-32768)
-    fixed = np.where(np.isfinite(d), np.rint(d * 16.0), inval).astype(np.int16)
-    before = fixed == inval
-    cv2.filterSpeckles(fixed, int(inval), int(window_px), max(1, int(round(range_px * 16.0))))
-    return (fixed == inval) & ~before
 
 
 class _Clock:
@@ -377,25 +371,28 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
     builtin_lr = params.lr_check and params.algorithm == "bm" and params.lr_matcher == "bm"
     if builtin_lr:
         matcher.setDisp12MaxDiff(max(1, int(round(params.lr_max_diff_px))))
-    d = _run(matcher, lg, rg, lo, n, params.pad_left_border)
+    raw = _run_raw(matcher, lg, rg, lo, n, params.pad_left_border)
     # a best match on either end of the search range is no verified minimum of the cost (typically a
-    # textureless region, e.g. the sky, pulled to the range's end): drop it
-    d[(d < lo + 1) | (d > lo + n - 2)] = np.nan
+    # textureless region, e.g. the sky, pulled to the range's end): drop it (with the matcher's "none")
+    valid = (raw >= (lo + 1) * 16) & (raw <= (lo + n - 2) * 16)
     clock("match")
 
-    # 1. texture test (StereoBM already applies texture_threshold itself)
+    # 1. texture test (StereoBM already applies texture_threshold itself) ...
     tex = _texture(lg, block)
+    floor = 0.0
     if params.algorithm == "sgbm" and params.texture_threshold > 0:
-        d[tex * (block * block) < params.texture_threshold] = np.nan
+        floor = params.texture_threshold / float(block * block)
     # ... and relative to the image noise: a window whose gradients are no stronger than the sensor noise
     # carries no match (it only inherits one from a textured neighbour: e.g. sky above a wall)
     if params.min_texture_snr > 0:
-        floor = params.min_texture_snr * SOBEL_NOISE_GAIN * noise_sigma(lg)
-        d[tex < floor] = np.nan
+        floor = max(floor, params.min_texture_snr * SOBEL_NOISE_GAIN * noise_sigma(lg))
+    if floor > 0:
+        valid &= tex >= np.float32(floor)
+    d = np.where(valid, raw * np.float32(1.0 / 16.0), np.float32(np.nan)).astype(np.float32, copy=False)
     clock("texture")
 
     # 2. left-right consistency
-    c_lr = np.ones(d.shape, np.float32)
+    c_lr = None
     if params.lr_check and not builtin_lr:
         d_right = _right_view_disparity(lg, rg, lo, n, params)
         diff, outside = _lr_difference(d, d_right)
@@ -404,7 +401,9 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
             reject = ~tested | (diff > params.lr_max_diff_px)
         else:
             reject = tested & (diff > params.lr_max_diff_px)
-        d[reject | outside] = np.nan
+        reject |= outside
+        d[reject] = np.nan
+        valid &= ~reject
         scale = max(float(params.lr_max_diff_px), 0.25)
         c_lr = np.where(tested, np.exp(-0.5 * (np.nan_to_num(diff) / scale) ** 2),
                         UNCHECKED_LR_CONFIDENCE).astype(np.float32)
@@ -412,24 +411,32 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
 
     # 3. discontinuity suppression
     if params.edge_suppression:
-        edges = _edge_mask(d, params.edge_jump_px)
+        edges = _edge_mask(raw, valid, params.edge_jump_px)
         band = int(block * params.edge_band_scale)
         if band > 0:
             k = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * band + 1, 2 * band + 1))
             edges = cv2.dilate(edges.view(np.uint8), k).view(bool)
-        d[edges] = np.nan
+        valid &= ~edges
     clock("edges")
 
-    # 4. speckles
-    d[_remove_speckles(d, params.speckle_window_px, params.speckle_range_px)] = np.nan
+    # 4. speckles (on the matcher's own fixed-point output, as cv2.filterSpeckles expects)
+    if params.speckle_window_px > 0:
+        inval = np.int16(-32768)
+        fixed = np.where(valid, raw, inval)
+        cv2.filterSpeckles(fixed, int(inval), int(params.speckle_window_px),
+                           max(1, int(round(params.speckle_range_px * 16.0))))
+        valid &= fixed != inval
+    d[~valid] = np.nan
     clock("speckles")
 
     # confidence: texture x distance to holes/edges (in windows) x LR agreement
-    valid = np.isfinite(d)
     dist = cv2.distanceTransform(valid.view(np.uint8), cv2.DIST_L2, 3)
-    c_edge = np.minimum(dist / float(block), 1.0)
-    c_tex = 1.0 - np.exp(-tex / TEXTURE_SCALE)
-    conf = (c_edge * c_tex * c_lr).astype(np.float32)
+    conf = np.minimum(dist * np.float32(1.0 / block), np.float32(1.0))
+    c_tex = np.exp(tex * np.float32(-1.0 / TEXTURE_SCALE))
+    np.subtract(np.float32(1.0), c_tex, out=c_tex)
+    conf *= c_tex
+    if c_lr is not None:
+        conf *= c_lr
     np.clip(conf, 0.0, 1.0, out=conf)
     conf[~valid] = 0.0
     clock("confidence")
