@@ -35,6 +35,8 @@ from pipeline.session import run_recording
 from pipeline.sim.recordings import make_recording
 from pipeline.sim.world import make_world
 
+pytestmark = pytest.mark.slow      # renders 4 x 8 stereo frames (about 30-90 s)
+
 SCENARIOS = ("field", "passage", "hidden_goal", "kerb")
 N_FRAMES = 8
 SEED = 0

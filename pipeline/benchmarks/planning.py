@@ -216,6 +216,7 @@ def run(quick: bool = False) -> dict:
             m = {"query_ms_median": float(np.median(tq)), "query_ms_p90": float(np.percentile(tq, 90)),
                  "query_ms_max": float(tq.max()),
                  "decomp_plus_query_ms_median": t_dec + float(np.median(tq)),
+                 "decomp_plus_query_ms_p90": t_dec + float(np.percentile(tq, 90)),
                  "length_over_fmm_median": float(np.nanmedian(rat)), "length_over_fmm_mean": float(np.nanmean(rat)),
                  "length_over_fmm_p90": float(np.nanpercentile(rat, 90)), "length_over_fmm_max": float(np.nanmax(rat)),
                  "polyline_over_fmm_mean": float(np.nanmean(prat)),
