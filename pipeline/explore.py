@@ -1242,6 +1242,7 @@ class Explorer:
                 "auxiliary_points": len(self.aux_targets),
                 "cycle_ms_median": round(float(np.median(self.cycle_ms)), 2) if self.cycle_ms else 0.0,
                 # extras (readers ignore unknown keys)
+                "success": bool(self.status == "reached" and self.collisions == 0),
                 "cycles": int(self.cycle), "frames": len(self.captures), "sim_time_s": round(self.t, 3),
                 "goal": [float(v) for v in self.goal], "start": [float(v) for v in self.start_pose],
                 "final_pose": [float(v) for v in self.pose],

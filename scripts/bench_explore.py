@@ -6,8 +6,9 @@ table reports per run: status, ground-truth collisions, distance driven, the
 ground-truth shortest path (16-connected Dijkstra on the robot-centre free
 space, <= 2.7 % above Euclidean), their ratio, replans, auxiliary points,
 cycles and the median wall time of one cycle (render + stereo + fusion +
-terrain + occupancy + decomposition + planning).  Totals: success rate,
-collisions, mean distance ratio over successful runs, median cycle time.
+terrain + occupancy + decomposition + planning).  Totals: success rate
+(arrived with zero ground-truth collisions), collisions, mean distance ratio
+over successful runs, median cycle time.
 
 Targets (issue "Closed-loop exploration"): >= 90 % success, zero collisions,
 distance <= 1.3 x shortest on average.
@@ -87,7 +88,8 @@ def main(argv=None) -> int:
                   f"{s['auxiliary_points']:>4}{s['cycles']:>5}{s['cycle_ms_median']:>8.0f}{s['wall_s']:>8.1f}  "
                   f"{s['reason'][:70]}", flush=True)
     n = len(rows)
-    ok = [r for r in rows if r["status"] == "reached"]
+    # success: arrived with no ground-truth collision (a collision is a failure, never ignored)
+    ok = [r for r in rows if r["status"] == "reached" and r["collisions"] == 0]
     ratios = [r["distance_ratio"] for r in ok if r.get("distance_ratio")]
     totals = {
         "runs": n,
@@ -116,7 +118,7 @@ def main(argv=None) -> int:
     for r in rows:
         by.setdefault(r["scenario"], []).append(r)
     for sc, rs in by.items():
-        okk = [r for r in rs if r["status"] == "reached"]
+        okk = [r for r in rs if r["status"] == "reached" and r["collisions"] == 0]
         rr = [r["distance_ratio"] for r in okk if r.get("distance_ratio")]
         print(f"  {sc:<12} success {len(okk)}/{len(rs)}  collisions {sum(r['collisions'] for r in rs)}  "
               f"ratio {np.mean(rr) if rr else float('nan'):.3f}")
