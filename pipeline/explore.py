@@ -1243,6 +1243,8 @@ class Explorer:
                 "cycle_ms_median": round(float(np.median(self.cycle_ms)), 2) if self.cycle_ms else 0.0,
                 # extras (readers ignore unknown keys)
                 "success": bool(self.status == "reached" and self.collisions == 0),
+                "stage_ms_median": self._stage_ms(),
+                "camera": [int(self.camera.width), int(self.camera.height)],
                 "cycles": int(self.cycle), "frames": len(self.captures), "sim_time_s": round(self.t, 3),
                 "goal": [float(v) for v in self.goal], "start": [float(v) for v in self.start_pose],
                 "final_pose": [float(v) for v in self.pose],
@@ -1252,6 +1254,11 @@ class Explorer:
                 "perception": self.perception,
                 "scenario": getattr(self.world, "scenario", None), "seed": getattr(self.world, "seed", None),
                 "cold_start": f"footprint-known + start apron {self.params.explore.start_apron_m:.2f} m"}
+
+    def _stage_ms(self) -> dict:
+        """Median wall milliseconds of each stage over the cycles' plans (render, stereo, ... frontier)."""
+        keys = sorted({k for p in self.plans for k in p["ms"]})
+        return {k: round(float(np.median([p["ms"][k] for p in self.plans if k in p["ms"]])), 1) for k in keys}
 
     def write(self, out_dir) -> Path:
         """Write recording/, trajectory.json, plans.json and summary.json into ``out_dir``."""

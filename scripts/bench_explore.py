@@ -105,6 +105,9 @@ def main(argv=None) -> int:
         "replans_mean": float(np.mean([r["replans"] for r in rows])) if rows else 0.0,
         "auxiliary_points_mean": float(np.mean([r["auxiliary_points"] for r in rows])) if rows else 0.0,
         "cycle_ms_median": float(np.median([r["cycle_ms_median"] for r in rows])) if rows else 0.0,
+        "stage_ms_median": {k: float(np.median([r["stage_ms_median"][k] for r in rows
+                                                if k in r.get("stage_ms_median", {})]))
+                            for k in sorted({k for r in rows for k in r.get("stage_ms_median", {})})},
         "wall_s_total": float(sum(r["wall_s"] for r in rows)),
     }
     print("-" * len(hdr))
@@ -114,6 +117,7 @@ def main(argv=None) -> int:
           f"(target <= 1.3)")
     print(f"replans/run {totals['replans_mean']:.1f}   auxiliary points/run {totals['auxiliary_points_mean']:.1f}   "
           f"cycle median {totals['cycle_ms_median']:.0f} ms   wall {totals['wall_s_total']:.0f} s")
+    print("stage medians (ms): " + "  ".join(f"{k} {v:.0f}" for k, v in totals["stage_ms_median"].items()))
     by = {}
     for r in rows:
         by.setdefault(r["scenario"], []).append(r)
