@@ -228,7 +228,7 @@ def point_height_variance(xyz_cam: np.ndarray, depth_var: np.ndarray, R_world_ca
 
 
 def reduce_cells(key: np.ndarray, z: np.ndarray, var: np.ndarray, n_bins: int, *,
-                 independent_points: int, mixed_spread_m: float, min_var: float):
+                 independent_points: int, mixed_spread_m: float, min_var: float, return_counts: bool = False):
     """One measurement per cell from many points (module docstring, step 3).
 
     Parameters
@@ -247,6 +247,8 @@ def reduce_cells(key: np.ndarray, z: np.ndarray, var: np.ndarray, n_bins: int, *
         Spread beyond which a cell holds two surfaces (also compared with 2 sigma).
     min_var : float
         Floor on the measurement variance, m^2.
+    return_counts : bool
+        Also return the number of points of each occupied bin (float64 (M,)).
 
     Returns
     -------
@@ -299,10 +301,12 @@ def reduce_cells(key: np.ndarray, z: np.ndarray, var: np.ndarray, n_bins: int, *
         z_m[mixed_b] = zu
         var_m[mixed_b] = vu
     var_m = np.maximum(var_m, min_var)
+    if return_counts:
+        return bins, z_m, var_m, mixed_b, cnt_b
     return bins, z_m, var_m, mixed_b
 
 
-def _edge_variance(key, hvar, bins, z_m, h, w, res, p) -> np.ndarray:
+def _edge_variance(key, hvar, bins, z_m, h, w, res, p, cnt=None) -> np.ndarray:
     """Extra variance of per-cell measurements on steep local relief (module docstring, step 3).
 
     The horizontal error of the points (``hvar``, m^2, along the rays) matters in
@@ -320,6 +324,8 @@ def _edge_variance(key, hvar, bins, z_m, h, w, res, p) -> np.ndarray:
         Occupied bins; ``z_m`` float64 (M,) their measurement heights, metres.
     h, w : int
         Shape of the frame's box; ``res`` the cell size, metres; ``p`` the ElevationParams.
+    cnt : float64 (M,), optional
+        Points per occupied bin (computed when not given).
 
     Returns
     -------
@@ -327,7 +333,8 @@ def _edge_variance(key, hvar, bins, z_m, h, w, res, p) -> np.ndarray:
         Variance to add to each bin's measurement, m^2 (0 on gentle relief).
     """
     nb = h * w
-    cnt = np.bincount(key, minlength=nb)[bins].astype(np.float64)
+    if cnt is None:
+        cnt = np.bincount(key, minlength=nb)[bins].astype(np.float64)
     hv = np.bincount(key, hvar, minlength=nb)[bins] / cnt
     dense = np.full((h + 2, w + 2), np.nan)
     d = np.full(nb, np.nan)
@@ -476,9 +483,9 @@ class ElevationMapper:
         # world frame on contiguous coordinate rows (3, N): R p_c is the offset from the camera
         R = T[:3, :3].astype(np.float32)
         t = T[:3, 3].astype(np.float32)
-        xt = np.ascontiguousarray(xyz.T)
-        dx, dy, dz = R @ xt
-        cz = xt[2]
+        cx, cy, cz = np.ascontiguousarray(xyz.T)
+        # R @ p row by row (a 3x3 matmul over N points is several times slower in numpy)
+        dx, dy, dz = (R[k, 0] * cx + R[k, 1] * cy + R[k, 2] * cz for k in range(3))
         ok = (cz > 0) & (np.abs(dx) + np.abs(dy) < 1e4) & np.isfinite(dz) & (dvar >= 0) & (dvar < np.inf)
         n_ok = int(np.count_nonzero(ok))
         if n_ok > p.max_points_per_frame:
@@ -504,14 +511,15 @@ class ElevationMapper:
         w = int(gj.max()) - j0 + 1
         h = int(gi.max()) - i0 + 1
         if h * w <= max(4_000_000, 8 * gi.shape[0]):
-            key = (gi - np.int32(i0)) * np.int32(w) + (gj - np.int32(j0))
+            # np.bincount works on intp: convert once, not in each of its calls
+            key = ((gi - np.int32(i0)) * np.int32(w) + (gj - np.int32(j0))).astype(np.intp)
             n_bins = h * w
-            bins, z_m, var_m, mixed = reduce_cells(key, wz, var, n_bins,
-                                                   independent_points=p.independent_points,
-                                                   mixed_spread_m=p.mixed_spread_m,
-                                                   min_var=p.min_height_sigma_m ** 2)
+            bins, z_m, var_m, mixed, n_pts = reduce_cells(key, wz, var, n_bins,
+                                                          independent_points=p.independent_points,
+                                                          mixed_spread_m=p.mixed_spread_m,
+                                                          min_var=p.min_height_sigma_m ** 2, return_counts=True)
             bins = bins.astype(np.int64)
-            var_m = var_m + _edge_variance(key, hvar, bins, z_m, h, w, self.res, p)
+            var_m = var_m + _edge_variance(key, hvar, bins, z_m, h, w, self.res, p, cnt=n_pts)
             ci = bins // w + i0
             cj = bins % w + j0
         else:  # very sparse frame spread over a huge area: compact the keys by sorting
