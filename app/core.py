@@ -128,7 +128,7 @@ class App:
         self._plans: dict = {}                    # (frame, goal, params) -> Plan
         self._last_edit_t = 0.0
         self._lock = threading.RLock()
-        self.scene = SceneView(self.server, mesh_stride=2 if light else 1)
+        self.scene = SceneView(self.server, mesh_stride=2 if light else 1, unlit=light)
         self.worker = LatestWorker(on_error=self._on_error, idle=self._idle if prefetch else None)
         from app.gui import Panel
         self.panel = Panel(self)
@@ -219,20 +219,7 @@ class App:
         xy = rec.positions_xy()
         start = xy[0] if len(xy) else np.zeros(2)
         goal = np.asarray(rec.goal_xy) if rec.goal_xy is not None else (xy[-1] if len(xy) else start + [3, 0])
-        look = 0.5 * (start + goal) if np.linalg.norm(goal - start) > 0.1 else start + [2.0, 0]
-        d = goal - start
-        d = d / (np.linalg.norm(d) + 1e-9) if np.linalg.norm(d) > 0.1 else np.array([1.0, 0.0])
-        span = max(float(np.linalg.norm(goal - start)), 3.0)
-        eye = np.array([start[0] - 0.6 * span * d[0], start[1] - 0.6 * span * d[1] - 0.3 * span, 0.9 * span])
-        self.server.initial_camera.position = tuple(eye)
-        self.server.initial_camera.look_at = (float(look[0]), float(look[1]), 0.0)
-        self.server.initial_camera.up = (0.0, 0.0, 1.0)
-        for c in self.server.get_clients().values():
-            try:
-                c.camera.position = tuple(eye)
-                c.camera.look_at = (float(look[0]), float(look[1]), 0.0)
-            except Exception:  # noqa: BLE001
-                pass
+        self._set_camera_over(start, goal)
 
     # ------------------------------------------------------------ requests
     def request_render(self) -> None:
@@ -550,19 +537,18 @@ class App:
         self.worker.submit("load", job)
 
     def _set_camera_over(self, start, goal) -> None:
-        start = np.asarray(start, float)
-        goal = np.asarray(goal, float)
-        d = goal - start
-        span = max(float(np.linalg.norm(d)), 3.0)
-        d = d / (np.linalg.norm(d) + 1e-9)
-        look = 0.5 * (start + goal)
-        eye = (float(start[0] - 0.5 * span * d[0] + 0.35 * span * d[1]),
-               float(start[1] - 0.5 * span * d[1] - 0.35 * span * d[0]), float(0.9 * span))
+        """Every tab (and new tabs) look over the way from ``start`` to ``goal`` from behind and to the right,
+        about 40 degrees down, with the view shifted left of the side panel."""
+        eye, look = camera_over(start, goal)
+        self.server.initial_camera.position = eye
+        self.server.initial_camera.look_at = look
+        self.server.initial_camera.up = (0.0, 0.0, 1.0)
         for c in self.server.get_clients().values():
             try:
                 c.camera.position = eye
-                c.camera.look_at = (float(look[0]), float(look[1]), 0.0)
-            except Exception:  # noqa: BLE001
+                c.camera.look_at = look
+                c.camera.up_direction = (0.0, 0.0, 1.0)
+            except Exception:  # noqa: BLE001 - a closing tab
                 pass
 
     def _tick_loop(self) -> None:
@@ -685,6 +671,23 @@ class App:
         self.tuning.replace(params)
         self.panel.sync_params()
         self.request_render()
+
+
+def camera_over(start, goal) -> tuple[tuple, tuple]:
+    """(eye, look_at) of a view over the way from ``start`` to ``goal`` (world x, y; ground at z = 0)."""
+    start = np.asarray(start, dtype=np.float64)[:2]
+    d = np.asarray(goal, dtype=np.float64)[:2] - start
+    L = float(np.linalg.norm(d))
+    d = d / L if L > 0.1 else np.array([1.0, 0.0])
+    reach = float(np.clip(L, 3.0, 9.0))
+    left = np.array([-d[1], d[0]])
+    look = start + 0.5 * reach * d
+    eye = look - 0.53 * reach * d - 0.45 * reach * left
+    v = look - eye
+    right = np.array([v[1], -v[0]]) / (np.linalg.norm(v) + 1e-12)
+    shift = 0.07 * reach * right            # the side panel covers the right of the canvas
+    look, eye = look + shift, eye + shift
+    return ((float(eye[0]), float(eye[1]), 0.45 * reach), (float(look[0]), float(look[1]), 0.0))
 
 
 def map_server_files(occ, image_name: str) -> tuple[bytes, bytes]:

@@ -434,6 +434,7 @@ class Panel:
     def _on_clear_goal(self, ev) -> None:
         self.app.goal = None
         self.app.scene._remove("/goal/marker")
+        self.app.scene._remove("/goal/pole")
         self.app.request_render()
 
     def _on_export(self, ev, what: str) -> None:

@@ -179,6 +179,20 @@ def vertex_colors_by_height(vertices: np.ndarray, zmin: float, zmax: float) -> n
     return np.column_stack([rgb, np.full(len(rgb), 255, np.uint8)])
 
 
+#: light direction for the baked shading of unlit meshes (from the upper left, as in relief maps)
+LIGHT_DIR = np.array([-0.45, 0.35, 0.82]) / np.linalg.norm([-0.45, 0.35, 0.82])
+
+
+def hillshade(rgba: np.ndarray, normals: np.ndarray, ambient: float = 0.55) -> np.ndarray:
+    """Colours (N, 4) uint8 darkened by Lambert shading of unit ``normals`` (N, 3): relief stays
+    visible on a mesh drawn without lights."""
+    lam = np.clip(np.asarray(normals, np.float64) @ LIGHT_DIR, 0.0, 1.0)
+    f = ambient + (1.0 - ambient) * lam
+    out = np.asarray(rgba).copy()
+    out[:, :3] = np.clip(out[:, :3] * f[:, None], 0, 255).astype(np.uint8)
+    return out
+
+
 def vertex_colors_by_class(vertices: np.ndarray, cb) -> np.ndarray:
     """RGBA uint8 (N, 4) of mesh vertices coloured by the chessboard class under them."""
     c = sample_grid(cb.geometry, cb.cls, vertices[:, :2], fill=0).astype(np.uint8)

@@ -49,19 +49,43 @@ class FrameView:
     stats: dict = field(default_factory=dict)
 
 
-def glb_bytes(mesh: trimesh.Trimesh) -> bytes:
+def glb_bytes(mesh: trimesh.Trimesh, unlit: bool = False) -> bytes:
+    """GLB of a mesh; ``unlit`` marks its material KHR_materials_unlit (the browser then skips
+    per-pixel lighting, several times cheaper in software WebGL; shade the colours beforehand)."""
     with io.BytesIO() as buf:
         mesh.export(buf, file_type="glb")
-        return buf.getvalue()
+        data = buf.getvalue()
+    return _glb_unlit(data) if unlit else data
+
+
+def _glb_unlit(glb: bytes) -> bytes:
+    """Give every primitive of a GLB one unlit vertex-coloured material (glTF 2.0, KHR_materials_unlit)."""
+    import json
+    import struct
+    n = struct.unpack_from("<I", glb, 12)[0]
+    doc = json.loads(glb[20:20 + n])
+    doc["materials"] = [{"pbrMetallicRoughness": {"baseColorFactor": [1, 1, 1, 1], "metallicFactor": 0.0,
+                                                  "roughnessFactor": 1.0},
+                         "extensions": {"KHR_materials_unlit": {}}, "doubleSided": True}]
+    doc["extensionsUsed"] = sorted(set(doc.get("extensionsUsed", [])) | {"KHR_materials_unlit"})
+    for mesh in doc.get("meshes", []):
+        for prim in mesh.get("primitives", []):
+            prim["material"] = 0
+    js = json.dumps(doc, separators=(",", ":")).encode()
+    js += b" " * (-len(js) % 4)
+    rest = glb[20 + n:]                                   # the BIN chunk, unchanged
+    out = struct.pack("<I4s", len(js), b"JSON") + js + rest
+    return struct.pack("<4sII", b"glTF", 2, 12 + len(out)) + out
 
 
 class SceneView:
     """Owns the scene nodes of one viser server (shared by every tab)."""
 
     def __init__(self, server, tile_cells: int = TILE_CELLS, height_tol_m: float = 0.01, tile_budget: int = 8,
-                 mesh_stride: int = 1):
+                 mesh_stride: int = 1, unlit: bool = False):
         self.server = server
         self.mesh_stride = int(mesh_stride)      # 2: every other map cell in the mesh (4x fewer triangles)
+        self.unlit = bool(unlit)                 # terrain shaded into its colours, drawn without lighting
         self.height_tol_m = height_tol_m
         self.tile_budget = tile_budget
         self.scene = server.scene
@@ -147,7 +171,7 @@ class SceneView:
         emap = v.emap
         cb = v.analysis.chessboard if (v.analysis is not None and v.color_mode == "class") else None
         mode_fp = (v.color_mode, v.zrange, None if cb is None else hash(np.asarray(cb.cls).tobytes()),
-                   self.mesh_stride)
+                   self.mesh_stride, self.unlit)
         keys = layers.tile_keys(emap.geometry, self.tile_cells)
         seen = set()
         todo = []
@@ -170,9 +194,12 @@ class SceneView:
                 continue
             vc = (layers.vertex_colors_by_class(mesh.vertices, cb) if cb is not None else
                   layers.vertex_colors_by_height(mesh.vertices, *v.zrange))
+            if self.unlit:
+                vc = layers.hillshade(vc, mesh.vertex_normals)
             mesh.visual.vertex_colors = vc
             name = f"/terrain/tile_{key[0]}_{key[1]}".replace("-", "m")
-            h = self.scene.add_glb(name, glb_bytes(mesh), cast_shadow=False, receive_shadow=False)
+            h = self.scene.add_glb(name, glb_bytes(mesh, unlit=self.unlit), cast_shadow=False,
+                                   receive_shadow=False)
             self._tiles[key] = (sub.height.copy(), h, mode_fp)
             st["tiles_sent"] += 1
         st["tiles_pending"] = max(len(todo) - budget, 0)
@@ -239,10 +266,9 @@ class SceneView:
         if v.goal is not None:
             g = layers.drape(emap, np.asarray([v.goal]), 0.1)[0]
             if self._changed("/goal/marker", tuple(np.round(g, 4))):  # noqa: SIM102
-                self.scene.add_icosphere("/goal/marker", radius=0.08, color=colors.GOAL_RGB, position=g,
-                                         cast_shadow=False)
+                self._flag("/goal", g, 0.6, 0.11, colors.GOAL_RGB)
         if p is None:
-            for n in ("/path/spline", "/via_points/points", "/auxiliary/marker"):
+            for n in ("/path/spline", "/via_points/points", "/auxiliary/marker", "/auxiliary/pole"):
                 self._remove(n)
             return
         path = np.asarray(p.path, dtype=np.float64).reshape(-1, 3)
@@ -270,10 +296,10 @@ class SceneView:
         if aux is not None:
             a = layers.drape(emap, np.asarray([aux]), 0.1)[0]
             if self._changed("/auxiliary/marker", tuple(np.round(a, 4))):
-                self.scene.add_icosphere("/auxiliary/marker", radius=0.07, color=colors.AUX_RGB, position=a,
-                                         cast_shadow=False)
+                self._flag("/auxiliary", a, 0.35, 0.08, colors.AUX_RGB)
         else:
             self._remove("/auxiliary/marker")
+            self._remove("/auxiliary/pole")
 
     def _draw_robot(self, v: FrameView) -> None:
         if v.pose is not None:
@@ -311,6 +337,15 @@ class SceneView:
                                              thickness_units="screen")
         elif v.trajectory is not None:
             self._remove("/trajectory/line")
+
+    def _flag(self, group: str, base, height: float, radius: float, rgb) -> None:
+        """A sphere on a thin pole standing on ``base`` (x, y, z): visible from afar and over tall tiles."""
+        base = np.asarray(base, dtype=np.float64)
+        top = base + [0.0, 0.0, height]
+        self.scene.add_icosphere(f"{group}/marker", radius=radius, color=rgb, position=top, cast_shadow=False)
+        self.scene.add_line_segments(f"{group}/pole", np.array([[base, top]], np.float32), rgb, thickness=3.0,
+                                     thickness_units="screen")
+        self._sent[f"{group}/pole"] = True
 
     def draw_bounds(self, extent, z: float = 0.0) -> None:
         """Outline of a simulated world's extent (x0, x1, y0, y1) at height ``z``: where a goal may go."""

@@ -125,6 +125,44 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def screenshot(args) -> int:
+    """docs/screenshot.png: mesh, chessboard, cells, path, goal and auxiliary point, with the plan in the panel."""
+    from playwright.sync_api import sync_playwright
+
+    from app.core import App, default_recording, resolve_recording
+    rec = resolve_recording(args.recording, progress=True) if args.recording else default_recording(progress=True)
+    app = App(rec, port=free_port(), light=True, verbose=False)
+    app.scene.mesh_stride, app.scene.unlit = 1, False      # the full, lit mesh for a still picture
+    sess = app.session
+    while sess.n_processed < sess.n_frames:
+        time.sleep(0.2)
+    app.set_frame(sess.n_frames - 1)
+    app.worker.wait_idle(60)
+    vw, vh = (int(t) for t in (args.viewport if args.viewport != "1280x720" else "1600x900").split("x"))
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        page = browser.new_page(viewport={"width": vw, "height": vh})
+        page.goto(app.url)
+        page.wait_for_function("() => window.__viserSceneTree && "
+                               "Object.keys(window.__viserSceneTree.getState()).includes('/path/spline')",
+                               timeout=60000)
+        page.get_by_role("tab", name="Goal").click()
+        app._set_initial_camera(app.recording)
+        try:    # viser's "software WebGL" notice covers the scene
+            page.locator(".mantine-Notification-root button").first.click(timeout=3000)
+        except Exception:  # noqa: BLE001 - not shown
+            pass
+        time.sleep(4.0)
+        Path(args.screenshot).parent.mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=args.screenshot)
+        browser.close()
+    app.stop()
+    p = app.view.plan
+    print(f"saved {args.screenshot} ({vw}x{vh}): frame {app.view.k + 1}/{sess.n_frames}, "
+          f"plan {p.status if p else None}")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("recording", nargs="?")
@@ -135,7 +173,11 @@ def main(argv=None) -> int:
     ap.add_argument("--click-tab", default="Goal", help="side-panel tab open during the click test")
     ap.add_argument("--only", choices=("edit", "click", "play"), action="append",
                     help="run only these measurements (repeatable)")
+    ap.add_argument("--screenshot", metavar="PNG", help="instead of measuring, save a screenshot of the app "
+                    "(last frame, the recording's goal, full-detail lit mesh, Goal tab) and exit")
     args = ap.parse_args(argv)
+    if args.screenshot:
+        return screenshot(args)
 
     from playwright.sync_api import sync_playwright
 
