@@ -770,6 +770,9 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params) -> "Plan":
         direct_t = _free_segment(last, tuple(t_px), blocked)
     else:
         corners, cidx = list(fun[0]), list(fun[1])
+        if len(corners) == 1:          # start and target points coincide
+            corners.append(corners[0])
+            cidx = [-1, len(ports)]
         direct_s = _free_segment(s_from, corners[1], blocked)
         if direct_s:
             corners[0] = s_from

@@ -247,6 +247,10 @@ def test_unknown_goal_gives_an_auxiliary_point_at_the_sight_distance():
     # a goal straight ahead: the auxiliary point is on the goal's row
     plan = plan_path(occ, dec, start, (4.0, 2.525), P)
     assert plan.target[1] == pytest.approx(2.525, abs=RES)
+    # standing on that auxiliary point: a one-sample path, the pose itself
+    here = plan_path(occ, dec, (*plan.target, 0.3), (4.0, 2.525), P)
+    assert here.status == "auxiliary" and here.target == plan.target and here.length_m == 0.0
+    np.testing.assert_allclose(here.path, [[*plan.target, 0.3]])
     # sight distance larger than the known space allows: among the reachable points
     # farthest from the frontier the one nearest the goal.  Beyond the map's edges is
     # unknown too, so the farthest points are midway between the left edge (x = 0) and
