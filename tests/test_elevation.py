@@ -363,3 +363,20 @@ def test_mesh_faces_only_between_known_cells(tmp_path):
         back = trimesh.load(path, force="mesh", process=False)
         assert len(back.faces) == 4 and len(back.vertices) == 9
         assert np.allclose(np.sort(back.vertices[:, 0]), np.sort(mesh2.vertices[:, 0]), atol=1e-6)
+
+
+def test_steep_relief_raises_measurement_variance():
+    """Cells at a box's edge (a one-cell step of 0.3 m) carry far more variance than flat ground at the
+    same range: a point that lands one cell off there is off by the whole step."""
+    box = (2.0, 2.3, -0.15, 0.15, 0.3)
+    m = ElevationMapper(ElevationParams())
+    T = cam_pose(0.0, 0.0)
+    m.integrate(cast(T, boxes=[box], stride=2, rng=np.random.default_rng(8)), T, frame_index=0)
+    e = m.snapshot()
+    edge = region(e, "variance", 1.95, 2.05, -0.1, 0.1)            # the row of cells across the front face
+    flat = region(e, "variance", 1.95, 2.05, 0.5, 0.7)              # same range, open ground
+    assert np.isfinite(edge).all() and np.isfinite(flat).all()
+    assert np.median(edge) > 10 * np.median(flat)
+    # away from the step the inflation vanishes: the box top's interior is as certain as the ground
+    inner = region(e, "variance", 2.1, 2.2, -0.05, 0.05)
+    assert np.median(inner) < 3 * np.median(flat)
