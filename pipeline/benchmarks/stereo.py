@@ -16,6 +16,13 @@ to the rover's 640x480 with the rover's default search range
 present, also the accuracy on a simulated 640x480 pair against its true
 disparity.
 
+Rows: ``plain`` = the bare OpenCV matcher (3-way SGBM, block 5, P1/P2 = 8/32 x block^2,
+uniqueness 10, no padding, no filters); ``ours-SGBM (defaults)`` = ``compute_disparity``
+with the default ``StereoParams`` (left padding, texture tests, left-right check with a
+StereoBM right view, edge suppression, speckles); the other ``ours`` rows change one
+setting each.  The last line of the Middlebury table checks the target: bad-2.0 <= 3.5 %
+among matched pixels with at most 20 % of the ground-truth pixels left without value.
+
 Run: ``python -m pipeline bench stereo [--quick]``.
 """
 
@@ -33,19 +40,17 @@ from pipeline.stereo import compute_disparity, raw_disparity, to_grey
 
 def _methods(p: StereoParams) -> dict:
     """name -> f(left, right, max_disparity) -> float32 disparity (NaN none)."""
-    bm = replace(p, algorithm="bm", block_size=11)
+    bm = replace(p, algorithm="bm", block_size=11, lr_check=True, lr_matcher="bm")  # BM's own LR check is free
+    ours = lambda q: (lambda l, r, m: compute_disparity(l, r, q, max_disparity=m).disparity)  # noqa: E731
     return {
         "plain SGBM": lambda l, r, m: raw_disparity(l, r, p, max_disparity=m, algorithm="sgbm", pad=False),
         "plain SGBM (RGB)": lambda l, r, m: _plain_sgbm_rgb(l, r, p, m),
         "plain BM": lambda l, r, m: raw_disparity(l, r, bm, max_disparity=m, algorithm="bm", pad=False),
-        "ours-SGBM": lambda l, r, m: compute_disparity(l, r, p, max_disparity=m).disparity,
-        "ours-SGBM, LR same": lambda l, r, m: compute_disparity(
-            l, r, replace(p, lr_matcher="same"), max_disparity=m).disparity,
-        "ours-SGBM, no LR": lambda l, r, m: compute_disparity(
-            l, r, replace(p, lr_check=False), max_disparity=m).disparity,
-        "ours-SGBM, no LR/pad": lambda l, r, m: compute_disparity(
-            l, r, replace(p, lr_check=False, pad_left_border=False), max_disparity=m).disparity,
-        "ours-BM": lambda l, r, m: compute_disparity(l, r, bm, max_disparity=m).disparity,
+        "ours-SGBM (defaults)": ours(p),
+        "ours-SGBM, LR same": ours(replace(p, lr_check=True, lr_matcher="same")),
+        "ours-SGBM, no LR": ours(replace(p, lr_check=False)),
+        "ours-SGBM, no LR/pad": ours(replace(p, lr_check=False, pad_left_border=False)),
+        "ours-BM (+ its LR)": ours(bm),
     }
 
 
@@ -124,6 +129,11 @@ def run(quick: bool = False) -> dict:
         bad, inv = _figures(f(*src, max_d), gt)
         out["middlebury"][k] = {"bad2": bad, "invalid": inv, "ms": times[k][0] * 1e3}
         print(f"{k:22s} {bad * 100:7.2f}% {inv * 100:7.1f}% {times[k][0] * 1e3:8.1f}")
+    mine, ref = out["middlebury"]["ours-SGBM (defaults)"], out["middlebury"]["plain SGBM"]
+    ok = mine["bad2"] <= 0.035 and mine["invalid"] <= 0.20
+    print(f"target (defaults): bad-2.0 <= 3.5 % among matched with <= 20 % of GT pixels without value: "
+          f"{mine['bad2'] * 100:.2f} % / {mine['invalid'] * 100:.1f} % -> {'met' if ok else 'NOT met'} "
+          f"(plain SGBM: {ref['bad2'] * 100:.2f} % / {ref['invalid'] * 100:.1f} %)")
 
     # ---- speed at the rover's size and default search range
     l6 = cv2.resize(lg, (640, 480), interpolation=cv2.INTER_AREA)
