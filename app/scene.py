@@ -186,11 +186,15 @@ class SceneView:
                 score = max(score, 1.0)
             if score > 0 and np.isfinite(h).any():
                 todo.append((score, key, sub))
+            elif old is not None and not np.isfinite(h).any():   # nothing known here at this frame
+                self._tiles.pop(key)[1].remove()
         todo.sort(key=lambda t: -t[0])
         budget = self.tile_budget if v.budget_limited else len(todo)
         for score, key, sub in todo[:budget]:
             mesh = elevation_mesh(sub)
             if len(mesh.faces) == 0:
+                if key in self._tiles:                  # known cells, but too few for a face
+                    self._tiles.pop(key)[1].remove()
                 continue
             vc = (layers.vertex_colors_by_class(mesh.vertices, cb) if cb is not None else
                   layers.vertex_colors_by_height(mesh.vertices, *v.zrange))

@@ -150,3 +150,18 @@ def test_parameters_round_trip_through_toml(app):
     assert app.tuning.params.planning.robot_radius_m == 0.4
     app.tuning.reset()
     settle(app)
+
+
+def test_scrubbing_back_shows_the_map_as_it_was(app):
+    """Tiles known only in later frames leave the scene when the timeline goes back."""
+    app.set_frame(app.session.n_frames - 1)
+    settle(app)
+    late = set(app.scene._tiles)
+    app.set_frame(0)
+    settle(app)
+    emap = app.view.emap
+    from app import layers
+    known = {(ti, tj) for ti, tj, r, c in layers.tile_keys(emap.geometry, app.scene.tile_cells)
+             if np.isfinite(emap.height[r, c]).any()}
+    assert set(app.scene._tiles) <= known
+    assert len(app.scene._tiles) < len(late)
