@@ -29,6 +29,8 @@ Also reported, to show where the error comes from (none of them replaces the fig
   neighbours (a surface placed one cell off counts as right) -- the depth error of
   stereo moves points along the rays, by more than a cell beyond about 2.5 m;
 * **RMSE ver**: only the cells whose veridicity reaches ``terrain.min_veridicity``;
+* **seen**: only the known cells that a true ray hit (the others are known only through
+  points displaced by depth error, e.g. into the hidden floor of a ditch);
 * the RMSE on object cells, within 0.3 m of objects and on open ground, the 95th
   percentile error, and the known cells that no true ray hit (``unseen``).
 
@@ -184,6 +186,7 @@ def evaluate(emap: ElevationMap, gt: dict, cam_xy: np.ndarray, visible_ij: np.nd
            "rmse_good_veridicity_m": _rmse(err[emap.veridicity[mask][ok] >= params.terrain.min_veridicity]),
            "good_veridicity_share": float(np.mean(emap.veridicity[mask][ok] >= params.terrain.min_veridicity))
            if err.size else float("nan"),
+           "rmse_seen_cells_m": _rmse(err[np.isfinite(zv[ok])]),
            "known_cells_not_visible": int((~np.isfinite(zv[ok])).sum()),
            "rmse_not_visible_cells_m": _rmse(err[~np.isfinite(zv[ok])])}
     # coverage of the truly visible cells
@@ -284,7 +287,7 @@ def main(argv=None) -> int:
     for n in names:
         rows.append(run_recording(n, params, radius_m=a.radius, n_frames=a.frames, progress=not a.quiet,
                                   save_dir=a.save))
-    print(f"{'recording':<12} {'frames':>6} {'RMSE m':>7} {'RMSE vis':>8} {'RMSE 1c':>7} {'RMSE ver':>8} {'p95 m':>6} {'coverage':>8} "
+    print(f"{'recording':<12} {'frames':>6} {'RMSE m':>7} {'RMSE vis':>8} {'RMSE 1c':>7} {'RMSE ver':>8} {'seen':>6} {'p95 m':>6} {'coverage':>8} "
           f"{'obst.':>6} {'near':>6} {'open':>6} {'cells':>6} {'unseen':>6}  verdict")
     for r in rows:
         verdict = ", ".join([
@@ -293,12 +296,13 @@ def main(argv=None) -> int:
             f"coverage {'ok' if r['coverage'] >= COVERAGE_TARGET else 'MISSED'}"])
         print(f"{r['recording']:<12} {r['frames']:>6} {r['rmse_m']:>7.4f} {r['rmse_visible_m']:>8.4f} "
               f"{r['rmse_one_cell_tolerance_m']:>7.4f} {r['rmse_good_veridicity_m']:>8.4f} "
+              f"{r['rmse_seen_cells_m']:>6.4f} "
               f"{r['p95_abs_err_m']:>6.3f} {100 * r['coverage']:>7.1f}% {r.get('rmse_on_obstacles_m', np.nan):>6.3f} "
               f"{r.get('rmse_within_0.3m_of_obstacles_m', np.nan):>6.3f} {r.get('rmse_open_ground_m', np.nan):>6.4f} "
               f"{r['known_cells_within_radius']:>6} {r['known_cells_not_visible']:>6}  {verdict}")
     print(f"RMSE: heights of the known cells within {a.radius} m (horizontal) of a camera position against "
           f"ground_truth.npz resampled per cell;\nRMSE vis: the same cells against the surface the cameras could see "
-          f"(ray-cast truth; differs where an object's top is never visible);\nRMSE 1c: error measured to the range of the truth over the cell and its 8 neighbours (a surface one cell off counts as right);\nRMSE ver: the cells with veridicity >= terrain.min_veridicity only;\nobst./near/open: RMSE on object cells, "
+          f"(ray-cast truth; differs where an object's top is never visible);\nRMSE 1c: error measured to the range of the truth over the cell and its 8 neighbours (a surface one cell off counts as right);\nRMSE ver: the cells with veridicity >= terrain.min_veridicity only; seen: the known cells a true ray hit only;\nobst./near/open: RMSE on object cells, "
           f"within 0.3 m of objects, elsewhere; unseen: known cells no true ray hit;\ncoverage: known share of the "
           f"cells a true ray hits within {a.radius} m of its camera.  Targets: RMSE <= {RMSE_TARGET_M} m, "
           f"coverage >= {100 * COVERAGE_TARGET:.0f}%.")
