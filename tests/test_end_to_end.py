@@ -9,9 +9,9 @@ does, and the plan it writes is checked against ``ground_truth.npz``:
   at least ``planning.robot_radius_m`` from every ground-truth obstacle cell
   (exact point-to-square distance): the plan is collision-free against the
   true obstacles inflated by the robot radius;
-* the rover's disc at every path point also avoids unclimbable slopes and
-  steps of the true surface (``World.footprint_collides``, the exploration
-  loop's collision rule);
+* every path point also keeps the robot radius from the unclimbable bare
+  ground of the true surface (slopes over 20 deg, steps over 0.08 m: the
+  kerb, the steep ramp, the ramps' sides; ``World.traversable_mask``);
 * the path is a contract path: from the last frame's pose, samples at most
   0.05 m apart, yaw along the direction of travel.
 
@@ -27,6 +27,7 @@ import sys
 
 import numpy as np
 import pytest
+from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from pipeline.params import Params
@@ -40,6 +41,7 @@ pytestmark = pytest.mark.slow      # renders 4 x 8 stereo frames (about 30-90 s)
 SCENARIOS = ("field", "passage", "hidden_goal", "kerb")
 N_FRAMES = 8
 SEED = 0
+OBJECT_FLANK_M = 0.12
 
 
 @pytest.fixture(scope="module")
@@ -67,6 +69,8 @@ def _clearance_to_obstacles(points, gt):
     """Smallest distance (m) from the points to the squares of ground-truth obstacle cells (exact)."""
     res = float(gt["resolution_m"])
     oi, oj = np.nonzero(gt["obstacle"])
+    if oi.size == 0:
+        return float("inf")
     centres = np.asarray(gt["origin_xy"]) + res * (np.stack([oj, oi], 1) + 0.5)
     tree = cKDTree(centres)
     d1, _ = tree.query(points)
@@ -108,9 +112,17 @@ def test_plan_is_collision_free_against_the_ground_truth(runs, scenario):
     pts = _densify(path[:, :2], 0.25 * float(gt["resolution_m"]))
     clear = _clearance_to_obstacles(pts, gt)
     assert clear >= radius, f"{scenario}: path comes {clear:.3f} m from a true obstacle (radius {radius} m)"
+    # unclimbable bare ground (the kerb, the steep ramp, ramp sides): slopes over 20 deg and steps
+    # over 0.08 m of the true surface, away from the placed objects (the world's smoothed slope
+    # bleeds about 0.1 m around an object; the object itself is checked above)
     world = make_world(scenario, SEED)
     assert np.array_equal(world.obstacle, gt["obstacle"])     # the same world as the recording's
-    assert not world.footprint_collides(pts, radius).any(), f"{scenario}: footprint meets a slope or step"
+    res = world.geometry.resolution_m
+    near_object = ndimage.distance_transform_edt(~world.obstacle) * res <= OBJECT_FLANK_M
+    bare = {"obstacle": ~world.traversable_mask() & ~near_object, "origin_xy": gt["origin_xy"],
+            "resolution_m": res}
+    clear_bare = _clearance_to_obstacles(pts, bare)
+    assert clear_bare >= radius, f"{scenario}: path comes {clear_bare:.3f} m from an unclimbable step or slope"
 
 
 def _kerb_crossings_ok(path, objs):
