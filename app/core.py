@@ -127,6 +127,7 @@ class App:
         self._analyses: dict = {}                 # (frame, params) -> Analysis
         self._plans: dict = {}                    # (frame, goal, params) -> Plan
         self._last_edit_t = 0.0
+        self._analysis_fresh = self._plan_fresh = False
         self._lock = threading.RLock()
         self.scene = SceneView(self.server, mesh_stride=2 if light else 1, unlit=light)
         self.worker = LatestWorker(on_error=self._on_error, idle=self._idle if prefetch else None)
@@ -273,6 +274,7 @@ class App:
         (the session's own cache holds fewer entries than a recording has frames: playback would thrash it)."""
         key = (k, params.terrain, params.planning, params.stereo, params.elevation)
         an = self._analyses.get(key)
+        self._analysis_fresh = an is None
         if an is None:
             an = self.session.analysis(k, params)
             self._analyses[key] = an
@@ -283,6 +285,7 @@ class App:
     def _plan_for(self, k: int, goal, params):
         key = (k, tuple(goal), params.terrain, params.planning, params.stereo, params.elevation)
         p = self._plans.get(key)
+        self._plan_fresh = p is None
         if p is None:
             p = self.session.plan(k, goal, params)
             self._plans[key] = p
@@ -364,7 +367,9 @@ class App:
         self.view = view
         self.panel.on_frame(view, thumbs)
         t_end = time.perf_counter()
-        row = {"fuse": (t_fuse - t0) * 1e3, **{k_: v for k_, v in an.timings_ms.items()},
+        # stage times of this update: zero for results served from the caches
+        row = {"fuse": (t_fuse - t0) * 1e3,
+               **{k_: (v if self._analysis_fresh else 0.0) for k_, v in an.timings_ms.items()},
                "plan": (t_plan - t_an) * 1e3, "draw": st["draw_ms"], "total": (t_end - t0) * 1e3}
         self.timing_rows.append(row)
         del self.timing_rows[:-120]
@@ -404,6 +409,8 @@ class App:
             self.scene.clear()
             self.scene.draw_bounds(run.extent)
             self._set_camera_over(run.world.start_pose[:2], run.world.goal_xy)
+            self.panel.progress.visible = False
+            self.panel.set_status(f"world **{scenario}** (seed {seed}): click a goal anywhere on the grid")
             self.panel.on_explore(None, run)
         self.worker.submit("load", job)
 
@@ -480,6 +487,8 @@ class App:
         stt = self.scene.update(view)
         self.view = view
         self.panel.on_explore(view, run)
+        state = "paused" if (run.paused and st.status == "running") else st.status
+        self.panel.set_status(f"exploring **{run.scenario}**: {state}, cycle {st.cycle}: {st.event}")
         ms = an.timings_ms if an is not None else {}
         row = {"fuse": sum(ms.get(k, 0.0) for k in ("render", "stereo", "elevation")),
                "terrain_ms": ms.get("terrain", 0.0), "occupancy_ms": ms.get("occupancy", 0.0),

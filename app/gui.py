@@ -186,7 +186,7 @@ class Panel:
 
     # ------------------------------------------------------------ from the app
     def set_status(self, text: str) -> None:
-        self.status.content = text
+        _set(self.status, "content", text)
 
     def set_progress(self, n: int, total: int) -> None:
         self.progress.value = 100.0 * n / max(total, 1)

@@ -212,6 +212,30 @@ def test_stepping_the_timeline_grows_the_map(app, page):
              what="more terrain tiles in the client")
 
 
+def test_tabs_share_the_session_and_a_closed_tab_stalls_nothing(app, page):
+    second = page.context.browser.new_page(viewport={"width": 800, "height": 600})
+    second.set_default_timeout(30000)
+    second.goto(app.url)
+    second.wait_for_function("() => window.__viserSceneTree && "
+                             "Object.keys(window.__viserSceneTree.getState()).includes('/goal/marker')", timeout=60000)
+    assert len(app.server.get_clients()) == 2
+    g0 = app.goal
+    app.set_goal((g0[0] - 0.3, g0[1] + 0.2))                 # one session: both tabs get the new plan
+    wait_for(lambda: not app.worker.pending() and app.view.goal == app.goal, what="the new goal drawn")
+    pos = """() => { const e = window.__viserMutable.nodePoseData['/goal/marker'];
+                     return e ? Array.from(e.position).slice(0, 2) : null; }"""
+    for pg in (page, second):
+        wait_for(lambda pg=pg: pg.evaluate(pos) is not None
+                 and np.allclose(pg.evaluate(pos), app.goal, atol=1e-3), what="the goal marker in both tabs")
+    second.close()                                           # a tab goes away mid-session
+    wait_for(lambda: len(app.server.get_clients()) == 1, what="the closed tab to leave")
+    k = app.view.k
+    app.set_frame(0 if k else 1)
+    wait_for(lambda: app.view.k != k and not app.worker.pending(), what="a render after the tab closed")
+    assert not app.worker.errors, app.worker.errors
+    app.set_goal(g0)
+
+
 def test_screenshot_is_not_blank(app, page):
     from pipeline.terrain import TerrainClass  # noqa: F401 - the stages are present
     app._set_initial_camera(app.recording)
