@@ -28,6 +28,8 @@ def main(argv=None) -> int:
         params = Params.load(args.config, args.set)
         from app.core import App, default_recording, resolve_recording
         rec = resolve_recording(args.recording, progress=True) if args.recording else default_recording(progress=True)
+        from pipeline.recording import open_recording
+        open_recording(rec)                 # refuse a bad recording before serving anything
         app = App(rec, host=args.host, port=args.port, params=params, light=args.light, verbose=False)
     except InputError as e:
         print(f"error: {e}", file=sys.stderr)
