@@ -675,7 +675,7 @@ class Explorer:
         return plan
 
     # ----------------------------------------------------------- frontier choice
-    def _optimistic(self, occ) -> dict:
+    def _optimistic(self, occ, poor_obstacles: bool = True) -> dict:
         """Optimistic map: unknown space counted as free, known obstacles inflated by the true radius.
 
         Returns a dict with the world-covering grid ``geo`` (the occupancy grid's
@@ -705,7 +705,7 @@ class Explorer:
         known_obst = np.zeros(geo.shape, bool)
         kobst = raw & ~unk
         cc = getattr(occ, "cell_cls", None)
-        if cc is not None:
+        if cc is not None and poor_obstacles:
             # poorly measured obstacle cells (yellow) are unknown to the planner but most likely
             # obstacles: the optimistic map keeps them (a wall seen only from afar is yellow)
             k = H // cc.shape[0]
@@ -825,14 +825,23 @@ class Explorer:
         occ = prod.occupancy
         if getattr(occ, "raw", None) is None:
             return plan
-        f = self._optimistic(occ)
-        self._fields = f
         ep = self.params.explore
-        ri = _snap(f["opt_free"], f["geo"], self.pose[:2], max_m=2 * self.params.planning.robot_radius_m)
+        snap_m = 2 * self.params.planning.robot_radius_m
+        ri = None
+        for poor in (True, False):
+            # poorly measured obstacle cells help rank frontiers (a wall seen from afar) but are
+            # never what declares the goal enclosed: without them only well-measured obstacles count
+            f = self._optimistic(occ, poor_obstacles=poor)
+            ri = _snap(f["opt_free"], f["geo"], self.pose[:2], max_m=snap_m)
+            if ri is not None and np.isfinite(f["d_goal"][ri]):
+                break
+        self._fields = f
         if ri is None or not np.isfinite(f["d_goal"][ri]):
+            if plan.status != "no_path":
+                return plan  # the planner still sees a way on: the optimistic map never overrules it
             why = ("No path: mapped obstacles enclose the goal - even counting every unknown cell as free, "
                    "no route for the rover's footprint leads from its position to the goal.")
-            if plan.status == "no_path" and plan.reason:
+            if plan.reason:
                 why = f"{why} (planner: {plan.reason})"
             return dataclasses.replace(plan, status="no_path", path=np.zeros((0, 3)), target=None, reason=why)
         best = self._best_frontier(f)
