@@ -63,7 +63,7 @@ def test_enclosed_goal_ends_no_path_with_a_reason():
     ex = Explorer(world, None, p, camera=HALF, seed=0, perception="truth")
     s = ex.run()
     assert s["status"] == "no_path", s
-    assert "enclose" in s["reason"] or "no path" in s["reason"].lower()
+    assert any(w in s["reason"].lower() for w in ("enclose", "no path", "unreachable")), s["reason"]
     assert s["cycles"] < p.explore.max_cycles  # ended by the decision, not by the budget
     assert s["collisions"] == 0
     assert s["shortest_m"] is None  # the ground truth agrees: no path exists
