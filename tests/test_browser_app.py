@@ -201,15 +201,34 @@ def test_stepping_the_timeline_grows_the_map(app, page):
     page.get_by_role("button", name="|◀", exact=True).click()
     wait_for(lambda: app.view is not None and app.view.k == 0 and not app.worker.pending(), what="frame 0")
     known0 = int(np.isfinite(app.view.emap.height).sum())
-    tiles0 = len([n for n in nodes(page) if n.startswith("/terrain/tile_")])
+
+    def client_tiles():
+        return len([n for n in nodes(page) if n.startswith("/terrain/tile_")])
+    wait_for(lambda: client_tiles() == len(app.scene._tiles), what="the client to hold frame 0's tiles")
+    tiles0 = client_tiles()
     for _ in range(5):
         page.get_by_role("button", name="▶", exact=True).click()
         time.sleep(0.15)
     wait_for(lambda: app.view.k == 5 and not app.worker.pending(), what="frame 5")
     known5 = int(np.isfinite(app.view.emap.height).sum())
     assert known5 > known0
-    wait_for(lambda: len([n for n in nodes(page) if n.startswith("/terrain/tile_")]) > tiles0,
-             what="more terrain tiles in the client")
+    wait_for(lambda: client_tiles() > tiles0, what="more terrain tiles in the client")
+
+
+def test_timeline_hotkeys(app, page):
+    page.evaluate("() => document.activeElement && document.activeElement.blur()")
+    page.keyboard.press("h")                                  # first frame
+    wait_for(lambda: app.timeline.frame == 0, what="H: first frame")
+    page.keyboard.press("l")                                  # step forward
+    wait_for(lambda: app.timeline.frame == 1, what="L: step forward")
+    page.keyboard.press("e")                                  # last frame
+    wait_for(lambda: app.timeline.frame == app.session.n_frames - 1, what="E: last frame")
+    page.keyboard.press("j")                                  # step back
+    wait_for(lambda: app.timeline.frame == app.session.n_frames - 2, what="J: step back")
+    page.keyboard.press("k")                                  # play / pause
+    wait_for(lambda: app.timeline.playing or app.timeline.frame == app.session.n_frames - 1, what="K: play")
+    app.timeline.pause()
+    wait_for(lambda: not app.worker.pending(), what="the worker to settle")
 
 
 def test_tabs_share_the_session_and_a_closed_tab_stalls_nothing(app, page):
