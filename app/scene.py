@@ -86,6 +86,7 @@ class SceneView:
         self.server = server
         self.mesh_stride = int(mesh_stride)      # 2: every other map cell in the mesh (4x fewer triangles)
         self.unlit = bool(unlit)                 # terrain shaded into its colours, drawn without lighting
+        self.chess_material = "standard"
         self.height_tol_m = height_tol_m
         self.tile_budget = tile_budget
         self.scene = server.scene
@@ -226,7 +227,8 @@ class SceneView:
                     continue
                 if h is None:
                     self.scene.add_mesh_simple(name, verts, faces, color=colors.CLASS_COLORS[c][1],
-                                               cast_shadow=False, receive_shadow=False)
+                                               material=self.chess_material, cast_shadow=False,
+                                               receive_shadow=False)
                     self._sent[name] = True
                 else:       # same node, new geometry: sent together (atomic), no re-mount in the client
                     h.vertices = verts
