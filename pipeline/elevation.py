@@ -484,7 +484,7 @@ class ElevationMapper:
         R = T[:3, :3].astype(np.float32)
         t = T[:3, 3].astype(np.float32)
         cx, cy, cz = np.ascontiguousarray(xyz.T)
-        # R @ p row by row (a 3x3 matmul over N points is several times slower in numpy)
+        # R @ p row by row: a BLAS matmul over N points is slower ((3, 3) @ (3, N)) or spins BLAS threads
         dx, dy, dz = (R[k, 0] * cx + R[k, 1] * cy + R[k, 2] * cz for k in range(3))
         ok = (cz > 0) & (np.abs(dx) + np.abs(dy) < 1e4) & np.isfinite(dz) & (dvar >= 0) & (dvar < np.inf)
         n_ok = int(np.count_nonzero(ok))

@@ -2,7 +2,8 @@
 
 Synthetic frames: 300,000 stereo-like points of rough ground 0.5-6 m ahead of a camera
 0.5 m high, pitched 20 deg down, driving forward 0.1 m per frame (so the map grows and
-new tiles are allocated as in a real run).  Timed in the same run:
+new tiles are allocated as in a real run).  Timed in the same run (wall time, and for ours
+also the CPU time of the thread, which a busy machine distorts less):
 
 - **ours**: :meth:`pipeline.elevation.ElevationMapper.integrate` (world transform, point
   variance, bincount per-cell reduction, gated Kalman fusion into tiles);
@@ -72,11 +73,13 @@ def run(quick: bool = False) -> dict:
     frames = synthetic_frames(n_frames)
     p = ElevationParams()
     m = ElevationMapper(p)
-    ours, snaps, naive = [], [], []
+    ours, ours_cpu, snaps, naive = [], [], [], []
     for k, (cloud, T) in enumerate(frames):
+        c0 = time.thread_time()
         t0 = time.perf_counter()
         m.integrate(cloud, T, frame_index=k)
         ours.append(time.perf_counter() - t0)
+        ours_cpu.append(time.thread_time() - c0)
         t0 = time.perf_counter()
         emap = m.snapshot()
         snaps.append(time.perf_counter() - t0)
@@ -85,11 +88,13 @@ def run(quick: bool = False) -> dict:
             _naive(cloud, T, p.resolution_m)
             naive.append(time.perf_counter() - t0)
     warm = ours[1:] if len(ours) > 1 else ours
+    warm_cpu = ours_cpu[1:] if len(ours_cpu) > 1 else ours_cpu
     res = {
         "points_per_frame": int(len(frames[0][0].xyz)),
         "frames": n_frames,
         "ours_ms_median": 1e3 * float(np.median(warm)),
         "ours_ms_min": 1e3 * float(np.min(warm)),
+        "ours_cpu_ms_median": 1e3 * float(np.median(warm_cpu)),
         "naive_ms_median": 1e3 * float(np.median(naive)),
         "snapshot_ms_median": 1e3 * float(np.median(snaps)),
         "map_shape": list(emap.geometry.shape),
@@ -99,6 +104,8 @@ def run(quick: bool = False) -> dict:
     res["speedup_vs_naive"] = res["naive_ms_median"] / res["ours_ms_median"]
     print(f"{'method':<34} {'ms/frame (median)':>18} {'min':>8}")
     print(f"{'ours (ElevationMapper.integrate)':<34} {res['ours_ms_median']:>18.2f} {res['ours_ms_min']:>8.2f}")
+    print(f"{'  same, CPU time of the thread':<34} {res['ours_cpu_ms_median']:>18.2f} {1e3 * min(warm_cpu):>8.2f}"
+          f"   (single-threaded numpy: the wall time of a quiet core)")
     print(f"{'naive peer (np.unique + add.at)':<34} {res['naive_ms_median']:>18.2f} {1e3 * min(naive):>8.2f}")
     print(f"{'snapshot of the grown map':<34} {res['snapshot_ms_median']:>18.2f} {1e3 * min(snaps):>8.2f}")
     print(f"{res['points_per_frame']} points/frame, {n_frames} frames; map {res['map_shape']} cells in "
