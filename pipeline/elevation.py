@@ -259,7 +259,7 @@ def reduce_cells(key: np.ndarray, z: np.ndarray, var: np.ndarray, n_bins: int, *
     mixed : ndarray, bool (M,)
         Bins reduced to their upper cluster.
     """
-    w = 1.0 / var.astype(np.float64)
+    w = np.reciprocal(var, dtype=np.float64)
     wz = w * z
     cnt = np.bincount(key, minlength=n_bins)
     bins = np.flatnonzero(cnt)
@@ -562,7 +562,8 @@ class ElevationMapper:
         lci = where(lc >= 0, lc, cam_idx).astype(np.int64)
         moved = np.sum((self._cam_pos[lci] - self._cam_pos[cam_idx]) ** 2, axis=1) >= p.independent_move_m ** 2
         cos_turn = np.cos(np.radians(p.independent_turn_deg))
-        turned = self._cam_dir[lci] @ self._cam_dir[cam_idx] <= cos_turn
+        cd, c = self._cam_dir[lci], self._cam_dir[cam_idx]
+        turned = cd[:, 0] * c[0] + cd[:, 1] * c[1] + cd[:, 2] * c[2] <= cos_turn   # (no BLAS matmul)
         indep = distinct & (new | moved | turned)
 
         floor2 = p.min_height_sigma_m ** 2
