@@ -598,15 +598,18 @@ class Explorer:
         return np.concatenate([v, self._apron]) if len(self._apron) else v
 
     def _apron_points(self) -> np.ndarray:
-        """Pose centres of the start apron: a strip 0.2 m wide from 0.1 m behind the start to ``start_apron_m`` ahead.
+        """Pose centres of the start apron: a strip 2a wide from 0.1 m behind the start to ``start_apron_m`` ahead.
 
-        Their footprint disks (radius r) then cover a strip 2 (r + 0.1) m wide,
-        so the rover's centre has a 0.2 m wide corridor through the blind zone
-        (one line of footprints alone would leave the centre no room at all).
+        ``a = max(0.1, max(explore.safety_margin_m, explore.unknown_margin_m) + 0.05)``.  Their footprint disks
+        (radius r) then cover a strip 2 (r + a) m wide, so the rover's centre,
+        which keeps r + safety margin from unknown space, has a corridor at least
+        0.1 m wide through the blind zone (one line of footprints alone would
+        leave the centre no room at all).
         """
         x, y, yaw = self.start_pose
         s = np.arange(-0.1, self.params.explore.start_apron_m + 1e-9, 0.05)
-        lat = np.array([-0.1, 0.0, 0.1])
+        a = max(0.1, max(self.params.explore.safety_margin_m, self.params.explore.unknown_margin_m) + 0.05)
+        lat = np.linspace(-a, a, 2 * int(math.ceil(a / 0.05)) + 1)
         S, L = np.meshgrid(s, lat)
         c, sn = math.cos(yaw), math.sin(yaw)
         return np.column_stack([x + S.ravel() * c - L.ravel() * sn, y + S.ravel() * sn + L.ravel() * c])
@@ -643,11 +646,19 @@ class Explorer:
         keeps only the free component of the rover (or of its nearest free cell).
         """
         margin = self.params.explore.safety_margin_m
+        um = self.params.explore.unknown_margin_m
         clr = getattr(occ, "clearance_m", None)
-        if margin <= 0 or clr is None:
+        if (margin <= 0 and um <= margin) or clr is None:
             return occ
         r = self.params.planning.robot_radius_m
         free = ~occ.occupied & (clr > r + margin)
+        unk = getattr(occ, "unknown", None)
+        if um > margin and unk is not None:
+            # unseen ground next to a free cell may hold an edge inside that cell (a ditch rim
+            # hidden from the camera is only known to the chessboard cell size): keep more room
+            unk = np.asarray(unk, dtype=bool) & np.asarray(occ.raw, dtype=bool)
+            if unk.any():
+                free &= ndimage.distance_transform_edt(~unk) * occ.geometry.resolution_m > r + um
         if not free.any():
             free = ~occ.occupied
         g = occ.geometry
