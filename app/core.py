@@ -475,7 +475,6 @@ class App:
             return
         t_req = self.last_request_t
         self.last_request_t = None
-        t0 = time.perf_counter()
         emap = st.elevation
         lo, hi = layers.height_range(emap.height)
         self.zrange = (lo, hi) if self.zrange is None else (min(self.zrange[0], lo), max(self.zrange[1], hi))
@@ -503,7 +502,6 @@ class App:
         if t_req is not None:
             self.last_latency_ms = (time.perf_counter() - t_req) * 1e3
         self.panel.on_stats(view, row)
-        del t0
 
     def replay_explore(self, client=None) -> None:
         """Write the run's captured frames as a recording and open it like any other."""
