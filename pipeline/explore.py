@@ -657,6 +657,12 @@ class Explorer:
             # unseen ground next to a free cell may hold an edge inside that cell (a ditch rim
             # hidden from the camera is only known to the chessboard cell size): keep more room
             unk = np.asarray(unk, dtype=bool) & np.asarray(occ.raw, dtype=bool)
+            cc = getattr(occ, "cell_cls", None)
+            H, W = unk.shape
+            if cc is not None and H % cc.shape[0] == 0 and H // cc.shape[0] * cc.shape[1] == W:
+                # not poorly measured obstacles (yellow): their edge is measured by their points
+                k = H // cc.shape[0]
+                unk &= ~np.repeat(np.repeat(cc == 4, k, axis=0), k, axis=1)
             if unk.any():
                 free &= ndimage.distance_transform_edt(~unk) * occ.geometry.resolution_m > r + um
         if not free.any():
