@@ -521,7 +521,6 @@ class Explorer:
         self._last_guard = None
         self._look_started = False
         self._no_path_after_look = 0
-        self._path_kind = "plan"
         self._exhausted: list[tuple] = []  # points whose surrounding unknown space is out of sight
         self._look_xy = None  # where to look at the end of the current path (frontier targets)
         self._frontier_target = None
@@ -1071,7 +1070,6 @@ class Explorer:
     def step(self) -> Iterator[ExploreState]:
         """Run the loop, yielding the state after every cycle (capture + plan + action)."""
         ep = self.params.explore
-        t_start = time.perf_counter()
         while self.status == "running":
             if self.cycle >= ep.max_cycles:
                 self._finish("budget", f"cycle budget of {ep.max_cycles} cycles used up "
@@ -1106,7 +1104,6 @@ class Explorer:
             self._record_plan(plan, adopted, prod)
             state = self._state(event, plan)
             yield state
-        del t_start
 
     def _decide(self, plan, prod) -> tuple[str, bool]:
         """Choose and carry out this cycle's action; returns (event, adopted)."""
@@ -1209,7 +1206,6 @@ class Explorer:
                 self._approached.append(near)
                 self._adopt(dataclasses.replace(p2, status="auxiliary", goal=tuple(self.goal),
                                                 reason=f"approach: {p2.reason}"))
-                self._path_kind = "approach"
                 what = self._drive()
                 if what == "end":
                     self._turn_to(self._goal_yaw())

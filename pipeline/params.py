@@ -165,9 +165,10 @@ class ExploreParams:
     frontier_switch_m: float = _f(0.25, "the loop drives toward a frontier cell instead of the planner's auxiliary "
                                   "point when the cell's rover->cell->goal cost on the optimistic map (unknown "
                                   "counted free) is lower by this much, metres", min=0, max=100)
-    unknown_margin_m: float = _f(0.2, "margin kept from unknown or poorly measured map cells (instead of "
-                                 "safety_margin_m, when larger): an unseen edge such as a ditch rim can lie "
-                                 "anywhere inside the neighbouring chessboard cell, metres", min=0, max=2)
+    unknown_margin_m: float = _f(0.2, "margin kept from unknown and poorly measured free map cells (instead of "
+                                 "safety_margin_m, when larger; poorly measured obstacle cells keep "
+                                 "safety_margin_m): an unseen edge such as a ditch rim can lie anywhere inside "
+                                 "the neighbouring chessboard cell, metres", min=0, max=2)
     perception: str = _f("stereo", "explore's perception: 'stereo' (match the rendered pair) or 'truth' "
                          "(the renderer's true disparity)", choices=("stereo", "truth"))
 
