@@ -269,3 +269,30 @@ def test_screenshot_is_not_blank(app, page):
     # the 3-D view (left of the panel) holds more than one colour
     view = img[:, : img.shape[1] // 2]
     assert len(np.unique(view.reshape(-1, 3) // 32, axis=0)) > 5
+
+
+def test_explore_tab_click_a_goal_and_watch(app, page):
+    """Explore tab: open a world, click a goal on the (still unknown) ground, see the map and plan arrive."""
+    click_tab(page, "Explore")
+    app.panel.ex_perception.value = "true disparity (fast)"      # the fast perception keeps the test short
+    page.get_by_role("button", name="Open world", exact=True).click()
+    wait_for(lambda: app.mode == "explore" and not app.worker.pending(), what="the world to open")
+    wait_for(lambda: "/bounds/outline" in nodes(page), what="the world's bounds in the client")
+    run = app.explore_run
+    gx, gy = run.world.goal_xy
+    for c in app.server.get_clients().values():     # look down on the goal, far outside anything known
+        c.camera.position = (float(gx), float(gy) - 0.01, 6.0)
+        c.camera.look_at = (float(gx), float(gy), 0.0)
+    time.sleep(0.5)
+    box = page.locator("canvas").first.bounding_box()
+    page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    wait_for(lambda: run.goal is not None, what="the click to start a run")
+    assert np.hypot(run.goal[0] - gx, run.goal[1] - gy) < 0.5
+    wait_for(lambda: run.state is not None and run.state.cycle >= 1, timeout=90, what="a first cycle")
+    wait_for(lambda: any(n.startswith("/terrain/tile_") for n in nodes(page)) and "/path" in nodes(page),
+             timeout=30, what="the explored map in the client")
+    page.get_by_role("button", name="Pause", exact=True).click()
+    wait_for(lambda: run.paused, what="pause")
+    page.get_by_role("button", name="Back to the recording", exact=True).click()
+    wait_for(lambda: app.mode == "recording" and not app.worker.pending(), what="back to the recording")
+    assert not app.worker.errors, app.worker.errors
