@@ -5,8 +5,9 @@ Measures, on the default recording (or the one given), in a real browser:
 * edit -> update: from an h_max slider key press until the browser has drawn a
   frame holding the new chessboard (its meshes changed, then the renderer's
   frame counter moved), median and max over repeats;
-* click -> path: from a click on the terrain until a frame with the new spline
-  was drawn;
+* click -> path: from a click on the terrain (a reachable known cell 1-2.5 m
+  from the robot, a different one each time, projected into the app's default
+  view) until a frame with the new spline was drawn;
 * playback: distinct robot poses per second in the frames the browser actually
   drew while playing at the requested speed (after the idle prefetch analysed
   every frame).
@@ -16,7 +17,8 @@ was drawn).
 
 Usage::
 
-    python scripts/bench_app.py [RECORDING] [--repeats 7] [--play-seconds 6] [--fps 10]
+    python scripts/bench_app.py [RECORDING] [--repeats 7] [--play-seconds 6] [--fps 10] [--viewport 1280x720]
+                                [--only edit|click|play] [--screenshot docs/screenshot.png]
 
 Times include Playwright's input dispatch (a few ms); the browser renders in
 software (SwiftShader), so they are pessimistic for a desktop with a GPU.
@@ -125,6 +127,18 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def project(cam, p_world, width, height):
+    """Pixel (u, v) of a world point in a client's view (viser cameras: OpenCV axes, vertical fov)."""
+    import viser.transforms as vtf
+    R = vtf.SO3(np.asarray(cam.wxyz)).as_matrix()
+    pc = R.T @ (np.asarray(p_world, float) - np.asarray(cam.position, float))
+    if pc[2] <= 0:
+        return None
+    f = 0.5 * height / np.tan(0.5 * cam.fov)
+    u, v = 0.5 * width + f * pc[0] / pc[2], 0.5 * height + f * pc[1] / pc[2]
+    return (u, v) if 0 <= u < width and 0 <= v < height else None
+
+
 def screenshot(args) -> int:
     """docs/screenshot.png: mesh, chessboard, cells, path, goal and auxiliary point, with the plan in the panel."""
     from playwright.sync_api import sync_playwright
@@ -196,7 +210,7 @@ def main(argv=None) -> int:
     app.worker.wait_idle(60)
 
     res = {}
-    edit, server_ms, click, statuses = [], [], [], []
+    edit, server_ms, click, statuses, click_err = [], [], [], [], []
 
     def want(what):
         return not args.only or what in args.only
@@ -246,28 +260,33 @@ def main(argv=None) -> int:
         # ---------------------------------------------------------- click -> path
         if want("click"):
             page.get_by_role("tab", name=args.click_tab).click()
+            app._set_initial_camera(app.recording)          # the view a user has: clicks on projected points
+            time.sleep(1.5)
             v = app.view
-            x, y, _ = sess.robot_pose(v.k)
+            x, y, yaw = sess.robot_pose(v.k)
             occ = v.analysis.occupancy
             reach = getattr(occ, "reachable", None)
             free = np.argwhere(reach if reach is not None else ~occ.occupied)
-            cand = occ.geometry.index_to_world(free[:, 0], free[:, 1]) if len(free) else np.array([[x + 1, y]])
+            cand = occ.geometry.index_to_world(free[:, 0], free[:, 1])
             d = np.hypot(cand[:, 0] - x, cand[:, 1] - y)
-            target = cand[np.argmin(np.abs(d - 1.5))]
-            z = float(np.nanmedian(v.emap.height))
-            for c in app.server.get_clients().values():
-                c.camera.position = (float(target[0]), float(target[1]) - 0.01, z + 4.0)
-                c.camera.look_at = (float(target[0]), float(target[1]), z)
-            time.sleep(1.5)
+            cam = next(iter(app.server.get_clients().values())).camera
             box = page.locator("canvas").first.bounding_box()
-            cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
             for r in range(args.repeats):
                 app.worker.wait_idle(30)
                 time.sleep(0.6)
-                dx, dy = (r % 3 - 1) * 15, 6 * (r % 2)
-                out = timed("spline", lambda: page.mouse.click(cx + dx, cy + dy))
+                # a reachable known cell 1-2.5 m from the robot, a different one each time
+                pick = np.flatnonzero((d > 1.0) & (d < 2.5))
+                g = cand[pick[(r * 7919) % len(pick)]] if len(pick) else np.array([x + 1.0, y])
+                z = float(v.emap.height[v.emap.geometry.world_to_index(g)]) if np.isfinite(
+                    v.emap.height[v.emap.geometry.world_to_index(g)]) else 0.0
+                px = project(cam, np.array([g[0], g[1], z]), box["width"], box["height"])
+                if px is None:
+                    continue
+                out = timed("spline", lambda: page.mouse.click(box["x"] + px[0], box["y"] + px[1]))
                 app.worker.wait_idle(30)
                 statuses.append(app.view.plan.status if app.view.plan else "none")
+                if app.goal is not None:
+                    click_err.append(float(np.hypot(app.goal[0] - g[0], app.goal[1] - g[1])))
                 if out is not None:
                     click.append(out)
 
@@ -306,7 +325,8 @@ def main(argv=None) -> int:
               f"  target 200 ms")
     if want("click"):
         print(f"click -> path (terrain click -> new spline drawn in the browser): {fmt(click, 1)} "
-              f"[data applied: {fmt(click, 0)}] ({len(click)}/{args.repeats} samples; plans {statuses})  target 150 ms")
+              f"[data applied: {fmt(click, 0)}] ({len(click)}/{args.repeats} samples; plans {statuses}; "
+              f"goal within {max(click_err) if click_err else float('nan'):.2f} m of the clicked cell)  target 150 ms")
     if want("play"):
         print(f"playback at {args.fps:.0f} frames/s requested: the browser drew {res['playback_client_fps']:.1f} "
               f"distinct frames/s, the server sent {res['playback_server_fps']:.1f} frames/s  target >= 10")
