@@ -183,13 +183,17 @@ def vertex_colors_by_height(vertices: np.ndarray, zmin: float, zmax: float) -> n
 LIGHT_DIR = np.array([-0.45, 0.35, 0.82]) / np.linalg.norm([-0.45, 0.35, 0.82])
 
 
-def hillshade(rgba: np.ndarray, normals: np.ndarray, ambient: float = 0.55) -> np.ndarray:
+def hillshade(rgba: np.ndarray, normals: np.ndarray, ambient: float = 0.55, linear: bool = True) -> np.ndarray:
     """Colours (N, 4) uint8 darkened by Lambert shading of unit ``normals`` (N, 3): relief stays
-    visible on a mesh drawn without lights."""
+    visible on a mesh drawn without lights.  ``linear``: return linear-light values (glTF vertex
+    colours are linear; the browser converts them back to sRGB), so unlit colours match the legend."""
     lam = np.clip(np.asarray(normals, np.float64) @ LIGHT_DIR, 0.0, 1.0)
     f = ambient + (1.0 - ambient) * lam
+    c = np.asarray(rgba, np.float64)[:, :3] / 255.0
+    if linear:
+        c = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
     out = np.asarray(rgba).copy()
-    out[:, :3] = np.clip(out[:, :3] * f[:, None], 0, 255).astype(np.uint8)
+    out[:, :3] = np.clip(np.round(c * f[:, None] * 255.0), 0, 255).astype(np.uint8)
     return out
 
 

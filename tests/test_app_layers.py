@@ -174,3 +174,13 @@ def test_ray_missing_the_map_falls_back_to_the_ground_plane():
     np.testing.assert_allclose(p, [3.0, 4.0, 0.0])
     assert ray_heightfield_intersection(em, (0, 0, 2.0), (0, 0, 1.0)) is None
     assert ray_heightfield_intersection(em, (0, 0, 2.0), (0, 0, 0)) is None
+
+
+def test_hillshade_darkens_slopes_facing_away_from_the_light():
+    rgba = np.full((3, 4), 200, np.uint8)
+    n = np.array([[0, 0, 1.0], -layers.LIGHT_DIR, layers.LIGHT_DIR])
+    out = layers.hillshade(rgba, n, ambient=0.5, linear=False)
+    assert out[2, 0] == 200 and out[1, 0] == 100                  # lit fully / ambient only
+    assert 100 < out[0, 0] < 200 and (out[:, 3] == 200).all()      # alpha untouched
+    lin = layers.hillshade(rgba, n[2:], ambient=0.5, linear=True)   # sRGB 200 -> linear ~148
+    assert abs(int(lin[0, 0]) - 148) <= 1
