@@ -191,6 +191,52 @@ def _run_raw(matcher, left: np.ndarray, right: np.ndarray, lo: int, n: int, pad:
     return raw[:, p:] if p else raw
 
 
+def _scaled_range(lo: int, n: int, s: int) -> tuple[int, int]:
+    """(min_disparity, num_disparities) at 1/s horizontal resolution covering [lo, lo + n) at full resolution."""
+    lo_s = int(np.floor(lo / s))
+    n_s = max(16, -(-(-(-(lo + n) // s) - lo_s) // 16) * 16)
+    return lo_s, n_s
+
+
+def _downsample(img: np.ndarray, s: int, vertical: bool) -> np.ndarray:
+    """uint8 image reduced s times horizontally (and vertically if ``vertical``), pixel areas averaged."""
+    sy = s if vertical else 1
+    h, w = img.shape[0] // sy, img.shape[1] // s
+    return cv2.resize(img[:h * sy, :w * s], (w, h), interpolation=cv2.INTER_AREA)
+
+
+def _left_strip_raw(lg: np.ndarray, rg: np.ndarray, lo: int, n: int, block: int, params: StereoParams,
+                    s: int) -> np.ndarray:
+    """int16 fixed-point disparity (x16) of the left strip ``[0, n + lo)`` that an unpadded matcher leaves empty.
+
+    The strip alone (plus a margin for the correlation window and the aggregation paths) is matched by
+    the main algorithm at 1/s horizontal resolution (rows are kept: a slanted ground plane's disparity
+    changes from row to row, and the horizon must not smear upwards), left-padded by its own search
+    range; its s^2 times smaller cost volume replaces the full-resolution padding of the whole pair.
+    Disparities come back s times coarser.  Returns (H, n + lo) values at full resolution.
+    """
+    H, W = lg.shape
+    strip = n + max(lo, 0)
+    ws = min(W, strip + 4 * block + 16)
+    ls, rs = _downsample(lg[:, :ws], s, False), _downsample(rg[:, :ws], s, False)
+    lo_s, n_s = _scaled_range(lo, n, s)
+    raw_s = _run_raw(_matcher(params.algorithm, lo_s, n_s, block, params), ls, rs, lo_s, n_s, True)
+    # nearest pixel, values x s (the matcher's "none", below lo_s * 16, stays below lo * 16)
+    up = cv2.resize(raw_s, (raw_s.shape[1] * s, H), interpolation=cv2.INTER_NEAREST)
+    return cv2.multiply(up[:, :strip], s, dtype=cv2.CV_16S)
+
+
+def _match_raw(lg: np.ndarray, rg: np.ndarray, lo: int, n: int, block: int, params: StereoParams,
+               matcher) -> np.ndarray:
+    """int16 fixed-point disparity (x16) of the main matcher, the left strip filled as ``params`` asks."""
+    s = int(params.border_scale)
+    if not params.pad_left_border or s <= 1:
+        return _run_raw(matcher, lg, rg, lo, n, params.pad_left_border)
+    raw = matcher.compute(lg, rg)
+    raw[:, :n + max(lo, 0)] = _left_strip_raw(lg, rg, lo, n, block, params, s)
+    return raw
+
+
 def _run(matcher, left: np.ndarray, right: np.ndarray, lo: int, n: int, pad: bool) -> np.ndarray:
     """float32 disparity (NaN invalid) of ``left`` against ``right`` (both grey uint8)."""
     raw = _run_raw(matcher, left, right, lo, n, pad)
@@ -216,7 +262,7 @@ def raw_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams, *,
     algorithm : {"sgbm", "bm"}, optional
         Overrides ``params.algorithm``.
     pad : bool, optional
-        Overrides ``params.pad_left_border``.
+        Overrides ``params.pad_left_border`` (here always the full-resolution padding of the whole pair).
 
     Returns
     -------
@@ -230,43 +276,90 @@ def raw_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams, *,
                 params.pad_left_border if pad is None else pad)
 
 
-def _right_view_disparity(lg, rg, lo, n, params: StereoParams) -> np.ndarray:
-    """float32 (H, W) disparity of the RIGHT image (x_left - x_right at right pixels), NaN invalid.
+def _right_view_raw(lg, rg, lo, n, params: StereoParams) -> tuple[np.ndarray, int]:
+    """(int16 fixed-point disparity (x16) of the RIGHT image at 1/s resolution, s).
 
     Matching the mirrored pair (right flipped as the left image, left flipped as
     the right one) gives the right view's disparity in mirrored coordinates.
+    With ``lr_scale`` s > 1 (StereoBM only) the pair is reduced s times in both
+    directions: s^3 times less work, values in 1/s-resolution pixels.  Below
+    ``floor(lo / s) * 16`` = none.
     """
-    lf = np.ascontiguousarray(rg[:, ::-1])
-    rf = np.ascontiguousarray(lg[:, ::-1])
+    s = int(params.lr_scale) if params.lr_matcher == "bm" else 1
+    if s > 1:
+        lf, rf = cv2.flip(_downsample(rg, s, True), 1), cv2.flip(_downsample(lg, s, True), 1)
+        lo_s, n_s = _scaled_range(lo, n, s)
+        m = _matcher("bm", lo_s, n_s, max(5, (int(params.lr_block_size) // s) | 1), params)
+        # at 1/s fine texture is lost and BM's gross mismatches are more frequent; its own (free) left-right
+        # check turns them into "no value" (untested, kept by the soft check) instead of false rejections
+        m.setDisp12MaxDiff(1)
+        return cv2.flip(m.compute(lf, rf), 1), s
+    lf, rf = cv2.flip(rg, 1), cv2.flip(lg, 1)
     if params.lr_matcher == "same":
         m = _matcher(params.algorithm, lo, n, params.block_size, params)
-        return _run(m, lf, rf, lo, n, params.pad_left_border)[:, ::-1]
+        return cv2.flip(_run_raw(m, lf, rf, lo, n, params.pad_left_border), 1), 1
     # cheap check: StereoBM, unpadded (its empty band is the right image's right border, whose
     # left pixels then count as untested, which the soft check keeps): 20 % less work
     m = _matcher("bm", lo, n, params.lr_block_size, params)
-    return _run(m, lf, rf, lo, n, False)[:, ::-1]
+    return cv2.flip(m.compute(lf, rf), 1), 1
 
 
-def _lr_difference(d_left: np.ndarray, d_right: np.ndarray):
+_GRID_CACHE: dict = {}
+
+
+def _grid(H: int, W: int, s: int):
+    """Cached float32 (1, W) column and (H, W) row coordinates of full-resolution pixels, read at 1/s
+    resolution by a nearest-pixel remap (pixel i at 1/s covers full-resolution pixels s*i .. s*i + s - 1)."""
+    g = _GRID_CACHE.get((H, W, s))
+    if g is None:
+        off, k = 0.5 * (s - 1), 1.0 / s
+        cols = np.arange(W, dtype=np.float32)[None, :]
+        rows = np.empty((H, W), np.float32)
+        rows[:] = ((np.arange(H, dtype=np.float64) - off) * k).astype(np.float32)[:, None]
+        rows.flags.writeable = False
+        g = _GRID_CACHE[(H, W, s)] = (cols, rows)
+    return g
+
+
+def _lr_difference(d_left: np.ndarray, raw_right: np.ndarray, s: int, lo: int):
     """Left-right disagreement per left pixel.
+
+    Parameters
+    ----------
+    d_left : float32 (H, W)
+        Left disparity, px, NaN = none.
+    raw_right : int16 (H', W')
+        Right view's fixed-point disparity (x16) at 1/s resolution (``_right_view_raw``).
+    s : int
+        Its resolution divisor.
+    lo : int
+        Smallest disparity searched at full resolution.
 
     Returns
     -------
     diff : float32 (H, W)
-        ``|d_left(x) - d_right(x - d_left(x))|`` (nearest right pixel); NaN where
-        either has no value (untestable).
+        ``|d_left(x) - d_right(x - d_left(x))|`` (nearest right pixel, right disparities
+        scaled to full-resolution pixels); NaN where either has no value (untestable).
     outside : bool (H, W)
         Left pixels with a disparity that maps outside the right image.
     """
     H, W = d_left.shape
-    map_x = np.arange(W, dtype=np.float32)[None, :] - d_left  # NaN stays NaN
-    outside = (map_x < -0.5) | (map_x > W - 0.5)
-    np.nan_to_num(map_x, copy=False, nan=-8.0)
-    map_y = np.empty((H, W), np.float32)
-    map_y[:] = np.arange(H, dtype=np.float32)[:, None]
-    dr = cv2.remap(d_right, map_x, map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+    cols, rows = _grid(H, W, s)
+    lo_s = int(np.floor(lo / s))
+    d_right = raw_right.astype(np.float32) * np.float32(s / 16.0)
+    d_right[raw_right < lo_s * 16] = np.nan
+    map_x = cols - d_left  # NaN stays NaN
+    outside = map_x < -0.5
+    if lo < 0:
+        outside |= map_x > W - 0.5
+    np.nan_to_num(map_x, copy=False, nan=-8.0 * s)
+    if s > 1:
+        map_x -= np.float32(0.5 * (s - 1))
+        map_x *= np.float32(1.0 / s)
+    dr = cv2.remap(d_right, map_x, rows, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
                    borderValue=float("nan"))
-    return np.abs(dr - d_left), outside
+    np.subtract(dr, d_left, out=dr)
+    return np.abs(dr, out=dr), outside
 
 
 def _edge_mask(raw: np.ndarray, valid: np.ndarray, jump_px: float) -> np.ndarray:
@@ -283,9 +376,9 @@ def _edge_mask(raw: np.ndarray, valid: np.ndarray, jump_px: float) -> np.ndarray
 
 def _texture(grey: np.ndarray, block: int) -> np.ndarray:
     """float32 (H, W): mean |Sobel x| (clipped like StereoBM's prefilter at 4*31) over a block window."""
-    gx = np.abs(cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3))
-    np.minimum(gx, 124.0, out=gx)
-    return cv2.blur(gx, (block, block))
+    gx = cv2.convertScaleAbs(cv2.Sobel(grey, cv2.CV_16S, 1, 0, ksize=3))   # exact integers, uint8
+    cv2.min(gx, 124, dst=gx)
+    return cv2.boxFilter(gx, cv2.CV_32F, (block, block))
 
 
 _IMMERKAER = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
@@ -300,7 +393,7 @@ def noise_sigma(grey: np.ndarray) -> float:
     does not inflate the estimate; this under-reads pure noise by about 25 %,
     which ``min_texture_snr`` absorbs).
     """
-    resp = np.abs(cv2.filter2D(grey.astype(np.float32), -1, _IMMERKAER))
+    resp = np.abs(cv2.filter2D(grey, cv2.CV_32F, _IMMERKAER))
     loc = cv2.blur(resp, (9, 9))[4:-4:3, 4:-4:3]
     k = max(0, int(0.05 * loc.size) - 1)
     return float(np.partition(loc.ravel(), k)[k]) * float(np.sqrt(np.pi / 2.0) / 6.0)
@@ -371,7 +464,7 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
     builtin_lr = params.lr_check and params.algorithm == "bm" and params.lr_matcher == "bm"
     if builtin_lr:
         matcher.setDisp12MaxDiff(max(1, int(round(params.lr_max_diff_px))))
-    raw = _run_raw(matcher, lg, rg, lo, n, params.pad_left_border)
+    raw = _match_raw(lg, rg, lo, n, block, params, matcher)
     # a best match on either end of the search range is no verified minimum of the cost (typically a
     # textureless region, e.g. the sky, pulled to the range's end): drop it (with the matcher's "none")
     valid = (raw >= (lo + 1) * 16) & (raw <= (lo + n - 2) * 16)
@@ -394,19 +487,20 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
     # 2. left-right consistency
     c_lr = None
     if params.lr_check and not builtin_lr:
-        d_right = _right_view_disparity(lg, rg, lo, n, params)
-        diff, outside = _lr_difference(d, d_right)
-        tested = np.isfinite(diff)
+        raw_right, s = _right_view_raw(lg, rg, lo, n, params)
+        diff, outside = _lr_difference(d, raw_right, s, lo)
+        tol = float(params.lr_max_diff_px) * s   # a right view at 1/s resolution is s times coarser
+        reject = diff > tol                      # NaN (untested) compares False
         if params.lr_matcher == "same":
-            reject = ~tested | (diff > params.lr_max_diff_px)
-        else:
-            reject = tested & (diff > params.lr_max_diff_px)
+            reject |= np.isnan(diff)
         reject |= outside
-        d[reject] = np.nan
         valid &= ~reject
-        scale = max(float(params.lr_max_diff_px), 0.25)
-        c_lr = np.where(tested, np.exp(-0.5 * (np.nan_to_num(diff) / scale) ** 2),
-                        UNCHECKED_LR_CONFIDENCE).astype(np.float32)
+        # agreement term exp(-0.5 (diff / scale)^2); an untested pixel gets UNCHECKED_LR_CONFIDENCE, i.e.
+        # the term of the diff that yields it (rejected pixels end with confidence 0 anyway)
+        scale = max(tol, 0.25)
+        c_lr = np.nan_to_num(diff, copy=False, nan=scale * float(np.sqrt(-2.0 * np.log(UNCHECKED_LR_CONFIDENCE))))
+        cv2.multiply(c_lr, c_lr, dst=c_lr, scale=-0.5 / (scale * scale))
+        cv2.exp(c_lr, dst=c_lr)
     clock("lr")
 
     # 3. discontinuity suppression
@@ -430,15 +524,14 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
     clock("speckles")
 
     # confidence: texture x distance to holes/edges (in windows) x LR agreement
-    dist = cv2.distanceTransform(valid.view(np.uint8), cv2.DIST_L2, 3)
-    conf = np.minimum(dist * np.float32(1.0 / block), np.float32(1.0))
-    c_tex = np.exp(tex * np.float32(-1.0 / TEXTURE_SCALE))
-    np.subtract(np.float32(1.0), c_tex, out=c_tex)
-    conf *= c_tex
+    # (each term lies in [0, 1]; the distance, and so the confidence, is exactly 0 at invalid pixels)
+    conf = cv2.distanceTransform(valid.view(np.uint8), cv2.DIST_L2, 3)
+    cv2.min(cv2.multiply(conf, 1.0 / block, dst=conf), 1.0, dst=conf)
+    c_tex = cv2.exp(cv2.multiply(tex, -1.0 / TEXTURE_SCALE, dst=tex), dst=tex)
+    cv2.subtract(1.0, c_tex, dst=c_tex)
+    cv2.multiply(conf, c_tex, dst=conf)
     if c_lr is not None:
-        conf *= c_lr
-    np.clip(conf, 0.0, 1.0, out=conf)
-    conf[~valid] = 0.0
+        cv2.multiply(conf, c_lr, dst=conf)
     clock("confidence")
     return DisparityResult(disparity=d, confidence=conf)
 
