@@ -99,14 +99,19 @@ class ElevationParams:
                                      "frame independent, degrees", min=0, max=180)
     motion_var_per_m: float = _f(1e-5, "height variance added to a cell per metre the camera travelled since its "
                                  "last update (pose drift), m^2/m", min=0, max=1)
-    free_space_carving: bool = _f(True, "drop the points of a frame that lie above one of the same frame's rays "
-                                  "(space the camera saw through: depth noise pushed them off a face or rim)")
-    carve_margin_sigma: float = _f(0.5, "a ray proves space free up to this many horizontal (along-ray) standard "
-                                   "deviations short of its point", min=0, max=10)
-    carve_tol_m: float = _f(0.02, "height a point must exceed the lowest free ray below it by (plus twice its "
+    free_space_carving: bool = _f(True, "drop the points of a frame that lie above the same frame's rays to a "
+                                  "surface just beyond them (space the camera saw through: depth noise pushed "
+                                  "them off a face or rim)")
+    carve_reach_cells: int = _f(3, "range bins (of resolution_m) beyond a point whose rays may carve it",
+                                min=1, max=100)
+    carve_low_sigma: float = _f(2.5, "the low rays of a bin are its mean ray slope plus this many standard "
+                                "deviations (capped at its steepest ray)", min=0, max=10)
+    carve_density_ratio: float = _f(0.3, "a bin carves a point only if it holds at least this fraction of the "
+                                    "points of the point's own bin (a surface, not a noise tail)", min=0, max=100)
+    carve_tol_m: float = _f(0.02, "height a point must exceed the low rays above its range by (plus twice its "
                             "own height sigma) to be dropped, metres", min=0, max=1)
-    carve_min_points: int = _f(3, "points whose free rays end in one azimuth x range bin before that bin's rays "
-                               "count (isolated stray points carve nothing)", min=1, max=1000)
+    carve_min_points: int = _f(3, "points a range bin needs before its rays carve (isolated stray points carve "
+                               "nothing)", min=1, max=1000)
 
 
 @dataclass(frozen=True)
