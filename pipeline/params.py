@@ -51,13 +51,13 @@ class StereoParams:
                          "disagreement) or 'same' (the main algorithm again: full cost, strict check)",
                          choices=("bm", "same"))
     lr_block_size: int = _f(9, "correlation window of the StereoBM right-view matcher (odd)", min=5, max=31)
-    lr_scale: int = _f(1, "the LR check's StereoBM right view is matched at 1/lr_scale resolution (s^3 times "
+    lr_scale: int = _f(2, "the LR check's StereoBM right view is matched at 1/lr_scale resolution (s^3 times "
                        "less work; the tolerance lr_max_diff_px is scaled by it)", min=1, max=4)
     min_texture_snr: float = _f(1.25, "a window's mean horizontal gradient must exceed this many times that of "
                                 "the image's own noise (robust estimate), else no value; 0 = off", min=0, max=20)
     pad_left_border: bool = _f(True, "pad the pair on the left so the leftmost num_disparities columns get "
                                "disparities too")
-    border_scale: int = _f(1, "how the left border strip gets its disparities: 1 = the whole pair is padded "
+    border_scale: int = _f(2, "how the left border strip gets its disparities: 1 = the whole pair is padded "
                            "(full resolution), s > 1 = the strip alone is matched at 1/s horizontal resolution "
                            "(s^2 times less work for the strip, disparities s times coarser there)", min=1, max=4)
     edge_suppression: bool = _f(True, "invalidate a band around depth discontinuities found by edge detection")
