@@ -217,7 +217,7 @@ def _left_strip_raw(lg: np.ndarray, rg: np.ndarray, lo: int, n: int, block: int,
     """
     H, W = lg.shape
     strip = n + max(lo, 0)
-    ws = min(W, strip + 4 * block + 16)
+    ws = min(W, strip + 2 * block + 6)   # + a margin for the window (no measurable effect beyond)
     ls, rs = _downsample(lg[:, :ws], s, False), _downsample(rg[:, :ws], s, False)
     lo_s, n_s = _scaled_range(lo, n, s)
     raw_s = _run_raw(_matcher(params.algorithm, lo_s, n_s, block, params), ls, rs, lo_s, n_s, True)
@@ -308,14 +308,16 @@ _GRID_CACHE: dict = {}
 
 
 def _grid(H: int, W: int, s: int):
-    """Cached float32 (1, W) column and (H, W) row coordinates of full-resolution pixels, read at 1/s
-    resolution by a nearest-pixel remap (pixel i at 1/s covers full-resolution pixels s*i .. s*i + s - 1)."""
+    """Cached float32 (H, W) column and row coordinates of full-resolution pixels in the pixel grid of an
+    image reduced s times, read by a nearest-pixel remap (pixel i there covers pixels s*i .. s*i + s - 1)."""
     g = _GRID_CACHE.get((H, W, s))
     if g is None:
         off, k = 0.5 * (s - 1), 1.0 / s
-        cols = np.arange(W, dtype=np.float32)[None, :]
+        cols = np.empty((H, W), np.float32)
+        cols[:] = ((np.arange(W, dtype=np.float64) - off) * k).astype(np.float32)[None, :]
         rows = np.empty((H, W), np.float32)
         rows[:] = ((np.arange(H, dtype=np.float64) - off) * k).astype(np.float32)[:, None]
+        cols.flags.writeable = False
         rows.flags.writeable = False
         g = _GRID_CACHE[(H, W, s)] = (cols, rows)
     return g
@@ -348,18 +350,14 @@ def _lr_difference(d_left: np.ndarray, raw_right: np.ndarray, s: int, lo: int):
     lo_s = int(np.floor(lo / s))
     d_right = raw_right.astype(np.float32) * np.float32(s / 16.0)
     d_right[raw_right < lo_s * 16] = np.nan
-    map_x = cols - d_left  # NaN stays NaN
-    outside = map_x < -0.5
+    map_x = cv2.scaleAdd(d_left, -1.0 / s, cols)  # the right pixel x - d in the reduced grid; NaN stays NaN
+    outside = map_x < -0.5                        # x - d < -0.5 at full resolution
     if lo < 0:
-        outside |= map_x > W - 0.5
-    np.nan_to_num(map_x, copy=False, nan=-8.0 * s)
-    if s > 1:
-        map_x -= np.float32(0.5 * (s - 1))
-        map_x *= np.float32(1.0 / s)
+        outside |= map_x > W / s - 0.5
+    np.nan_to_num(map_x, copy=False, nan=-8.0)
     dr = cv2.remap(d_right, map_x, rows, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
                    borderValue=float("nan"))
-    np.subtract(dr, d_left, out=dr)
-    return np.abs(dr, out=dr), outside
+    return cv2.absdiff(dr, d_left, dst=dr), outside
 
 
 def _edge_mask(raw: np.ndarray, valid: np.ndarray, jump_px: float) -> np.ndarray:
@@ -556,28 +554,28 @@ def disparity_to_points(disp: DisparityResult, camera: CameraModel, params: Ster
         ``depth_var = (Z**2 / (fx B) * sigma_d)**2 / max(confidence, 0.05)``, m^2.
     """
     d = disp.disparity
-    H, W = d.shape
     s = int(params.point_stride_px)
-    rows, cols = np.mgrid[0:H:s, 0:W:s]
     ds = d[::s, ::s]
-    cs = disp.confidence[::s, ::s]
     fb = float(camera.fx) * float(camera.baseline_m)
-    denom = ds + np.float32(camera.doffs_px)
-    ok = np.isfinite(ds) & (denom > 0) & (cs > 0)
-    z = np.zeros_like(ds)
-    z[ok] = fb / denom[ok]
-    ok &= (z >= params.min_range_m) & (z <= params.max_range_m)
-    z = z[ok].astype(np.float64)
-    u = cols[ok].astype(np.float64)
-    v = rows[ok].astype(np.float64)
-    conf = cs[ok].astype(np.float32)
+    denom = ds + np.float32(camera.doffs_px)       # contiguous; NaN where no disparity
+    cs = np.ascontiguousarray(disp.confidence[::s, ::s])
+    idx = np.flatnonzero((denom > 0) & (cs > 0))  # NaN compares False
+    z = fb / denom.ravel()[idx]
+    keep = (z >= params.min_range_m) & (z <= params.max_range_m)
+    idx, z = idx[keep], z[keep].astype(np.float64)
+    rows, cols = np.divmod(idx, ds.shape[1])
+    rows *= s
+    cols *= s
+    conf = cs.ravel()[idx]
     xyz = np.empty((z.size, 3), np.float32)
-    xyz[:, 0] = (u - camera.cx) * z / camera.fx
-    xyz[:, 1] = (v - camera.cy) * z / camera.fy
+    xyz[:, 0] = (cols - camera.cx) * z / camera.fx
+    xyz[:, 1] = (rows - camera.cy) * z / camera.fy
     xyz[:, 2] = z
     sigma_z = z * z / fb * float(params.sigma_disparity_px)
     var = (sigma_z * sigma_z / np.maximum(conf, MIN_VARIANCE_CONFIDENCE)).astype(np.float32)
-    uv = np.stack([cols[ok], rows[ok]], axis=1).astype(np.int32)
+    uv = np.empty((z.size, 2), np.int32)
+    uv[:, 0] = cols
+    uv[:, 1] = rows
     return PointCloud(xyz=xyz, depth_var=var, confidence=conf, uv=uv)
 
 
