@@ -323,7 +323,7 @@ def _grid(H: int, W: int, s: int):
     return g
 
 
-def _lr_difference(d_left: np.ndarray, raw_right: np.ndarray, s: int, lo: int):
+def _lr_difference(d_left: np.ndarray, raw_right: np.ndarray, s: int, lo: int, n: int):
     """Left-right disagreement per left pixel.
 
     Parameters
@@ -334,8 +334,8 @@ def _lr_difference(d_left: np.ndarray, raw_right: np.ndarray, s: int, lo: int):
         Right view's fixed-point disparity (x16) at 1/s resolution (``_right_view_raw``).
     s : int
         Its resolution divisor.
-    lo : int
-        Smallest disparity searched at full resolution.
+    lo, n : int
+        Smallest disparity and number of disparities searched at full resolution.
 
     Returns
     -------
@@ -351,7 +351,11 @@ def _lr_difference(d_left: np.ndarray, raw_right: np.ndarray, s: int, lo: int):
     d_right = raw_right.astype(np.float32) * np.float32(s / 16.0)
     d_right[raw_right < lo_s * 16] = np.nan
     map_x = cv2.scaleAdd(d_left, -1.0 / s, cols)  # the right pixel x - d in the reduced grid; NaN stays NaN
-    outside = map_x < -0.5                        # x - d < -0.5 at full resolution
+    # x - d < -0.5 at full resolution; with lo >= 0 only the left strip x < lo + n can map there
+    # (elsewhere x >= lo + n > d), and only lo < 0 can map beyond the right edge
+    outside = np.zeros((H, W), bool)
+    strip = min(W, lo + n) if lo >= 0 else W
+    np.less(map_x[:, :strip], -0.5, out=outside[:, :strip])
     if lo < 0:
         outside |= map_x > W / s - 0.5
     np.nan_to_num(map_x, copy=False, nan=-8.0)
@@ -391,8 +395,8 @@ def noise_sigma(grey: np.ndarray) -> float:
     does not inflate the estimate; this under-reads pure noise by about 25 %,
     which ``min_texture_snr`` absorbs).
     """
-    resp = np.abs(cv2.filter2D(grey, cv2.CV_32F, _IMMERKAER))
-    loc = cv2.blur(resp, (9, 9))[4:-4:3, 4:-4:3]
+    resp = np.abs(cv2.filter2D(grey, cv2.CV_16S, _IMMERKAER))   # exact integers, |.| <= 16 * 255
+    loc = cv2.boxFilter(resp, cv2.CV_32F, (9, 9))[4:-4:3, 4:-4:3]
     k = max(0, int(0.05 * loc.size) - 1)
     return float(np.partition(loc.ravel(), k)[k]) * float(np.sqrt(np.pi / 2.0) / 6.0)
 
@@ -486,7 +490,7 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
     c_lr = None
     if params.lr_check and not builtin_lr:
         raw_right, s = _right_view_raw(lg, rg, lo, n, params)
-        diff, outside = _lr_difference(d, raw_right, s, lo)
+        diff, outside = _lr_difference(d, raw_right, s, lo, n)
         tol = float(params.lr_max_diff_px) * s   # a right view at 1/s resolution is s times coarser
         reject = diff > tol                      # NaN (untested) compares False
         if params.lr_matcher == "same":
