@@ -6,7 +6,9 @@ table reports per run: status, ground-truth collisions, distance driven, the
 ground-truth shortest path (16-connected Dijkstra on the robot-centre free
 space, <= 2.7 % above Euclidean), their ratio, replans, auxiliary points,
 cycles and the median wall time of one cycle (render + stereo + fusion +
-terrain + occupancy + decomposition + planning).  Totals: success rate
+terrain + occupancy + decomposition + planning + frontier choice); the totals
+also give per-stage medians, since the simulator's ray-marched render is most
+of a cycle and is not part of the method.  Totals: success rate
 (arrived with zero ground-truth collisions), collisions, mean distance ratio
 over successful runs, median cycle time.
 
@@ -15,7 +17,9 @@ distance <= 1.3 x shortest on average.
 
 Usage::
 
-    python scripts/bench_explore.py                       # 4 kinds x 5 seeds, stereo perception
+    python scripts/bench_explore.py                       # 4 kinds x 5 seeds, stereo perception, 640x480
+    python scripts/bench_explore.py --first-seed 5        # unseen seeds 5..9
+    python scripts/bench_explore.py --camera-scale 0.5    # 320x240 renders (4x faster), same field of view
     python scripts/bench_explore.py --seeds 2 --scenarios hidden_goal kerb
     python scripts/bench_explore.py --perception truth    # renderer's true disparity
     python scripts/bench_explore.py --out bench.json --write runs/   # figures + each run's files
