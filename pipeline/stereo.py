@@ -217,7 +217,7 @@ def _left_strip_raw(lg: np.ndarray, rg: np.ndarray, lo: int, n: int, block: int,
     """
     H, W = lg.shape
     strip = n + max(lo, 0)
-    ws = min(W, strip + 2 * block + 6)   # + a margin for the window (no measurable effect beyond)
+    ws = min(W, strip + block + 1)   # + a margin for the window (wider ones: no measurable effect)
     ls, rs = _downsample(lg[:, :ws], s, False), _downsample(rg[:, :ws], s, False)
     lo_s, n_s = _scaled_range(lo, n, s)
     raw_s = _run_raw(_matcher(params.algorithm, lo_s, n_s, block, params), ls, rs, lo_s, n_s, True)
@@ -323,13 +323,15 @@ def _grid(H: int, W: int, s: int):
     return g
 
 
-def _lr_difference(d_left: np.ndarray, raw_right: np.ndarray, s: int, lo: int, n: int):
+def _lr_difference(d_left: np.ndarray, d_all: np.ndarray, raw_right: np.ndarray, s: int, lo: int, n: int):
     """Left-right disagreement per left pixel.
 
     Parameters
     ----------
     d_left : float32 (H, W)
         Left disparity, px, NaN = none.
+    d_all : float32 (H, W)
+        The same without NaN (any value where ``d_left`` is NaN: its difference is NaN anyway).
     raw_right : int16 (H', W')
         Right view's fixed-point disparity (x16) at 1/s resolution (``_right_view_raw``).
     s : int
@@ -350,7 +352,7 @@ def _lr_difference(d_left: np.ndarray, raw_right: np.ndarray, s: int, lo: int, n
     lo_s = int(np.floor(lo / s))
     d_right = raw_right.astype(np.float32) * np.float32(s / 16.0)
     d_right[raw_right < lo_s * 16] = np.nan
-    map_x = cv2.scaleAdd(d_left, -1.0 / s, cols)  # the right pixel x - d in the reduced grid; NaN stays NaN
+    map_x = cv2.scaleAdd(d_all, -1.0 / s, cols)   # the right pixel x - d in the reduced grid
     # x - d < -0.5 at full resolution; with lo >= 0 only the left strip x < lo + n can map there
     # (elsewhere x >= lo + n > d), and only lo < 0 can map beyond the right edge
     outside = np.zeros((H, W), bool)
@@ -358,7 +360,6 @@ def _lr_difference(d_left: np.ndarray, raw_right: np.ndarray, s: int, lo: int, n
     np.less(map_x[:, :strip], -0.5, out=outside[:, :strip])
     if lo < 0:
         outside |= map_x > W / s - 0.5
-    np.nan_to_num(map_x, copy=False, nan=-8.0)
     dr = cv2.remap(d_right, map_x, rows, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
                    borderValue=float("nan"))
     return cv2.absdiff(dr, d_left, dst=dr), outside
@@ -483,14 +484,15 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
         floor = max(floor, params.min_texture_snr * SOBEL_NOISE_GAIN * noise_sigma(lg))
     if floor > 0:
         valid &= tex >= np.float32(floor)
-    d = np.where(valid, raw * np.float32(1.0 / 16.0), np.float32(np.nan)).astype(np.float32, copy=False)
+    d_all = raw * np.float32(1.0 / 16.0)   # every pixel's matcher output, px (no NaN)
+    d = np.where(valid, d_all, np.float32(np.nan))
     clock("texture")
 
     # 2. left-right consistency
     c_lr = None
     if params.lr_check and not builtin_lr:
         raw_right, s = _right_view_raw(lg, rg, lo, n, params)
-        diff, outside = _lr_difference(d, raw_right, s, lo, n)
+        diff, outside = _lr_difference(d, d_all, raw_right, s, lo, n)
         tol = float(params.lr_max_diff_px) * s   # a right view at 1/s resolution is s times coarser
         reject = diff > tol                      # NaN (untested) compares False
         if params.lr_matcher == "same":
