@@ -323,15 +323,14 @@ def _grid(H: int, W: int, s: int):
     return g
 
 
-def _lr_difference(d_left: np.ndarray, d_all: np.ndarray, raw_right: np.ndarray, s: int, lo: int, n: int):
+def _lr_difference(d_left: np.ndarray, raw_right: np.ndarray, s: int, lo: int, n: int):
     """Left-right disagreement per left pixel.
 
     Parameters
     ----------
     d_left : float32 (H, W)
-        Left disparity, px, NaN = none.
-    d_all : float32 (H, W)
-        The same without NaN (any value where ``d_left`` is NaN: its difference is NaN anyway).
+        The matcher's left disparity, px, at every pixel (no NaN; values where it found
+        none are arbitrary, and so are their results).
     raw_right : int16 (H', W')
         Right view's fixed-point disparity (x16) at 1/s resolution (``_right_view_raw``).
     s : int
@@ -343,7 +342,7 @@ def _lr_difference(d_left: np.ndarray, d_all: np.ndarray, raw_right: np.ndarray,
     -------
     diff : float32 (H, W)
         ``|d_left(x) - d_right(x - d_left(x))|`` (nearest right pixel, right disparities
-        scaled to full-resolution pixels); NaN where either has no value (untestable).
+        scaled to full-resolution pixels); NaN where the right view has no value (untestable).
     outside : bool (H, W)
         Left pixels with a disparity that maps outside the right image.
     """
@@ -352,7 +351,7 @@ def _lr_difference(d_left: np.ndarray, d_all: np.ndarray, raw_right: np.ndarray,
     lo_s = int(np.floor(lo / s))
     d_right = raw_right.astype(np.float32) * np.float32(s / 16.0)
     d_right[raw_right < lo_s * 16] = np.nan
-    map_x = cv2.scaleAdd(d_all, -1.0 / s, cols)   # the right pixel x - d in the reduced grid
+    map_x = cv2.scaleAdd(d_left, -1.0 / s, cols)  # the right pixel x - d in the reduced grid
     # x - d < -0.5 at full resolution; with lo >= 0 only the left strip x < lo + n can map there
     # (elsewhere x >= lo + n > d), and only lo < 0 can map beyond the right edge
     outside = np.zeros((H, W), bool)
@@ -487,15 +486,14 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
         floor = max(floor, params.min_texture_snr * SOBEL_NOISE_GAIN * noise_sigma(lg))
     if floor > 0:
         valid &= tex >= np.float32(floor)
-    d_all = raw * np.float32(1.0 / 16.0)   # every pixel's matcher output, px (no NaN)
-    d = np.where(valid, d_all, np.float32(np.nan))
+    d_all = raw * np.float32(1.0 / 16.0)   # every pixel's matcher output, px (no NaN; masked at the end)
     clock("texture")
 
     # 2. left-right consistency
     c_lr = None
     if params.lr_check and not builtin_lr:
         raw_right, s = _right_view_raw(lg, rg, lo, n, params)
-        diff, outside = _lr_difference(d, d_all, raw_right, s, lo, n)
+        diff, outside = _lr_difference(d_all, raw_right, s, lo, n)
         tol = float(params.lr_max_diff_px) * s   # a right view at 1/s resolution is s times coarser
         reject = diff > tol                      # NaN (untested) compares False
         if params.lr_matcher == "same":
@@ -527,7 +525,7 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
         cv2.filterSpeckles(fixed, int(inval), int(params.speckle_window_px),
                            max(1, int(round(params.speckle_range_px * 16.0))))
         valid &= fixed != inval
-    d[~valid] = np.nan
+    d = np.where(valid, d_all, np.float32(np.nan))
     clock("speckles")
 
     # confidence: texture x distance to holes/edges (in windows) x LR agreement

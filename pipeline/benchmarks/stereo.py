@@ -18,9 +18,12 @@ disparity.
 
 Rows: ``plain`` = the bare OpenCV matcher (3-way SGBM, block 5, P1/P2 = 8/32 x block^2,
 uniqueness 10, no padding, no filters); ``ours-SGBM (defaults)`` = ``compute_disparity``
-with the default ``StereoParams`` (left padding, texture tests, left-right check with a
-StereoBM right view, edge suppression, speckles); the other ``ours`` rows change one
-setting each.  The last line of the Middlebury table checks the target: bad-2.0 <= 3.5 %
+with the default ``StereoParams`` (the left border strip matched alone at half horizontal
+resolution, texture tests, left-right check with a half-resolution StereoBM right view,
+edge suppression, speckles); the other ``ours`` rows change one setting each
+(``LR view full res``: ``lr_scale = 1``; ``pair padded``: ``border_scale = 1``, the whole
+pair padded at full resolution; ``both full res``: both, the settings before issue #3's
+speed work).  The last line of the Middlebury table checks the target: bad-2.0 <= 3.5 %
 among matched pixels with at most 20 % of the ground-truth pixels left without value.
 
 Run: ``python -m pipeline bench stereo [--quick]``.
@@ -47,6 +50,9 @@ def _methods(p: StereoParams) -> dict:
         "plain SGBM (RGB)": lambda l, r, m: _plain_sgbm_rgb(l, r, p, m),
         "plain BM": lambda l, r, m: raw_disparity(l, r, bm, max_disparity=m, algorithm="bm", pad=False),
         "ours-SGBM (defaults)": ours(p),
+        "ours, LR view full res": ours(replace(p, lr_scale=1)),
+        "ours, pair padded": ours(replace(p, border_scale=1)),
+        "ours, both full res": ours(replace(p, lr_scale=1, border_scale=1)),
         "ours-SGBM, LR same": ours(replace(p, lr_check=True, lr_matcher="same")),
         "ours-SGBM, no LR": ours(replace(p, lr_check=False)),
         "ours-SGBM, no LR/pad": ours(replace(p, lr_check=False, pad_left_border=False)),
