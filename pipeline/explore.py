@@ -28,7 +28,10 @@ Decisions after each plan
   ranked by ``d_rover + d_goal``.
   - ``reached``: the plan is followed.
   - the rover's cell is cut off from the goal on the optimistic map (mapped
-    obstacles enclose the goal): the plan becomes ``no_path`` with that reason.
+    obstacles enclose the goal): the plan becomes ``no_path`` with that reason
+    at once when the planner has no path either, else after
+    ``explore.enclosed_cycles`` such cycles in a row (only well-measured
+    obstacles count for this test).
   - ``auxiliary``: the planner's auxiliary point is kept unless it is near an
     exhausted place or the best frontier candidate is cheaper by
     ``explore.frontier_switch_m`` (the planner ranks by straight-line distance
@@ -522,6 +525,7 @@ class Explorer:
         self._look_started = False
         self._no_path_after_look = 0
         self._exhausted: list[tuple] = []  # points whose surrounding unknown space is out of sight
+        self._enclosed_run = 0  # consecutive cycles the optimistic map showed the goal enclosed
         self._look_xy = None  # where to look at the end of the current path (frontier targets)
         self._frontier_target = None
         self._frontier_look = None
@@ -824,7 +828,9 @@ class Explorer:
 
         * ``reached``: kept.
         * the rover is cut off from the goal even through unknown space (the
-          goal is enclosed by mapped obstacles): ``no_path`` with that reason.
+          goal is enclosed by well-measured mapped obstacles): ``no_path`` with
+          that reason when the planner has no path either, or after
+          ``explore.enclosed_cycles`` such cycles in a row.
         * ``auxiliary``: kept unless its target is near an exhausted place, or
           a frontier cell costs at least ``explore.frontier_switch_m`` less
           (rover -> frontier through known space -> goal through optimistic
@@ -853,13 +859,16 @@ class Explorer:
                 break
         self._fields = f
         if ri is None or not np.isfinite(f["d_goal"][ri]):
-            if plan.status != "no_path":
-                return plan  # the planner still sees a way on: the optimistic map never overrules it
+            self._enclosed_run += 1
+            if plan.status != "no_path" and self._enclosed_run < ep.enclosed_cycles:
+                return plan  # the planner still sees a way on: believe it for a few cycles
             why = ("No path: mapped obstacles enclose the goal - even counting every unknown cell as free, "
-                   "no route for the rover's footprint leads from its position to the goal.")
+                   "no route for the rover's footprint leads from its position to the goal"
+                   + (f" ({self._enclosed_run} cycles running)." if plan.status != "no_path" else "."))
             if plan.reason:
                 why = f"{why} (planner: {plan.reason})"
             return dataclasses.replace(plan, status="no_path", path=np.zeros((0, 3)), target=None, reason=why)
+        self._enclosed_run = 0
         best = self._best_frontier(f)
         prev = getattr(self, "_frontier_target", None)
         if best is not None and prev is not None and self._plan is not None and self._plan.target is not None \

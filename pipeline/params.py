@@ -106,7 +106,7 @@ class ElevationParams:
                                 min=1, max=100)
     carve_low_sigma: float = _f(2.5, "the low rays of a bin are its mean ray slope plus this many standard "
                                 "deviations (capped at its steepest ray)", min=0, max=10)
-    carve_density_ratio: float = _f(0.3, "a bin carves a point only if it holds at least this fraction of the "
+    carve_density_ratio: float = _f(0.5, "a bin carves a point only if it holds at least this fraction of the "
                                     "points of the point's own bin (a surface, not a noise tail)", min=0, max=100)
     carve_tol_m: float = _f(0.02, "height a point must exceed the low rays above its range by (plus twice its "
                             "own height sigma) to be dropped, metres", min=0, max=1)
@@ -156,7 +156,7 @@ class ExploreParams:
                                 min=0.01, max=10)
     lookahead_m: float = _f(0.3, "pure-pursuit look-ahead distance, metres", min=0.01, max=5)
     control_dt_s: float = _f(0.1, "control step, seconds", min=0.001, max=1)
-    max_cycles: int = _f(60, "plan-drive cycles before giving up (budget)", min=1, max=10000)
+    max_cycles: int = _f(150, "plan-drive cycles before giving up (budget)", min=1, max=10000)
     goal_tolerance_m: float = _f(0.15, "distance to the goal that counts as arrival, metres", min=0.01, max=5)
     turn_in_place_deg: float = _f(50.0, "heading error to the look-ahead point above which the rover turns "
                                   "in place, degrees", min=1, max=180)
@@ -187,6 +187,9 @@ class ExploreParams:
                                  "safety_margin_m, when larger; poorly measured obstacle cells keep "
                                  "safety_margin_m): an unseen edge such as a ditch rim can lie anywhere inside "
                                  "the neighbouring chessboard cell, metres", min=0, max=2)
+    enclosed_cycles: int = _f(3, "consecutive cycles the optimistic map (unknown counted free) must show the "
+                              "goal enclosed by well-measured obstacles before that overrules the planner's "
+                              "auxiliary point with no_path", min=1, max=1000)
     perception: str = _f("stereo", "explore's perception: 'stereo' (match the rendered pair) or 'truth' "
                          "(the renderer's true disparity)", choices=("stereo", "truth"))
 

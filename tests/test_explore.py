@@ -15,6 +15,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 from scipy import ndimage
 
 from pipeline.explore import ExploreState, Explorer, scaled_camera
@@ -57,8 +58,12 @@ def test_hidden_goal_reached_via_an_auxiliary_point_without_collision():
     assert s["shortest_m"] is not None and s["distance_m"] <= 1.5 * s["shortest_m"]
 
 
-def test_enclosed_goal_ends_no_path_with_a_reason():
-    world = _enclosed_world()
+@pytest.mark.parametrize("wall_h", [0.3, 0.6], ids=["seen-over", "taller-than-camera"])
+def test_enclosed_goal_ends_no_path_with_a_reason(wall_h):
+    # 0.3 m: the camera (0.5 m up) sees the enclosed ground, the planner finds it disconnected;
+    # 0.6 m: the inside stays unknown, the rover works its way round until the mapped walls
+    # enclose the goal on the optimistic map too
+    world = _enclosed_world(wall_h=wall_h)
     p = Params()
     ex = Explorer(world, None, p, camera=HALF, seed=0, perception="truth")
     s = ex.run()
