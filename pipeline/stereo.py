@@ -20,6 +20,12 @@ a map:
    ``"same"`` the main matcher runs twice and the check is strict.  (SGBM's
    built-in ``disp12MaxDiff`` has no effect in OpenCV 5.1 -- measured -- so it
    cannot be used; StereoBM's works, and ``algorithm="bm"`` uses it for free.)
+   With ``lr_scale = 2`` (default) the StereoBM right view is matched on the pair
+   reduced 2x in both directions with half the range (8x less work), its own free
+   left-right check turning its mismatches into "untested", and the tolerance is
+   doubled (its disparities are twice as coarse); Middlebury: 3.34 % bad-2.0 at
+   19.5 % without value, against 3.07 % / 18.6 % with the full-resolution view,
+   for ~0.12 x plain SGBM's time instead of ~0.45 x.
 3. **discontinuity suppression by edge detection** -- a correlation window that
    straddles a depth jump mixes foreground and background and returns a false
    depth between them ("foreground fattening").  Jumps are found with a fast
@@ -31,6 +37,15 @@ a map:
    under 1 px per row, far below the threshold.)
 4. **speckle removal** -- small connected blobs of disparity
    (``cv2.filterSpeckles``) are isolated mismatches.
+
+**Left border.**  A matcher leaves the leftmost ``num_disparities`` columns empty
+(their search range leaves the right image).  A pixel at column x can only have a
+disparity up to x, so ``pad_left_border`` fills them: with ``border_scale = 1`` by
+padding the whole pair by the search range (+25 % of the matcher's work), with
+``border_scale = 2`` (default) by matching that strip alone (plus a window of
+margin), left-padded, at half horizontal resolution with half the range (rows kept,
+so the horizon does not smear into the sky): +6 % of the work, the strip's
+disparities twice as coarse.
 
 Confidence in [0, 1] per pixel is the product of a texture term, a distance to
 the nearest invalid/edge pixel term (in correlation windows) and a left-right
@@ -372,8 +387,9 @@ def _edge_mask(raw: np.ndarray, valid: np.ndarray, jump_px: float) -> np.ndarray
     k = np.ones((3, 3), np.uint8)
     mx = cv2.dilate(np.where(valid, raw, np.int16(-32768)), k)
     mn = cv2.erode(np.where(valid, raw, np.int16(32767)), k)
-    # saturating int16 difference: exact wherever both ends are real disparities (|d| < 2048 px)
-    return (cv2.subtract(mx, mn) > int(np.floor(jump_px * 16))) & (mx > -32768) & (mn < 32767)
+    # saturating int16 difference: exact wherever the neighbourhood holds a real disparity (|d| < 2048 px),
+    # and -32768 (no jump) where it holds none (mx = -32768, mn = 32767)
+    return cv2.subtract(mx, mn) > int(np.floor(jump_px * 16))
 
 
 def _texture(grey: np.ndarray, block: int) -> np.ndarray:
