@@ -30,7 +30,43 @@ Method
    The second term is what makes grazing rays poor: far away, a ray that
    skims the ground has a small vertical but a large horizontal error.
 
-3. **Per-frame, per-cell reduction** (one measurement per cell and frame,
+3. **Free-space carving** (visibility consistency within the frame, as the
+   free-space updates of OctoMap or elevation_mapping's visibility cleanup).  A
+   ray from the camera to a point proves the space it crossed free.  Depth noise
+   moves a point along its ray, so points of a wall face or a rim land in
+   front of it (over the ground, or over the hidden floor of a ditch), where
+   the rays to the lower part of the same face pass *below* them: such a point
+   lies in space the frame itself saw through and is dropped before the
+   reduction.  Vectorised as a polar sweep around the camera, O(points + bins):
+
+   * each point gets an azimuth bin (``tan`` of its azimuth from the camera's
+     heading, steps of ``_AZ_STEP``), a range bin (``resolution_m``) of its
+     horizontal range ``rho`` and the descent of its ray per metre of range,
+     ``D = -(z - z_cam) / rho``;
+   * per bin, the *low rays* are ``min(mean(D) + carve_low_sigma * std(D),
+     max(D))`` (a robust steepest ray: one stray point does not set it), for
+     bins of at least ``carve_min_points`` points;
+   * a point is dropped when, in one of the ``carve_reach_cells`` bins just
+     beyond it in its azimuth, the low rays pass below it at its own range by
+     more than ``carve_tol_m + 2 sigma_z`` -- and that bin holds at least
+     ``carve_density_ratio`` times as many points as the point's own bin.
+
+   The density condition is what tells the two sides of a face apart: the
+   points pushed *in front* of a face are the thin tail of its point cloud,
+   and the dense bins of the face itself behind them carve them; the points
+   pushed *behind* it are a thin tail too, whose rays (passing below the
+   face's upper points) are too few to carve the face.  Flat ground is never
+   carved (the rays beyond a ground point pass above it).  The test is per
+   point, at its own azimuth (~0.6 deg) and range, not per cell, so a ray
+   passing beside a rock through a corner of its edge cell does not cut it.
+   The bin statistics come from an even subsample of at most
+   ``_CARVE_STATS_POINTS`` points; every point is tested (a few ms for 300k
+   points).  Measured by ``scripts/bench_elevation_accuracy.py``: lower RMSE
+   on the wall, box and ditch scenes of every seed tried, unchanged coverage;
+   what a ray cannot prove (the floor of a ditch it never reaches, the top
+   of a wall taller than the camera) stays as it was.
+
+4. **Per-frame, per-cell reduction** (one measurement per cell and frame,
    vectorised with ``np.bincount`` / ``np.maximum.at``).  For ground mapping
    the highest surface in a cell matters (a rock top must not be averaged
    with the ground beside it), yet a plain per-cell maximum is biased upward by
@@ -66,7 +102,7 @@ Method
    The benchmark script resamples ground truth to map cells with the same rule
    (noise-free), so map and truth are compared like for like.
 
-4. **Recursive fusion with motion-based filtering** (per cell, vectorised over
+5. **Recursive fusion with motion-based filtering** (per cell, vectorised over
    the cells a frame touched).  The prior variance first grows with the
    distance ``d`` the camera travelled since the cell's last update,
    ``P- = P + motion_var_per_m * d`` (pose drift makes old heights less
@@ -88,7 +124,7 @@ Method
    * **occlusions**: a cell no point of a frame fell in is not touched;
      a cell never measured stays unknown (NaN).  Nothing is interpolated.
 
-5. **Veridicity** in [0, 1] of a cell with ``n_i`` independent agreeing frames
+6. **Veridicity** in [0, 1] of a cell with ``n_i`` independent agreeing frames
    (a frame counts as independent only if the camera moved at least
    ``independent_move_m`` or turned ``independent_turn_deg`` since the frame
    that last counted for this cell), ``n_a`` agreeing frames, ``n_d``
@@ -125,7 +161,8 @@ from pipeline.errors import InputError
 from pipeline.grid import GridGeometry
 from pipeline.params import ElevationParams
 
-__all__ = ["ElevationMap", "ElevationMapper", "elevation_mesh", "reduce_cells", "point_height_variance"]
+__all__ = ["ElevationMap", "ElevationMapper", "elevation_mesh", "reduce_cells", "point_height_variance",
+           "free_space_keep"]
 
 
 # ------------------------------------------------------------------ the map
@@ -229,7 +266,7 @@ def point_height_variance(xyz_cam: np.ndarray, depth_var: np.ndarray, R_world_ca
 
 def reduce_cells(key: np.ndarray, z: np.ndarray, var: np.ndarray, n_bins: int, *,
                  independent_points: int, mixed_spread_m: float, min_var: float, return_counts: bool = False):
-    """One measurement per cell from many points (module docstring, step 3).
+    """One measurement per cell from many points (module docstring, step 4).
 
     Parameters
     ----------
@@ -307,7 +344,7 @@ def reduce_cells(key: np.ndarray, z: np.ndarray, var: np.ndarray, n_bins: int, *
 
 
 def _edge_variance(key, hvar, bins, z_m, h, w, res, p, cnt=None) -> np.ndarray:
-    """Extra variance of per-cell measurements on steep local relief (module docstring, step 3).
+    """Extra variance of per-cell measurements on steep local relief (module docstring, step 4).
 
     The horizontal error of the points (``hvar``, m^2, along the rays) matters in
     proportion to the local slope; ``horizontal_slope`` already charges a nominal slope,
@@ -346,6 +383,78 @@ def _edge_variance(key, hvar, bins, z_m, h, w, res, p, cnt=None) -> np.ndarray:
     g = np.nan_to_num(g.reshape(-1)[bins] / res, nan=0.0)
     excess = np.maximum(g * g - p.horizontal_slope ** 2, 0.0)
     return hv * excess / np.minimum(cnt, p.independent_points)
+
+
+#: azimuth bin of the free-space sweep, in tan(azimuth from the camera heading) (~0.57 deg)
+_AZ_STEP = 0.01
+#: extent of the polar grid of the sweep: |tan(azimuth)| (~72 deg either side of the heading) and range, metres
+_CARVE_MAX_TAN = 3.0
+_CARVE_MAX_RANGE_M = 30.0
+#: points the free-space sweep's bin statistics are taken from at most (every point is still tested;
+#: the density ratio is scale-free, carve_min_points counts subsample points)
+_CARVE_STATS_POINTS = 100_000
+
+
+def free_space_keep(dx, dy, dz, var, res: float, heading_xy, p: ElevationParams) -> np.ndarray:
+    """Points of one frame not lying in space its own rays saw through (module docstring, step 3).
+
+    Parameters
+    ----------
+    dx, dy, dz : float32 (N,)
+        World offsets of the points from the camera centre, metres.
+    var : float32 (N,)
+        Height variance of each point, m^2.
+    res : float
+        Range bin, metres (the map resolution).
+    heading_xy : array_like (2,)
+        Unit horizontal direction the azimuth is measured from (the optical axis's).
+    p : ElevationParams
+        ``carve_reach_cells``, ``carve_low_sigma``, ``carve_density_ratio``, ``carve_tol_m``,
+        ``carve_min_points``.
+
+    Returns
+    -------
+    bool (N,)
+        True for the points to keep.
+    """
+    f32 = np.float32
+    rho = np.sqrt(dx * dx + dy * dy)
+    hx, hy = f32(heading_xy[0]), f32(heading_xy[1])
+    along = dx * hx + dy * hy
+    tan_az = (dy * hx - dx * hy) / np.maximum(along, f32(1e-3))
+    # swept: within +-_CARVE_MAX_TAN of the heading and _CARVE_MAX_RANGE_M (bounds the polar grid)
+    ok = (along > f32(1e-3)) & (np.abs(tan_az) <= f32(_CARVE_MAX_TAN)) & (rho <= f32(_CARVE_MAX_RANGE_M))
+    # bins as exact small integers in float32 (the grid has < 2^24 bins), converted to an index once
+    fa = np.floor(np.where(ok, tan_az, f32(0)) * f32(1.0 / _AZ_STEP))
+    fr = np.floor(np.where(ok, rho, f32(0)) * f32(1.0 / res))
+    a0 = float(fa.min())
+    J = int(p.carve_reach_cells)
+    na = int(fa.max() - a0) + 1
+    nr = int(fr.max()) + 1 + J                  # J empty bins past the farthest: k + j stays in its row
+    nb = na * nr
+    slope = -dz / np.maximum(rho, f32(1e-3))   # descent of the ray per metre of range
+    k = ((fa - f32(a0)) * f32(nr) + fr).astype(np.intp)
+    # bin statistics from at most _CARVE_STATS_POINTS points (an even subsample)
+    st = max(1, -(-k.shape[0] // _CARVE_STATS_POINTS))
+    ks, ds = (k, slope) if st == 1 else (k[::st], slope[::st])
+    n = np.bincount(ks, minlength=nb).astype(np.float64)    # points of the subsample: min_points counts these
+    s1 = np.bincount(ks, ds, minlength=nb)
+    s2 = np.bincount(ks, ds * ds, minlength=nb)
+    steep = np.full(nb, -1e30, dtype=np.float32)   # finite: -rho * slope stays a number
+    np.maximum.at(steep, ks, ds)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mu = s1 / n
+        sd = np.sqrt(np.maximum(s2 / n - mu * mu, 0.0))
+        low = np.where(n >= p.carve_min_points, np.minimum(mu + p.carve_low_sigma * sd, steep), -1e30)
+    # per bin (so per point by one look-up): the low rays of the dense bins just beyond it
+    need = p.carve_density_ratio * n[:nb - J]
+    Db = np.full(nb, -1e30)
+    for j in range(1, J + 1):  # loop over a few range bins
+        lj = low[j:nb - J + j]
+        Db[:nb - J] = np.where(n[j:nb - J + j] >= need, np.maximum(Db[:nb - J], lj), Db[:nb - J])
+    Dm = Db.astype(np.float32)[k]
+    tol = f32(p.carve_tol_m) + f32(2.0) * np.sqrt(var)
+    return ~(ok & (dz > -rho * Dm + tol))
 
 
 # ---------------------------------------------------------------- mapper
@@ -465,7 +574,8 @@ class ElevationMapper:
         -------
         dict
             ``n_points`` (used), ``n_cells`` (updated), ``n_new``, ``n_fused``, ``n_inconsistent``,
-            ``n_switched``, ``n_mixed``, ``n_tiles``, ``ms``.
+            ``n_switched``, ``n_mixed``, ``n_carved`` (points dropped as lying in free space, step 3),
+            ``n_tiles``, ``ms``.
         """
         t0 = time.perf_counter()
         p = self.params
@@ -478,7 +588,7 @@ class ElevationMapper:
         cam_idx = self._camera_index(cam_pos, T[:3, 2])
         self.frames_integrated += 1
         stats = {"n_points": 0, "n_cells": 0, "n_new": 0, "n_fused": 0, "n_inconsistent": 0,
-                 "n_switched": 0, "n_mixed": 0, "n_tiles": self._n_slots, "ms": 0.0}
+                 "n_switched": 0, "n_mixed": 0, "n_carved": 0, "n_tiles": self._n_slots, "ms": 0.0}
 
         # world frame on contiguous coordinate rows (3, N): R p_c is the offset from the camera
         R = T[:3, :3].astype(np.float32)
@@ -502,6 +612,17 @@ class ElevationMapper:
         hvar = dvar * (dx * dx + dy * dy) * iz2                 # horizontal (along-ray) variance
         var = dvar * dz * dz * iz2 + np.float32(p.horizontal_slope ** 2) * hvar
         var += np.float32(p.min_height_sigma_m ** 2)
+        if p.free_space_carving:
+            head = T[:2, 2] / max(float(np.hypot(T[0, 2], T[1, 2])), 1e-9)
+            keep = free_space_keep(dx, dy, dz, var, self.res, head, p)
+            n_keep = int(np.count_nonzero(keep))
+            stats["n_carved"] = n_ok - n_keep
+            if n_keep < n_ok:
+                dx, dy, dz, hvar, var = dx[keep], dy[keep], dz[keep], hvar[keep], var[keep]
+                n_ok = n_keep
+                if n_ok == 0:
+                    stats["ms"] = (time.perf_counter() - t0) * 1e3
+                    return stats
         wx, wy, wz = dx + t[0], dy + t[1], dz + t[2]
 
         inv = np.float32(1.0 / self.res)

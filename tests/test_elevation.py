@@ -380,3 +380,31 @@ def test_steep_relief_raises_measurement_variance():
     # away from the step the inflation vanishes: the box top's interior is as certain as the ground
     inner = region(e, "variance", 2.1, 2.2, -0.05, 0.05)
     assert np.median(inner) < 3 * np.median(flat)
+
+
+def test_wall_face_points_pushed_in_front_of_it_are_carved():
+    """A 0.8 m wall seen from 3 m (depth sigma ~5 cm, one cell): without free-space carving the face's
+    points pushed forward by depth noise raise the ground cells in front of it to ~0.7 m; with it the
+    cells more than a sigma in front stay at ground height and known, and the cell holding the face
+    keeps the wall (the points pushed behind the face do not carve it)."""
+    from dataclasses import replace
+    wall = (3.02, 3.22, -1.0, 1.0, 0.8)            # face inside the cell row x in [3.00, 3.05)
+    T = cam_pose(0.0, 0.0)
+    maps = {}
+    for carve in (False, True):
+        m = ElevationMapper(replace(ElevationParams(), free_space_carving=carve))
+        st = m.integrate(cast(T, boxes=[wall], stride=1, rng=np.random.default_rng(9)), T, frame_index=0)
+        maps[carve] = (m.snapshot(), st)
+    e0, _ = maps[False]
+    e1, st = maps[True]
+    assert st["n_carved"] > 0
+    front0 = region(e0, "height", 2.85, 2.95, -0.5, 0.5)
+    assert np.nanmedian(front0) > 0.3               # the failure this guards against
+    front = region(e1, "height", 2.85, 2.95, -0.5, 0.5)
+    assert front.size >= 40 and np.isfinite(front).all()   # no holes
+    assert np.nanmax(np.abs(front)) < 0.05
+    assert np.isfinite(region(e1, "height", 2.95, 3.0, -0.5, 0.5)).all()
+    face = region(e1, "height", 3.0, 3.05, -0.5, 0.5)
+    assert np.isfinite(face).all() and np.nanmedian(face) > 0.5
+    ground = region(e1, "height", 1.0, 2.8, -0.5, 0.5)
+    assert np.isfinite(ground).mean() > 0.99 and np.nanmax(np.abs(ground)) < 0.05
