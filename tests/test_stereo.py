@@ -64,10 +64,12 @@ def test_constant_shift_is_recovered(algorithm, block):
     assert np.mean(np.abs(d[v] - 12.0) <= 0.5) > 0.99
 
 
-def test_left_border_is_covered_with_padding():
-    """Columns left of num_disparities carry values when the true disparity fits inside the image."""
+@pytest.mark.parametrize("border_scale", [1, 2])
+def test_left_border_is_covered_with_padding(border_scale):
+    """Columns left of num_disparities carry values when the true disparity fits inside the image
+    (whole pair padded, or the strip matched alone at half horizontal resolution)."""
     left, right = shifted_pair(6, w=160)
-    res = compute_disparity(left, right, P, max_disparity=47)
+    res = compute_disparity(left, right, replace(P, border_scale=border_scale), max_disparity=47)
     strip = res.disparity[:, 10:40]  # x >= d (6): matchable, but inside the 48-column band plain SGBM leaves empty
     assert np.isfinite(strip).mean() > 0.8
     assert np.nanmedian(np.abs(strip - 6.0)) < 0.2
@@ -129,12 +131,13 @@ def test_edge_suppression_off_keeps_more_pixels():
     assert np.isfinite(off).sum() > np.isfinite(on).sum()
 
 
-def test_lr_check_rejects_occluded_pixels():
+@pytest.mark.parametrize("lr_scale", [1, 2])
+def test_lr_check_rejects_occluded_pixels(lr_scale):
     """Background pixels just left of the rectangle are not visible in the right image."""
     left, right, gt = step_pair()
     occl = np.zeros(gt.shape, bool)
     occl[45:115, 62:78] = True  # [c0 - (d_fg - d_bg), c0) minus the edge band, rows inside the box
-    p = replace(P, edge_suppression=False, speckle_window_px=0)
+    p = replace(P, edge_suppression=False, speckle_window_px=0, lr_scale=lr_scale)
     with_lr = compute_disparity(left, right, p, max_disparity=47).disparity
     without = compute_disparity(left, right, replace(p, lr_check=False), max_disparity=47).disparity
     for m in ("bm", "same"):
