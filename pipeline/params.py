@@ -57,9 +57,11 @@ class StereoParams:
                                 "the image's own noise (robust estimate), else no value; 0 = off", min=0, max=20)
     pad_left_border: bool = _f(True, "pad the pair on the left so the leftmost num_disparities columns get "
                                "disparities too")
-    border_scale: int = _f(2, "how the left border strip gets its disparities: 1 = the whole pair is padded "
+    border_scale: int = _f(1, "how the left border strip gets its disparities: 1 = the whole pair is padded "
                            "(full resolution), s > 1 = the strip alone is matched at 1/s horizontal resolution "
-                           "(s^2 times less work for the strip, disparities s times coarser there)", min=1, max=4)
+                           "(s^2 times less work for the strip, disparities s times coarser there; s = 2 put "
+                           "map cells metres below the ground on the kerb demo, so it is off by default)",
+                           min=1, max=4)
     edge_suppression: bool = _f(True, "invalidate a band around depth discontinuities found by edge detection")
     edge_jump_px: float = _f(2.0, "disparity jump between neighbours that counts as a discontinuity, pixels",
                              min=0.1, max=256)

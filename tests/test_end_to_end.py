@@ -125,6 +125,35 @@ def test_plan_is_collision_free_against_the_ground_truth(runs, scenario):
     assert clear_bare >= radius, f"{scenario}: path comes {clear_bare:.3f} m from an unclimbable step or slope"
 
 
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_elevation_map_has_no_gross_errors(runs, scenario):
+    """No known cell of open ground far below the true surface (a gross stereo mismatch); open-ground RMSE in cm.
+
+    Cells above the truth near walls and rocks are the known weakness (displaced face points,
+    ``scripts/bench_elevation_accuracy.py``); a cell decimetres *below* every true surface around it can
+    only come from a wrong disparity, and the planner would read it as a hole or a slope.
+    """
+    rec_dir, out = runs[scenario]
+    m = np.load(out / "elevation.npz")
+    gt = np.load(rec_dir / "ground_truth.npz")
+    h = m["height"]
+    res, gres = float(m["resolution_m"]), float(gt["resolution_m"])
+    ii, jj = np.nonzero(np.isfinite(h))
+    xy = np.asarray(m["origin_xy"]) + res * (np.stack([jj, ii], 1) + 0.5)
+    gi = np.floor((xy[:, 1] - gt["origin_xy"][1]) / gres).astype(int)
+    gj = np.floor((xy[:, 0] - gt["origin_xy"][0]) / gres).astype(int)
+    inside = (gi >= 0) & (gi < gt["height"].shape[0]) & (gj >= 0) & (gj < gt["height"].shape[1])
+    # the lowest true surface within one map cell of the cell centre
+    k = int(np.ceil(res / gres))
+    low = ndimage.minimum_filter(gt["height"], size=2 * k + 1, mode="nearest")
+    far = (ndimage.distance_transform_edt(~gt["obstacle"]) * gres > 0.3)[gi[inside], gj[inside]]
+    # on open ground: (an object's top, e.g. a wall taller than the camera, may be unseen and read low)
+    below = (low[gi[inside], gj[inside]] - h[ii[inside], jj[inside]])[far]
+    assert below.max() < 0.15, f"{scenario}: a known cell lies {below.max():.2f} m below the true ground"
+    err = np.abs(h[ii[inside], jj[inside]] - gt["height"][gi[inside], gj[inside]])[far]
+    assert np.sqrt(np.mean(err ** 2)) < 0.03, f"{scenario}: open-ground RMSE {np.sqrt(np.mean(err ** 2)):.3f} m"
+
+
 def _kerb_crossings_ok(path, objs):
     """The path crosses the kerb line only over the gentle ramp (never the steep one, never the kerb)."""
     xk = [o for o in objs if o["kind"] == "kerb"][0]["center"][0]
