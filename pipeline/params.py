@@ -51,8 +51,10 @@ class StereoParams:
                          "disagreement) or 'same' (the main algorithm again: full cost, strict check)",
                          choices=("bm", "same"))
     lr_block_size: int = _f(9, "correlation window of the StereoBM right-view matcher (odd)", min=5, max=31)
-    lr_scale: int = _f(2, "the LR check's StereoBM right view is matched at 1/lr_scale resolution (s^3 times "
-                       "less work; the tolerance lr_max_diff_px is scaled by it)", min=1, max=4)
+    lr_scale: int = _f(1, "the LR check's StereoBM right view is matched at 1/lr_scale resolution (s^3 times "
+                       "less work; the tolerance lr_max_diff_px is scaled by it). 2 is ~0.3x SGBM's time "
+                       "faster per frame but rejects far fewer occluded pixels (35 % instead of 83 % in "
+                       "tests/test_stereo.py), so it is off by default", min=1, max=4)
     min_texture_snr: float = _f(1.25, "a window's mean horizontal gradient must exceed this many times that of "
                                 "the image's own noise (robust estimate), else no value; 0 = off", min=0, max=20)
     pad_left_border: bool = _f(True, "pad the pair on the left so the leftmost num_disparities columns get "
