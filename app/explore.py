@@ -136,16 +136,10 @@ class ExploreRun:
     # ------------------------------------------------------------ drawing
     def analysis(self):
         """Chessboard, occupancy and cells of the last cycle's map (None before the first)."""
-        ex = self.explorer
-        prod = getattr(ex, "_products", None) if ex is not None else None
         st = self.state
         if st is None or st.chessboard is None:
             return None
-        dec = getattr(st, "decomposition", None)
-        if dec is None and prod is not None:
-            dec = prod.decomposition
-        ms = dict(getattr(prod, "ms", {}) or {})
-        return ExploreAnalysis(st.chessboard, st.occupancy, dec, ms)
+        return ExploreAnalysis(st.chessboard, st.occupancy, st.decomposition, dict(st.stage_ms))
 
     def shown_plan(self):
         """The cycle's plan, with the path the rover actually follows (kept plans included)."""

@@ -395,6 +395,10 @@ class ExploreState:
         reached the goal.
     look_xy : (x, y) or None
         Where the rover will look at the end of its path (frontier targets).
+    decomposition : pipeline.decomposition.Decomposition or None
+        The convex cells and their graph of this cycle's occupancy grid.
+    stage_ms : dict
+        Milliseconds per stage of this cycle's capture (render, stereo, ...).
     """
 
     cycle: int
@@ -412,6 +416,8 @@ class ExploreState:
     collisions: int = 0
     frontier: dict = field(default_factory=dict)
     look_xy: tuple | None = None
+    decomposition: object = None
+    stage_ms: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -1073,7 +1079,8 @@ class Explorer:
                             None if self._path is None else self._path.copy(),
                             prod.emap if prod else None, prod.chessboard if prod else None,
                             prod.occupancy if prod else None, np.asarray(self.traj, dtype=np.float64),
-                            len(self.captures), self.collisions, dict(self._steer_info or {}), self._look_xy)
+                            len(self.captures), self.collisions, dict(self._steer_info or {}), self._look_xy,
+                            prod.decomposition if prod else None, dict(prod.ms) if prod else {})
 
     # ----------------------------------------------------------- loop
     def step(self) -> Iterator[ExploreState]:
