@@ -146,6 +146,17 @@ class App:
     def url(self) -> str:
         return f"http://{self.server.get_host()}:{self.server.get_port()}"
 
+    def _record_stats(self, view, row: dict, t_req, t_end: float) -> None:
+        """Keep one update's stage times and latency (last 120 / 60) and show them in the panel."""
+        self.timing_rows.append(row)
+        del self.timing_rows[:-120]
+        self.render_count += 1
+        self.render_times.append(time.monotonic())
+        del self.render_times[:-60]
+        if t_req is not None:
+            self.last_latency_ms = (t_end - t_req) * 1e3
+        self.panel.on_stats(view, row)
+
     def stop(self) -> None:
         self._stop.set()
         self.worker.stop()
@@ -371,14 +382,7 @@ class App:
         row = {"fuse": (t_fuse - t0) * 1e3,
                **{k_: (v if self._analysis_fresh else 0.0) for k_, v in an.timings_ms.items()},
                "plan": (t_plan - t_an) * 1e3, "draw": st["draw_ms"], "total": (t_end - t0) * 1e3}
-        self.timing_rows.append(row)
-        del self.timing_rows[:-120]
-        self.render_count += 1
-        self.render_times.append(time.monotonic())
-        del self.render_times[:-60]
-        if t_req is not None:
-            self.last_latency_ms = (t_end - t_req) * 1e3
-        self.panel.on_stats(view, row)
+        self._record_stats(view, row, t_req, t_end)
 
     def playback_fps(self, window_s: float = 2.0) -> float:
         now = time.monotonic()
@@ -494,14 +498,7 @@ class App:
                "decomposition_ms": ms.get("decomposition", 0.0), "plan": ms.get("planning", 0.0),
                "draw": stt["draw_ms"],
                "total": (run.explorer.cycle_ms[-1] if run.explorer.cycle_ms else 0.0) + stt["draw_ms"]}
-        self.timing_rows.append(row)
-        del self.timing_rows[:-120]
-        self.render_count += 1
-        self.render_times.append(time.monotonic())
-        del self.render_times[:-60]
-        if t_req is not None:
-            self.last_latency_ms = (time.perf_counter() - t_req) * 1e3
-        self.panel.on_stats(view, row)
+        self._record_stats(view, row, t_req, time.perf_counter())
 
     def replay_explore(self, client=None) -> None:
         """Write the run's captured frames as a recording and open it like any other."""

@@ -322,7 +322,7 @@ def reduce_cells(key: np.ndarray, z: np.ndarray, var: np.ndarray, n_bins: int, *
         mid = np.zeros(n_bins)
         mid[mb] = 0.5 * (mu_b[mixed_b] + zmax[mb])
         up = zp > mid[kp]
-        ku, kl = kp[up], kp[~up]
+        ku = kp[up]
         cu = np.bincount(ku, minlength=n_bins)[mb].astype(np.float64)
         swu = np.bincount(ku, wp[up], minlength=n_bins)[mb]
         swzu = np.bincount(ku, wp[up] * zp[up], minlength=n_bins)[mb]

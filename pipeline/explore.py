@@ -125,7 +125,7 @@ import numpy as np
 from scipy import ndimage, sparse
 from scipy.sparse import csgraph
 
-from pipeline.control import ClearanceMap, PurePursuit, turn_command, unicycle_step, wrap_angle
+from pipeline.control import ClearanceMap, PurePursuit, turn_command, unicycle_step
 from pipeline.errors import InputError
 from pipeline.grid import GridGeometry
 from pipeline.params import Params

@@ -256,7 +256,7 @@ def _image_size_from_header(p: Path) -> tuple[int, int] | None:
         head = fh.read(33)
     if len(head) >= 24 and head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
         w, h = struct.unpack(">II", head[16:24])
-        bit_depth, colour = head[24], head[25]
+        bit_depth = head[24]
         if bit_depth != 8:
             return (-1, bit_depth)
         return (w, h)

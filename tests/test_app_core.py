@@ -4,28 +4,16 @@ from __future__ import annotations
 
 import io
 import json
-import socket
 
 import numpy as np
 import pytest
 
-from app_helpers import small_recording
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from app_helpers import quiet_app
 
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    from app.core import App
-    rec = small_recording(tmp_path_factory.mktemp("rec") / "field6", n_frames=6)
-    a = App(rec, port=free_port(), light=True, verbose=False, prefetch=False)
-    a.notes = []
-    a.notify = lambda title, body, client=None, color="red", seconds=8.0: a.notes.append((title, body))
-    assert a.worker.wait_idle(60)
+    a = quiet_app(tmp_path_factory.mktemp("rec") / "field6", n_frames=6)
     yield a
     a.stop()
 

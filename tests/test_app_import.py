@@ -3,17 +3,11 @@
 from __future__ import annotations
 
 import json
-import socket
 
 import cv2
 import numpy as np
 import pytest
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from app_helpers import free_port
 
 
 def _write(path, img):

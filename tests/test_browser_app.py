@@ -7,12 +7,12 @@ Run: ``pytest -q -m browser tests/test_browser_app.py``.
 
 from __future__ import annotations
 
-import socket
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from app_helpers import free_port
 
 pytestmark = pytest.mark.browser
 playwright_sync = pytest.importorskip("playwright.sync_api")
@@ -21,12 +21,6 @@ ROOT = Path(__file__).resolve().parent.parent
 ARTIFACTS = ROOT / "test-artifacts"
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--disable-gpu", "--disable-quic", "--use-angle=swiftshader"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def wait_for(pred, timeout=20.0, every=0.05, what="condition"):
@@ -256,7 +250,6 @@ def test_tabs_share_the_session_and_a_closed_tab_stalls_nothing(app, page):
 
 
 def test_screenshot_is_not_blank(app, page):
-    from pipeline.terrain import TerrainClass  # noqa: F401 - the stages are present
     app._set_initial_camera(app.recording)
     time.sleep(1.0)
     ARTIFACTS.mkdir(exist_ok=True)

@@ -1,6 +1,5 @@
 """The recording reader refuses every bad case of CONTRACTS.md with one message naming file and field."""
 
-import json
 import subprocess
 import sys
 

@@ -25,7 +25,6 @@ Options (all optional; auto-detected when there is exactly one candidate)::
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from pipeline.errors import InputError
