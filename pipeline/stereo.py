@@ -20,12 +20,13 @@ a map:
    ``"same"`` the main matcher runs twice and the check is strict.  (SGBM's
    built-in ``disp12MaxDiff`` has no effect in OpenCV 5.1 -- measured -- so it
    cannot be used; StereoBM's works, and ``algorithm="bm"`` uses it for free.)
-   With ``lr_scale = 2`` (default) the StereoBM right view is matched on the pair
+   With ``lr_scale = 2`` (off by default) the StereoBM right view is matched on the pair
    reduced 2x in both directions with half the range (8x less work), its own free
    left-right check turning its mismatches into "untested", and the tolerance is
    doubled (its disparities are twice as coarse); Middlebury: 3.34 % bad-2.0 at
    19.5 % without value, against 3.07 % / 18.6 % with the full-resolution view,
-   for ~0.12 x plain SGBM's time instead of ~0.45 x.
+   for ~0.12 x plain SGBM's time instead of ~0.45 x; but it rejects 35 % of the
+   occluded pixels of tests/test_stereo.py instead of 83 %, so it is not the default.
 3. **discontinuity suppression by edge detection** -- a correlation window that
    straddles a depth jump mixes foreground and background and returns a false
    depth between them ("foreground fattening").  Jumps are found with a fast
@@ -41,11 +42,12 @@ a map:
 **Left border.**  A matcher leaves the leftmost ``num_disparities`` columns empty
 (their search range leaves the right image).  A pixel at column x can only have a
 disparity up to x, so ``pad_left_border`` fills them: with ``border_scale = 1`` by
-padding the whole pair by the search range (+25 % of the matcher's work), with
-``border_scale = 2`` (default) by matching that strip alone (plus a window of
+padding the whole pair by the search range (+25 % of the matcher's work; the
+default), with ``border_scale = 2`` by matching that strip alone (plus a window of
 margin), left-padded, at half horizontal resolution with half the range (rows kept,
 so the horizon does not smear into the sky): +6 % of the work, the strip's
-disparities twice as coarse.
+disparities twice as coarse, and gross mismatches in the image's bottom-left corner
+(map cells metres below the ground on the kerb demo), so it is not the default.
 
 Confidence in [0, 1] per pixel is the product of a texture term, a distance to
 the nearest invalid/edge pixel term (in correlation windows) and a left-right

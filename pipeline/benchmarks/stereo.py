@@ -18,12 +18,11 @@ disparity.
 
 Rows: ``plain`` = the bare OpenCV matcher (3-way SGBM, block 5, P1/P2 = 8/32 x block^2,
 uniqueness 10, no padding, no filters); ``ours-SGBM (defaults)`` = ``compute_disparity``
-with the default ``StereoParams`` (the left border strip matched alone at half horizontal
-resolution, texture tests, left-right check with a half-resolution StereoBM right view,
-edge suppression, speckles); the other ``ours`` rows change one setting each
-(``LR view full res``: ``lr_scale = 1``; ``pair padded``: ``border_scale = 1``, the whole
-pair padded at full resolution; ``both full res``: both, the settings before issue #3's
-speed work).  The last line of the Middlebury table checks the target: bad-2.0 <= 3.5 %
+with the default ``StereoParams`` (the whole pair padded on the left, texture tests,
+left-right check with a full-resolution StereoBM right view, edge suppression, speckles);
+the other ``ours`` rows change one setting each (``LR view half res``: ``lr_scale = 2``;
+``strip half res``: ``border_scale = 2``, the left strip matched alone at half horizontal
+resolution; ``both half res``: both, the faster options that are off by default).  The last line of the Middlebury table checks the target: bad-2.0 <= 3.5 %
 among matched pixels with at most 20 % of the ground-truth pixels left without value.
 
 Run: ``python -m pipeline bench stereo [--quick]``.
@@ -50,9 +49,9 @@ def _methods(p: StereoParams) -> dict:
         "plain SGBM (RGB)": lambda l, r, m: _plain_sgbm_rgb(l, r, p, m),
         "plain BM": lambda l, r, m: raw_disparity(l, r, bm, max_disparity=m, algorithm="bm", pad=False),
         "ours-SGBM (defaults)": ours(p),
-        "ours, LR view full res": ours(replace(p, lr_scale=1)),
-        "ours, pair padded": ours(replace(p, border_scale=1)),
-        "ours, both full res": ours(replace(p, lr_scale=1, border_scale=1)),
+        "ours, LR view half res": ours(replace(p, lr_scale=2)),
+        "ours, strip half res": ours(replace(p, border_scale=2)),
+        "ours, both half res": ours(replace(p, lr_scale=2, border_scale=2)),
         "ours-SGBM, LR same": ours(replace(p, lr_check=True, lr_matcher="same")),
         "ours-SGBM, no LR": ours(replace(p, lr_check=False)),
         "ours-SGBM, no LR/pad": ours(replace(p, lr_check=False, pad_left_border=False)),
@@ -163,9 +162,9 @@ def run(quick: bool = False) -> dict:
         print("\nsimulated pair: pipeline.sim.render not available, skipped")
     else:
         sl, sr, sgt = sim
-        print(f"\nsimulated 640x480 pair ('field', seed 1, start pose), default search range; "
-              f"bad-2.0 among matched, invalid among pixels with true disparity, sky = values where "
-              f"there is no surface")
+        print("\nsimulated 640x480 pair ('field', seed 1, start pose), default search range; "
+              "bad-2.0 among matched, invalid among pixels with true disparity, sky = values where "
+              "there is no surface")
         print(f"{'method':22s} {'bad-2.0':>8s} {'invalid':>8s} {'sky px':>7s}")
         for k, f in methods.items():
             if "RGB" in k:
