@@ -128,7 +128,9 @@ from scipy.sparse import csgraph
 from pipeline.control import ClearanceMap, PurePursuit, turn_command, unicycle_step
 from pipeline.errors import InputError
 from pipeline.grid import GridGeometry
+from pipeline.occupancy import FOUR_CONNECTED
 from pipeline.params import Params
+from pipeline.terrain import TerrainClass
 
 __all__ = ["scaled_camera", "GroundTruthSafety", "ground_truth_untraversable", "shortest_path_length", "ExploreState",
            "Explorer", "explore", "explore_cli"]
@@ -671,7 +673,7 @@ class Explorer:
             if cc is not None and H % cc.shape[0] == 0 and H // cc.shape[0] * cc.shape[1] == W:
                 # not poorly measured obstacles (yellow): their edge is measured by their points
                 k = H // cc.shape[0]
-                unk &= ~np.repeat(np.repeat(cc == 4, k, axis=0), k, axis=1)
+                unk &= ~np.repeat(np.repeat(cc == TerrainClass.OCCUPIED_POOR, k, axis=0), k, axis=1)
             if unk.any():
                 free &= ndimage.distance_transform_edt(~unk) * occ.geometry.resolution_m > r + um
         if not free.any():
@@ -685,9 +687,11 @@ class Explorer:
                 return occ
             k = int(np.argmin((fi - i) ** 2 + (fj - j) ** 2))
             i, j = int(fi[k]), int(fj[k])
-        lab, _ = ndimage.label(free, structure=np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]]))
+        lab, _ = ndimage.label(free, structure=FOUR_CONNECTED)
         reach = lab == lab[i, j]
-        return dataclasses.replace(occ, occupied=~reach, reachable=reach)
+        # the margins are part of the inflation: a goal inside them is "in an obstacle's margin", not cut off
+        inflated = np.asarray(occ.inflated, dtype=bool) | ~free
+        return dataclasses.replace(occ, occupied=~reach, reachable=reach, inflated=inflated)
 
     def _make_plan(self, prod: _Products):
         """The planner's plan to the goal, then the loop's choice of frontier (see :meth:`_steer`)."""
@@ -736,7 +740,7 @@ class Explorer:
             # obstacles: the optimistic map keeps them (a wall seen only from afar is yellow)
             k = H // cc.shape[0]
             if k >= 1 and cc.shape[0] * k == H and cc.shape[1] * k == W:
-                poor_obst = np.repeat(np.repeat(cc == 4, k, axis=0), k, axis=1)
+                poor_obst = np.repeat(np.repeat(cc == TerrainClass.OCCUPIED_POOR, k, axis=0), k, axis=1)
                 fp = getattr(occ, "footprint", None)
                 if fp is not None:
                     poor_obst &= ~np.asarray(fp, dtype=bool)
@@ -876,7 +880,7 @@ class Explorer:
             return dataclasses.replace(plan, status="no_path", path=np.zeros((0, 3)), target=None, reason=why)
         self._enclosed_run = 0
         best = self._best_frontier(f)
-        prev = getattr(self, "_frontier_target", None)
+        prev = self._frontier_target
         if best is not None and prev is not None and self._plan is not None and self._plan.target is not None \
                 and math.hypot(self._plan.target[0] - prev[0], self._plan.target[1] - prev[1]) < 1e-6 \
                 and not self._near(prev, self._exhausted, ep.exhausted_radius_m):
@@ -1045,11 +1049,11 @@ class Explorer:
                                     max_w=ep.max_angular_speed_radps,
                                     turn_in_place_rad=math.radians(ep.turn_in_place_deg),
                                     goal_tolerance_m=min(0.05, ep.goal_tolerance_m), dt=ep.control_dt_s)
-        ft = getattr(self, "_frontier_target", None)
+        ft = self._frontier_target
         self._look_xy = None
         if ft is not None and plan.target is not None and math.hypot(plan.target[0] - ft[0],
                                                                      plan.target[1] - ft[1]) < 0.06:
-            self._look_xy = getattr(self, "_frontier_look", None) or tuple(self.goal)
+            self._look_xy = self._frontier_look or tuple(self.goal)
         if plan.status == "auxiliary" and plan.target is not None:
             tgt = tuple(float(v) for v in plan.target)
             if all(math.hypot(tgt[0] - a[0], tgt[1] - a[1]) > 0.3 for a in self.aux_targets):
@@ -1067,7 +1071,7 @@ class Explorer:
         self.plans.append({"cycle": self.cycle, "t": round(self.t, 3), "adopted": bool(adopted),
                            "frame": len(self.captures) - 1, "pose": [float(v) for v in self.pose],
                            "ms": {k: round(v, 2) for k, v in prod.ms.items()}, "plan": doc,
-                           "frontier": dict(getattr(self, "_steer_info", {}) or {})})
+                           "frontier": dict(self._steer_info)})
 
     def _finish(self, status: str, reason: str) -> None:
         self.status = status

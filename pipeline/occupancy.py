@@ -356,12 +356,6 @@ def _nearest(geo: GridGeometry, mask: np.ndarray, xy) -> tuple[int, int]:
     return int(fi[n]), int(fj[n])
 
 
-def _centres(cgeo: GridGeometry, H: int, W: int, res: float):
-    x = cgeo.origin_xy[0] + (np.arange(W) + 0.5) * res
-    y = cgeo.origin_xy[1] + (np.arange(H) + 0.5) * res
-    return np.broadcast_to(x[None, :], (H, W)), np.broadcast_to(y[:, None], (H, W))
-
-
 def step_points(z: np.ndarray, resolution_m: float, max_step_m: float, max_slope_deg: float) -> np.ndarray:
     """Map cells where the known ground rises by more than ``max_step_m`` over a short run.
 
@@ -536,9 +530,9 @@ def build_occupancy(cb: Chessboard, params: Params, *, robot_xy=None, visited_xy
 
     # ---- 2b. steps between free ground map cells (inside cells too)
     A, B, C = (_up(np.nan_to_num(v, nan=0.0), k) for v in (a, b, c))
-    X, Y = _centres(cgeo, h * k, w * k, res)
+    X, Y = fgeo.cell_centers()
     zf = resid.astype(np.float64) + A * X + B * Y + C
-    zf[raw | ~_up(ground, k)] = np.nan
+    zf[raw] = np.nan                                # raw holds every non-ground cell already
     steps = step_points(zf, res, params.terrain.max_step_m, params.terrain.max_slope_deg)
     raw |= steps
 

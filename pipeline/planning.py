@@ -330,23 +330,6 @@ def funnel(start, goal, portals):
     return corners, cidx
 
 
-def _crossings(corners, cidx, portals):
-    """Point where the funnel path crosses each portal (one per portal)."""
-    out = []
-    for c in range(len(corners) - 1):
-        a, b = corners[c], corners[c + 1]
-        i0, i1 = cidx[c], cidx[c + 1]
-        if 0 <= i0 < len(portals):
-            out.append(a)
-        for k in range(max(i0 + 1, 0), min(i1, len(portals))):
-            (lx, y), (rx, _) = portals[k]
-            dy = b[1] - a[1]
-            x = a[0] + (b[0] - a[0]) * ((y - a[1]) / dy) if dy != 0 else 0.5 * (a[0] + b[0])
-            lo, hi = min(lx, rx), max(lx, rx)
-            out.append((min(max(x, lo), hi), y))
-    return out
-
-
 # ------------------------------------------------------------ smoothing
 def _sample_params(cs, t, spacing):
     """Parameters sampling every knot interval of a spline at most ``spacing`` apart
@@ -769,18 +752,16 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params) -> "Plan":
         last = inner[-1] if inner else (s_from if direct_s else tuple(s_pt))
         direct_t = _free_segment(last, tuple(t_px), blocked)
     else:
-        corners, cidx = list(fun[0]), list(fun[1])
+        corners = list(fun[0])
         if len(corners) == 1:          # start and target points coincide
             corners.append(corners[0])
-            cidx = [-1, len(ports)]
         direct_s = _free_segment(s_from, corners[1], blocked)
         if direct_s:
             corners[0] = s_from
         direct_t = _free_segment(corners[-2], tuple(t_px), blocked)
         if direct_t:
             corners[-1] = tuple(t_px)
-        vias = _crossings(corners, cidx, ports)
-        inner = [c for c in corners[1:-1]]
+        inner = corners[1:-1]          # via-points: the refined path's border crossings, below
     poly = [tuple(s_px)]
     if escape is not None:
         poly.append(tuple(escape))
