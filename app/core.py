@@ -198,6 +198,7 @@ class App:
                 self.explore_run.pause()
             with self._lock:
                 self.mode = "recording"
+                self.explore_run = None          # a run left behind must not draw over the recording
                 self._warned = 0
                 self._thumbs.clear()
                 self._analyses.clear()
@@ -214,6 +215,7 @@ class App:
                 self.timing_rows.clear()
             self.scene.clear()
             self.panel.on_recording(rec, sess)
+            self.panel.on_explore(None, None)
             self._set_initial_camera(rec)
             self.request_render()
         if block:
@@ -257,11 +259,23 @@ class App:
         self.request_render()
         return True
 
+    def _sync_perception(self, params) -> None:
+        """Give the session the stereo/elevation parameters in force before it fuses anything.
+
+        The app's own caches below are keyed by every parameter and may serve a frame without
+        calling the session, so the session (and the per-frame side-panel images) must be told here.
+        """
+        sess = self.session
+        if (params.stereo, params.elevation) != (sess.params.stereo, sess.params.elevation):
+            self._thumbs.clear()
+            sess.set_params(params)
+
     def _idle(self) -> bool:
         """Fuse one more frame ahead while nothing else waits (scrubbing becomes instant)."""
         sess = self.session
         if self.mode != "recording" or sess is None or not hasattr(sess, "n_processed"):
             return False
+        self._sync_perception(self.tuning.params)
         n = sess.n_processed
         if n >= sess.n_frames:
             return self._prefetch_analysis()
@@ -348,6 +362,7 @@ class App:
         k = self.timeline.frame
         params = self.tuning.params
         goal = self.goal
+        self._sync_perception(params)
         sess.process(k)
         self._flush_warnings()
         t_fuse = time.perf_counter()
@@ -421,7 +436,7 @@ class App:
     def explore_goal(self, xy, client=None) -> bool:
         """Start a run toward ``xy`` (a new run from the world's start pose)."""
         run = self.explore_run
-        if run is None:
+        if run is None or self.mode != "explore":
             return False
         try:
             g = run.check_goal(xy)
@@ -447,7 +462,7 @@ class App:
     def explore_pause(self, paused: bool | None = None) -> None:
         """Pause, resume (or toggle, when ``paused`` is None) the live run."""
         run = self.explore_run
-        if run is None or run.explorer is None:
+        if run is None or run.explorer is None or self.mode != "explore":
             return
         paused = (not run.paused) if paused is None else paused
         if paused:
@@ -528,6 +543,7 @@ class App:
         def job():
             with self._lock:
                 self.mode = "recording"
+                self.explore_run = None
                 self.view = None
                 self.zrange = None
                 self.goal = tuple(self.recording.goal_xy) if (self.recording is not None and

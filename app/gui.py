@@ -260,10 +260,10 @@ class Panel:
     def on_explore(self, v, run) -> None:
         """Show where the live run is (``run`` None: back in recording mode)."""
         exploring = run is not None
-        self.ex_start.disabled = not exploring
-        self.ex_leave.disabled = not exploring
-        self.ex_pause.disabled = not (exploring and run.explorer is not None and not run.finished)
-        self.ex_replay.disabled = not (exploring and run.explorer is not None and run.explorer.captures)
+        _set(self.ex_start, "disabled", not exploring)
+        _set(self.ex_leave, "disabled", not exploring)
+        _set(self.ex_pause, "disabled", not (exploring and run.explorer is not None and not run.finished))
+        _set(self.ex_replay, "disabled", not (exploring and run.explorer is not None and bool(run.explorer.captures)))
         if not exploring:
             _set(self.ex_md, "content", "")
             return
@@ -432,9 +432,7 @@ class Panel:
             self.app.explore_goal(run.world.goal_xy, client=ev.client)
 
     def _on_clear_goal(self, ev) -> None:
-        self.app.goal = None
-        self.app.scene._remove("/goal/marker")
-        self.app.scene._remove("/goal/pole")
+        self.app.goal = None            # the worker's next update removes the goal's flag
         self.app.request_render()
 
     def _on_export(self, ev, what: str) -> None:

@@ -273,6 +273,9 @@ class SceneView:
             g = layers.drape(emap, np.asarray([v.goal]), 0.1)[0]
             if self._changed("/goal/marker", tuple(np.round(g, 4))):  # noqa: SIM102
                 self._flag("/goal", g, 0.6, 0.11, colors.GOAL_RGB)
+        else:
+            self._remove("/goal/marker")
+            self._remove("/goal/pole")
         if p is None:
             for n in ("/path/spline", "/via_points/points", "/auxiliary/marker", "/auxiliary/pole"):
                 self._remove(n)

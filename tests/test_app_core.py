@@ -48,6 +48,21 @@ def test_param_edit_recomputes_only_downstream(app):
     assert app.view.analysis is an0
 
 
+def test_perception_edit_and_back_reaches_the_session(app):
+    """The app's per-frame caches may serve a frame without the session: it must still fuse with
+    the stereo parameters in force (an edit, then back to the old value, both already analysed)."""
+    app.set_frame(2)
+    settle(app)
+    old = app.tuning.params.stereo.uniqueness_ratio
+    assert app.edit_param("stereo", "uniqueness_ratio", old + 5)
+    settle(app)
+    assert app.session.params.stereo.uniqueness_ratio == old + 5
+    assert app.edit_param("stereo", "uniqueness_ratio", old)
+    settle(app)
+    assert app.session.params.stereo == app.tuning.params.stereo
+    assert app.view.analysis is not None
+
+
 def test_invalid_edit_is_refused_and_notified(app):
     settle(app)
     before = app.tuning.params
