@@ -37,7 +37,7 @@ Method
    front of it (over the ground, or over the hidden floor of a ditch), where
    the rays to the lower part of the same face pass *below* them: such a point
    lies in space the frame itself saw through and is dropped before the
-   reduction.  Vectorised as a polar sweep around the camera, O(points + bins):
+   reduction.  A polar sweep around the camera, O(points + bins):
 
    * each point gets an azimuth bin (``tan`` of its azimuth from the camera's
      heading, steps of ``_AZ_STEP``), a range bin (``resolution_m``) of its
@@ -66,8 +66,13 @@ Method
    what a ray cannot prove (the floor of a ditch it never reaches, the top
    of a wall taller than the camera) stays as it was.
 
-4. **Per-frame, per-cell reduction** (one measurement per cell and frame,
-   vectorised with ``np.bincount`` / ``np.maximum.at``).  For ground mapping
+   Steps 1-5 run as compiled loops (:mod:`pipeline._fusion_kernels`, numba), each
+   doing in one pass over the points or cells what took many full-size numpy
+   temporaries: 300k points fuse in about half the time of the numpy version
+   (``python -m pipeline bench elevation``).
+
+4. **Per-frame, per-cell reduction** (one measurement per cell and frame:
+   per-cell sums in one pass over the points).  For ground mapping
    the highest surface in a cell matters (a rock top must not be averaged
    with the ground beside it), yet a plain per-cell maximum is biased upward by
    noise (the max of 100 noisy samples is ~2.5 sigma too high).  So:
@@ -102,7 +107,7 @@ Method
    The benchmark script resamples ground truth to map cells with the same rule
    (noise-free), so map and truth are compared like for like.
 
-5. **Recursive fusion with motion-based filtering** (per cell, vectorised over
+5. **Recursive fusion with motion-based filtering** (per cell, one compiled pass over
    the cells a frame touched).  The prior variance first grows with the
    distance ``d`` the camera travelled since the cell's last update,
    ``P- = P + motion_var_per_m * d`` (pose drift makes old heights less
@@ -157,6 +162,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline import _fusion_kernels as _k
 from pipeline.errors import InputError
 from pipeline.grid import GridGeometry
 from pipeline.params import ElevationParams
@@ -257,15 +263,17 @@ def point_height_variance(xyz_cam: np.ndarray, depth_var: np.ndarray, R_world_ca
     ndarray, float32 (N,)
         Height variance, m^2.
     """
-    R = np.asarray(R_world_camera, dtype=np.float32)
-    ray = xyz_cam / xyz_cam[:, 2:3]          # r_c, z component 1
-    rw = ray @ R.T                            # R r_c
-    f2 = rw[:, 2] ** 2 + np.float32(horizontal_slope ** 2) * (rw[:, 0] ** 2 + rw[:, 1] ** 2)
-    return (depth_var * f2 + np.float32(min_sigma_m ** 2)).astype(np.float32, copy=False)
+    xyz = np.ascontiguousarray(xyz_cam, dtype=np.float32)
+    dv = np.ascontiguousarray(depth_var, dtype=np.float32)
+    R = np.ascontiguousarray(R_world_camera, dtype=np.float32)
+    var = _k.world_offsets(xyz, dv, R, float(horizontal_slope) ** 2, float(min_sigma_m) ** 2)[4]
+    if var.shape[0] != xyz.shape[0]:
+        raise ValueError("points need z > 0 and finite coordinates and depth variances")
+    return var
 
 
 def reduce_cells(key: np.ndarray, z: np.ndarray, var: np.ndarray, n_bins: int, *,
-                 independent_points: int, mixed_spread_m: float, min_var: float, return_counts: bool = False):
+                 independent_points: int, mixed_spread_m: float, min_var: float, hvar: np.ndarray | None = None):
     """One measurement per cell from many points (module docstring, step 4).
 
     Parameters
@@ -284,8 +292,9 @@ def reduce_cells(key: np.ndarray, z: np.ndarray, var: np.ndarray, n_bins: int, *
         Spread beyond which a cell holds two surfaces (also compared with 2 sigma).
     min_var : float
         Floor on the measurement variance, m^2.
-    return_counts : bool
-        Also return the number of points of each occupied bin (float64 (M,)).
+    hvar : ndarray, float32 (N,), optional
+        Horizontal (along-ray) variance of each point, m^2; when given, the points per occupied
+        bin and the sum of their ``hvar`` are returned too (for :func:`_edge_variance`).
 
     Returns
     -------
@@ -295,37 +304,29 @@ def reduce_cells(key: np.ndarray, z: np.ndarray, var: np.ndarray, n_bins: int, *
         Measurement height (metres) and variance (m^2) of each occupied bin.
     mixed : ndarray, bool (M,)
         Bins reduced to their upper cluster.
+    counts, hvar_sums : ndarray, float64 (M,)
+        Only with ``hvar``: points per occupied bin and the sum of their ``hvar``.
     """
-    w = np.reciprocal(var, dtype=np.float64)
-    wz = w * z
-    cnt = np.bincount(key, minlength=n_bins)
+    n_bins = int(n_bins)
+    key = np.ascontiguousarray(key, dtype=np.int64)
+    z = np.ascontiguousarray(z, dtype=np.float32)
+    var = np.ascontiguousarray(var, dtype=np.float32)
+    cnt, sw, swz, swzz, shv = _k.cell_sums(key, z, var, hvar if hvar is not None else _EMPTY_F32, n_bins)
     bins = np.flatnonzero(cnt)
-    cnt_b = cnt[bins].astype(np.float64)
-    sw = np.bincount(key, w, minlength=n_bins)[bins]
-    swz = np.bincount(key, wz, minlength=n_bins)[bins]
-    swzz = np.bincount(key, wz * z, minlength=n_bins)[bins]
+    cnt_b = cnt[bins]
+    sw, swz, swzz = sw[bins], swz[bins], swzz[bins]
     mu_b = swz / sw
     spread2 = np.maximum(swzz / sw - mu_b ** 2, 0.0)
-    hvar = cnt_b / sw                      # harmonic mean of the point variances
-    mixed_b = (spread2 > np.maximum(4.0 * hvar, mixed_spread_m ** 2)) & (cnt_b >= 3)
+    hvar_b = cnt_b / sw                    # harmonic mean of the point variances
+    mixed_b = (spread2 > np.maximum(4.0 * hvar_b, mixed_spread_m ** 2)) & (cnt_b >= 3)
     z_m = mu_b
     # variance of the weighted mean (1/sw) inflated for correlated neighbours
-    var_m = hvar / np.minimum(cnt_b, independent_points)
+    var_m = hvar_b / np.minimum(cnt_b, independent_points)
     if np.any(mixed_b):
         mb = bins[mixed_b]
-        sel = np.zeros(n_bins, dtype=bool)
-        sel[mb] = True
-        pm = sel[key]                           # points of mixed cells only
-        kp, zp, wp = key[pm], z[pm], w[pm]
-        zmax = np.full(n_bins, -np.inf, dtype=np.float32)
-        np.maximum.at(zmax, kp, zp)
-        mid = np.zeros(n_bins)
-        mid[mb] = 0.5 * (mu_b[mixed_b] + zmax[mb])
-        up = zp > mid[kp]
-        ku = kp[up]
-        cu = np.bincount(ku, minlength=n_bins)[mb].astype(np.float64)
-        swu = np.bincount(ku, wp[up], minlength=n_bins)[mb]
-        swzu = np.bincount(ku, wp[up] * zp[up], minlength=n_bins)[mb]
+        slot = np.full(n_bins, -1, dtype=np.int64)
+        slot[mb] = np.arange(mb.shape[0])
+        cu, swu, swzu = _k.upper_cluster(key, z, var, slot, mu_b[mixed_b], int(mb.shape[0]))
         cl = cnt_b[mixed_b] - cu
         swl = sw[mixed_b] - swu
         swzl = swz[mixed_b] - swzu
@@ -338,31 +339,27 @@ def reduce_cells(key: np.ndarray, z: np.ndarray, var: np.ndarray, n_bins: int, *
         z_m[mixed_b] = zu
         var_m[mixed_b] = vu
     var_m = np.maximum(var_m, min_var)
-    if return_counts:
-        return bins, z_m, var_m, mixed_b, cnt_b
+    if hvar is not None:
+        return bins, z_m, var_m, mixed_b, cnt_b, shv[bins]
     return bins, z_m, var_m, mixed_b
 
 
-def _edge_variance(key, hvar, bins, z_m, h, w, res, p, cnt=None) -> np.ndarray:
+def _edge_variance(hvar_sum, cnt, bins, z_m, h, w, res, p) -> np.ndarray:
     """Extra variance of per-cell measurements on steep local relief (module docstring, step 4).
 
-    The horizontal error of the points (``hvar``, m^2, along the rays) matters in
-    proportion to the local slope; ``horizontal_slope`` already charges a nominal slope,
-    this charges the excess of the frame's own height gradient (largest difference to a
-    4-neighbour, per metre) over it: ``mean(hvar) * (g^2 - s^2)+ / min(n, independent_points)``.
+    The horizontal error of the points (along the rays) matters in proportion to the
+    local slope; ``horizontal_slope`` already charges a nominal slope, this charges the
+    excess of the frame's own height gradient (largest difference to a 4-neighbour, per
+    metre) over it: ``mean(hvar) * (g^2 - s^2)+ / min(n, independent_points)``.
 
     Parameters
     ----------
-    key : int (N,)
-        Bin of each point in the frame's dense (h, w) box.
-    hvar : float32 (N,)
-        Horizontal (along-ray) position variance of each point, m^2.
+    hvar_sum, cnt : float64 (M,)
+        Sum of the points' horizontal position variances (m^2) and number of points per occupied bin.
     bins : int64 (M,)
-        Occupied bins; ``z_m`` float64 (M,) their measurement heights, metres.
+        Occupied bins of the frame's dense (h, w) box; ``z_m`` float64 (M,) their measurement heights.
     h, w : int
         Shape of the frame's box; ``res`` the cell size, metres; ``p`` the ElevationParams.
-    cnt : float64 (M,), optional
-        Points per occupied bin (computed when not given).
 
     Returns
     -------
@@ -370,9 +367,7 @@ def _edge_variance(key, hvar, bins, z_m, h, w, res, p, cnt=None) -> np.ndarray:
         Variance to add to each bin's measurement, m^2 (0 on gentle relief).
     """
     nb = h * w
-    if cnt is None:
-        cnt = np.bincount(key, minlength=nb)[bins].astype(np.float64)
-    hv = np.bincount(key, hvar, minlength=nb)[bins] / cnt
+    hv = hvar_sum / cnt
     dense = np.full((h + 2, w + 2), np.nan)
     d = np.full(nb, np.nan)
     d[bins] = z_m
@@ -418,44 +413,15 @@ def free_space_keep(dx, dy, dz, var, res: float, heading_xy, p: ElevationParams)
         True for the points to keep.
     """
     f32 = np.float32
-    rho = np.sqrt(dx * dx + dy * dy)
-    hx, hy = f32(heading_xy[0]), f32(heading_xy[1])
-    along = dx * hx + dy * hy
-    tan_az = (dy * hx - dx * hy) / np.maximum(along, f32(1e-3))
-    # swept: within +-_CARVE_MAX_TAN of the heading and _CARVE_MAX_RANGE_M (bounds the polar grid)
-    ok = (along > f32(1e-3)) & (np.abs(tan_az) <= f32(_CARVE_MAX_TAN)) & (rho <= f32(_CARVE_MAX_RANGE_M))
-    # bins as exact small integers in float32 (the grid has < 2^24 bins), converted to an index once
-    fa = np.floor(np.where(ok, tan_az, f32(0)) * f32(1.0 / _AZ_STEP))
-    fr = np.floor(np.where(ok, rho, f32(0)) * f32(1.0 / res))
-    a0 = float(fa.min())
-    J = int(p.carve_reach_cells)
-    na = int(fa.max() - a0) + 1
-    nr = int(fr.max()) + 1 + J                  # J empty bins past the farthest: k + j stays in its row
-    nb = na * nr
-    slope = -dz / np.maximum(rho, f32(1e-3))   # descent of the ray per metre of range
-    k = ((fa - f32(a0)) * f32(nr) + fr).astype(np.intp)
-    # bin statistics from at most _CARVE_STATS_POINTS points (an even subsample)
-    st = max(1, -(-k.shape[0] // _CARVE_STATS_POINTS))
-    ks, ds = (k, slope) if st == 1 else (k[::st], slope[::st])
-    n = np.bincount(ks, minlength=nb).astype(np.float64)    # points of the subsample: min_points counts these
-    s1 = np.bincount(ks, ds, minlength=nb)
-    s2 = np.bincount(ks, ds * ds, minlength=nb)
-    steep = np.full(nb, -1e30, dtype=np.float32)   # finite: -rho * slope stays a number
-    np.maximum.at(steep, ks, ds)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mu = s1 / n
-        sd = np.sqrt(np.maximum(s2 / n - mu * mu, 0.0))
-        low = np.where(n >= p.carve_min_points, np.minimum(mu + p.carve_low_sigma * sd, steep), -1e30)
-    # per bin (so per point by one look-up): the low rays of the dense bins just beyond it
-    need = p.carve_density_ratio * n[:nb - J]
-    Db = np.full(nb, -1e30)
-    for j in range(1, J + 1):  # loop over a few range bins
-        lj = low[j:nb - J + j]
-        Db[:nb - J] = np.where(n[j:nb - J + j] >= need, np.maximum(Db[:nb - J], lj), Db[:nb - J])
-    Dm = Db.astype(np.float32)[k]
-    tol = f32(p.carve_tol_m) + f32(2.0) * np.sqrt(var)
-    return ~(ok & (dz > -rho * Dm + tol))
+    arrs = [np.ascontiguousarray(a, dtype=f32) for a in (dx, dy, dz, var)]
+    return _k.carve_keep(*arrs, float(res), float(heading_xy[0]), float(heading_xy[1]),
+                         int(p.carve_reach_cells), float(p.carve_low_sigma), float(p.carve_density_ratio),
+                         float(p.carve_tol_m), int(p.carve_min_points), _CARVE_STATS_POINTS, _CARVE_MAX_TAN,
+                         _CARVE_MAX_RANGE_M, _AZ_STEP)
 
+
+_EMPTY_F32 = np.zeros(0, np.float32)
+_EMPTY_BOOL = np.zeros(0, bool)
 
 # ---------------------------------------------------------------- mapper
 # channels of the tile pool (all float32; counters and indices are exact integers)
@@ -590,66 +556,42 @@ class ElevationMapper:
         stats = {"n_points": 0, "n_cells": 0, "n_new": 0, "n_fused": 0, "n_inconsistent": 0,
                  "n_switched": 0, "n_mixed": 0, "n_carved": 0, "n_tiles": self._n_slots, "ms": 0.0}
 
-        # world frame on contiguous coordinate rows (3, N): R p_c is the offset from the camera
-        R = T[:3, :3].astype(np.float32)
-        t = T[:3, 3].astype(np.float32)
-        cx, cy, cz = np.ascontiguousarray(xyz.T)
-        # R @ p row by row: a BLAS matmul over N points is slower ((3, 3) @ (3, N)) or spins BLAS threads
-        dx, dy, dz = (R[k, 0] * cx + R[k, 1] * cy + R[k, 2] * cz for k in range(3))
-        ok = (cz > 0) & (np.abs(dx) + np.abs(dy) < 1e4) & np.isfinite(dz) & (dvar >= 0) & (dvar < np.inf)
-        n_ok = int(np.count_nonzero(ok))
+        # world offsets from the camera and the point variances (module docstring, steps 1-2)
+        R = np.ascontiguousarray(T[:3, :3], dtype=np.float32)
+        t = T[:3, 3]
+        dx, dy, dz, hvar, var = _k.world_offsets(np.ascontiguousarray(xyz), np.ascontiguousarray(dvar), R,
+                                                 p.horizontal_slope ** 2, p.min_height_sigma_m ** 2)
+        n_ok = int(dx.shape[0])
         if n_ok > p.max_points_per_frame:
             rng = np.random.default_rng(int(frame_index) & 0xFFFFFFFF)
-            ok &= rng.random(ok.shape[0]) < (p.max_points_per_frame / n_ok)
-            n_ok = int(np.count_nonzero(ok))
+            sub = rng.random(n_ok) < (p.max_points_per_frame / n_ok)
+            dx, dy, dz, hvar, var = dx[sub], dy[sub], dz[sub], hvar[sub], var[sub]
+            n_ok = int(dx.shape[0])
         if n_ok == 0:
             stats["ms"] = (time.perf_counter() - t0) * 1e3
             return stats
-        if n_ok < ok.shape[0]:
-            dx, dy, dz, cz, dvar = dx[ok], dy[ok], dz[ok], cz[ok], dvar[ok]
-        # height variance (module docstring, step 2): R r_c = (R p_c) / Z
-        iz2 = 1.0 / (cz * cz)
-        hvar = dvar * (dx * dx + dy * dy) * iz2                 # horizontal (along-ray) variance
-        var = dvar * dz * dz * iz2 + np.float32(p.horizontal_slope ** 2) * hvar
-        var += np.float32(p.min_height_sigma_m ** 2)
+        keep = _EMPTY_BOOL
         if p.free_space_carving:
             head = T[:2, 2] / max(float(np.hypot(T[0, 2], T[1, 2])), 1e-9)
             keep = free_space_keep(dx, dy, dz, var, self.res, head, p)
             n_keep = int(np.count_nonzero(keep))
             stats["n_carved"] = n_ok - n_keep
-            if n_keep < n_ok:
-                dx, dy, dz, hvar, var = dx[keep], dy[keep], dz[keep], hvar[keep], var[keep]
-                n_ok = n_keep
-                if n_ok == 0:
-                    stats["ms"] = (time.perf_counter() - t0) * 1e3
-                    return stats
-        wx, wy, wz = dx + t[0], dy + t[1], dz + t[2]
-
-        inv = np.float32(1.0 / self.res)
-        gj = np.floor(wx * inv).astype(np.int32)     # float32 -> int32 is much faster than -> int64
-        gi = np.floor(wy * inv).astype(np.int32)
-        i0, j0 = int(gi.min()), int(gj.min())
-        w = int(gj.max()) - j0 + 1
-        h = int(gi.max()) - i0 + 1
-        if h * w <= max(4_000_000, 8 * gi.shape[0]):
-            # np.bincount works on intp: convert once, not in each of its calls
-            key = ((gi - np.int32(i0)) * np.int32(w) + (gj - np.int32(j0))).astype(np.intp)
-            n_bins = h * w
-            bins, z_m, var_m, mixed, n_pts = reduce_cells(key, wz, var, n_bins,
-                                                          independent_points=p.independent_points,
-                                                          mixed_spread_m=p.mixed_spread_m,
-                                                          min_var=p.min_height_sigma_m ** 2, return_counts=True)
-            bins = bins.astype(np.int64)
-            var_m = var_m + _edge_variance(key, hvar, bins, z_m, h, w, self.res, p, cnt=n_pts)
+            n_ok = n_keep
+            if n_ok == 0:
+                stats["ms"] = (time.perf_counter() - t0) * 1e3
+                return stats
+        key, wz, hvar, var, i0, j0, h, w = _k.cell_keys(dx, dy, dz, hvar, var, keep, float(t[0]), float(t[1]),
+                                                        float(t[2]), 1.0 / self.res)
+        rc = dict(independent_points=p.independent_points, mixed_spread_m=p.mixed_spread_m,
+                  min_var=p.min_height_sigma_m ** 2)
+        if h * w <= max(4_000_000, 8 * n_ok):
+            bins, z_m, var_m, mixed, n_pts, hv_sum = reduce_cells(key, wz, var, h * w, hvar=hvar, **rc)
+            var_m = var_m + _edge_variance(hv_sum, n_pts, bins, z_m, h, w, self.res, p)
             ci = bins // w + i0
             cj = bins % w + j0
         else:  # very sparse frame spread over a huge area: compact the keys by sorting
-            key = (gi.astype(np.int64) - i0) * w + (gj.astype(np.int64) - j0)
             ukey, key_c = np.unique(key, return_inverse=True)
-            bins, z_m, var_m, mixed = reduce_cells(key_c.ravel(), wz, var, ukey.shape[0],
-                                                   independent_points=p.independent_points,
-                                                   mixed_spread_m=p.mixed_spread_m,
-                                                   min_var=p.min_height_sigma_m ** 2)
+            bins, z_m, var_m, mixed = reduce_cells(key_c.ravel(), wz, var, ukey.shape[0], **rc)
             ci = ukey[bins] // w + i0
             cj = ukey[bins] % w + j0
         stats["n_points"] = n_ok
@@ -672,60 +614,14 @@ class ElevationMapper:
         slots = self._slots_for(ti, tj)
         flat = slots * (Tc * Tc) + (ci - ti * Tc) * Tc + (cj - tj * Tc)
         pool = self._pool.reshape(_NCH, -1)
-        g = pool[:, flat].astype(np.float64)
-        h, P, na, ni, nd, ah, aP, an, lf, lc, odo, nf = g
-        where = np.where
-
-        new = np.isnan(h)
-        old = ~new
-        distinct = lf != frame_index
-        # independence: camera moved or turned enough since the cell's last independent frame
-        lci = where(lc >= 0, lc, cam_idx).astype(np.int64)
-        moved = np.sum((self._cam_pos[lci] - self._cam_pos[cam_idx]) ** 2, axis=1) >= p.independent_move_m ** 2
-        cos_turn = np.cos(np.radians(p.independent_turn_deg))
-        cd, c = self._cam_dir[lci], self._cam_dir[cam_idx]
-        turned = cd[:, 0] * c[0] + cd[:, 1] * c[1] + cd[:, 2] * c[2] <= cos_turn   # (no BLAS matmul)
-        indep = distinct & (new | moved | turned)
-
-        floor2 = p.min_height_sigma_m ** 2
-        g2 = p.gate_sigma ** 2
-        Pp = P + p.motion_var_per_m * np.maximum(self._odometer - odo, 0.0)   # NaN for new cells
-        dz = z - h
-        with np.errstate(invalid="ignore"):
-            cons = dz * dz <= g2 * (Pp + R + floor2)                             # False for new cells
-            incon = old & ~cons
-            # competing hypothesis: fuse into it when consistent with it, else restart it
-            dza = z - ah
-            alt_ok = incon & (an > 0) & (dza * dza <= g2 * (aP + R + floor2))
-        K = Pp / (Pp + R)
-        Ka = aP / (aP + R)
-        alt_new = incon & ~alt_ok
-        ah = where(alt_ok, ah + Ka * dza, where(alt_new, z, ah))
-        aP = where(alt_ok, (1.0 - Ka) * aP, where(alt_new, R, aP))
-        an = where(alt_ok, an + distinct, where(alt_new, 1.0, where(cons, np.maximum(an - 1.0, 0.0), an)))
-        nd = where(incon, nd + distinct, nd)
-        with np.errstate(invalid="ignore"):
-            switch = incon & (((ah > h) & (an >= p.switch_frames)) | (an >= 2 * p.switch_frames))
-        # main estimate
-        hn = where(new, z, where(cons, h + K * dz, where(switch, ah, h)))
-        Pn = where(new, R, where(cons, (1.0 - K) * Pp, where(switch, aP, P)))
-        na = where(new, 1.0, where(cons, na + distinct, where(switch, an, na)))
-        ni = where(new | switch, 1.0, where(cons, ni + indep, ni))
-        nd = where(new | switch, 0.0, nd)
-        reset_alt = new | switch
-        an = where(reset_alt, 0.0, an)
-        ah = where(reset_alt, np.nan, ah)
-        aP = where(reset_alt, np.nan, aP)
-        lc = where(indep | switch, float(cam_idx), lc)
-        nf = nf + distinct
-        lf = np.full_like(lf, frame_index)
-        odo = np.full_like(odo, self._odometer)
-
-        out = np.stack([hn, Pn, na, ni, nd, ah, aP, an, lf, lc, odo, nf]).astype(np.float32)
-        pool[:, flat] = out
-        new_n, cons_n = int(np.count_nonzero(new)), int(np.count_nonzero(cons))
+        new_n, cons_n, incon_n, switch_n = _k.fuse_cells(
+            pool, np.ascontiguousarray(flat, dtype=np.int64), np.ascontiguousarray(z, dtype=np.float64),
+            np.ascontiguousarray(R, dtype=np.float64), int(frame_index), int(cam_idx), self._cam_pos,
+            self._cam_dir, float(self._odometer), float(p.motion_var_per_m), float(p.gate_sigma ** 2),
+            float(p.min_height_sigma_m ** 2), float(p.switch_frames), float(p.independent_move_m ** 2),
+            float(np.cos(np.radians(p.independent_turn_deg))))
         return {"n_cells": int(flat.shape[0]), "n_new": new_n, "n_fused": cons_n,
-                "n_inconsistent": int(np.count_nonzero(incon)), "n_switched": int(np.count_nonzero(switch))}
+                "n_inconsistent": incon_n, "n_switched": switch_n}
 
     # ------------------------------------------------------------ output
     def snapshot(self) -> ElevationMap:

@@ -6,10 +6,11 @@ new tiles are allocated as in a real run).  Timed in the same run (wall time, an
 also the CPU time of the thread, which a busy machine distorts less):
 
 - **ours**: :meth:`pipeline.elevation.ElevationMapper.integrate` (world transform, point
-  variance, bincount per-cell reduction, gated Kalman fusion into tiles);
+  variance, free-space carving, per-cell reduction, gated Kalman fusion into tiles: compiled
+  loops, pipeline/_fusion_kernels.py);
 - **naive peer**: the obvious implementation of the same per-cell weighted mean
   (``np.unique(..., return_inverse=True)`` + ``np.add.at``) into a dense array, without
-  gating, hypotheses or tiles; the reference the bincount design is measured against;
+  gating, hypotheses or tiles;
 - **snapshot**: :meth:`ElevationMapper.snapshot` of the grown map (called once per frame by
   the session).
 

@@ -1,0 +1,362 @@
+"""Compiled per-point and per-cell loops of the elevation fusion (:mod:`pipeline.elevation`).
+
+Why compiled loops (numba) instead of numpy: one frame's fusion is some sixty
+elementwise passes over its points (world transform, variances, the free-space
+sweep, the per-cell sums of the reduction) and as many over its cells (the gated
+Kalman update).  In numpy each pass is a full-size temporary: 300k points took
+~18 ms, most of it memory traffic.  Each loop here does the work of many numpy
+passes in one, without temporaries (300k points: see ``python -m pipeline bench
+elevation``).  The algorithms are those documented in :mod:`pipeline.elevation`;
+this module holds no other logic.
+
+Every function is ``nogil`` (the app's worker thread does not block the GUI
+thread) and cached on disk after its first compilation.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_KW = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
+
+
+@njit(**_KW)
+def world_offsets(xyz, dvar, R, hs2, floor2):
+    """Camera points -> world offsets from the camera, with height and horizontal variances.
+
+    Step 1 and 2 of :mod:`pipeline.elevation`.  Points with z <= 0, a non-finite or
+    negative depth variance, a non-finite result or an absurd offset are dropped.
+
+    Parameters
+    ----------
+    xyz : float32 (N, 3) camera frame; dvar : float32 (N,) depth variance, m^2;
+    R : float32 (3, 3) rotation world <- camera; hs2 : horizontal_slope^2; floor2 : min_height_sigma^2.
+
+    Returns
+    -------
+    dx, dy, dz, hvar, var : float32 (M,)
+        Offsets (metres), horizontal (along-ray) variance and height variance (m^2) of the M kept points.
+    """
+    n = xyz.shape[0]
+    dx = np.empty(n, np.float32)
+    dy = np.empty(n, np.float32)
+    dz = np.empty(n, np.float32)
+    hvar = np.empty(n, np.float32)
+    var = np.empty(n, np.float32)
+    hs2f = np.float32(hs2)
+    fl = np.float32(floor2)
+    one = np.float32(1.0)
+    lim = np.float32(1e4)
+    m = 0
+    for i in range(n):
+        cx = xyz[i, 0]
+        cy = xyz[i, 1]
+        cz = xyz[i, 2]
+        v = dvar[i]
+        if not (cz > 0) or not (v >= 0) or not (v < np.inf):
+            continue
+        x = R[0, 0] * cx + R[0, 1] * cy + R[0, 2] * cz
+        y = R[1, 0] * cx + R[1, 1] * cy + R[1, 2] * cz
+        z = R[2, 0] * cx + R[2, 1] * cy + R[2, 2] * cz
+        if not (abs(x) + abs(y) < lim) or not np.isfinite(z):
+            continue
+        iz2 = one / (cz * cz)
+        hv = v * (x * x + y * y) * iz2
+        dx[m] = x
+        dy[m] = y
+        dz[m] = z
+        hvar[m] = hv
+        var[m] = v * z * z * iz2 + hs2f * hv + fl
+        m += 1
+    return dx[:m], dy[:m], dz[:m], hvar[:m], var[:m]
+
+
+@njit(**_KW)
+def carve_keep(dx, dy, dz, var, res, hx, hy, reach, low_sigma, density_ratio, tol_m, min_points,
+               stats_points, max_tan, max_range, az_step):
+    """Free-space sweep (step 3 of :mod:`pipeline.elevation`): True for the points to keep.
+
+    Polar bins (azimuth in tan steps of ``az_step`` from the heading ``(hx, hy)``, range
+    in ``res``); per bin the low rays ``min(mean + low_sigma * std, max)`` of the ray
+    descents of an even subsample of at most ``stats_points`` points; a point is dropped
+    when one of the ``reach`` bins beyond it, holding at least ``density_ratio`` times
+    its own bin's points, has low rays passing below it by more than
+    ``tol_m + 2 sigma_z``.
+    """
+    n = dx.shape[0]
+    f32 = np.float32
+    eps = f32(1e-3)
+    inv_az = f32(1.0 / az_step)
+    inv_res = f32(1.0 / res)
+    hxf = f32(hx)
+    hyf = f32(hy)
+    mt = f32(max_tan)
+    mr = f32(max_range)
+    fa = np.empty(n, np.int32)
+    fr = np.empty(n, np.int32)
+    ray = np.empty(n, np.float32)
+    rho_a = np.empty(n, np.float32)
+    a_lo = 0
+    a_hi = 0
+    r_hi = 0
+    for i in range(n):
+        x = dx[i]
+        y = dy[i]
+        rho = math.sqrt(x * x + y * y)
+        along = x * hxf + y * hyf
+        t = (y * hxf - x * hyf) / max(along, eps)
+        rho_a[i] = rho
+        if along > eps and abs(t) <= mt and rho <= mr:
+            a = int(math.floor(t * inv_az))
+            r = int(math.floor(rho * inv_res))
+            fa[i] = a
+            fr[i] = r
+            ray[i] = -dz[i] / max(rho, eps)
+            a_lo = min(a_lo, a)
+            a_hi = max(a_hi, a)
+            r_hi = max(r_hi, r)
+        else:
+            fr[i] = -1                      # not swept: kept
+    nr = r_hi + 1 + reach                   # reach empty bins past the farthest: b + j stays in its row
+    nb = (a_hi - a_lo + 1) * nr
+    cnt = np.zeros(nb, np.float64)
+    s1 = np.zeros(nb, np.float64)
+    s2 = np.zeros(nb, np.float64)
+    steep = np.empty(nb, np.float32)
+    st = max(1, -(-n // stats_points))
+    for i in range(0, n, st):
+        if fr[i] < 0:
+            continue
+        b = (fa[i] - a_lo) * nr + fr[i]
+        d = ray[i]
+        if cnt[b] == 0 or d > steep[b]:
+            steep[b] = d
+        cnt[b] += 1.0
+        s1[b] += d
+        s2[b] += np.float64(d) * d
+    # the low rays of the dense bins beyond each bin, computed for the bins that hold points
+    lowest = -1e30
+    done = np.zeros(nb, np.bool_)
+    reach_low = np.empty(nb, np.float32)
+    keep = np.ones(n, np.bool_)
+    tol = f32(tol_m)
+    two = f32(2.0)
+    for i in range(n):
+        if fr[i] < 0:
+            continue
+        b = (fa[i] - a_lo) * nr + fr[i]
+        if not done[b]:
+            need = density_ratio * cnt[b]
+            best = lowest
+            for j in range(1, reach + 1):
+                c = cnt[b + j]
+                if c >= min_points and c >= need:
+                    mu = s1[b + j] / c
+                    sd = math.sqrt(max(s2[b + j] / c - mu * mu, 0.0))
+                    lo = min(mu + low_sigma * sd, np.float64(steep[b + j]))
+                    if lo > best:
+                        best = lo
+            reach_low[b] = f32(best)
+            done[b] = True
+        if dz[i] > -rho_a[i] * reach_low[b] + tol + two * math.sqrt(var[i]):
+            keep[i] = False
+    return keep
+
+
+@njit(**_KW)
+def cell_keys(dx, dy, dz, hvar, var, keep, tx, ty, tz, inv_res):
+    """Kept points -> world heights and dense keys of their cells in the frame's bounding box.
+
+    Returns ``(key int64 (M,), wz, hvar, var float32 (M,), i0, j0, h, w)``: the cell of point k
+    is global (row i0 + key // w, column j0 + key % w); ``keep`` may be empty (keep all).
+    """
+    n = dx.shape[0]
+    use_keep = keep.shape[0] == n
+    gi = np.empty(n, np.int64)
+    gj = np.empty(n, np.int64)
+    wz = np.empty(n, np.float32)
+    hv = np.empty(n, np.float32)
+    vv = np.empty(n, np.float32)
+    txf, tyf, tzf = np.float32(tx), np.float32(ty), np.float32(tz)
+    inv = np.float32(inv_res)
+    m = 0
+    i0 = j0 = 2 ** 62
+    i1 = j1 = -2 ** 62
+    for i in range(n):
+        if use_keep and not keep[i]:
+            continue
+        a = int(math.floor((dy[i] + tyf) * inv))
+        b = int(math.floor((dx[i] + txf) * inv))
+        gi[m] = a
+        gj[m] = b
+        i0 = min(i0, a)
+        i1 = max(i1, a)
+        j0 = min(j0, b)
+        j1 = max(j1, b)
+        wz[m] = dz[i] + tzf
+        hv[m] = hvar[i]
+        vv[m] = var[i]
+        m += 1
+    if m == 0:
+        return np.empty(0, np.int64), wz[:0], hv[:0], vv[:0], 0, 0, 0, 0
+    w = j1 - j0 + 1
+    key = np.empty(m, np.int64)
+    for k in range(m):
+        key[k] = (gi[k] - i0) * w + (gj[k] - j0)
+    return key, wz[:m], hv[:m], vv[:m], i0, j0, i1 - i0 + 1, w
+
+
+@njit(**_KW)
+def cell_sums(key, z, var, hvar, n_bins):
+    """Per-bin count and inverse-variance sums of the reduction (step 4 of :mod:`pipeline.elevation`).
+
+    Returns ``cnt, sw, swz, swzz, shv`` float64 (n_bins,): point count, sum of 1/var, of z/var,
+    of z^2/var, and of ``hvar`` (all zeros if ``hvar`` is empty).
+    """
+    cnt = np.zeros(n_bins, np.float64)
+    sw = np.zeros(n_bins, np.float64)
+    swz = np.zeros(n_bins, np.float64)
+    swzz = np.zeros(n_bins, np.float64)
+    shv = np.zeros(n_bins, np.float64)
+    use_h = hvar.shape[0] == key.shape[0]
+    for i in range(key.shape[0]):
+        k = key[i]
+        w = 1.0 / np.float64(var[i])
+        zz = np.float64(z[i])
+        wz = w * zz
+        cnt[k] += 1.0
+        sw[k] += w
+        swz[k] += wz
+        swzz[k] += wz * zz
+        if use_h:
+            shv[k] += hvar[i]
+    return cnt, sw, swz, swzz, shv
+
+
+@njit(**_KW)
+def upper_cluster(key, z, var, slot, mu, n_mixed):
+    """Sums of the upper cluster of each mixed bin (step 4): points above ``(mu + max) / 2``.
+
+    ``slot[bin]`` is the mixed bin's index in ``[0, n_mixed)`` or -1; ``mu`` float64 (n_mixed,)
+    its weighted mean.  Returns ``cu, swu, swzu`` float64 (n_mixed,).
+    """
+    zmax = np.full(n_mixed, -np.inf, np.float64)
+    for i in range(key.shape[0]):
+        s = slot[key[i]]
+        if s >= 0 and z[i] > zmax[s]:
+            zmax[s] = z[i]
+    cu = np.zeros(n_mixed, np.float64)
+    swu = np.zeros(n_mixed, np.float64)
+    swzu = np.zeros(n_mixed, np.float64)
+    for i in range(key.shape[0]):
+        s = slot[key[i]]
+        if s >= 0:
+            zz = np.float64(z[i])
+            if zz > 0.5 * (mu[s] + zmax[s]):
+                w = 1.0 / np.float64(var[i])
+                cu[s] += 1.0
+                swu[s] += w
+                swzu[s] += w * zz
+    return cu, swu, swzu
+
+
+@njit(**_KW)
+def fuse_cells(pool, flat, z, R, frame_index, cam_idx, cam_pos, cam_dir, odometer, motion_var_per_m,
+               gate2, floor2, switch_frames, move2, cos_turn):
+    """Gated Kalman update of the cells a frame measured (step 5 of :mod:`pipeline.elevation`).
+
+    ``pool`` float32 (12, S) channels (h, P, n_agree, n_indep, n_disagree, alt h, alt P, alt n,
+    last frame, last independent camera, odometer at update, n_frames), updated in place at the
+    distinct flat indices ``flat``.  Returns (n_new, n_consistent, n_inconsistent, n_switched).
+    """
+    n_new = n_cons = n_incon = n_switch = 0
+    fi = np.float64(frame_index)
+    cp = cam_pos[cam_idx]
+    cd = cam_dir[cam_idx]
+    for c in range(flat.shape[0]):
+        f = flat[c]
+        h = np.float64(pool[0, f])
+        P = np.float64(pool[1, f])
+        na = np.float64(pool[2, f])
+        ni = np.float64(pool[3, f])
+        nd = np.float64(pool[4, f])
+        ah = np.float64(pool[5, f])
+        aP = np.float64(pool[6, f])
+        an = np.float64(pool[7, f])
+        lf = np.float64(pool[8, f])
+        lc = np.float64(pool[9, f])
+        odo = np.float64(pool[10, f])
+        nf = np.float64(pool[11, f])
+        zc = z[c]
+        Rc = R[c]
+        new = math.isnan(h)
+        distinct = 1.0 if lf != fi else 0.0
+        li = int(lc) if lc >= 0 else cam_idx
+        q = cam_pos[li]
+        moved = (q[0] - cp[0]) ** 2 + (q[1] - cp[1]) ** 2 + (q[2] - cp[2]) ** 2 >= move2
+        e = cam_dir[li]
+        turned = e[0] * cd[0] + e[1] * cd[1] + e[2] * cd[2] <= cos_turn
+        indep = distinct > 0 and (new or moved or turned)
+        if new:
+            h = zc
+            P = Rc
+            na = 1.0
+            ni = 1.0
+            nd = 0.0
+            an = 0.0
+            ah = np.nan
+            aP = np.nan
+            n_new += 1
+        else:
+            Pp = P + motion_var_per_m * max(odometer - odo, 0.0)
+            d = zc - h
+            if d * d <= gate2 * (Pp + Rc + floor2):            # consistent: Kalman update
+                K = Pp / (Pp + Rc)
+                h = h + K * d
+                P = (1.0 - K) * Pp
+                na += distinct
+                ni += 1.0 if indep else 0.0
+                an = max(an - 1.0, 0.0)
+                n_cons += 1
+            else:                                              # inconsistent: competing hypothesis
+                n_incon += 1
+                da = zc - ah
+                if an > 0 and da * da <= gate2 * (aP + Rc + floor2):
+                    Ka = aP / (aP + Rc)
+                    ah = ah + Ka * da
+                    aP = (1.0 - Ka) * aP
+                    an += distinct
+                else:
+                    ah = zc
+                    aP = Rc
+                    an = 1.0
+                nd += distinct
+                if (ah > h and an >= switch_frames) or an >= 2 * switch_frames:
+                    h = ah
+                    P = aP
+                    na = an
+                    ni = 1.0
+                    nd = 0.0
+                    an = 0.0
+                    ah = np.nan
+                    aP = np.nan
+                    n_switch += 1
+                    indep = True                               # the switched cell's camera is this one
+        if indep:
+            lc = np.float64(cam_idx)
+        pool[0, f] = h
+        pool[1, f] = P
+        pool[2, f] = na
+        pool[3, f] = ni
+        pool[4, f] = nd
+        pool[5, f] = ah
+        pool[6, f] = aP
+        pool[7, f] = an
+        pool[8, f] = fi
+        pool[9, f] = lc
+        pool[10, f] = odometer
+        pool[11, f] = nf + distinct
+    return n_new, n_cons, n_incon, n_switch
