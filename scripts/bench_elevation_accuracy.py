@@ -37,7 +37,7 @@ Also reported, to show where the error comes from (none of them replaces the fig
 Done-when targets: RMSE <= 0.03 m and coverage >= 80 % on every recording.
 
 Run: ``/work/venv/bin/python scripts/bench_elevation_accuracy.py [--demos NAME ...]
-[--frames N] [--set section.key=value ...] [--json OUT] [--save DIR]`` (all four demos: a few
+[--frames N] [--set section.key=value ...] [--json OUT] [--save DIR] [--seed N]`` (all four demos: a few
 minutes).
 """
 
@@ -220,16 +220,27 @@ def _obstacle_distance(world):
     return f
 
 
+def _recording_path(name: str, seed: int | None, progress: bool):
+    """(path, scenario, seed) of a demo, or of its scenario rendered with another seed (made once)."""
+    from pipeline.sim.recordings import DEMOS, ensure_demo, make_recording, recordings_dir
+    scenario, demo_seed, n = DEMOS[name]
+    if seed is None or seed == demo_seed:
+        return ensure_demo(name, progress=progress), scenario, demo_seed
+    path = recordings_dir() / "seeds" / f"{scenario}_seed{seed}"
+    if not (path / "recording.json").is_file():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        make_recording(scenario, path, seed=seed, n_frames=n, progress=progress)
+    return path, scenario, seed
+
+
 def run_recording(name: str, params: Params, *, radius_m: float = 5.0, n_frames: int | None = None,
-                  progress: bool = True, save_dir=None) -> dict:
+                  progress: bool = True, save_dir=None, seed: int | None = None) -> dict:
     from pipeline.recording import open_recording
-    from pipeline.sim.recordings import DEMOS, ensure_demo
     from pipeline.sim.world import make_world
     from pipeline.stereo import compute_disparity, disparity_to_points
 
-    path = ensure_demo(name, progress=progress)
+    path, scenario, seed = _recording_path(name, seed, progress)
     rec = open_recording(path)
-    scenario, seed = DEMOS[name][0], DEMOS[name][1]
     world = make_world(scenario, seed)
     gt = rec.load_ground_truth()
     if gt is None:
@@ -279,6 +290,9 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None, help="write the figures to this file")
     ap.add_argument("--quiet", action="store_true")
     ap.add_argument("--save", default=None, help="write each final map to DIR/<recording>_elevation.npz")
+    ap.add_argument("--seed", type=int, default=None,
+                    help="render each demo's scenario with this world seed instead (made once under "
+                         "recordings/seeds/; worlds the method was not developed on)")
     a = ap.parse_args(argv)
     from pipeline.sim.recordings import DEMOS
     params = Params.load(a.config, a.set)
@@ -286,7 +300,7 @@ def main(argv=None) -> int:
     rows = []
     for n in names:
         rows.append(run_recording(n, params, radius_m=a.radius, n_frames=a.frames, progress=not a.quiet,
-                                  save_dir=a.save))
+                                  save_dir=a.save, seed=a.seed))
     print(f"{'recording':<12} {'frames':>6} {'RMSE m':>7} {'RMSE vis':>8} {'RMSE 1c':>7} {'RMSE ver':>8} {'seen':>6} {'p95 m':>6} {'coverage':>8} "
           f"{'obst.':>6} {'near':>6} {'open':>6} {'cells':>6} {'unseen':>6}  verdict")
     for r in rows:
