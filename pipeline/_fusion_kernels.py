@@ -76,7 +76,7 @@ def world_offsets(xyz, dvar, R, hs2, floor2):
 
 @njit(**_KW)
 def carve_keep(dx, dy, dz, var, res, hx, hy, reach, low_sigma, density_ratio, tol_m, min_points,
-               stats_points, max_tan, max_range, az_step):
+               stats_points, max_tan, max_range, az_step, occluded_reach):
     """Free-space sweep (step 3 of :mod:`pipeline.elevation`): True for the points to keep.
 
     Polar bins (azimuth in tan steps of ``az_step`` from the heading ``(hx, hy)``, range
@@ -84,7 +84,11 @@ def carve_keep(dx, dy, dz, var, res, hx, hy, reach, low_sigma, density_ratio, to
     descents of an even subsample of at most ``stats_points`` points; a point is dropped
     when one of the ``reach`` bins beyond it, holding at least ``density_ratio`` times
     its own bin's points, has low rays passing below it by more than
-    ``tol_m + 2 sigma_z``.
+    ``tol_m + 2 sigma_z``.  With ``occluded_reach`` > 0, a point is also dropped when one
+    of that many bins *nearer* than it, holding at least ``1 / density_ratio`` times its
+    own bin's points, has *high rays* (``max(mean - low_sigma * std, min)``) passing above
+    the point's own ray there by more than the same tolerance: a surface in front of it
+    would have hidden it.
     """
     n = dx.shape[0]
     f32 = np.float32
@@ -126,6 +130,7 @@ def carve_keep(dx, dy, dz, var, res, hx, hy, reach, low_sigma, density_ratio, to
     s1 = np.zeros(nb, np.float64)
     s2 = np.zeros(nb, np.float64)
     steep = np.empty(nb, np.float32)
+    shallow = np.empty(nb, np.float32)
     st = max(1, -(-n // stats_points))
     for i in range(0, n, st):
         if fr[i] < 0:
@@ -134,6 +139,8 @@ def carve_keep(dx, dy, dz, var, res, hx, hy, reach, low_sigma, density_ratio, to
         d = ray[i]
         if cnt[b] == 0 or d > steep[b]:
             steep[b] = d
+        if cnt[b] == 0 or d < shallow[b]:
+            shallow[b] = d
         cnt[b] += 1.0
         s1[b] += d
         s2[b] += np.float64(d) * d
@@ -161,8 +168,23 @@ def carve_keep(dx, dy, dz, var, res, hx, hy, reach, low_sigma, density_ratio, to
                         best = lo
             reach_low[b] = f32(best)
             done[b] = True
-        if dz[i] > -rho_a[i] * reach_low[b] + tol + two * math.sqrt(var[i]):
+        tol_i = tol + two * math.sqrt(var[i])
+        if dz[i] > -rho_a[i] * reach_low[b] + tol_i:
             keep[i] = False
+            continue
+        # hidden: a surface nearer in its azimuth, denser than the point's own bin by the inverse ratio
+        # (the point is in a thin tail behind it, not in the surface's own middle), reaches above its ray
+        need = cnt[b] / density_ratio if density_ratio > 0 else 0.0
+        d_i = ray[i]
+        for j in range(1, min(occluded_reach, fr[i]) + 1):
+            c = cnt[b - j]
+            if c >= min_points and c >= need:
+                mu = s1[b - j] / c
+                sd = math.sqrt(max(s2[b - j] / c - mu * mu, 0.0))
+                hi = max(mu - low_sigma * sd, np.float64(shallow[b - j]))
+                if (fr[i] - j + 0.5) * res * (d_i - hi) > tol_i:
+                    keep[i] = False
+                    break
     return keep
 
 

@@ -106,7 +106,7 @@ class ElevationParams:
     free_space_carving: bool = _f(True, "drop the points of a frame that lie above the same frame's rays to a "
                                   "surface just beyond them (space the camera saw through: depth noise pushed "
                                   "them off a face or rim)")
-    carve_reach_cells: int = _f(3, "range bins (of resolution_m) beyond a point whose rays may carve it",
+    carve_reach_cells: int = _f(3, "cells of range (of resolution_m) beyond a point whose rays may carve it",
                                 min=1, max=100)
     carve_low_sigma: float = _f(2.5, "the low rays of a bin are its mean ray slope plus this many standard "
                                 "deviations (capped at its steepest ray)", min=0, max=10)
@@ -116,6 +116,10 @@ class ElevationParams:
                             "own height sigma) to be dropped, metres", min=0, max=1)
     carve_min_points: int = _f(3, "points a range bin needs before its rays carve (isolated stray points carve "
                                "nothing)", min=1, max=1000)
+    carve_occluded_reach_cells: int = _f(3, "cells of range (of resolution_m) nearer than a point whose surface "
+                                         "may hide it: a point whose ray a denser nearer surface reaches above "
+                                         "is dropped (depth noise pushed it behind a face); 0 = off",
+                                         min=0, max=100)
 
 
 @dataclass(frozen=True)

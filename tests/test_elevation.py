@@ -408,3 +408,36 @@ def test_wall_face_points_pushed_in_front_of_it_are_carved():
     assert np.isfinite(face).all() and np.nanmedian(face) > 0.5
     ground = region(e1, "height", 1.0, 2.8, -0.5, 0.5)
     assert np.isfinite(ground).mean() > 0.99 and np.nanmax(np.abs(ground)) < 0.05
+
+
+def test_points_pushed_behind_a_face_are_dropped_ground_seen_over_a_rock_is_kept():
+    """Depth noise also pushes a face's points *behind* it, into cells whose true top no ray sees (a
+    wall taller than the camera): their rays would have been stopped by the face, so the points are
+    dropped and those cells stay unknown instead of holding face heights.  The ground behind a low rock
+    that the rays pass over is visible and is kept; the rock's shadow stays unknown."""
+    from dataclasses import replace
+    wall = (3.02, 3.30, -1.0, -0.3, 1.0)           # taller than the camera (0.5 m): its top is never seen
+    rock = (2.0, 2.2, 0.3, 0.9, 0.15)              # rays over its far edge reach the ground from x = 3.14 m
+    T = cam_pose(0.0, 0.0)
+    maps = {}
+    for reach in (0, 3):
+        m = ElevationMapper(replace(ElevationParams(), carve_occluded_reach_cells=reach))
+        m.integrate(cast(T, boxes=[wall, rock], stride=1, rng=np.random.default_rng(4)), T, frame_index=0)
+        maps[reach] = m.snapshot()
+    e0, e1 = maps[0], maps[3]
+    inside0 = region(e0, "height", 3.1, 3.3, -0.9, -0.4)
+    assert np.isfinite(inside0).mean() > 0.3 and np.nanmax(inside0) < 0.95   # the failure this guards against
+    inside = region(e1, "height", 3.1, 3.3, -0.9, -0.4)
+    assert np.isfinite(inside).mean() < 0.6 * np.isfinite(inside0).mean()
+    assert np.nanmin(inside0) < 0.3 and np.nanmin(inside) > 0.5   # what is left: the upper face, pushed behind
+    face = region(e1, "height", 3.0, 3.05, -0.9, -0.4)
+    assert np.isfinite(face).all() and np.nanmedian(face) > 0.5
+    behind_rock = region(e1, "height", 3.3, 4.0, 0.4, 0.8)
+    assert behind_rock.size > 100 and np.isfinite(behind_rock).mean() > 0.95
+    assert np.nanmax(np.abs(behind_rock)) < 0.05
+    assert np.isfinite(region(e1, "height", 3.3, 4.0, 0.4, 0.8)).sum() >= \
+        np.isfinite(region(e0, "height", 3.3, 4.0, 0.4, 0.8)).sum() - 2
+    shadow = region(e1, "height", 2.3, 3.0, 0.4, 0.8)
+    assert np.isfinite(shadow).mean() < 0.1
+    ground = region(e1, "height", 1.0, 1.9, -0.5, 0.5)
+    assert np.isfinite(ground).mean() > 0.99 and np.nanmax(np.abs(ground)) < 0.05
