@@ -160,6 +160,9 @@ class SceneView:
                 if self.visible[name]:
                     self._stale.discard(name)
                     self._groups[name].visible = True
+        # send the update now, ahead of the side panel's messages that follow it (otherwise it
+        # can wait for the end of viser's 1/60 s send window)
+        self.server.flush()
         st["draw_ms"] = (time.perf_counter() - t0) * 1000.0
         self.last_stats = st
         return st
@@ -253,16 +256,14 @@ class SceneView:
         if self._changed("/cells/outlines", fp):
             segs = layers.lift_segments(v.emap, layers.polygon_segments(polys, step=0.5), 0.05)
             if len(segs):
-                self.scene.add_line_segments("/cells/outlines", segs, colors.CELL_OUTLINE_RGB,
-                                             thickness=1.5, thickness_units="screen")
+                self._segments("/cells/outlines", segs, colors.CELL_OUTLINE_RGB, 1.5)
             else:
                 self._remove("/cells/outlines")
         if self._changed("/graph/edges", fp):
             gsegs = layers.graph_segments(dec)
             gseg3 = layers.lift_segments(v.emap, gsegs, 0.08)
             if len(gseg3):
-                self.scene.add_line_segments("/graph/edges", gseg3, colors.GRAPH_RGB, thickness=2.0,
-                                             thickness_units="screen")
+                self._segments("/graph/edges", gseg3, colors.GRAPH_RGB, 2.0)
             else:
                 self._remove("/graph/edges")
 
@@ -288,8 +289,14 @@ class SceneView:
                 # thin to <= 80 control points: the spline is smooth between them
                 if len(pts) > 80:
                     pts = pts[np.linspace(0, len(pts) - 1, 80).round().astype(int)]
-                self.scene.add_spline_catmull_rom("/path/spline", pts, color=colors.PATH_RGB.get(p.status, (0, 230, 255)),
-                                                  thickness=4.0, thickness_units="screen")
+                rgb = tuple(colors.PATH_RGB.get(p.status, (0, 230, 255)))
+                h = self.scene.get_handle_by_name("/path/spline")
+                if h is None:
+                    self.scene.add_spline_catmull_rom("/path/spline", pts, color=rgb, thickness=4.0,
+                                                      thickness_units="screen")
+                else:       # same node, new control points: no re-mount in the client
+                    h.points = pts
+                    h.color = rgb
             else:
                 self._remove("/path/spline")
         via = np.asarray(p.via_points, dtype=np.float64).reshape(-1, 2)
@@ -297,8 +304,12 @@ class SceneView:
         if self._changed("/via_points/points", fp):
             if len(via):
                 pts = layers.drape(emap, via, 0.1).astype(np.float32)
-                self.scene.add_point_cloud("/via_points/points", pts, colors.VIA_RGB, point_size=0.07,
-                                           point_shape="circle")
+                h = self.scene.get_handle_by_name("/via_points/points")
+                if h is None:
+                    self.scene.add_point_cloud("/via_points/points", pts, colors.VIA_RGB, point_size=0.07,
+                                               point_shape="circle")
+                else:       # one colour for all points: only the points change
+                    h.points = pts
             else:
                 self._remove("/via_points/points")
         aux = p.target if p.status == "auxiliary" and p.target is not None else None
@@ -342,19 +353,47 @@ class SceneView:
             if self._changed("/trajectory/line", fp):
                 pts = layers.drape(v.emap, tr, 0.03)
                 segs = np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32)
-                self.scene.add_line_segments("/trajectory/line", segs, colors.TRAJ_RGB, thickness=3.0,
-                                             thickness_units="screen")
+                self._segments("/trajectory/line", segs, colors.TRAJ_RGB, 3.0)
         elif v.trajectory is not None:
             self._remove("/trajectory/line")
 
     def _flag(self, group: str, base, height: float, radius: float, rgb) -> None:
-        """A sphere on a thin pole standing on ``base`` (x, y, z): visible from afar and over tall tiles."""
+        """A sphere on a thin pole standing on ``base`` (x, y, z): visible from afar and over tall tiles.
+
+        Made once; moving it afterwards only sets the two nodes' positions (pose messages, which
+        the client applies in the frame that receives them, with no re-mount)."""
         base = np.asarray(base, dtype=np.float64)
         top = base + [0.0, 0.0, height]
-        self.scene.add_icosphere(f"{group}/marker", radius=radius, color=rgb, position=top, cast_shadow=False)
-        self.scene.add_line_segments(f"{group}/pole", np.array([[base, top]], np.float32), rgb, thickness=3.0,
-                                     thickness_units="screen")
+        marker = self.scene.get_handle_by_name(f"{group}/marker")
+        pole = self.scene.get_handle_by_name(f"{group}/pole")
+        if marker is None or pole is None:
+            self.scene.add_icosphere(f"{group}/marker", radius=radius, color=rgb, position=top, cast_shadow=False)
+            self.scene.add_line_segments(f"{group}/pole", np.array([[[0.0, 0.0, 0.0], [0.0, 0.0, height]]],
+                                                                   np.float32),
+                                         rgb, thickness=3.0, thickness_units="screen", position=base)
+        else:
+            marker.position = top
+            pole.position = base
         self._sent[f"{group}/pole"] = True
+
+    #: line-segment nodes are sent with their count rounded up to a multiple of this (padded with
+    #: copies of the last segment, drawn over it), so a count that changes a little (a growing
+    #: trajectory, a new decomposition) updates the node's points instead of re-creating it
+    SEGMENT_BLOCK = 32
+
+    def _segments(self, name: str, segs: np.ndarray, rgb, thickness: float) -> None:
+        """Screen-width line segments (N, 2, 3) in one colour, updated in place when the node exists
+        with the same padded count (one props message; no re-mount of the line in the client)."""
+        segs = np.asarray(segs, np.float32).reshape(-1, 2, 3)
+        n = len(segs)
+        cap = -(-n // self.SEGMENT_BLOCK) * self.SEGMENT_BLOCK
+        if cap > n:
+            segs = np.concatenate([segs, np.repeat(segs[-1:], cap - n, axis=0)], axis=0)
+        h = self.scene.get_handle_by_name(name)
+        if h is not None and getattr(h, "points", None) is not None and np.shape(h.points) == segs.shape:
+            h.points = segs         # colours (one per point, all equal) keep their shape: unchanged
+            return
+        self.scene.add_line_segments(name, segs, rgb, thickness=thickness, thickness_units="screen")
 
     def draw_bounds(self, extent, z: float = 0.0) -> None:
         """Outline of a simulated world's extent (x0, x1, y0, y1) at height ``z``: where a goal may go."""
