@@ -45,16 +45,21 @@ class StereoParams:
     texture_threshold: int = _f(10, "StereoBM texture threshold (sum of |dI/dx| in the window)", min=0, max=1000)
     speckle_window_px: int = _f(100, "largest blob of disparity removed as a speckle, pixels", min=0, max=10000)
     speckle_range_px: float = _f(1.0, "disparity spread inside one connected blob, pixels", min=0, max=64)
-    lr_check: bool = _f(True, "invalidate pixels whose left and right disparities disagree")
+    lr_check: bool = _f(True, "left-right check: invalidate pixels the right view cannot confirm (see lr_matcher)")
     lr_max_diff_px: float = _f(1.0, "largest left-right disagreement kept, pixels", min=0, max=64)
-    lr_matcher: str = _f("bm", "right-view matcher of the LR check: 'bm' (cheap StereoBM, rejects only explicit "
-                         "disagreement) or 'same' (the main algorithm again: full cost, strict check)",
-                         choices=("bm", "same"))
-    lr_block_size: int = _f(9, "correlation window of the StereoBM right-view matcher (odd)", min=5, max=31)
-    lr_scale: int = _f(1, "the LR check's StereoBM right view is matched at 1/lr_scale resolution (s^3 times "
-                       "less work; the tolerance lr_max_diff_px is scaled by it). 2 is ~0.3x SGBM's time "
-                       "faster per frame but rejects far fewer occluded pixels (35 % instead of 83 % in "
-                       "tests/test_stereo.py), so it is off by default", min=1, max=4)
+    lr_matcher: str = _f("visibility", "how the LR check tests a left pixel: 'visibility' (from the left "
+                         "disparity alone: rejected if a nearer pixel of its row hides its right-image point, "
+                         "or its match is (partly) outside the right image, plus the edge band on the near "
+                         "side of occluded holes; ~0.5 ms), 'bm' (the right view's disparity from a StereoBM "
+                         "match of the mirrored pair, ~0.5x SGBM's time; rejects only explicit disagreement) "
+                         "or 'same' (the main algorithm again: full cost, strict check). Middlebury bad-2.0 / "
+                         "no value: visibility 2.97 % / 19.6 %, bm 3.04 % / 18.4 %",
+                         choices=("visibility", "bm", "same"))
+    lr_block_size: int = _f(9, "correlation window of the StereoBM right-view matcher (lr_matcher 'bm', odd)",
+                            min=5, max=31)
+    lr_scale: int = _f(1, "lr_matcher 'bm': the StereoBM right view is matched at 1/lr_scale resolution (s^3 "
+                       "times less work; the tolerance lr_max_diff_px is scaled by it); 2 rejects far fewer "
+                       "occluded pixels (35 % instead of 83 % in tests/test_stereo.py)", min=1, max=4)
     min_texture_snr: float = _f(1.25, "a window's mean horizontal gradient must exceed this many times that of "
                                 "the image's own noise (robust estimate), else no value; 0 = off", min=0, max=20)
     pad_left_border: bool = _f(True, "pad the pair on the left so the leftmost num_disparities columns get "

@@ -11,22 +11,45 @@ a map:
    (sky, shadow, saturated paint) carry no match; they are dropped
    (``texture_threshold``; StereoBM applies it itself, we apply the same test
    to SGBM).
-2. **left-right consistency** -- the right view's disparity is computed by
-   matching the horizontally flipped pair (headless OpenCV has no
-   ``cv2.ximgproc``) and a left pixel is kept only when the right pixel it maps
-   to agrees within ``lr_max_diff_px`` (occlusions, mismatches).  With
-   ``lr_matcher="bm"`` the right view comes from the cheap StereoBM and only an
-   explicit disagreement rejects (a pixel BM could not match is kept); with
-   ``"same"`` the main matcher runs twice and the check is strict.  (SGBM's
-   built-in ``disp12MaxDiff`` has no effect in OpenCV 5.1 -- measured -- so it
-   cannot be used; StereoBM's works, and ``algorithm="bm"`` uses it for free.)
-   With ``lr_scale = 2`` (off by default) the StereoBM right view is matched on the pair
-   reduced 2x in both directions with half the range (8x less work), its own free
-   left-right check turning its mismatches into "untested", and the tolerance is
-   doubled (its disparities are twice as coarse); Middlebury: 3.34 % bad-2.0 at
-   19.5 % without value, against 3.07 % / 18.6 % with the full-resolution view,
-   for ~0.12 x plain SGBM's time instead of ~0.45 x; but it rejects 35 % of the
-   occluded pixels of tests/test_stereo.py instead of 83 %, so it is not the default.
+2. **left-right consistency** (``lr_matcher``), by default **from the left disparity
+   alone** (``"visibility"``, the visibility / ordering constraint): a left pixel x with
+   disparity d shows the point the right camera sees at column x - d; if a pixel x' > x of
+   the same row maps to x' - d' < x - d - ``lr_max_diff_px``, the two rays cross in front of
+   the right camera, the nearer point (x') hides the farther one, and x -- occluded in the
+   right view, or a mismatch behind a nearer surface -- is dropped, as is a pixel mapping
+   outside the right image or so near its left edge that the matcher's footprint (half a
+   window + the 1-pixel Sobel prefilter) reaches out: the left-border padding gives such
+   pixels values, made up from its replicated column (keeping the ones mapping outside
+   raised the elevation RMSE of the demo recordings by 2-16 mm; the ones whose footprint
+   reaches out put map cells 1-1.7 m below the ground).  One pass per row (a
+   reverse running minimum of x - d), run after the edge and speckle filters (step 4) so
+   that an isolated false large disparity does not hide a run of good pixels.  With it
+   goes the edge band of the *occluded bands*: OpenCV's SGBM leaves most of the background
+   hidden from the right camera without value, but fattens the foreground into that hole
+   like into a visible depth jump, which step 3 cannot see (no valid neighbour to jump
+   from); so where a hole (at most the search range wide) has a pixel on its right nearer
+   by more than ``edge_jump_px`` than the one on its left, the edge band's reach (band + 1
+   pixels) is dropped from that pixel on (with ``edge_suppression``).  Both together: ~0.5 ms
+   per 640x480 frame.  The alternatives match the right view itself, by matching the
+   horizontally flipped pair (headless OpenCV has no ``cv2.ximgproc``), and keep a left pixel
+   only when the right pixel it maps to agrees within ``lr_max_diff_px``: with
+   ``lr_matcher="bm"`` the right view comes from StereoBM (~0.5 x SGBM's time) and only an
+   explicit disagreement rejects (a pixel BM could not match is kept); with ``"same"`` the
+   main matcher runs twice and the check is strict.  Measured (``python -m pipeline bench
+   stereo``): Middlebury Motorcycle 2.97 % bad-2.0 with 19.6 % of the ground-truth pixels
+   without value (StereoBM view 3.04 % / 18.4 %, no check 3.37 % / 16.6 %); the simulated
+   rover pair 0.03 % / 8.5 % (StereoBM view 0.03 % / 8.3 %); the step pair of
+   tests/test_stereo.py: 7 wrong values near the outline (StereoBM view 33, no check 50).
+   What the cheap check cannot see is a mismatch that breaks no ordering and borders no
+   hole (the StereoBM view rejects 83 % of the few wrong values SGBM leaves inside the
+   step pair's occluded band with the other filters off, the visibility check none).
+   (SGBM's built-in ``disp12MaxDiff`` has no effect in OpenCV 5.1 -- measured -- so it
+   cannot be used; StereoBM's works, and ``algorithm="bm"`` with ``lr_matcher="bm"`` uses it
+   for free.)  With ``lr_scale = 2`` (``"bm"`` only) the StereoBM right view is matched on
+   the pair reduced 2x in both directions with half the range (8x less work), its own free
+   left-right check turning its mismatches into "untested", and the tolerance is doubled
+   (its disparities are twice as coarse); Middlebury: 3.27 % bad-2.0 at 19.5 % without
+   value; it rejects 35 % of those mismatched occluded pixels instead of 83 %.
 3. **discontinuity suppression by edge detection** -- a correlation window that
    straddles a depth jump mixes foreground and background and returns a false
    depth between them ("foreground fattening").  Jumps are found with a fast
@@ -51,15 +74,17 @@ disparities twice as coarse, and gross mismatches in the image's bottom-left cor
 
 Confidence in [0, 1] per pixel is the product of a texture term, a distance to
 the nearest invalid/edge pixel term (in correlation windows) and a left-right
-agreement term; it is 0 where the disparity is NaN.
+agreement term (visibility: of the overlap with the nearer pixels' right columns, 1
+where there is none); it is 0 where the disparity is NaN.
 
 Depth of a pixel with disparity ``d``: ``Z = fx * B / (d + doffs)``; its
 standard deviation from a disparity standard deviation ``sigma_d`` is
 ``sigma_Z = Z**2 / (fx * B) * sigma_d`` (first-order propagation), inflated
 where the confidence is low.
 
-Everything is vectorised with OpenCV/numpy; there are no Python loops over
-pixels.
+Everything is vectorised with OpenCV/numpy or compiled with numba (the visibility
+check, the distance and confidence terms, the reprojection); there are no Python loops
+over pixels.
 """
 
 from __future__ import annotations
@@ -69,6 +94,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
+import numba
 import numpy as np
 
 from pipeline.errors import InputError
@@ -381,6 +407,244 @@ def _lr_difference(d_left: np.ndarray, raw_right: np.ndarray, s: int, lo: int, n
     return cv2.absdiff(dr, d_left, dst=dr), outside
 
 
+@numba.njit(cache=True, nogil=True)
+def _visibility_kernel(raw, valid, tol16, scale, c_top, first16, c_lr):  # pragma: no cover (compiled)
+    """Visibility (ordering) check of a left disparity, in place; see :func:`_visibility_check`."""
+    H, W = raw.shape
+    k = -0.5 / (scale * scale * 256.0)          # on squared fixed-point (x16) differences
+    big = np.int32(1 << 30)
+    for y in range(H):
+        m = big                                 # min over valid x' > x of 16 (x' - d')
+        for x in range(W - 1, -1, -1):
+            c = np.float32(0.0)
+            if valid[y, x]:
+                xr = np.int32(16 * x) - np.int32(raw[y, x])   # 16 (x - d): the right column it maps to
+                diff = xr - m
+                if diff > tol16 or xr < first16:    # hidden by a nearer x', or (partly) outside the image
+                    valid[y, x] = False
+                else:
+                    c = np.float32(c_top) if diff <= 0 else np.float32(c_top * np.exp(k * float(diff) * float(diff)))
+                    if xr < m:
+                        m = xr
+            c_lr[y, x] = c
+
+
+@numba.njit(cache=True, nogil=True)
+def _occlusion_edge_kernel(raw, valid, jump16, width, max_gap):  # pragma: no cover (compiled)
+    """Drops ``width`` pixels on the near side of every hole whose right side is nearer; see the caller."""
+    H, W = raw.shape
+    for y in range(H):
+        x0 = -1                                 # the last valid pixel met
+        x = 0
+        while x < W:
+            if not valid[y, x]:
+                x += 1
+                continue
+            if x0 >= 0 and x - x0 > 1 and x - x0 <= max_gap and np.int32(raw[y, x]) - np.int32(raw[y, x0]) > jump16:
+                x1 = min(W, x + width)
+                for k in range(x, x1):
+                    valid[y, k] = False
+                x0 = -1                         # the pixels after the band: the same near surface
+                x = x1
+                continue
+            x0 = x
+            x += 1
+
+
+def _occlusion_edges(raw: np.ndarray, valid: np.ndarray, jump_px: float, band: int, max_gap: int) -> None:
+    """Edge band on the near side of the occluded bands, in place.
+
+    Left of a foreground object the background is hidden from the right camera: the matcher leaves a hole
+    there (OpenCV's SGBM does), and fattens the foreground into it like into a visible depth jump, but the
+    jump has no valid neighbour to be detected by :func:`_edge_mask`.  So on each row, where a hole at most
+    ``max_gap`` px wide (the search range) has on its right a pixel nearer by more than ``jump_px`` than the
+    pixel on its left, the ``band + 1`` pixels from that one on are dropped: the reach of the edge band
+    into the near side of a visible jump (its 3x3 jump mask marks one pixel on each side, dilated by
+    ``band``).  ``raw``: int16 fixed-point disparity (x16); ``valid`` (bool) is updated.
+    """
+    _occlusion_edge_kernel(raw, valid, int(np.floor(jump_px * 16)), int(band) + 1, int(max_gap))
+
+
+def _visibility_check(raw: np.ndarray, valid: np.ndarray, tol_px: float, margin_px: int = 0) -> np.ndarray:
+    """Left-right check from the left disparity alone: visibility (ordering / uniqueness) in the right view.
+
+    A left pixel x with disparity d shows the scene point seen at right column x - d.  If a valid pixel
+    x' > x of the same row maps to x' - d' < x - d - ``tol_px``, the two rays cross in front of the right
+    camera: the nearer point (x', whose disparity is then larger by more than x' - x) hides the farther
+    one, so x cannot be seen in the right image and its match is false (an occlusion, or a mismatch
+    behind a nearer surface).  Per row: a reverse running minimum of x - d over the valid pixels.  Pixels
+    mapping outside the right image, or so close to its left edge that the matcher's footprint there
+    reaches beyond it (x - d < ``margin_px`` - 0.5), are rejected too: a match against the left-border
+    padding's replicated pixels is made up.
+
+    Parameters
+    ----------
+    raw : int16 (H, W)
+        The matcher's fixed-point disparity (x16).
+    valid : bool (H, W)
+        Pixels holding a disparity; updated in place (rejected pixels set False).
+    tol_px : float
+        Tolerated overlap, pixels (``lr_max_diff_px``).
+    margin_px : int
+        Columns of the right image's left edge a match must keep clear of (``compute_disparity``:
+        ``block // 2 + 1``, the correlation window's half width plus the prefilter's 1-pixel Sobel).
+
+    Returns
+    -------
+    float32 (H, W)
+        The LR confidence term: ``UNCHECKED_LR_CONFIDENCE x exp(-0.5 (o / max(tol, 0.25))^2)`` of the
+        overlap ``o = max(0, (x - d) - min_{x' > x} (x' - d'))``, 0 at invalid pixels.  No second match
+        confirmed the pixel, so it gets the term of a pixel the StereoBM right view could not test
+        (measured on the demo recordings against a term of 1: the RMSE of the map cells of good
+        veridicity 5 mm lower on two of them, 2.0-2.8 cm, the RMSE of all cells within 1 mm).
+    """
+    c_lr = np.empty(raw.shape, np.float32)
+    _visibility_kernel(raw, valid, int(np.floor(tol_px * 16)), max(float(tol_px), 0.25), UNCHECKED_LR_CONFIDENCE,
+                       int(round((margin_px - 0.5) * 16)), c_lr)
+    return c_lr
+
+
+#: OpenCV's 3x3 chamfer metric of DIST_L2 (cv2.distanceTransform(.., cv2.DIST_L2, 3)), in 1e-4 px: per
+#: step 0.955, per diagonal step 1.3693 (exact integers, so the lengths are exact before one rounding)
+_CHAMFER_HV, _CHAMFER_DIAG, _CHAMFER_UNIT = 9550, 13693, 1e-4
+
+
+@numba.njit(cache=True, nogil=True)
+def _column_distance(valid, reach):  # pragma: no cover (compiled)
+    """int32 (H, W): vertical distance of every pixel to the nearest invalid pixel of its column, capped
+    at ``reach`` (row by row, so the loops over a row vectorise)."""
+    H, W = valid.shape
+    v = np.empty((H, W), np.int32)
+    run = np.empty(W, np.int32)
+    run[:] = reach
+    for y in range(H):
+        vr = valid[y]
+        out = v[y]
+        for x in range(W):
+            r = min(run[x] + 1, reach)
+            r = r if vr[x] else 0
+            run[x] = r
+            out[x] = r
+    run[:] = reach
+    for y in range(H - 1, -1, -1):
+        vr = valid[y]
+        out = v[y]
+        for x in range(W):
+            r = min(run[x] + 1, reach)
+            r = r if vr[x] else 0
+            run[x] = r
+            out[x] = min(out[x], r)
+    return v
+
+
+@numba.njit(cache=True, nogil=True)
+def _row_chamfer(v, reach, hv, diag):  # pragma: no cover (compiled)
+    """int32 (H, W): least chamfer length (x 1e4 px) over the columns within ``reach`` of the offset to
+    their nearest invalid pixel (``v``: :func:`_column_distance`); ``reach * hv`` where none is nearer."""
+    H, W = v.shape
+    out = np.empty((H, W), np.int32)
+    far = np.int32(reach * hv)
+    dd = np.int32(diag - hv)
+    acc = np.empty(W, np.int32)
+    for y in range(H):
+        vr = v[y]
+        acc[:] = far
+        for dx in range(-reach + 1, reach):
+            adx = np.int32(abs(dx))
+            x0, x1 = max(0, -dx), min(W, W - dx)
+            src = vr[x0 + dx:x1 + dx]
+            dst = acc[x0:x1]
+            for k in range(x1 - x0):
+                dst[k] = min(dst[k], max(src[k], adx) * hv + min(src[k], adx) * dd)
+        out[y] = acc
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _combine(dist, far, raw, valid, tsum, lut, c_lr, has_lr, unit, inv_block,
+             d_out, conf_out):  # pragma: no cover (compiled)
+    """Disparity (NaN where invalid) and confidence; see :func:`_finish`."""
+    H, W = raw.shape
+    for y in range(H):
+        for x in range(W):
+            if not valid[y, x]:
+                d_out[y, x] = np.float32(np.nan)
+                conf_out[y, x] = np.float32(0.0)
+            else:
+                c = lut[tsum[y, x]]
+                t = dist[y, x]
+                if t < far:
+                    # the float32 distance, then x 1/block in double (as cv2.multiply by a scalar does)
+                    c = min(np.float32(np.float64(np.float32(t * unit)) * inv_block), np.float32(1.0)) * c
+                if has_lr:
+                    c = c * c_lr[y, x]
+                conf_out[y, x] = c
+                d_out[y, x] = np.float32(raw[y, x]) * np.float32(0.0625)
+
+
+def _finish(raw: np.ndarray, valid: np.ndarray, tsum: np.ndarray, c_lr: np.ndarray | None,
+            block: int) -> tuple[np.ndarray, np.ndarray]:
+    """float32 (H, W) disparity (px, NaN where not ``valid``) and confidence.
+
+    Confidence = min(dist / block, 1) x (1 - exp(-tex / TEXTURE_SCALE)) x ``c_lr``, with ``tex`` the
+    texture (:func:`_texture_sum`, through its table) and ``dist`` the distance to the nearest invalid
+    pixel: OpenCV's 3x3 chamfer approximation of the Euclidean distance
+    (``cv2.distanceTransform(valid, cv2.DIST_L2, 3)``: 0.955 per step, 1.3693 per diagonal step),
+    computed only up to the block (beyond, the term is 1): the chamfer distance to a point is
+    ``0.955 (max - min) + 1.3693 min`` of the offset's |dx|, |dy|, growing with |dy|, so it is the least,
+    over the columns within reach, of that length to the column's nearest invalid pixel.  (OpenCV sums
+    the steps in float32: its values differ in the last bit or so, <= 2e-7 relative.)
+    """
+    H, W = raw.shape
+    d = np.empty((H, W), np.float32)
+    conf = np.empty((H, W), np.float32)
+    lr = c_lr if c_lr is not None else np.ones((1, 1), np.float32)
+    # offsets with max(|dx|, |dy|) >= reach are >= 0.955 reach >= block px away: the term is 1 there
+    reach = int(np.ceil(block / (_CHAMFER_HV * _CHAMFER_UNIT)))
+    i32 = np.int32   # int32 lengths: twice the SIMD lanes of int64
+    dist = _row_chamfer(_column_distance(valid, i32(reach)), i32(reach), i32(_CHAMFER_HV), i32(_CHAMFER_DIAG))
+    _combine(dist, i32(reach * _CHAMFER_HV), raw, valid, tsum, _texture_table(block)[1], lr, c_lr is not None,
+             _CHAMFER_UNIT, 1.0 / block, d, conf)
+    return d, conf
+
+
+@numba.njit(cache=True, nogil=True)
+def _points_kernel(d, conf, s, doffs, fb32, zmin, zmax, fb, cx, cy, fx, fy, sigma, min_conf):  # pragma: no cover
+    """Points of the valid pixels of every s-th row and column; see :func:`disparity_to_points`."""
+    H, W = d.shape
+    n = 0
+    for y in range(0, H, s):
+        for x in range(0, W, s):
+            den = d[y, x] + doffs
+            if den > 0 and conf[y, x] > 0:      # NaN compares False
+                z = fb32 / den
+                if z >= zmin and z <= zmax:
+                    n += 1
+    xyz = np.empty((n, 3), np.float32)
+    var = np.empty(n, np.float32)
+    cf = np.empty(n, np.float32)
+    uv = np.empty((n, 2), np.int32)
+    k = 0
+    for y in range(0, H, s):
+        for x in range(0, W, s):
+            den = d[y, x] + doffs
+            c = conf[y, x]
+            if den > 0 and c > 0:
+                z32 = fb32 / den
+                if z32 >= zmin and z32 <= zmax:
+                    z = np.float64(z32)
+                    xyz[k, 0] = (x - cx) * z / fx
+                    xyz[k, 1] = (y - cy) * z / fy
+                    xyz[k, 2] = z32
+                    sz = z * z / fb * sigma
+                    var[k] = sz * sz / np.float64(max(c, min_conf))
+                    cf[k] = c
+                    uv[k, 0] = x
+                    uv[k, 1] = y
+                    k += 1
+    return xyz, var, cf, uv
+
+
 def _edge_mask(raw: np.ndarray, valid: np.ndarray, jump_px: float) -> np.ndarray:
     """bool (H, W): depth discontinuities, where valid disparities in a 3x3 neighbourhood span > jump_px.
 
@@ -394,11 +658,39 @@ def _edge_mask(raw: np.ndarray, valid: np.ndarray, jump_px: float) -> np.ndarray
     return cv2.subtract(mx, mn) > int(np.floor(jump_px * 16))
 
 
-def _texture(grey: np.ndarray, block: int) -> np.ndarray:
-    """float32 (H, W): mean |Sobel x| (clipped like StereoBM's prefilter at 4*31) over a block window."""
+#: largest |Sobel x| counted by the texture measure (StereoBM's prefilter clips at 4 * 31)
+_SOBEL_CLIP = 124
+
+
+def _texture_sum(grey: np.ndarray, block: int) -> np.ndarray:
+    """int32 (H, W): the sum of min(|Sobel x|, 124) over a block window (StereoBM's prefilter clip 4*31).
+
+    The texture measure is the mean, ``_texture_table(block)[0][sum]``.
+    """
     gx = cv2.convertScaleAbs(cv2.Sobel(grey, cv2.CV_16S, 1, 0, ksize=3))   # exact integers, uint8
-    cv2.min(gx, 124, dst=gx)
-    return cv2.boxFilter(gx, cv2.CV_32F, (block, block))
+    cv2.min(gx, _SOBEL_CLIP, dst=gx)
+    return cv2.boxFilter(gx, cv2.CV_32S, (block, block), normalize=False)
+
+
+_TEX_TABLES: dict = {}
+
+
+def _texture_table(block: int) -> tuple[np.ndarray, np.ndarray]:
+    """(float32 mean |Sobel x| of every window sum, its confidence term 1 - exp(-mean / TEXTURE_SCALE)).
+
+    The means are those of ``cv2.boxFilter(.., cv2.CV_32F, (block, block))`` (float32 sum x float32
+    1/block^2, the same rounding) and the terms those of ``cv2.exp``: a table of the at most
+    124 block^2 + 1 values instead of an exponential per pixel.
+    """
+    t = _TEX_TABLES.get(block)
+    if t is None:
+        tex = np.arange(_SOBEL_CLIP * block * block + 1, dtype=np.float32) * np.float32(1.0 / (block * block))
+        c = cv2.exp(cv2.multiply(tex, -1.0 / TEXTURE_SCALE)).ravel()
+        c = cv2.subtract(1.0, c).ravel()
+        tex.flags.writeable = False
+        c.flags.writeable = False
+        t = _TEX_TABLES[block] = (tex, c)
+    return t
 
 
 _IMMERKAER = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
@@ -494,7 +786,7 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
     clock("match")
 
     # 1. texture test (StereoBM already applies texture_threshold itself) ...
-    tex = _texture(lg, block)
+    tsum = _texture_sum(lg, block)
     floor = 0.0
     if params.algorithm == "sgbm" and params.texture_threshold > 0:
         floor = params.texture_threshold / float(block * block)
@@ -502,15 +794,16 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
     # carries no match (it only inherits one from a textured neighbour: e.g. sky above a wall)
     if params.min_texture_snr > 0:
         floor = max(floor, params.min_texture_snr * SOBEL_NOISE_GAIN * noise_sigma(lg))
-    if floor > 0:
-        valid &= tex >= np.float32(floor)
-    d_all = raw * np.float32(1.0 / 16.0)   # every pixel's matcher output, px (no NaN; masked at the end)
+    if floor > 0:   # mean >= floor, on the window sums (the table of means is non-decreasing)
+        valid &= tsum >= int(np.searchsorted(_texture_table(block)[0], np.float32(floor), "left"))
     clock("texture")
 
     # 2. left-right consistency
     c_lr = None
-    if params.lr_check and not builtin_lr:
+    visibility = params.lr_check and params.lr_matcher == "visibility"   # applied after the speckles
+    if params.lr_check and not builtin_lr and not visibility:
         raw_right, s = _right_view_raw(lg, rg, lo, n, params)
+        d_all = raw * np.float32(1.0 / 16.0)   # every pixel's matcher output, px (no NaN)
         diff, outside = _lr_difference(d_all, raw_right, s, lo, n)
         tol = float(params.lr_max_diff_px) * s   # a right view at 1/s resolution is s times coarser
         reject = diff > tol                      # NaN (untested) compares False
@@ -543,18 +836,24 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
         cv2.filterSpeckles(fixed, int(inval), int(params.speckle_window_px),
                            max(1, int(round(params.speckle_range_px * 16.0))))
         valid &= fixed != inval
-    d = np.where(valid, d_all, np.float32(np.nan))
     clock("speckles")
+
+    # 2'. left-right check from the left view alone, after the edge and speckle filters: an isolated false
+    # large disparity would hide a run of good pixels (measured on Middlebury: applied before them, 3.63 %
+    # bad-2.0 instead of 3.40 %, the extra rejected pixels being good ones)
+    if visibility:
+        if params.edge_suppression:
+            _occlusion_edges(raw, valid, params.edge_jump_px, int(block * params.edge_band_scale), n + max(lo, 0))
+        # a match must keep its footprint (half a window + SGBM's 1-pixel Sobel prefilter) inside the right
+        # image: nearer its left edge it is made up from the padding's replicated column (measured on the
+        # field and passage demos: 33 values > 10 px too small, i.e. map cells 1-1.7 m below the ground,
+        # with a footprint allowed to reach out; none with it kept inside)
+        c_lr = _visibility_check(raw, valid, float(params.lr_max_diff_px), block // 2 + 1)
+        clock("lr")
 
     # confidence: texture x distance to holes/edges (in windows) x LR agreement
     # (each term lies in [0, 1]; the distance, and so the confidence, is exactly 0 at invalid pixels)
-    conf = cv2.distanceTransform(valid.view(np.uint8), cv2.DIST_L2, 3)
-    cv2.min(cv2.multiply(conf, 1.0 / block, dst=conf), 1.0, dst=conf)
-    c_tex = cv2.exp(cv2.multiply(tex, -1.0 / TEXTURE_SCALE, dst=tex), dst=tex)
-    cv2.subtract(1.0, c_tex, dst=c_tex)
-    cv2.multiply(conf, c_tex, dst=conf)
-    if c_lr is not None:
-        cv2.multiply(conf, c_lr, dst=conf)
+    d, conf = _finish(raw, valid, tsum, c_lr, block)
     clock("confidence")
     return DisparityResult(disparity=d, confidence=conf)
 
@@ -578,29 +877,16 @@ def disparity_to_points(disp: DisparityResult, camera: CameraModel, params: Ster
     PointCloud
         ``depth_var = (Z**2 / (fx B) * sigma_d)**2 / max(confidence, 0.05)``, m^2.
     """
-    d = disp.disparity
-    s = int(params.point_stride_px)
-    ds = d[::s, ::s]
+    if disp.disparity.shape != disp.confidence.shape or disp.disparity.ndim != 2:
+        raise ValueError(f"disparity {disp.disparity.shape} and confidence {disp.confidence.shape} must be "
+                         f"2-D images of the same size")
     fb = float(camera.fx) * float(camera.baseline_m)
-    denom = ds + np.float32(camera.doffs_px)       # contiguous; NaN where no disparity
-    cs = np.ascontiguousarray(disp.confidence[::s, ::s])
-    idx = np.flatnonzero((denom > 0) & (cs > 0))  # NaN compares False
-    z = fb / denom.ravel()[idx]
-    keep = (z >= params.min_range_m) & (z <= params.max_range_m)
-    idx, z = idx[keep], z[keep].astype(np.float64)
-    rows, cols = np.divmod(idx, ds.shape[1])
-    rows *= s
-    cols *= s
-    conf = cs.ravel()[idx]
-    xyz = np.empty((z.size, 3), np.float32)
-    xyz[:, 0] = (cols - camera.cx) * z / camera.fx
-    xyz[:, 1] = (rows - camera.cy) * z / camera.fy
-    xyz[:, 2] = z
-    sigma_z = z * z / fb * float(params.sigma_disparity_px)
-    var = (sigma_z * sigma_z / np.maximum(conf, MIN_VARIANCE_CONFIDENCE)).astype(np.float32)
-    uv = np.empty((z.size, 2), np.int32)
-    uv[:, 0] = cols
-    uv[:, 1] = rows
+    f32 = np.float32
+    # float32 depths as the former numpy code gave them (Z = fb / (d + doffs) in float32), the rest in float64
+    xyz, var, conf, uv = _points_kernel(
+        disp.disparity, disp.confidence, int(params.point_stride_px), f32(camera.doffs_px), f32(fb),
+        f32(params.min_range_m), f32(params.max_range_m), fb, float(camera.cx), float(camera.cy),
+        float(camera.fx), float(camera.fy), float(params.sigma_disparity_px), f32(MIN_VARIANCE_CONFIDENCE))
     return PointCloud(xyz=xyz, depth_var=var, confidence=conf, uv=uv)
 
 

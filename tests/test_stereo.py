@@ -132,21 +132,171 @@ def test_edge_suppression_off_keeps_more_pixels():
 
 
 @pytest.mark.parametrize("lr_scale", [1, 2])
-def test_lr_check_rejects_occluded_pixels(lr_scale):
-    """Background pixels just left of the rectangle are not visible in the right image."""
+def test_right_view_lr_check_rejects_occluded_mismatches(lr_scale):
+    """Background pixels just left of the rectangle are not visible in the right image; SGBM leaves most
+    of them empty, and the few it gives a (wrong, in-between) value are rejected by a matched right view."""
     left, right, gt = step_pair()
     occl = np.zeros(gt.shape, bool)
     occl[45:115, 62:78] = True  # [c0 - (d_fg - d_bg), c0) minus the edge band, rows inside the box
-    p = replace(P, edge_suppression=False, speckle_window_px=0, lr_scale=lr_scale)
+    p = replace(P, edge_suppression=False, speckle_window_px=0, lr_matcher="bm", lr_scale=lr_scale)
     with_lr = compute_disparity(left, right, p, max_disparity=47).disparity
     without = compute_disparity(left, right, replace(p, lr_check=False), max_disparity=47).disparity
+    assert 0.01 < np.isfinite(without[occl]).mean() < 0.05
     # full resolution removes most of them (83 % measured); the half-resolution right view of lr_scale=2
-    # is a weaker occlusion test (35 % measured), which is why it is not the default
+    # is a weaker occlusion test (35 % measured)
     keep = {1: 0.5, 2: 0.8}[lr_scale]
     for m in ("bm", "same"):
         d = compute_disparity(left, right, replace(p, lr_matcher=m), max_disparity=47).disparity
         assert np.isfinite(d[occl]).mean() < keep * np.isfinite(without[occl]).mean()
     assert np.isfinite(with_lr[occl]).mean() < np.isfinite(without[occl]).mean()
+
+
+def _overlap_brute_force(d):
+    """float (H, W): (x - d) - min over valid x' > x of (x' - d'), at least 0 (NaN where no disparity)."""
+    H, W = d.shape
+    xr = np.arange(W)[None, :] - d                      # NaN where no disparity
+    over = np.full((H, W), np.nan)
+    for x in range(W):                                  # test helper: a loop over columns is fine here
+        right = np.where(np.isfinite(xr[:, x + 1:]), xr[:, x + 1:], np.inf)
+        right_min = right.min(axis=1) if x + 1 < W else np.full(H, np.inf)
+        over[:, x] = np.where(np.isfinite(xr[:, x]), np.maximum(xr[:, x] - right_min, 0.0), np.nan)
+    return over
+
+
+def test_visibility_check_known_answer():
+    """A slanted ground (disparity growing downwards and slightly to the right) with a box 25 px nearer;
+    the band left of the box holds the ground's disparity, as a matcher extrapolating the background gives
+    it, though the right camera sees the box there: exactly that band, the pixels mapping outside the
+    right image and nothing else is rejected."""
+    from pipeline.stereo import UNCHECKED_LR_CONFIDENCE as C0, _visibility_check
+
+    H, W, tol = 60, 200, 1.0
+    rows, cols = np.mgrid[0:H, 0:W]
+    d = (8.0 + 0.25 * rows + 0.01 * cols).astype(np.float32)
+    box = (rows >= 20) & (rows < 40) & (cols >= 100) & (cols < 140)
+    d[box] += 25.0
+    d = np.round(d * 16) / 16                           # the matcher's 1/16 px steps
+    raw = np.round(d * 16).astype(np.int16)
+    valid = np.ones((H, W), bool)
+    valid[5, 50:53] = False                             # holes do not matter
+    dv = np.where(valid, d, np.nan)
+    over = _overlap_brute_force(dv)
+    expect_hidden = over > tol
+    outside = valid & (cols - d < -0.5)
+    v = valid.copy()
+    c = _visibility_check(raw, v, tol)
+    np.testing.assert_array_equal(v, valid & ~expect_hidden & ~outside)
+    # the hidden band: on every box row, the ground pixels within 25 - tol px left of the box (a pixel x
+    # there maps to x - d_g, behind the box's left edge 100 - d_g - 25), no more
+    band = (rows >= 20) & (rows < 40) & (cols >= 100 - 24) & (cols < 100)
+    assert expect_hidden[band].all()
+    assert not expect_hidden[~band & ~box].any() and not expect_hidden[box].any()
+    assert not v[:, :8].any() and outside[:, :8].all()     # d >= 8: x < 8 maps left of the right image
+    # with a margin, the pixels whose footprint would reach beyond the image's left edge go too
+    vm = valid.copy()
+    _visibility_check(raw, vm, tol, margin_px=3)
+    np.testing.assert_array_equal(vm, v & (cols - d >= 2.5))
+    np.testing.assert_array_equal(v[~band & ~outside], valid[~band & ~outside])   # the rest all kept
+    # confidence: the agreement term of the overlap (no second match confirmed the pixel: at most the term
+    # of a pixel a right view could not test), 0 where rejected
+    np.testing.assert_allclose(c[v], C0 * np.exp(-0.5 * (over[v] / tol) ** 2), rtol=1e-6)
+    assert np.all(c[~v] == 0) and (c[v] == np.float32(C0)).mean() > 0.95
+    # an overlap within the tolerance is kept with the agreement term exp(-0.5 (overlap / tol)^2)
+    raw2 = np.full((1, 40), 10 * 16, np.int16)
+    raw2[0, 21] = 10 * 16 + 8 + 16                      # x' = 21 maps to 21 - 11.5 = 9.5 < 20 - 10 = 10
+    v2 = np.ones((1, 40), bool)
+    c2 = _visibility_check(raw2, v2, tol)
+    assert v2[0, 20] and v2[0, 10:].all()
+    np.testing.assert_allclose(c2[0, 20], C0 * np.exp(-0.5 * 0.5 ** 2), rtol=1e-6)
+    assert c2[0, 19] == np.float32(C0) and c2[0, 21] == np.float32(C0)   # 19 - 10 = 9 < 9.5: no overlap
+    assert not v2[0, :10].any()                         # x - 10 < -0.5: outside the right image
+    # beyond the tolerance: rejected
+    raw2[0, 21] = 14 * 16                               # 21 - 14 = 7: x = 20, 19 hidden by 3 and 2 px
+    v3 = np.ones((1, 40), bool)
+    c3 = _visibility_check(raw2, v3, tol)
+    assert not v3[0, 19:21].any() and v3[0, 10:19].all() and v3[0, 21:].all()
+    np.testing.assert_allclose(c3[0, 18], C0 * np.exp(-0.5), rtol=1e-6)   # 18 - 10 = 8: overlap 1 = tol, kept
+    assert c3[0, 17] == np.float32(C0)
+
+
+def test_occlusion_edges_known_answer():
+    """Only a hole with a nearer surface on its right loses band + 1 pixels there."""
+    from pipeline.stereo import _occlusion_edges
+
+    d = np.full((4, 120), 10.0)
+    valid = np.ones(d.shape, bool)
+    valid[:, 40:60] = False
+    d[0, 60:] = 30.0            # row 0: the occluded band of a foreground starting at 60
+    d[1, :40] = 30.0            # row 1: the nearer surface on the hole's left (its right edge): no occlusion
+    # row 2: the same disparity on both sides of the hole (a textureless patch)
+    d[3, 60:] = 30.0            # row 3: as row 0, but the hole is wider than max_gap below
+    valid[3, 30:40] = False
+    raw = np.round(d * 16).astype(np.int16)
+    v = valid.copy()
+    _occlusion_edges(raw[:3], v[:3], jump_px=2.0, band=2, max_gap=25)
+    _occlusion_edges(raw[3:], v[3:], jump_px=2.0, band=2, max_gap=25)
+    expect = valid.copy()
+    expect[0, 60:63] = False
+    np.testing.assert_array_equal(v, expect)
+
+
+def test_visibility_check_cleans_the_step():
+    """On the step pair the cheap check removes the foreground fattened into the occluded band (the edge
+    band cannot see it: the band's pixels hold no value to jump from), as well as the StereoBM right view:
+    measured 7 wrong values within 8 px of the outline, against 33 with the StereoBM view and 50 without."""
+    left, right, gt = step_pair()
+    near = np.zeros(gt.shape, bool)
+    near[32:128, 72:178] = True
+    near[48:112, 88:162] = False
+
+    def wrong(p):
+        d = compute_disparity(left, right, p, max_disparity=47).disparity
+        # (coverage right of the left border, where the visibility check drops the padding's values)
+        return int((np.isfinite(d) & (np.abs(d - gt) > 2) & near).sum()), np.isfinite(d[:, 16:]).mean()
+
+    (vis, cov_vis), (bm, cov_bm) = wrong(replace(P, lr_matcher="visibility")), wrong(replace(P, lr_matcher="bm"))
+    none, _ = wrong(replace(P, lr_check=False))
+    assert vis <= 10 and bm >= 2 * vis and none >= 4 * vis
+    assert cov_vis > cov_bm - 0.01
+
+
+def test_visibility_lr_check_on_a_shifted_pair():
+    """Constant shift d = 12: only the columns whose match lies outside the right image, or so near its
+    left edge that the matcher's footprint (5 px window + 1 px Sobel) reaches out (x - d < 2.5), lose
+    their value (values the left-border padding made up); elsewhere the check changes nothing."""
+    left, right = shifted_pair(12)
+    p = replace(P, lr_check=True, lr_matcher="visibility")
+    with_lr = compute_disparity(left, right, p, max_disparity=31)
+    without = compute_disparity(left, right, replace(p, lr_check=False), max_disparity=31)
+    assert np.isfinite(without.disparity[:, :11]).mean() > 0.15      # the padding's made-up values (19 %)
+    assert not np.isfinite(with_lr.disparity[:, :14]).any()
+    rest = np.s_[:, 16:]
+    np.testing.assert_array_equal(np.isfinite(with_lr.disparity[rest]), np.isfinite(without.disparity[rest]))
+    assert np.all(with_lr.confidence[rest] <= without.confidence[rest] + 1e-6)
+
+
+def test_distance_term_matches_opencv():
+    """The confidence's distance term equals min(cv2.distanceTransform(valid, DIST_L2, 3) / block, 1)."""
+    from pipeline.stereo import _finish, _texture_sum, _texture_table
+
+    rng = np.random.default_rng(4)
+    for block in (3, 5, 9):
+        valid = cv2.dilate((rng.random((70, 90)) < 0.03).astype(np.uint8), np.ones((2, 3), np.uint8)) == 0
+        valid[:, :2] = False
+        raw = rng.integers(16, 500, valid.shape).astype(np.int16)
+        grey = texture(70, 90, 3)
+        tsum = _texture_sum(grey, block)
+        d, conf = _finish(raw, valid, tsum, None, block)
+        dist = cv2.distanceTransform(valid.astype(np.uint8), cv2.DIST_L2, 3)
+        c_tex = _texture_table(block)[1][tsum]
+        np.testing.assert_allclose(conf, np.minimum(dist / block, 1.0) * c_tex, rtol=1e-6, atol=1e-7)
+        np.testing.assert_array_equal(np.isnan(d), ~valid)
+        np.testing.assert_array_equal(d[valid], raw[valid] / 16.0)
+        # the texture table is cv2.boxFilter's mean (to the last bit on 640x480 frames; small images take
+        # another OpenCV code path, rounded differently)
+        tex = cv2.boxFilter(np.minimum(cv2.convertScaleAbs(cv2.Sobel(grey, cv2.CV_16S, 1, 0, ksize=3)), 124),
+                            cv2.CV_32F, (block, block))
+        np.testing.assert_allclose(_texture_table(block)[0][tsum], tex, rtol=1e-6)
 
 
 def test_textureless_area_gives_no_values():
@@ -220,7 +370,9 @@ def test_confidence_ranks_errors_on_the_step_pair():
                                       cv2.DIST_L2, 3)
     # confidence grows away from the step
     assert res.confidence[v & (edge_dist > 12)].mean() > res.confidence[v & (edge_dist <= 6)].mean()
-    assert np.all(err[v & (res.confidence > 0.5)] < 2)
+    # the upper half of the confidence range holds no error of 2 px or more (measured: the worst has 0.38 x
+    # the top confidence, with either LR check)
+    assert np.all(err[v & (res.confidence > 0.5 * res.confidence.max())] < 2)
 
 
 # ------------------------------------------------------------ Middlebury 2014 Motorcycle

@@ -5,15 +5,15 @@ On 640x480 frames of a simulated recording (the first demo of
 frame is processed by
 
 - **ours**: ``pipeline.stereo.compute_disparity`` (SGBM on the pair padded on the left
-  + texture, edge and speckle filters + left-right check with a StereoBM right view
-  + confidence) -> ``disparity_to_points`` ->
+  + texture, edge and speckle filters + left-right check from the left disparity alone,
+  ``lr_matcher = "visibility"`` + confidence) -> ``disparity_to_points`` ->
   ``ElevationMapper.integrate`` (fusion into the growing map), all with the default
   parameters;
 - **variants**, each changing one setting of ``ours`` (whole perception, its own map):
-  the LR check toggled; the LR right view at half resolution (``stereo.lr_scale = 2``);
-  the left strip matched alone at half horizontal resolution instead of padding the
-  whole pair (``stereo.border_scale = 2``); both (the faster options, off by default
-  because they cost accuracy: see ``StereoParams``);
+  the LR check toggled; the LR check with a StereoBM right view (``stereo.lr_matcher =
+  "bm"``, the default until 2026-12-15); the left strip matched alone at half horizontal
+  resolution instead of padding the whole pair (``stereo.border_scale = 2``, off by default
+  because it costs accuracy: see ``StereoParams``);
 - **reference**: plain OpenCV SGBM alone (``pipeline.stereo.raw_disparity``: the bare
   3-way matcher, block 5, the same search range, no padding, no filtering),
 
@@ -58,15 +58,13 @@ def _frames(n: int):
 def _variants(sp) -> dict:
     """name -> StereoParams of the variant rows (each changes the defaults ``sp``)."""
     v = {("ours, no LR check" if sp.lr_check else "ours + LR check"): replace(sp, lr_check=not sp.lr_check)}
-    fast = {"lr_scale": 2, "border_scale": 2}
-    if sp.lr_check:
-        v[f"ours, LR view at {'full' if sp.lr_scale != 1 else 'half'} resolution"] = \
-            replace(sp, lr_scale=1 if sp.lr_scale != 1 else 2)
+    if sp.lr_check and sp.lr_matcher != "bm":
+        v["ours, LR check with a StereoBM right view"] = replace(sp, lr_matcher="bm", lr_scale=1)
+    elif sp.lr_check:
+        v["ours, LR check by visibility"] = replace(sp, lr_matcher="visibility")
     if sp.pad_left_border:
         v["ours, whole pair padded" if sp.border_scale != 1 else "ours, strip alone at half resolution"] = \
             replace(sp, border_scale=1 if sp.border_scale != 1 else 2)
-        other = {k: (1 if getattr(sp, k) != 1 else fast[k]) for k in fast}
-        v[f"ours, both at {'full' if sp.lr_scale != 1 else 'half'} resolution"] = replace(sp, **other)
     return v
 
 
@@ -139,7 +137,7 @@ def run(quick: bool = False) -> dict:
     h, w = frames[0][0].shape
     sp = params.stereo
     print(f"recording {rec.root.name} ({rec.name}), {len(frames)} frames of {w}x{h}, search range "
-          f"{sp.num_disparities} px, stereo.lr_check = {sp.lr_check}, lr_scale = {sp.lr_scale}, "
+          f"{sp.num_disparities} px, stereo.lr_check = {sp.lr_check}, lr_matcher = {sp.lr_matcher}, "
           f"border_scale = {sp.border_scale}")
     out = {"source": str(rec.root.name), "frames": len(frames), "image": [int(w), int(h)]}
     threads = cv2.getNumThreads()
