@@ -157,6 +157,12 @@ def sample_grid(geometry, layer: np.ndarray, xy: np.ndarray, fill=np.nan) -> np.
     return out
 
 
+def fill_z(emap) -> float:
+    """Height given to unknown cells by :func:`drape`: the median known height (0 when none)."""
+    fin = emap.height[np.isfinite(emap.height)]
+    return float(np.median(fin)) if fin.size else 0.0
+
+
 def drape(emap, xy: np.ndarray, lift: float = 0.03, default_z: float | None = None) -> np.ndarray:
     """World points (N, 3) on the known surface (+ ``lift``); unknown cells take ``default_z``
     (the median known height when None)."""
@@ -166,8 +172,7 @@ def drape(emap, xy: np.ndarray, lift: float = 0.03, default_z: float | None = No
     else:
         z = sample_grid(emap.geometry, emap.height, xy)
         if default_z is None:
-            fin = emap.height[np.isfinite(emap.height)]
-            default_z = float(np.median(fin)) if fin.size else 0.0
+            default_z = fill_z(emap)
         # fill unknowns with the nearest known sample along the sequence, else the default
         z = np.where(np.isfinite(z), z, default_z)
     return np.column_stack([xy, z + lift])
@@ -360,11 +365,12 @@ def graph_segments(decomp) -> np.ndarray:
     return np.asarray(segs, dtype=np.float64).reshape(-1, 2, 2)
 
 
-def lift_segments(emap, segs2d: np.ndarray, lift: float = 0.04) -> np.ndarray:
-    """2-D segments (N, 2, 2) draped onto the surface, (N, 2, 3)."""
+def lift_segments(emap, segs2d: np.ndarray, lift: float = 0.04, default_z: float | None = None) -> np.ndarray:
+    """2-D segments (N, 2, 2) draped onto the surface, (N, 2, 3); unknown cells take ``default_z``
+    (:func:`fill_z` when None)."""
     if len(segs2d) == 0:
         return np.zeros((0, 2, 3), np.float32)
-    pts = drape(emap, segs2d.reshape(-1, 2), lift)
+    pts = drape(emap, segs2d.reshape(-1, 2), lift, default_z)
     return pts.reshape(-1, 2, 3).astype(np.float32)
 
 

@@ -81,12 +81,14 @@ def _glb_unlit(glb: bytes) -> bytes:
 class SceneView:
     """Owns the scene nodes of one viser server (shared by every tab)."""
 
-    def __init__(self, server, tile_cells: int = TILE_CELLS, height_tol_m: float = 0.01, tile_budget: int = 8,
+    def __init__(self, server, tile_cells: int = TILE_CELLS, height_tol_m: float = 0.01, tile_budget: int = 4,
                  mesh_stride: int = 1, unlit: bool = False):
         self.server = server
         self.mesh_stride = int(mesh_stride)      # 2: every other map cell in the mesh (4x fewer triangles)
         self.unlit = bool(unlit)                 # terrain shaded into its colours, drawn without lighting
-        self.chess_material = "standard"
+        # toon shading (diffuse only, in bands) draws the flat cells like the standard material but
+        # about 7 % cheaper per frame in software WebGL; the lit default elsewhere
+        self.chess_material = "toon3" if self.unlit else "standard"
         self.height_tol_m = height_tol_m
         self.tile_budget = tile_budget
         self.scene = server.scene
@@ -97,6 +99,7 @@ class SceneView:
         self._sent: dict[str, object] = {}                            # layer -> fingerprint of last send
         self._stale: set[str] = set()      # hidden layers that skipped an update
         self.last_stats: dict = {}
+        self._zfill = 0.0
         self.drawn_occupancy = None        # the OccupancyGrid the clients show (tests)
         for name in LAYERS:
             self._groups[name] = self.scene.add_frame(f"/{name}", show_axes=False, visible=self.visible[name])
@@ -147,6 +150,8 @@ class SceneView:
         """Send what changed since the last update; returns counts and ms."""
         t0 = time.perf_counter()
         st = {"tiles_sent": 0, "tiles_total": 0}
+        # the height of unknown cells under draped lines, computed once per update (a median over the map)
+        self._zfill = layers.fill_z(v.emap) if v.emap is not None else 0.0
         with self.server.atomic():
             if v.emap is not None and self.visible["terrain"]:
                 self._draw_terrain(v, st)
@@ -254,14 +259,14 @@ class SceneView:
         polys = layers.cell_polygons(dec)
         fp = hash((np.asarray(polys).tobytes(), id(v.emap)))
         if self._changed("/cells/outlines", fp):
-            segs = layers.lift_segments(v.emap, layers.polygon_segments(polys, step=0.5), 0.05)
+            segs = layers.lift_segments(v.emap, layers.polygon_segments(polys, step=0.5), 0.05, self._zfill)
             if len(segs):
                 self._segments("/cells/outlines", segs, colors.CELL_OUTLINE_RGB, 1.5)
             else:
                 self._remove("/cells/outlines")
         if self._changed("/graph/edges", fp):
             gsegs = layers.graph_segments(dec)
-            gseg3 = layers.lift_segments(v.emap, gsegs, 0.08)
+            gseg3 = layers.lift_segments(v.emap, gsegs, 0.08, self._zfill)
             if len(gseg3):
                 self._segments("/graph/edges", gseg3, colors.GRAPH_RGB, 2.0)
             else:
@@ -271,7 +276,7 @@ class SceneView:
         p = v.plan
         emap = v.emap
         if v.goal is not None:
-            g = layers.drape(emap, np.asarray([v.goal]), 0.1)[0]
+            g = layers.drape(emap, np.asarray([v.goal]), 0.1, self._zfill)[0]
             if self._changed("/goal/marker", tuple(np.round(g, 4))):  # noqa: SIM102
                 self._flag("/goal", g, 0.6, 0.11, colors.GOAL_RGB)
         else:
@@ -285,7 +290,7 @@ class SceneView:
         fp = hash((path.tobytes(), p.status, id(emap)))
         if self._changed("/path/spline", fp):
             if len(path) >= 2:
-                pts = layers.drape(emap, path[:, :2], 0.08).astype(np.float32)
+                pts = layers.drape(emap, path[:, :2], 0.08, self._zfill).astype(np.float32)
                 # thin to <= 80 control points: the spline is smooth between them
                 if len(pts) > 80:
                     pts = pts[np.linspace(0, len(pts) - 1, 80).round().astype(int)]
@@ -303,7 +308,7 @@ class SceneView:
         fp = hash((via.tobytes(), id(emap)))
         if self._changed("/via_points/points", fp):
             if len(via):
-                pts = layers.drape(emap, via, 0.1).astype(np.float32)
+                pts = layers.drape(emap, via, 0.1, self._zfill).astype(np.float32)
                 h = self.scene.get_handle_by_name("/via_points/points")
                 if h is None:
                     self.scene.add_point_cloud("/via_points/points", pts, colors.VIA_RGB, point_size=0.07,
@@ -314,7 +319,7 @@ class SceneView:
                 self._remove("/via_points/points")
         aux = p.target if p.status == "auxiliary" and p.target is not None else None
         if aux is not None:
-            a = layers.drape(emap, np.asarray([aux]), 0.1)[0]
+            a = layers.drape(emap, np.asarray([aux]), 0.1, self._zfill)[0]
             if self._changed("/auxiliary/marker", tuple(np.round(a, 4))):
                 self._flag("/auxiliary", a, 0.35, 0.08, colors.AUX_RGB)
         else:
@@ -351,7 +356,7 @@ class SceneView:
             tr = np.asarray(v.trajectory, dtype=np.float64)
             fp = hash((tr.tobytes(), id(v.emap)))
             if self._changed("/trajectory/line", fp):
-                pts = layers.drape(v.emap, tr, 0.03)
+                pts = layers.drape(v.emap, tr, 0.03, self._zfill)
                 segs = np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32)
                 self._segments("/trajectory/line", segs, colors.TRAJ_RGB, 3.0)
         elif v.trajectory is not None:
