@@ -168,3 +168,42 @@ def test_scrubbing_back_shows_the_map_as_it_was(app):
              if np.isfinite(emap.height[r, c]).any()}
     assert set(app.scene._tiles) <= known
     assert len(app.scene._tiles) < len(late)
+
+
+def test_a_new_goal_updates_the_path_nodes_in_place(app):
+    """A new goal changes the spline's points and moves the flag: the same nodes, no re-creation
+    (a re-added node costs four messages and a re-mount in every browser)."""
+    app.set_frame(app.session.n_frames - 1)
+    v = app.view
+    known = np.argwhere(np.isfinite(v.emap.height))
+    cells = v.emap.geometry.index_to_world(known[:, 0], known[:, 1])
+    app.set_goal(cells[len(cells) // 3])
+    settle(app)
+    sc = app.server.scene
+    spline, marker, pole = (sc.get_handle_by_name(n) for n in ("/path/spline", "/goal/marker", "/goal/pole"))
+    outlines = sc.get_handle_by_name("/cells/outlines")
+    assert spline is not None and marker is not None and pole is not None
+    assert len(outlines.points) % app.scene.SEGMENT_BLOCK == 0          # padded count
+    old_points = np.array(spline.points)
+    goal = cells[2 * len(cells) // 3]
+    app.set_goal(goal)
+    settle(app)
+    assert sc.get_handle_by_name("/path/spline") is spline
+    assert sc.get_handle_by_name("/goal/marker") is marker and sc.get_handle_by_name("/goal/pole") is pole
+    assert not np.array_equal(np.array(spline.points), old_points)
+    assert np.allclose(np.asarray(marker.position)[:2], goal, atol=1e-4)
+    assert np.allclose(np.asarray(pole.position)[:2], goal, atol=1e-4)     # the pole stands on the goal
+    assert np.allclose(np.asarray(pole.points)[0, :, :2], 0.0)             # drawn in the pole's own frame
+
+
+def test_padded_segments_draw_the_same_lines(app):
+    """Segments padded to the block size repeat the last segment: the drawn set is unchanged."""
+    segs = np.random.default_rng(0).random((45, 2, 3)).astype(np.float32)
+    app.scene._segments("/inspect/test_lines", segs, (255, 0, 0), 1.0)
+    h = app.server.scene.get_handle_by_name("/inspect/test_lines")
+    pts = np.asarray(h.points)
+    assert len(pts) == 64 and np.array_equal(pts[:45], segs)
+    assert (pts[45:] == segs[-1]).all()
+    app.scene._segments("/inspect/test_lines", segs[:40], (255, 0, 0), 1.0)   # fewer, same block
+    assert app.server.scene.get_handle_by_name("/inspect/test_lines") is h
+    h.remove()
