@@ -87,8 +87,9 @@ def carve_keep(dx, dy, dz, var, res, hx, hy, reach, low_sigma, density_ratio, to
     ``tol_m + 2 sigma_z``.  With ``occluded_reach`` > 0, a point is also dropped when one
     of that many bins *nearer* than it, holding at least ``1 / density_ratio`` times its
     own bin's points, has *high rays* (``max(mean - low_sigma * std, min)``) passing above
-    the point's own ray there by more than the same tolerance: a surface in front of it
-    would have hidden it.
+    the point's own ray by more than the same tolerance (at the nearest of those ranges):
+    a surface in front of it would have hidden it.  Both tests are evaluated once per bin
+    (the bin's reach low and high rays) and then per point by one comparison each.
     """
     n = dx.shape[0]
     f32 = np.float32
@@ -148,6 +149,8 @@ def carve_keep(dx, dy, dz, var, res, hx, hy, reach, low_sigma, density_ratio, to
     lowest = -1e30
     done = np.zeros(nb, np.bool_)
     reach_low = np.empty(nb, np.float32)
+    reach_high = np.empty(nb, np.float32)
+    near_range = np.empty(nb, np.float32)
     keep = np.ones(n, np.bool_)
     tol = f32(tol_m)
     two = f32(2.0)
@@ -167,24 +170,27 @@ def carve_keep(dx, dy, dz, var, res, hx, hy, reach, low_sigma, density_ratio, to
                     if lo > best:
                         best = lo
             reach_low[b] = f32(best)
+            # hidden: the highest of the high rays of the bins just nearer, denser than this one by the
+            # inverse ratio (this bin is then a thin tail behind a surface, not the surface's own middle)
+            need_h = cnt[b] / density_ratio if density_ratio > 0 else 0.0
+            top = np.inf
+            for j in range(1, min(occluded_reach, fr[i]) + 1):
+                c = cnt[b - j]
+                if c >= min_points and c >= need_h:
+                    mu = s1[b - j] / c
+                    sd = math.sqrt(max(s2[b - j] / c - mu * mu, 0.0))
+                    hi = max(mu - low_sigma * sd, np.float64(shallow[b - j]))
+                    if hi < top:
+                        top = hi
+            reach_high[b] = f32(top)
+            # the tolerance is compared at the nearest of those bins' ranges (the most lenient)
+            near_range[b] = f32(max(fr[i] - min(occluded_reach, fr[i]) + 0.5, 0.5) * res)
             done[b] = True
         tol_i = tol + two * math.sqrt(var[i])
         if dz[i] > -rho_a[i] * reach_low[b] + tol_i:
             keep[i] = False
-            continue
-        # hidden: a surface nearer in its azimuth, denser than the point's own bin by the inverse ratio
-        # (the point is in a thin tail behind it, not in the surface's own middle), reaches above its ray
-        need = cnt[b] / density_ratio if density_ratio > 0 else 0.0
-        d_i = ray[i]
-        for j in range(1, min(occluded_reach, fr[i]) + 1):
-            c = cnt[b - j]
-            if c >= min_points and c >= need:
-                mu = s1[b - j] / c
-                sd = math.sqrt(max(s2[b - j] / c - mu * mu, 0.0))
-                hi = max(mu - low_sigma * sd, np.float64(shallow[b - j]))
-                if (fr[i] - j + 0.5) * res * (d_i - hi) > tol_i:
-                    keep[i] = False
-                    break
+        elif near_range[b] * (ray[i] - reach_high[b]) > tol_i:
+            keep[i] = False
     return keep
 
 

@@ -51,15 +51,16 @@ Method
      more than ``carve_tol_m + 2 sigma_z`` -- and that bin holds at least
      ``carve_density_ratio`` times as many points as the point's own bin;
    * **hidden points**: a point is also dropped when, in one of the
-     ``carve_occluded_reach_cells`` cells of range just *nearer* in its azimuth
-     (in a bin holding ``1 / carve_density_ratio`` times the points of the
-     point's own bin: the point lies in a thin tail behind a surface, not in
-     the middle of the surface's own spread), the *high rays* ``max(mean(D) - carve_low_sigma *
-     std(D), min(D))`` pass above the point's own ray at that bin's range by
-     more than the same tolerance: a surface in front of the point would have
-     hidden it, so depth noise pushed it *behind* that surface (into a wall,
-     under the top of a box taller than the camera, which no ray sees).  Ground
-     seen over a low rock is kept: its rays pass above the rock's top.
+     ``carve_occluded_reach_cells`` cells of range just *nearer* in its
+     azimuth (in a bin holding ``1 / carve_density_ratio`` times the points of
+     the point's own bin: the point lies in a thin tail behind a surface, not
+     in the middle of the surface's own spread), the *high rays*
+     ``max(mean(D) - carve_low_sigma * std(D), min(D))`` pass above the
+     point's own ray by more than the same tolerance (compared at the nearest
+     of those ranges, the most lenient): a surface in front of the point would
+     have hidden it, so depth noise pushed it *behind* that surface (into a
+     wall, under the top of a box taller than the camera, which no ray sees).
+     Ground seen over a low rock is kept: its rays pass above the rock's top.
 
    The density condition is what tells the two sides of a face apart: the
    points pushed *in front* of a face are the thin tail of its point cloud,
@@ -68,10 +69,11 @@ Method
    face's upper points) are too few to carve the face, and which the face's
    own high rays drop as hidden.  (Range bins of half a cell were tried:
    where the depth sigma is a cell or more, the tails of a face's spread are
-   then as dense as its middle, and the face itself was carved.)
-   Flat ground is never carved (the rays beyond a ground point pass above it).  The test is per
-   point, at its own azimuth (~0.6 deg) and range, not per cell, so a ray
-   passing beside a rock through a corner of its edge cell does not cut it.
+   then as dense as its middle, and the face itself was carved.)  Flat
+   ground is never carved (the rays beyond a ground point pass above it).
+   The test is per point, at its own azimuth (~0.6 deg) and range, not per
+   cell, so a ray passing beside a rock through a corner of its edge cell
+   does not cut it.
    The bin statistics come from an even subsample of at most
    ``_CARVE_STATS_POINTS`` points; every point is tested (a few ms for 300k
    points).  Measured by ``scripts/bench_elevation_accuracy.py``: lower RMSE
