@@ -50,8 +50,9 @@ class StereoParams:
     lr_matcher: str = _f("visibility", "how the LR check tests a left pixel: 'visibility' (from the left "
                          "disparity alone: rejected if a nearer pixel of its row hides its right-image point, "
                          "or its match is (partly) outside the right image, plus the edge band on the near "
-                         "side of occluded holes; ~0.5 ms), 'bm' (the right view's disparity from a StereoBM "
-                         "match of the mirrored pair, ~0.5x SGBM's time; rejects only explicit disagreement) "
+                         "side of occluded holes; ~1 ms per 640x480 frame), 'bm' (the right view's disparity "
+                         "from a StereoBM match of the mirrored pair, ~0.5x SGBM's time; rejects only explicit "
+                         "disagreement) "
                          "or 'same' (the main algorithm again: full cost, strict check). Middlebury bad-2.0 / "
                          "no value: visibility 2.97 % / 19.6 %, bm 3.04 % / 18.4 %",
                          choices=("visibility", "bm", "same"))

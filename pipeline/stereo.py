@@ -29,7 +29,7 @@ a map:
    like into a visible depth jump, which step 3 cannot see (no valid neighbour to jump
    from); so where a hole (at most the search range wide) has a pixel on its right nearer
    by more than ``edge_jump_px`` than the one on its left, the edge band's reach (band + 1
-   pixels) is dropped from that pixel on (with ``edge_suppression``).  Both together: ~0.5 ms
+   pixels) is dropped from that pixel on (with ``edge_suppression``).  Both together: ~1 ms
    per 640x480 frame.  The alternatives match the right view itself, by matching the
    horizontally flipped pair (headless OpenCV has no ``cv2.ximgproc``), and keep a left pixel
    only when the right pixel it maps to agrees within ``lr_max_diff_px``: with
