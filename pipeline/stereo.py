@@ -705,7 +705,8 @@ def noise_sigma(grey: np.ndarray) -> float:
     does not inflate the estimate; this under-reads pure noise by about 25 %,
     which ``min_texture_snr`` absorbs).
     """
-    resp = np.abs(cv2.filter2D(grey, cv2.CV_16S, _IMMERKAER)).astype(np.float32)  # exact, |.| <= 16 * 255
+    resp = cv2.filter2D(grey, cv2.CV_32F, _IMMERKAER)     # exact integers, |.| <= 16 * 255
+    np.abs(resp, out=resp)
     # means of the 9x9 windows centred every 3 pixels from (4, 4): 3x3 means of the 3x3-block means
     h, w = resp.shape[0] // 3, resp.shape[1] // 3
     blocks = cv2.resize(resp[:3 * h, :3 * w], (w, h), interpolation=cv2.INTER_AREA)
