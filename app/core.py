@@ -237,7 +237,13 @@ class App:
 
     # ------------------------------------------------------------ requests
     def request_render(self) -> None:
-        """Ask the worker to show the current state (newest request wins)."""
+        """Ask the worker to show the current state (newest request wins).
+
+        Also holds the idle prefetch back for a second: right after a request the
+        browser is drawing its answer, and on a small machine prefetching (a plan
+        per frame after a new goal, an analysis per frame after an edit) would take
+        the CPU it draws with."""
+        self._last_edit_t = time.monotonic()
         if self.last_request_t is None:
             self.last_request_t = time.perf_counter()
         self.worker.submit("render", self._render)
@@ -320,7 +326,8 @@ class App:
 
     def _prefetch_analysis(self) -> bool:
         """Idle work once every frame is fused: analyse (and plan) every frame under the parameters
-        in force, so playback only draws.  Waits until edits have been quiet for a second."""
+        in force, so playback only draws.  Waits until requests (edits, goals, frames) have been
+        quiet for a second."""
         if time.monotonic() - self._last_edit_t < 1.0:
             return False
         sess = self.session

@@ -207,3 +207,15 @@ def test_padded_segments_draw_the_same_lines(app):
     app.scene._segments("/inspect/test_lines", segs[:40], (255, 0, 0), 1.0)   # fewer, same block
     assert app.server.scene.get_handle_by_name("/inspect/test_lines") is h
     h.remove()
+
+
+def test_idle_prefetch_waits_a_second_after_any_request(app):
+    """Right after a request (here a new goal) the browser is drawing the answer: the idle
+    prefetch (a plan per frame for the new goal) must not take the CPU then."""
+    settle(app)
+    g = app.goal if app.goal is not None else (0.5, 0.0)
+    app.set_goal((g[0] + 0.05, g[1]))
+    settle(app)
+    n_plans = len(app._plans)
+    assert app._prefetch_analysis() is False
+    assert len(app._plans) == n_plans
