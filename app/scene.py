@@ -211,8 +211,13 @@ class SceneView:
                 vc = layers.hillshade(vc, mesh.vertex_normals)
             mesh.visual.vertex_colors = vc
             name = f"/terrain/tile_{key[0]}_{key[1]}".replace("-", "m")
-            h = self.scene.add_glb(name, glb_bytes(mesh, unlit=self.unlit), cast_shadow=False,
-                                   receive_shadow=False)
+            data = glb_bytes(mesh, unlit=self.unlit)
+            old = self._tiles.get(key)          # (a tile's handle leaves _tiles when it is removed)
+            if old is not None:
+                h = old[1]
+                h.glb_data = data       # same node, new mesh: one message, no re-mount in the client
+            else:
+                h = self.scene.add_glb(name, data, cast_shadow=False, receive_shadow=False)
             self._tiles[key] = (sub.height.copy(), h, mode_fp)
             st["tiles_sent"] += 1
         st["tiles_pending"] = max(len(todo) - budget, 0)
