@@ -47,14 +47,16 @@ class StereoParams:
     speckle_range_px: float = _f(1.0, "disparity spread inside one connected blob, pixels", min=0, max=64)
     lr_check: bool = _f(True, "left-right check: invalidate pixels the right view cannot confirm (see lr_matcher)")
     lr_max_diff_px: float = _f(1.0, "largest left-right disagreement kept, pixels", min=0, max=64)
-    lr_matcher: str = _f("visibility", "how the LR check tests a left pixel: 'visibility' (from the left "
+    lr_matcher: str = _f("bm", "how the LR check tests a left pixel: 'visibility' (from the left "
                          "disparity alone: rejected if a nearer pixel of its row hides its right-image point, "
                          "or its match is (partly) outside the right image, plus the edge band on the near "
                          "side of occluded holes; ~1 ms per 640x480 frame), 'bm' (the right view's disparity "
                          "from a StereoBM match of the mirrored pair, ~0.5x SGBM's time; rejects only explicit "
                          "disagreement) "
                          "or 'same' (the main algorithm again: full cost, strict check). Middlebury bad-2.0 / "
-                         "no value: visibility 2.97 % / 19.6 %, bm 3.04 % / 18.4 %",
+                         "no value: visibility 2.97 % / 19.6 %, bm 3.04 % / 18.4 %. 'bm' is the default: "
+                         "with 'visibility' the closed-loop rover collided on a simulated field (seed 2; "
+                         "mismatches that break no ordering reach the map), with 'bm' it did not",
                          choices=("visibility", "bm", "same"))
     lr_block_size: int = _f(9, "correlation window of the StereoBM right-view matcher (lr_matcher 'bm', odd)",
                             min=5, max=31)

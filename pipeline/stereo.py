@@ -11,7 +11,8 @@ a map:
    (sky, shadow, saturated paint) carry no match; they are dropped
    (``texture_threshold``; StereoBM applies it itself, we apply the same test
    to SGBM).
-2. **left-right consistency** (``lr_matcher``), by default **from the left disparity
+2. **left-right consistency** (``lr_matcher``): by default (``"bm"``) the right view's
+   disparity from StereoBM, described below; or **from the left disparity
    alone** (``"visibility"``, the visibility / ordering constraint): a left pixel x with
    disparity d shows the point the right camera sees at column x - d; if a pixel x' > x of
    the same row maps to x' - d' < x - d - ``lr_max_diff_px``, the two rays cross in front of
@@ -42,7 +43,10 @@ a map:
    tests/test_stereo.py: 7 wrong values near the outline (StereoBM view 33, no check 50).
    What the cheap check cannot see is a mismatch that breaks no ordering and borders no
    hole (the StereoBM view rejects 83 % of the few wrong values SGBM leaves inside the
-   step pair's occluded band with the other filters off, the visibility check none).
+   step pair's occluded band with the other filters off, the visibility check none), and
+   such mismatches reached the map: with it the closed-loop rover of
+   ``scripts/bench_explore.py`` collided 10 times on the field world of seed 2 (0 with the
+   StereoBM view), so it is not the default although it costs ~1 ms instead of ~13 ms.
    (SGBM's built-in ``disp12MaxDiff`` has no effect in OpenCV 5.1 -- measured -- so it
    cannot be used; StereoBM's works, and ``algorithm="bm"`` with ``lr_matcher="bm"`` uses it
    for free.)  With ``lr_scale = 2`` (``"bm"`` only) the StereoBM right view is matched on

@@ -5,13 +5,13 @@ On 640x480 frames of a simulated recording (the first demo of
 frame is processed by
 
 - **ours**: ``pipeline.stereo.compute_disparity`` (SGBM on the pair padded on the left
-  + texture, edge and speckle filters + left-right check from the left disparity alone,
-  ``lr_matcher = "visibility"`` + confidence) -> ``disparity_to_points`` ->
+  + texture, edge and speckle filters + left-right check with a StereoBM right view,
+  ``lr_matcher = "bm"`` + confidence) -> ``disparity_to_points`` ->
   ``ElevationMapper.integrate`` (fusion into the growing map), all with the default
   parameters;
 - **variants**, each changing one setting of ``ours`` (whole perception, its own map):
-  the LR check toggled; the LR check with a StereoBM right view (``stereo.lr_matcher =
-  "bm"``, the default until 2026-12-15); the left strip matched alone at half horizontal
+  the LR check toggled; the LR check from the left disparity alone (``stereo.lr_matcher =
+  "visibility"``, ~12 ms cheaper, not the default: see ``StereoParams``); the left strip matched alone at half horizontal
   resolution instead of padding the whole pair (``stereo.border_scale = 2``, off by default
   because it costs accuracy: see ``StereoParams``);
 - **reference**: plain OpenCV SGBM alone (``pipeline.stereo.raw_disparity``: the bare

@@ -19,10 +19,10 @@ disparity.
 Rows: ``plain`` = the bare OpenCV matcher (3-way SGBM, block 5, P1/P2 = 8/32 x block^2,
 uniqueness 10, no padding, no filters); ``ours-SGBM (defaults)`` = ``compute_disparity``
 with the default ``StereoParams`` (the whole pair padded on the left, texture tests, edge
-suppression, speckles, and the left-right check from the left disparity alone:
-``lr_matcher = "visibility"``); the other ``ours`` rows change one setting each (``LR BM
-view``: ``lr_matcher = "bm"``, the right view matched by StereoBM at full resolution, the
-default until 2026-12-15; ``LR BM half res``: the same at half resolution, ``lr_scale = 2``;
+suppression, speckles, and the left-right check with the right view matched by StereoBM at
+full resolution: ``lr_matcher = "bm"``); the other ``ours`` rows change one setting each
+(``LR visibility``: ``lr_matcher = "visibility"``, the check from the left disparity alone;
+``LR BM half res``: the same at half resolution, ``lr_scale = 2``;
 ``strip half res``: ``border_scale = 2``, the left strip matched alone at half horizontal
 resolution; ``LR same``: the right view matched by SGBM too; ``no LR``: ``lr_check`` off).
 The last line of the Middlebury table checks the target: bad-2.0 <= 3.5 % among matched
@@ -52,7 +52,7 @@ def _methods(p: StereoParams) -> dict:
         "plain SGBM (RGB)": lambda l, r, m: _plain_sgbm_rgb(l, r, p, m),
         "plain BM": lambda l, r, m: raw_disparity(l, r, bm, max_disparity=m, algorithm="bm", pad=False),
         "ours-SGBM (defaults)": ours(p),
-        "ours, LR BM view": ours(replace(p, lr_check=True, lr_matcher="bm", lr_scale=1)),
+        "ours, LR visibility": ours(replace(p, lr_check=True, lr_matcher="visibility")),
         "ours, LR BM half res": ours(replace(p, lr_check=True, lr_matcher="bm", lr_scale=2)),
         "ours, strip half res": ours(replace(p, border_scale=2)),
         "ours-SGBM, LR same": ours(replace(p, lr_check=True, lr_matcher="same")),
