@@ -127,7 +127,7 @@ class App:
         self._analyses: dict = {}                 # (frame, params) -> Analysis
         self._plans: dict = {}                    # (frame, goal, params) -> Plan
         self._last_edit_t = 0.0
-        self._analysis_fresh = self._plan_fresh = False
+        self._analysis_fresh = False
         self._lock = threading.RLock()
         self.scene = SceneView(self.server, mesh_stride=2 if light else 1, unlit=light)
         self.worker = LatestWorker(on_error=self._on_error, idle=self._idle if prefetch else None)
@@ -316,7 +316,6 @@ class App:
     def _plan_for(self, k: int, goal, params):
         key = (k, tuple(goal), params.terrain, params.planning, params.stereo, params.elevation)
         p = self._plans.get(key)
-        self._plan_fresh = p is None
         if p is None:
             p = self.session.plan(k, goal, params)
             self._plans[key] = p

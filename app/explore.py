@@ -173,10 +173,6 @@ class ExploreRun:
             return None
         return np.asarray(st.trajectory, dtype=np.float64)[:, 1:3]
 
-    def pose(self) -> tuple:
-        if self.state is not None:
-            return tuple(self.state.pose)
-        return tuple(float(v) for v in self.world.start_pose)
 
     def summary_md(self) -> str:
         """Markdown line of where the run is."""

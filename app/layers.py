@@ -212,25 +212,6 @@ def vertex_colors_by_class(vertices: np.ndarray, cb) -> np.ndarray:
 
 
 # ------------------------------------------------------------ chessboard
-def chessboard_quads(cb, lift: float = 0.02, inset: float = 0.06):
-    """Per-cell quads on their fitted planes, coloured by class (unknown left out).
-
-    Each quad is shrunk by ``inset`` (fraction of the cell edge) on every side, so
-    the terrain shows through thin gaps between the tiles.
-
-    Returns
-    -------
-    vertices : float32 (4N, 3), faces : int32 (2N, 3), colors : uint8 (4N, 4)
-        Four private vertices per cell so the colours stay crisp.
-    """
-    cls = np.asarray(cb.cls)
-    ii, jj = np.nonzero(cls > 0)
-    verts, faces = _cell_quads(cb, ii, jj, lift, inset)
-    lut = colors.class_lut_rgba(255)
-    vcol = np.repeat(lut[cls[ii, jj]], 4, axis=0)
-    return verts, faces, vcol
-
-
 def chessboard_class_meshes(cb, lift: float = 0.02, inset: float = 0.06) -> dict:
     """One flat-coloured mesh per known class: ``{class: (vertices float32 (4N, 3), faces int32 (2N, 3))}``.
 

@@ -117,10 +117,6 @@ class SceneView:
         if not on or name not in self._stale:
             self._groups[name].visible = bool(on)
 
-    def is_shown(self, name: str) -> bool:
-        """Whether the layer's group is visible in the clients now."""
-        return bool(self._groups[name].visible)
-
     def clear(self) -> None:
         """Forget everything drawn (a new recording)."""
         for t in self._tiles.values():

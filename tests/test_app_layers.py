@@ -83,14 +83,15 @@ def test_sub_map_keeps_geometry_consistent():
     assert sub.height.shape == (2, 3) and sub.height[0, 0] == 7
 
 
-def test_chessboard_quads_lie_on_their_planes():
+def test_chessboard_tiles_lie_on_their_planes():
     g = GridGeometry((0.0, 0.0), 1.0, (1, 2))
     plane = np.array([[[0.1, 0.0, 1.0], [0.0, 0.2, -1.0]]], np.float32)
     cb = SimpleNamespace(geometry=g, cls=np.array([[1, 0]], np.uint8), plane=plane)
-    v, f, c = layers.chessboard_quads(cb, lift=0.0, inset=0.0)
+    meshes = layers.chessboard_class_meshes(cb, lift=0.0, inset=0.0)
+    v, f = meshes[1]
     assert v.shape == (4, 3) and f.shape == (2, 3)         # the unknown cell is left out
     np.testing.assert_allclose(v[:, 2], 0.1 * v[:, 0] + 1.0, atol=1e-6)
-    assert tuple(c[0, :3]) == colors.CLASS_COLORS[1][1]
+    assert all(meshes[c][0].shape == (0, 3) for c in (2, 3, 4))
 
 
 def test_sub_map_stride_keeps_cell_centres_and_shared_borders():
