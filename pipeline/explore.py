@@ -689,9 +689,9 @@ class Explorer:
             i, j = int(fi[k]), int(fj[k])
         lab, _ = ndimage.label(free, structure=FOUR_CONNECTED)
         reach = lab == lab[i, j]
-        # the margins are part of the inflation: a goal inside them is "in an obstacle's margin", not cut off
-        inflated = np.asarray(occ.inflated, dtype=bool) | ~free
-        return dataclasses.replace(occ, occupied=~reach, reachable=reach, inflated=inflated)
+        # the margins stay out of ``inflated``: the planner lets a start inside the inflation escape it, so
+        # counting them there let the rover plan through them (field, seed 33: 2 ground-truth collisions)
+        return dataclasses.replace(occ, occupied=~reach, reachable=reach)
 
     def _make_plan(self, prod: _Products):
         """The planner's plan to the goal, then the loop's choice of frontier (see :meth:`_steer`)."""
