@@ -61,6 +61,10 @@ Method
      have hidden it, so depth noise pushed it *behind* that surface (into a
      wall, under the top of a box taller than the camera, which no ray sees).
      Ground seen over a low rock is kept: its rays pass above the rock's top.
+     Off by default (``carve_occluded_reach_cells = 0``): with 3 it lowered
+     the RMSE of the demo recordings by 1-6 % (``scripts/
+     bench_elevation_accuracy.py``), but in ``scripts/bench_explore.py`` the
+     rover then touched an obstacle for one control step on kerb, seed 34.
 
    The density condition is what tells the two sides of a face apart: the
    points pushed *in front* of a face are the thin tail of its point cloud,

@@ -124,9 +124,11 @@ class ElevationParams:
                             "own height sigma) to be dropped, metres", min=0, max=1)
     carve_min_points: int = _f(3, "points a range bin needs before its rays carve (isolated stray points carve "
                                "nothing)", min=1, max=1000)
-    carve_occluded_reach_cells: int = _f(3, "cells of range (of resolution_m) nearer than a point whose surface "
+    carve_occluded_reach_cells: int = _f(0, "cells of range (of resolution_m) nearer than a point whose surface "
                                          "may hide it: a point whose ray a denser nearer surface reaches above "
-                                         "is dropped (depth noise pushed it behind a face); 0 = off",
+                                         "is dropped (depth noise pushed it behind a face); 0 = off (the "
+                                         "default: 3 lowered the demos' RMSE by 1-6 % but the closed-loop "
+                                         "rover then grazed an obstacle once on kerb, seed 34)",
                                          min=0, max=100)
 
 
