@@ -32,3 +32,18 @@ class InputError(ValueError):
         prefix = ": ".join(parts)
         msg = f"{prefix}: {problem}" if prefix else problem
         super().__init__(" ".join(msg.split()))  # always one line
+
+
+def read_text(path: str | Path, what: str) -> str:
+    """The UTF-8 text of a user's file, or an :class:`InputError` naming it.
+
+    ``what`` names the file's role in the message: ``"<what> file not found"`` or
+    ``"cannot read <what>: <reason>"``.
+    """
+    path = Path(path)
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(path, None, f"{what} file not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(path, None, f"cannot read {what}: {e}") from None

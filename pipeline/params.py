@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from pipeline.errors import InputError
+from pipeline.errors import InputError, read_text
 
 
 def _meta(help: str, min: float | None = None, max: float | None = None,
@@ -333,12 +333,7 @@ def describe() -> list[tuple[str, str, Any, dict]]:
 
 def read_toml(path: str | Path) -> dict:
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(path, None, "configuration file not found") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(path, None, f"cannot read configuration: {e}") from None
+    text = read_text(path, "configuration")
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:

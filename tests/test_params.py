@@ -74,3 +74,19 @@ def test_bad_toml_file_names_the_file(tmp_path):
         Params.load(f)
     with pytest.raises(InputError, match="not found"):
         Params.load(tmp_path / "missing.toml")
+
+
+@pytest.mark.parametrize("reader, what", [
+    (lambda p: Params.load(p), "configuration"),
+    (lambda p: __import__("pipeline.importers.calib", fromlist=["x"]).read_calib(p), "calibration"),
+    (lambda p: __import__("pipeline.importers.folder", fromlist=["x"]).read_poses(p, 1, None), "poses"),
+])
+def test_unreadable_user_files_name_the_file_and_their_role(tmp_path, reader, what):
+    """Missing and undecodable files give one line naming the file and what it was for."""
+    with pytest.raises(InputError, match=rf"missing\.txt: {what} file not found"):
+        reader(tmp_path / "missing.txt")
+    bad = tmp_path / "latin1.txt"
+    bad.write_bytes(b"caf\xe9 = 1\n")
+    with pytest.raises(InputError, match=rf"latin1\.txt: cannot read {what}: .*utf-8") as e:
+        reader(bad)
+    assert "\n" not in str(e.value)

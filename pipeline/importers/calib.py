@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import InputError
+from pipeline.errors import InputError, read_text
 from pipeline.types import CameraModel
 
 CALIB_NAMES = ("calib.txt", "calib.json", "calib_cam_to_cam.txt", "camera.json", "calibration.json")
@@ -67,12 +67,7 @@ def read_calib(path: str | Path, *, image_size: tuple[int, int] | None = None,
         Unreadable file, unknown format, missing or impossible values.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(path, None, "calibration file not found") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(path, None, f"cannot read calibration: {e}") from None
+    text = read_text(path, "calibration")
     stripped = text.lstrip()
     if stripped.startswith("{"):
         cam = _json_calib(path, text, image_size)

@@ -31,7 +31,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pipeline.errors import InputError
+from pipeline.errors import InputError, read_text
 from pipeline.importers.calib import find_calib, read_calib
 from pipeline.importers.core import FrameDesc, Source
 
@@ -92,12 +92,7 @@ def find_pairs(src: Path) -> tuple[list[tuple[Path, Path]], str]:
 
 def read_poses(path: Path, n: int, frame: str | None) -> tuple[list[np.ndarray], str]:
     """Poses of ``n`` frames from a text or JSON file; returns (poses, 'camera' | 'body')."""
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(path, None, "poses file not found") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(path, None, f"cannot read poses: {e}") from None
+    text = read_text(path, "poses")
     mats = []
     if text.lstrip().startswith("["):
         try:
