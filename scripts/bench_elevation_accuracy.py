@@ -32,7 +32,9 @@ Also reported, to show where the error comes from (none of them replaces the fig
 * **seen**: only the known cells that a true ray hit (the others are known only through
   points displaced by depth error, e.g. into the hidden floor of a ditch);
 * the RMSE on object cells, within 0.3 m of objects and on open ground, the 95th
-  percentile error, and the known cells that no true ray hit (``unseen``).
+  percentile error, and the known cells that no true ray hit (``unseen``);
+* where the squared error is (:func:`error_shares`): the share of the total held by those
+  parts, seen or unseen, split by the sign of the error (map above or below the truth).
 
 Done-when targets: RMSE <= 0.03 m and coverage >= 80 % on every recording.
 
@@ -201,6 +203,34 @@ def evaluate(emap: ElevationMap, gt: dict, cam_xy: np.ndarray, visible_ij: np.nd
             s_ = (d > lo) & (d <= hi) if np.isfinite(hi) else d > lo
             out[f"rmse_{name}_m"] = _rmse(err[s_])
             out[f"cells_{name}"] = int(s_.sum())
+        out["error_shares"] = error_shares(err, d, np.isfinite(zv[ok]))
+    return out
+
+
+#: the parts of the squared error reported by :func:`error_shares`: (name, place, seen by a true ray)
+SHARE_PARTS = (("object, seen", "object", True), ("object, unseen", "object", False),
+               ("near, seen", "near", True), ("near, unseen", "near", False), ("open", "open", None))
+
+
+def error_shares(err: np.ndarray, obstacle_dist_m: np.ndarray, seen: np.ndarray) -> dict:
+    """Where the squared error of the evaluated cells lies, and its sign.
+
+    For each part of :data:`SHARE_PARTS` -- cells on objects, within 0.3 m of them, the rest
+    ("open"); seen by a true ray or not -- the share of the total squared error held by its
+    cells whose map height is above the truth (``above``) and below it (``below``), and its
+    number of cells.  The shares of all parts add up to 1.
+    """
+    tot = float(np.sum(err ** 2))
+    place = np.where(obstacle_dist_m <= 1e-9, "object", np.where(obstacle_dist_m <= 0.3, "near", "open"))
+    out = {}
+    for name, where, vis in SHARE_PARTS:
+        m = place == where
+        if vis is not None:
+            m &= seen if vis else ~seen
+        e = err[m]
+        out[name] = {"cells": int(m.sum()),
+                     "above": float(np.sum(e[e > 0] ** 2) / tot) if tot > 0 else 0.0,
+                     "below": float(np.sum(e[e < 0] ** 2) / tot) if tot > 0 else 0.0}
     return out
 
 
@@ -320,6 +350,16 @@ def main(argv=None) -> int:
           f"within 0.3 m of objects, elsewhere; unseen: known cells no true ray hit;\ncoverage: known share of the "
           f"cells a true ray hits within {a.radius} m of its camera.  Targets: RMSE <= {RMSE_TARGET_M} m, "
           f"coverage >= {100 * COVERAGE_TARGET:.0f}%.")
+    if any("error_shares" in r for r in rows):
+        print("\nwhere the squared error is: share of each recording's total held by cells whose map height is "
+              "above / below the truth\n(object: cells on placed objects; near: within 0.3 m of one; "
+              "seen / unseen: a true ray hit the cell or none did)")
+        print(f"{'recording':<12} " + " ".join(f"{name:>15}" for name, _, _ in SHARE_PARTS))
+        for r in rows:
+            sh = r.get("error_shares", {})
+            print(f"{r['recording']:<12} " + " ".join(
+                f"{100 * sh[n]['above']:>6.1f}/{100 * sh[n]['below']:>5.1f} %" if n in sh else f"{'-':>15}"
+                for n, _, _ in SHARE_PARTS))
     if a.json:
         with open(a.json, "w") as f:
             json.dump(rows, f, indent=1)
