@@ -58,6 +58,9 @@ from pipeline.params import Params
 
 RMSE_TARGET_M = 0.03
 COVERAGE_TARGET = 0.80
+#: distance to the nearest placed object (metres) up to which a cell counts as on it, and as near it
+ON_OBJECT_M = 1e-9
+NEAR_M = 0.3
 
 
 # ----------------------------------------------------------- ground truth
@@ -198,8 +201,8 @@ def evaluate(emap: ElevationMap, gt: dict, cam_xy: np.ndarray, visible_ij: np.nd
     out["coverage"] = float(known_vis.mean()) if visible_ij.shape[0] else float("nan")
     if obstacle_dist is not None:
         d = obstacle_dist(np.column_stack([X[mask], Y[mask]]))[ok]
-        for name, lo, hi in (("on_obstacles", -1, 1e-9), ("within_0.3m_of_obstacles", 1e-9, 0.3),
-                             ("open_ground", 0.3, np.inf)):
+        for name, lo, hi in (("on_obstacles", -1, ON_OBJECT_M), ("within_0.3m_of_obstacles", ON_OBJECT_M, NEAR_M),
+                             ("open_ground", NEAR_M, np.inf)):
             s_ = (d > lo) & (d <= hi) if np.isfinite(hi) else d > lo
             out[f"rmse_{name}_m"] = _rmse(err[s_])
             out[f"cells_{name}"] = int(s_.sum())
@@ -221,7 +224,8 @@ def error_shares(err: np.ndarray, obstacle_dist_m: np.ndarray, seen: np.ndarray)
     number of cells.  The shares of all parts add up to 1.
     """
     tot = float(np.sum(err ** 2))
-    place = np.where(obstacle_dist_m <= 1e-9, "object", np.where(obstacle_dist_m <= 0.3, "near", "open"))
+    place = np.where(obstacle_dist_m <= ON_OBJECT_M, "object",
+                     np.where(obstacle_dist_m <= NEAR_M, "near", "open"))
     out = {}
     for name, where, vis in SHARE_PARTS:
         m = place == where
