@@ -439,8 +439,9 @@ class App:
             self.panel.on_explore(None, run)
         self.worker.submit("load", job)
 
-    def explore_goal(self, xy, client=None) -> bool:
-        """Start a run toward ``xy`` (a new run from the world's start pose)."""
+    def explore_goal(self, xy, client=None, restart: bool = False) -> bool:
+        """Send the rover to ``xy``: from where it stands, keeping its map (the first goal, or
+        ``restart``: a new run from the world's start pose, with the current parameters)."""
         run = self.explore_run
         if run is None or self.mode != "explore":
             return False
@@ -449,18 +450,27 @@ class App:
         except InputError as e:
             self.notify("Goal refused", str(e), client, color="yellow")
             return False
-        run.pause()                     # the running cycle (if any) is the last of the old run
+        run.pause()                     # the running cycle (if any) is the last toward the old goal
+        fresh = restart or run.explorer is None
 
         def job():
-            self.panel.set_status(f"starting a run to ({g[0]:.2f}, {g[1]:.2f}) …")
-            run.start(g, params=self.tuning.params)
+            if fresh:
+                self.panel.set_status(f"starting a run to ({g[0]:.2f}, {g[1]:.2f}) …")
+                run.start(g, params=self.tuning.params)
+            else:
+                run.retarget(g)
             with self._lock:
                 self.goal = g
-                self.zrange = None
-                self.view = None
-            self.scene.clear()
-            self.scene.draw_bounds(run.extent)
-            self.panel.on_explore(None, run)
+                if fresh:
+                    self.zrange = None
+                    self.view = None
+            if fresh:
+                self.scene.clear()
+                self.scene.draw_bounds(run.extent)
+            else:
+                self.panel.set_status(f"new goal ({g[0]:.2f}, {g[1]:.2f}): replanning from where the rover "
+                                      "stands, with the map it has")
+            self.panel.on_explore(self.view if not fresh else None, run)
             self.worker.submit("explore", self._explore_cycle)
         self.worker.submit("explore", job)
         return True

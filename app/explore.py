@@ -75,11 +75,12 @@ class ExploreRun:
     @property
     def running(self) -> bool:
         """A run exists and has not ended (paused or not)."""
-        return self._gen is not None and (self.state is None or self.state.status == "running")
+        return self._gen is not None and not self.finished
 
     @property
     def finished(self) -> bool:
-        return self.state is not None and self.state.status != "running"
+        """The run's current leg has ended (reached, no_path, budget); a new goal runs it again."""
+        return self.explorer is not None and self.explorer.status != "running"
 
     def check_goal(self, xy) -> tuple[float, float]:
         """The goal as floats; InputError when it is not finite or lies outside the world."""
@@ -112,6 +113,21 @@ class ExploreRun:
             self.state = None
             self.paused = False
             self._gen = ex.step()
+
+    def retarget(self, goal_xy) -> None:
+        """Send the rover of the current run to ``goal_xy`` from where it stands (its map is kept);
+        with no run yet, :meth:`start` one.  Call it from the worker (no cycle runs meanwhile)."""
+        g = self.check_goal(goal_xy)
+        if self.explorer is None:
+            self.start(g)
+            return
+        with self._lock:
+            if self._gen is not None:
+                self._gen.close()       # suspended after its last cycle; the next generator goes on
+            self.explorer.retarget(g)
+            self.goal = g
+            self.paused = False
+            self._gen = self.explorer.step()
 
     def pause(self) -> None:
         self.paused = True
@@ -179,14 +195,17 @@ class ExploreRun:
         st = self.state
         if self.explorer is None:
             return (f"**{self.scenario}** (seed {self.seed}): click a goal anywhere in the world, "
-                    "or press *Start with the world's goal*.")
+                    "or press *Start over with the world's goal*.")
         if st is None:
             return "starting …"
         d = float(np.hypot(st.pose[0] - self.goal[0], st.pose[1] - self.goal[1]))
-        state = "paused" if (self.paused and st.status == "running") else st.status
+        status = self.explorer.status
+        state = "paused" if (self.paused and status == "running") else status
         line = (f"**{state}** · cycle {st.cycle} · {st.n_frames} frames · "
                 f"{self.explorer.distance_m:.2f} m driven · {d:.2f} m to the goal · "
                 f"collisions **{st.collisions}**\n\n{st.event}")
-        if st.status != "running":
+        if status != "running":
             line += f"\n\n{self.explorer.reason}"
+        if self.explorer.legs:
+            line += f"\n\nleg {len(self.explorer.legs) + 1} (a new goal from where the rover stood; map kept)"
         return line

@@ -144,7 +144,9 @@ class Panel:
                                                   initial_value=tuple(PERCEPTION)[0])
             self.ex_open = gui.add_button("Open world")
             self.ex_open.on_click(self._on_ex_open)
-            self.ex_start = gui.add_button("Start with the world's goal", disabled=True)
+            self.ex_start = gui.add_button("Start over with the world's goal", disabled=True,
+                                          hint="a new run from the start pose, with the current parameters "
+                                               "(a click on the terrain sends the rover on from where it is)")
             self.ex_start.on_click(self._on_ex_start)
             self.ex_pause = gui.add_button("Pause", disabled=True, hint="pause or resume the run (key P)")
             self.ex_pause.on_click(lambda ev: self.app.explore_pause())
@@ -270,7 +272,7 @@ class Panel:
         _set(self.ex_pause, "label", "Resume" if run.paused else "Pause")
         md = run.summary_md()
         if run.explorer is not None and self.app.tuning.params != run.explorer.params:
-            md += "\n\n*Parameter edits apply to the next run (click a new goal).*"
+            md += "\n\n*Parameter edits apply when the run starts over (Start over).*"
         _set(self.ex_md, "content", md)
         st = run.state
         if st is not None:
@@ -429,7 +431,7 @@ class Panel:
     def _on_ex_start(self, ev) -> None:
         run = self.app.explore_run
         if run is not None:
-            self.app.explore_goal(run.world.goal_xy, client=ev.client)
+            self.app.explore_goal(run.world.goal_xy, client=ev.client, restart=True)
 
     def _on_clear_goal(self, ev) -> None:
         self.app.goal = None            # the worker's next update removes the goal's flag

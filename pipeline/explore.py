@@ -473,6 +473,8 @@ class Explorer:
         st = next(it)                  # resume where it stopped
         # StopIteration after the final state (st.status != "running");
         # it.close() abandons a run.  ex.summary() / ex.write(dir) any time.
+        ex.retarget((x, y))            # a new goal from where the rover stands, map kept
+        it = ex.step()                 # (also after the run ended); summary() is per leg
 
     Every yielded :class:`ExploreState` is a snapshot (its arrays are copies or
     new objects), so it can be shown while the next cycle runs in the same
@@ -520,10 +522,23 @@ class Explorer:
         self.mapper = None
         self._visited = [self.pose[:2]]
         self._apron = self._apron_points() if ep.start_apron_m > 0 else np.zeros((0, 2))
+        self._since_capture = 0.0
+        self.legs: list[dict] = []   # summaries of the legs before the current one (see retarget)
+        self._reset_goal_state()
+        self._leg = self._leg_marks()
+        self._products: _Products | None = None
+
+    # ----------------------------------------------------------- goals
+    def _reset_goal_state(self) -> None:
+        """Forget what the loop learnt about reaching the current goal (not what it learnt of the world).
+
+        The map, the pose, the trajectory, the visited cells and the start apron stay; the
+        plan being followed, the auxiliary points looked from, the approaches tried, the
+        look-around queue, the places declared out of sight and the frontier state go.
+        """
         self._path: np.ndarray | None = None
         self._plan = None
         self._tracker: PurePursuit | None = None
-        self._since_capture = 0.0
         self._no_path_run = 0
         self._looked_from: list[tuple] = []  # aux points where the rover looked toward the goal
         self._stuck = 0
@@ -539,7 +554,40 @@ class Explorer:
         self._frontier_look = None
         self._fields = None
         self._steer_info = {}
-        self._products: _Products | None = None
+
+    def _leg_marks(self) -> dict:
+        """The run's counters when the current leg (start or last retarget -> its goal) began."""
+        return {"goal": tuple(self.goal), "start": tuple(self.pose), "cycle": self.cycle, "t": self.t,
+                "distance_m": self.distance_m, "collisions": self.collisions, "replans": self.replans,
+                "aux": len(self.aux_targets), "cycle_ms": len(self.cycle_ms), "plans": len(self.plans)}
+
+    def retarget(self, goal_xy) -> None:
+        """Send the rover to a new goal from where it stands, keeping everything it has mapped.
+
+        The current leg ends (status ``retargeted`` if it was still running) and its
+        :meth:`summary` goes to :attr:`legs`; the new leg starts at the current pose with
+        fresh budgets (``explore.max_cycles``, ``explore.max_time_s``) and its own figures
+        (distance, shortest path, replans, ...).  A run that had ended (reached, no_path,
+        budget) runs again.  Call :meth:`step` for a new generator afterwards (the old one
+        has returned if the run had ended).
+        """
+        try:
+            g = (float(goal_xy[0]), float(goal_xy[1]))
+        except (TypeError, ValueError, IndexError):
+            raise InputError("goal", None, f"expected two numbers, got {goal_xy!r}") from None
+        if not all(math.isfinite(v) for v in g):
+            raise InputError("goal", None, f"expected finite numbers, got {g}")
+        if self.status == "running":
+            d = math.hypot(self.pose[0] - self.goal[0], self.pose[1] - self.goal[1])
+            self._finish("retargeted", f"a new goal was set {d:.2f} m before this one")
+        leg = self.summary()
+        del leg["legs"]
+        self.legs.append(leg)
+        self.goal = g
+        self.status = "running"
+        self.reason = ""
+        self._reset_goal_state()
+        self._leg = self._leg_marks()
 
     # ----------------------------------------------------------- perception
     def _T_world_body(self, pose=None) -> np.ndarray:
@@ -1056,7 +1104,7 @@ class Explorer:
             self._look_xy = self._frontier_look or tuple(self.goal)
         if plan.status == "auxiliary" and plan.target is not None:
             tgt = tuple(float(v) for v in plan.target)
-            if all(math.hypot(tgt[0] - a[0], tgt[1] - a[1]) > 0.3 for a in self.aux_targets):
+            if all(math.hypot(tgt[0] - a[0], tgt[1] - a[1]) > 0.3 for a in self.aux_targets[self._leg["aux"]:]):
                 self.aux_targets.append(tgt)
 
     def _near(self, xy, pts, tol) -> bool:
@@ -1091,13 +1139,13 @@ class Explorer:
         """Run the loop, yielding the state after every cycle (capture + plan + action)."""
         ep = self.params.explore
         while self.status == "running":
-            if self.cycle >= ep.max_cycles:
+            if self.cycle - self._leg["cycle"] >= ep.max_cycles:
                 self._finish("budget", f"cycle budget of {ep.max_cycles} cycles used up "
                              f"{math.hypot(self.pose[0] - self.goal[0], self.pose[1] - self.goal[1]):.2f} m "
                              "from the goal")
                 yield self._state("budget")
                 return
-            if self.t >= ep.max_time_s:
+            if self.t - self._leg["t"] >= ep.max_time_s:
                 self._finish("budget", f"time budget of {ep.max_time_s:.0f} s (simulated) used up")
                 yield self._state("budget")
                 return
@@ -1115,7 +1163,7 @@ class Explorer:
             if self._at_goal():
                 self.cycle_ms.append(_ms(c0))
                 self._finish("reached", f"arrived within {ep.goal_tolerance_m:.2f} m of the goal after "
-                             f"{self.distance_m:.2f} m")
+                             f"{self.distance_m - self._leg['distance_m']:.2f} m")
                 yield self._state("arrived")
                 return
             plan = self._make_plan(prod)
@@ -1266,41 +1314,54 @@ class Explorer:
 
     # ----------------------------------------------------------- outputs
     def shortest_m(self) -> float:
-        """Ground-truth shortest collision-free path length from the start to the goal, metres."""
-        if not hasattr(self, "_shortest"):
-            self._shortest = shortest_path_length(self.safety.free_for_centre(), self.safety.geometry,
-                                                  self.start_pose[:2], self.goal)
-        return self._shortest
+        """Ground-truth shortest collision-free path length from the leg's start to its goal, metres."""
+        if "shortest_m" not in self._leg:
+            self._leg["shortest_m"] = shortest_path_length(self.safety.free_for_centre(), self.safety.geometry,
+                                                           self._leg["start"][:2], self.goal)
+        return self._leg["shortest_m"]
 
     def summary(self) -> dict:
-        """summary.json (CONTRACTS.md) plus a few extra fields."""
+        """summary.json (CONTRACTS.md) plus a few extra fields.
+
+        The figures are those of the current leg: the whole run unless :meth:`retarget` was
+        called, else from the last new goal's pose.  ``legs`` holds the earlier legs'
+        summaries; ``run_distance_m`` / ``run_collisions`` / ``frames`` count the whole run
+        (the recording :meth:`write` saves is the whole run).
+        """
+        L = self._leg
         sp = self.shortest_m()
+        dist = self.distance_m - L["distance_m"]
+        cms = self.cycle_ms[L["cycle_ms"]:]
+        cycles = self.cycle - L["cycle"]
         return {"status": self.status if self.status != "running" else "budget",
                 "reason": self.reason or "stopped before the end",
-                "collisions": int(self.collisions),
-                "distance_m": round(float(self.distance_m), 4),
+                "collisions": int(self.collisions - L["collisions"]),
+                "distance_m": round(float(dist), 4),
                 "shortest_m": round(float(sp), 4) if math.isfinite(sp) else None,
-                "replans": int(self.replans),
-                "auxiliary_points": len(self.aux_targets),
-                "cycle_ms_median": round(float(np.median(self.cycle_ms)), 2) if self.cycle_ms else 0.0,
+                "replans": int(self.replans - L["replans"]),
+                "auxiliary_points": len(self.aux_targets) - L["aux"],
+                "cycle_ms_median": round(float(np.median(cms)), 2) if cms else 0.0,
                 # extras (readers ignore unknown keys)
-                "success": bool(self.status == "reached" and self.collisions == 0),
-                "stage_ms_median": self._stage_ms(),
+                "success": bool(self.status == "reached" and self.collisions == L["collisions"]),
+                "stage_ms_median": self._stage_ms(self.plans[L["plans"]:]),
                 "camera": [int(self.camera.width), int(self.camera.height)],
-                "cycles": int(self.cycle), "frames": len(self.captures), "sim_time_s": round(self.t, 3),
-                "goal": [float(v) for v in self.goal], "start": [float(v) for v in self.start_pose],
+                "cycles": int(cycles), "frames": len(self.captures), "sim_time_s": round(self.t - L["t"], 3),
+                "goal": [float(v) for v in self.goal], "start": [float(v) for v in L["start"]],
                 "final_pose": [float(v) for v in self.pose],
                 "final_distance_to_goal_m": round(math.hypot(self.pose[0] - self.goal[0],
                                                              self.pose[1] - self.goal[1]), 4),
-                "distance_ratio": (round(self.distance_m / sp, 4) if math.isfinite(sp) and sp > 0 else None),
+                "distance_ratio": (round(dist / sp, 4) if math.isfinite(sp) and sp > 0 else None),
                 "perception": self.perception,
                 "scenario": getattr(self.world, "scenario", None), "seed": getattr(self.world, "seed", None),
-                "cold_start": f"footprint-known + start apron {self.params.explore.start_apron_m:.2f} m"}
+                "cold_start": f"footprint-known + start apron {self.params.explore.start_apron_m:.2f} m",
+                "leg": len(self.legs) + 1, "legs": [dict(leg) for leg in self.legs],
+                "run_distance_m": round(float(self.distance_m), 4), "run_collisions": int(self.collisions)}
 
-    def _stage_ms(self) -> dict:
-        """Median wall milliseconds of each stage over the cycles' plans (render, stereo, ... frontier)."""
-        keys = sorted({k for p in self.plans for k in p["ms"]})
-        return {k: round(float(np.median([p["ms"][k] for p in self.plans if k in p["ms"]])), 1) for k in keys}
+    @staticmethod
+    def _stage_ms(plans) -> dict:
+        """Median wall milliseconds of each stage over the plans' cycles (render, stereo, ... frontier)."""
+        keys = sorted({k for p in plans for k in p["ms"]})
+        return {k: round(float(np.median([p["ms"][k] for p in plans if k in p["ms"]])), 1) for k in keys}
 
     def write(self, out_dir) -> Path:
         """Write recording/, trajectory.json, plans.json and summary.json into ``out_dir``."""

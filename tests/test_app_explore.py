@@ -83,3 +83,36 @@ def test_scenario_goal_click_cycles_pause_resume_replay(app, tmp_path):
     assert app.mode == "recording" and app.session.n_frames == n
     assert (tmp_path / "hidden_goal-seed0" / "summary.json").is_file()
     assert not app.worker.errors, app.worker.errors
+
+
+def test_a_new_goal_mid_run_keeps_the_map_and_start_over_does_not(app):
+    app.open_scenario("hidden_goal", 0, perception="truth")
+    assert app.worker.wait_idle(60)
+    run = app.explore_run
+    assert app.explore_goal(run.world.goal_xy)
+    wait_for(lambda: run.state is not None and run.state.cycle >= 3, what="three cycles")
+    ex = run.explorer
+    n0 = len(ex.captures)
+    x, y = run.state.pose[:2]
+    new_goal = (x + 0.8, y)                       # a goal near where the rover is
+    assert app.explore_goal(new_goal)
+    wait_for(lambda: ex.legs and run.state.cycle >= ex.legs[0]["cycles"] + 2, what="cycles toward the new goal")
+    assert run.explorer is ex and len(ex.captures) > n0            # same run, same map, more frames
+    assert ex.goal == pytest.approx(new_goal) and app.view.goal == pytest.approx(new_goal)
+    leg = ex.legs[0]
+    assert leg["status"] == "retargeted" and leg["goal"] == pytest.approx(list(run.world.goal_xy))
+    assert "leg 2" in run.summary_md()
+    wait_for(lambda: run.finished, what="the near goal reached")
+    assert ex.status == "reached", ex.reason
+    # after arriving, another click sends it on again (the run had ended)
+    assert app.explore_goal((x, y))
+    wait_for(lambda: len(ex.legs) == 2 and run.state.cycle > ex.legs[1]["cycles"] + ex.legs[0]["cycles"],
+             what="a cycle toward the third goal")
+    assert ex.legs[1]["status"] == "reached"
+    # start over: a new run from the world's start pose
+    assert app.explore_goal(run.world.goal_xy, restart=True)
+    wait_for(lambda: run.explorer is not ex and run.state is not None, what="a new run's first cycle")
+    assert run.explorer.legs == [] and run.state.cycle <= 2
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    assert not app.worker.errors, app.worker.errors

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
+from pipeline.errors import InputError
 from pipeline.explore import ExploreState, Explorer, scaled_camera
 from pipeline.grid import GridGeometry
 from pipeline.params import Params
@@ -72,6 +73,47 @@ def test_enclosed_goal_ends_no_path_with_a_reason(wall_h):
     assert s["cycles"] < p.explore.max_cycles  # ended by the decision, not by the budget
     assert s["collisions"] == 0
     assert s["shortest_m"] is None  # the ground truth agrees: no path exists
+
+
+def test_retarget_keeps_the_map_and_drives_on_from_where_the_rover_stands():
+    # open rough ground (the enclosure's wall lowered to nothing): goal A, then a new goal B in
+    # mid-run, then, once B is reached, a goal C; one map and one trajectory throughout
+    world = _enclosed_world(wall_h=0.0)
+    ex = Explorer(world, (3.0, 0.0), Params(), camera=HALF, seed=0, perception="truth")
+    it = ex.step()
+    for _ in range(4):
+        next(it)
+    assert ex.status == "running"
+    mapper, n_frames, pose, dist_a = ex.mapper, len(ex.captures), ex.pose, ex.distance_m
+    known_before = int(np.isfinite(mapper.snapshot().height).sum())
+    with pytest.raises(InputError, match="finite"):
+        ex.retarget((np.nan, 1.0))
+    ex.retarget((1.5, 1.5))
+    leg_a = ex.legs[-1]
+    assert leg_a["status"] == "retargeted" and leg_a["goal"] == [3.0, 0.0]
+    assert leg_a["distance_m"] == pytest.approx(dist_a, abs=1e-4) and "legs" not in leg_a
+    states = list(ex.step())                       # a new generator continues the same run
+    s = ex.summary()
+    assert s["status"] == "reached", s["reason"]
+    assert ex.mapper is mapper and len(ex.captures) > n_frames       # the map was kept and grew
+    assert int(np.isfinite(mapper.snapshot().height).sum()) >= known_before
+    assert s["start"] == pytest.approx(list(pose)) and s["goal"] == [1.5, 1.5] and s["leg"] == 2
+    assert states[0].cycle == 5                                     # no cold-start scan again
+    # the leg's figures are its own; the run's add up
+    assert s["distance_m"] + leg_a["distance_m"] == pytest.approx(s["run_distance_m"], abs=1e-3)
+    assert s["shortest_m"] == pytest.approx(math.hypot(1.5 - pose[0], 1.5 - pose[1]), rel=0.15)
+    assert s["distance_m"] <= 1.5 * s["shortest_m"]
+    assert math.hypot(ex.pose[0] - 1.5, ex.pose[1] - 1.5) <= Params().explore.goal_tolerance_m
+    # after the goal is reached, a new goal runs again from there
+    here = ex.pose
+    ex.retarget((0.5, -1.0))
+    assert ex.legs[-1]["status"] == "reached" and ex.status == "running"
+    s3 = ex.run()
+    assert s3["status"] == "reached" and s3["leg"] == 3 and s3["start"] == pytest.approx(list(here))
+    assert s3["run_collisions"] == 0
+    traj = np.asarray(ex.traj)
+    assert not ex.safety.collides(traj[:, 1:3]).any()
+    assert np.all(np.diff(traj[:, 0]) >= 0)                         # one trajectory, time increasing
 
 
 def _run(*args):
