@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import dataclasses
 import threading
-from dataclasses import dataclass
 
 import numpy as np
 
 from pipeline.errors import InputError
 from pipeline.params import Params
+from pipeline.session import Analysis
 
 PERCEPTION = {"stereo matching": "stereo", "true disparity (fast)": "truth"}
 
@@ -26,16 +26,6 @@ PERCEPTION = {"stereo matching": "stereo", "true disparity (fast)": "truth"}
 def scenarios() -> tuple[str, ...]:
     from pipeline.sim.world import SCENARIOS
     return tuple(SCENARIOS)
-
-
-@dataclass(frozen=True)
-class ExploreAnalysis:
-    """What :class:`app.scene.SceneView` reads from an analysis (chessboard, occupancy, cells)."""
-
-    chessboard: object
-    occupancy: object
-    decomposition: object
-    timings_ms: dict
 
 
 class ExploreRun:
@@ -155,7 +145,8 @@ class ExploreRun:
         st = self.state
         if st is None or st.chessboard is None:
             return None
-        return ExploreAnalysis(st.chessboard, st.occupancy, st.decomposition, dict(st.stage_ms))
+        # the same record a recording's analysis is (the live map's frame: the captures so far)
+        return Analysis(st.n_frames - 1, st.chessboard, st.occupancy, st.decomposition, dict(st.stage_ms))
 
     def shown_plan(self):
         """The cycle's plan, with the path the rover actually follows (kept plans included)."""
