@@ -124,8 +124,6 @@ class App:
         self.runs_dir = recordings_root() / "explore-runs"   # where "save run" writes
         self._warned = 0                          # session warnings already notified
         self._thumbs: dict[int, tuple] = {}       # frame -> (left, disparity, valid fraction) for the panel
-        self._analyses: dict = {}                 # (frame, params) -> Analysis
-        self._plans: dict = {}                    # (frame, goal, params) -> Plan
         self._last_edit_t = 0.0
         self._analysis_fresh = False
         self._lock = threading.RLock()
@@ -201,8 +199,6 @@ class App:
                 self.explore_run = None          # a run left behind must not draw over the recording
                 self._warned = 0
                 self._thumbs.clear()
-                self._analyses.clear()
-                self._plans.clear()
                 self.recording = rec
                 self.session = sess
                 self.recording_label = str(name_or_path)
@@ -268,8 +264,8 @@ class App:
     def _sync_perception(self, params) -> None:
         """Give the session the stereo/elevation parameters in force before it fuses anything.
 
-        The app's own caches below are keyed by every parameter and may serve a frame without
-        calling the session, so the session (and the per-frame side-panel images) must be told here.
+        The idle prefetch asks the session's caches under the parameters in force, so the session
+        (and the per-frame side-panel images) must be told here first.
         """
         sess = self.session
         if (params.stereo, params.elevation) != (sess.params.stereo, sess.params.elevation):
@@ -301,27 +297,12 @@ class App:
         return t
 
     def _analysis_for(self, k: int, params):
-        """The session's analysis of frame k, kept for every frame under the parameters in force
-        (the session's own cache holds fewer entries than a recording has frames: playback would thrash it)."""
-        key = (k, params.terrain, params.planning, params.stereo, params.elevation)
-        an = self._analyses.get(key)
-        self._analysis_fresh = an is None
-        if an is None:
-            an = self.session.analysis(k, params)
-            self._analyses[key] = an
-            while len(self._analyses) > self.session.n_frames + 8:
-                self._analyses.pop(next(iter(self._analyses)))
-        return an
+        """The session's analysis of frame k (its cache holds every frame's); notes whether it was computed."""
+        self._analysis_fresh = not self.session.has_analysis(k, params)
+        return self.session.analysis(k, params)
 
     def _plan_for(self, k: int, goal, params):
-        key = (k, tuple(goal), params.terrain, params.planning, params.stereo, params.elevation)
-        p = self._plans.get(key)
-        if p is None:
-            p = self.session.plan(k, goal, params)
-            self._plans[key] = p
-            while len(self._plans) > self.session.n_frames + 8:
-                self._plans.pop(next(iter(self._plans)))
-        return p
+        return self.session.plan(k, goal, params)
 
     def _prefetch_analysis(self) -> bool:
         """Idle work once every frame is fused: analyse (and plan) every frame under the parameters
@@ -333,11 +314,10 @@ class App:
         params = self.tuning.params
         goal = self.goal
         for k in range(sess.n_frames):
-            key = (k, params.terrain, params.planning, params.stereo, params.elevation)
-            if key not in self._analyses:
+            if not sess.has_analysis(k, params):
                 self._analysis_for(k, params)
                 return True
-            if goal is not None and (k, tuple(goal), *key[1:]) not in self._plans:
+            if goal is not None and not sess.has_plan(k, goal, params):
                 self._plan_for(k, goal, params)
                 return True
         return False

@@ -96,8 +96,10 @@ class Session:
             raise InputError(recording.root, "frames", "the frame selection is empty")
         self._lock = threading.RLock()
         self._products = _LRU(12)
-        self._analysis = _LRU(24)
-        self._plans = _LRU(64)
+        # analyses and plans of every frame fit (playback and scrubbing revisit them all; the fused
+        # maps themselves are kept per frame anyway)
+        self._analysis = _LRU(max(24, self.n_frames + 8))
+        self._plans = _LRU(max(64, 2 * self.n_frames + 8))
         self.timings: dict[str, list[float]] = {}
         self.warnings: list[str] = []
         self._reset_fusion()
@@ -226,6 +228,21 @@ class Session:
             emap = self.elevation(k)
             key = (k, params.terrain, params.planning)
             return self._analysis.get_or(key, lambda: self._analyse(k, emap, params))
+
+    def has_analysis(self, k: int, params: Params | None = None) -> bool:
+        """Whether :meth:`analysis` of frame k under ``params`` would come from the cache."""
+        params = params or self.params
+        with self._lock:
+            return ((params.stereo, params.elevation) == (self.params.stereo, self.params.elevation)
+                    and (self._check_k(k), params.terrain, params.planning) in self._analysis)
+
+    def has_plan(self, k: int, goal_xy, params: Params | None = None) -> bool:
+        """Whether :meth:`plan` of frame k to ``goal_xy`` under ``params`` would come from the cache."""
+        params = params or self.params
+        goal = (float(goal_xy[0]), float(goal_xy[1]))
+        with self._lock:
+            return ((params.stereo, params.elevation) == (self.params.stereo, self.params.elevation)
+                    and (self._check_k(k), goal, params.terrain, params.planning) in self._plans)
 
     def _analyse(self, k: int, emap, params: Params) -> Analysis:
         from pipeline.decomposition import decompose

@@ -216,6 +216,6 @@ def test_idle_prefetch_waits_a_second_after_any_request(app):
     g = app.goal if app.goal is not None else (0.5, 0.0)
     app.set_goal((g[0] + 0.05, g[1]))
     settle(app)
-    n_plans = len(app._plans)
+    n_plans = len(app.session._plans)
     assert app._prefetch_analysis() is False
-    assert len(app._plans) == n_plans
+    assert len(app.session._plans) == n_plans
