@@ -82,6 +82,13 @@ class StereoParams:
     min_range_m: float = _f(0.3, "nearest depth kept, metres", min=0)
     max_range_m: float = _f(6.0, "farthest depth kept, metres", min=0, min_exclusive=True)
     point_stride_px: int = _f(2, "keep every n-th pixel in x and y when making points", min=1, max=16)
+    min_point_confidence: float = _f(0.0, "pixels whose confidence is lower make no 3-D point (the disparity "
+                                     "image keeps them); 0 = every valid pixel (the default). 0.2 lowered the "
+                                     "demos' elevation RMSE (passage 0.089 -> 0.082 m, and 0.103 -> 0.089 m on "
+                                     "seed 7; open ground on field 0.007 -> 0.004 m), but the low-confidence "
+                                     "pixels include the edges of obstacles (the distance term) and the "
+                                     "closed-loop rover then touched an obstacle twice on field, seed 33",
+                                     min=0, max=1)
 
 
 @dataclass(frozen=True)

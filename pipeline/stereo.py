@@ -613,14 +613,16 @@ def _finish(raw: np.ndarray, valid: np.ndarray, tsum: np.ndarray, c_lr: np.ndarr
 
 
 @numba.njit(cache=True, nogil=True)
-def _points_kernel(d, conf, s, doffs, fb32, zmin, zmax, fb, cx, cy, fx, fy, sigma, min_conf):  # pragma: no cover
+def _points_kernel(d, conf, s, doffs, fb32, zmin, zmax, fb, cx, cy, fx, fy, sigma, min_conf,
+                   keep_conf):  # pragma: no cover
     """Points of the valid pixels of every s-th row and column; see :func:`disparity_to_points`."""
     H, W = d.shape
     n = 0
     for y in range(0, H, s):
         for x in range(0, W, s):
             den = d[y, x] + doffs
-            if den > 0 and conf[y, x] > 0:      # NaN compares False
+            c = conf[y, x]
+            if den > 0 and c > 0 and c >= keep_conf:      # NaN compares False
                 z = fb32 / den
                 if z >= zmin and z <= zmax:
                     n += 1
@@ -633,7 +635,7 @@ def _points_kernel(d, conf, s, doffs, fb32, zmin, zmax, fb, cx, cy, fx, fy, sigm
         for x in range(0, W, s):
             den = d[y, x] + doffs
             c = conf[y, x]
-            if den > 0 and c > 0:
+            if den > 0 and c > 0 and c >= keep_conf:
                 z32 = fb32 / den
                 if z32 >= zmin and z32 <= zmax:
                     z = np.float64(z32)
@@ -875,7 +877,8 @@ def disparity_to_points(disp: DisparityResult, camera: CameraModel, params: Ster
         ``X = (u - cx) Z / fx``, ``Y = (v - cy) Z / fy``.
     params : StereoParams
         ``point_stride_px`` (every n-th row and column), ``min_range_m`` /
-        ``max_range_m`` (kept depths Z), ``sigma_disparity_px``.
+        ``max_range_m`` (kept depths Z), ``sigma_disparity_px``, ``min_point_confidence``
+        (pixels of a lower confidence make no point).
 
     Returns
     -------
@@ -891,7 +894,8 @@ def disparity_to_points(disp: DisparityResult, camera: CameraModel, params: Ster
     xyz, var, conf, uv = _points_kernel(
         disp.disparity, disp.confidence, int(params.point_stride_px), f32(camera.doffs_px), f32(fb),
         f32(params.min_range_m), f32(params.max_range_m), fb, float(camera.cx), float(camera.cy),
-        float(camera.fx), float(camera.fy), float(params.sigma_disparity_px), f32(MIN_VARIANCE_CONFIDENCE))
+        float(camera.fx), float(camera.fy), float(params.sigma_disparity_px), f32(MIN_VARIANCE_CONFIDENCE),
+        f32(params.min_point_confidence))
     return PointCloud(xyz=xyz, depth_var=var, confidence=conf, uv=uv)
 
 

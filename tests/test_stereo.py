@@ -361,6 +361,22 @@ def test_low_confidence_inflates_variance():
     np.testing.assert_allclose(lo.confidence, 0.25)
 
 
+def test_pixels_below_min_point_confidence_make_no_point():
+    disp = np.full((120, 200), 22.0, np.float32)
+    conf = np.tile(np.linspace(0.01, 1.0, 200, dtype=np.float32), (120, 1))   # rises left to right
+    d = DisparityResult(disp, conf)
+    one = replace(P, point_stride_px=1)
+    every = disparity_to_points(d, CAM, replace(one, min_point_confidence=0.0))
+    assert len(every) == 120 * 200
+    kept = disparity_to_points(d, CAM, replace(one, min_point_confidence=0.5))
+    assert len(kept) == 120 * int(np.count_nonzero(conf[0] >= 0.5))
+    assert kept.confidence.min() >= 0.5 and np.all(conf[kept.uv[:, 1], kept.uv[:, 0]] >= 0.5)
+    # the points kept are the same points, with the same variances
+    sel = conf[every.uv[:, 1], every.uv[:, 0]] >= 0.5
+    np.testing.assert_array_equal(every.xyz[sel], kept.xyz)
+    np.testing.assert_array_equal(every.depth_var[sel], kept.depth_var)
+
+
 def test_confidence_ranks_errors_on_the_step_pair():
     left, right, gt = step_pair()
     res = compute_disparity(left, right, P, max_disparity=47)
