@@ -284,6 +284,17 @@ def test_explore_tab_click_a_goal_and_watch(app, page):
     wait_for(lambda: run.state is not None and run.state.cycle >= 1, timeout=90, what="a first cycle")
     wait_for(lambda: any(n.startswith("/terrain/tile_") for n in nodes(page)) and "/path" in nodes(page),
              timeout=30, what="the explored map in the client")
+    # a second click mid-run: the same run goes on toward the new goal from where the rover is
+    ex = run.explorer
+    x, y = run.state.pose[:2]
+    for c in app.server.get_clients().values():
+        c.camera.position = (float(x) + 1.0, float(y) - 0.01, 6.0)
+        c.camera.look_at = (float(x) + 1.0, float(y), 0.0)
+    time.sleep(0.5)
+    page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    wait_for(lambda: len(ex.legs) == 1, what="the second click to retarget the run")
+    assert run.explorer is ex and np.hypot(run.goal[0] - (x + 1.0), run.goal[1] - y) < 0.5
+    assert ex.legs[0]["status"] == "retargeted"
     page.get_by_role("button", name="Pause", exact=True).click()
     wait_for(lambda: run.paused, what="pause")
     page.get_by_role("button", name="Back to the recording", exact=True).click()
