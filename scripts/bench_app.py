@@ -293,7 +293,9 @@ def main(argv=None) -> int:
         # ---------------------------------------------------------- playback
         if want("play"):
             t = time.perf_counter()
-            while len(app._analyses) < sess.n_frames and time.perf_counter() - t < 120:   # idle prefetch
+            def analysed():
+                return sum(sess.has_analysis(k, app.tuning.params) for k in range(sess.n_frames))
+            while analysed() < sess.n_frames and time.perf_counter() - t < 120:   # idle prefetch
                 time.sleep(0.2)
             app._set_initial_camera(app.recording)
             time.sleep(1.0)
