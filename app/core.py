@@ -121,6 +121,7 @@ class App:
         self.last_latency_ms = None
         self.mode = "recording"                   # or "explore" (a live run in a simulated world)
         self.explore_run = None                   # app.explore.ExploreRun
+        self._goal_request = None                 # (run, goal, start over?): applied by the next explore job
         self.runs_dir = recordings_root() / "explore-runs"   # where "save run" writes
         self._warned = 0                          # session warnings already notified
         self._thumbs: dict[int, tuple] = {}       # frame -> (left, disparity, valid fraction) for the panel
@@ -421,7 +422,12 @@ class App:
 
     def explore_goal(self, xy, client=None, restart: bool = False) -> bool:
         """Send the rover to ``xy``: from where it stands, keeping its map (the first goal, or
-        ``restart``: a new run from the world's start pose, with the current parameters)."""
+        ``restart``: a new run from the world's start pose, with the current parameters).
+
+        The goal is kept as the run's pending request (the newest wins) and applied by the next
+        exploration job before its cycle, whichever job that is (this one, the running loop's
+        next cycle or a resume), so no later request can drop it.
+        """
         run = self.explore_run
         if run is None or self.mode != "explore":
             return False
@@ -430,30 +436,36 @@ class App:
         except InputError as e:
             self.notify("Goal refused", str(e), client, color="yellow")
             return False
-        run.pause()                     # the running cycle (if any) is the last toward the old goal
-        fresh = restart or run.explorer is None
-
-        def job():
-            if fresh:
-                self.panel.set_status(f"starting a run to ({g[0]:.2f}, {g[1]:.2f}) …")
-                run.start(g, params=self.tuning.params)
-            else:
-                run.retarget(g)
-            with self._lock:
-                self.goal = g
-                if fresh:
-                    self.zrange = None
-                    self.view = None
-            if fresh:
-                self.scene.clear()
-                self.scene.draw_bounds(run.extent)
-            else:
-                self.panel.set_status(f"new goal ({g[0]:.2f}, {g[1]:.2f}): replanning from where the rover "
-                                      "stands, with the map it has")
-            self.panel.on_explore(self.view if not fresh else None, run)
-            self.worker.submit("explore", self._explore_cycle)
-        self.worker.submit("explore", job)
+        with self._lock:
+            self._goal_request = (run, g, restart or run.explorer is None)
+        self.worker.submit("explore", self._explore_cycle)
         return True
+
+    def _apply_goal_request(self, run) -> None:
+        """Start or retarget ``run`` toward the newest goal asked for (worker thread)."""
+        with self._lock:
+            req, self._goal_request = self._goal_request, None
+        if req is None or req[0] is not run:
+            return
+        _, g, fresh = req
+        if fresh:
+            self.panel.set_status(f"starting a run to ({g[0]:.2f}, {g[1]:.2f}) …")
+            run.start(g, params=self.tuning.params)
+        else:
+            run.retarget(g)
+        with self._lock:
+            self.goal = g
+            if fresh:
+                self.zrange = None
+                self.view = None
+        if fresh:
+            self.scene.clear()
+            self.scene.draw_bounds(run.extent)
+            self.panel.on_explore(None, run)
+        else:
+            self._render_explore()          # the goal moves at once; the old path stays until the new plan
+            self.panel.set_status(f"new goal ({g[0]:.2f}, {g[1]:.2f}): replanning from where the rover "
+                                  "stands, with the map it has")
 
     def explore_pause(self, paused: bool | None = None) -> None:
         """Pause, resume (or toggle, when ``paused`` is None) the live run."""
@@ -472,6 +484,7 @@ class App:
         run = self.explore_run
         if run is None or self.mode != "explore":
             return
+        self._apply_goal_request(run)
         st = run.cycle()
         if st is not None:
             self._render_explore()

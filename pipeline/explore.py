@@ -1145,6 +1145,11 @@ class Explorer:
                              "from the goal")
                 yield self._state("budget")
                 return
+            if len(self.captures) >= ep.max_run_frames:
+                self._finish("budget", f"the run holds {len(self.captures)} frames, its limit "
+                             f"(explore.max_run_frames): start over to go on")
+                yield self._state("budget")
+                return
             if self.t - self._leg["t"] >= ep.max_time_s:
                 self._finish("budget", f"time budget of {ep.max_time_s:.0f} s (simulated) used up")
                 yield self._state("budget")

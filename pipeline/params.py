@@ -181,7 +181,11 @@ class ExploreParams:
                                 min=0.01, max=10)
     lookahead_m: float = _f(0.3, "pure-pursuit look-ahead distance, metres", min=0.01, max=5)
     control_dt_s: float = _f(0.1, "control step, seconds", min=0.001, max=1)
-    max_cycles: int = _f(150, "plan-drive cycles before giving up (budget)", min=1, max=10000)
+    max_cycles: int = _f(150, "plan-drive cycles before giving up (budget; per leg: a new goal from where the "
+                         "rover stands starts a new count)", min=1, max=10000)
+    max_run_frames: int = _f(600, "stereo pairs one run keeps at most, over all its legs (each is kept for "
+                             "saving the run: 0.6 MB per 640x480 pair); the run then ends 'budget' and must "
+                             "start over", min=1, max=100000)
     goal_tolerance_m: float = _f(0.15, "distance to the goal that counts as arrival, metres", min=0.01, max=5)
     turn_in_place_deg: float = _f(50.0, "heading error to the look-ahead point above which the rover turns "
                                   "in place, degrees", min=1, max=180)
@@ -189,7 +193,7 @@ class ExploreParams:
                               "camera's blind zone) is assumed traversable, metres; 0 disables", min=0, max=5)
     max_no_path_cycles: int = _f(3, "consecutive no_path plans after a look-around that end the run",
                                  min=1, max=100)
-    max_time_s: float = _f(900.0, "simulated time budget, seconds", min=1, max=1e6)
+    max_time_s: float = _f(900.0, "simulated time budget, seconds (per leg)", min=1, max=1e6)
     retarget_m: float = _f(0.25, "a new plan whose target moved more than this replaces a still-free path, "
                            "metres", min=0, max=10)
     guard_fraction: float = _f(1.0, "the rover stops before a step that brings a mapped raw obstacle within "

@@ -95,7 +95,12 @@ def test_a_new_goal_mid_run_keeps_the_map_and_start_over_does_not(app):
     n0 = len(ex.captures)
     x, y = run.state.pose[:2]
     new_goal = (x + 0.8, y)                       # a goal near where the rover is
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    # a click and, before the worker gets to it, a resume (its job takes the same worker slot):
+    # the new goal must not be lost
     assert app.explore_goal(new_goal)
+    app.explore_pause(False)
     wait_for(lambda: ex.legs and run.state.cycle >= ex.legs[0]["cycles"] + 2, what="cycles toward the new goal")
     assert run.explorer is ex and len(ex.captures) > n0            # same run, same map, more frames
     assert ex.goal == pytest.approx(new_goal) and app.view.goal == pytest.approx(new_goal)

@@ -9,6 +9,7 @@ scripts/bench_explore.py.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -114,6 +115,18 @@ def test_retarget_keeps_the_map_and_drives_on_from_where_the_rover_stands():
     traj = np.asarray(ex.traj)
     assert not ex.safety.collides(traj[:, 1:3]).any()
     assert np.all(np.diff(traj[:, 0]) >= 0)                         # one trajectory, time increasing
+
+
+def test_a_run_ends_at_its_frame_limit_over_all_legs():
+    world = _enclosed_world(wall_h=0.0)
+    p = Params()
+    p = dataclasses.replace(p, explore=dataclasses.replace(p.explore, max_run_frames=6))
+    ex = Explorer(world, (3.0, 0.0), p, camera=HALF, seed=0, perception="truth")
+    s = ex.run()
+    assert s["status"] == "budget" and "max_run_frames" in s["reason"] and len(ex.captures) == 6
+    ex.retarget((1.0, 1.0))                  # a new goal cannot lift the run's limit: start over
+    s = ex.run()
+    assert s["status"] == "budget" and len(ex.captures) == 6 and s["leg"] == 2
 
 
 def _run(*args):
