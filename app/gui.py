@@ -262,6 +262,9 @@ class Panel:
     def on_explore(self, v, run) -> None:
         """Show where the live run is (``run`` None: back in recording mode)."""
         exploring = run is not None
+        for h in (self.frame, self.speed, self.loop):      # the timeline is the recording's
+            _set(h, "disabled", exploring)
+        _set(self.buttons, "visible", not exploring)       # (viser cannot disable a button group)
         _set(self.ex_start, "disabled", not exploring)
         _set(self.ex_leave, "disabled", not exploring)
         _set(self.ex_pause, "disabled", not (exploring and run.explorer is not None and not run.finished))
@@ -364,16 +367,26 @@ class Panel:
         elif v == "▶|":
             self._seek(10**9)
 
+    def _timeline_live(self) -> bool:
+        """The timeline is the recording's: while exploring its controls are disabled and its keys ignored."""
+        return self.app.mode != "explore"
+
     def _toggle(self) -> None:
+        if not self._timeline_live():
+            return
         self.app.timeline.toggle()
         self.app.request_render()
 
     def _step(self, d: int) -> None:
+        if not self._timeline_live():
+            return
         k = self.app.timeline.step(d)
         self.frame.value = k
         self.app.request_render()
 
     def _seek(self, k: int) -> None:
+        if not self._timeline_live():
+            return
         self.app.timeline.pause()
         k = self.app.timeline.seek(k)
         self.frame.value = k

@@ -49,6 +49,11 @@ def test_scenario_goal_click_cycles_pause_resume_replay(app, tmp_path):
     run = app.explore_run
     x0, x1, y0, y1 = run.extent
     assert "/bounds/outline" in app.scene._sent
+    # the timeline is the recording's: disabled while exploring, its keys do nothing
+    assert app.panel.frame.disabled and not app.panel.buttons.visible
+    app.panel._toggle()
+    app.panel._step(1)
+    assert not app.timeline.playing
 
     app.notes.clear()
     assert not app.explore_goal((x1 + 3.0, 0.0))                 # outside the world: refused, said why
@@ -81,6 +86,7 @@ def test_scenario_goal_click_cycles_pause_resume_replay(app, tmp_path):
     app.replay_explore()                                          # the captured frames, opened as a recording
     assert app.worker.wait_idle(120)
     assert app.mode == "recording" and app.session.n_frames == n
+    assert not app.panel.frame.disabled and app.panel.buttons.visible
     assert (tmp_path / "hidden_goal-seed0" / "summary.json").is_file()
     assert not app.worker.errors, app.worker.errors
 
