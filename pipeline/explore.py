@@ -567,8 +567,8 @@ class Explorer:
         The current leg ends (status ``retargeted`` if it was still running) and its
         :meth:`summary` goes to :attr:`legs`; the new leg starts at the current pose with
         fresh budgets (``explore.max_cycles``, ``explore.max_time_s``) and its own figures
-        (distance, shortest path, replans, ...).  A run that had ended (reached, no_path,
-        budget) runs again.  Call :meth:`step` for a new generator afterwards (the old one
+        (distance, shortest path, replans, ...); ``explore.max_run_frames`` still counts the
+        whole run.  A run that had ended (reached, no_path, budget) runs again.  Call :meth:`step` for a new generator afterwards (the old one
         has returned if the run had ended).
         """
         try:
