@@ -518,26 +518,19 @@ def _column_distance(valid, reach):  # pragma: no cover (compiled)
     """int32 (H, W): vertical distance of every pixel to the nearest invalid pixel of its column, capped
     at ``reach`` (row by row, so the loops over a row vectorise)."""
     H, W = valid.shape
-    v = np.empty((H, W), np.int32)
+    v = np.full((H, W), reach, np.int32)
     run = np.empty(W, np.int32)
-    run[:] = reach
-    for y in range(H):
-        vr = valid[y]
-        out = v[y]
-        for x in range(W):
-            r = min(run[x] + 1, reach)
-            r = r if vr[x] else 0
-            run[x] = r
-            out[x] = r
-    run[:] = reach
-    for y in range(H - 1, -1, -1):
-        vr = valid[y]
-        out = v[y]
-        for x in range(W):
-            r = min(run[x] + 1, reach)
-            r = r if vr[x] else 0
-            run[x] = r
-            out[x] = min(out[x], r)
+    for down in (True, False):                  # rows top to bottom, then bottom to top
+        run[:] = reach
+        for i in range(H):
+            y = i if down else H - 1 - i
+            vr = valid[y]
+            out = v[y]
+            for x in range(W):
+                r = min(run[x] + 1, reach)
+                r = r if vr[x] else 0
+                run[x] = r
+                out[x] = min(out[x], r)
     return v
 
 
