@@ -143,10 +143,10 @@ class Session:
     def set_params(self, params: Params) -> None:
         """Use new parameters; refuse the fused maps only when perception changed."""
         with self._lock:
-            old = self.params
+            same = self._same_perception(params)
             self.params = params
-            if (params.stereo, params.elevation) != (old.stereo, old.elevation):
-                self._reset_fusion()
+            if not same:
+                self._reset_fusion()      # (builds the mapper from the new self.params)
 
     def _reset_fusion(self):
         from pipeline.elevation import ElevationMapper
@@ -223,26 +223,35 @@ class Session:
         params = params or self.params
         k = self._check_k(k)
         with self._lock:
-            if (params.stereo, params.elevation) != (self.params.stereo, self.params.elevation):
+            if not self._same_perception(params):
                 self.set_params(params)
             emap = self.elevation(k)
-            key = (k, params.terrain, params.planning)
-            return self._analysis.get_or(key, lambda: self._analyse(k, emap, params))
+            return self._analysis.get_or(self._analysis_key(k, params), lambda: self._analyse(k, emap, params))
+
+    def _same_perception(self, params: Params) -> bool:
+        """Whether ``params`` fuse the maps the session holds (their stereo and elevation parts agree)."""
+        return (params.stereo, params.elevation) == (self.params.stereo, self.params.elevation)
+
+    @staticmethod
+    def _analysis_key(k: int, params: Params) -> tuple:
+        return (k, params.terrain, params.planning)
+
+    @staticmethod
+    def _plan_key(k: int, goal: tuple, params: Params) -> tuple:
+        return (k, goal, params.terrain, params.planning)
 
     def has_analysis(self, k: int, params: Params | None = None) -> bool:
         """Whether :meth:`analysis` of frame k under ``params`` would come from the cache."""
         params = params or self.params
         with self._lock:
-            return ((params.stereo, params.elevation) == (self.params.stereo, self.params.elevation)
-                    and (self._check_k(k), params.terrain, params.planning) in self._analysis)
+            return self._same_perception(params) and self._analysis_key(self._check_k(k), params) in self._analysis
 
     def has_plan(self, k: int, goal_xy, params: Params | None = None) -> bool:
         """Whether :meth:`plan` of frame k to ``goal_xy`` under ``params`` would come from the cache."""
         params = params or self.params
         goal = (float(goal_xy[0]), float(goal_xy[1]))
         with self._lock:
-            return ((params.stereo, params.elevation) == (self.params.stereo, self.params.elevation)
-                    and (self._check_k(k), goal, params.terrain, params.planning) in self._plans)
+            return self._same_perception(params) and self._plan_key(self._check_k(k), goal, params) in self._plans
 
     def _analyse(self, k: int, emap, params: Params) -> Analysis:
         from pipeline.decomposition import decompose
@@ -273,7 +282,7 @@ class Session:
             raise InputError("goal", None, f"goal must be finite, got {goal}")
         with self._lock:
             an = self.analysis(k, params)
-            key = (k, goal, params.terrain, params.planning)
+            key = self._plan_key(k, goal, params)
 
             def make():
                 t0 = time.perf_counter()
