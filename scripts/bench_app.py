@@ -190,6 +190,9 @@ def main(argv=None) -> int:
     ap.add_argument("--screenshot", metavar="PNG", help="instead of measuring, save a screenshot of the app "
                     "(last frame, the recording's goal, full-detail lit mesh, Goal tab) and exit")
     args = ap.parse_args(argv)
+    if not Path(CHROMIUM).exists():   # Playwright's own error is a long traceback
+        print(f"bench_app: {CHROMIUM}: no Chromium there (Debian: apt-get install -y chromium)", file=sys.stderr)
+        return 2
     if args.screenshot:
         return screenshot(args)
 
