@@ -316,6 +316,8 @@ class App:
         goal = self.goal
         for k in range(sess.n_frames):
             if not sess.has_analysis(k, params):
+                if getattr(sess, "analysis_cache_full", False):   # would only evict what it prefetched
+                    return False
                 self._analysis_for(k, params)
                 return True
             if goal is not None and not sess.has_plan(k, goal, params):

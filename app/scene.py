@@ -100,6 +100,7 @@ class SceneView:
         self._stale: set[str] = set()      # hidden layers that skipped an update
         self.last_stats: dict = {}
         self._zfill = 0.0
+        self._map_fp = None
         self.drawn_occupancy = None        # the OccupancyGrid the clients show (tests)
         for name in LAYERS:
             self._groups[name] = self.scene.add_frame(f"/{name}", show_axes=False, visible=self.visible[name])
@@ -148,6 +149,10 @@ class SceneView:
         st = {"tiles_sent": 0, "tiles_total": 0}
         # the height of unknown cells under draped lines, computed once per update (a median over the map)
         self._zfill = layers.fill_z(v.emap) if v.emap is not None else 0.0
+        # what the lines draped on the map depend on (content, not identity: the session rebuilds the
+        # maps of past frames on request, and a freed map's id() can be reused)
+        self._map_fp = (None if v.emap is None else
+                        (v.emap.geometry, hash(np.ascontiguousarray(v.emap.height).tobytes())))
         with self.server.atomic():
             if v.emap is not None and self.visible["terrain"]:
                 self._draw_terrain(v, st)
@@ -258,7 +263,7 @@ class SceneView:
             self.drawn_occupancy = occ      # what the clients show (sent now or unchanged)
         dec = an.decomposition
         polys = layers.cell_polygons(dec)
-        fp = hash((np.asarray(polys).tobytes(), id(v.emap)))
+        fp = hash((np.asarray(polys).tobytes(), self._map_fp))
         if self._changed("/cells/outlines", fp):
             segs = layers.lift_segments(v.emap, layers.polygon_segments(polys, step=0.5), 0.05, self._zfill)
             if len(segs):
@@ -288,7 +293,7 @@ class SceneView:
                 self._remove(n)
             return
         path = np.asarray(p.path, dtype=np.float64).reshape(-1, 3)
-        fp = hash((path.tobytes(), p.status, id(emap)))
+        fp = hash((path.tobytes(), p.status, self._map_fp))
         if self._changed("/path/spline", fp):
             if len(path) >= 2:
                 pts = layers.drape(emap, path[:, :2], 0.08, self._zfill).astype(np.float32)
@@ -306,7 +311,7 @@ class SceneView:
             else:
                 self._remove("/path/spline")
         via = np.asarray(p.via_points, dtype=np.float64).reshape(-1, 2)
-        fp = hash((via.tobytes(), id(emap)))
+        fp = hash((via.tobytes(), self._map_fp))
         if self._changed("/via_points/points", fp):
             if len(via):
                 pts = layers.drape(emap, via, 0.1, self._zfill).astype(np.float32)
@@ -355,7 +360,7 @@ class SceneView:
             h.wxyz = layers.wxyz_from_matrix(T[:3, :3])
         if v.trajectory is not None and len(v.trajectory) >= 2:
             tr = np.asarray(v.trajectory, dtype=np.float64)
-            fp = hash((tr.tobytes(), id(v.emap)))
+            fp = hash((tr.tobytes(), self._map_fp))
             if self._changed("/trajectory/line", fp):
                 pts = layers.drape(v.emap, tr, 0.03, self._zfill)
                 segs = np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32)

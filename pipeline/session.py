@@ -3,7 +3,9 @@
 A :class:`Session` owns one recording and runs the pure stages over it:
 
 * per frame (incremental, in order): stereo -> points -> elevation fusion; the
-  fused map is snapshotted after every frame so any frame can be shown again;
+  blocks of the map each frame changed are kept (:class:`pipeline.elevation.MapHistory`),
+  so the map as it was after any frame can be shown again, exactly, with memory
+  proportional to the cells the frames touched rather than to frames x map area;
 * per request: terrain (chessboard) -> occupancy -> decomposition, cached by
   (frame, terrain/planning parameters); planning, cached by (frame, goal,
   parameters).  An edit of h_max therefore reruns only terrain and what
@@ -56,9 +58,15 @@ class Analysis:
 
 
 class _LRU(OrderedDict):
-    def __init__(self, size: int):
+    """Least-recently-used cache of at most ``size`` entries and, with ``max_bytes``, at most that
+    many bytes of numpy arrays (:func:`_nbytes` of each value; the newest entry is always kept)."""
+
+    def __init__(self, size: int, max_bytes: int | None = None):
         super().__init__()
         self.size = size
+        self.max_bytes = max_bytes
+        self.bytes = 0
+        self._sizes: dict = {}
 
     def get_or(self, key, make):
         if key in self:
@@ -66,9 +74,43 @@ class _LRU(OrderedDict):
             return self[key]
         val = make()
         self[key] = val
-        while len(self) > self.size:
-            self.popitem(last=False)
+        if self.max_bytes is not None:
+            self._sizes[key] = n = _nbytes(val)
+            self.bytes += n
+        while len(self) > self.size or (self.max_bytes is not None and self.bytes > self.max_bytes
+                                        and len(self) > 1):
+            old, _ = self.popitem(last=False)
+            self.bytes -= self._sizes.pop(old, 0)
         return val
+
+    def clear(self):
+        super().clear()
+        self._sizes.clear()
+        self.bytes = 0
+
+    @property
+    def full(self) -> bool:
+        """Whether one more entry like the average one would evict an older one."""
+        if len(self) >= self.size:
+            return True
+        if self.max_bytes is None or not len(self):
+            return False
+        return self.bytes + self.bytes / len(self) > self.max_bytes
+
+
+def _nbytes(obj, depth: int = 0) -> int:
+    """Bytes of the numpy arrays an object holds (through dataclass fields, dicts, lists; 3 levels)."""
+    if isinstance(obj, np.ndarray):
+        return int(obj.nbytes)
+    if depth >= 3:
+        return 0
+    if hasattr(obj, "__dataclass_fields__"):
+        return sum(_nbytes(getattr(obj, f, None), depth + 1) for f in obj.__dataclass_fields__)
+    if isinstance(obj, dict):
+        return sum(_nbytes(v, depth + 1) for v in obj.values())
+    if isinstance(obj, (list, tuple)):
+        return sum(_nbytes(v, depth + 1) for v in obj)
+    return 0
 
 
 def _ms(t0: float) -> float:
@@ -88,6 +130,12 @@ class Session:
         Which of the recording's frames to use, in order (default: all).
     """
 
+    #: bytes of analyses kept (chessboards, occupancy grids, decompositions); beyond, the least recently
+    #: used are dropped and recomputed on request (~1 MB each on the field demo's 98 m^2 map)
+    ANALYSIS_CACHE_BYTES = 768 * 2 ** 20
+    #: dense maps kept ready (rebuilt from the history otherwise, ~2 ms on field)
+    MAP_CACHE_FRAMES = 8
+
     def __init__(self, recording: Recording, params: Params | None = None, frame_indices=None):
         self.recording = recording
         self.params = params or Params()
@@ -98,7 +146,7 @@ class Session:
         self._products = _LRU(12)
         # analyses and plans of every frame fit (playback and scrubbing revisit them all; the fused
         # maps themselves are kept per frame anyway)
-        self._analysis = _LRU(max(24, self.n_frames + 8))
+        self._analysis = _LRU(max(24, self.n_frames + 8), self.ANALYSIS_CACHE_BYTES)
         self._plans = _LRU(max(64, 2 * self.n_frames + 8))
         self.timings: dict[str, list[float]] = {}
         self.warnings: list[str] = []
@@ -111,7 +159,17 @@ class Session:
 
     @property
     def n_processed(self) -> int:
-        return len(self._snapshots)
+        return len(self._history)
+
+    @property
+    def map_history_bytes(self) -> int:
+        """Bytes the per-frame maps take (see :class:`pipeline.elevation.MapHistory`)."""
+        return self._history.nbytes
+
+    @property
+    def analysis_cache_full(self) -> bool:
+        """Whether analysing one more frame would drop a cached analysis (prefetching should stop)."""
+        return self._analysis.full
 
     def frame(self, k: int):
         return self.recording.frames[self.frame_indices[self._check_k(k)]]
@@ -149,9 +207,10 @@ class Session:
                 self._reset_fusion()      # (builds the mapper from the new self.params)
 
     def _reset_fusion(self):
-        from pipeline.elevation import ElevationMapper
+        from pipeline.elevation import ElevationMapper, MapHistory
         self._mapper = ElevationMapper(self.params.elevation)
-        self._snapshots = []
+        self._history = MapHistory(self._mapper)
+        self._maps = _LRU(self.MAP_CACHE_FRAMES)
         self._products.clear()
         self._analysis.clear()
         self._plans.clear()
@@ -181,8 +240,8 @@ class Session:
         """Fuse frames 0..upto (those already fused are skipped)."""
         upto = self._check_k(upto)
         with self._lock:
-            while len(self._snapshots) <= upto:
-                k = len(self._snapshots)
+            while len(self._history) <= upto:
+                k = len(self._history)
                 t_frame = time.perf_counter()
                 prod, pts = self._perceive(k)
                 t0 = time.perf_counter()
@@ -190,7 +249,7 @@ class Session:
                                        camera_position_world=prod.T_world_camera[:3, 3])
                 self._time("fusion_ms", _ms(t0))
                 t0 = time.perf_counter()
-                self._snapshots.append(self._mapper.snapshot())
+                self._history.record(self._mapper)
                 self._time("snapshot_ms", _ms(t0))
                 self._products[k] = prod
                 while len(self._products) > self._products.size:
@@ -200,8 +259,9 @@ class Session:
     def elevation(self, k: int):
         """The fused elevation map as it was after frame k."""
         k = self._check_k(k)
-        self.process(k)
-        return self._snapshots[k]
+        with self._lock:
+            self.process(k)
+            return self._maps.get_or(k, lambda: self._history.snapshot(k))
 
     def frame_products(self, k: int) -> FrameProducts:
         """Left image and disparity of frame k (recomputed if evicted)."""

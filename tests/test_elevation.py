@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from pipeline.elevation import ElevationMap, ElevationMapper, elevation_mesh, reduce_cells
+from pipeline.elevation import ElevationMap, ElevationMapper, MapHistory, elevation_mesh, reduce_cells
 from pipeline.errors import InputError
 from pipeline.grid import GridGeometry
 from pipeline.params import ElevationParams
@@ -284,6 +284,58 @@ def test_map_grows_beyond_initial_bounds_with_tiles():
     assert cell_value(e1, "height", 2.0, 0.0) == pytest.approx(cell_value(e0, "height", 2.0, 0.0))
     # the gap between the two views is unknown, not interpolated
     assert np.isnan(region(e1, "height", -12, -8, 5, 10)).all()
+
+
+def _same_map(a: ElevationMap, b: ElevationMap) -> bool:
+    return a.geometry == b.geometry and all(
+        np.array_equal(getattr(a, n), getattr(b, n), equal_nan=True)
+        for n in ("height", "variance", "veridicity", "n_frames"))
+
+
+@pytest.mark.parametrize("tile_cells", [12, 16, 64])
+def test_history_gives_back_every_frames_map_exactly(tile_cells):
+    # blocks of 8 cells (4 or 64 per tile) and of a whole tile (12 cells); frames that turn, jump to new
+    # tiles, see nothing, and revisit cells (whose variances then age with the odometer)
+    m = ElevationMapper(ElevationParams(tile_cells=tile_cells))
+    hist = MapHistory(m)
+    rng = np.random.default_rng(11)
+    poses = [cam_pose(0.0, 0.0), cam_pose(0.3, 0.1, 0.2), None, cam_pose(-6.0, 4.0, np.pi),
+             cam_pose(0.6, 0.0, -0.3), cam_pose(0.6, 0.0, -0.3)]
+    want = []
+    for k, T in enumerate(poses):
+        if T is None:     # a frame with no points
+            T = cam_pose(0.5, 0.0)
+            cloud = Cloud(np.zeros((0, 3), np.float32), np.zeros(0, np.float32), np.zeros(0, np.float32),
+                          np.zeros((0, 2), np.int32))
+        else:
+            cloud = cast(T, boxes=[(2.0, 2.4, -0.3, 0.3, 0.25)], stride=8, rng=rng)
+        m.integrate(cloud, T, frame_index=k)
+        hist.record(m)
+        want.append(m.snapshot())
+    assert len(hist) == len(poses)
+    for k in (5, 0, 3, 2, 1, 4):
+        assert _same_map(hist.snapshot(k), want[k]), k
+    assert _same_map(want[2], want[1]) is False     # the empty frame still moved the odometer ...
+    assert np.array_equal(want[2].height, want[1].height, equal_nan=True)   # ... but changed no height
+
+
+def test_history_memory_follows_the_cells_each_frame_touched_not_the_map_area():
+    # a 24 m diagonal drive: the map's box grows with every frame, a frame sees a few square metres
+    m = ElevationMapper(ElevationParams(tile_cells=64))
+    hist = MapHistory(m)
+    rng = np.random.default_rng(12)
+    dense, at = 0, {}
+    for k in range(120):
+        T = cam_pose(0.14 * k, 0.14 * k, np.pi / 4)
+        m.integrate(cast(T, stride=16, max_range=3.0, rng=rng), T, frame_index=k)
+        hist.record(m)
+        e = m.snapshot()
+        dense += 4 * e.height.nbytes            # what a dense snapshot per frame held (4 float32 layers)
+        at[k + 1] = hist.nbytes
+    assert at[120] < 0.2 * dense
+    # a constant cost per frame: the last 40 frames cost about what 40 earlier ones did
+    assert (at[120] - at[80]) < 1.5 * (at[60] - at[20])
+    assert _same_map(hist.snapshot(7), hist.snapshot(7))
 
 
 def test_empty_and_bad_input():

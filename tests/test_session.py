@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 
 from app_helpers import small_recording
 from pipeline.params import Params
 from pipeline.recording import open_recording
-from pipeline.session import Session
+from pipeline.elevation import ElevationMapper
+from pipeline.session import Session, _LRU
 
 
 @pytest.fixture(scope="module")
@@ -49,3 +51,43 @@ def test_every_frame_stays_cached_through_a_long_playback(rec):
     for k in range(1, s.n_frames):
         s.analysis(k)
     assert s.has_analysis(0) and s.analysis(0) is first
+
+
+def test_past_frames_maps_are_rebuilt_exactly(rec):
+    # more frames than the session keeps as dense maps: an early frame's map, asked for again after
+    # the others, is rebuilt from the history identical to what fusion gave at that frame
+    s = Session(rec, Params(), frame_indices=[0, 1, 2] * 4)
+    mapper = ElevationMapper(s.params.elevation)
+    from pipeline.stereo import compute_disparity, disparity_to_points
+    want = []
+    for k in range(s.n_frames):
+        fr = s.frame(k)
+        left, right = fr.load_pair(grey=True)
+        pts = disparity_to_points(compute_disparity(left, right, s.params.stereo), rec.camera, s.params.stereo)
+        T = s.T_world_camera(k)
+        mapper.integrate(pts, T, frame_index=k, camera_position_world=T[:3, 3])
+        want.append(mapper.snapshot())
+    for k in range(s.n_frames):
+        s.elevation(k)
+    assert s.n_frames > Session.MAP_CACHE_FRAMES
+    for k in (0, 5, 11):
+        got = s.elevation(k)
+        assert got.geometry == want[k].geometry
+        for n in ("height", "variance", "veridicity", "n_frames"):
+            assert np.array_equal(getattr(got, n), getattr(want[k], n), equal_nan=True), (k, n)
+    assert 0 < s.map_history_bytes
+
+
+def test_lru_with_a_byte_budget_keeps_the_newest_and_says_when_full():
+    c = _LRU(100, max_bytes=10_000)
+    for k in range(5):
+        c.get_or(k, lambda: np.zeros(2000, np.uint8))     # 2000 bytes each
+    assert list(c) == [0, 1, 2, 3, 4] and c.bytes == 10_000 and c.full
+    c.get_or(5, lambda: np.zeros(2000, np.uint8))
+    assert list(c) == [1, 2, 3, 4, 5] and c.bytes == 10_000
+    c.get_or(6, lambda: {"a": np.zeros(9000, np.uint8)})  # a big one evicts as many as needed
+    assert list(c) == [6] and c.bytes == 9000
+    c.get_or(7, lambda: np.zeros(20_000, np.uint8))       # larger than the budget: still kept, alone
+    assert list(c) == [7]
+    c.clear()
+    assert c.bytes == 0 and not c.full
