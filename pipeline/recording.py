@@ -40,8 +40,8 @@ class RecordingFrame:
 
     def load_pair(self, grey: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """The (left, right) images as uint8 arrays, (H, W) grey or (H, W, 3) RGB."""
-        return (_read_image(self.left_path, self.camera, grey),
-                _read_image(self.right_path, self.camera, grey))
+        return (_read_image(self.left_path, self.camera, grey, f"frames[{self.index}].left"),
+                _read_image(self.right_path, self.camera, grey, f"frames[{self.index}].right"))
 
 
 @dataclass(frozen=True)
@@ -228,6 +228,15 @@ def _parse_camera(cam, jpath) -> CameraModel:
     for key in ("fx", "fy", "baseline_m"):
         if not vals[key] > 0:
             raise InputError(jpath, f"camera.{key}", f"must be positive, got {vals[key]}")
+    # a principal point beyond one image size outside the image, or a disparity offset of a whole image
+    # width, is no rectified camera (and would size arrays by it)
+    for key, size in (("cx", vals["width"]), ("cy", vals["height"])):
+        if not -size <= vals[key] <= 2 * size:
+            raise InputError(jpath, f"camera.{key}", f"{vals[key]} px is not near the {int(size)} px image "
+                                                     f"(expected {-int(size)} .. {2 * int(size)})")
+    if not abs(vals["doffs_px"]) < vals["width"]:
+        raise InputError(jpath, "camera.doffs_px", f"{vals['doffs_px']} px: expected less than the image width "
+                                                   f"({int(vals['width'])} px) in magnitude")
     return CameraModel(int(vals["width"]), int(vals["height"]), float(vals["fx"]), float(vals["fy"]),
                        float(vals["cx"]), float(vals["cy"]), float(vals["baseline_m"]),
                        float(vals["doffs_px"]))
@@ -250,6 +259,22 @@ def _parse_pose(v, jpath, fieldname) -> np.ndarray:
     return T
 
 
+def _truncated(p: Path) -> bool:
+    """Whether a PNG or JPEG file lacks its end marker (cut short: a partial copy or download).
+    Checked from the file's last bytes, before the decoder (whose own error is a bare stderr line)."""
+    with open(p, "rb") as fh:
+        head = fh.read(8)
+        fh.seek(0, 2)
+        size = fh.tell()
+        fh.seek(max(0, size - 12))
+        tail = fh.read(12)
+    if head[:8] == b"\x89PNG\r\n\x1a\n":
+        return tail[4:8] != b"IEND"
+    if head[:3] == b"\xff\xd8\xff":
+        return tail[-2:] != b"\xff\xd9"
+    return False
+
+
 def _image_size_from_header(p: Path) -> tuple[int, int] | None:
     """(width, height) from a PNG header, or None when it is not a PNG."""
     with open(p, "rb") as fh:
@@ -268,6 +293,8 @@ def _check_image_file(p: Path, camera: CameraModel, jpath, fieldname):
         raise InputError(jpath, fieldname, f"image file not found: {p}")
     try:
         size = _image_size_from_header(p)
+        if _truncated(p):
+            raise InputError(p, fieldname, "truncated image (its end marker is missing)")
     except OSError as e:
         raise InputError(p, fieldname, f"cannot read image: {e}") from None
     if size is None:
@@ -282,15 +309,20 @@ def _check_image_file(p: Path, camera: CameraModel, jpath, fieldname):
                                        f"{camera.width}x{camera.height}")
 
 
-def _read_image(p: Path, camera: CameraModel, grey: bool) -> np.ndarray:
+def _read_image(p: Path, camera: CameraModel, grey: bool, fieldname: str | None = None) -> np.ndarray:
+    try:
+        if _truncated(p):   # (changed since the recording was opened)
+            raise InputError(p, fieldname, "truncated image (its end marker is missing)")
+    except OSError as e:
+        raise InputError(p, fieldname, f"cannot read image: {e}") from None
     img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
     if img is None:
-        raise InputError(p, None, "not a readable image (corrupt or truncated)")
+        raise InputError(p, fieldname, "not a readable image (corrupt or truncated)")
     if img.dtype != np.uint8:
-        raise InputError(p, None, f"expected an 8-bit image, got {img.dtype}")
+        raise InputError(p, fieldname, f"expected an 8-bit image, got {img.dtype}")
     if img.shape[:2] != (camera.height, camera.width):
-        raise InputError(p, None, f"image is {img.shape[1]}x{img.shape[0]} px but camera says "
-                                  f"{camera.width}x{camera.height}")
+        raise InputError(p, fieldname, f"image is {img.shape[1]}x{img.shape[0]} px but camera says "
+                                       f"{camera.width}x{camera.height}")
     if img.ndim == 3 and img.shape[2] == 4:
         img = img[:, :, :3]
     if img.ndim == 3:

@@ -41,6 +41,9 @@ BAD_CASES = {
     "camera negative baseline": (lambda d: d["camera"].update(baseline_m=-0.1), "camera.baseline_m"),
     "camera non-finite": (lambda d: d["camera"].update(cx=float("nan")), "camera.cx"),
     "camera text": (lambda d: d["camera"].update(fy="450"), "camera.fy"),
+    "principal point far outside": (lambda d: d["camera"].update(cx=1e6), "camera.cx"),
+    "principal point far above": (lambda d: d["camera"].update(cy=-1e3), "camera.cy"),
+    "disparity offset beyond the image": (lambda d: d["camera"].update(doffs_px=-1e4), "camera.doffs_px"),
     "no T_body_camera": (lambda d: d.pop("T_body_camera"), "T_body_camera"),
     "T_body_camera 3x3": (lambda d: d.update(T_body_camera=[[1, 0, 0], [0, 1, 0], [0, 0, 1]]), "T_body_camera"),
     "pose not rigid": (_rot_not_rigid, "frames[1].T_world_body"),
@@ -95,12 +98,15 @@ def test_unreadable_image(tiny_recording):
         open_recording(tiny_recording)
 
 
-def test_truncated_png_fails_when_used_not_silently(tiny_recording):
+def test_truncated_png_is_refused_before_any_work_and_when_used(tiny_recording):
     p = tiny_recording / "left" / "000000.png"
-    p.write_bytes(p.read_bytes()[:60])  # header intact, pixels gone
-    rec = open_recording(tiny_recording)  # header is valid
-    with pytest.raises(InputError, match="000000.png"):
-        rec.frames[0].load_pair()
+    good = p.read_bytes()
+    rec = open_recording(tiny_recording)
+    p.write_bytes(good[:60])  # header intact, pixels gone
+    with pytest.raises(InputError, match=r"000000.png: frames\[0\].left: truncated image"):
+        open_recording(tiny_recording)
+    with pytest.raises(InputError, match=r"000000.png: frames\[0\].left: truncated"):
+        rec.frames[0].load_pair()    # cut short after the recording was opened
 
 
 def test_16_bit_image_refused(tiny_recording):
