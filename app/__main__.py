@@ -14,11 +14,27 @@ import time
 from pipeline.errors import InputError
 
 
+def _port(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if not 1 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"expected 1 .. 65535, got {v}")
+    return v
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):       # one line, exit 2
+        print(f"error: {self.prog}: {message} (see {self.prog} --help)", file=sys.stderr)
+        sys.exit(2)
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m app", description="Stereo terrain planner: the viser web app.")
+    ap = _Parser(prog="python -m app", description="Stereo terrain planner: the viser web app.")
     ap.add_argument("recording", nargs="?", help="recording folder or demo name (default: the first demo)")
     ap.add_argument("--host", default="127.0.0.1")
-    ap.add_argument("--port", type=int, default=8080)
+    ap.add_argument("--port", type=_port, default=8080, help="port (the next free one if it is taken)")
     ap.add_argument("--config", metavar="FILE.toml", help="parameters file (TOML)")
     ap.add_argument("--set", metavar="section.key=value", action="append", default=[])
     ap.add_argument("--light", action="store_true", help="cheap rendering (no environment map), for software WebGL")
@@ -34,6 +50,8 @@ def main(argv=None) -> int:
     except InputError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if app.server.get_port() != args.port:
+        print(f"port {args.port} is taken: serving on {app.server.get_port()} instead", flush=True)
     print(f"stereo planner app: {app.url}  (recording {rec}; Ctrl+C to stop)", flush=True)
     try:
         while True:

@@ -13,6 +13,48 @@ from pathlib import Path
 from pipeline.errors import InputError
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (exit 2), naming the command whose arguments were wrong."""
+
+    def error(self, message):
+        print(f"error: {self.prog}: {message} (see {self.prog} --help)", file=sys.stderr)
+        sys.exit(2)
+
+
+def _finite(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if v != v or v in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return v
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected 0 or more, got {v}")
+    return v
+
+
+def _out_dir(path: str, flag: str = "--out", create: bool = True) -> Path:
+    """The output folder, created now (so a bad one fails before the work, not after it)."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise InputError(flag, None, f"{p} exists and is not a folder")
+    if not create:
+        return p
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(flag, None, f"cannot create output folder {p}: {e.strerror or e}") from None
+    return p
+
+
 def _params(args):
     from pipeline.params import Params
     return Params.load(getattr(args, "config", None), getattr(args, "set", None) or [])
@@ -32,9 +74,13 @@ def _frames_slice(text: str | None) -> slice:
     except ValueError:
         raise InputError("--frames", None, f"expected A:B (a Python slice of frame numbers), got {text!r}") from None
     if len(parts) == 1:
+        if parts[0] is None:
+            raise InputError("--frames", None, f"expected a frame number or A:B, got {text!r}")
         return slice(parts[0], parts[0] + 1 if parts[0] != -1 else None)
     if len(parts) > 3:
         raise InputError("--frames", None, f"expected A:B or A:B:STEP, got {text!r}")
+    if len(parts) == 3 and parts[2] is not None and parts[2] < 1:
+        raise InputError("--frames", None, f"STEP must be 1 or more (frames are fused in time order), got {parts[2]}")
     return slice(*parts)
 
 
@@ -47,7 +93,9 @@ def cmd_validate(args) -> int:
 
 def cmd_run(args) -> int:
     from pipeline.session import run_recording
-    run_recording(args.recording, Path(args.out), params=_params(args), frames=_frames_slice(args.frames),
+    params, frames = _params(args), _frames_slice(args.frames)
+    # (run_recording creates the folder once the recording has passed its checks)
+    run_recording(args.recording, _out_dir(args.out, create=False), params=params, frames=frames,
                   goal_xy=tuple(args.goal) if args.goal else None, progress=not args.quiet)
     return 0
 
@@ -62,14 +110,21 @@ def cmd_disparity(args) -> int:
 
 def cmd_make_recording(args) -> int:
     from pipeline.sim.recordings import make_recording
-    make_recording(args.scenario, Path(args.out), seed=args.seed, n_frames=args.frames,
+    from pipeline.sim.world import SCENARIOS
+    if args.scenario not in SCENARIOS:     # (checked before the output folder is made)
+        raise InputError("scenario", args.scenario, f"unknown scenario; known: {', '.join(SCENARIOS)}")
+    make_recording(args.scenario, _out_dir(args.out), seed=args.seed, n_frames=args.frames,
                    progress=not args.quiet)
     return 0
 
 
 def cmd_explore(args) -> int:
     from pipeline.explore import explore_cli
-    explore_cli(args.scenario, tuple(args.goal), Path(args.out), seed=args.seed, params=_params(args),
+    from pipeline.sim.world import SCENARIOS
+    if args.scenario not in SCENARIOS:
+        raise InputError("scenario", args.scenario, f"unknown scenario; known: {', '.join(SCENARIOS)}")
+    params = _params(args)
+    explore_cli(args.scenario, tuple(args.goal), _out_dir(args.out), seed=args.seed, params=params,
                 progress=not args.quiet)
     return 0
 
@@ -90,7 +145,7 @@ def cmd_import(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m pipeline",
+    ap = _Parser(prog="python -m pipeline",
                                  description="Stereo-vision local path planning over rough, unknown ground.")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -98,7 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("recording")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--frames", metavar="A:B", help="Python-style slice of the frames to process")
-    p.add_argument("--goal", nargs=2, type=float, metavar=("X", "Y"))
+    p.add_argument("--goal", nargs=2, type=_finite, metavar=("X", "Y"))
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_config(p)
     p.set_defaults(func=cmd_run)
@@ -114,16 +169,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("make-recording", help="render a simulated scenario as a recording")
     p.add_argument("scenario")
     p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--frames", type=int, default=None, metavar="N")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_make_recording)
 
     p = sub.add_parser("explore", help="closed-loop exploration of a simulated world")
     p.add_argument("scenario")
-    p.add_argument("--goal", nargs=2, type=float, metavar=("X", "Y"), required=True)
+    p.add_argument("--goal", nargs=2, type=_finite, metavar=("X", "Y"), required=True)
     p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--quiet", action="store_true")
     _add_config(p)
     p.set_defaults(func=cmd_explore)
@@ -159,7 +214,7 @@ def main(argv=None) -> int:
     ap = build_parser()
     args, extra = ap.parse_known_args(argv)
     if extra and args.command != "import":
-        ap.error(f"unrecognized arguments: {' '.join(extra)}")
+        ap.error(f"{args.command}: unrecognized arguments: {' '.join(extra)}")
     args.extra = extra
     try:
         return int(args.func(args) or 0)

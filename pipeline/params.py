@@ -242,6 +242,7 @@ class Params:
         p = cls()
         if config is not None:
             p = p.merged(read_toml(config), source=str(config))
+            p.validate(source=str(config))      # the file's own values are blamed on the file
         for item in overrides or []:
             p = p.with_override(item)
         p.validate(source="--set" if overrides else str(config) if config else "defaults")

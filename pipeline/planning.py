@@ -150,7 +150,8 @@ class Plan:
             "status": str(self.status),
             "start": [float(v) for v in self.start],
             "goal": [float(v) for v in self.goal],
-            "target": None if self.target is None else [float(v) for v in self.target],
+            # the contract's target is always [x, y]: with no path and no auxiliary point, the goal
+            "target": [float(v) for v in (self.goal if self.target is None else self.target)],
             "via_points": [[float(x), float(y)] for x, y in np.asarray(self.via_points).reshape(-1, 2)],
             "path": [[float(x), float(y), float(t)] for x, y, t in np.asarray(self.path).reshape(-1, 3)],
             "length_m": float(self.length_m),

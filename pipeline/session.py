@@ -397,6 +397,8 @@ def run_recording(recording_path, out_dir: Path, *, params: Params | None = None
     if goal is not None:
         plan = sess.plan(last, goal)
         (out_dir / "plan.json").write_text(json.dumps(plan.to_json(), indent=1))
+    else:       # no goal, no plan: not an earlier run's plan left beside the new maps
+        (out_dir / "plan.json").unlink(missing_ok=True)
     per_stage = {k: [round(x, 3) for x in v] for k, v in sess.timings.items()}
     timings = {"unit": "ms", "frames": idx, "per_frame": per_stage,
                "summary": {k: round(v["median"], 3) for k, v in sess.timing_summary().items()}}

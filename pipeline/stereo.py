@@ -854,6 +854,10 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
     # confidence: texture x distance to holes/edges (in windows) x LR agreement
     # (each term lies in [0, 1]; the distance, and so the confidence, is exactly 0 at invalid pixels)
     d, conf = _finish(raw, valid, tsum, c_lr, block)
+    if max_disparity is not None:   # the range searched was rounded up to a multiple of 16: keep what was asked
+        over = d > max_disparity    # (NaN compares False)
+        d[over] = np.nan
+        conf[over] = 0.0
     clock("confidence")
     return DisparityResult(disparity=d, confidence=conf)
 

@@ -55,3 +55,55 @@ def test_config_prints_commented_toml_that_loads_back(tmp_path):
     assert again.returncode == 0 and again.stdout == r.stdout
     bad = _run("config", "--set", "terrain.nope=1")
     assert bad.returncode == 2 and "terrain.nope" in bad.stderr
+
+
+def _one_line_2(r, *needles):
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr and r.stderr.strip().count("\n") == 0, r.stderr
+    for n in needles:
+        assert n in r.stderr, (n, r.stderr)
+
+
+def test_frame_slices_that_select_nothing_sensible_exit_2(tiny_recording, tmp_path):
+    out = str(tmp_path / "o")
+    _one_line_2(_run("run", str(tiny_recording), "--out", out, "--frames", "0:3:0"), "--frames", "STEP")
+    _one_line_2(_run("run", str(tiny_recording), "--out", out, "--frames", "::-1"), "--frames", "STEP")
+    _one_line_2(_run("run", str(tiny_recording), "--out", out, "--frames", ""), "--frames")
+
+
+def test_bad_arguments_are_one_line_before_any_work(tiny_recording, tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    _one_line_2(_run("run", str(tiny_recording), "--out", str(tmp_path / "o"), "--goal", "nan", "0"), "--goal")
+    assert not (tmp_path / "o").exists()          # refused before anything was written
+    _one_line_2(_run("run", str(tiny_recording), "--out", str(afile)), "--out", "not a folder")
+    _one_line_2(_run("make-recording", "field", "--out", str(tmp_path / "m"), "--seed", "-1"), "--seed")
+    _one_line_2(_run("make-recording", "field", "--out", str(afile), "--frames", "1"), "--out")
+    _one_line_2(_run("explore", "field", "--goal", "2", "0", "--out", str(afile)), "--out")
+    _one_line_2(_run("disparity", "L", "R"), "--out")
+    _one_line_2(_run("config", "--bogus"), "--bogus")
+
+
+def test_a_bad_value_in_the_config_file_is_blamed_on_the_file_even_with_set(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[terrain]\nh_max_m = -1.0\n")
+    _one_line_2(_run("config", "--config", str(cfg), "--set", "terrain.max_slope_deg=10"),
+                "c.toml", "terrain.h_max_m")
+
+
+def test_a_rerun_without_a_goal_leaves_no_old_plan(tiny_recording, tmp_path):
+    out = tmp_path / "o"
+    small = ("--quiet", "--set", "stereo.num_disparities=16")     # (the tiny images are 64 px wide)
+    r = _run("run", str(tiny_recording), "--out", str(out), "--goal", "1.0", "0.0", *small)
+    assert r.returncode == 0 and (out / "plan.json").is_file()
+    import json
+    doc = json.loads((tiny_recording / "recording.json").read_text())
+    doc.pop("goal_xy", None)
+    (tiny_recording / "recording.json").write_text(json.dumps(doc))
+    r = _run("run", str(tiny_recording), "--out", str(out), *small)
+    assert r.returncode == 0 and (out / "elevation.npz").is_file() and not (out / "plan.json").exists()
+
+
+def test_app_refuses_a_port_out_of_range():
+    r = subprocess.run([sys.executable, "-m", "app", "--port", "99999"], capture_output=True, text=True, timeout=60)
+    _one_line_2(r, "--port", "65535")

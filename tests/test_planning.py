@@ -318,6 +318,17 @@ def test_plan_json_matches_the_contract():
     assert doc["path"][1][:2] == [0.2, 1.0] and "in-place turn" in doc["reason"]
 
 
+def test_plan_json_of_no_path_keeps_the_contract_types():
+    # a wall across the whole grid: no path and no auxiliary point; "target" is still [x, y] (the goal)
+    occupied = np.zeros((40, 40), bool)
+    occupied[:, 18:22] = True
+    occ, dec = _world(occupied)
+    plan = plan_path(occ, dec, (0.2, 1.0, 0.0), (1.8, 1.0), P)
+    doc = json.loads(json.dumps(plan.to_json()))
+    assert doc["status"] == "no_path" and doc["path"] == [] and "not connected" in doc["reason"]
+    assert doc["target"] == [1.8, 1.0] and doc["goal"] == [1.8, 1.0]
+
+
 def test_bad_start_is_an_input_error():
     occ, dec = _world(np.zeros((10, 10), bool))
     with pytest.raises(InputError, match="start"):
