@@ -64,6 +64,14 @@ def test_constant_shift_is_recovered(algorithm, block):
     assert np.mean(np.abs(d[v] - 12.0) <= 0.5) > 0.99
 
 
+def test_max_disparity_is_the_largest_value_returned():
+    # a true shift of 20 px with --max-disparity 17 (the matcher searches 0..31): nothing above 17 comes back
+    left, right = shifted_pair(20)
+    res = compute_disparity(left, right, P, max_disparity=17)
+    assert not (res.disparity > 17).any() and (res.confidence[~np.isfinite(res.disparity)] == 0).all()
+    assert np.isfinite(compute_disparity(left, right, P, max_disparity=31).disparity).mean() > 0.5
+
+
 @pytest.mark.parametrize("border_scale", [1, 2])
 def test_left_border_is_covered_with_padding(border_scale):
     """Columns left of num_disparities carry values when the true disparity fits inside the image
