@@ -82,13 +82,14 @@ def class_legend_html() -> str:
 
 
 def height_legend_html(zmin: float, zmax: float) -> str:
-    """HTML legend of the height colour ramp between ``zmin`` and ``zmax`` metres."""
+    """HTML legend of the height colour ramp between ``zmin`` and ``zmax`` metres (the ramp's ends: heights
+    beyond take the end colours, so the labels say ≤ and ≥)."""
     ramp = height_colors(np.linspace(zmin, zmax, 8), zmin, zmax)
     stops = ", ".join(f"rgb({r},{g},{b})" for r, g, b in ramp)
     return ('<div style="font-size:0.8em">height '
             f'<span style="display:inline-block;width:55%;height:0.8em;vertical-align:middle;'
             f'background:linear-gradient(to right, {stops})"></span> '
-            f"{zmin:+.2f} … {zmax:+.2f} m</div>")
+            f"≤ {zmin:+.2f} … ≥ {zmax:+.2f} m</div>")
 
 
 def occupancy_legend_html() -> str:

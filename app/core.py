@@ -43,14 +43,24 @@ def demo_names() -> list[str]:
         return []
 
 
+#: the folder of recordings/ where the app's "save run" writes (one explore output folder per run)
+RUNS_FOLDER = "explore-runs"
+
+
 def list_recordings() -> list[str]:
-    """Dropdown choices: the bundled demos, then every folder of recordings/ with a recording.json."""
+    """Dropdown choices: the bundled demos, every folder of recordings/ with a recording.json, then the
+    saved exploration runs (``explore-runs/NAME``, newest first)."""
     names = demo_names()
     root = recordings_root()
     if root.is_dir():
         for p in sorted(root.iterdir()):
             if (p / "recording.json").is_file() and p.name not in names:
                 names.append(p.name)
+        runs = root / RUNS_FOLDER
+        if runs.is_dir():
+            saved = [p for p in runs.iterdir() if (p / "recording" / "recording.json").is_file()]
+            for p in sorted(saved, key=lambda q: q.stat().st_mtime, reverse=True):
+                names.append(f"{RUNS_FOLDER}/{p.name}")
     return names
 
 
@@ -65,6 +75,8 @@ def resolve_recording(name_or_path: str, progress: bool = False) -> Path:
     p = Path(text).expanduser()
     if not p.exists() and (recordings_root() / text).exists():
         p = recordings_root() / text
+    if not (p / "recording.json").exists() and (p / "recording" / "recording.json").exists():
+        p = p / "recording"     # an explore output folder (CONTRACTS.md: DIR/recording/)
     return p
 
 
@@ -110,6 +122,7 @@ class App:
         self.goal: tuple[float, float] | None = None
         self.color_mode = "height"
         self.click_mode = "goal"
+        self.inspect_xy: tuple[float, float] | None = None   # the inspected point, re-described every render
         self.show_raw = True
         self.show_inflated = True
         self.zrange = None
@@ -122,7 +135,7 @@ class App:
         self.mode = "recording"                   # or "explore" (a live run in a simulated world)
         self.explore_run = None                   # app.explore.ExploreRun
         self._goal_request = None                 # (run, goal, start over?): applied by the next explore job
-        self.runs_dir = recordings_root() / "explore-runs"   # where "save run" writes
+        self.runs_dir = recordings_root() / RUNS_FOLDER      # where "save run" writes
         self._warned = 0                          # session warnings already notified
         self._thumbs: dict[int, tuple] = {}       # frame -> (left, disparity, valid fraction) for the panel
         self._last_edit_t = 0.0
@@ -211,6 +224,7 @@ class App:
                 self.view = None
                 self.timing_rows.clear()
             self.scene.clear()
+            self._clear_inspect()
             self.panel.on_recording(rec, sess)
             self.panel.on_explore(None, None)
             self._set_initial_camera(rec)
@@ -415,6 +429,7 @@ class App:
                 self.zrange = None
                 self.goal = None
             self.scene.clear()
+            self._clear_inspect()
             self.scene.draw_bounds(run.extent)
             self._set_camera_over(run.world.start_pose[:2], run.world.goal_xy)
             self.panel.progress.visible = False
@@ -462,6 +477,7 @@ class App:
                 self.view = None
         if fresh:
             self.scene.clear()
+            self._clear_inspect()
             self.scene.draw_bounds(run.extent)
             self.panel.on_explore(None, run)
         else:
@@ -535,7 +551,13 @@ class App:
         run.pause()
 
         def job():
-            out = Path(self.runs_dir) / f"{run.scenario}-seed{run.seed}"
+            # one folder per saved run (a second run of the same world must not overwrite the first)
+            stamp = time.strftime("%Y%m%d-%H%M%S")
+            out = Path(self.runs_dir) / f"{run.scenario}-seed{run.seed}-{stamp}"
+            k = 2
+            while out.exists():
+                out = Path(self.runs_dir) / f"{run.scenario}-seed{run.seed}-{stamp}-{k}"
+                k += 1
             try:
                 run.explorer.write(out)
             except OSError as e:
@@ -543,7 +565,10 @@ class App:
                 return
             self.notify("Run saved", f"{out} (recording, trajectory, plans, summary)", client,
                         color="green", seconds=6)
-            self.load_recording(out / "recording", block=True, client=client)
+            same_root = Path(self.runs_dir).resolve() == (recordings_root() / RUNS_FOLDER).resolve()
+            # listed in the dropdown under its name when it lies in recordings/explore-runs
+            self.load_recording(f"{RUNS_FOLDER}/{out.name}" if same_root else out / "recording", block=True,
+                                client=client)
         self.worker.submit("load", job)
 
     def leave_explore(self) -> None:
@@ -560,6 +585,7 @@ class App:
                 self.goal = tuple(self.recording.goal_xy) if (self.recording is not None and
                                                               self.recording.goal_xy is not None) else None
             self.scene.clear()
+            self._clear_inspect()
             if self.recording is not None:
                 self.panel.on_recording(self.recording, self.session)
                 self._set_initial_camera(self.recording)
@@ -615,12 +641,18 @@ class App:
             return
         p, on_surface = hit
         if force_inspect or self.click_mode == "inspect":
+            self.inspect_xy = (float(p[0]), float(p[1]))
             self.scene.mark_inspect(p)
             self.panel.show_inspect(self.inspect(p[:2]))
         elif self.mode == "explore":
             self.explore_goal(p[:2], client=getattr(ev, "client", None))
         else:
             self.set_goal(p[:2])
+
+    def _clear_inspect(self) -> None:
+        """Forget the inspected point (another recording or world: its cell means nothing there)."""
+        self.inspect_xy = None
+        self.panel.show_inspect(None)
 
     def inspect(self, xy) -> str:
         """Markdown describing the map cell and chessboard cell under ``xy``."""

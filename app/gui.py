@@ -9,6 +9,7 @@ ignored so that syncing a control never triggers work.
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -24,6 +25,9 @@ LAYER_LABELS = {"terrain": "elevation mesh", "chessboard": "chessboard (cell pla
                 "inspect": "inspected point", "bounds": "world bounds (explore)"}
 TIMING_SERIES = ("fuse", "terrain_ms", "occupancy_ms", "decomposition_ms", "plan", "draw", "total")
 SERIES_COLORS = ("#888", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf", "#d62728", "#000")
+
+
+INSPECT_HINT = "*Shift+click (or 'click sets: inspect') a cell to see its measures and why it got its class.*"
 
 
 def _thumb(img: np.ndarray, width: int = 320) -> np.ndarray:
@@ -54,7 +58,8 @@ class Panel:
 
         # ---------------------------------------------------- timeline
         with gui.add_folder("Timeline"):
-            self.frame = gui.add_slider("frame", 0, 1, 1, 0, hint="frame of the recording (map as it was then)")
+            # 1-based, like the "frame k / n" label beside it
+            self.frame = gui.add_slider("frame", 1, 2, 1, 1, hint="frame of the recording (map as it was then)")
             self.buttons = gui.add_button_group("playback", ("|◀", "◀", "play/pause", "▶", "▶|"),
                                                 hint="first, step back, play/pause, step forward, last "
                                                      "(keys: H, J, K, L, E)")
@@ -115,9 +120,10 @@ class Panel:
             for t in tunables(self.app.tuning.params):
                 v = min(max(self.app.tuning.value(t.section, t.key), t.min), t.max)
                 s = gui.add_slider(t.label, t.min, t.max, t.step, v, hint=t.help)
-                s.on_update(lambda ev, t=t: self._on_param(ev, t))
+                s.on_update(lambda ev, path=t.path: self._on_param(ev, self.sliders[path][0]))
                 self.sliders[t.path] = (t, s)
             self.param_values = gui.add_markdown("")
+            self.sync_params()      # (values from --config beyond a slider's range widen it)
             self.reset = gui.add_button("Reset parameters")
             self.reset.on_click(self._on_reset)
         # ---------------------------------------------------- goal / inspect
@@ -129,8 +135,7 @@ class Panel:
             self.plan_md = gui.add_markdown("")
             self.clear_goal = gui.add_button("Clear goal")
             self.clear_goal.on_click(self._on_clear_goal)
-            self.inspect_md = gui.add_markdown("*Shift+click (or 'click sets: inspect') a cell to see its "
-                                               "measures and why it got its class.*")
+            self.inspect_md = gui.add_markdown(INSPECT_HINT)
         # ---------------------------------------------------- live exploration
         with tabs.add_tab("Explore"):
             from app.explore import PERCEPTION, scenarios
@@ -185,12 +190,14 @@ class Panel:
         self._last_img_t = 0.0
         self._last_plot_t = 0.0
         self._img_k = None
+        self._progress_n = None     # frames fused when the progress bar was last set
 
     # ------------------------------------------------------------ from the app
     def set_status(self, text: str) -> None:
         _set(self.status, "content", text)
 
     def set_progress(self, n: int, total: int) -> None:
+        self._progress_n = n
         self.progress.value = 100.0 * n / max(total, 1)
         self.progress.visible = n < total
         if n >= total:
@@ -212,25 +219,35 @@ class Panel:
         self.rec_path.value = str(rec.root)
         self.rec_info.content = rec.summary().replace(f"{rec.root}: ", "")
         self._img_k = None
-        self.frame.max = max(sess.n_frames - 1, 1)
-        self.frame.value = 0
+        self.frame.max = max(sess.n_frames, 2)
+        self.frame.value = 1
         self.set_status(f"opened **{rec.name}** ({sess.n_frames} frames)")
 
     def sync_frame(self, k: int) -> None:
-        self.frame.value = int(k)
+        self.frame.value = int(k) + 1
 
     def sync_playing(self, playing: bool) -> None:
         pass
 
     def sync_params(self) -> None:
-        for path, (t, s) in self.sliders.items():
-            s.value = min(max(self.app.tuning.value(t.section, t.key), t.min), t.max)
+        """Sliders on the parameters in force (after a load or a reset): their bounds and steps follow
+        (the cell size steps by the map resolution in force), and a loaded value beyond a slider's range
+        widens it rather than being clamped away by the next nudge."""
+        fresh = {t.path: t for t in tunables(self.app.tuning.params)}
+        for path, (t, s) in list(self.sliders.items()):
+            t = fresh.get(path, t)
+            v = float(self.app.tuning.value(t.section, t.key))
+            t = replace(t, min=min(t.min, v), max=max(t.max, v))
+            for attr in ("min", "max", "step"):
+                _set(s, attr, getattr(t, attr))
+            s.value = v
+            self.sliders[path] = (t, s)
         self._refresh_param_md()
 
     def on_frame(self, v, thumbs) -> None:
         """``thumbs``: (left RGB, disparity RGB, valid fraction) of the frame, or None (playing, not cached)."""
         sess = self.app.session
-        _set(self.frame, "value", int(v.k))
+        _set(self.frame, "value", int(v.k) + 1)
         x, y, yaw = v.pose
         valid = f" · valid disparity {thumbs[2]:.0%}" if thumbs is not None else ""
         _set(self.frame_info, "content", f"frame **{v.k + 1} / {sess.n_frames}** · robot ({x:.2f}, {y:.2f}) m, "
@@ -243,6 +260,10 @@ class Panel:
             self.img_disp.image = thumbs[1]
         _set(self.legend_height, "content", colors.height_legend_html(*v.zrange))
         self._plan_md(v)
+        self._refresh_inspect()
+        n = getattr(sess, "n_processed", None)
+        if n is not None and n != self._progress_n:    # (the render may have fused frames the idle step did not)
+            self.set_progress(n, sess.n_frames)
 
     def _plan_md(self, v) -> None:
         p = v.plan if v is not None else None
@@ -254,7 +275,7 @@ class Panel:
         if p is None:
             _set(self.plan_md, "content", "")
         else:
-            icon = {"reached": "goal reached", "auxiliary": "auxiliary point", "no_path": "no path"}
+            icon = {"reached": "path to the goal", "auxiliary": "path to an auxiliary point", "no_path": "no path"}
             tgt = f" → target ({p.target[0]:.2f}, {p.target[1]:.2f})" if p.target is not None else ""
             _set(self.plan_md, "content", f"**{icon.get(p.status, p.status)}**{tgt} · length **{p.length_m:.2f} m** · "
                                           f"{len(p.via_points)} via-points\n\n{p.reason}")
@@ -295,6 +316,7 @@ class Panel:
         if v is not None:
             _set(self.legend_height, "content", colors.height_legend_html(*v.zrange))
             self._plan_md(v)
+            self._refresh_inspect()
         else:
             self._plan_md(None)
             if run.goal is not None:
@@ -336,8 +358,15 @@ class Panel:
             self.timing_md.content = ("| stage | median ms |\n|---|---|\n" +
                                       "\n".join(f"| {s.replace('_ms', '')} | {m:.1f} |" for s, m in med.items()))
 
-    def show_inspect(self, md: str) -> None:
-        self.inspect_md.content = md
+    def show_inspect(self, md: str | None) -> None:
+        """The inspect text (None: the hint)."""
+        _set(self.inspect_md, "content", INSPECT_HINT if md is None else md)
+
+    def _refresh_inspect(self) -> None:
+        """Describe the inspected point again: the frame, the parameters or the run's map changed."""
+        xy = self.app.inspect_xy
+        if xy is not None:
+            self.show_inspect(self.app.inspect(xy))
 
     # ------------------------------------------------------------ callbacks
     _suppress_rec = False
@@ -352,7 +381,7 @@ class Panel:
         if ev.client is None:
             return
         self.app.timeline.pause()
-        self.app.set_frame(int(self.frame.value))
+        self.app.set_frame(int(self.frame.value) - 1)
 
     def _on_buttons(self, ev) -> None:
         v = ev.target.value
@@ -381,7 +410,7 @@ class Panel:
         if not self._timeline_live():
             return
         k = self.app.timeline.step(d)
-        self.frame.value = k
+        self.frame.value = k + 1
         self.app.request_render()
 
     def _seek(self, k: int) -> None:
@@ -389,7 +418,7 @@ class Panel:
             return
         self.app.timeline.pause()
         k = self.app.timeline.seek(k)
-        self.frame.value = k
+        self.frame.value = k + 1
         self.app.request_render()
 
     def _on_layer(self, name: str, on: bool) -> None:
@@ -466,7 +495,8 @@ class Panel:
         def job():
             try:
                 self.app.load_params_bytes(f.name, f.content)
-                self.app.notify("Parameters loaded", f.name, client, color="green", seconds=4)
+                self.app.notify("Parameters loaded", f"{f.name} (the keys it does not set are at their defaults)",
+                                client, color="green", seconds=6)
             except Exception as e:  # noqa: BLE001 - shown to the user
                 self.app.notify("Cannot load parameters", str(e), client)
         self.app.worker.submit("upload-params", job)

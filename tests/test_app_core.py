@@ -219,3 +219,82 @@ def test_idle_prefetch_waits_a_second_after_any_request(app):
     n_plans = len(app.session._plans)
     assert app._prefetch_analysis() is False
     assert len(app.session._plans) == n_plans
+
+
+class _Ray:
+    """A click event straight down onto (x, y)."""
+
+    def __init__(self, x, y):
+        self.ray_origin = (float(x), float(y), 20.0)
+        self.ray_direction = (0.0, 0.0, -1.0)
+        self.client = None
+
+
+def test_the_inspected_cell_is_described_again_after_an_edit(app):
+    settle(app)
+    cb = app.view.analysis.chessboard
+    ci, cj = np.argwhere(cb.cls > 0)[0]
+    x, y = cb.geometry.index_to_world(ci, cj)
+    app._on_click(_Ray(x, y), force_inspect=True)
+    before = app.panel.inspect_md.content
+    assert "h_max 0.100 m" in before
+    assert app.edit_param("terrain", "h_max_m", 0.3)
+    settle(app)
+    after = app.panel.inspect_md.content
+    assert "h_max 0.300 m" in after and after == app.inspect(app.inspect_xy)
+    app.tuning.reset()
+    app.panel.sync_params()
+    app.request_render()
+    settle(app)
+    assert "h_max 0.100 m" in app.panel.inspect_md.content
+    app._clear_inspect()
+    assert app.inspect_xy is None and "Shift+click" in app.panel.inspect_md.content
+
+
+def test_the_progress_bar_ends_when_a_render_fused_the_last_frames(tmp_path):
+    # without the idle step (prefetch off), jumping to the last frame fuses everything in the render
+    from app_helpers import quiet_app
+    a = quiet_app(tmp_path / "field4", n_frames=4)
+    try:
+        a.set_frame(a.session.n_frames - 1)
+        settle(a)
+        assert a.session.n_processed == a.session.n_frames
+        assert not a.panel.progress.visible and "all 4 frames fused" in a.panel.status.content
+    finally:
+        a.stop()
+
+
+def test_sliders_follow_loaded_parameters(app):
+    settle(app)
+    # a 0.1 m map: the cell size slider steps by 0.1 from 0.1; a slope beyond the slider's range widens it
+    app.load_params_bytes("p.toml", b"[elevation]\nresolution_m = 0.1\n[terrain]\ncell_size_m = 0.3\n"
+                                    b"max_slope_deg = 75.0\n")
+    t, s = app.panel.sliders["terrain.cell_size_m"]
+    assert (s.min, s.step, s.value) == pytest.approx((0.1, 0.1, 0.3))
+    t, s = app.panel.sliders["terrain.max_slope_deg"]
+    assert s.value == 75.0 and s.max >= 75.0 and t.max >= 75.0
+    app.tuning.reset()
+    app.panel.sync_params()
+    t, s = app.panel.sliders["terrain.cell_size_m"]
+    assert s.min == pytest.approx(app.tuning.params.elevation.resolution_m)
+    app.request_render()
+    settle(app)
+
+
+def test_saved_runs_are_listed_and_an_explore_folder_opens_as_its_recording(tmp_path, monkeypatch):
+    import shutil
+
+    import app.core as core
+    from app_helpers import small_recording
+    rec = small_recording(tmp_path / "src", n_frames=2)
+    root = tmp_path / "recordings"
+    for name in ("field-seed0-20261218-101010", "kerb-seed3-20261218-111111"):
+        shutil.copytree(rec, root / core.RUNS_FOLDER / name / "recording")
+    monkeypatch.setattr(core, "recordings_root", lambda: root)
+    names = core.list_recordings()
+    assert f"{core.RUNS_FOLDER}/field-seed0-20261218-101010" in names
+    assert f"{core.RUNS_FOLDER}/kerb-seed3-20261218-111111" in names
+    p = core.resolve_recording(f"{core.RUNS_FOLDER}/kerb-seed3-20261218-111111")
+    assert p == root / core.RUNS_FOLDER / "kerb-seed3-20261218-111111" / "recording"
+    # a path to an explore output folder (DIR/recording/) works too
+    assert core.resolve_recording(str(root / core.RUNS_FOLDER / "field-seed0-20261218-101010")).name == "recording"

@@ -87,7 +87,8 @@ def test_scenario_goal_click_cycles_pause_resume_replay(app, tmp_path):
     assert app.worker.wait_idle(120)
     assert app.mode == "recording" and app.session.n_frames == n
     assert not app.panel.frame.disabled and app.panel.buttons.visible
-    assert (tmp_path / "hidden_goal-seed0" / "summary.json").is_file()
+    saved = list(tmp_path.glob("hidden_goal-seed0-*/summary.json"))       # one folder per saved run
+    assert len(saved) == 1
     assert not app.worker.errors, app.worker.errors
 
 
