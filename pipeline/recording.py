@@ -259,19 +259,23 @@ def _parse_pose(v, jpath, fieldname) -> np.ndarray:
     return T
 
 
+#: bytes at the end of an image file searched for its end marker (writers may append padding or a trailer)
+_TAIL_BYTES = 64 * 1024
+
+
 def _truncated(p: Path) -> bool:
-    """Whether a PNG or JPEG file lacks its end marker (cut short: a partial copy or download).
-    Checked from the file's last bytes, before the decoder (whose own error is a bare stderr line)."""
+    """Whether a PNG or JPEG file lacks its end marker in its last ``_TAIL_BYTES`` (cut short: a partial
+    copy or download).  Checked before the decoder, whose own error is a bare stderr line."""
     with open(p, "rb") as fh:
         head = fh.read(8)
         fh.seek(0, 2)
         size = fh.tell()
-        fh.seek(max(0, size - 12))
-        tail = fh.read(12)
+        fh.seek(max(0, size - _TAIL_BYTES))
+        tail = fh.read(_TAIL_BYTES)
     if head[:8] == b"\x89PNG\r\n\x1a\n":
-        return tail[4:8] != b"IEND"
+        return b"IEND" not in tail
     if head[:3] == b"\xff\xd8\xff":
-        return tail[-2:] != b"\xff\xd9"
+        return b"\xff\xd9" not in tail
     return False
 
 

@@ -121,7 +121,7 @@ def test_kitti_calib_values(tmp_path):
 def test_kitti_folder_with_camera_poses_and_times(tmp_path):
     src = tmp_path / "seq"
     for k in range(4):
-        left, right = _texture(k)
+        left, right = _texture(k, h=375, w=1242)     # the calibration's image size (cx = 607 px)
         _write(src / "image_2" / f"{k:06d}.png", left)
         _write(src / "image_3" / f"{k:06d}.png", right)
     (src / "calib.txt").write_text("".join(f"{k}: {v}\n" for k, v in KITTI_P.items()))

@@ -107,6 +107,8 @@ def test_truncated_png_is_refused_before_any_work_and_when_used(tiny_recording):
         open_recording(tiny_recording)
     with pytest.raises(InputError, match=r"000000.png: frames\[0\].left: truncated"):
         rec.frames[0].load_pair()    # cut short after the recording was opened
+    p.write_bytes(good + bytes(16))  # bytes after the end marker (padding, a trailer): a good image
+    assert open_recording(tiny_recording).frames[0].load_pair()[0].shape == (48, 64)
 
 
 def test_16_bit_image_refused(tiny_recording):
