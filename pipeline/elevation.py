@@ -676,9 +676,9 @@ _SNAP_CHANNELS = (_H, _P, _NA, _NI, _ND, _ODO, _NF)
 
 
 def _block_edge(tile_cells: int) -> int:
-    """Edge (cells) of the blocks :class:`MapHistory` versions: 8 where it divides the tile, else the tile
+    """Edge (cells) of the blocks :class:`MapHistory` versions: the largest divisor of the tile up to 8
     (measured on a 24 m drive: 8 keeps 37 % less than 16, whose blocks a view's edge only partly covers)."""
-    return 8 if tile_cells % 8 == 0 else int(tile_cells)
+    return next(b for b in range(8, 0, -1) if tile_cells % b == 0)
 
 
 def _assemble_map(src: np.ndarray, tij: np.ndarray, bbox, odometer: float, Tc: int, res: float,
@@ -715,76 +715,92 @@ class MapHistory:
 
     :meth:`record` after each :meth:`ElevationMapper.integrate` keeps a copy of only the
     ``block_edge`` x ``block_edge`` cell blocks that frame changed (the fusion writes no other
-    cell), plus a table of each block's latest version; :meth:`snapshot` of frame k gathers the
-    versions in force at k and ages the variances to k's odometer, giving exactly the map
-    :meth:`ElevationMapper.snapshot` gave after frame k.  Memory is proportional to the cells
-    the frames touched (about one view's worth per frame), not to frames x the map's area as a
-    dense snapshot per frame would be: a long drive over a large area keeps a constant cost
-    per frame.  Versions live in fixed-size chunks (no reallocation of what is stored).
+    cell) and which blocks they were; every ``CHECKPOINT`` frames it also keeps the table of each
+    block's latest version.  :meth:`snapshot` of frame k starts from the checkpoint at or before k,
+    applies the changes of the frames since, gathers the versions in force and ages the variances
+    to k's odometer: exactly the map :meth:`ElevationMapper.snapshot` gave after frame k.  Memory
+    is the cells the frames touched (about one view's worth per frame) plus one table per
+    ``CHECKPOINT`` frames, not frames x the map's area as a dense snapshot per frame would be.
+    Versions live in chunks of about ``CHUNK_BYTES`` (nothing stored is reallocated).
     """
 
-    CHUNK = 512     # versions per chunk
+    CHECKPOINT = 32              # frames between two full tables of latest versions
+    CHUNK_BYTES = 4 * 2 ** 20    # bytes of block versions per chunk
 
     def __init__(self, mapper: ElevationMapper):
         self.T, self.res, self.params = mapper.T, mapper.res, mapper.params
         self.B = mapper.block_edge
         self._nb2 = (self.T // self.B) ** 2           # blocks per tile
+        self._vshape = (len(_SNAP_CHANNELS), self.B, self.B)
+        self._chunk = max(16, self.CHUNK_BYTES // (4 * int(np.prod(self._vshape))))   # versions per chunk
         self._chunks: list[np.ndarray] = []
         self._nv = 0                                  # versions stored
-        self._latest = np.zeros(0, dtype=np.int64)    # block id -> latest version (-1 none)
+        self._latest = np.zeros(0, dtype=np.int64)    # block id -> latest version (-1 none), now
         self._tile_ij = np.zeros((0, 2), dtype=np.int64)
-        self._frames: list[tuple] = []                # (latest table, n_slots, bbox, odometer)
+        self._frames: list[tuple] = []                # (changed ids, their versions, n_slots, bbox, odometer)
+        self._checkpoints: list[np.ndarray] = []      # latest table after frame CHECKPOINT * c
 
     def __len__(self) -> int:
         return len(self._frames)
 
     @property
     def nbytes(self) -> int:
-        """Bytes held: block versions (allocated chunks), version tables and tile indices."""
-        return (sum(c.nbytes for c in self._chunks) + sum(f[0].nbytes for f in self._frames)
-                + self._tile_ij.nbytes)
+        """Bytes held: block versions (allocated chunks), per-frame changes, checkpoints, tile indices."""
+        return (sum(c.nbytes for c in self._chunks) + sum(f[0].nbytes + f[1].nbytes for f in self._frames)
+                + sum(t.nbytes for t in self._checkpoints) + self._tile_ij.nbytes)
 
     def record(self, mapper: ElevationMapper) -> None:
         """Keep the map as ``mapper`` holds it now (call once after each integrate, in frame order)."""
         ns = mapper.n_tiles
         if ns > len(self._tile_ij):
             self._tile_ij = np.concatenate([self._tile_ij, mapper._tile_ij[len(self._tile_ij):ns]])
-        latest = self._latest
-        if ns * self._nb2 > len(latest):
-            latest = np.concatenate([latest, np.full(ns * self._nb2 - len(latest), -1, dtype=np.int64)])
-        else:
-            latest = latest.copy()
-        ids = mapper.last_touched_blocks
+        if ns * self._nb2 > len(self._latest):
+            self._latest = np.concatenate([self._latest,
+                                           np.full(ns * self._nb2 - len(self._latest), -1, dtype=np.int64)])
+        ids = np.asarray(mapper.last_touched_blocks, dtype=np.int64)
+        v = np.arange(self._nv, self._nv + len(ids), dtype=np.int64)
         if len(ids):
             data = mapper.blocks(ids)
-            v = np.arange(self._nv, self._nv + len(ids))
             done = 0
             while done < len(ids):
-                k = self._nv % self.CHUNK
+                k = self._nv % self._chunk
                 if k == 0:
-                    self._chunks.append(np.empty((self.CHUNK,) + data.shape[1:], dtype=np.float32))
-                n = min(self.CHUNK - k, len(ids) - done)
+                    self._chunks.append(np.empty((self._chunk,) + self._vshape, dtype=np.float32))
+                n = min(self._chunk - k, len(ids) - done)
                 self._chunks[-1][k:k + n] = data[done:done + n]
                 self._nv += n
                 done += n
-            latest[ids] = v
-        self._latest = latest
-        self._frames.append((latest, ns, mapper._bbox, float(mapper._odometer)))
+            self._latest[ids] = v
+        if len(self._frames) % self.CHECKPOINT == 0:
+            self._checkpoints.append(self._latest.copy())
+        self._frames.append((ids, v, ns, mapper._bbox, float(mapper._odometer)))
+
+    def _table(self, k: int) -> np.ndarray:
+        """Latest version of every block after frame k: its checkpoint, then the changes since."""
+        c = k // self.CHECKPOINT
+        ns = self._frames[k][2]
+        table = np.full(ns * self._nb2, -1, dtype=np.int64)
+        base = self._checkpoints[c]
+        table[:len(base)] = base
+        for j in range(c * self.CHECKPOINT + 1, k + 1):     # at most CHECKPOINT - 1 frames (not cells)
+            ids, v = self._frames[j][0], self._frames[j][1]
+            table[ids] = v
+        return table
 
     def snapshot(self, k: int) -> ElevationMap:
         """The map after the k-th recorded frame (0-based)."""
-        latest, ns, bbox, odo = self._frames[k]
+        _, _, ns, bbox, odo = self._frames[k]
         B, T, nb = self.B, self.T, self.T // self.B
         C = len(_SNAP_CHANNELS)
         blocks = np.empty((ns * self._nb2, C, B, B), dtype=np.float32)
         blocks[...] = _DEFAULTS[list(_SNAP_CHANNELS)][None, :, None, None]
-        table = latest[:ns * self._nb2]
+        table = self._table(k)
         have = np.flatnonzero(table >= 0)
         v = table[have]
-        chunk = v // self.CHUNK
+        chunk = v // self._chunk
         for c in np.unique(chunk).tolist():       # a loop over chunks of versions (not cells)
             m = chunk == c
-            blocks[have[m]] = self._chunks[c][v[m] % self.CHUNK]
+            blocks[have[m]] = self._chunks[c][v[m] % self._chunk]
         src = blocks.reshape(ns, nb, nb, C, B, B).transpose(3, 0, 1, 4, 2, 5).reshape(C, ns, T, T)
         return _assemble_map(src, self._tile_ij[:ns], bbox, odo, T, self.res, self.params)
 

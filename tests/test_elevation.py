@@ -292,10 +292,12 @@ def _same_map(a: ElevationMap, b: ElevationMap) -> bool:
         for n in ("height", "variance", "veridicity", "n_frames"))
 
 
-@pytest.mark.parametrize("tile_cells", [12, 16, 64])
-def test_history_gives_back_every_frames_map_exactly(tile_cells):
-    # blocks of 8 cells (4 or 64 per tile) and of a whole tile (12 cells); frames that turn, jump to new
-    # tiles, see nothing, and revisit cells (whose variances then age with the odometer)
+@pytest.mark.parametrize("tile_cells,checkpoint", [(9, 32), (12, 2), (16, 3), (20, 32), (64, 1)])
+def test_history_gives_back_every_frames_map_exactly(tile_cells, checkpoint, monkeypatch):
+    # blocks of 3, 6, 8 and 5 cells (the tile's largest divisor up to 8); a full table every 1-32 frames
+    # (the changes of the frames since applied to it); frames that turn, jump to new tiles, see
+    # nothing, and revisit cells (whose variances then age with the odometer)
+    monkeypatch.setattr(MapHistory, "CHECKPOINT", checkpoint)
     m = ElevationMapper(ElevationParams(tile_cells=tile_cells))
     hist = MapHistory(m)
     rng = np.random.default_rng(11)
