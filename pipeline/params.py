@@ -240,12 +240,23 @@ class Params:
     def load(cls, config: str | Path | None = None, overrides: list[str] | None = None) -> "Params":
         """Defaults, then a TOML file, then ``section.key=value`` overrides; validated."""
         p = cls()
+        file_keys: set[str] = set()
         if config is not None:
-            p = p.merged(read_toml(config), source=str(config))
-            p.validate(source=str(config))      # the file's own values are blamed on the file
+            tree = read_toml(config)
+            p = p.merged(tree, source=str(config))
+            file_keys = {f"{sec}.{k}" for sec, keys in tree.items() if isinstance(keys, dict) for k in keys}
+        set_keys = set()
         for item in overrides or []:
             p = p.with_override(item)
-        p.validate(source="--set" if overrides else str(config) if config else "defaults")
+            set_keys.add(item.split("=", 1)[0].strip())
+        try:
+            p.validate(source="--set" if overrides else str(config) if config else "defaults")
+        except InputError as e:
+            # a value the file set and no --set replaced is the file's (checks of two keys together,
+            # e.g. cell size and resolution, are checked on the final values: --set may complete the file)
+            if config is not None and overrides and e.field in file_keys and e.field not in set_keys:
+                raise InputError(str(config), e.field, e.problem) from None
+            raise
         return p
 
     def merged(self, tree: dict, source: str = "config") -> "Params":

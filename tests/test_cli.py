@@ -89,6 +89,10 @@ def test_a_bad_value_in_the_config_file_is_blamed_on_the_file_even_with_set(tmp_
     cfg.write_text("[terrain]\nh_max_m = -1.0\n")
     _one_line_2(_run("config", "--config", str(cfg), "--set", "terrain.max_slope_deg=10"),
                 "c.toml", "terrain.h_max_m")
+    # two keys checked together: --set may complete the file (0.3 m cells on a 0.15 m map)
+    cfg.write_text("[elevation]\nresolution_m = 0.15\n")
+    r = _run("config", "--config", str(cfg), "--set", "terrain.cell_size_m=0.3")
+    assert r.returncode == 0 and "cell_size_m = 0.3" in r.stdout, r.stderr
 
 
 def test_a_rerun_without_a_goal_leaves_no_old_plan(tiny_recording, tmp_path):
