@@ -58,9 +58,14 @@ def list_recordings() -> list[str]:
                 names.append(p.name)
         runs = root / RUNS_FOLDER
         if runs.is_dir():
-            saved = [p for p in runs.iterdir() if (p / "recording" / "recording.json").is_file()]
-            for p in sorted(saved, key=lambda q: q.stat().st_mtime, reverse=True):
-                names.append(f"{RUNS_FOLDER}/{p.name}")
+            saved = []
+            for p in runs.iterdir():
+                try:        # (a run folder removed meanwhile is skipped)
+                    if (p / "recording" / "recording.json").is_file():
+                        saved.append((p.stat().st_mtime, p.name))
+                except OSError:
+                    continue
+            names += [f"{RUNS_FOLDER}/{name}" for _, name in sorted(saved, reverse=True)]
     return names
 
 
@@ -330,7 +335,8 @@ class App:
         goal = self.goal
         for k in range(sess.n_frames):
             if not sess.has_analysis(k, params):
-                if getattr(sess, "analysis_cache_full", False):   # would only evict what it prefetched
+                full = getattr(sess, "analysis_cache_full", None)
+                if full is not None and full(params):   # would only evict what it prefetched
                     return False
                 self._analysis_for(k, params)
                 return True

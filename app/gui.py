@@ -30,6 +30,17 @@ SERIES_COLORS = ("#888", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf", "#d62728", 
 INSPECT_HINT = "*Shift+click (or 'click sets: inspect') a cell to see its measures and why it got its class.*"
 
 
+def _digits(*xs: float) -> int:
+    """Decimals that show every one of ``xs`` exactly (at most 7), as a slider's precision."""
+    out = 0
+    for x in xs:
+        d = 0
+        while d < 7 and float(x) != round(float(x), d):
+            d += 1
+        out = max(out, d)
+    return out
+
+
 def _thumb(img: np.ndarray, width: int = 320) -> np.ndarray:
     if img.ndim == 2:
         img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
@@ -240,6 +251,7 @@ class Panel:
             t = replace(t, min=min(t.min, v), max=max(t.max, v))
             for attr in ("min", "max", "step"):
                 _set(s, attr, getattr(t, attr))
+            _set(s, "precision", _digits(t.min, t.max, t.step, v))   # (viser sets it only at creation)
             s.value = v
             self.sliders[path] = (t, s)
         self._refresh_param_md()

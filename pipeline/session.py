@@ -88,14 +88,17 @@ class _LRU(OrderedDict):
         self._sizes.clear()
         self.bytes = 0
 
-    @property
-    def full(self) -> bool:
-        """Whether one more entry like the average one would evict an older one."""
-        if len(self) >= self.size:
+    def full_with(self, keys) -> bool:
+        """Whether the entries ``keys`` alone, plus one more like the average entry, reach the limits
+        (the other entries are what would be evicted first)."""
+        n = len(self)
+        keys = [k for k in keys if k in self._sizes or k in self]
+        if len(keys) + 1 > self.size:
             return True
-        if self.max_bytes is None or not len(self):
+        if self.max_bytes is None or not n:
             return False
-        return self.bytes + self.bytes / len(self) > self.max_bytes
+        mine = sum(self._sizes.get(k, 0) for k in keys)
+        return mine + self.bytes / n > self.max_bytes
 
 
 def _nbytes(obj, depth: int = 0) -> int:
@@ -166,10 +169,13 @@ class Session:
         """Bytes the per-frame maps take (see :class:`pipeline.elevation.MapHistory`)."""
         return self._history.nbytes
 
-    @property
-    def analysis_cache_full(self) -> bool:
-        """Whether analysing one more frame would drop a cached analysis (prefetching should stop)."""
-        return self._analysis.full
+    def analysis_cache_full(self, params: Params | None = None) -> bool:
+        """Whether analysing one more frame under ``params`` would drop an analysis made under them
+        (prefetching should stop; analyses under other parameters are dropped first, and freely)."""
+        params = params or self.params
+        with self._lock:
+            mine = [k for k in self._analysis if k[1:] == self._analysis_key(0, params)[1:]]
+            return self._analysis.full_with(mine)
 
     def frame(self, k: int):
         return self.recording.frames[self.frame_indices[self._check_k(k)]]

@@ -273,6 +273,10 @@ def test_sliders_follow_loaded_parameters(app):
     assert (s.min, s.step, s.value) == pytest.approx((0.1, 0.1, 0.3))
     t, s = app.panel.sliders["terrain.max_slope_deg"]
     assert s.value == 75.0 and s.max >= 75.0 and t.max >= 75.0
+    # a finer map: the cell size steps by 0.025, shown with 3 decimals
+    app.load_params_bytes("p.toml", b"[elevation]\nresolution_m = 0.025\n[terrain]\ncell_size_m = 0.225\n")
+    t, s = app.panel.sliders["terrain.cell_size_m"]
+    assert (s.step, s.value, s.precision) == (pytest.approx(0.025), pytest.approx(0.225), 3)
     app.tuning.reset()
     app.panel.sync_params()
     t, s = app.panel.sliders["terrain.cell_size_m"]

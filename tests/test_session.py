@@ -82,7 +82,8 @@ def test_lru_with_a_byte_budget_keeps_the_newest_and_says_when_full():
     c = _LRU(100, max_bytes=10_000)
     for k in range(5):
         c.get_or(k, lambda: np.zeros(2000, np.uint8))     # 2000 bytes each
-    assert list(c) == [0, 1, 2, 3, 4] and c.bytes == 10_000 and c.full
+    assert list(c) == [0, 1, 2, 3, 4] and c.bytes == 10_000
+    assert c.full_with([0, 1, 2, 3, 4]) and not c.full_with([3, 4])    # others would go first
     c.get_or(5, lambda: np.zeros(2000, np.uint8))
     assert list(c) == [1, 2, 3, 4, 5] and c.bytes == 10_000
     c.get_or(6, lambda: {"a": np.zeros(9000, np.uint8)})  # a big one evicts as many as needed
@@ -90,4 +91,18 @@ def test_lru_with_a_byte_budget_keeps_the_newest_and_says_when_full():
     c.get_or(7, lambda: np.zeros(20_000, np.uint8))       # larger than the budget: still kept, alone
     assert list(c) == [7]
     c.clear()
-    assert c.bytes == 0 and not c.full
+    assert c.bytes == 0 and not c.full_with([])
+
+
+def test_a_full_analysis_cache_counts_only_the_parameters_asked_for(rec, monkeypatch):
+    # room for about 3 analyses: after 3 under h_max A the cache is full for A, not for h_max B
+    probe = Session(rec, Params())
+    one = probe.analysis(0)
+    from pipeline.session import _nbytes
+    monkeypatch.setattr(Session, "ANALYSIS_CACHE_BYTES", int(3.5 * _nbytes(one)))
+    s = Session(rec, Params(), frame_indices=[0, 1, 2, 0, 1, 2])
+    pa = s.params
+    pb = dataclasses.replace(pa, terrain=dataclasses.replace(pa.terrain, h_max_m=pa.terrain.h_max_m * 2))
+    for k in range(3):
+        s.analysis(k, pa)
+    assert s.analysis_cache_full(pa) and not s.analysis_cache_full(pb)
