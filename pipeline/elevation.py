@@ -643,9 +643,7 @@ class ElevationMapper:
             self._cam_dir, float(self._odometer), float(p.motion_var_per_m), float(p.gate_sigma ** 2),
             float(p.min_height_sigma_m ** 2), float(p.switch_frames), float(p.independent_move_m ** 2),
             float(np.cos(np.radians(p.independent_turn_deg))))
-        r, c = (flat % (Tc * Tc)) // Tc, flat % Tc
-        nb, B = Tc // self.block_edge, self.block_edge
-        self.last_touched_blocks = np.unique(slots * (nb * nb) + (r // B) * nb + c // B)
+        self.last_touched_blocks = self._blocks_of(slots, flat)
         return {"n_cells": int(flat.shape[0]), "n_new": new_n, "n_fused": cons_n,
                 "n_inconsistent": incon_n, "n_switched": switch_n}
 
@@ -659,6 +657,17 @@ class ElevationMapper:
         ns = self._n_slots
         return _assemble_map(self._pool[list(_SNAP_CHANNELS), :ns], self._tile_ij[:ns], self._bbox,
                              self._odometer, self.T, self.res, self.params)
+
+    def _blocks_of(self, slots: np.ndarray, flat: np.ndarray) -> np.ndarray:
+        """Sorted distinct ids of the blocks holding pool cells ``flat`` (a scatter into a mask of all
+        the blocks, O(cells); a sort of the cells' block ids cost 1-2 ms on a 300k-point frame)."""
+        Tc, B = self.T, self.block_edge
+        nb = Tc // B
+        rc = flat % (Tc * Tc)
+        bid = slots * (nb * nb) + ((rc // Tc) // B) * nb + (rc % Tc) // B
+        mark = np.zeros(self._n_slots * nb * nb, dtype=bool)
+        mark[bid] = True
+        return np.flatnonzero(mark)
 
     def blocks(self, ids: np.ndarray) -> np.ndarray:
         """float32 (len(ids), C, B, B) copy of the snapshot channels of blocks ``ids`` (see :class:`MapHistory`)."""
