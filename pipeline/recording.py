@@ -259,23 +259,58 @@ def _parse_pose(v, jpath, fieldname) -> np.ndarray:
     return T
 
 
-#: bytes at the end of an image file searched for its end marker (writers may append padding or a trailer)
-_TAIL_BYTES = 64 * 1024
+def _png_complete(fh) -> bool:
+    """Whether a PNG's chunks (after the signature) run on to an IEND chunk: each chunk's header is read
+    and its data and CRC skipped; a file cut short ends before IEND."""
+    fh.seek(0, 2)
+    size = fh.tell()
+    pos = 8
+    while pos + 8 <= size:
+        fh.seek(pos)
+        head = fh.read(8)
+        n = struct.unpack(">I", head[:4])[0]
+        if head[4:8] == b"IEND":
+            return pos + 12 + n <= size          # its CRC too
+        pos += 12 + n
+    return False
+
+
+def _jpeg_complete(fh) -> bool:
+    """Whether a JPEG has an end-of-image marker after its first start-of-scan: the marker segments
+    before the scan (APPn, EXIF thumbnails with their own end marker, COM, tables) are skipped by their
+    lengths, then the scan data (where 0xFF bytes are stuffed, so FF D9 is only the real end) searched."""
+    data = fh.read()
+    pos, n = 2, len(data)
+    while pos + 4 <= n:
+        if data[pos] != 0xFF:
+            return False                       # not a marker where one must be: corrupt
+        marker = data[pos + 1]
+        if marker == 0xFF:                     # fill byte
+            pos += 1
+            continue
+        if marker == 0xD9:
+            return True
+        if marker == 0x01 or 0xD0 <= marker <= 0xD7:
+            pos += 2
+            continue
+        length = struct.unpack(">H", data[pos + 2:pos + 4])[0]
+        if marker == 0xDA:                     # start of scan: the end marker follows the scan data
+            return data.find(b"\xff\xd9", pos + 2 + length) >= 0
+        pos += 2 + length
+    return False
 
 
 def _truncated(p: Path) -> bool:
-    """Whether a PNG or JPEG file lacks its end marker in its last ``_TAIL_BYTES`` (cut short: a partial
-    copy or download).  Checked before the decoder, whose own error is a bare stderr line."""
+    """Whether a PNG or JPEG file was cut short (a partial copy or download): its structure is walked to
+    its end marker, which bytes appended after it (padding, a trailer) do not hide.  Checked before the
+    decoder, which decodes a cut JPEG with grey rows and says so only on stderr."""
     with open(p, "rb") as fh:
         head = fh.read(8)
-        fh.seek(0, 2)
-        size = fh.tell()
-        fh.seek(max(0, size - _TAIL_BYTES))
-        tail = fh.read(_TAIL_BYTES)
-    if head[:8] == b"\x89PNG\r\n\x1a\n":
-        return b"IEND" not in tail
-    if head[:3] == b"\xff\xd8\xff":
-        return b"\xff\xd9" not in tail
+        fh.seek(0)
+        if head[:8] == b"\x89PNG\r\n\x1a\n":
+            return not _png_complete(fh)
+        if head[:3] == b"\xff\xd8\xff":
+            return not _jpeg_complete(fh)
     return False
 
 
@@ -298,7 +333,7 @@ def _check_image_file(p: Path, camera: CameraModel, jpath, fieldname):
     try:
         size = _image_size_from_header(p)
         if _truncated(p):
-            raise InputError(p, fieldname, "truncated image (its end marker is missing)")
+            raise InputError(p, fieldname, "truncated image (it ends before its end marker)")
     except OSError as e:
         raise InputError(p, fieldname, f"cannot read image: {e}") from None
     if size is None:
@@ -316,7 +351,7 @@ def _check_image_file(p: Path, camera: CameraModel, jpath, fieldname):
 def _read_image(p: Path, camera: CameraModel, grey: bool, fieldname: str | None = None) -> np.ndarray:
     try:
         if _truncated(p):   # (changed since the recording was opened)
-            raise InputError(p, fieldname, "truncated image (its end marker is missing)")
+            raise InputError(p, fieldname, "truncated image (it ends before its end marker)")
     except OSError as e:
         raise InputError(p, fieldname, f"cannot read image: {e}") from None
     img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)

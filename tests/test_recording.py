@@ -111,6 +111,29 @@ def test_truncated_png_is_refused_before_any_work_and_when_used(tiny_recording):
     assert open_recording(tiny_recording).frames[0].load_pair()[0].shape == (48, 64)
 
 
+def test_jpeg_cut_short_is_refused_even_with_a_thumbnail_end_marker_inside(tmp_path):
+    import struct
+
+    import cv2
+
+    from pipeline.recording import _truncated
+    img = cv2.GaussianBlur(np.random.default_rng(0).integers(0, 255, (96, 128), dtype=np.uint8), (5, 5), 2)
+    main = cv2.imencode(".jpg", img)[1].tobytes()
+    thumb = cv2.imencode(".jpg", img[::4, ::4])[1].tobytes()           # ends with its own FF D9
+    app1 = b"Exif\0\0II*\0" + bytes(8) + thumb
+    jpg = main[:2] + b"\xff\xe1" + struct.pack(">H", len(app1) + 2) + app1 + main[2:]
+    p = tmp_path / "a.jpg"
+    for data, cut in ((jpg, False), (jpg + bytes(70_000), False), (jpg[:len(jpg) - 200], True),
+                      (jpg[:len(app1) + 200], True)):
+        p.write_bytes(data)
+        assert _truncated(p) is cut
+    png = cv2.imencode(".png", img)[1].tobytes()
+    p = tmp_path / "a.png"
+    for data, cut in ((png, False), (png + bytes(100), False), (png[:-1], True), (png[:len(png) // 2], True)):
+        p.write_bytes(data)
+        assert _truncated(p) is cut
+
+
 def test_16_bit_image_refused(tiny_recording):
     import cv2
     cv2.imwrite(str(tiny_recording / "left" / "000001.png"), np.zeros((48, 64), np.uint16))
