@@ -252,9 +252,11 @@ class Params:
         try:
             p.validate(source="--set" if overrides else str(config) if config else "defaults")
         except InputError as e:
-            # a value the file set and no --set replaced is the file's (checks of two keys together,
-            # e.g. cell size and resolution, are checked on the final values: --set may complete the file)
-            if config is not None and overrides and e.field in file_keys and e.field not in set_keys:
+            # checks of two keys together (cell size and resolution, the range limits) run on the final
+            # values, as --set may complete the file; the error is --set's if it set one of the keys the
+            # check involves, else the file's
+            keys = _CHECKED_TOGETHER.get(e.field, {e.field})
+            if config is not None and overrides and not keys & set_keys and keys & file_keys:
                 raise InputError(str(config), e.field, e.problem) from None
             raise
         return p
@@ -387,6 +389,11 @@ def _coerce(val, f: dataclasses.Field, name: str, source: str):
             raise InputError(source, name, f"expected text, got {val!r}")
         return val
     raise TypeError(f"unsupported parameter type {typ}")  # pragma: no cover
+
+
+#: the keys each check of :meth:`Params.validate` on two keys involves (by the key it names)
+_CHECKED_TOGETHER = {"terrain.cell_size_m": {"terrain.cell_size_m", "elevation.resolution_m"},
+                     "stereo.max_range_m": {"stereo.max_range_m", "stereo.min_range_m"}}
 
 
 def _check_range(val, f: dataclasses.Field, name: str, source: str):

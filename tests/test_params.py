@@ -90,3 +90,16 @@ def test_unreadable_user_files_name_the_file_and_their_role(tmp_path, reader, wh
     with pytest.raises(InputError, match=rf"latin1\.txt: cannot read {what}: .*utf-8") as e:
         reader(bad)
     assert "\n" not in str(e.value)
+
+
+def test_checks_of_two_keys_blame_who_set_them(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[elevation]\nresolution_m = 0.07\n")
+    with pytest.raises(InputError, match=r"c\.toml: terrain\.cell_size_m"):   # an unrelated --set
+        Params.load(cfg, ["terrain.h_max_m=0.2"])
+    cfg.write_text("[terrain]\ncell_size_m = 0.25\n")
+    with pytest.raises(InputError, match=r"^--set: terrain\.cell_size_m"):   # --set made it wrong
+        Params.load(cfg, ["elevation.resolution_m=0.1"])
+    cfg.write_text("[stereo]\nmax_range_m = 10.0\n")
+    with pytest.raises(InputError, match=r"^--set: stereo\.max_range_m"):
+        Params.load(cfg, ["stereo.min_range_m=20"])
