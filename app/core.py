@@ -335,11 +335,11 @@ class App:
         goal = self.goal
         for k in range(sess.n_frames):
             if not sess.has_analysis(k, params):
-                full = getattr(sess, "analysis_cache_full", None)
-                if full is not None and full(params):   # would only evict what it prefetched
-                    return False
-                self._analysis_for(k, params)
-                return True
+                pre = getattr(sess, "prefetch_analysis", None)
+                if pre is None:
+                    self._analysis_for(k, params)
+                    return True
+                return bool(pre(k, params))     # False: it would evict an analysis under these parameters
             if goal is not None and not sess.has_plan(k, goal, params):
                 self._plan_for(k, goal, params)
                 return True

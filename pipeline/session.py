@@ -88,17 +88,24 @@ class _LRU(OrderedDict):
         self._sizes.clear()
         self.bytes = 0
 
-    def full_with(self, keys) -> bool:
-        """Whether the entries ``keys`` alone, plus one more like the average entry, reach the limits
-        (the other entries are what would be evicted first)."""
-        n = len(self)
-        keys = [k for k in keys if k in self._sizes or k in self]
-        if len(keys) + 1 > self.size:
-            return True
-        if self.max_bytes is None or not n:
+    def put_keeping(self, key, value, keep) -> bool:
+        """Add ``value`` if it fits beside the entries ``keep`` alone, evicting (oldest first) only
+        entries not in ``keep``; returns whether it was added."""
+        keep = {k for k in keep if k in self}
+        n = _nbytes(value) if self.max_bytes is not None else 0
+        if len(keep) + 1 > self.size or (self.max_bytes is not None and
+                                         sum(self._sizes.get(k, 0) for k in keep) + n > self.max_bytes):
             return False
-        mine = sum(self._sizes.get(k, 0) for k in keys)
-        return mine + self.bytes / n > self.max_bytes
+        for old in [k for k in self if k not in keep]:        # oldest first
+            if len(self) + 1 <= self.size and (self.max_bytes is None or self.bytes + n <= self.max_bytes):
+                break
+            del self[old]
+            self.bytes -= self._sizes.pop(old, 0)
+        self[key] = value
+        if self.max_bytes is not None:
+            self._sizes[key] = n
+            self.bytes += n
+        return True
 
 
 def _nbytes(obj, depth: int = 0) -> int:
@@ -169,13 +176,21 @@ class Session:
         """Bytes the per-frame maps take (see :class:`pipeline.elevation.MapHistory`)."""
         return self._history.nbytes
 
-    def analysis_cache_full(self, params: Params | None = None) -> bool:
-        """Whether analysing one more frame under ``params`` would drop an analysis made under them
-        (prefetching should stop; analyses under other parameters are dropped first, and freely)."""
+    def prefetch_analysis(self, k: int, params: Params | None = None) -> bool:
+        """Analyse frame k under ``params`` ahead of a request and keep it, unless keeping it would drop
+        an analysis made under the same parameters (analyses under other parameters go first, being
+        older).  Returns whether it is kept: False means the cache is full for these parameters, and
+        prefetching should stop (the analysis made to find out is not kept)."""
         params = params or self.params
+        k = self._check_k(k)
         with self._lock:
-            mine = [k for k in self._analysis if k[1:] == self._analysis_key(0, params)[1:]]
-            return self._analysis.full_with(mine)
+            if not self._same_perception(params):
+                self.set_params(params)
+            key = self._analysis_key(k, params)
+            if key in self._analysis:
+                return True
+            an = self._analyse(k, self.elevation(k), params)
+            return self._analysis.put_keeping(key, an, [kk for kk in self._analysis if kk[1:] == key[1:]])
 
     def frame(self, k: int):
         return self.recording.frames[self.frame_indices[self._check_k(k)]]

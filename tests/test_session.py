@@ -78,12 +78,11 @@ def test_past_frames_maps_are_rebuilt_exactly(rec):
     assert 0 < s.map_history_bytes
 
 
-def test_lru_with_a_byte_budget_keeps_the_newest_and_says_when_full():
+def test_lru_with_a_byte_budget_keeps_the_newest_and_evicts_only_what_it_may():
     c = _LRU(100, max_bytes=10_000)
     for k in range(5):
         c.get_or(k, lambda: np.zeros(2000, np.uint8))     # 2000 bytes each
     assert list(c) == [0, 1, 2, 3, 4] and c.bytes == 10_000
-    assert c.full_with([0, 1, 2, 3, 4]) and not c.full_with([3, 4])    # others would go first
     c.get_or(5, lambda: np.zeros(2000, np.uint8))
     assert list(c) == [1, 2, 3, 4, 5] and c.bytes == 10_000
     c.get_or(6, lambda: {"a": np.zeros(9000, np.uint8)})  # a big one evicts as many as needed
@@ -91,18 +90,28 @@ def test_lru_with_a_byte_budget_keeps_the_newest_and_says_when_full():
     c.get_or(7, lambda: np.zeros(20_000, np.uint8))       # larger than the budget: still kept, alone
     assert list(c) == [7]
     c.clear()
-    assert c.bytes == 0 and not c.full_with([])
+    assert c.bytes == 0 and not c
+    # put_keeping: only entries outside ``keep`` may go, oldest first
+    for k in range(5):
+        c.get_or(k, lambda: np.zeros(2000, np.uint8))
+    two_k = np.zeros(2000, np.uint8)
+    assert not c.put_keeping("x", two_k, [0, 1, 2, 3, 4]) and "x" not in c and c.bytes == 10_000
+    assert c.put_keeping("x", two_k, [0, 3, 4]) and list(c) == [0, 2, 3, 4, "x"] and c.bytes == 10_000
 
 
-def test_a_full_analysis_cache_counts_only_the_parameters_asked_for(rec, monkeypatch):
-    # room for about 3 analyses: after 3 under h_max A the cache is full for A, not for h_max B
+def test_prefetch_keeps_what_fits_and_never_evicts_an_analysis_under_the_same_parameters(rec, monkeypatch):
+    # room for about 3.5 analyses: prefetching under A keeps 3 and then refuses; under B it replaces
+    # A's analyses (older) one by one, and again never evicts one of B's
     probe = Session(rec, Params())
-    one = probe.analysis(0)
     from pipeline.session import _nbytes
-    monkeypatch.setattr(Session, "ANALYSIS_CACHE_BYTES", int(3.5 * _nbytes(one)))
+    biggest = max(_nbytes(probe.analysis(k)) for k in range(3))
+    monkeypatch.setattr(Session, "ANALYSIS_CACHE_BYTES", int(3.5 * biggest))
     s = Session(rec, Params(), frame_indices=[0, 1, 2, 0, 1, 2])
     pa = s.params
     pb = dataclasses.replace(pa, terrain=dataclasses.replace(pa.terrain, h_max_m=pa.terrain.h_max_m * 2))
-    for k in range(3):
-        s.analysis(k, pa)
-    assert s.analysis_cache_full(pa) and not s.analysis_cache_full(pb)
+    kept = [k for k in range(6) if s.prefetch_analysis(k, pa)]
+    assert kept == [0, 1, 2] and all(s.has_analysis(k, pa) for k in kept)
+    assert s.prefetch_analysis(0, pa)            # already there
+    kept_b = [k for k in range(6) if s.prefetch_analysis(k, pb)]
+    assert kept_b == [0, 1, 2] and all(s.has_analysis(k, pb) for k in kept_b)
+    assert not any(s.has_analysis(k, pa) for k in range(3))
