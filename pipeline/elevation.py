@@ -797,7 +797,8 @@ class MapHistory:
         return table
 
     def snapshot(self, k: int) -> ElevationMap:
-        """The map after the k-th recorded frame (0-based)."""
+        """The map after the k-th recorded frame (0-based; negative counts from the end)."""
+        k = range(len(self._frames))[k]          # (IndexError outside)
         _, _, ns, bbox, odo = self._frames[k]
         B, T, nb = self.B, self.T, self.T // self.B
         C = len(_SNAP_CHANNELS)

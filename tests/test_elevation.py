@@ -315,8 +315,10 @@ def test_history_gives_back_every_frames_map_exactly(tile_cells, checkpoint, mon
         hist.record(m)
         want.append(m.snapshot())
     assert len(hist) == len(poses)
-    for k in (5, 0, 3, 2, 1, 4):
+    for k in (5, 0, 3, 2, 1, 4, -1, -4):
         assert _same_map(hist.snapshot(k), want[k]), k
+    with pytest.raises(IndexError):
+        hist.snapshot(len(poses))
     assert _same_map(want[2], want[1]) is False     # the empty frame still moved the odometer ...
     assert np.array_equal(want[2].height, want[1].height, equal_nan=True)   # ... but changed no height
 
