@@ -7,34 +7,17 @@ and exit status 2.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 
-from pipeline.errors import InputError
-
-
-def _port(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if not 1 <= v <= 65535:
-        raise argparse.ArgumentTypeError(f"expected 1 .. 65535, got {v}")
-    return v
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):       # one line, exit 2
-        print(f"error: {self.prog}: {message} (see {self.prog} --help)", file=sys.stderr)
-        sys.exit(2)
+from pipeline.errors import ArgumentParser, InputError, whole_number
 
 
 def main(argv=None) -> int:
-    ap = _Parser(prog="python -m app", description="Stereo terrain planner: the viser web app.")
+    ap = ArgumentParser(prog="python -m app", description="Stereo terrain planner: the viser web app.")
     ap.add_argument("recording", nargs="?", help="recording folder or demo name (default: the first demo)")
     ap.add_argument("--host", default="127.0.0.1")
-    ap.add_argument("--port", type=_port, default=8080, help="port (the next free one if it is taken)")
+    ap.add_argument("--port", type=whole_number(1, 65535), default=8080, help="port (the next free one if it is taken)")
     ap.add_argument("--config", metavar="FILE.toml", help="parameters file (TOML)")
     ap.add_argument("--set", metavar="section.key=value", action="append", default=[])
     ap.add_argument("--light", action="store_true", help="cheap rendering (no environment map), for software WebGL")

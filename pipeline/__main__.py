@@ -10,15 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from pipeline.errors import InputError
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (exit 2), naming the command whose arguments were wrong."""
-
-    def error(self, message):
-        print(f"error: {self.prog}: {message} (see {self.prog} --help)", file=sys.stderr)
-        sys.exit(2)
+from pipeline.errors import ArgumentParser, InputError, whole_number
 
 
 def _finite(text: str) -> float:
@@ -28,16 +20,6 @@ def _finite(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
     if v != v or v in (float("inf"), float("-inf")):
         raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-    return v
-
-
-def _seed(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected 0 or more, got {v}")
     return v
 
 
@@ -110,9 +92,8 @@ def cmd_disparity(args) -> int:
 
 def cmd_make_recording(args) -> int:
     from pipeline.sim.recordings import make_recording
-    from pipeline.sim.world import SCENARIOS
-    if args.scenario not in SCENARIOS:     # (checked before the output folder is made)
-        raise InputError("scenario", args.scenario, f"unknown scenario; known: {', '.join(SCENARIOS)}")
+    from pipeline.sim.world import check_scenario
+    check_scenario(args.scenario)           # (before the output folder is made)
     make_recording(args.scenario, _out_dir(args.out), seed=args.seed, n_frames=args.frames,
                    progress=not args.quiet)
     return 0
@@ -120,9 +101,8 @@ def cmd_make_recording(args) -> int:
 
 def cmd_explore(args) -> int:
     from pipeline.explore import explore_cli
-    from pipeline.sim.world import SCENARIOS
-    if args.scenario not in SCENARIOS:
-        raise InputError("scenario", args.scenario, f"unknown scenario; known: {', '.join(SCENARIOS)}")
+    from pipeline.sim.world import check_scenario
+    check_scenario(args.scenario)           # (before the output folder is made)
     params = _params(args)
     explore_cli(args.scenario, tuple(args.goal), _out_dir(args.out), seed=args.seed, params=params,
                 progress=not args.quiet)
@@ -145,7 +125,7 @@ def cmd_import(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = _Parser(prog="python -m pipeline",
+    ap = ArgumentParser(prog="python -m pipeline",
                                  description="Stereo-vision local path planning over rough, unknown ground.")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -169,7 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("make-recording", help="render a simulated scenario as a recording")
     p.add_argument("scenario")
     p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--seed", type=whole_number(0), default=0)
     p.add_argument("--frames", type=int, default=None, metavar="N")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_make_recording)
@@ -178,7 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario")
     p.add_argument("--goal", nargs=2, type=_finite, metavar=("X", "Y"), required=True)
     p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--seed", type=whole_number(0), default=0)
     p.add_argument("--quiet", action="store_true")
     _add_config(p)
     p.set_defaults(func=cmd_explore)

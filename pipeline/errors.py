@@ -8,6 +8,8 @@ into a notification.  Anything else that escapes is a bug in this project.
 
 from __future__ import annotations
 
+import argparse
+import sys
 from pathlib import Path
 
 
@@ -47,3 +49,26 @@ def read_text(path: str | Path, what: str) -> str:
         raise InputError(path, None, f"{what} file not found") from None
     except (OSError, UnicodeDecodeError) as e:
         raise InputError(path, None, f"cannot read {what}: {e}") from None
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse with one-line errors and exit status 2, naming the command whose arguments were wrong
+    (argparse prints its usage block first; subparsers inherit this class)."""
+
+    def error(self, message):
+        print(f"error: {self.prog}: {message} (see {self.prog} --help)", file=sys.stderr)
+        sys.exit(2)
+
+
+def whole_number(lo: int, hi: int | None = None):
+    """An argparse ``type`` accepting whole numbers in ``lo .. hi`` (no upper bound when None)."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if v < lo or (hi is not None and v > hi):
+            raise argparse.ArgumentTypeError(f"expected {lo} or more, got {v}" if hi is None
+                                             else f"expected {lo} .. {hi}, got {v}")
+        return v
+    return parse

@@ -234,6 +234,13 @@ def bilinear(grid: np.ndarray, geometry: GridGeometry, xy) -> np.ndarray:
 
 
 # =================================================================== generation
+def check_scenario(scenario: str) -> str:
+    """``scenario`` if it is one of :data:`SCENARIOS`, else an :class:`InputError` listing them."""
+    if scenario not in SCENARIOS:
+        raise InputError("scenario", scenario, f"unknown scenario {scenario!r}; known: {', '.join(SCENARIOS)}")
+    return scenario
+
+
 def make_world(scenario: str, seed: int = 0) -> World:
     """Generate a scenario's world, deterministically from ``seed``.
 
@@ -248,8 +255,7 @@ def make_world(scenario: str, seed: int = 0) -> World:
     InputError
         For an unknown scenario (the message lists the known ones).
     """
-    if scenario not in SCENARIOS:
-        raise InputError("scenario", scenario, f"unknown scenario {scenario!r}; known: {', '.join(SCENARIOS)}")
+    check_scenario(scenario)
     seed = int(seed)
     rng = np.random.default_rng([seed, SCENARIOS.index(scenario), 20261213])
     b = _Builder(rng)
