@@ -259,15 +259,12 @@ def _parse_pose(v, jpath, fieldname) -> np.ndarray:
     return T
 
 
-def _png_complete(fh) -> bool:
-    """Whether a PNG's chunks (after the signature) run on to an IEND chunk: each chunk's header is read
-    and its data and CRC skipped; a file cut short ends before IEND."""
-    fh.seek(0, 2)
-    size = fh.tell()
+def _png_complete(read, size: int) -> bool:
+    """Whether a PNG's chunks (after the signature) run on to a whole IEND chunk: each chunk's header is
+    read (``read(pos, n)`` -> bytes) and its data and CRC skipped; a file cut short ends before IEND."""
     pos = 8
     while pos + 8 <= size:
-        fh.seek(pos)
-        head = fh.read(8)
+        head = read(pos, 8)
         n = struct.unpack(">I", head[:4])[0]
         if head[4:8] == b"IEND":
             return pos + 12 + n <= size          # its CRC too
@@ -275,11 +272,10 @@ def _png_complete(fh) -> bool:
     return False
 
 
-def _jpeg_complete(fh) -> bool:
+def _jpeg_complete(data: bytes) -> bool:
     """Whether a JPEG has an end-of-image marker after its first start-of-scan: the marker segments
     before the scan (APPn, EXIF thumbnails with their own end marker, COM, tables) are skipped by their
     lengths, then the scan data (where 0xFF bytes are stuffed, so FF D9 is only the real end) searched."""
-    data = fh.read()
     pos, n = 2, len(data)
     while pos + 4 <= n:
         if data[pos] != 0xFF:
@@ -300,17 +296,35 @@ def _jpeg_complete(fh) -> bool:
     return False
 
 
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _truncated_bytes(data: bytes) -> bool:
+    """Whether the bytes of a PNG or JPEG file were cut short (see :func:`_truncated`)."""
+    if data[:8] == _PNG_SIGNATURE:
+        return not _png_complete(lambda pos, n: data[pos:pos + n], len(data))
+    if data[:3] == b"\xff\xd8\xff":
+        return not _jpeg_complete(data)
+    return False
+
+
 def _truncated(p: Path) -> bool:
     """Whether a PNG or JPEG file was cut short (a partial copy or download): its structure is walked to
     its end marker, which bytes appended after it (padding, a trailer) do not hide.  Checked before the
-    decoder, which decodes a cut JPEG with grey rows and says so only on stderr."""
+    decoder, which decodes a cut JPEG with grey rows and says so only on stderr.  A PNG's chunk headers
+    are read where they lie (the file is not read whole: this runs on every image when a recording opens)."""
     with open(p, "rb") as fh:
         head = fh.read(8)
-        fh.seek(0)
-        if head[:8] == b"\x89PNG\r\n\x1a\n":
-            return not _png_complete(fh)
+        if head == _PNG_SIGNATURE:
+            size = fh.seek(0, 2)
+
+            def read(pos, n):
+                fh.seek(pos)
+                return fh.read(n)
+            return not _png_complete(read, size)
         if head[:3] == b"\xff\xd8\xff":
-            return not _jpeg_complete(fh)
+            fh.seek(0)
+            return not _jpeg_complete(fh.read())
     return False
 
 
@@ -318,7 +332,7 @@ def _image_size_from_header(p: Path) -> tuple[int, int] | None:
     """(width, height) from a PNG header, or None when it is not a PNG."""
     with open(p, "rb") as fh:
         head = fh.read(33)
-    if len(head) >= 24 and head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+    if len(head) >= 24 and head[:8] == _PNG_SIGNATURE and head[12:16] == b"IHDR":
         w, h = struct.unpack(">II", head[16:24])
         bit_depth = head[24]
         if bit_depth != 8:
@@ -350,11 +364,12 @@ def _check_image_file(p: Path, camera: CameraModel, jpath, fieldname):
 
 def _read_image(p: Path, camera: CameraModel, grey: bool, fieldname: str | None = None) -> np.ndarray:
     try:
-        if _truncated(p):   # (changed since the recording was opened)
-            raise InputError(p, fieldname, "truncated image (it ends before its end marker)")
+        data = p.read_bytes()       # read once: checked, then decoded
     except OSError as e:
         raise InputError(p, fieldname, f"cannot read image: {e}") from None
-    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    if _truncated_bytes(data):      # (changed since the recording was opened)
+        raise InputError(p, fieldname, "truncated image (it ends before its end marker)")
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
     if img is None:
         raise InputError(p, fieldname, "not a readable image (corrupt or truncated)")
     if img.dtype != np.uint8:

@@ -116,7 +116,7 @@ def test_jpeg_cut_short_is_refused_even_with_a_thumbnail_end_marker_inside(tmp_p
 
     import cv2
 
-    from pipeline.recording import _truncated
+    from pipeline.recording import _truncated, _truncated_bytes
     img = cv2.GaussianBlur(np.random.default_rng(0).integers(0, 255, (96, 128), dtype=np.uint8), (5, 5), 2)
     main = cv2.imencode(".jpg", img)[1].tobytes()
     thumb = cv2.imencode(".jpg", img[::4, ::4])[1].tobytes()           # ends with its own FF D9
@@ -126,12 +126,12 @@ def test_jpeg_cut_short_is_refused_even_with_a_thumbnail_end_marker_inside(tmp_p
     for data, cut in ((jpg, False), (jpg + bytes(70_000), False), (jpg[:len(jpg) - 200], True),
                       (jpg[:len(app1) + 200], True)):
         p.write_bytes(data)
-        assert _truncated(p) is cut
+        assert _truncated(p) is cut and _truncated_bytes(data) is cut   # (opening, loading)
     png = cv2.imencode(".png", img)[1].tobytes()
     p = tmp_path / "a.png"
     for data, cut in ((png, False), (png + bytes(100), False), (png[:-1], True), (png[:len(png) // 2], True)):
         p.write_bytes(data)
-        assert _truncated(p) is cut
+        assert _truncated(p) is cut and _truncated_bytes(data) is cut   # (opening, loading)
 
 
 def test_16_bit_image_refused(tiny_recording):
