@@ -73,14 +73,7 @@ class _LRU(OrderedDict):
             self.move_to_end(key)
             return self[key]
         val = make()
-        self[key] = val
-        if self.max_bytes is not None:
-            self._sizes[key] = n = _nbytes(val)
-            self.bytes += n
-        while len(self) > self.size or (self.max_bytes is not None and self.bytes > self.max_bytes
-                                        and len(self) > 1):
-            old, _ = self.popitem(last=False)
-            self.bytes -= self._sizes.pop(old, 0)
+        self._put(key, val, self._size_of(val), keep=())
         return val
 
     def clear(self):
@@ -92,11 +85,20 @@ class _LRU(OrderedDict):
         """Add ``value`` if it fits beside the entries ``keep`` alone, evicting (oldest first) only
         entries not in ``keep``; returns whether it was added."""
         keep = {k for k in keep if k in self}
-        n = _nbytes(value) if self.max_bytes is not None else 0
+        n = self._size_of(value)
         if len(keep) + 1 > self.size or (self.max_bytes is not None and
                                          sum(self._sizes.get(k, 0) for k in keep) + n > self.max_bytes):
             return False
-        for old in [k for k in self if k not in keep]:        # oldest first
+        self._put(key, value, n, keep)
+        return True
+
+    def _size_of(self, value) -> int:
+        return _nbytes(value) if self.max_bytes is not None else 0
+
+    def _put(self, key, value, n: int, keep) -> None:
+        """Evict entries not in ``keep``, oldest first, until ``value`` (``n`` bytes) fits (or only it and
+        ``keep`` would be left: the newest entry is always kept), then add it."""
+        for old in [k for k in self if k not in keep]:
             if len(self) + 1 <= self.size and (self.max_bytes is None or self.bytes + n <= self.max_bytes):
                 break
             del self[old]
@@ -105,7 +107,6 @@ class _LRU(OrderedDict):
         if self.max_bytes is not None:
             self._sizes[key] = n
             self.bytes += n
-        return True
 
 
 def _nbytes(obj, depth: int = 0) -> int:
