@@ -23,6 +23,17 @@ from numba import njit
 _KW = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
 
 
+@njit(inline="always")
+def _floor(v):
+    """``math.floor`` of a finite float, as an int64, by truncation corrected below zero.
+
+    ``math.floor`` compiles to a library call per element that also blocks the loop's
+    other optimisations: it doubled the cost of the per-point loops here.
+    """
+    q = np.int64(v)
+    return q - np.int64(v < q)
+
+
 @njit(**_KW)
 def world_offsets(xyz, dvar, R, hs2, floor2):
     """Camera points -> world offsets from the camera, with height and horizontal variances.
@@ -115,8 +126,8 @@ def carve_keep(dx, dy, dz, var, res, hx, hy, reach, low_sigma, density_ratio, to
         t = (y * hxf - x * hyf) / max(along, eps)
         rho_a[i] = rho
         if along > eps and abs(t) <= mt and rho <= mr:
-            a = int(math.floor(t * inv_az))
-            r = int(math.floor(rho * inv_res))
+            a = _floor(t * inv_az)
+            r = _floor(rho * inv_res)
             fa[i] = a
             fr[i] = r
             ray[i] = -dz[i] / max(rho, eps)
@@ -130,35 +141,31 @@ def carve_keep(dx, dy, dz, var, res, hx, hy, reach, low_sigma, density_ratio, to
     cnt = np.zeros(nb, np.float64)
     s1 = np.zeros(nb, np.float64)
     s2 = np.zeros(nb, np.float64)
-    steep = np.empty(nb, np.float32)
-    shallow = np.empty(nb, np.float32)
+    steep = np.full(nb, -np.inf, np.float32)
+    shallow = np.full(nb, np.inf, np.float32)
     st = max(1, -(-n // stats_points))
     for i in range(0, n, st):
         if fr[i] < 0:
             continue
         b = (fa[i] - a_lo) * nr + fr[i]
         d = ray[i]
-        if cnt[b] == 0 or d > steep[b]:
-            steep[b] = d
-        if cnt[b] == 0 or d < shallow[b]:
-            shallow[b] = d
+        s = steep[b]                        # selects, not branches: the order of rays in a bin is random
+        steep[b] = d if d > s else s
+        s = shallow[b]
+        shallow[b] = d if d < s else s
         cnt[b] += 1.0
         s1[b] += d
         s2[b] += np.float64(d) * d
-    # the low rays of the dense bins beyond each bin, computed for the bins that hold points
+    # per bin (a bin's tests depend only on the bin): the low rays of the dense bins beyond it, the
+    # high rays of those just nearer; computed for every bin a point can fall in, holding
+    # subsample points or not
     lowest = -1e30
-    done = np.zeros(nb, np.bool_)
     reach_low = np.empty(nb, np.float32)
     reach_high = np.empty(nb, np.float32)
     near_range = np.empty(nb, np.float32)
-    keep = np.ones(n, np.bool_)
-    tol = f32(tol_m)
-    two = f32(2.0)
-    for i in range(n):
-        if fr[i] < 0:
-            continue
-        b = (fa[i] - a_lo) * nr + fr[i]
-        if not done[b]:
+    for row in range(a_hi - a_lo + 1):
+        for r in range(r_hi + 1):
+            b = row * nr + r
             need = density_ratio * cnt[b]
             best = lowest
             for j in range(1, reach + 1):
@@ -174,7 +181,8 @@ def carve_keep(dx, dy, dz, var, res, hx, hy, reach, low_sigma, density_ratio, to
             # inverse ratio (this bin is then a thin tail behind a surface, not the surface's own middle)
             need_h = cnt[b] / density_ratio if density_ratio > 0 else 0.0
             top = np.inf
-            for j in range(1, min(occluded_reach, fr[i]) + 1):
+            back = min(occluded_reach, r)
+            for j in range(1, back + 1):
                 c = cnt[b - j]
                 if c >= min_points and c >= need_h:
                     mu = s1[b - j] / c
@@ -184,13 +192,17 @@ def carve_keep(dx, dy, dz, var, res, hx, hy, reach, low_sigma, density_ratio, to
                         top = hi
             reach_high[b] = f32(top)
             # the tolerance is compared at the nearest of those bins' ranges (the most lenient)
-            near_range[b] = f32(max(fr[i] - min(occluded_reach, fr[i]) + 0.5, 0.5) * res)
-            done[b] = True
+            near_range[b] = f32(max(r - back + 0.5, 0.5) * res)
+    keep = np.ones(n, np.bool_)
+    tol = f32(tol_m)
+    two = f32(2.0)
+    for i in range(n):
+        if fr[i] < 0:
+            continue
+        b = (fa[i] - a_lo) * nr + fr[i]
         tol_i = tol + two * math.sqrt(var[i])
-        if dz[i] > -rho_a[i] * reach_low[b] + tol_i:
-            keep[i] = False
-        elif near_range[b] * (ray[i] - reach_high[b]) > tol_i:
-            keep[i] = False
+        keep[i] = not ((dz[i] > -rho_a[i] * reach_low[b] + tol_i)
+                       | (near_range[b] * (ray[i] - reach_high[b]) > tol_i))
     return keep
 
 
@@ -216,8 +228,8 @@ def cell_keys(dx, dy, dz, hvar, var, keep, tx, ty, tz, inv_res):
     for i in range(n):
         if use_keep and not keep[i]:
             continue
-        a = int(math.floor((dy[i] + tyf) * inv))
-        b = int(math.floor((dx[i] + txf) * inv))
+        a = _floor((dy[i] + tyf) * inv)
+        b = _floor((dx[i] + txf) * inv)
         gi[m] = a
         gj[m] = b
         i0 = min(i0, a)
@@ -241,27 +253,23 @@ def cell_keys(dx, dy, dz, hvar, var, keep, tx, ty, tz, inv_res):
 def cell_sums(key, z, var, hvar, n_bins):
     """Per-bin count and inverse-variance sums of the reduction (step 4 of :mod:`pipeline.elevation`).
 
-    Returns ``cnt, sw, swz, swzz, shv`` float64 (n_bins,): point count, sum of 1/var, of z/var,
-    of z^2/var, and of ``hvar`` (all zeros if ``hvar`` is empty).
+    Returns ``cnt, sw, swz, swzz, shv`` float64 (n_bins,) (strided views of one array): point
+    count, sum of 1/var, of z/var, of z^2/var, and of ``hvar`` (all zeros if ``hvar`` is empty).
     """
-    cnt = np.zeros(n_bins, np.float64)
-    sw = np.zeros(n_bins, np.float64)
-    swz = np.zeros(n_bins, np.float64)
-    swzz = np.zeros(n_bins, np.float64)
-    shv = np.zeros(n_bins, np.float64)
+    acc = np.zeros((n_bins, 5), np.float64)      # a bin's five sums side by side: one cache line per point
     use_h = hvar.shape[0] == key.shape[0]
     for i in range(key.shape[0]):
         k = key[i]
         w = 1.0 / np.float64(var[i])
         zz = np.float64(z[i])
         wz = w * zz
-        cnt[k] += 1.0
-        sw[k] += w
-        swz[k] += wz
-        swzz[k] += wz * zz
+        acc[k, 0] += 1.0
+        acc[k, 1] += w
+        acc[k, 2] += wz
+        acc[k, 3] += wz * zz
         if use_h:
-            shv[k] += hvar[i]
-    return cnt, sw, swz, swzz, shv
+            acc[k, 4] += hvar[i]
+    return acc[:, 0], acc[:, 1], acc[:, 2], acc[:, 3], acc[:, 4]
 
 
 @njit(**_KW)

@@ -375,6 +375,36 @@ def test_reduction_mean_for_one_surface_upper_cluster_for_two():
     assert vm[0] == pytest.approx(0.005 ** 2 / 4)
 
 
+def test_compiled_cell_keys_and_sums_equal_numpy():
+    """The per-point kernels against plain numpy: cells by floor (negative and exact-integer
+    coordinates included), per-cell counts and inverse-variance sums."""
+    from pipeline import _fusion_kernels as k
+    rng = np.random.default_rng(3)
+    n = 20_000
+    dx = rng.uniform(-7.3, 7.3, n).astype(np.float32)
+    dy = rng.uniform(-5.0, 9.0, n).astype(np.float32)
+    dx[:200] = np.round(dx[:200] * 20) / 20            # points exactly on cell borders
+    dy[:200] = -np.arange(200, dtype=np.float32) / 20
+    dz = rng.normal(0, 0.2, n).astype(np.float32)
+    hv = rng.uniform(1e-6, 1e-3, n).astype(np.float32)
+    var = rng.uniform(1e-6, 1e-3, n).astype(np.float32)
+    keep = rng.random(n) > 0.2
+    tx, ty, tz = -3.2, 1.7, 0.5
+    key, wz, hv_k, var_k, i0, j0, h, w = k.cell_keys(dx, dy, dz, hv, var, keep, tx, ty, tz, 20.0)
+    f32 = np.float32
+    gi = np.floor((dy[keep] + f32(ty)) * f32(20.0)).astype(np.int64)
+    gj = np.floor((dx[keep] + f32(tx)) * f32(20.0)).astype(np.int64)
+    assert (i0, j0, h, w) == (gi.min(), gj.min(), gi.max() - gi.min() + 1, gj.max() - gj.min() + 1)
+    assert np.array_equal(key, (gi - i0) * w + (gj - j0))
+    assert np.array_equal(wz, dz[keep] + f32(tz)) and np.array_equal(var_k, var[keep])
+    cnt, sw, swz, swzz, shv = k.cell_sums(key, wz, var_k, hv_k, h * w)
+    wgt = 1.0 / var_k.astype(np.float64)
+    z64 = wz.astype(np.float64)
+    assert np.array_equal(cnt, np.bincount(key, minlength=h * w))
+    for got, want in ((sw, wgt), (swz, wgt * z64), (swzz, wgt * z64 * z64), (shv, hv_k.astype(np.float64))):
+        assert np.allclose(got, np.bincount(key, weights=want, minlength=h * w), rtol=1e-12, atol=0)
+
+
 # ---------------------------------------------------------------- files
 def test_save_npz_layout(tmp_path):
     m = ElevationMapper()
