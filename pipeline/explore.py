@@ -48,7 +48,10 @@ Decisions after each plan
   the same point is proposed again, the unknown space within
   ``explore.exhausted_radius_m`` of it is declared out of sight (for the
   planner's own auxiliary points after looking 70 deg to either side), so the
-  frontier moves elsewhere.
+  frontier moves elsewhere.  When ``explore.goal_looks`` such places lie near
+  the goal with nothing mapped between them and it, and ground within the
+  robot radius of the goal is still unseen, the run ends ``no_path``: that
+  ground cannot be measured from where the rover can go (a drop's floor).
 * ``no_path``: not final at once.  The rover keeps a still-free current path
   (twice at most); drives to the reachable point nearest to the goal and looks
   at the goal from there; looks around (in-place turns, one capture each).
@@ -440,6 +443,36 @@ class _Products:
     ms: dict = field(default_factory=dict)
 
 
+def lowered_cells(cb) -> np.ndarray:
+    """bool (h, w): chessboard cells whose plane, at the cell centre, lies below the median of their
+    free 8-neighbours' (good ones if any, else poor ones); False where no neighbour is free.
+
+    A drop (a ditch, a hole) whose floor the cameras cannot see often maps as poorly measured
+    occupied cells only slightly below the ground around it: its rim can lie anywhere inside the
+    free neighbour, unlike the edge of an obstacle that stands up, which its own points measure.
+    """
+    cx, cy = cb.geometry.cell_centers()
+    pl = np.asarray(cb.plane, dtype=np.float64)
+    z = pl[..., 0] * cx + pl[..., 1] * cy + pl[..., 2]
+    good = _neighbour_median(z, cb.cls == TerrainClass.FREE_GOOD)
+    free = _neighbour_median(z, np.isin(cb.cls, (TerrainClass.FREE_GOOD, TerrainClass.FREE_POOR)))
+    ref = np.where(np.isfinite(good), good, free)
+    with np.errstate(invalid="ignore"):
+        return z < ref                                   # NaN (no free neighbour, no plane): False
+
+
+def _neighbour_median(z: np.ndarray, use: np.ndarray) -> np.ndarray:
+    """Median of ``z`` over each cell's 8-neighbours where ``use`` (and z finite); NaN where none."""
+    h, w = z.shape
+    zp = np.pad(np.where(use & np.isfinite(z), z, np.nan), 1, constant_values=np.nan)
+    nb = np.stack([zp[1 + di:1 + di + h, 1 + dj:1 + dj + w] for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj])
+    out = np.full((h, w), np.nan)
+    has = np.isfinite(nb).any(axis=0)
+    if has.any():
+        out[has] = np.nanmedian(nb[:, has], axis=0)
+    return out
+
+
 # =========================================================== explorer
 class Explorer:
     """Closed-loop exploration of one simulated world.
@@ -685,7 +718,7 @@ class Explorer:
         ms["terrain"] = _ms(t0)
         t0 = time.perf_counter()
         occ = build_occupancy(cb, p, robot_xy=self.pose[:2], visited_xy=self._visited_xy())
-        occ = self._with_margin(occ)
+        occ = self._with_margin(occ, cb)
         ms["occupancy"] = _ms(t0)
         t0 = time.perf_counter()
         dec = decompose(~occ.occupied, occ.geometry)
@@ -696,7 +729,7 @@ class Explorer:
         rc = ClearanceMap(raw, occ.geometry, outside_blocked=False) if raw is not None else None
         return _Products(emap, cb, occ, dec, rc, ms)
 
-    def _with_margin(self, occ):
+    def _with_margin(self, occ, cb=None):
         """Occupancy with ``explore.safety_margin_m`` more inflation, holes filled again.
 
         ``build_occupancy`` inflates by the true radius (and clears visited
@@ -719,9 +752,14 @@ class Explorer:
             cc = getattr(occ, "cell_cls", None)
             H, W = unk.shape
             if cc is not None and H % cc.shape[0] == 0 and H // cc.shape[0] * cc.shape[1] == W:
-                # not poorly measured obstacles (yellow): their edge is measured by their points
+                # not poorly measured obstacles (yellow) that stand up from their free neighbours: their
+                # edge is measured by their points; a yellow cell lying lower than them (the end of a
+                # ditch) keeps the margin, its rim is not where its points are (field, seed 101)
                 k = H // cc.shape[0]
-                unk &= ~np.repeat(np.repeat(cc == TerrainClass.OCCUPIED_POOR, k, axis=0), k, axis=1)
+                upstanding = cc == TerrainClass.OCCUPIED_POOR
+                if cb is not None and cb.plane.shape[:2] == cc.shape:
+                    upstanding &= ~lowered_cells(cb)
+                unk &= ~np.repeat(np.repeat(upstanding, k, axis=0), k, axis=1)
             if unk.any():
                 free &= ndimage.distance_transform_edt(~unk) * occ.geometry.resolution_m > r + um
         if not free.any():
@@ -1204,7 +1242,7 @@ class Explorer:
         tgt = self._plan.target
         at_target = tgt is not None and math.hypot(self.pose[0] - tgt[0], self.pose[1] - tgt[1]) <= 0.2
         if self._plan.status == "auxiliary" and (at_target or self._tracker.length_m < 0.05):
-            return self._at_auxiliary(adopted)
+            return self._at_auxiliary(adopted, prod.occupancy)
         self._stuck = 0
         what = self._drive()
         if what == "end" and self._plan.status == "auxiliary" and not self._at_goal():
@@ -1217,7 +1255,7 @@ class Explorer:
             return "stopped: a mapped obstacle ahead", adopted
         return {"end": "path end", "capture": "drove to the next capture"}.get(what, what), adopted
 
-    def _at_auxiliary(self, adopted: bool) -> tuple[str, bool]:
+    def _at_auxiliary(self, adopted: bool, occ=None) -> tuple[str, bool]:
         """The rover stands at the proposed auxiliary point: look toward the goal, then around.
 
         First visit: turn toward the goal (the next capture looks that way).
@@ -1225,7 +1263,9 @@ class Explorer:
         unknown space within ``explore.exhausted_radius_m`` of this point is
         declared explored (it cannot be seen from here: behind obstacles), so
         the planner's frontier moves elsewhere.  If the planner still insists
-        on the same point the run ends ``no_path``.
+        on the same point the run ends ``no_path``.  So does a goal whose
+        surroundings stay unseen from ``explore.goal_looks`` such places around
+        it (:meth:`_goal_unseeable`).
         """
         ep = self.params.explore
         if not self._near(self.pose[:2], self._looked_from, 0.3):
@@ -1236,6 +1276,10 @@ class Explorer:
             # a frontier target looked at and proposed again: its unknown space is out of sight from here
             self._exhausted.append(self.pose[:2])
             self._stuck = 0
+            why = self._goal_unseeable(occ)
+            if why:
+                self._finish("no_path", why)
+                return "no_path", adopted
             return "at the frontier point again; the unseen space around here is out of sight", adopted
         self._stuck += 1
         if self._stuck <= 2:
@@ -1243,6 +1287,10 @@ class Explorer:
             return f"no new auxiliary point; looking aside ({self._stuck}/2)", adopted
         if self._stuck <= 4:
             self._exhausted.append(self.pose[:2])
+            why = self._goal_unseeable(occ)
+            if why:
+                self._finish("no_path", why)
+                return "no_path", adopted
             self._turn_to(self._goal_yaw())
             return "no new auxiliary point; the unseen space around here is out of sight", adopted
         d = math.hypot(self.pose[0] - self.goal[0], self.pose[1] - self.goal[1])
@@ -1251,6 +1299,61 @@ class Explorer:
                      "point): it is unreachable from the explored free space")
         del ep
         return "no_path", adopted
+
+    def _goal_unseeable(self, occ) -> str | None:
+        """Why the goal's surroundings cannot be measured from where the rover can go, or None.
+
+        Unseen (unknown or poorly measured) map cells within the robot radius (plus a cell) of
+        the goal stop any plan from arriving; once ``explore.goal_looks`` places at least 0.3 m
+        apart, each within ``sight_distance_m + exhausted_radius_m`` of the goal, were looked
+        from and declared out of sight, with no mapped obstacle (measured obstacle cells, red
+        or yellow) on the straight line to the goal, those cells are taken as unmeasurable (the
+        floor of a drop beside the goal, say) instead of sending the rover round ever farther
+        frontiers (field, seed 0, goal (5.26, 0.62): 150 cycles to the budget).
+        """
+        need = int(self.params.explore.goal_looks)
+        if need <= 0 or occ is None or getattr(occ, "unknown", None) is None:
+            return None
+        g = occ.geometry
+        res = g.resolution_m
+        r = self.params.planning.robot_radius_m + res
+        n = int(math.ceil(r / res))
+        gi, gj = (int(v) for v in g.world_to_index(np.asarray(self.goal, dtype=np.float64)))
+        i0, i1, j0, j1 = max(0, gi - n), min(g.shape[0], gi + n + 1), max(0, gj - n), min(g.shape[1], gj + n + 1)
+        if i0 >= i1 or j0 >= j1:
+            return None
+        ii, jj = np.mgrid[i0:i1, j0:j1]
+        cxy = g.index_to_world(ii.ravel(), jj.ravel())
+        near = np.hypot(cxy[:, 0] - self.goal[0], cxy[:, 1] - self.goal[1]) <= r
+        if not np.asarray(occ.unknown, dtype=bool)[ii.ravel()[near], jj.ravel()[near]].any():
+            return None
+        obst = np.asarray(occ.raw, dtype=bool) & ~np.asarray(occ.unknown, dtype=bool)
+        cc = getattr(occ, "cell_cls", None)
+        if cc is not None and g.shape[0] % cc.shape[0] == 0:
+            k = g.shape[0] // cc.shape[0]
+            if cc.shape[1] * k == g.shape[1]:
+                obst |= np.repeat(np.repeat(cc == TerrainClass.OCCUPIED_POOR, k, axis=0), k, axis=1)
+        reach = self.params.planning.sight_distance_m + self.params.explore.exhausted_radius_m
+        goal = np.asarray(self.goal, dtype=np.float64)
+        places: list[np.ndarray] = []
+        for p in self._exhausted:
+            p = np.asarray(p, dtype=np.float64)
+            d = float(np.hypot(*(goal - p)))
+            if d > reach or any(np.hypot(*(p - q)) < 0.3 for q in places):
+                continue
+            # the line to the goal, up to the robot radius before it, crosses no mapped obstacle
+            s = np.linspace(0.0, max(d - r, 0.0) / max(d, 1e-9), max(2, int(d / (0.5 * res)) + 1))
+            pi, pj = g.world_to_index(p[None, :] + s[:, None] * (goal - p)[None, :])
+            inside = (pi >= 0) & (pi < g.shape[0]) & (pj >= 0) & (pj < g.shape[1])
+            if obst[pi[inside], pj[inside]].any():
+                continue
+            places.append(p)
+        if len(places) < need:
+            return None
+        where = ", ".join(f"({q[0]:.2f}, {q[1]:.2f})" for q in places)
+        return (f"the ground within {r:.2f} m of the goal stays unseen after looking at it from {len(places)} "
+                f"places within {reach:.2f} m of it ({where}) with nothing mapped in between: it cannot be "
+                "measured from where the rover can go (a drop's floor, say), so the goal cannot be reached safely")
 
     def _on_no_path(self, plan, prod) -> tuple[str, bool]:
         """``no_path`` is not final at once (cold start, a goal in a false obstacle band, ...).

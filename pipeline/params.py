@@ -213,9 +213,15 @@ class ExploreParams:
                                   "point when the cell's rover->cell->goal cost on the optimistic map (unknown "
                                   "counted free) is lower by this much, metres", min=0, max=100)
     unknown_margin_m: float = _f(0.2, "margin kept from unknown and poorly measured free map cells (instead of "
-                                 "safety_margin_m, when larger; poorly measured obstacle cells keep "
-                                 "safety_margin_m): an unseen edge such as a ditch rim can lie anywhere inside "
-                                 "the neighbouring chessboard cell, metres", min=0, max=2)
+                                 "safety_margin_m, when larger; poorly measured obstacle cells standing up "
+                                 "from their free neighbours keep safety_margin_m): an unseen edge such as a "
+                                 "ditch rim can lie anywhere inside the neighbouring chessboard cell, metres",
+                                 min=0, max=2)
+    goal_looks: int = _f(2, "places (auxiliary points looked from, out of sight from there, with no mapped "
+                         "obstacle between them and the goal, within sight_distance_m + exhausted_radius_m of "
+                         "the goal) after which unseen ground within the robot radius of the goal ends the "
+                         "run no_path: it cannot be measured from where the rover can go; 0 never",
+                         min=0, max=100)
     enclosed_cycles: int = _f(3, "consecutive cycles the optimistic map (unknown counted free) must show the "
                               "goal enclosed by well-measured obstacles before that overrules the planner's "
                               "auxiliary point with no_path", min=1, max=1000)

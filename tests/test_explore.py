@@ -156,3 +156,47 @@ def test_explore_cli_writes_a_valid_recording_and_summary(tmp_path):
     # a goal outside the world is a user's mistake: exit 2, one line, no traceback
     bad = _run("explore", "field", "--goal", "50", "0", "--out", str(tmp_path / "bad"), "--quiet")
     assert bad.returncode == 2 and "--goal" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_lowered_cells_mark_a_drop_not_an_upstanding_obstacle():
+    from pipeline.elevation import ElevationMap
+    from pipeline.explore import lowered_cells
+    from pipeline.params import TerrainParams
+    from pipeline.terrain import build_chessboard
+    res = 0.05
+    g = GridGeometry((0.0, 0.0), res, (48, 48))            # 12 x 12 chessboard cells of 0.2 m
+    z = np.zeros(g.shape, np.float32)
+    z[16:24, 16:24] = -0.04                                 # a shallow-looking drop, 2 x 2 cells
+    z[32:40, 8:16] = 0.30                                   # a box, 2 x 2 cells
+    ones = np.ones(g.shape, np.float32)
+    cb = build_chessboard(ElevationMap(geometry=g, height=z, variance=1e-4 * ones, veridicity=ones),
+                          TerrainParams())
+    low = lowered_cells(cb)
+    assert low[4:6, 4:6].all()                              # the drop's cells lie below their free ring
+    assert not low[8:10, 2:4].any()                         # the box stands up
+    assert not (low & ~np.pad(np.ones((2, 2), bool), ((4, 6), (4, 6)))).any()   # nothing else, flat ground included
+
+
+def test_no_collision_beside_the_end_of_a_ditch_whose_floor_is_hidden():
+    """field, seed 101, full-size stereo: the rover passes the end of a ditch mapped as poorly measured
+    occupied cells barely below the ground; with only the obstacle margin it grazed the true rim
+    (24 ground-truth collision steps), the unknown margin keeps it clear."""
+    world = make_world("field", 101)
+    ex = Explorer(world, None, Params(), seed=101)          # as python -m pipeline explore field --seed 101
+    ex.run()
+    s = ex.summary()
+    assert s["status"] == "reached", s["reason"]
+    assert s["collisions"] == 0, ex.collision_steps[:3]
+
+
+def test_a_goal_beside_a_drop_whose_floor_stays_unseen_ends_no_path_with_the_reason():
+    """field, seed 0: the goal lies 0.16 m from a ditch whose floor no camera pose reaches (the ground
+    truth has no collision-free path to it).  Looked at from two places near it, the run ends
+    no_path, naming them, instead of touring ever farther frontiers until the cycle budget (150)."""
+    world = make_world("field", 0)
+    ex = Explorer(world, (5.26, 0.62), Params(), seed=0)
+    ex.run()
+    s = ex.summary()
+    assert s["shortest_m"] is None                          # truly unreachable
+    assert s["status"] == "no_path" and "stays unseen" in s["reason"], s["reason"]
+    assert s["cycles"] <= 40 and s["collisions"] == 0
