@@ -273,6 +273,34 @@ def cell_sums(key, z, var, hvar, n_bins):
 
 
 @njit(**_KW)
+def neighbour_step(bins, z, h, w):
+    """Largest ``|z - z_neighbour|`` over the 4-neighbours of each occupied bin of an (h, w) box
+    (step 4, steep relief); 0 for a bin with no occupied neighbour.  ``bins`` int64 (M,) distinct,
+    ``z`` float64 (M,).  Returns float64 (M,).
+    """
+    d = np.full(h * w, np.nan)
+    for k in range(bins.shape[0]):
+        d[bins[k]] = z[k]
+    out = np.zeros(bins.shape[0])
+    for k in range(bins.shape[0]):
+        b = bins[k]
+        r = b // w
+        c = b - r * w
+        zc = z[k]
+        g = 0.0
+        if r > 0 and d[b - w] == d[b - w]:
+            g = max(g, abs(zc - d[b - w]))
+        if r < h - 1 and d[b + w] == d[b + w]:
+            g = max(g, abs(zc - d[b + w]))
+        if c > 0 and d[b - 1] == d[b - 1]:
+            g = max(g, abs(zc - d[b - 1]))
+        if c < w - 1 and d[b + 1] == d[b + 1]:
+            g = max(g, abs(zc - d[b + 1]))
+        out[k] = g
+    return out
+
+
+@njit(**_KW)
 def upper_cluster(key, z, var, slot, mu, n_mixed):
     """Sums of the upper cluster of each mixed bin (step 4): points above ``(mu + max) / 2``.
 

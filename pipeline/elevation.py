@@ -385,16 +385,9 @@ def _edge_variance(hvar_sum, cnt, bins, z_m, h, w, res, p) -> np.ndarray:
     float64 (M,)
         Variance to add to each bin's measurement, m^2 (0 on gentle relief).
     """
-    nb = h * w
     hv = hvar_sum / cnt
-    dense = np.full((h + 2, w + 2), np.nan)
-    d = np.full(nb, np.nan)
-    d[bins] = z_m
-    dense[1:-1, 1:-1] = d.reshape(h, w)
-    c = dense[1:-1, 1:-1]
-    g = np.fmax(np.fmax(np.abs(c - dense[:-2, 1:-1]), np.abs(c - dense[2:, 1:-1])),
-                np.fmax(np.abs(c - dense[1:-1, :-2]), np.abs(c - dense[1:-1, 2:])))
-    g = np.nan_to_num(g.reshape(-1)[bins] / res, nan=0.0)
+    g = _k.neighbour_step(np.ascontiguousarray(bins, dtype=np.int64), np.ascontiguousarray(z_m, dtype=np.float64),
+                          int(h), int(w)) / res
     excess = np.maximum(g * g - p.horizontal_slope ** 2, 0.0)
     return hv * excess / np.minimum(cnt, p.independent_points)
 

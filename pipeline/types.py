@@ -54,8 +54,13 @@ def is_rigid(T, tol: float = 1e-4) -> bool:
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         return False
     R = T[:3, :3]
-    return (np.allclose(R @ R.T, np.eye(3), atol=tol) and abs(np.linalg.det(R) - 1.0) < tol
-            and np.allclose(T[3], [0, 0, 0, 1], atol=tol))
+    # plain max-abs tests: np.allclose costs ~25 us a call, and this runs once per fused frame
+    return bool(np.abs(R @ R.T - _EYE3).max() <= tol and abs(np.linalg.det(R) - 1.0) < tol
+                and np.abs(T[3] - _LAST_ROW).max() <= tol)
+
+
+_EYE3 = np.eye(3)
+_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
 
 
 def transform_points(T, pts) -> np.ndarray:

@@ -403,6 +403,15 @@ def test_compiled_cell_keys_and_sums_equal_numpy():
     assert np.array_equal(cnt, np.bincount(key, minlength=h * w))
     for got, want in ((sw, wgt), (swz, wgt * z64), (swzz, wgt * z64 * z64), (shv, hv_k.astype(np.float64))):
         assert np.allclose(got, np.bincount(key, weights=want, minlength=h * w), rtol=1e-12, atol=0)
+    # steep-relief gradient: largest step to an occupied 4-neighbour, box edges included (0 if none)
+    bins = np.flatnonzero(cnt)
+    zb = swz[bins] / sw[bins]
+    dense = np.full((h + 2, w + 2), np.nan)
+    dense[1:-1, 1:-1].flat[bins] = zb
+    c = dense[1:-1, 1:-1]
+    want = np.fmax.reduce(np.abs(np.stack([c - dense[:-2, 1:-1], c - dense[2:, 1:-1], c - dense[1:-1, :-2],
+                                           c - dense[1:-1, 2:]])), axis=0).flat[bins]
+    assert np.array_equal(k.neighbour_step(bins, zb, h, w), np.nan_to_num(want, nan=0.0))
 
 
 # ---------------------------------------------------------------- files
