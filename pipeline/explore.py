@@ -48,10 +48,13 @@ Decisions after each plan
   the same point is proposed again, the unknown space within
   ``explore.exhausted_radius_m`` of it is declared out of sight (for the
   planner's own auxiliary points after looking 70 deg to either side), so the
-  frontier moves elsewhere.  When ``explore.goal_looks`` such places lie near
-  the goal with nothing mapped between them and it, and ground within the
-  robot radius of the goal is still unseen, the run ends ``no_path``: that
-  ground cannot be measured from where the rover can go (a drop's floor).
+  frontier moves elsewhere.  With ``explore.goal_looks`` > 0 (off by
+  default), when that many such places lie near the goal with nothing mapped
+  between them and it, and ground within the robot radius (plus a map cell)
+  of the goal is still unknown or poorly measured, the run ends ``no_path``:
+  that ground cannot be measured from where the rover can go (a drop's floor;
+  but a poorly measured patch of flat ground looks the same, which is why it
+  is off).
 * ``no_path``: not final at once.  The rover keeps a still-free current path
   (twice at most); drives to the reachable point nearest to the goal and looks
   at the goal from there; looks around (in-place turns, one capture each).
@@ -757,8 +760,16 @@ class Explorer:
                 # ditch) keeps the margin, its rim is not where its points are (field, seed 101)
                 k = H // cc.shape[0]
                 upstanding = cc == TerrainClass.OCCUPIED_POOR
-                if cb is not None and cb.plane.shape[:2] == cc.shape:
-                    upstanding &= ~lowered_cells(cb)
+                if cb is not None:
+                    # the occupancy's cell layer is the chessboard extended by unknown cells (robot, footprints)
+                    cs = cb.geometry.resolution_m
+                    top = int(round((cb.geometry.origin_xy[1] - occ.geometry.origin_xy[1]) / cs))
+                    left = int(round((cb.geometry.origin_xy[0] - occ.geometry.origin_xy[0]) / cs))
+                    h, w = cb.cls.shape
+                    if 0 <= top and top + h <= cc.shape[0] and 0 <= left and left + w <= cc.shape[1]:
+                        low = np.zeros(cc.shape, bool)
+                        low[top:top + h, left:left + w] = lowered_cells(cb)
+                        upstanding &= ~low
                 unk &= ~np.repeat(np.repeat(upstanding, k, axis=0), k, axis=1)
             if unk.any():
                 free &= ndimage.distance_transform_edt(~unk) * occ.geometry.resolution_m > r + um
@@ -1351,9 +1362,10 @@ class Explorer:
         if len(places) < need:
             return None
         where = ", ".join(f"({q[0]:.2f}, {q[1]:.2f})" for q in places)
-        return (f"the ground within {r:.2f} m of the goal stays unseen after looking at it from {len(places)} "
-                f"places within {reach:.2f} m of it ({where}) with nothing mapped in between: it cannot be "
-                "measured from where the rover can go (a drop's floor, say), so the goal cannot be reached safely")
+        return (f"the ground within {r:.2f} m of the goal stays unseen or poorly measured after looking at it "
+                f"from {len(places)} places within {reach:.2f} m of it ({where}) with nothing mapped in between: "
+                "it cannot be measured from where the rover can go (a drop's floor, say), so the goal cannot be "
+                "reached safely")
 
     def _on_no_path(self, plan, prod) -> tuple[str, bool]:
         """``no_path`` is not final at once (cold start, a goal in a false obstacle band, ...).

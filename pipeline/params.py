@@ -217,10 +217,12 @@ class ExploreParams:
                                  "from their free neighbours keep safety_margin_m): an unseen edge such as a "
                                  "ditch rim can lie anywhere inside the neighbouring chessboard cell, metres",
                                  min=0, max=2)
-    goal_looks: int = _f(2, "places (auxiliary points looked from, out of sight from there, with no mapped "
+    goal_looks: int = _f(0, "places (auxiliary points looked from, out of sight from there, with no mapped "
                          "obstacle between them and the goal, within sight_distance_m + exhausted_radius_m of "
-                         "the goal) after which unseen ground within the robot radius of the goal ends the "
-                         "run no_path: it cannot be measured from where the rover can go; 0 never",
+                         "the goal) after which unknown or poorly measured ground within the robot radius "
+                         "(plus a map cell) of the goal ends the run no_path: it cannot be measured from where "
+                         "the rover can go; 0 never (the default: with 2, kerb seed 204 ended no_path 0.88 m "
+                         "from a reachable goal, beside a poorly measured patch of flat ground)",
                          min=0, max=100)
     enclosed_cycles: int = _f(3, "consecutive cycles the optimistic map (unknown counted free) must show the "
                               "goal enclosed by well-measured obstacles before that overrules the planner's "

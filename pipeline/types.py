@@ -54,9 +54,10 @@ def is_rigid(T, tol: float = 1e-4) -> bool:
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         return False
     R = T[:3, :3]
-    # plain max-abs tests: np.allclose costs ~25 us a call, and this runs once per fused frame
-    return bool(np.abs(R @ R.T - _EYE3).max() <= tol and abs(np.linalg.det(R) - 1.0) < tol
-                and np.abs(T[3] - _LAST_ROW).max() <= tol)
+    # np.allclose's test (|a - b| <= atol + 1e-5 |b|) written out: np.allclose costs ~25 us a call,
+    # and this runs once per fused frame
+    return bool(np.all(np.abs(R @ R.T - _EYE3) <= tol + 1e-5 * _EYE3) and abs(np.linalg.det(R) - 1.0) < tol
+                and np.all(np.abs(T[3] - _LAST_ROW) <= tol + 1e-5 * _LAST_ROW))
 
 
 _EYE3 = np.eye(3)

@@ -191,12 +191,45 @@ def test_no_collision_beside_the_end_of_a_ditch_whose_floor_is_hidden():
 
 def test_a_goal_beside_a_drop_whose_floor_stays_unseen_ends_no_path_with_the_reason():
     """field, seed 0: the goal lies 0.16 m from a ditch whose floor no camera pose reaches (the ground
-    truth has no collision-free path to it).  Looked at from two places near it, the run ends
-    no_path, naming them, instead of touring ever farther frontiers until the cycle budget (150)."""
+    truth has no collision-free path to it).  With explore.goal_looks = 2 (off by default), looked at
+    from two places near it, the run ends no_path, naming them, instead of touring ever farther
+    frontiers until the cycle budget (150)."""
     world = make_world("field", 0)
-    ex = Explorer(world, (5.26, 0.62), Params(), seed=0)
+    ex = Explorer(world, (5.26, 0.62), Params().with_override("explore.goal_looks=2"), seed=0)
     ex.run()
     s = ex.summary()
     assert s["shortest_m"] is None                          # truly unreachable
-    assert s["status"] == "no_path" and "stays unseen" in s["reason"], s["reason"]
+    assert s["status"] == "no_path" and "stays unseen or poorly measured" in s["reason"], s["reason"]
     assert s["cycles"] <= 40 and s["collisions"] == 0
+
+
+@pytest.mark.parametrize("step", [-0.15, 0.15], ids=["drop", "box"])
+def test_margin_from_a_poorly_measured_drop_is_the_unknown_margin_on_an_extended_grid(step):
+    """A yellow (occupied, poor) block lying below the ground keeps explore.unknown_margin_m, one
+    standing up keeps safety_margin_m, also when the occupancy grid is the chessboard extended
+    to hold the rover (the usual case in a run: the start lies in the blind zone)."""
+    from pipeline.elevation import ElevationMap
+    from pipeline.occupancy import build_occupancy
+    from pipeline.terrain import TerrainClass, build_chessboard
+    p = Params()
+    res = 0.05
+    g = GridGeometry((0.0, 0.0), res, (60, 80))                        # 4 x 3 m, chessboard cells of 0.2 m
+    z = np.zeros(g.shape, np.float32)
+    ver = np.ones(g.shape, np.float32)
+    blk = (slice(24, 32), slice(32, 40))                               # x 1.6-2.0, y 1.2-1.6
+    z[blk] = step
+    z[24:32, 32:34] = z[24:32, 36:38] = 0.0                            # part ground: the cells fail h_max
+    ver[blk] = 0.1
+    cb = build_chessboard(ElevationMap(geometry=g, height=z, variance=np.full(g.shape, 1e-4, np.float32),
+                                       veridicity=ver), p.terrain)
+    assert (cb.cls[6:8, 8:10] == TerrainClass.OCCUPIED_POOR).all()
+    robot = (1.8, 0.8)
+    occ = build_occupancy(cb, p, robot_xy=robot, visited_xy=np.array([[-0.6, -0.4]]))
+    assert occ.cell_cls.shape != cb.cls.shape                          # extended for the footprint
+    ex = Explorer(_enclosed_world(), (3.5, 2.5), p)
+    ex.pose = (robot[0], robot[1], 0.0)
+    m = ex._with_margin(occ, cb)
+    # a cell 0.40 m below the block's lower edge (y = 1.2): inside r + unknown margin (0.45), outside
+    # r + safety margin (0.33)
+    i, j = (int(v) for v in occ.geometry.world_to_index(np.array([1.8, 1.2 - 0.40])))
+    assert bool(m.occupied[i, j]) == (step < 0)
