@@ -134,7 +134,7 @@ from scipy.sparse import csgraph
 from pipeline.control import ClearanceMap, PurePursuit, turn_command, unicycle_step
 from pipeline.errors import InputError
 from pipeline.grid import GridGeometry
-from pipeline.occupancy import FOUR_CONNECTED
+from pipeline.occupancy import FOUR_CONNECTED, _up
 from pipeline.params import Params
 from pipeline.terrain import TerrainClass
 
@@ -476,6 +476,27 @@ def _neighbour_median(z: np.ndarray, use: np.ndarray) -> np.ndarray:
     return out
 
 
+def _cells_on_map(occ, cells: np.ndarray):
+    """A mask over the occupancy's cell layer (``cell_cls``) on its map cells, or None when there is
+    no cell layer or it does not tile the map."""
+    cc = getattr(occ, "cell_cls", None)
+    H, W = occ.geometry.shape
+    if cc is None or cells.shape != cc.shape or H % cc.shape[0] or (H // cc.shape[0]) * cc.shape[1] != W:
+        return None
+    return _up(cells, H // cc.shape[0])
+
+
+def _lowered_on_cells(occ) -> np.ndarray:
+    """:func:`lowered_cells` of the occupancy's chessboard, on its (extended) cell layer."""
+    low = np.zeros(occ.cell_cls.shape, bool)
+    cb = getattr(occ, "chessboard", None)
+    if cb is not None:
+        di, dj = occ.cell_offset
+        h, w = cb.cls.shape
+        low[di:di + h, dj:dj + w] = lowered_cells(cb)
+    return low
+
+
 # =========================================================== explorer
 class Explorer:
     """Closed-loop exploration of one simulated world.
@@ -721,7 +742,7 @@ class Explorer:
         ms["terrain"] = _ms(t0)
         t0 = time.perf_counter()
         occ = build_occupancy(cb, p, robot_xy=self.pose[:2], visited_xy=self._visited_xy())
-        occ = self._with_margin(occ, cb)
+        occ = self._with_margin(occ)
         ms["occupancy"] = _ms(t0)
         t0 = time.perf_counter()
         dec = decompose(~occ.occupied, occ.geometry)
@@ -732,7 +753,7 @@ class Explorer:
         rc = ClearanceMap(raw, occ.geometry, outside_blocked=False) if raw is not None else None
         return _Products(emap, cb, occ, dec, rc, ms)
 
-    def _with_margin(self, occ, cb=None):
+    def _with_margin(self, occ):
         """Occupancy with ``explore.safety_margin_m`` more inflation, holes filled again.
 
         ``build_occupancy`` inflates by the true radius (and clears visited
@@ -753,24 +774,13 @@ class Explorer:
             # hidden from the camera is only known to the chessboard cell size): keep more room
             unk = np.asarray(unk, dtype=bool) & np.asarray(occ.raw, dtype=bool)
             cc = getattr(occ, "cell_cls", None)
-            H, W = unk.shape
-            if cc is not None and H % cc.shape[0] == 0 and H // cc.shape[0] * cc.shape[1] == W:
+            if cc is not None:
                 # not poorly measured obstacles (yellow) that stand up from their free neighbours: their
                 # edge is measured by their points; a yellow cell lying lower than them (the end of a
-                # ditch) keeps the margin, its rim is not where its points are (field, seed 101)
-                k = H // cc.shape[0]
-                upstanding = cc == TerrainClass.OCCUPIED_POOR
-                if cb is not None:
-                    # the occupancy's cell layer is the chessboard extended by unknown cells (robot, footprints)
-                    cs = cb.geometry.resolution_m
-                    top = int(round((cb.geometry.origin_xy[1] - occ.geometry.origin_xy[1]) / cs))
-                    left = int(round((cb.geometry.origin_xy[0] - occ.geometry.origin_xy[0]) / cs))
-                    h, w = cb.cls.shape
-                    if 0 <= top and top + h <= cc.shape[0] and 0 <= left and left + w <= cc.shape[1]:
-                        low = np.zeros(cc.shape, bool)
-                        low[top:top + h, left:left + w] = lowered_cells(cb)
-                        upstanding &= ~low
-                unk &= ~np.repeat(np.repeat(upstanding, k, axis=0), k, axis=1)
+                # ditch) keeps the margin, its rim is not where its points are (field, seeds 101, 203)
+                upstanding = _cells_on_map(occ, (cc == TerrainClass.OCCUPIED_POOR) & ~_lowered_on_cells(occ))
+                if upstanding is not None:
+                    unk &= ~upstanding
             if unk.any():
                 free &= ndimage.distance_transform_edt(~unk) * occ.geometry.resolution_m > r + um
         if not free.any():
@@ -835,9 +845,8 @@ class Explorer:
         if cc is not None and poor_obstacles:
             # poorly measured obstacle cells (yellow) are unknown to the planner but most likely
             # obstacles: the optimistic map keeps them (a wall seen only from afar is yellow)
-            k = H // cc.shape[0]
-            if k >= 1 and cc.shape[0] * k == H and cc.shape[1] * k == W:
-                poor_obst = np.repeat(np.repeat(cc == TerrainClass.OCCUPIED_POOR, k, axis=0), k, axis=1)
+            poor_obst = _cells_on_map(occ, cc == TerrainClass.OCCUPIED_POOR)
+            if poor_obst is not None:
                 fp = getattr(occ, "footprint", None)
                 if fp is not None:
                     poor_obst &= ~np.asarray(fp, dtype=bool)
@@ -1340,10 +1349,10 @@ class Explorer:
             return None
         obst = np.asarray(occ.raw, dtype=bool) & ~np.asarray(occ.unknown, dtype=bool)
         cc = getattr(occ, "cell_cls", None)
-        if cc is not None and g.shape[0] % cc.shape[0] == 0:
-            k = g.shape[0] // cc.shape[0]
-            if cc.shape[1] * k == g.shape[1]:
-                obst |= np.repeat(np.repeat(cc == TerrainClass.OCCUPIED_POOR, k, axis=0), k, axis=1)
+        if cc is not None:
+            yellow = _cells_on_map(occ, cc == TerrainClass.OCCUPIED_POOR)
+            if yellow is not None:
+                obst |= yellow
         reach = self.params.planning.sight_distance_m + self.params.explore.exhausted_radius_m
         goal = np.asarray(self.goal, dtype=np.float64)
         places: list[np.ndarray] = []

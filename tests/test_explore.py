@@ -228,7 +228,7 @@ def test_margin_from_a_poorly_measured_drop_is_the_unknown_margin_on_an_extended
     assert occ.cell_cls.shape != cb.cls.shape                          # extended for the footprint
     ex = Explorer(_enclosed_world(), (3.5, 2.5), p)
     ex.pose = (robot[0], robot[1], 0.0)
-    m = ex._with_margin(occ, cb)
+    m = ex._with_margin(occ)
     # a cell 0.40 m below the block's lower edge (y = 1.2): inside r + unknown margin (0.45), outside
     # r + safety margin (0.33)
     i, j = (int(v) for v in occ.geometry.world_to_index(np.array([1.8, 1.2 - 0.40])))
