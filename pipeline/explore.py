@@ -60,6 +60,10 @@ Decisions after each plan
   at the goal from there; looks around (in-place turns, one capture each).
   Only ``explore.max_no_path_cycles`` more ``no_path`` cycles after that end
   the run, with the reason.
+* Room: the plan's route is planned again on the free space shrunk by
+  ``explore.comfort_m`` (:func:`roomier_route`) and taken when that is at most
+  ``explore.comfort_max_detour`` longer, so the rover passes corners with room
+  to spare where there is room, and at the plain margin where there is not.
 * Guard: the rover stops before a control step that would bring a mapped raw
   obstacle within the robot radius (plus half a map cell); when the next plan
   insists on the same step, it reverses up to ``explore.back_off_m`` (guarded)
@@ -125,6 +129,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Iterator
 
 import numpy as np
@@ -139,7 +144,7 @@ from pipeline.params import Params
 from pipeline.terrain import TerrainClass
 
 __all__ = ["scaled_camera", "GroundTruthSafety", "ground_truth_untraversable", "shortest_path_length", "ExploreState",
-           "Explorer", "explore", "explore_cli"]
+           "Explorer", "explore", "explore_cli", "roomier_route"]
 
 
 def scaled_camera(camera, scale: float):
@@ -444,6 +449,7 @@ class _Products:
     decomposition: object
     raw_clearance: ClearanceMap | None
     ms: dict = field(default_factory=dict)
+    route_decomposition: object = None   # the decomposition the cycle's route used, when not ``decomposition``
 
 
 def lowered_cells(cb) -> np.ndarray:
@@ -495,6 +501,80 @@ def _lowered_on_cells(occ) -> np.ndarray:
         h, w = cb.cls.shape
         low[di:di + h, dj:dj + w] = lowered_cells(cb)
     return low
+
+
+def roomier_route(plan, occ, pose, *, robot_radius_m: float, margin_m: float, comfort_m: float,
+                  max_detour: float, planning):
+    """The same plan on a route that keeps ``comfort_m`` more clearance where the map has room.
+
+    The planner's shortest route grazes every corner at exactly the inflated
+    radius plus the loop's margin, on whichever side it turns.  A step the map
+    places a few centimetres off, or ground beside a step that is steep only
+    over the rover's width, is then touched (kerb, seed 301: the footprint came
+    within 0.05 m of a ramp's side step, 14 ground-truth collision steps).  So
+    the same start and target are planned again on the free space of ``occ``
+    less the cells within ``robot_radius_m + margin_m + comfort_m`` of a raw
+    occupied cell (mapped obstacles and unknown space); disks of ``2 *
+    comfort_m`` around the start and the target keep their free space, so a
+    target beside an obstacle is still reached.  That route replaces the plan's
+    when it reaches the target, every sample of it (beyond half the radius from
+    the start) is free on ``occ`` and it is at most ``max_detour`` longer.
+    Status, target and reason (plus a sentence) stay the plan's.
+
+    Parameters
+    ----------
+    plan : pipeline.planning.Plan
+        Planned on ``occ`` from ``pose``.
+    occ : OccupancyGrid
+        Uses ``occupied``, ``unknown``, ``clearance_m`` and ``geometry``.
+    pose : (x, y, yaw)
+    robot_radius_m, margin_m, comfort_m, max_detour : float
+    planning : PlanningParams
+
+    Returns
+    -------
+    (Plan, CellDecomposition or None)
+        The roomier plan and the decomposition its route used, or ``plan`` and None.
+    """
+    from pipeline.decomposition import decompose
+    from pipeline.planning import plan_path
+    c = float(comfort_m)
+    clr = getattr(occ, "clearance_m", None)
+    if c <= 0 or clr is None or plan.status not in ("reached", "auxiliary") or plan.target is None \
+            or len(plan.path) < 2 or plan.length_m <= 0:
+        return plan, None
+    g = occ.geometry
+    base_free = ~np.asarray(occ.occupied, dtype=bool)
+    keep = np.asarray(clr) > robot_radius_m + margin_m + c
+    rho = 2.0 * c
+    for x, y in (pose[:2], plan.target):
+        i0, j0 = (int(v) for v in g.world_to_index(np.array([x - rho, y - rho])))
+        i1, j1 = (int(v) + 1 for v in g.world_to_index(np.array([x + rho, y + rho])))
+        i0, j0, i1, j1 = max(i0, 0), max(j0, 0), min(i1, g.rows), min(j1, g.cols)
+        if i0 >= i1 or j0 >= j1:
+            continue
+        cx = g.origin_xy[0] + (np.arange(j0, j1) + 0.5) * g.resolution_m
+        cy = g.origin_xy[1] + (np.arange(i0, i1) + 0.5) * g.resolution_m
+        keep[i0:i1, j0:j1] |= (cx[None, :] - x) ** 2 + (cy[:, None] - y) ** 2 <= rho * rho
+    free = base_free & keep
+    if np.array_equal(free, base_free):
+        return plan, None
+    dec = decompose(free, g)
+    alt = plan_path(SimpleNamespace(occupied=~free, unknown=getattr(occ, "unknown", None)), dec, pose,
+                    plan.target, planning)
+    if alt.status != "reached" or len(alt.path) < 2 or alt.length_m > plan.length_m * (1.0 + max_detour) + 1e-9:
+        return plan, None
+    pts = np.asarray(alt.path, dtype=np.float64)[:, :2]
+    pts = pts[np.hypot(pts[:, 0] - pose[0], pts[:, 1] - pose[1]) > 0.5 * robot_radius_m]
+    i, j = g.world_to_index(pts)
+    inside = g.contains(i, j)
+    if not inside.all() or not base_free[i, j].all():
+        return plan, None
+    return dataclasses.replace(
+        plan, via_points=alt.via_points, path=alt.path, length_m=alt.length_m, cell_sequence=alt.cell_sequence,
+        curvature=alt.curvature, polyline=alt.polyline, corridor=alt.corridor,
+        reason=f"{plan.reason} The route keeps {c:.2f} m more clearance where the map has room "
+               f"({alt.length_m:.2f} m instead of {plan.length_m:.2f} m)."), dec
 
 
 # =========================================================== explorer
@@ -809,6 +889,19 @@ class Explorer:
         t0 = time.perf_counter()
         plan = self._steer(plan, prod)
         prod.ms["frontier"] = _ms(t0)
+        t0 = time.perf_counter()
+        plan = self._roomier(plan, prod)
+        prod.ms["comfort"] = _ms(t0)
+        return plan
+
+    def _roomier(self, plan, prod: _Products):
+        """``plan`` on a roomier route (:func:`roomier_route`) with ``explore.comfort_m``."""
+        ep = self.params.explore
+        plan, dec = roomier_route(plan, prod.occupancy, self.pose, robot_radius_m=self.params.planning.robot_radius_m,
+                                  margin_m=ep.safety_margin_m, comfort_m=ep.comfort_m,
+                                  max_detour=ep.comfort_max_detour, planning=self.plan_params.planning)
+        if dec is not None:
+            prod.route_decomposition = dec
         return plan
 
     # ----------------------------------------------------------- frontier choice
@@ -1190,7 +1283,8 @@ class Explorer:
                             prod.emap if prod else None, prod.chessboard if prod else None,
                             prod.occupancy if prod else None, np.asarray(self.traj, dtype=np.float64),
                             len(self.captures), self.collisions, dict(self._steer_info or {}), self._look_xy,
-                            prod.decomposition if prod else None, dict(prod.ms) if prod else {})
+                            (prod.route_decomposition or prod.decomposition) if prod else None,
+                            dict(prod.ms) if prod else {})
 
     # ----------------------------------------------------------- loop
     def step(self) -> Iterator[ExploreState]:

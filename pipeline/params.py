@@ -205,6 +205,12 @@ class ExploreParams:
                                    "from and proposed again stops being a frontier, metres", min=0, max=20)
     safety_margin_m: float = _f(0.08, "the loop maps and plans with planning.robot_radius_m plus this margin "
                                 "(grazing plans), metres", min=0, max=2)
+    comfort_m: float = _f(0.1, "where the map has room the loop's route keeps this much more clearance from "
+                          "mapped obstacles and unknown space than safety_margin_m (the same start and target, "
+                          "planned again on the narrower free space; ends within twice this of the rover or "
+                          "the target are exempt), metres; 0 disables", min=0, max=2)
+    comfort_max_detour: float = _f(0.25, "the roomier route is taken only when it is at most this fraction longer "
+                                   "than the plain one", min=0, max=10)
     camera_scale: float = _f(1.0, "the explorer renders (and matches) its simulated camera at this fraction of "
                              "the default 640x480, focal lengths scaled alike (same field of view)", min=0.1, max=2)
     back_off_m: float = _f(0.15, "when the guard blocks the same step twice the rover reverses this far "

@@ -233,3 +233,85 @@ def test_margin_from_a_poorly_measured_drop_is_the_unknown_margin_on_an_extended
     # r + safety margin (0.33)
     i, j = (int(v) for v in occ.geometry.world_to_index(np.array([1.8, 1.2 - 0.40])))
     assert bool(m.occupied[i, j]) == (step < 0)
+
+
+def _box_occupancy(boxes, size=(6.0, 4.0)):
+    """Occupancy (radius-inflated, no loop margin) of flat well-measured ground with 0.3 m boxes."""
+    from pipeline.elevation import ElevationMap
+    from pipeline.occupancy import build_occupancy
+    from pipeline.terrain import build_chessboard
+    p = Params()
+    res = 0.05
+    g = GridGeometry((0.0, 0.0), res, (int(round(size[1] / res)), int(round(size[0] / res))))
+    z = np.zeros(g.shape, np.float32)
+    for x0, x1, y0, y1 in boxes:
+        z[int(round(y0 / res)):int(round(y1 / res)), int(round(x0 / res)):int(round(x1 / res))] = 0.3
+    emap = ElevationMap(geometry=g, height=z, variance=np.full(g.shape, 1e-4, np.float32),
+                        veridicity=np.ones(g.shape, np.float32))
+    cb = build_chessboard(emap, p.terrain)
+    return build_occupancy(cb, p, robot_xy=(0.5, 1.0)), p
+
+
+def _plan(occ, p, start, goal):
+    from pipeline.decomposition import decompose
+    from pipeline.planning import plan_path
+    return plan_path(occ, decompose(~occ.occupied, occ.geometry), start, goal, p.planning)
+
+
+def _clearance_along(occ, path, ends, away):
+    xy = np.asarray(path)[:, :2]
+    far = np.all([np.hypot(xy[:, 0] - e[0], xy[:, 1] - e[1]) > away for e in ends], axis=0)
+    i, j = occ.geometry.world_to_index(xy[far])
+    return float(occ.clearance_m[i, j].min())
+
+
+def test_roomier_route_passes_a_corner_with_the_comfort_clearance_and_keeps_the_plan():
+    """The shortest route grazes a box at the robot radius; the roomier one keeps radius + comfort
+    from it over the whole route beyond the exempt disks around its ends, and reaches the same target."""
+    from pipeline.explore import roomier_route
+    occ, p = _box_occupancy([(2.8, 3.2, 1.2, 1.6)])
+    r, c, res = p.planning.robot_radius_m, 0.1, occ.geometry.resolution_m
+    start, goal = (0.5, 1.0, 0.0), (5.5, 1.0)
+    base = _plan(occ, p, start, goal)
+    assert base.status == "reached"
+    assert _clearance_along(occ, base.path, (start, goal), 2 * c) < r + 0.5 * c     # it grazes the box
+    room, dec = roomier_route(base, occ, start, robot_radius_m=r, margin_m=0.0, comfort_m=c, max_detour=0.25,
+                              planning=p.planning)
+    assert dec is not None and room is not base
+    assert room.status == base.status and room.target == base.target and room.goal == base.goal
+    assert np.allclose(room.path[-1, :2], goal, atol=1e-6)
+    assert _clearance_along(occ, room.path, (start, goal), 2 * c) >= r + c - res
+    assert base.length_m < room.length_m <= 1.25 * base.length_m
+    i, j = occ.geometry.world_to_index(room.path[:, :2])
+    assert not occ.occupied[i, j].any()
+    assert "more clearance" in room.reason
+
+
+def test_roomier_route_falls_back_to_the_plan_in_a_gap_too_narrow_for_the_comfort():
+    """A 0.7 m gap leaves the centre about 0.2 m of room at the robot radius and none at radius + 0.1 m:
+    the plan comes back unchanged."""
+    from pipeline.explore import roomier_route
+    occ, p = _box_occupancy([(2.8, 3.2, 0.0, 1.6), (2.8, 3.2, 2.3, 4.0)])     # wall across, gap y 1.6-2.3
+    r = p.planning.robot_radius_m
+    start, goal = (0.8, 1.95, 0.0), (5.2, 1.95)
+    base = _plan(occ, p, start, goal)
+    assert base.status == "reached"
+    room, dec = roomier_route(base, occ, start, robot_radius_m=r, margin_m=0.0, comfort_m=0.1, max_detour=0.25,
+                              planning=p.planning)
+    assert room is base and dec is None
+    off, dec = roomier_route(base, occ, start, robot_radius_m=r, margin_m=0.0, comfort_m=0.0, max_detour=0.25,
+                             planning=p.planning)
+    assert off is base and dec is None
+
+
+def test_no_collision_at_the_top_of_a_ramp_beside_its_side_step():
+    """kerb, seed 301, full-size stereo: the shortest route up the 7 deg ramp and round the kerb's
+    corner grazed the side step at the plain margin (14 ground-truth collision steps: the footprint
+    within 0.05 m of a 0.1 m step); the roomier route keeps clear."""
+    world = make_world("kerb", 301)
+    ex = Explorer(world, None, Params(), seed=301)          # as scripts/bench_explore.py --first-seed 301
+    ex.run()
+    s = ex.summary()
+    assert s["status"] == "reached", s["reason"]
+    assert s["collisions"] == 0, ex.collision_steps[:3]
+    assert s["distance_m"] <= 1.3 * s["shortest_m"]
