@@ -412,6 +412,10 @@ class ExploreState:
         The convex cells and their graph of this cycle's occupancy grid.
     stage_ms : dict
         Milliseconds per stage of this cycle's capture (render, stereo, ...).
+    route_decomposition : pipeline.decomposition.Decomposition or None
+        The decomposition of the narrower free space the cycle's plan was routed
+        on (:func:`roomier_route`), when it was; the plan's ``cell_sequence`` and
+        via-points refer to it.
     """
 
     cycle: int
@@ -431,6 +435,7 @@ class ExploreState:
     look_xy: tuple | None = None
     decomposition: object = None
     stage_ms: dict = field(default_factory=dict)
+    route_decomposition: object = None
 
 
 @dataclass
@@ -573,8 +578,8 @@ def roomier_route(plan, occ, pose, *, robot_radius_m: float, margin_m: float, co
     return dataclasses.replace(
         plan, via_points=alt.via_points, path=alt.path, length_m=alt.length_m, cell_sequence=alt.cell_sequence,
         curvature=alt.curvature, polyline=alt.polyline, corridor=alt.corridor,
-        reason=f"{plan.reason} The route keeps {c:.2f} m more clearance where the map has room "
-               f"({alt.length_m:.2f} m instead of {plan.length_m:.2f} m)."), dec
+        reason=f"{plan.reason} Route taken instead, keeping {c:.2f} m more clearance where the map has room "
+               f"({alt.length_m:.2f} m instead of {plan.length_m:.2f} m): {alt.reason}"), dec
 
 
 # =========================================================== explorer
@@ -1283,8 +1288,8 @@ class Explorer:
                             prod.emap if prod else None, prod.chessboard if prod else None,
                             prod.occupancy if prod else None, np.asarray(self.traj, dtype=np.float64),
                             len(self.captures), self.collisions, dict(self._steer_info or {}), self._look_xy,
-                            (prod.route_decomposition or prod.decomposition) if prod else None,
-                            dict(prod.ms) if prod else {})
+                            prod.decomposition if prod else None, dict(prod.ms) if prod else {},
+                            prod.route_decomposition if prod else None)
 
     # ----------------------------------------------------------- loop
     def step(self) -> Iterator[ExploreState]:
