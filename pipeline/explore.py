@@ -521,10 +521,14 @@ def roomier_route(plan, occ, pose, *, robot_radius_m: float, margin_m: float, co
     less the cells within ``robot_radius_m + margin_m + comfort_m`` of a raw
     occupied cell (mapped obstacles and unknown space); disks of ``2 *
     comfort_m`` around the start and the target keep their free space, so a
-    target beside an obstacle is still reached.  That route replaces the plan's
+    goal beside an obstacle is still reached.  An auxiliary point inside that
+    band moves to the nearest cell outside it within ``1.5 * comfort_m``
+    (kerb, seed 52, 320x240: the rover turned in place at one beside a step),
+    and the route goes there.  That route replaces the plan's
     when it reaches the target, every sample of it (beyond half the radius from
     the start) is free on ``occ`` and it is at most ``max_detour`` longer.
-    Status, target and reason (plus a sentence) stay the plan's.
+    Status and reason (plus what changed) stay the plan's, and so does the
+    target unless an auxiliary point moved.
 
     Parameters
     ----------
@@ -551,8 +555,10 @@ def roomier_route(plan, occ, pose, *, robot_radius_m: float, margin_m: float, co
     g = occ.geometry
     base_free = ~np.asarray(occ.occupied, dtype=bool)
     keep = np.asarray(clr) > robot_radius_m + margin_m + c
+    target = (float(plan.target[0]), float(plan.target[1]))
+    moved = _roomier_point(keep & base_free, g, target, 1.5 * c) if plan.status == "auxiliary" else None
     rho = 2.0 * c
-    for x, y in (pose[:2], plan.target):
+    for x, y in ((pose[0], pose[1]),) + ((target,) if moved is None else ()):
         i0, j0 = (int(v) for v in g.world_to_index(np.array([x - rho, y - rho])))
         i1, j1 = (int(v) + 1 for v in g.world_to_index(np.array([x + rho, y + rho])))
         i0, j0, i1, j1 = max(i0, 0), max(j0, 0), min(i1, g.rows), min(j1, g.cols)
@@ -566,7 +572,7 @@ def roomier_route(plan, occ, pose, *, robot_radius_m: float, margin_m: float, co
         return plan, None
     dec = decompose(free, g)
     alt = plan_path(SimpleNamespace(occupied=~free, unknown=getattr(occ, "unknown", None)), dec, pose,
-                    plan.target, planning)
+                    target if moved is None else moved, planning)
     if alt.status != "reached" or len(alt.path) < 2 or alt.length_m > plan.length_m * (1.0 + max_detour) + 1e-9:
         return plan, None
     pts = np.asarray(alt.path, dtype=np.float64)[:, :2]
@@ -575,11 +581,35 @@ def roomier_route(plan, occ, pose, *, robot_radius_m: float, margin_m: float, co
     inside = g.contains(i, j)
     if not inside.all() or not base_free[i, j].all():
         return plan, None
+    extra = {}
+    shift = ""
+    if moved is not None:
+        extra = {"target": moved, "auxiliary_point": moved if plan.auxiliary_point is not None else None}
+        shift = (f" The auxiliary point moved {math.hypot(moved[0] - target[0], moved[1] - target[1]):.2f} m, "
+                 f"from ({target[0]:.2f}, {target[1]:.2f}) to ({moved[0]:.2f}, {moved[1]:.2f}), out of that band.")
     return dataclasses.replace(
         plan, via_points=alt.via_points, path=alt.path, length_m=alt.length_m, cell_sequence=alt.cell_sequence,
-        curvature=alt.curvature, polyline=alt.polyline, corridor=alt.corridor,
+        curvature=alt.curvature, polyline=alt.polyline, corridor=alt.corridor, **extra,
         reason=f"{plan.reason} Route taken instead, keeping {c:.2f} m more clearance where the map has room "
-               f"({alt.length_m:.2f} m instead of {plan.length_m:.2f} m): {alt.reason}"), dec
+               f"({alt.length_m:.2f} m instead of {plan.length_m:.2f} m).{shift} {alt.reason}"), dec
+
+
+def _roomier_point(ok: np.ndarray, g: GridGeometry, xy, max_m: float):
+    """The centre of the ``ok`` cell nearest ``xy`` within ``max_m``; None when ``xy``'s own cell is ok
+    (or outside the grid) or no ok cell is that near."""
+    i, j = (int(v) for v in g.world_to_index(np.asarray(xy, dtype=np.float64)))
+    if not g.contains(i, j) or ok[i, j]:
+        return None
+    n = int(np.ceil(max_m / g.resolution_m)) + 1
+    i0, j0, i1, j1 = max(i - n, 0), max(j - n, 0), min(i + n + 1, g.rows), min(j + n + 1, g.cols)
+    ii, jj = np.nonzero(ok[i0:i1, j0:j1])
+    if ii.size == 0:
+        return None
+    cx = g.origin_xy[0] + (jj + j0 + 0.5) * g.resolution_m
+    cy = g.origin_xy[1] + (ii + i0 + 0.5) * g.resolution_m
+    d = np.hypot(cx - xy[0], cy - xy[1])
+    k = int(np.argmin(d))
+    return (float(cx[k]), float(cy[k])) if d[k] <= max_m else None
 
 
 # =========================================================== explorer
@@ -902,11 +932,16 @@ class Explorer:
     def _roomier(self, plan, prod: _Products):
         """``plan`` on a roomier route (:func:`roomier_route`) with ``explore.comfort_m``."""
         ep = self.params.explore
+        old_target = plan.target
         plan, dec = roomier_route(plan, prod.occupancy, self.pose, robot_radius_m=self.params.planning.robot_radius_m,
                                   margin_m=ep.safety_margin_m, comfort_m=ep.comfort_m,
                                   max_detour=ep.comfort_max_detour, planning=self.plan_params.planning)
         if dec is not None:
             prod.route_decomposition = dec
+            ft = self._frontier_target
+            if ft is not None and old_target is not None and plan.target is not None \
+                    and math.hypot(ft[0] - old_target[0], ft[1] - old_target[1]) < 1e-6:
+                self._frontier_target = tuple(plan.target)  # an auxiliary point moved out of the band
         return plan
 
     # ----------------------------------------------------------- frontier choice

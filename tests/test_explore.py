@@ -315,3 +315,28 @@ def test_no_collision_at_the_top_of_a_ramp_beside_its_side_step():
     assert s["status"] == "reached", s["reason"]
     assert s["collisions"] == 0, ex.collision_steps[:3]
     assert s["distance_m"] <= 1.3 * s["shortest_m"]
+
+
+def test_roomier_route_moves_an_auxiliary_point_out_of_the_band_beside_an_obstacle():
+    """An auxiliary point at the robot radius from a box moves (at most 1.5 comfort) to where it has the
+    comfort clearance, and the route ends there; a goal at the same place does not move."""
+    from pipeline.explore import roomier_route
+    occ, p = _box_occupancy([(2.8, 3.2, 1.2, 1.6)])
+    r, c = p.planning.robot_radius_m, 0.1
+    start, tgt = (0.5, 1.0, 0.0), (3.0, 0.85)                          # 0.30 m from the box's mapped cells
+    i, j = occ.geometry.world_to_index(np.array(tgt))
+    assert r < occ.clearance_m[i, j] < r + c
+    reached = _plan(occ, p, start, tgt)
+    assert reached.status == "reached"
+    aux = dataclasses.replace(reached, status="auxiliary", auxiliary_point=tgt)
+    room, dec = roomier_route(aux, occ, start, robot_radius_m=r, margin_m=0.0, comfort_m=c, max_detour=0.25,
+                              planning=p.planning)
+    assert dec is not None and room.status == "auxiliary"
+    moved = np.asarray(room.target)
+    assert 0 < np.hypot(*(moved - tgt)) <= 1.5 * c + 1e-9
+    i, j = occ.geometry.world_to_index(moved)
+    assert occ.clearance_m[i, j] > r + c
+    assert np.allclose(room.path[-1, :2], moved) and tuple(room.auxiliary_point) == tuple(room.target)
+    goal, _ = roomier_route(reached, occ, start, robot_radius_m=r, margin_m=0.0, comfort_m=c, max_detour=0.25,
+                            planning=p.planning)
+    assert goal.target == reached.target
