@@ -459,11 +459,15 @@ class _Products:
 
 def lowered_cells(cb) -> np.ndarray:
     """bool (h, w): chessboard cells whose plane, at the cell centre, lies below the median of their
-    free 8-neighbours' (good ones if any, else poor ones); False where no neighbour is free.
+    free 8-neighbours' (good ones if any, else poor ones) and none of whose map cells stands
+    ``h_max_m`` or more above that median; False where no neighbour is free.
 
     A drop (a ditch, a hole) whose floor the cameras cannot see often maps as poorly measured
     occupied cells only slightly below the ground around it: its rim can lie anywhere inside the
     free neighbour, unlike the edge of an obstacle that stands up, which its own points measure.
+    The plane alone does not tell them apart: a cell holding the foot of a wall is refitted to its
+    ground part, which lies below the neighbours or above them by the noise alone (passage, seed
+    53, 320x240: such cells on both sides of the gap took the wider margin and closed it).
     """
     cx, cy = cb.geometry.cell_centers()
     pl = np.asarray(cb.plane, dtype=np.float64)
@@ -472,7 +476,30 @@ def lowered_cells(cb) -> np.ndarray:
     free = _neighbour_median(z, np.isin(cb.cls, (TerrainClass.FREE_GOOD, TerrainClass.FREE_POOR)))
     ref = np.where(np.isfinite(good), good, free)
     with np.errstate(invalid="ignore"):
-        return z < ref                                   # NaN (no free neighbour, no plane): False
+        low = z < ref                                    # NaN (no free neighbour, no plane): False
+        top = _cell_top(cb)
+        if top is not None:
+            low &= ~(top >= ref + float(cb.params.h_max_m))
+    return low
+
+
+def _cell_top(cb):
+    """float (h, w): the highest known map-cell height in every chessboard cell (NaN where none),
+    from the cells' planes and residuals; None without residuals."""
+    r = getattr(cb, "residual", None)
+    if r is None:
+        return None
+    h, w = cb.cls.shape
+    k = cb.cell_factor
+    if r.shape != (h * k, w * k):
+        return None
+    fg = cb.fine_geometry if cb.fine_geometry is not None else \
+        GridGeometry(cb.geometry.origin_xy, cb.geometry.resolution_m / k, (h * k, w * k))
+    X, Y = fg.cell_centers()
+    pl = np.nan_to_num(np.asarray(cb.plane, dtype=np.float64), nan=0.0)
+    zf = np.asarray(r, dtype=np.float64) + _up(pl[..., 0], k) * X + _up(pl[..., 1], k) * Y + _up(pl[..., 2], k)
+    top = np.where(np.isfinite(zf), zf, -np.inf).reshape(h, k, w, k).max(axis=(1, 3))
+    return np.where(np.isfinite(top), top, np.nan)
 
 
 def _neighbour_median(z: np.ndarray, use: np.ndarray) -> np.ndarray:

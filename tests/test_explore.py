@@ -168,12 +168,15 @@ def test_lowered_cells_mark_a_drop_not_an_upstanding_obstacle():
     z = np.zeros(g.shape, np.float32)
     z[16:24, 16:24] = -0.04                                 # a shallow-looking drop, 2 x 2 cells
     z[32:40, 8:16] = 0.30                                   # a box, 2 x 2 cells
+    z[32:40, 32:36] = -0.01                                 # the foot of a wall: ground 1 cm low, then
+    z[32:40, 34:40] = 0.80                                  # the wall, from the middle of that cell on
     ones = np.ones(g.shape, np.float32)
     cb = build_chessboard(ElevationMap(geometry=g, height=z, variance=1e-4 * ones, veridicity=ones),
                           TerrainParams())
     low = lowered_cells(cb)
     assert low[4:6, 4:6].all()                              # the drop's cells lie below their free ring
     assert not low[8:10, 2:4].any()                         # the box stands up
+    assert not low[8:10, 8:10].any()                        # so does the wall, though its plane lies low
     assert not (low & ~np.pad(np.ones((2, 2), bool), ((4, 6), (4, 6)))).any()   # nothing else, flat ground included
 
 
