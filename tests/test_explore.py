@@ -343,3 +343,16 @@ def test_roomier_route_moves_an_auxiliary_point_out_of_the_band_beside_an_obstac
     goal, _ = roomier_route(reached, occ, start, robot_radius_m=r, margin_m=0.0, comfort_m=c, max_detour=0.25,
                             planning=p.planning)
     assert goal.target == reached.target
+
+
+def test_the_feet_of_the_walls_beside_a_gap_do_not_close_it():
+    """passage, seed 53, 320x240 stereo: the cells holding the feet of the walls beside the gap are
+    refitted to their ground, slightly below their neighbours by noise; counted as lowered cells
+    they took the unknown margin on both sides, closed the gap and the run ran out of cycles."""
+    world = make_world("passage", 53)
+    ex = Explorer(world, None, Params(), seed=53, camera=HALF)  # as bench_explore --camera-scale 0.5
+    ex.run()
+    s = ex.summary()
+    assert s["status"] == "reached", s["reason"]
+    assert s["collisions"] == 0, ex.collision_steps[:3]
+    assert s["distance_m"] <= 1.3 * s["shortest_m"]
