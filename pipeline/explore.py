@@ -947,6 +947,8 @@ class Explorer:
         from pipeline.planning import plan_path
         t0 = time.perf_counter()
         plan = plan_path(prod.occupancy, prod.decomposition, self.pose, self.goal, self.plan_params.planning)
+        if plan.status == "no_path":
+            plan = self._within_tolerance(plan, prod)
         prod.ms["planning"] = _ms(t0)
         t0 = time.perf_counter()
         plan = self._steer(plan, prod)
@@ -955,6 +957,30 @@ class Explorer:
         plan = self._roomier(plan, prod)
         prod.ms["comfort"] = _ms(t0)
         return plan
+
+    def _within_tolerance(self, plan, prod: _Products):
+        """A ``no_path`` plan whose goal has a reachable free cell within the arrival tolerance: a path
+        there instead (status ``reached``: arriving there is arriving at the goal).
+
+        A goal cell can be cut off from the rover's free space by a sliver of margin while ground
+        0.06 m from it is reachable (hidden_goal, seed 203: the loop toured frontiers for 40 cycles,
+        17.6 m for a 6.4 m route, before a later map joined them).  The tracker stops within
+        0.05 m of a path's end, so the cell must lie that much inside ``explore.goal_tolerance_m``.
+        """
+        from pipeline.planning import plan_path
+        tol = self.params.explore.goal_tolerance_m - 0.05
+        near = self._nearest_reachable(prod.occupancy)
+        if near is None or math.hypot(near[0] - self.goal[0], near[1] - self.goal[1]) > tol:
+            return plan
+        p2 = plan_path(prod.occupancy, prod.decomposition, self.pose, near, self.plan_params.planning)
+        if p2.status != "reached" or len(p2.path) == 0:
+            return plan
+        d = math.hypot(near[0] - self.goal[0], near[1] - self.goal[1])
+        return dataclasses.replace(
+            p2, goal=tuple(self.goal),
+            reason=f"{p2.reason} It ends {d:.2f} m from the goal, within the arrival tolerance of "
+                   f"{self.params.explore.goal_tolerance_m:.2f} m: the goal's own cell is cut off "
+                   f"({plan.reason})")
 
     def _roomier(self, plan, prod: _Products):
         """``plan`` on a roomier route (:func:`roomier_route`) with ``explore.comfort_m``."""
