@@ -356,3 +356,32 @@ def test_the_feet_of_the_walls_beside_a_gap_do_not_close_it():
     assert s["status"] == "reached", s["reason"]
     assert s["collisions"] == 0, ex.collision_steps[:3]
     assert s["distance_m"] <= 1.3 * s["shortest_m"]
+
+
+def test_a_goal_cut_off_by_a_sliver_of_margin_is_reached_within_the_arrival_tolerance():
+    """A goal 0.06 m inside a box's radius margin has no path, but free ground within the arrival
+    tolerance of it does: the loop plans there (status reached) instead of touring frontiers; a goal
+    farther inside keeps the planner's no_path."""
+    from types import SimpleNamespace
+    from pipeline.decomposition import decompose
+    occ, p = _box_occupancy([(2.8, 3.2, 1.2, 1.6)])
+    dec = decompose(~occ.occupied, occ.geometry)
+    prod = SimpleNamespace(occupancy=occ, decomposition=dec)
+    ex = Explorer(_enclosed_world(), (3.0, 0.0), p)
+    ex.pose = (0.5, 1.0, 0.0)
+    r = p.planning.robot_radius_m
+    for gap, ok in ((0.06, True), (0.2, False)):
+        goal = (3.0, 1.15 - r + gap)                        # the box's mapped cells start at y = 1.15
+        ex.goal = goal
+        plan = _plan(occ, p, ex.pose, goal)
+        assert plan.status == "no_path"
+        got = ex._within_tolerance(plan, prod)
+        if not ok:
+            assert got is plan
+            continue
+        assert got.status == "reached" and tuple(got.goal) == goal
+        end = got.path[-1, :2]
+        assert np.hypot(*(end - goal)) <= p.explore.goal_tolerance_m - 0.05
+        i, j = occ.geometry.world_to_index(got.path[:, :2])
+        assert not occ.occupied[i, j].any()
+        assert "within the arrival tolerance" in got.reason
