@@ -307,19 +307,6 @@ def test_roomier_route_falls_back_to_the_plan_in_a_gap_too_narrow_for_the_comfor
     assert off is base and dec is None
 
 
-def test_no_collision_at_the_top_of_a_ramp_beside_its_side_step():
-    """kerb, seed 301, full-size stereo: the shortest route up the 7 deg ramp and round the kerb's
-    corner grazed the side step at the plain margin (14 ground-truth collision steps: the footprint
-    within 0.05 m of a 0.1 m step); the roomier route keeps clear."""
-    world = make_world("kerb", 301)
-    ex = Explorer(world, None, Params(), seed=301)          # as scripts/bench_explore.py --first-seed 301
-    ex.run()
-    s = ex.summary()
-    assert s["status"] == "reached", s["reason"]
-    assert s["collisions"] == 0, ex.collision_steps[:3]
-    assert s["distance_m"] <= 1.3 * s["shortest_m"]
-
-
 def test_roomier_route_moves_an_auxiliary_point_out_of_the_band_beside_an_obstacle():
     """An auxiliary point at the robot radius from a box moves (at most 1.5 comfort) to where it has the
     comfort clearance, and the route ends there; a goal at the same place does not move."""
@@ -345,12 +332,22 @@ def test_roomier_route_moves_an_auxiliary_point_out_of_the_band_beside_an_obstac
     assert goal.target == reached.target
 
 
-def test_the_feet_of_the_walls_beside_a_gap_do_not_close_it():
-    """passage, seed 53, 320x240 stereo: the cells holding the feet of the walls beside the gap are
-    refitted to their ground, slightly below their neighbours by noise; counted as lowered cells
-    they took the unknown margin on both sides, closed the gap and the run ran out of cycles."""
-    world = make_world("passage", 53)
-    ex = Explorer(world, None, Params(), seed=53, camera=HALF)  # as bench_explore --camera-scale 0.5
+@pytest.mark.parametrize("scenario, seed, camera", [
+    # the shortest route up the 7 deg ramp and round the kerb's corner grazed the side step at the
+    # plain margin (14 ground-truth collision steps: the footprint within 0.05 m of a 0.1 m step);
+    # the roomier route keeps clear
+    ("kerb", 301, None),
+    # the cells holding the feet of the walls beside the gap are refitted to their ground, slightly
+    # below their neighbours by noise; counted as lowered cells they took the unknown margin on both
+    # sides, closed the gap and the run ran out of cycles
+    ("passage", 53, HALF),
+    # the goal's own cell was cut off by a sliver of margin, ground 0.06 m from it reachable: the loop
+    # toured frontiers for 40 cycles (17.56 m for a 6.37 m route)
+    ("hidden_goal", 203, None),
+], ids=["ramp-side-step", "walls-feet-in-a-gap", "goal-cell-cut-off"])
+def test_closed_loop_runs_that_failed_arrive_clean(scenario, seed, camera):
+    """Full closed loop with stereo, as scripts/bench_explore.py (``--camera-scale 0.5`` for HALF)."""
+    ex = Explorer(make_world(scenario, seed), None, Params(), seed=seed, camera=camera)
     ex.run()
     s = ex.summary()
     assert s["status"] == "reached", s["reason"]
