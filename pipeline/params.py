@@ -228,7 +228,8 @@ class ExploreParams:
                          "the goal) after which unknown or poorly measured ground within the robot radius "
                          "(plus a map cell) of the goal ends the run no_path: it cannot be measured from where "
                          "the rover can go; 0 never (the default: with 2, kerb seed 204 ended no_path 0.88 m "
-                         "from a reachable goal, beside a poorly measured patch of flat ground)",
+                         "from a reachable goal, beside a poorly measured patch of flat ground; the field seed 0 goal it was "
+                         "made for ends no_path only with comfort_m = 0)",
                          min=0, max=100)
     enclosed_cycles: int = _f(3, "consecutive cycles the optimistic map (unknown counted free) must show the "
                               "goal enclosed by well-measured obstacles before that overrules the planner's "
