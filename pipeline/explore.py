@@ -477,27 +477,15 @@ def lowered_cells(cb) -> np.ndarray:
     ref = np.where(np.isfinite(good), good, free)
     with np.errstate(invalid="ignore"):
         low = z < ref                                    # NaN (no free neighbour, no plane): False
-        top = _cell_top(cb)
-        if top is not None:
-            low &= ~(top >= ref + float(cb.params.h_max_m))
+        low &= ~(_cell_top(cb) >= ref + float(cb.params.h_max_m))
     return low
 
 
 def _cell_top(cb):
-    """float (h, w): the highest known map-cell height in every chessboard cell (NaN where none),
-    from the cells' planes and residuals; None without residuals."""
-    r = getattr(cb, "residual", None)
-    if r is None:
-        return None
+    """float (h, w): the highest known map-cell height in every chessboard cell (NaN where none)."""
     h, w = cb.cls.shape
     k = cb.cell_factor
-    if r.shape != (h * k, w * k):
-        return None
-    fg = cb.fine_geometry if cb.fine_geometry is not None else \
-        GridGeometry(cb.geometry.origin_xy, cb.geometry.resolution_m / k, (h * k, w * k))
-    X, Y = fg.cell_centers()
-    pl = np.nan_to_num(np.asarray(cb.plane, dtype=np.float64), nan=0.0)
-    zf = np.asarray(r, dtype=np.float64) + _up(pl[..., 0], k) * X + _up(pl[..., 1], k) * Y + _up(pl[..., 2], k)
+    zf = cb.map_heights()
     top = np.where(np.isfinite(zf), zf, -np.inf).reshape(h, k, w, k).max(axis=(1, 3))
     return np.where(np.isfinite(top), top, np.nan)
 
@@ -970,12 +958,12 @@ class Explorer:
         from pipeline.planning import plan_path
         tol = self.params.explore.goal_tolerance_m - 0.05
         near = self._nearest_reachable(prod.occupancy)
-        if near is None or math.hypot(near[0] - self.goal[0], near[1] - self.goal[1]) > tol:
+        d = math.inf if near is None else math.hypot(near[0] - self.goal[0], near[1] - self.goal[1])
+        if d > tol:
             return plan
         p2 = plan_path(prod.occupancy, prod.decomposition, self.pose, near, self.plan_params.planning)
         if p2.status != "reached" or len(p2.path) == 0:
             return plan
-        d = math.hypot(near[0] - self.goal[0], near[1] - self.goal[1])
         return dataclasses.replace(
             p2, goal=tuple(self.goal),
             reason=f"{p2.reason} It ends {d:.2f} m from the goal, within the arrival tolerance of "

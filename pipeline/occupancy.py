@@ -529,9 +529,7 @@ def build_occupancy(cb: Chessboard, params: Params, *, robot_xy=None, visited_xy
     raw |= blocked
 
     # ---- 2b. steps between free ground map cells (inside cells too)
-    A, B, C = (_up(np.nan_to_num(v, nan=0.0), k) for v in (a, b, c))
-    X, Y = fgeo.cell_centers()
-    zf = resid.astype(np.float64) + A * X + B * Y + C
+    zf = np.pad(cb.map_heights(), fpad, constant_values=np.nan)
     zf[raw] = np.nan                                # raw holds every non-ground cell already
     steps = step_points(zf, res, params.terrain.max_step_m, params.terrain.max_slope_deg)
     raw |= steps

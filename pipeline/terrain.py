@@ -177,6 +177,19 @@ class Chessboard:
             return 1
         return int(round(self.geometry.resolution_m / self.fine_geometry.resolution_m))
 
+    def map_heights(self) -> np.ndarray:
+        """float64 (h*k, w*k): every known map cell's height, its cell's plane plus its residual
+        (NaN where the cell is unknown, or everywhere without residuals)."""
+        h, w = self.cls.shape
+        k = self.cell_factor
+        if self.residual is None:
+            return np.full((h * k, w * k), np.nan)
+        fg = self.fine_geometry if self.fine_geometry is not None else self.geometry
+        X, Y = fg.cell_centers()
+        pl = np.nan_to_num(np.asarray(self.plane, dtype=np.float64), nan=0.0)
+        A, B, C = (np.repeat(np.repeat(pl[..., m], k, axis=0), k, axis=1) for m in range(3))
+        return np.asarray(self.residual, dtype=np.float64) + A * X + B * Y + C
+
     @property
     def occupied(self) -> np.ndarray:
         """bool (h, w): obstacle or too steep (classes 2 and 4)."""

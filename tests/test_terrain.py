@@ -308,3 +308,20 @@ def test_steep_ramp_with_one_row_lower_band_keeps_its_slope():
     np.testing.assert_allclose(cb.slope_deg, 60.0, atol=1e-3)
     assert cb.too_steep.all() and not cb.obstacle.any()
     assert np.all(cb.cls == TerrainClass.OBSTACLE_GOOD)
+
+
+def test_map_heights_are_the_map_where_known():
+    """A cell's plane plus its residuals gives back every known map cell's height, NaN where unknown."""
+    from pipeline.elevation import ElevationMap
+    g = GridGeometry((0.4, -0.8), 0.05, (40, 60))               # on chessboard cell lines
+    Y, X = np.mgrid[0:40, 0:60] * 0.05
+    z = (0.1 * X - 0.05 * Y).astype(np.float32)
+    z[8:16, 20:28] += 0.3                                   # a box
+    z[30:, :12] = np.nan                                    # unknown corner
+    ones = np.ones(g.shape, np.float32)
+    cb = build_chessboard(ElevationMap(geometry=g, height=z, variance=1e-4 * ones, veridicity=ones), TerrainParams())
+    zf = cb.map_heights()
+    assert zf.shape == z.shape
+    known = np.isfinite(zf)
+    assert known.sum() > 0.8 * np.isfinite(z).sum() and not known[32:, :8].any()
+    np.testing.assert_allclose(zf[known], z[known], atol=1e-5)
