@@ -78,6 +78,37 @@ def _glb_unlit(glb: bytes) -> bytes:
     return struct.pack("<4sII", b"glTF", 2, 12 + len(out)) + out
 
 
+def lines_glb(segs: np.ndarray, rgb) -> bytes:
+    """GLB of line segments (N, 2, 3) as one glTF ``LINES`` primitive in one unlit colour.
+
+    The browser draws it as plain 1-pixel GL lines in one draw call.  viser's own line
+    segments are screen-width quads, one instance per segment: in software WebGL the 579
+    segments of the default demo's cell outlines cost 12-16 ms of a 50-65 ms frame that
+    way, and about nothing as GL lines (measured in headless Chromium, 1280x720).
+    """
+    import json
+    import struct
+    pos = np.ascontiguousarray(np.asarray(segs, dtype=np.float32).reshape(-1, 3))
+    if len(pos) == 0:
+        raise ValueError("lines_glb: no segments")
+    blob = pos.tobytes()
+    color = [float(c) / 255.0 for c in rgb[:3]] + [1.0]
+    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
+           "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "mode": 1, "material": 0}]}],
+           "materials": [{"pbrMetallicRoughness": {"baseColorFactor": color, "metallicFactor": 0.0,
+                                                   "roughnessFactor": 1.0},
+                          "extensions": {"KHR_materials_unlit": {}}}],
+           "extensionsUsed": ["KHR_materials_unlit"],
+           "buffers": [{"byteLength": len(blob)}],
+           "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": len(blob), "target": 34962}],
+           "accessors": [{"bufferView": 0, "componentType": 5126, "count": int(len(pos)), "type": "VEC3",
+                          "min": pos.min(axis=0).tolist(), "max": pos.max(axis=0).tolist()}]}
+    js = json.dumps(doc, separators=(",", ":")).encode()
+    js += b" " * (-len(js) % 4)
+    body = struct.pack("<I4s", len(js), b"JSON") + js + struct.pack("<I4s", len(blob), b"BIN\0") + blob
+    return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
+
+
 class SceneView:
     """Owns the scene nodes of one viser server (shared by every tab)."""
 
@@ -267,14 +298,14 @@ class SceneView:
         if self._changed("/cells/outlines", fp):
             segs = layers.lift_segments(v.emap, layers.polygon_segments(polys, step=0.5), 0.05, self._zfill)
             if len(segs):
-                self._segments("/cells/outlines", segs, colors.CELL_OUTLINE_RGB, 1.5)
+                self._lines("/cells/outlines", segs, colors.CELL_OUTLINE_RGB)
             else:
                 self._remove("/cells/outlines")
         if self._changed("/graph/edges", fp):
             gsegs = layers.graph_segments(dec)
             gseg3 = layers.lift_segments(v.emap, gsegs, 0.08, self._zfill)
             if len(gseg3):
-                self._segments("/graph/edges", gseg3, colors.GRAPH_RGB, 2.0)
+                self._lines("/graph/edges", gseg3, colors.GRAPH_RGB)
             else:
                 self._remove("/graph/edges")
 
@@ -405,6 +436,18 @@ class SceneView:
             h.points = segs         # colours (one per point, all equal) keep their shape: unchanged
             return
         self.scene.add_line_segments(name, segs, rgb, thickness=thickness, thickness_units="screen")
+
+    def _lines(self, name: str, segs: np.ndarray, rgb) -> None:
+        """1-pixel GL line segments (N, 2, 3) in one colour (:func:`lines_glb`: many segments cost the
+        browser next to nothing); an existing node gets the new GLB in place (one message, no re-mount)."""
+        data = lines_glb(segs, rgb)
+        h = self.scene.get_handle_by_name(name)
+        if h is not None and hasattr(h, "glb_data"):
+            h.glb_data = data
+            return
+        if h is not None:
+            h.remove()
+        self.scene.add_glb(name, data, cast_shadow=False, receive_shadow=False)
 
     def draw_bounds(self, extent, z: float = 0.0) -> None:
         """Outline of a simulated world's extent (x0, x1, y0, y1) at height ``z``: where a goal may go."""

@@ -181,9 +181,7 @@ def test_a_new_goal_updates_the_path_nodes_in_place(app):
     settle(app)
     sc = app.server.scene
     spline, marker, pole = (sc.get_handle_by_name(n) for n in ("/path/spline", "/goal/marker", "/goal/pole"))
-    outlines = sc.get_handle_by_name("/cells/outlines")
     assert spline is not None and marker is not None and pole is not None
-    assert len(outlines.points) % app.scene.SEGMENT_BLOCK == 0          # padded count
     old_points = np.array(spline.points)
     goal = cells[2 * len(cells) // 3]
     app.set_goal(goal)
@@ -194,6 +192,65 @@ def test_a_new_goal_updates_the_path_nodes_in_place(app):
     assert np.allclose(np.asarray(marker.position)[:2], goal, atol=1e-4)
     assert np.allclose(np.asarray(pole.position)[:2], goal, atol=1e-4)     # the pole stands on the goal
     assert np.allclose(np.asarray(pole.points)[0, :, :2], 0.0)             # drawn in the pole's own frame
+
+
+def _glb_lines(data: bytes):
+    """(mode, positions (N, 3), rgba) of a one-primitive GLB (read by hand: JSON chunk, BIN chunk)."""
+    import json
+    import struct
+    n = struct.unpack_from("<I", data, 12)[0]
+    doc = json.loads(data[20:20 + n])
+    blob = data[20 + n + 8:]
+    prim = doc["meshes"][0]["primitives"][0]
+    acc = doc["accessors"][prim["attributes"]["POSITION"]]
+    view = doc["bufferViews"][acc["bufferView"]]
+    pos = np.frombuffer(blob, np.float32, count=3 * acc["count"], offset=view["byteOffset"]).reshape(-1, 3)
+    rgba = doc["materials"][prim["material"]]["pbrMetallicRoughness"]["baseColorFactor"]
+    return prim.get("mode", 4), pos, rgba
+
+
+def test_lines_glb_holds_the_segments_as_gl_lines():
+    """The GLB is valid glTF (trimesh reads the same vertices) with one LINES primitive whose
+    vertex pairs are the segments, in the colour asked."""
+    import io
+
+    import trimesh
+
+    from app.scene import lines_glb
+    segs = np.random.default_rng(3).random((7, 2, 3)).astype(np.float32)
+    data = lines_glb(segs, (255, 51, 0))
+    mode, pos, rgba = _glb_lines(data)
+    assert mode == 1                                                    # glTF LINES: pairs of vertices
+    assert np.array_equal(pos.reshape(-1, 2, 3), segs)
+    assert np.allclose(rgba, [1.0, 0.2, 0.0, 1.0])
+    geo = list(trimesh.load(io.BytesIO(data), file_type="glb").geometry.values())[0]
+    assert np.allclose(geo.vertices, segs.reshape(-1, 3))
+    with pytest.raises(ValueError):
+        lines_glb(np.zeros((0, 2, 3)), (0, 0, 0))
+
+
+def test_cell_outlines_are_the_decomposition_drawn_in_place(app):
+    """The cells layer holds every edge of every convex cell, draped on the map; a new decomposition
+    (an h_max edit) replaces the GLB of the same node."""
+    from app import layers
+    app.set_frame(app.session.n_frames - 1)
+    settle(app)
+    v = app.view
+    h = app.server.scene.get_handle_by_name("/cells/outlines")
+    mode, pos, _ = _glb_lines(h.glb_data)
+    polys = layers.cell_polygons(v.analysis.decomposition)
+    want = layers.polygon_segments(polys, step=0.5)
+    assert mode == 1 and len(pos) == 2 * len(want)
+    assert np.allclose(pos[:, :2].reshape(-1, 2, 2), want, atol=1e-5)   # x, y: the cells' edges
+    old, h_max = h.glb_data, v.analysis.chessboard.params.h_max_m
+    assert app.edit_param("terrain", "h_max_m", 0.05)
+    settle(app)
+    try:
+        assert app.server.scene.get_handle_by_name("/cells/outlines") is h
+        assert h.glb_data != old
+    finally:
+        assert app.edit_param("terrain", "h_max_m", h_max)       # the app is shared by this module's tests
+        settle(app)
 
 
 def test_padded_segments_draw_the_same_lines(app):
