@@ -103,7 +103,8 @@ class App:
     host, port : where to serve.
     params : Params, optional
     light : bool
-        Cheap rendering for software WebGL (no shadows, no environment map).
+        Cheap rendering for software WebGL: no environment map, an unlit terrain mesh with every
+        other cell, flat ground merged into larger triangles (within 1 cm).
     session_factory : callable(Recording, Params) -> Session, optional
         For tests.
     """
@@ -146,7 +147,8 @@ class App:
         self._last_edit_t = 0.0
         self._analysis_fresh = False
         self._lock = threading.RLock()
-        self.scene = SceneView(self.server, mesh_stride=2 if light else 1, unlit=light)
+        self.scene = SceneView(self.server, mesh_stride=2 if light else 1, unlit=light,
+                               mesh_error_m=0.01 if light else 0.0)
         self.worker = LatestWorker(on_error=self._on_error, idle=self._idle if prefetch else None)
         from app.gui import Panel
         self.panel = Panel(self)

@@ -113,9 +113,12 @@ class SceneView:
     """Owns the scene nodes of one viser server (shared by every tab)."""
 
     def __init__(self, server, tile_cells: int = TILE_CELLS, height_tol_m: float = 0.01, tile_budget: int = 4,
-                 mesh_stride: int = 1, unlit: bool = False):
+                 mesh_stride: int = 1, unlit: bool = False, mesh_error_m: float = 0.0):
         self.server = server
         self.mesh_stride = int(mesh_stride)      # 2: every other map cell in the mesh (4x fewer triangles)
+        # > 0: flat ground drawn with larger triangles, within this height error (elevation_mesh's
+        # max_error_m); 0.01 halves the demo terrain's triangles, which software WebGL pays per triangle
+        self.mesh_error_m = float(mesh_error_m)
         self.unlit = bool(unlit)                 # terrain shaded into its colours, drawn without lighting
         # toon shading (diffuse only, in bands) draws the flat cells like the standard material but
         # about 7 % cheaper per frame in software WebGL; the lit default elsewhere
@@ -212,7 +215,7 @@ class SceneView:
         emap = v.emap
         cb = v.analysis.chessboard if (v.analysis is not None and v.color_mode == "class") else None
         mode_fp = (v.color_mode, v.zrange, None if cb is None else hash(np.asarray(cb.cls).tobytes()),
-                   self.mesh_stride, self.unlit)
+                   self.mesh_stride, self.unlit, self.mesh_error_m)
         keys = layers.tile_keys(emap.geometry, self.tile_cells)
         seen = set()
         todo = []
@@ -232,7 +235,12 @@ class SceneView:
         todo.sort(key=lambda t: -t[0])
         budget = self.tile_budget if v.budget_limited else len(todo)
         for score, key, sub in todo[:budget]:
-            mesh = elevation_mesh(sub)
+            labels = None
+            if cb is not None and self.mesh_error_m > 0:    # a merged block keeps one class colour
+                X, Y = sub.geometry.cell_centers()
+                labels = layers.sample_grid(cb.geometry, cb.cls, np.column_stack([X.ravel(), Y.ravel()]),
+                                            fill=0).reshape(X.shape)
+            mesh = elevation_mesh(sub, max_error_m=self.mesh_error_m, labels=labels)
             if len(mesh.faces) == 0:
                 if key in self._tiles:                  # known cells, but too few for a face
                     self._tiles.pop(key)[1].remove()

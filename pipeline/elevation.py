@@ -831,7 +831,48 @@ def _check_points(points):
 
 
 # ------------------------------------------------------------------ mesh
-def elevation_mesh(emap: ElevationMap, vertex_colors=None):
+
+def _flat_blocks(h: np.ndarray, tol: float, labels, max_block: int) -> list:
+    """``[(b, mergeable bool (nb_i, nb_j)), ...]`` for b = 2, 4, ... <= max_block: the aligned blocks of
+    b x b cell spans (vertices ``[bi*b, (bi+1)*b] x [bj*b, (bj+1)*b]`` of ``h``) whose vertices are all
+    known, share one label, and lie within ``tol`` of the two triangles through the block's corners
+    (bilinear deviation plus the corners' twist bounds that error), and whose four sub-blocks qualify."""
+    from numpy.lib.stride_tricks import sliding_window_view
+    H, W = h.shape
+    known = np.isfinite(h)
+    hz = np.where(known, h, 0.0).astype(np.float64)
+    lab = None if labels is None else np.asarray(labels)
+    # level 1 children: single cells, all four corners known and one label
+    prev = known[:-1, :-1] & known[:-1, 1:] & known[1:, :-1] & known[1:, 1:]
+    if lab is not None:
+        l0 = lab[:-1, :-1]
+        prev = prev & (lab[:-1, 1:] == l0) & (lab[1:, :-1] == l0) & (lab[1:, 1:] == l0)
+    out = []
+    b = 2
+    while b <= max_block:
+        nb_i, nb_j = (H - 1) // b, (W - 1) // b
+        if nb_i == 0 or nb_j == 0:
+            break
+        ok = prev[:2 * nb_i, :2 * nb_j].reshape(nb_i, 2, nb_j, 2).all(axis=(1, 3))
+        win = sliding_window_view(hz, (b + 1, b + 1))[::b, ::b][:nb_i, :nb_j]
+        t = np.linspace(0.0, 1.0, b + 1)
+        h00, h01 = win[..., :1, :1], win[..., :1, -1:]
+        h10, h11 = win[..., -1:, :1], win[..., -1:, -1:]
+        u, v = t[None, :], t[:, None]                       # along j (columns), along i (rows)
+        bil = h00 * (1 - v) * (1 - u) + h01 * (1 - v) * u + h10 * v * (1 - u) + h11 * v * u
+        dev = np.abs(win - bil).max(axis=(-1, -2))
+        twist = 0.25 * np.abs(h00 + h11 - h01 - h10)[..., 0, 0]
+        ok &= dev + twist <= tol
+        if lab is not None:
+            lw = sliding_window_view(lab, (b + 1, b + 1))[::b, ::b][:nb_i, :nb_j]
+            ok &= (lw == lw[..., :1, :1]).all(axis=(-1, -2))
+        out.append((b, ok))
+        prev = ok
+        b *= 2
+    return out
+
+def elevation_mesh(emap: ElevationMap, vertex_colors=None, *, max_error_m: float = 0.0, labels=None,
+                   max_block: int = 16):
     """Triangle mesh of the known surface of an elevation map.
 
     Vertices sit at the centres of known cells (world x, y, height); each 2x2 block of
@@ -839,11 +880,25 @@ def elevation_mesh(emap: ElevationMap, vertex_colors=None):
     none otherwise, so no face spans an unknown cell.  Faces wind counter-clockwise seen
     from above (normals up).
 
+    With ``max_error_m`` > 0 flat ground is drawn with fewer, larger triangles: an aligned
+    square block of ``2^k`` x ``2^k`` cell spans (``k >= 1``, up to ``max_block``) whose
+    vertices are all known and all lie within ``max_error_m`` of the two triangles through
+    its corners becomes those two triangles (the largest such block wins; where a block
+    meets smaller ones the surface may crack by at most ``max_error_m`` at their shared
+    edge).  ``labels`` (an (H, W) array, e.g. a class per cell) keeps cells with different
+    labels out of one block.  Vertices no face uses are dropped.
+
     Parameters
     ----------
     emap : ElevationMap
     vertex_colors : ndarray (H, W, 3|4) uint8 or float in [0, 1], optional
         Colour of each cell.
+    max_error_m : float
+        Height error allowed by merging flat blocks, metres; 0 (the default): one quad per 2x2 cells.
+    labels : ndarray (H, W), optional
+        Cells merged into one block must share their label.
+    max_block : int
+        Largest block edge, in cell spans (a power of two).
 
     Returns
     -------
@@ -863,13 +918,25 @@ def elevation_mesh(emap: ElevationMap, vertex_colors=None):
     verts = np.column_stack([xy, h[known].astype(np.float64)])
     faces = np.zeros((0, 3), dtype=np.int64)
     if H >= 2 and W >= 2:
+        tris = []
+        done = np.zeros((H - 1, W - 1), dtype=bool)          # cells drawn by a merged block
+        if max_error_m > 0:
+            for bs, m in reversed(_flat_blocks(h, float(max_error_m), labels, int(max_block))):   # largest first
+                nb_i, nb_j = m.shape
+                m = m & ~done[:nb_i * bs, :nb_j * bs].reshape(nb_i, bs, nb_j, bs).any(axis=(1, 3))
+                bi, bj = np.nonzero(m)
+                A, B = vid[bi * bs, bj * bs], vid[bi * bs, (bj + 1) * bs]
+                C, D = vid[(bi + 1) * bs, (bj + 1) * bs], vid[(bi + 1) * bs, bj * bs]
+                tris += [np.column_stack([A, B, C]), np.column_stack([A, C, D])]
+                done[:nb_i * bs, :nb_j * bs] |= np.repeat(np.repeat(m, bs, axis=0), bs, axis=1)
+        free = ~done.ravel()
         a, b = vid[:-1, :-1].ravel(), vid[:-1, 1:].ravel()
         d, c = vid[1:, :-1].ravel(), vid[1:, 1:].ravel()
         ka, kb, kc, kd = a >= 0, b >= 0, c >= 0, d >= 0
         nk = ka.astype(int) + kb + kc + kd
-        f4 = nk == 4
-        three = nk == 3
-        tris = [np.column_stack([a[f4], b[f4], c[f4]]), np.column_stack([a[f4], c[f4], d[f4]])]
+        f4 = (nk == 4) & free
+        three = (nk == 3) & free
+        tris += [np.column_stack([a[f4], b[f4], c[f4]]), np.column_stack([a[f4], c[f4], d[f4]])]
         for miss, tri in ((~ka, (b, c, d)), (~kb, (a, c, d)), (~kc, (a, b, d)), (~kd, (a, b, c))):
             m = three & miss
             tris.append(np.column_stack([t[m] for t in tri]))
@@ -883,4 +950,11 @@ def elevation_mesh(emap: ElevationMap, vertex_colors=None):
         if vc.dtype != np.uint8:
             vc = np.clip(np.round(vc.astype(np.float64) * 255), 0, 255).astype(np.uint8)
         colors = vc
+    if max_error_m > 0 and len(faces):                      # drop the vertices inside merged blocks
+        used = np.zeros(n, dtype=bool)
+        used[faces.ravel()] = True
+        remap = np.cumsum(used) - 1
+        faces = remap[faces]
+        verts = verts[used]
+        colors = None if colors is None else colors[used]
     return trimesh.Trimesh(vertices=verts, faces=faces, vertex_colors=colors, process=False)

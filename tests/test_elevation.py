@@ -460,6 +460,68 @@ def test_mesh_faces_only_between_known_cells(tmp_path):
         assert np.allclose(np.sort(back.vertices[:, 0]), np.sort(mesh2.vertices[:, 0]), atol=1e-6)
 
 
+def _mesh_height_at(mesh, xy):
+    """Height of a mesh (seen from above) at points xy (N, 2); NaN where no face covers a point."""
+    tri = mesh.vertices[mesh.faces]                                   # (F, 3, 3)
+    a, b, c = tri[:, 0, :2], tri[:, 1, :2], tri[:, 2, :2]
+    v0, v1 = b - a, c - a
+    den = v0[:, 0] * v1[:, 1] - v0[:, 1] * v1[:, 0]                   # (F,)
+    p = xy[:, None, :] - a[None]                                      # (N, F, 2)
+    u = (p[..., 0] * v1[:, 1] - p[..., 1] * v1[:, 0]) / den
+    v = (v0[:, 0] * p[..., 1] - v0[:, 1] * p[..., 0]) / den
+    inside = (u >= -1e-9) & (v >= -1e-9) & (u + v <= 1 + 1e-9)
+    z = tri[:, 0, 2] + u * (tri[:, 1, 2] - tri[:, 0, 2]) + v * (tri[:, 2, 2] - tri[:, 0, 2])
+    out = np.full(len(xy), np.nan)
+    hit = inside.any(axis=1)
+    out[hit] = z[hit, inside[hit].argmax(axis=1)]
+    return out
+
+
+def test_simplified_mesh_stays_within_its_error_and_covers_the_same_ground():
+    """Merging flat blocks: far fewer faces on a tilted plane with a rock and an unknown hole, every
+    known cell centre within max_error_m of the surface drawn, the same area covered, no face over an
+    unknown cell, and cells of different labels never merged."""
+    n = 33
+    g = GridGeometry((0.0, 0.0), 0.05, (n, n))
+    X, Y = g.cell_centers()
+    h = (0.1 * X + 0.05 * Y).astype(np.float32)                       # a tilted plane
+    rock = (X - 0.6) ** 2 + (Y - 0.9) ** 2 < 0.1 ** 2
+    h[rock] += 0.15 * np.cos(np.hypot(X - 0.6, Y - 0.9)[rock] / 0.1 * np.pi / 2).astype(np.float32)
+    h[np.random.default_rng(1).random((n, n)) < 0.002] += 0.01        # a few 1 cm bumps
+    h[20:24, 5:9] = np.nan                                            # an unknown hole
+    e = ElevationMap(g, h, np.zeros_like(h), np.ones_like(h))
+    full = elevation_mesh(e)
+    tol = 0.005
+    simp = elevation_mesh(e, max_error_m=tol)
+    assert len(simp.faces) < 0.3 * len(full.faces)
+    assert np.all(simp.face_normals[:, 2] > 0)
+    known = np.isfinite(h)
+    xy = np.column_stack([X[known], Y[known]])
+    z_full, z_simp = _mesh_height_at(full, xy), _mesh_height_at(simp, xy)
+    drawn = np.isfinite(z_full)
+    assert np.array_equal(np.isfinite(z_simp), drawn)                 # the same cells covered
+    assert np.abs(z_simp[drawn] - h[known][drawn]).max() <= tol + 1e-6
+    assert simp.area_faces.sum() == pytest.approx(full.area_faces.sum(), rel=0.02)
+
+    def ground_area(m):                                               # area seen from above
+        t = m.vertices[m.faces][:, :, :2]
+        u, w = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+        return 0.5 * np.abs(u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]).sum()
+    assert ground_area(simp) == pytest.approx(ground_area(full), rel=1e-9)
+    hole = np.column_stack([X[20:24, 5:9].ravel(), Y[20:24, 5:9].ravel()])
+    assert np.isnan(_mesh_height_at(simp, hole)).all()
+    assert simp.vertices[:, 2].max() == pytest.approx(np.nanmax(h))   # the rock's top is kept
+    # labels: a class boundary through the flat part splits the blocks on it
+    labels = (X > 0.8).astype(np.int8)
+    lab = elevation_mesh(e, max_error_m=tol, labels=labels)
+    tri = lab.vertices[lab.faces]
+    big = np.ptp(tri[:, :, 0], axis=1) > 0.05 + 1e-9                 # faces of merged blocks
+    assert big.any()
+    side = tri[big, :, 0] > 0.8
+    assert (side.all(axis=1) | ~side.any(axis=1)).all()               # each on one side of the boundary
+    assert len(simp.faces) < len(lab.faces) < len(full.faces)
+
+
 def test_steep_relief_raises_measurement_variance():
     """Cells at a box's edge (a one-cell step of 0.3 m) carry far more variance than flat ground at the
     same range: a point that lands one cell off there is off by the whole step."""
