@@ -339,4 +339,9 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from pipeline.errors import InputError
+    try:
+        sys.exit(main())
+    except InputError as e:                 # a user's mistake: one line, exit status 2
+        print(f"bench_app: error: {e}", file=sys.stderr)
+        sys.exit(2)

@@ -316,7 +316,9 @@ def run_recording(name: str, params: Params, *, radius_m: float = 5.0, n_frames:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--demos", nargs="*", help="demo names (default: all of DEMOS)")
+    from pipeline.sim.recordings import DEMOS
+    ap.add_argument("--demos", nargs="*", choices=list(DEMOS), metavar="DEMO",
+                    help=f"demo names (default: all of {', '.join(DEMOS)})")
     ap.add_argument("--frames", type=int, default=None, help="use only the first N frames of each")
     ap.add_argument("--radius", type=float, default=5.0, help="evaluation radius around the cameras, metres")
     ap.add_argument("--config", default=None, help="parameters TOML")
@@ -328,7 +330,6 @@ def main(argv=None) -> int:
                     help="render each demo's scenario with this world seed instead (made once under "
                          "recordings/seeds/; worlds the method was not developed on)")
     a = ap.parse_args(argv)
-    from pipeline.sim.recordings import DEMOS
     params = Params.load(a.config, a.set)
     names = a.demos or list(DEMOS)
     rows = []
@@ -371,4 +372,9 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from pipeline.errors import InputError
+    try:
+        sys.exit(main())
+    except InputError as e:                 # a user's mistake: one line, exit status 2
+        print(f"bench_elevation_accuracy: error: {e}", file=sys.stderr)
+        sys.exit(2)

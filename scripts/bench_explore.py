@@ -59,7 +59,8 @@ def run_one(scenario: str, seed: int, params: Params, perception: str, write: Pa
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenarios", nargs="*", default=list(SCENARIOS))
+    ap.add_argument("--scenarios", nargs="*", default=list(SCENARIOS), choices=list(SCENARIOS), metavar="SCENARIO",
+                    help=f"scenarios to run (default: all of {', '.join(SCENARIOS)})")
     ap.add_argument("--seeds", type=int, default=5, help="seeds per scenario (0..N-1)")
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--perception", choices=("stereo", "truth"), default="stereo")
@@ -136,4 +137,9 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from pipeline.errors import InputError
+    try:
+        sys.exit(main())
+    except InputError as e:                 # a user's mistake: one line, exit status 2
+        print(f"bench_explore: error: {e}", file=sys.stderr)
+        sys.exit(2)

@@ -3,6 +3,8 @@
 import subprocess
 import sys
 
+import pytest
+
 
 def _run(*args):
     return subprocess.run([sys.executable, "-m", "pipeline", *args], capture_output=True, text=True)
@@ -111,3 +113,19 @@ def test_a_rerun_without_a_goal_leaves_no_old_plan(tiny_recording, tmp_path):
 def test_app_refuses_a_port_out_of_range():
     r = subprocess.run([sys.executable, "-m", "app", "--port", "99999"], capture_output=True, text=True, timeout=60)
     _one_line_2(r, "--port", "65535")
+
+
+@pytest.mark.parametrize("script, args, names", [
+    ("bench_explore.py", ["--set", "explore.comfort_m=-1"], "explore.comfort_m"),
+    ("bench_explore.py", ["--scenarios", "nosuch"], "nosuch"),
+    ("bench_elevation_accuracy.py", ["--set", "elevation.carve_reach_cells=0"], "elevation.carve_reach_cells"),
+    ("bench_elevation_accuracy.py", ["--demos", "nosuch"], "nosuch"),
+])
+def test_benchmark_scripts_refuse_bad_input_in_one_line(script, args, names):
+    """The benchmark scripts are commands too: a bad option is one line naming it, exit status 2."""
+    from pathlib import Path
+    path = Path(__file__).resolve().parent.parent / "scripts" / script
+    r = subprocess.run([sys.executable, str(path), *args], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert names in r.stderr and "Traceback" not in r.stderr
+    assert r.stderr.strip().splitlines()[-1].count(names) >= 1
