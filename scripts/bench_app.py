@@ -10,7 +10,13 @@ Measures, on the default recording (or the one given), in a real browser:
   view) until a frame with the new spline was drawn;
 * playback: distinct robot poses per second in the frames the browser actually
   drew while playing at the requested speed (after the idle prefetch analysed
-  every frame).
+  every frame);
+* frame cost (``--only frame``, not run by default): the time to render the
+  default view once (synchronous render + a one-pixel read-back, device pixel
+  ratio fixed at 1), with every layer shown, with each shown layer hidden in
+  turn, and with all hidden (viser's own background quad); rounds interleave
+  the variants, fastest and median round reported (the machine's speed
+  drifts).
 
 "Data applied" is when the client's scene state held the new data (before it
 was drawn).
@@ -18,7 +24,7 @@ was drawn).
 Usage::
 
     python scripts/bench_app.py [RECORDING] [--repeats 7] [--play-seconds 6] [--fps 10] [--viewport 1280x720]
-                                [--only edit|click|play] [--screenshot docs/screenshot.png]
+                                [--only edit|click|play|frame] [--screenshot docs/screenshot.png]
 
 Times include Playwright's input dispatch (a few ms); the browser renders in
 software (SwiftShader), so they are pessimistic for a desktop with a GPU.
@@ -101,6 +107,23 @@ WATCH_JS = """([kind, timeoutMs]) => {
   });
 }"""
 
+# frame cost: median of n synchronous renders of the current scene (the canvas-size sync viser exposes
+# renders at once; reading one pixel back waits for the software rasteriser to finish)
+RENDER_MS_JS = """(n) => {
+  const m = window.__viserMutable; const cv = m.canvas;
+  const gl = cv.getContext('webgl2') || cv.getContext('webgl');
+  const px = new Uint8Array(4); const t = [];
+  for (let i = 0; i < n; i++) {
+    const t0 = performance.now();
+    m.syncCanvasSize(cv.clientWidth, cv.clientHeight);
+    gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);
+    t.push(performance.now() - t0);
+  }
+  t.sort((a, b) => a - b);
+  const info = window.__viserTestpoints.rendererInfo.render;
+  return {ms: t[Math.floor(n / 2)], triangles: info.triangles, width: cv.width, height: cv.height};
+}"""
+
 # playback: distinct robot poses in frames the renderer actually drew, per second
 COUNT_POSES_JS = """(seconds) => new Promise((resolve) => {
   let changes = 0, last = null, lastFrame = window.__frame();
@@ -177,6 +200,36 @@ def screenshot(args) -> int:
     return 0
 
 
+def frame_costs(browser, app, vw: int, vh: int, rounds: int) -> dict:
+    """Render time of the default view with every shown layer, without each in turn, and with none:
+    ``{"all": (fastest, median), "without": {layer: (fastest, median)}, "none": ..., "triangles", "size"}``."""
+    from app.scene import LAYERS
+    page = browser.new_page(viewport={"width": vw, "height": vh})
+    page.goto(app.url + ("&" if "?" in app.url else "?") + "fixedDpr=1")
+    page.wait_for_function("() => window.__viserMutable && window.__viserTestpoints && "
+                           "Object.keys(window.__viserSceneTree.getState()).some(k => k.startsWith('/chessboard/'))")
+    app._set_initial_camera(app.recording)
+    time.sleep(3.0)
+    shown = [n for n in LAYERS if app.scene.visible[n]]
+    groups = app.scene._groups
+    # every variant is preceded by the full view, which is timed each time too (its own fastest / median)
+    variants = [v for n in shown for v in (("all", []), (n, [n]))] + [("all", []), ("none", shown)]
+    times = {name: [] for name, _ in variants}
+    info = page.evaluate(RENDER_MS_JS, 3)
+    for _ in range(rounds):
+        for name, hide in variants:
+            for n in hide:
+                groups[n].visible = False
+            time.sleep(0.4)                                    # the visibility messages applied
+            times[name].append(page.evaluate(RENDER_MS_JS, 5)["ms"])
+            for n in hide:
+                groups[n].visible = True
+    page.close()
+    stat = {k: (min(v), statistics.median(v)) for k, v in times.items()}
+    return {"all": stat["all"], "none": stat["none"], "without": {n: stat[n] for n in shown},
+            "triangles": info["triangles"], "size": f"{info['width']}x{info['height']}"}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("recording", nargs="?")
@@ -184,8 +237,9 @@ def main(argv=None) -> int:
     ap.add_argument("--play-seconds", type=float, default=6.0)
     ap.add_argument("--fps", type=float, default=10.0)
     ap.add_argument("--viewport", default="1280x720", help="browser window, WxH")
+    ap.add_argument("--rounds", type=int, default=8, help="frame cost: rounds over the variants")
     ap.add_argument("--click-tab", default="Goal", help="side-panel tab open during the click test")
-    ap.add_argument("--only", choices=("edit", "click", "play"), action="append",
+    ap.add_argument("--only", choices=("edit", "click", "play", "frame"), action="append",
                     help="run only these measurements (repeatable)")
     ap.add_argument("--screenshot", metavar="PNG", help="instead of measuring, save a screenshot of the app "
                     "(last frame, the recording's goal, full-detail lit mesh, Goal tab) and exit")
@@ -216,7 +270,7 @@ def main(argv=None) -> int:
     edit, server_ms, click, statuses, click_err = [], [], [], [], []
 
     def want(what):
-        return not args.only or what in args.only
+        return what in args.only if args.only else what != "frame"
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         vw, vh = (int(t) for t in args.viewport.split("x"))
@@ -314,6 +368,8 @@ def main(argv=None) -> int:
             app.timeline.pause()
             res["playback_client_fps"] = out["changes"] / out["elapsed"]
             res["playback_server_fps"] = (app.render_count - n0) / el
+        if want("frame"):
+            res["frame"] = frame_costs(browser, app, vw, vh, args.rounds)
         browser.close()
     app.stop()
 
@@ -332,6 +388,14 @@ def main(argv=None) -> int:
         print(f"click -> path (terrain click -> new spline drawn in the browser): {fmt(click, 1)} "
               f"[data applied: {fmt(click, 0)}] ({len(click)}/{args.repeats} samples; plans {statuses}; "
               f"goal within {max(click_err) if click_err else float('nan'):.2f} m of the clicked cell)  target 150 ms")
+    if want("frame"):
+        fr = res["frame"]
+        print(f"frame cost (one render of the default view, {fr['size']}, {fr['triangles']} triangles, "
+              f"{args.rounds} rounds): fastest {fr['all'][0]:.1f} ms, median {fr['all'][1]:.1f} ms")
+        for name, (lo, med) in fr["without"].items():
+            print(f"  without {name:<12} {lo:6.1f} ms ({lo - fr['all'][0]:+5.1f}), median {med:6.1f} ms "
+                  f"({med - fr['all'][1]:+5.1f})")
+        print(f"  nothing shown (viser's background quad): {fr['none'][0]:.1f} ms, median {fr['none'][1]:.1f} ms")
     if want("play"):
         print(f"playback at {args.fps:.0f} frames/s requested: the browser drew {res['playback_client_fps']:.1f} "
               f"distinct frames/s, the server sent {res['playback_server_fps']:.1f} frames/s  target >= 10")
