@@ -83,8 +83,9 @@ def lines_glb(segs: np.ndarray, rgb) -> bytes:
 
     The browser draws it as plain 1-pixel GL lines in one draw call.  viser's own line
     segments are screen-width quads, one instance per segment: in software WebGL the 579
-    segments of the default demo's cell outlines cost 12-16 ms of a 50-65 ms frame that
-    way, and about nothing as GL lines (measured in headless Chromium, 1280x720).
+    segments of the default demo's cell outlines cost 8-13 ms of a 57-58 ms frame that
+    way, and less than the run-to-run noise as GL lines (``scripts/bench_app.py --only
+    frame``, headless Chromium, 1280x720).
     """
     import json
     import struct
