@@ -71,10 +71,22 @@ def _glb_unlit(glb: bytes) -> bytes:
     for mesh in doc.get("meshes", []):
         for prim in mesh.get("primitives", []):
             prim["material"] = 0
-    js = json.dumps(doc, separators=(",", ":")).encode()
-    js += b" " * (-len(js) % 4)
     rest = glb[20 + n:]                                   # the BIN chunk, unchanged
-    out = struct.pack("<I4s", len(js), b"JSON") + js + rest
+    m = struct.unpack_from("<I", rest, 0)[0] if len(rest) >= 8 else 0
+    return _glb_pack(doc, rest[8:8 + m])
+
+
+def _glb_pack(doc: dict, buffer: bytes) -> bytes:
+    """GLB (glTF 2.0 binary) of a JSON document and its binary buffer (b"" for none): the JSON chunk
+    padded with spaces, the BIN chunk with zeros, to 4 bytes."""
+    import json
+    import struct
+    js = json.dumps(doc, separators=(",", ":"), allow_nan=False).encode()
+    js += b" " * (-len(js) % 4)
+    out = struct.pack("<I4s", len(js), b"JSON") + js
+    if buffer:
+        buffer = buffer + b"\0" * (-len(buffer) % 4)
+        out += struct.pack("<I4s", len(buffer), b"BIN\0") + buffer
     return struct.pack("<4sII", b"glTF", 2, 12 + len(out)) + out
 
 
@@ -87,8 +99,6 @@ def lines_glb(segs: np.ndarray, rgb) -> bytes:
     way, and less than the run-to-run noise as GL lines (``scripts/bench_app.py --only
     frame``, headless Chromium, 1280x720).
     """
-    import json
-    import struct
     pos = np.ascontiguousarray(np.asarray(segs, dtype=np.float32).reshape(-1, 3))
     if len(pos) == 0:
         raise ValueError("lines_glb: no segments")
@@ -104,10 +114,7 @@ def lines_glb(segs: np.ndarray, rgb) -> bytes:
            "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": len(blob), "target": 34962}],
            "accessors": [{"bufferView": 0, "componentType": 5126, "count": int(len(pos)), "type": "VEC3",
                           "min": pos.min(axis=0).tolist(), "max": pos.max(axis=0).tolist()}]}
-    js = json.dumps(doc, separators=(",", ":")).encode()
-    js += b" " * (-len(js) % 4)
-    body = struct.pack("<I4s", len(js), b"JSON") + js + struct.pack("<I4s", len(blob), b"BIN\0") + blob
-    return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
+    return _glb_pack(doc, blob)
 
 
 class SceneView:
@@ -304,19 +311,13 @@ class SceneView:
         dec = an.decomposition
         polys = layers.cell_polygons(dec)
         fp = hash((np.asarray(polys).tobytes(), self._map_fp))
-        if self._changed("/cells/outlines", fp):
+        live = bool(v.budget_limited)                         # playing
+        if self._changed("/cells/outlines", (fp, live)):
             segs = layers.lift_segments(v.emap, layers.polygon_segments(polys, step=0.5), 0.05, self._zfill)
-            if len(segs):
-                self._lines("/cells/outlines", segs, colors.CELL_OUTLINE_RGB)
-            else:
-                self._remove("/cells/outlines")
-        if self._changed("/graph/edges", fp):
-            gsegs = layers.graph_segments(dec)
-            gseg3 = layers.lift_segments(v.emap, gsegs, 0.08, self._zfill)
-            if len(gseg3):
-                self._lines("/graph/edges", gseg3, colors.GRAPH_RGB)
-            else:
-                self._remove("/graph/edges")
+            self._outline("/cells/outlines", segs, colors.CELL_OUTLINE_RGB, 1.5, live)
+        if self._changed("/graph/edges", (fp, live)):
+            gseg3 = layers.lift_segments(v.emap, layers.graph_segments(dec), 0.08, self._zfill)
+            self._outline("/graph/edges", gseg3, colors.GRAPH_RGB, 2.0, live)
 
     def _draw_plan(self, v: FrameView) -> None:
         p = v.plan
@@ -445,6 +446,32 @@ class SceneView:
             h.points = segs         # colours (one per point, all equal) keep their shape: unchanged
             return
         self.scene.add_line_segments(name, segs, rgb, thickness=thickness, thickness_units="screen")
+
+    def _outline(self, name: str, segs: np.ndarray, rgb, thickness: float, live: bool) -> None:
+        """Line segments that change with the map: as 1-pixel GL lines (:meth:`_lines`, cheap to draw) in
+        node ``name`` while the scene is still, as viser's screen-width segments updated in place
+        (:meth:`_segments`) in node ``name + "_live"`` while playing; the other node is hidden, not removed.
+
+        viser 1.1's client never frees the geometry of a GLB's lines when the GLB is replaced or removed
+        (its ``disposeNode`` frees meshes only): about 30 KB per update of the demo's cell outlines, which
+        at 10 frames/s of playback would be 1 GB an hour.  So the GLB changes only on an edit, a scrub or
+        when playback stops, and playback pays the segments' drawing cost instead.
+        """
+        shown, other = (name + "_live", name) if live else (name, name + "_live")
+        if len(segs) == 0:
+            for n in (name, name + "_live"):
+                self._remove(n)
+            return
+        if live:
+            self._segments(shown, segs, rgb, thickness)
+        else:
+            self._lines(shown, segs, rgb)
+        h = self.scene.get_handle_by_name(shown)
+        if h is not None and not h.visible:
+            h.visible = True
+        h = self.scene.get_handle_by_name(other)
+        if h is not None and h.visible:
+            h.visible = False
 
     def _lines(self, name: str, segs: np.ndarray, rgb) -> None:
         """1-pixel GL line segments (N, 2, 3) in one colour (:func:`lines_glb`: many segments cost the

@@ -217,8 +217,20 @@ def test_lines_glb_holds_the_segments_as_gl_lines():
     import trimesh
 
     from app.scene import lines_glb
+    import json
+    import struct
     segs = np.random.default_rng(3).random((7, 2, 3)).astype(np.float32)
     data = lines_glb(segs, (255, 51, 0))
+    magic, version, total = struct.unpack_from("<4sII", data, 0)
+    assert (magic, version, total) == (b"glTF", 2, len(data)) and total % 4 == 0
+    n_js, kind = struct.unpack_from("<I4s", data, 12)
+    n_bin, kind2 = struct.unpack_from("<I4s", data, 20 + n_js)
+    assert (kind, kind2) == (b"JSON", b"BIN\0") and n_js % 4 == 0 and n_bin % 4 == 0
+    assert 20 + n_js + 8 + n_bin == total
+    doc = json.loads(data[20:20 + n_js])
+    acc = doc["accessors"][0]                                           # bounds required for POSITION
+    assert np.allclose(acc["min"], segs.reshape(-1, 3).min(axis=0)) and np.allclose(acc["max"], segs.reshape(-1, 3).max(axis=0))
+    assert doc["buffers"][0]["byteLength"] <= n_bin
     mode, pos, rgba = _glb_lines(data)
     assert mode == 1                                                    # glTF LINES: pairs of vertices
     assert np.array_equal(pos.reshape(-1, 2, 3), segs)
@@ -227,6 +239,8 @@ def test_lines_glb_holds_the_segments_as_gl_lines():
     assert np.allclose(geo.vertices, segs.reshape(-1, 3))
     with pytest.raises(ValueError):
         lines_glb(np.zeros((0, 2, 3)), (0, 0, 0))
+    with pytest.raises(ValueError):                                     # NaN would be invalid JSON
+        lines_glb(np.full((1, 2, 3), np.nan), (0, 0, 0))
 
 
 def test_cell_outlines_are_the_decomposition_drawn_in_place(app):
@@ -251,6 +265,29 @@ def test_cell_outlines_are_the_decomposition_drawn_in_place(app):
     finally:
         assert app.edit_param("terrain", "h_max_m", h_max)       # the app is shared by this module's tests
         settle(app)
+
+
+def test_outlines_are_gl_lines_when_still_and_updated_in_place_while_playing(app):
+    """While playing, the changing outlines go to viser's segments, updated in place (its client never
+    frees a replaced GLB's lines); still, they are the GL lines again and the segments are hidden."""
+    import dataclasses
+    app.set_frame(app.session.n_frames - 1)
+    settle(app)
+    sc, v = app.server.scene, app.view
+    gl = sc.get_handle_by_name("/cells/outlines")
+    assert gl.visible and sc.get_handle_by_name("/cells/outlines_live") is None
+    still_glb = gl.glb_data
+    playing = dataclasses.replace(v, budget_limited=True)
+    app.scene.update(playing)
+    live = sc.get_handle_by_name("/cells/outlines_live")
+    assert live is not None and live.visible and not gl.visible
+    assert gl.glb_data is still_glb                                     # no GLB replaced while playing
+    _, pos, _ = _glb_lines(still_glb)
+    n = len(pos) // 2
+    assert np.array_equal(np.asarray(live.points)[:n], pos.reshape(-1, 2, 3))   # the same segments
+    app.scene.update(dataclasses.replace(v, budget_limited=False))
+    assert gl.visible and not live.visible
+    assert sc.get_handle_by_name("/cells/outlines") is gl and sc.get_handle_by_name("/cells/outlines_live") is live
 
 
 def test_padded_segments_draw_the_same_lines(app):
