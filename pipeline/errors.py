@@ -72,3 +72,13 @@ def whole_number(lo: int, hi: int | None = None):
                                              else f"expected {lo} .. {hi}, got {v}")
         return v
     return parse
+
+
+def run_main(main, prog: str) -> None:
+    """Exit with ``main()``'s status; an :class:`InputError` (a user's mistake) is one line on stderr and
+    exit status 2 (the entry point of the benchmark scripts)."""
+    try:
+        sys.exit(main())
+    except InputError as e:
+        print(f"error: {prog}: {e}", file=sys.stderr)
+        sys.exit(2)

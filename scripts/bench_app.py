@@ -32,7 +32,6 @@ software (SwiftShader), so they are pessimistic for a desktop with a GPU.
 
 from __future__ import annotations
 
-import argparse
 import socket
 import statistics
 import sys
@@ -231,13 +230,14 @@ def frame_costs(browser, app, vw: int, vh: int, rounds: int) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    from pipeline.errors import ArgumentParser, whole_number
+    ap = ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("recording", nargs="?")
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--play-seconds", type=float, default=6.0)
     ap.add_argument("--fps", type=float, default=10.0)
     ap.add_argument("--viewport", default="1280x720", help="browser window, WxH")
-    ap.add_argument("--rounds", type=int, default=8, help="frame cost: rounds over the variants")
+    ap.add_argument("--rounds", type=whole_number(1), default=8, help="frame cost: rounds over the variants")
     ap.add_argument("--click-tab", default="Goal", help="side-panel tab open during the click test")
     ap.add_argument("--only", choices=("edit", "click", "play", "frame"), action="append",
                     help="run only these measurements (repeatable)")
@@ -403,9 +403,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    from pipeline.errors import InputError
-    try:
-        sys.exit(main())
-    except InputError as e:                 # a user's mistake: one line, exit status 2
-        print(f"bench_app: error: {e}", file=sys.stderr)
-        sys.exit(2)
+    from pipeline.errors import run_main
+    run_main(main, "bench_app")

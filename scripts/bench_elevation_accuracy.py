@@ -45,7 +45,6 @@ minutes).
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -315,7 +314,8 @@ def run_recording(name: str, params: Params, *, radius_m: float = 5.0, n_frames:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    from pipeline.errors import ArgumentParser
+    ap = ArgumentParser(description=__doc__.split("\n\n")[0])
     from pipeline.sim.recordings import DEMOS
     ap.add_argument("--demos", nargs="*", choices=list(DEMOS), metavar="DEMO",
                     help=f"demo names (default: all of {', '.join(DEMOS)})")
@@ -372,9 +372,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    from pipeline.errors import InputError
-    try:
-        sys.exit(main())
-    except InputError as e:                 # a user's mistake: one line, exit status 2
-        print(f"bench_elevation_accuracy: error: {e}", file=sys.stderr)
-        sys.exit(2)
+    from pipeline.errors import run_main
+    run_main(main, "bench_elevation_accuracy")

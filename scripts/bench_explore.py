@@ -27,10 +27,8 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
-import sys
 import time
 from pathlib import Path
 
@@ -58,7 +56,8 @@ def run_one(scenario: str, seed: int, params: Params, perception: str, write: Pa
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    from pipeline.errors import ArgumentParser
+    ap = ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", nargs="*", default=list(SCENARIOS), choices=list(SCENARIOS), metavar="SCENARIO",
                     help=f"scenarios to run (default: all of {', '.join(SCENARIOS)})")
     ap.add_argument("--seeds", type=int, default=5, help="seeds per scenario (0..N-1)")
@@ -137,9 +136,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    from pipeline.errors import InputError
-    try:
-        sys.exit(main())
-    except InputError as e:                 # a user's mistake: one line, exit status 2
-        print(f"bench_explore: error: {e}", file=sys.stderr)
-        sys.exit(2)
+    from pipeline.errors import run_main
+    run_main(main, "bench_explore")

@@ -120,12 +120,11 @@ def test_app_refuses_a_port_out_of_range():
     ("bench_explore.py", ["--scenarios", "nosuch"], "nosuch"),
     ("bench_elevation_accuracy.py", ["--set", "elevation.carve_reach_cells=0"], "elevation.carve_reach_cells"),
     ("bench_elevation_accuracy.py", ["--demos", "nosuch"], "nosuch"),
+    ("bench_app.py", ["--rounds", "0"], "--rounds"),
 ])
 def test_benchmark_scripts_refuse_bad_input_in_one_line(script, args, names):
     """The benchmark scripts are commands too: a bad option is one line naming it, exit status 2."""
     from pathlib import Path
     path = Path(__file__).resolve().parent.parent / "scripts" / script
     r = subprocess.run([sys.executable, str(path), *args], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2, r.stderr
-    assert names in r.stderr and "Traceback" not in r.stderr
-    assert r.stderr.strip().splitlines()[-1].count(names) >= 1
+    _one_line_2(r, names)
