@@ -909,6 +909,11 @@ def elevation_mesh(emap: ElevationMap, vertex_colors=None, *, max_error_m: float
 
     h = emap.height
     H, W = h.shape
+    if max_error_m > 0:
+        if labels is not None and np.shape(labels) != (H, W):
+            raise ValueError(f"labels must be (H, W) = ({H}, {W}), got {np.shape(labels)}")
+        if max_block < 2 or max_block & (max_block - 1):
+            raise ValueError(f"max_block must be a power of two >= 2, got {max_block}")
     known = np.isfinite(h)
     vid = np.full((H, W), -1, dtype=np.int64)
     n = int(known.sum())

@@ -520,6 +520,19 @@ def test_simplified_mesh_stays_within_its_error_and_covers_the_same_ground():
     side = tri[big, :, 0] > 0.8
     assert (side.all(axis=1) | ~side.any(axis=1)).all()               # each on one side of the boundary
     assert len(simp.faces) < len(lab.faces) < len(full.faces)
+    # a saddle: every block's corners are twisted, so the two triangles leave the surface at the centre
+    i, j = np.mgrid[0:17, 0:17].astype(np.float64)
+    hs = ((i - 8) * (j - 8) * 2.5e-4).astype(np.float32)       # corners +-1.6 cm, bilinear: twist only
+    es = ElevationMap(GridGeometry((0.0, 0.0), 0.05, hs.shape), hs, np.zeros_like(hs), np.ones_like(hs))
+    ms = elevation_mesh(es, max_error_m=0.01)
+    Xs, Ys = es.geometry.cell_centers()
+    zs = _mesh_height_at(ms, np.column_stack([Xs.ravel(), Ys.ravel()]))
+    assert np.isfinite(zs).all() and np.abs(zs - hs.ravel()).max() <= 0.01 + 1e-6
+    assert len(ms.faces) < len(elevation_mesh(es).faces)
+    with pytest.raises(ValueError):
+        elevation_mesh(e, max_error_m=tol, labels=labels[:-1])
+    with pytest.raises(ValueError):
+        elevation_mesh(e, max_error_m=tol, max_block=12)
 
 
 def test_steep_relief_raises_measurement_variance():
