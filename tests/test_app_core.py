@@ -290,6 +290,43 @@ def test_outlines_are_gl_lines_when_still_and_updated_in_place_while_playing(app
     assert sc.get_handle_by_name("/cells/outlines") is gl and sc.get_handle_by_name("/cells/outlines_live") is live
 
 
+def test_light_terrain_merges_flat_ground_but_never_across_classes(app):
+    """--light mode: the terrain tiles merge flat ground into larger triangles; coloured by chessboard
+    class, no merged triangle spans two classes (each keeps one colour)."""
+    import trimesh
+
+    from app import layers
+    app.set_frame(app.session.n_frames - 1)
+    settle(app)
+    step = app.scene.mesh_stride * app.view.emap.geometry.resolution_m
+
+    def tiles():
+        return [trimesh.load(io.BytesIO(t[1].glb_data), file_type="glb", force="mesh", process=False)
+                for t in app.scene._tiles.values()]
+    by_height = tiles()
+    assert app.scene.mesh_error_m > 0
+    app.color_mode = "class"
+    app.request_render()
+    settle(app)
+    try:
+        cb = app.view.analysis.chessboard
+        by_class = tiles()
+        big_total = 0
+        for m in by_class:
+            tri = m.vertices[m.faces]
+            big = np.ptp(tri[:, :, 0], axis=1) > step + 1e-6             # faces of merged blocks
+            big_total += int(big.sum())
+            cls = layers.sample_grid(cb.geometry, cb.cls, tri[big][:, :, :2].reshape(-1, 2), fill=0).reshape(-1, 3)
+            assert (cls == cls[:, :1]).all()
+        assert big_total > 0
+        n_h, n_c = (sum(len(m.faces) for m in ms) for ms in (by_height, by_class))
+        assert n_h <= n_c                                                # classes only split blocks
+    finally:
+        app.color_mode = "height"
+        app.request_render()
+        settle(app)
+
+
 def test_padded_segments_draw_the_same_lines(app):
     """Segments padded to the block size repeat the last segment: the drawn set is unchanged."""
     segs = np.random.default_rng(0).random((45, 2, 3)).astype(np.float32)
