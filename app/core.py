@@ -104,7 +104,8 @@ class App:
     params : Params, optional
     light : bool
         Cheap rendering for software WebGL: no environment map, an unlit terrain mesh with every
-        other cell, flat ground merged into larger triangles (within 1 cm).
+        other cell, flat ground merged into larger triangles (within 1 cm), cell outlines as
+        1-pixel GL lines while the scene is still.
     session_factory : callable(Recording, Params) -> Session, optional
         For tests.
     """
@@ -148,7 +149,7 @@ class App:
         self._analysis_fresh = False
         self._lock = threading.RLock()
         self.scene = SceneView(self.server, mesh_stride=2 if light else 1, unlit=light,
-                               mesh_error_m=0.01 if light else 0.0)
+                               mesh_error_m=0.01 if light else 0.0, gl_lines=light)
         self.worker = LatestWorker(on_error=self._on_error, idle=self._idle if prefetch else None)
         from app.gui import Panel
         self.panel = Panel(self)

@@ -121,12 +121,15 @@ class SceneView:
     """Owns the scene nodes of one viser server (shared by every tab)."""
 
     def __init__(self, server, tile_cells: int = TILE_CELLS, height_tol_m: float = 0.01, tile_budget: int = 4,
-                 mesh_stride: int = 1, unlit: bool = False, mesh_error_m: float = 0.0):
+                 mesh_stride: int = 1, unlit: bool = False, mesh_error_m: float = 0.0, gl_lines: bool = False):
         self.server = server
         self.mesh_stride = int(mesh_stride)      # 2: every other map cell in the mesh (4x fewer triangles)
         # > 0: flat ground drawn with larger triangles, within this height error (elevation_mesh's
         # max_error_m); 0.01 halves the demo terrain's triangles, which software WebGL pays per triangle
         self.mesh_error_m = float(mesh_error_m)
+        # True: outlines that change with the map are 1-pixel GL lines while the scene is still (_outline;
+        # far cheaper in software WebGL); False: always viser's anti-aliased screen-width segments
+        self.gl_lines = bool(gl_lines)
         self.unlit = bool(unlit)                 # terrain shaded into its colours, drawn without lighting
         # toon shading (diffuse only, in bands) draws the flat cells like the standard material but
         # about 7 % cheaper per frame in software WebGL; the lit default elsewhere
@@ -448,15 +451,17 @@ class SceneView:
         self.scene.add_line_segments(name, segs, rgb, thickness=thickness, thickness_units="screen")
 
     def _outline(self, name: str, segs: np.ndarray, rgb, thickness: float, live: bool) -> None:
-        """Line segments that change with the map: as 1-pixel GL lines (:meth:`_lines`, cheap to draw) in
-        node ``name`` while the scene is still, as viser's screen-width segments updated in place
-        (:meth:`_segments`) in node ``name + "_live"`` while playing; the other node is hidden, not removed.
+        """Line segments that change with the map: with ``gl_lines``, as 1-pixel GL lines (:meth:`_lines`,
+        cheap to draw) in node ``name`` while the scene is still, and as viser's screen-width segments
+        updated in place (:meth:`_segments`) in node ``name + "_live"`` while playing (always, without
+        ``gl_lines``); the other node is hidden, not removed.
 
         viser 1.1's client never frees the geometry of a GLB's lines when the GLB is replaced or removed
         (its ``disposeNode`` frees meshes only): about 30 KB per update of the demo's cell outlines, which
         at 10 frames/s of playback would be 1 GB an hour.  So the GLB changes only on an edit, a scrub or
         when playback stops, and playback pays the segments' drawing cost instead.
         """
+        live = live or not self.gl_lines
         shown, other = (name + "_live", name) if live else (name, name + "_live")
         if len(segs) == 0:
             for n in (name, name + "_live"):

@@ -327,6 +327,22 @@ def test_light_terrain_merges_flat_ground_but_never_across_classes(app):
         settle(app)
 
 
+def test_without_gl_lines_outlines_are_always_viser_segments(app):
+    """The full-quality app (no --light) keeps viser's anti-aliased segments, still or playing."""
+    segs = np.random.default_rng(5).random((10, 2, 3)).astype(np.float32)
+    sc = app.server.scene
+    app.scene.gl_lines = False
+    try:
+        app.scene._outline("/inspect/t", segs, (255, 0, 0), 1.0, False)
+        h = sc.get_handle_by_name("/inspect/t_live")
+        assert h is not None and h.visible and sc.get_handle_by_name("/inspect/t") is None
+        assert np.array_equal(np.asarray(h.points)[:10], segs)
+    finally:
+        app.scene.gl_lines = True
+        for n in ("/inspect/t", "/inspect/t_live"):
+            app.scene._remove(n)
+
+
 def test_padded_segments_draw_the_same_lines(app):
     """Segments padded to the block size repeat the last segment: the drawn set is unchanged."""
     segs = np.random.default_rng(0).random((45, 2, 3)).astype(np.float32)
