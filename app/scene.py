@@ -316,7 +316,9 @@ class SceneView:
         fp = hash((np.asarray(polys).tobytes(), self._map_fp))
         live = bool(v.budget_limited)                         # playing
         if self._changed("/cells/outlines", (fp, live)):
-            segs = layers.lift_segments(v.emap, layers.polygon_segments(polys, step=0.5), 0.05, self._zfill)
+            # playing in --light mode: the edges undivided (corners draped only), half the segments to draw
+            step = None if (live and self.gl_lines) else 0.5
+            segs = layers.lift_segments(v.emap, layers.polygon_segments(polys, step=step), 0.05, self._zfill)
             self._outline("/cells/outlines", segs, colors.CELL_OUTLINE_RGB, 1.5, live)
         if self._changed("/graph/edges", (fp, live)):
             gseg3 = layers.lift_segments(v.emap, layers.graph_segments(dec), 0.08, self._zfill)

@@ -282,9 +282,12 @@ def test_outlines_are_gl_lines_when_still_and_updated_in_place_while_playing(app
     live = sc.get_handle_by_name("/cells/outlines_live")
     assert live is not None and live.visible and not gl.visible
     assert gl.glb_data is still_glb                                     # no GLB replaced while playing
+    from app import layers
+    edges = layers.polygon_segments(layers.cell_polygons(v.analysis.decomposition), step=None)
+    n = len(edges)                              # playing: the cells' edges undivided (half the segments)
+    assert np.allclose(np.asarray(live.points)[:n, :, :2], edges, atol=1e-5)
     _, pos, _ = _glb_lines(still_glb)
-    n = len(pos) // 2
-    assert np.array_equal(np.asarray(live.points)[:n], pos.reshape(-1, 2, 3))   # the same segments
+    assert len(pos) // 2 > n                    # still: the edges divided to follow the terrain
     app.scene.update(dataclasses.replace(v, budget_limited=False))
     assert gl.visible and not live.visible
     assert sc.get_handle_by_name("/cells/outlines") is gl and sc.get_handle_by_name("/cells/outlines_live") is live
