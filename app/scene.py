@@ -314,15 +314,17 @@ class SceneView:
         dec = an.decomposition
         polys = layers.cell_polygons(dec)
         fp = hash((np.asarray(polys).tobytes(), self._map_fp))
-        live = bool(v.budget_limited)                         # playing
-        if self._changed("/cells/outlines", (fp, live)):
-            # playing in --light mode: the edges undivided (corners draped only), half the segments to draw
-            step = None if (live and self.gl_lines) else 0.5
+        # --light mode while playing: viser's segments instead of GL lines (see _outline), and the cells'
+        # edges undivided (corners draped only): half the segments to draw
+        light_playing = self.gl_lines and bool(v.budget_limited)
+        gl = self.gl_lines and not light_playing
+        if self._changed("/cells/outlines", (fp, light_playing)):
+            step = None if light_playing else 0.5
             segs = layers.lift_segments(v.emap, layers.polygon_segments(polys, step=step), 0.05, self._zfill)
-            self._outline("/cells/outlines", segs, colors.CELL_OUTLINE_RGB, 1.5, live)
-        if self._changed("/graph/edges", (fp, live)):
+            self._outline("/cells/outlines", segs, colors.CELL_OUTLINE_RGB, 1.5, gl)
+        if self._changed("/graph/edges", (fp, light_playing)):
             gseg3 = layers.lift_segments(v.emap, layers.graph_segments(dec), 0.08, self._zfill)
-            self._outline("/graph/edges", gseg3, colors.GRAPH_RGB, 2.0, live)
+            self._outline("/graph/edges", gseg3, colors.GRAPH_RGB, 2.0, gl)
 
     def _draw_plan(self, v: FrameView) -> None:
         p = v.plan
@@ -452,27 +454,26 @@ class SceneView:
             return
         self.scene.add_line_segments(name, segs, rgb, thickness=thickness, thickness_units="screen")
 
-    def _outline(self, name: str, segs: np.ndarray, rgb, thickness: float, live: bool) -> None:
-        """Line segments that change with the map: with ``gl_lines``, as 1-pixel GL lines (:meth:`_lines`,
-        cheap to draw) in node ``name`` while the scene is still, and as viser's screen-width segments
-        updated in place (:meth:`_segments`) in node ``name + "_live"`` while playing (always, without
-        ``gl_lines``); the other node is hidden, not removed.
+    def _outline(self, name: str, segs: np.ndarray, rgb, thickness: float, gl: bool) -> None:
+        """Line segments that change with the map: with ``gl``, as 1-pixel GL lines (:meth:`_lines`,
+        cheap to draw) in node ``name``; otherwise as viser's screen-width segments updated in place
+        (:meth:`_segments`) in node ``name + "_live"``.  The other node is hidden, not removed.
+        ``gl`` is the --light mode's choice while the scene is still.
 
         viser 1.1's client never frees the geometry of a GLB's lines when the GLB is replaced or removed
         (its ``disposeNode`` frees meshes only): about 30 KB per update of the demo's cell outlines, which
         at 10 frames/s of playback would be 1 GB an hour.  So the GLB changes only on an edit, a scrub or
         when playback stops, and playback pays the segments' drawing cost instead.
         """
-        live = live or not self.gl_lines
-        shown, other = (name + "_live", name) if live else (name, name + "_live")
+        shown, other = (name, name + "_live") if gl else (name + "_live", name)
         if len(segs) == 0:
             for n in (name, name + "_live"):
                 self._remove(n)
             return
-        if live:
-            self._segments(shown, segs, rgb, thickness)
-        else:
+        if gl:
             self._lines(shown, segs, rgb)
+        else:
+            self._segments(shown, segs, rgb, thickness)
         h = self.scene.get_handle_by_name(shown)
         if h is not None and not h.visible:
             h.visible = True

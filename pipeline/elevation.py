@@ -831,7 +831,6 @@ def _check_points(points):
 
 
 # ------------------------------------------------------------------ mesh
-
 def _flat_blocks(h: np.ndarray, tol: float, labels, max_block: int) -> list:
     """``[(b, mergeable bool (nb_i, nb_j)), ...]`` for b = 2, 4, ... <= max_block: the aligned blocks of
     b x b cell spans (vertices ``[bi*b, (bi+1)*b] x [bj*b, (bj+1)*b]`` of ``h``) whose vertices are all
@@ -842,11 +841,7 @@ def _flat_blocks(h: np.ndarray, tol: float, labels, max_block: int) -> list:
     known = np.isfinite(h)
     hz = np.where(known, h, 0.0).astype(np.float64)
     lab = None if labels is None else np.asarray(labels)
-    # level 1 children: single cells, all four corners known and one label
-    prev = known[:-1, :-1] & known[:-1, 1:] & known[1:, :-1] & known[1:, 1:]
-    if lab is not None:
-        l0 = lab[:-1, :-1]
-        prev = prev & (lab[:-1, 1:] == l0) & (lab[1:, :-1] == l0) & (lab[1:, 1:] == l0)
+    prev = known[:-1, :-1] & known[:-1, 1:] & known[1:, :-1] & known[1:, 1:]   # single cells, all known
     out = []
     b = 2
     while b <= max_block:
@@ -870,6 +865,7 @@ def _flat_blocks(h: np.ndarray, tol: float, labels, max_block: int) -> list:
         prev = ok
         b *= 2
     return out
+
 
 def elevation_mesh(emap: ElevationMap, vertex_colors=None, *, max_error_m: float = 0.0, labels=None,
                    max_block: int = 16):

@@ -331,19 +331,28 @@ def test_light_terrain_merges_flat_ground_but_never_across_classes(app):
 
 
 def test_without_gl_lines_outlines_are_always_viser_segments(app):
-    """The full-quality app (no --light) keeps viser's anti-aliased segments, still or playing."""
-    segs = np.random.default_rng(5).random((10, 2, 3)).astype(np.float32)
-    sc = app.server.scene
+    """The full-quality app (no --light) keeps viser's anti-aliased segments, still or playing, with
+    the edges divided to follow the terrain."""
+    import dataclasses
+
+    from app import layers
+    app.set_frame(app.session.n_frames - 1)
+    settle(app)
+    sc, v = app.server.scene, app.view
+    want = layers.polygon_segments(layers.cell_polygons(v.analysis.decomposition), step=0.5)
     app.scene.gl_lines = False
     try:
-        app.scene._outline("/inspect/t", segs, (255, 0, 0), 1.0, False)
-        h = sc.get_handle_by_name("/inspect/t_live")
-        assert h is not None and h.visible and sc.get_handle_by_name("/inspect/t") is None
-        assert np.array_equal(np.asarray(h.points)[:10], segs)
+        for playing in (False, True):
+            app.scene._sent.pop("/cells/outlines", None)                  # redraw under the new mode
+            app.scene.update(dataclasses.replace(v, budget_limited=playing))
+            h = sc.get_handle_by_name("/cells/outlines_live")
+            assert h is not None and h.visible and not sc.get_handle_by_name("/cells/outlines").visible
+            assert np.allclose(np.asarray(h.points)[:len(want), :, :2], want, atol=1e-5)
     finally:
         app.scene.gl_lines = True
-        for n in ("/inspect/t", "/inspect/t_live"):
-            app.scene._remove(n)
+        app.scene._sent.pop("/cells/outlines", None)
+        app.scene.update(v)
+    assert sc.get_handle_by_name("/cells/outlines").visible
 
 
 def test_padded_segments_draw_the_same_lines(app):
