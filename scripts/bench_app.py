@@ -123,6 +123,9 @@ RENDER_MS_JS = """(n) => {
   return {ms: t[Math.floor(n / 2)], triangles: info.triangles, width: cv.width, height: cv.height};
 }"""
 
+# tag of the topmost element at a viewport point (the canvas, or the side panel over it)
+TOP_ELEMENT_JS = "([x, y]) => { const e = document.elementFromPoint(x, y); return e ? e.tagName : null; }"
+
 # playback: distinct robot poses in frames the renderer actually drew, per second
 COUNT_POSES_JS = """(seconds) => new Promise((resolve) => {
   let changes = 0, last = null, lastFrame = window.__frame();
@@ -267,7 +270,8 @@ def main(argv=None) -> int:
     app.worker.wait_idle(60)
 
     res = {}
-    edit, server_ms, click, statuses, click_err = [], [], [], [], []
+    edit, server_ms, click, statuses, click_err, missed = [], [], [], [], [], []
+    under_panel = 0
 
     def want(what):
         return what in args.only if args.only else what != "frame"
@@ -328,7 +332,9 @@ def main(argv=None) -> int:
             d = np.hypot(cand[:, 0] - x, cand[:, 1] - y)
             cam = next(iter(app.server.get_clients().values())).camera
             box = page.locator("canvas").first.bounding_box()
-            for r in range(args.repeats):
+            for r in range(4 * args.repeats):   # candidates under the side panel are skipped
+                if len(click) + len(missed) >= args.repeats:
+                    break
                 app.worker.wait_idle(30)
                 time.sleep(0.6)
                 # a reachable known cell 1-2.5 m from the robot, a different one each time
@@ -337,7 +343,11 @@ def main(argv=None) -> int:
                 z = float(v.emap.height[v.emap.geometry.world_to_index(g)]) if np.isfinite(
                     v.emap.height[v.emap.geometry.world_to_index(g)]) else 0.0
                 px = project(cam, np.array([g[0], g[1], z]), box["width"], box["height"])
+                # a point under the side panel (a small viewport) would click the panel, not the scene
                 if px is None:
+                    continue
+                if page.evaluate(TOP_ELEMENT_JS, [box["x"] + px[0], box["y"] + px[1]]) != "CANVAS":
+                    under_panel += 1
                     continue
                 out = timed("spline", lambda: page.mouse.click(box["x"] + px[0], box["y"] + px[1]))
                 app.worker.wait_idle(30)
@@ -346,6 +356,8 @@ def main(argv=None) -> int:
                     click_err.append(float(np.hypot(app.goal[0] - g[0], app.goal[1] - g[1])))
                 if out is not None:
                     click.append(out)
+                else:
+                    missed.append(r)
 
         # ---------------------------------------------------------- playback
         if want("play"):
@@ -387,7 +399,8 @@ def main(argv=None) -> int:
     if want("click"):
         print(f"click -> path (terrain click -> new spline drawn in the browser): {fmt(click, 1)} "
               f"[data applied: {fmt(click, 0)}] ({len(click)}/{args.repeats} samples; plans {statuses}; "
-              f"goal within {max(click_err) if click_err else float('nan'):.2f} m of the clicked cell)  target 150 ms")
+              f"goal within {max(click_err) if click_err else float('nan'):.2f} m of the clicked cell; "
+              f"{under_panel} candidate points under the side panel skipped)  target 150 ms")
     if want("frame"):
         fr = res["frame"]
         print(f"frame cost (one render of the default view, {fr['size']}, {fr['triangles']} triangles, "
