@@ -220,23 +220,25 @@ def cell_keys(dx, dy, dz, hvar, var, keep, tx, ty, tz, inv_res):
     wz = np.empty(n, np.float32)
     hv = np.empty(n, np.float32)
     vv = np.empty(n, np.float32)
-    txf, tyf, tzf = np.float32(tx), np.float32(ty), np.float32(tz)
-    inv = np.float32(inv_res)
+    # the camera position and the cell index in float64: world coordinates may be large (UTM-style
+    # poses, 5e6 m), where float32 steps (0.5 m) exceed a cell; the offsets themselves are small
+    txf, tyf, tzf = np.float64(tx), np.float64(ty), np.float64(tz)
+    inv = np.float64(inv_res)
     m = 0
     i0 = j0 = 2 ** 62
     i1 = j1 = -2 ** 62
     for i in range(n):
         if use_keep and not keep[i]:
             continue
-        a = _floor((dy[i] + tyf) * inv)
-        b = _floor((dx[i] + txf) * inv)
+        a = _floor((np.float64(dy[i]) + tyf) * inv)
+        b = _floor((np.float64(dx[i]) + txf) * inv)
         gi[m] = a
         gj[m] = b
         i0 = min(i0, a)
         i1 = max(i1, a)
         j0 = min(j0, b)
         j1 = max(j1, b)
-        wz[m] = dz[i] + tzf
+        wz[m] = np.float32(np.float64(dz[i]) + tzf)
         hv[m] = hvar[i]
         vv[m] = var[i]
         m += 1

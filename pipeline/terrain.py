@@ -128,8 +128,10 @@ class Chessboard:
         of ``cell_size_m``; shape ``(h, w)``.
     cls : ndarray of uint8, shape (h, w)
         :class:`TerrainClass` of every cell.
-    plane : ndarray of float32, shape (h, w, 3)
-        ``a, b, c`` of ``z = a*x + b*y + c`` (world metres); NaN for UNKNOWN.
+    plane : ndarray of float64, shape (h, w, 3)
+        ``a, b, c`` of ``z = a*x + b*y + c`` (world metres); NaN for UNKNOWN.  Float64: with
+        large world coordinates (UTM-style poses) a float32 ``a`` or ``b`` times ``x`` is off by
+        millimetres (``chessboard.npz`` stores float32, as the contract says).
     slope_deg : ndarray of float32, shape (h, w)
         Plane inclination, degrees; NaN for UNKNOWN.
     residual_max_m : ndarray of float32, shape (h, w)
@@ -480,7 +482,7 @@ def build_chessboard(emap, params: TerrainParams) -> Chessboard:
     obstacle_points = _uncells(pts, h, w, k)
 
     return Chessboard(
-        geometry=cgeo, cls=cls, plane=plane.astype(np.float32), slope_deg=slope.astype(np.float32),
+        geometry=cgeo, cls=cls, plane=plane, slope_deg=slope.astype(np.float32),
         residual_max_m=rmax.astype(np.float32), known_fraction=kfrac.astype(np.float32),
         veridicity=ver.astype(np.float32), obstacle=obstacle, too_steep=too_steep, good=good,
         fitted=fitted, fine_geometry=fgeo, residual=residual.astype(np.float32),

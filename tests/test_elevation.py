@@ -389,14 +389,17 @@ def test_compiled_cell_keys_and_sums_equal_numpy():
     hv = rng.uniform(1e-6, 1e-3, n).astype(np.float32)
     var = rng.uniform(1e-6, 1e-3, n).astype(np.float32)
     keep = rng.random(n) > 0.2
-    tx, ty, tz = -3.2, 1.7, 0.5
-    key, wz, hv_k, var_k, i0, j0, h, w = k.cell_keys(dx, dy, dz, hv, var, keep, tx, ty, tz, 20.0)
-    f32 = np.float32
-    gi = np.floor((dy[keep] + f32(ty)) * f32(20.0)).astype(np.int64)
-    gj = np.floor((dx[keep] + f32(tx)) * f32(20.0)).astype(np.int64)
-    assert (i0, j0, h, w) == (gi.min(), gj.min(), gi.max() - gi.min() + 1, gj.max() - gj.min() + 1)
-    assert np.array_equal(key, (gi - i0) * w + (gj - j0))
-    assert np.array_equal(wz, dz[keep] + f32(tz)) and np.array_equal(var_k, var[keep])
+    f64 = np.float64
+    # cells in float64 (world coordinates may be large: UTM-style poses, where float32 steps by 0.5 m)
+    for tx, ty in ((450_000.3, 5_400_000.7), (-3.2, 1.7)):
+        tz = 0.5
+        key, wz, hv_k, var_k, i0, j0, h, w = k.cell_keys(dx, dy, dz, hv, var, keep, tx, ty, tz, 20.0)
+        gi = np.floor((dy[keep].astype(f64) + ty) * 20.0).astype(np.int64)
+        gj = np.floor((dx[keep].astype(f64) + tx) * 20.0).astype(np.int64)
+        assert (i0, j0, h, w) == (gi.min(), gj.min(), gi.max() - gi.min() + 1, gj.max() - gj.min() + 1)
+        assert np.array_equal(key, (gi - i0) * w + (gj - j0))
+        assert np.array_equal(wz, (dz[keep].astype(f64) + tz).astype(np.float32))
+        assert np.array_equal(var_k, var[keep])
     cnt, sw, swz, swzz, shv = k.cell_sums(key, wz, var_k, hv_k, h * w)
     wgt = 1.0 / var_k.astype(np.float64)
     z64 = wz.astype(np.float64)

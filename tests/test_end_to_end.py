@@ -22,11 +22,13 @@ contract file.
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 
 import numpy as np
 import pytest
+from conftest import edit_json
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
@@ -210,3 +212,46 @@ def test_command_line_run_writes_every_contract_file(runs, tmp_path):
     assert cb["cls"].dtype == np.uint8 and cb["plane"].shape == cb["cls"].shape + (3,)
     timings = json.loads((out / "timings.json").read_text())
     assert timings["unit"] == "ms" and "planning_ms" in timings["per_frame"]
+
+
+def test_large_world_coordinates_give_the_same_maps_and_plan(runs, tmp_path):
+    """UTM-style poses (x 4.5e5 m, y 5.4e6 m) give the maps and plan of the same drive near the origin.
+
+    In float32 those coordinates step by 0.5 m, ten map cells: the cell of each point and the plane
+    heights compared at cell borders must be worked out in float64 (this map came out with a seventh
+    of its cells known and an all-unknown chessboard).  Not bit for bit: a point within 1e-10 m of a
+    cell border may round to the other side once shifted, as with any shift of the world (kerb, 8
+    frames: 18 of 15268 cells' heights differ by more than 0.1 mm both for this offset and for
+    (10 m, 20 m)).
+    """
+    rec_dir, out0 = runs["kerb"]
+    off = np.array([450_000.0, 5_400_000.0])
+    moved = tmp_path / "utm"
+    shutil.copytree(rec_dir, moved)
+
+    def shift(doc):
+        for fr in doc["frames"]:
+            fr["T_world_body"][0][3] += off[0]
+            fr["T_world_body"][1][3] += off[1]
+        doc["goal_xy"] = [doc["goal_xy"][0] + off[0], doc["goal_xy"][1] + off[1]]
+
+    edit_json(moved, shift)
+    out1 = tmp_path / "out"
+    run_recording(moved, out1, progress=False)
+    a, b = (dict(np.load(d / "elevation.npz")) for d in (out0, out1))
+    np.testing.assert_allclose(b["origin_xy"] - a["origin_xy"], off, atol=1e-6)
+    assert a["height"].shape == b["height"].shape
+    ka, kb = np.isfinite(a["height"]), np.isfinite(b["height"])
+    assert ka.sum() > 5000
+    assert np.mean(ka != kb) < 1e-3
+    both = ka & kb
+    assert np.mean(np.abs(a["height"][both] - b["height"][both]) > 1e-4) < 5e-3
+    for name, key in (("chessboard.npz", "cls"), ("occupancy.npz", "occupied"), ("occupancy.npz", "raw")):
+        ca, cb_ = (np.load(d / name) for d in (out0, out1))
+        np.testing.assert_allclose(cb_["origin_xy"] - ca["origin_xy"], off, atol=1e-6, err_msg=name)
+        assert ca[key].shape == cb_[key].shape, name
+        assert np.mean(ca[key] != cb_[key]) < 0.01, (name, key)
+    pa, pb = (json.loads((d / "plan.json").read_text()) for d in (out0, out1))
+    assert pa["status"] == pb["status"]
+    assert pb["length_m"] == pytest.approx(pa["length_m"], rel=0.05)
+    np.testing.assert_allclose(np.array(pb["goal"]) - off, np.array(pa["goal"]), atol=1e-6)

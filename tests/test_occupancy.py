@@ -417,3 +417,24 @@ def test_cold_start_keeps_the_seen_ground_beyond_the_footprint_island():
     # once the robot has driven into the seen ground, there is no island
     _, later = occ_of(z, params(radius=0.25), robot_xy=(1.0, 1.0), visited_xy=[start, (1.0, 1.0)])
     assert later.island_ij is None and later.robot_free
+
+
+def test_a_ramp_far_from_the_world_origin_is_as_free_as_near_it():
+    # the same 17.5 deg ramp (z = 0.3 x' + 0.1 y' in local metres) at the origin and in UTM-style
+    # coordinates: there each cell's plane offset c = z - 0.3 x - 0.1 y is about -6.8e5 m, which float32
+    # holds to 0.06 m; the connection condition compares neighbouring planes at their shared border,
+    # so it must see a smooth ramp in both
+    n = 80
+    x = (np.arange(n) + 0.5) * RES
+    X, Y = np.meshgrid(x, x)
+    z = 0.3 * X + 0.1 * Y
+    p = params()
+    far = (450_000.0, 5_400_000.0)
+    cb0, occ0 = occ_of(z, p)
+    cb1, occ1 = occ_of(z, p, origin=far)
+    assert (cb0.cls == TerrainClass.FREE_GOOD).all()
+    assert np.array_equal(cb1.cls, cb0.cls)
+    assert not occ0.raw.any()
+    assert np.array_equal(occ1.raw, occ0.raw)
+    np.testing.assert_allclose(cb1.height_at(np.array([[far[0] + 1.01, far[1] + 2.01]])), 0.3 * 1.01 + 0.1 * 2.01,
+                               atol=1e-4)

@@ -284,7 +284,7 @@ def test_save_npz_round_trip(tmp_path):
         assert f["slope_deg"].dtype == np.float32 and f["slope_deg"].shape == cb.geometry.shape
         assert f["origin_xy"].dtype == np.float64 and f["origin_xy"].shape == (2,)
         np.testing.assert_array_equal(f["cls"], cb.cls)
-        np.testing.assert_array_equal(f["plane"], cb.plane)
+        np.testing.assert_array_equal(f["plane"], cb.plane.astype(np.float32))   # float32 in the file
         np.testing.assert_array_equal(f["slope_deg"], cb.slope_deg)
         np.testing.assert_allclose(f["origin_xy"], [0.4, -0.2])
         assert float(f["cell_size_m"]) == pytest.approx(0.2)
