@@ -256,7 +256,30 @@ class Session:
         if valid < 0.02:
             self.warnings.append(f"{fr.left_path}: almost no valid disparity ({valid:.1%} of pixels); "
                                  "this frame adds (almost) nothing to the map")
+        else:
+            self._check_depths(fr, disp, pts)
         return prod, pts
+
+    def _check_depths(self, fr, disp, pts) -> None:
+        """Warn when a frame's disparities exist but almost none make a point in the depth range:
+        typically a baseline in millimetres or a focal length off by a factor (the map stays empty)."""
+        sp = self.params.stereo
+        stride = max(int(sp.point_stride_px), 1)
+        d = disp.disparity[::stride, ::stride]
+        n_valid = int(np.isfinite(d).sum())
+        if n_valid == 0 or len(pts.xyz) >= 0.05 * n_valid:
+            return
+        cam = self.recording.camera
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = float(cam.fx) * float(cam.baseline_m) / (d[np.isfinite(d)] + float(cam.doffs_px))
+        zm = float(np.nanmedian(np.where(z > 0, z, np.nan))) if np.any(z > 0) else float("nan")
+        if sp.min_range_m <= zm <= sp.max_range_m:     # most depths in range: the points went elsewhere
+            return
+        self.warnings.append(
+            f"{fr.left_path}: only {len(pts.xyz)} of {n_valid} pixels with a disparity make a 3-D point: their "
+            f"median depth fx * baseline_m / disparity is {zm:.3g} m, outside stereo.min_range_m..max_range_m "
+            f"({sp.min_range_m:g}..{sp.max_range_m:g} m); check camera.baseline_m (metres) and camera.fx, "
+            f"or raise stereo.max_range_m for a distant scene")
 
     def process(self, upto: int) -> None:
         """Fuse frames 0..upto (those already fused are skipped)."""

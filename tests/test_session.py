@@ -115,3 +115,17 @@ def test_prefetch_keeps_what_fits_and_never_evicts_an_analysis_under_the_same_pa
     kept_b = [k for k in range(6) if s.prefetch_analysis(k, pb)]
     assert kept_b == [0, 1, 2] and all(s.has_analysis(k, pb) for k in kept_b)
     assert not any(s.has_analysis(k, pa) for k in range(3))
+
+
+def test_a_baseline_in_millimetres_is_reported_not_silently_an_empty_map(rec):
+    s = Session(rec, Params(), frame_indices=[0])
+    s.process(0)
+    assert s.warnings == []                     # the simulated pair: depths in range
+    wrong = dataclasses.replace(rec, camera=dataclasses.replace(rec.camera, baseline_m=rec.camera.baseline_m * 1000))
+    s = Session(wrong, Params(), frame_indices=[0])
+    s.process(0)
+    assert not s.elevation(0).known.any()
+    assert len(s.warnings) == 1
+    w = s.warnings[0]
+    assert str(rec.frames[0].left_path) in w and "camera.baseline_m" in w and "stereo.max_range_m" in w
+    assert "median depth" in w
