@@ -45,6 +45,9 @@ def demo_names() -> list[str]:
 
 #: the folder of recordings/ where the app's "save run" writes (one explore output folder per run)
 RUNS_FOLDER = "explore-runs"
+#: float32 step (metres) of the poses' coordinates beyond which the app says the 3-D view is coarse
+#: (5 mm: poses beyond 65.5 km from the world origin)
+FAR_STEP_M = 0.005
 
 
 def list_recordings() -> list[str]:
@@ -199,6 +202,18 @@ class App:
             self.notify(f"Error in {slot}", f"{type(e).__name__}: {e}")
 
     # ------------------------------------------------------------ recordings
+    def _warn_far_coordinates(self, rec, path, client=None) -> None:
+        """Say so when the poses lie so far from the world origin that the browser's 32-bit geometry is coarse."""
+        xy = [np.abs(np.asarray(fr.T_world_body)[:2, 3]).max() for fr in rec.frames]
+        far = float(max(xy)) if xy else 0.0
+        step = float(np.spacing(np.float32(far)))
+        if step > FAR_STEP_M:
+            self.notify("Far from the world origin",
+                        f"{path}: poses lie up to {far / 1000:.0f} km from (0, 0); the 3-D view draws in 32-bit "
+                        f"floats, in steps of {100 * step:.1f} cm there (the maps, plans and exported files are "
+                        f"exact). Subtract a local origin from T_world_body for a sharp view.",
+                        client, color="yellow", seconds=15.0)
+
     def load_recording(self, name_or_path, *, block: bool = False, client=None) -> None:
         """Open a recording in the worker; on an InputError keep the current one and say why."""
         def job():
@@ -236,6 +251,7 @@ class App:
             self.panel.on_recording(rec, sess)
             self.panel.on_explore(None, None)
             self._set_initial_camera(rec)
+            self._warn_far_coordinates(rec, path, client)
             self.request_render()
         if block:
             job()

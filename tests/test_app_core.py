@@ -461,3 +461,28 @@ def test_saved_runs_are_listed_and_an_explore_folder_opens_as_its_recording(tmp_
     assert p == root / core.RUNS_FOLDER / "kerb-seed3-20261218-111111" / "recording"
     # a path to an explore output folder (DIR/recording/) works too
     assert core.resolve_recording(str(root / core.RUNS_FOLDER / "field-seed0-20261218-101010")).name == "recording"
+
+
+def test_poses_far_from_the_origin_are_opened_and_the_coarse_view_said(app, tmp_path):
+    import json
+    import shutil
+    settle(app)
+    home = app.recording.root
+    assert not any(t == "Far from the world origin" for t, _ in app.notes)
+    far = tmp_path / "utm"
+    shutil.copytree(home, far)
+    doc = json.loads((far / "recording.json").read_text())
+    for fr in doc["frames"]:
+        fr["T_world_body"][0][3] += 450_000.0
+        fr["T_world_body"][1][3] += 5_400_000.0
+    doc.pop("goal_xy", None)
+    (far / "recording.json").write_text(json.dumps(doc))
+    app.notes.clear()
+    app.load_recording(far)
+    settle(app)
+    assert app.recording.root == far
+    notes = [b for t, b in app.notes if t == "Far from the world origin"]
+    assert len(notes) == 1 and str(far) in notes[0] and "5400 km" in notes[0] and "50.0 cm" in notes[0]
+    app.load_recording(home)
+    settle(app)
+    assert app.recording.root == home
