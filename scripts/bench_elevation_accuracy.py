@@ -39,8 +39,12 @@ Also reported, to show where the error comes from (none of them replaces the fig
 Done-when targets: RMSE <= 0.03 m and coverage >= 80 % on every recording.
 
 Run: ``/work/venv/bin/python scripts/bench_elevation_accuracy.py [--demos NAME ...]
-[--frames N] [--set section.key=value ...] [--json OUT] [--save DIR] [--seed N]`` (all four demos: a few
-minutes).
+[--frames N] [--set section.key=value ...] [--json OUT] [--save DIR] [--seed N]
+[--disparity truth [--truth-noise-px S]]`` (all four demos: a few minutes).
+
+``--disparity truth`` separates the stereo's share of the error from the map's: the pixels our
+stereo keeps get the renderer's exact disparity (plus ``S`` px of Gaussian noise), the rest of
+the chain is unchanged.
 """
 
 from __future__ import annotations
@@ -266,13 +270,31 @@ def _recording_path(name: str, seed: int | None, progress: bool):
     return path, scenario, seed
 
 
+def true_disparity(world, rec, k: int, seed: int, left: np.ndarray) -> np.ndarray:
+    """The renderer's true disparity of frame ``k`` of a simulated recording (float32, NaN for sky).
+
+    The frame is rendered again from the world it was made from, with the recording's own
+    noise seed; a recording whose left image differs (another world or renderer) is refused.
+    """
+    from pipeline.sim.render import render_stereo
+    fr = rec.frames[k]
+    r = render_stereo(world, rec.camera, fr.T_world_body @ rec.T_body_camera,
+                      rng=np.random.default_rng([int(seed), k, 99]))
+    if not np.array_equal(r.left, left):
+        raise RuntimeError(f"frame {k} of {rec.root}: the renderer no longer gives its left image "
+                           f"(regenerate the demo)")
+    return r.disparity
+
+
 def run_recording(name: str, params: Params, *, radius_m: float = 5.0, n_frames: int | None = None,
-                  progress: bool = True, save_dir=None, seed: int | None = None) -> dict:
+                  progress: bool = True, save_dir=None, seed: int | None = None, disparity: str = "stereo",
+                  truth_noise_px: float = 0.0) -> dict:
     from pipeline.recording import open_recording
     from pipeline.sim.world import make_world
-    from pipeline.stereo import compute_disparity, disparity_to_points
+    from pipeline.stereo import DisparityResult, compute_disparity, disparity_to_points
 
     path, scenario, seed = _recording_path(name, seed, progress)
+    truth_rng = np.random.default_rng(12345)
     rec = open_recording(path)
     world = make_world(scenario, seed)
     gt = rec.load_ground_truth()
@@ -286,6 +308,12 @@ def run_recording(name: str, params: Params, *, radius_m: float = 5.0, n_frames:
         left, right = fr.load_pair(grey=True)
         t0 = time.perf_counter()
         disp = compute_disparity(left, right, params.stereo)
+        if disparity == "truth":   # what the map would be with exact stereo on the pixels ours keeps
+            d = disp.disparity
+            t = true_disparity(world, rec, k, seed, left)
+            ok = np.isfinite(d) & np.isfinite(t)
+            d = np.where(ok, t + truth_rng.normal(0.0, truth_noise_px, t.shape), np.nan).astype(np.float32)
+            disp = DisparityResult(disparity=d, confidence=np.where(ok, disp.confidence, 0).astype(np.float32))
         pts = disparity_to_points(disp, rec.camera, params.stereo)
         t1 = time.perf_counter()
         mapper.integrate(pts, T, frame_index=k)
@@ -307,6 +335,7 @@ def run_recording(name: str, params: Params, *, radius_m: float = 5.0, n_frames:
         Path(save_dir).mkdir(parents=True, exist_ok=True)
         emap.save_npz(Path(save_dir) / f"{name}_elevation.npz")
     out.update({"recording": name, "scenario": scenario, "seed": int(seed), "frames": len(frames),
+                "disparity": disparity, "truth_noise_px": float(truth_noise_px),
                 "stereo_ms_median": 1e3 * float(np.median(t_stereo)),
                 "fusion_ms_median": 1e3 * float(np.median(t_fuse)),
                 "map_shape": list(emap.geometry.shape)})
@@ -329,13 +358,20 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=None,
                     help="render each demo's scenario with this world seed instead (made once under "
                          "recordings/seeds/; worlds the method was not developed on)")
+    ap.add_argument("--disparity", choices=("stereo", "truth"), default="stereo",
+                    help="'truth': the pixels our stereo keeps get the renderer's true disparity (plus "
+                         "--truth-noise-px of Gaussian noise) -- what the map would be with exact stereo")
+    ap.add_argument("--truth-noise-px", type=float, default=0.0, help="noise added in --disparity truth, px")
     a = ap.parse_args(argv)
+    if a.truth_noise_px < 0:
+        ap.error(f"--truth-noise-px must be >= 0, got {a.truth_noise_px}")
     params = Params.load(a.config, a.set)
     names = a.demos or list(DEMOS)
     rows = []
     for n in names:
         rows.append(run_recording(n, params, radius_m=a.radius, n_frames=a.frames, progress=not a.quiet,
-                                  save_dir=a.save, seed=a.seed))
+                                  save_dir=a.save, seed=a.seed, disparity=a.disparity,
+                                  truth_noise_px=a.truth_noise_px))
     print(f"{'recording':<12} {'frames':>6} {'RMSE m':>7} {'RMSE vis':>8} {'RMSE 1c':>7} {'RMSE ver':>8} {'seen':>6} {'p95 m':>6} {'coverage':>8} "
           f"{'obst.':>6} {'near':>6} {'open':>6} {'cells':>6} {'unseen':>6}  verdict")
     for r in rows:
