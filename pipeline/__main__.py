@@ -69,6 +69,10 @@ def _frames_slice(text: str | None) -> slice:
 def cmd_validate(args) -> int:
     from pipeline.recording import open_recording
     rec = open_recording(args.recording)
+    # opening reads the images' headers only; decode every pixel too, so a damaged image is found
+    # here and not in the middle of a run (about 5 ms per 640x480 pair)
+    for fr in rec.frames:
+        fr.load_pair(grey=False)
     print(rec.summary())
     return 0
 
@@ -163,7 +167,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config(p)
     p.set_defaults(func=cmd_explore)
 
-    p = sub.add_parser("validate", help="check a recording and print its summary")
+    p = sub.add_parser("validate", help="check a recording (every image decoded) and print its summary")
     p.add_argument("recording")
     p.set_defaults(func=cmd_validate)
 

@@ -128,3 +128,35 @@ def test_benchmark_scripts_refuse_bad_input_in_one_line(script, args, names):
     path = Path(__file__).resolve().parent.parent / "scripts" / script
     r = subprocess.run([sys.executable, str(path), *args], capture_output=True, text=True, timeout=120)
     _one_line_2(r, names)
+
+
+def _damage_png_pixels(path):
+    """Rewrite a PNG with its chunks intact (lengths, CRCs) but its compressed pixel data damaged."""
+    import struct
+    import zlib
+    data = bytearray(path.read_bytes())
+    pos = 8
+    while pos < len(data):
+        n = struct.unpack(">I", data[pos:pos + 4])[0]
+        kind = bytes(data[pos + 4:pos + 8])
+        if kind == b"IDAT":
+            body = data[pos + 8:pos + 8 + n]
+            for i in range(2, len(body) - 4, 7):      # past the zlib header: scramble the deflate stream
+                body[i] ^= 0x5A
+            data[pos + 8:pos + 8 + n] = body
+            data[pos + 8 + n:pos + 12 + n] = struct.pack(">I", zlib.crc32(kind + bytes(body)) & 0xFFFFFFFF)
+        pos += 12 + n
+    path.write_bytes(bytes(data))
+
+
+def test_validate_decodes_every_image(tiny_recording):
+    ok = subprocess.run([sys.executable, "-m", "pipeline", "validate", str(tiny_recording)],
+                        capture_output=True, text=True, timeout=120)
+    assert ok.returncode == 0, ok.stderr
+    bad = sorted((tiny_recording / "right").iterdir())[1]
+    _damage_png_pixels(bad)
+    r = subprocess.run([sys.executable, "-m", "pipeline", "validate", str(tiny_recording)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    last = r.stderr.strip().splitlines()[-1]
+    assert str(bad) in last and "frames[1].right" in last and "Traceback" not in r.stderr
