@@ -45,9 +45,18 @@ def demo_names() -> list[str]:
 
 #: the folder of recordings/ where the app's "save run" writes (one explore output folder per run)
 RUNS_FOLDER = "explore-runs"
-#: float32 step (metres) of the poses' coordinates beyond which the app says the 3-D view is coarse
-#: (5 mm: poses beyond 65.5 km from the world origin)
+#: float32 step (metres) of the poses' coordinates beyond which the scene is drawn relative to a display
+#: origin (5 mm: poses beyond 65.5 km from the world origin; three.js draws in float32)
 FAR_STEP_M = 0.005
+
+
+def display_origin(rec) -> tuple[float, float]:
+    """World (x, y) the scene of ``rec`` is drawn relative to: (0, 0), or, when the poses lie so far from
+    the world origin that float32 steps exceed :data:`FAR_STEP_M`, the first pose's x, y rounded to 1 km."""
+    xy = rec.positions_xy()
+    if len(xy) == 0 or float(np.spacing(np.float32(np.abs(xy).max()))) <= FAR_STEP_M:
+        return (0.0, 0.0)
+    return tuple(float(v) for v in np.round(np.asarray(xy[0], float) / 1000.0) * 1000.0)
 
 
 def list_recordings() -> list[str]:
@@ -202,17 +211,15 @@ class App:
             self.notify(f"Error in {slot}", f"{type(e).__name__}: {e}")
 
     # ------------------------------------------------------------ recordings
-    def _warn_far_coordinates(self, rec, path, client=None) -> None:
-        """Say so when the poses lie so far from the world origin that the browser's 32-bit geometry is coarse."""
-        xy = [np.abs(np.asarray(fr.T_world_body)[:2, 3]).max() for fr in rec.frames]
-        far = float(max(xy)) if xy else 0.0
-        step = float(np.spacing(np.float32(far)))
-        if step > FAR_STEP_M:
-            self.notify("Far from the world origin",
-                        f"{path}: poses lie up to {far / 1000:.0f} km from (0, 0); the 3-D view draws in 32-bit "
-                        f"floats, in steps of {100 * step:.1f} cm there (the maps, plans and exported files are "
-                        f"exact). Subtract a local origin from T_world_body for a sharp view.",
-                        client, color="yellow", seconds=15.0)
+    def _say_display_origin(self, path, client=None) -> None:
+        """Tell the user when the scene is drawn relative to a display origin (poses far from (0, 0))."""
+        o = self.scene.origin
+        if o.any():
+            self.notify("Drawn relative to a local origin",
+                        f"{path}: the poses lie far from the world origin, where the browser's 32-bit floats "
+                        f"are coarse; the 3-D view shows x - {o[0]:.0f} m, y - {o[1]:.0f} m. Clicks, the inspector, "
+                        f"the maps, plans and exported files are in world coordinates.",
+                        client, color="blue", seconds=15.0)
 
     def load_recording(self, name_or_path, *, block: bool = False, client=None) -> None:
         """Open a recording in the worker; on an InputError keep the current one and say why."""
@@ -247,11 +254,12 @@ class App:
                 self.view = None
                 self.timing_rows.clear()
             self.scene.clear()
+            self.scene.set_origin(display_origin(rec))
             self._clear_inspect()
             self.panel.on_recording(rec, sess)
             self.panel.on_explore(None, None)
             self._set_initial_camera(rec)
-            self._warn_far_coordinates(rec, path, client)
+            self._say_display_origin(path, client)
             self.request_render()
         if block:
             job()
@@ -454,6 +462,7 @@ class App:
                 self.zrange = None
                 self.goal = None
             self.scene.clear()
+            self.scene.set_origin((0.0, 0.0))     # simulated worlds lie at the world origin
             self._clear_inspect()
             self.scene.draw_bounds(run.extent)
             self._set_camera_over(run.world.start_pose[:2], run.world.goal_xy)
@@ -612,6 +621,7 @@ class App:
             self.scene.clear()
             self._clear_inspect()
             if self.recording is not None:
+                self.scene.set_origin(display_origin(self.recording))
                 self.panel.on_recording(self.recording, self.session)
                 self._set_initial_camera(self.recording)
             self.panel.on_explore(None, None)
@@ -622,6 +632,7 @@ class App:
         """Every tab (and new tabs) look over the way from ``start`` to ``goal`` from behind and to the right,
         about 40 degrees down, with the view shifted left of the side panel."""
         eye, look = camera_over(start, goal)
+        eye, look = tuple(self.scene.to_display(eye)), tuple(self.scene.to_display(look))
         self.server.initial_camera.position = eye
         self.server.initial_camera.look_at = look
         self.server.initial_camera.up = (0.0, 0.0, 1.0)
@@ -649,9 +660,11 @@ class App:
 
     # ------------------------------------------------------------ clicks
     def pick(self, origin, direction):
-        """World point under a click ray: the known surface, else the z = 0 plane."""
+        """World point under a click ray (``origin`` in the scene's coordinates, see
+        :meth:`SceneView.to_world`): the known surface, else the z = 0 plane."""
         from pipeline.raycast import ray_heightfield_intersection
         v = self.view
+        origin = self.scene.to_world(np.asarray(origin, float).reshape(3))
         if v is None or v.emap is None:
             o = np.asarray(origin, float)
             d = np.asarray(direction, float)

@@ -49,14 +49,15 @@ def occupancy_image(occupied: np.ndarray, raw: np.ndarray, show_inflated: bool =
     return img
 
 
-def image_placement(geometry, z: float) -> dict:
-    """Position and size that put an image's pixel [i, j] over grid cell [i, j].
+def image_placement(geometry, z: float, origin=(0.0, 0.0)) -> dict:
+    """Position (relative to the display ``origin``) and size that put an image's pixel [i, j]
+    over grid cell [i, j].
 
     viser draws an image on the local xy plane with row 0 at local -y, which
     matches the grid convention (row 0 at the smallest y) with no rotation.
     """
     x0, x1, y0, y1 = geometry.extent
-    return {"position": (0.5 * (x0 + x1), 0.5 * (y0 + y1), float(z)),
+    return {"position": (0.5 * (x0 + x1) - origin[0], 0.5 * (y0 + y1) - origin[1], float(z)),
             "render_width": float(x1 - x0), "render_height": float(y1 - y0)}
 
 
@@ -212,22 +213,23 @@ def vertex_colors_by_class(vertices: np.ndarray, cb) -> np.ndarray:
 
 
 # ------------------------------------------------------------ chessboard
-def chessboard_class_meshes(cb, lift: float = 0.02, inset: float = 0.06) -> dict:
+def chessboard_class_meshes(cb, lift: float = 0.02, inset: float = 0.06, origin=(0.0, 0.0)) -> dict:
     """One flat-coloured mesh per known class: ``{class: (vertices float32 (4N, 3), faces int32 (2N, 3))}``.
 
     Four plain meshes draw at once in the browser (no GLB to parse), each in its
     class colour (:data:`app.colors.CLASS_COLORS`); classes without cells map to
-    empty arrays.
+    empty arrays.  Vertices are relative to the display ``origin`` (world x, y), subtracted
+    before the float32 cast.
     """
     cls = np.asarray(cb.cls)
     out = {}
     for c in (1, 2, 3, 4):
         ii, jj = np.nonzero(cls == c)
-        out[c] = _cell_quads(cb, ii, jj, lift, inset)
+        out[c] = _cell_quads(cb, ii, jj, lift, inset, origin)
     return out
 
 
-def _cell_quads(cb, ii, jj, lift, inset):
+def _cell_quads(cb, ii, jj, lift, inset, origin=(0.0, 0.0)):
     n = len(ii)
     if n == 0:
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32)
@@ -244,7 +246,7 @@ def _cell_quads(cb, ii, jj, lift, inset):
     bad = ~np.isfinite(cz)
     if bad.any():
         cz[bad] = np.nanmean(cz) if np.isfinite(cz).any() else 0.0
-    verts = np.stack([cx, cy, cz + lift], axis=2).reshape(-1, 3).astype(np.float32)
+    verts = np.stack([cx - origin[0], cy - origin[1], cz + lift], axis=2).reshape(-1, 3).astype(np.float32)
     base = (np.arange(n) * 4)[:, None]
     faces = np.concatenate([base + [0, 1, 2], base + [0, 2, 3]], axis=0).astype(np.int32)
     return verts, faces
@@ -346,12 +348,15 @@ def graph_segments(decomp) -> np.ndarray:
     return np.asarray(segs, dtype=np.float64).reshape(-1, 2, 2)
 
 
-def lift_segments(emap, segs2d: np.ndarray, lift: float = 0.04, default_z: float | None = None) -> np.ndarray:
-    """2-D segments (N, 2, 2) draped onto the surface, (N, 2, 3); unknown cells take ``default_z``
-    (:func:`fill_z` when None)."""
+def lift_segments(emap, segs2d: np.ndarray, lift: float = 0.04, default_z: float | None = None,
+                  origin=(0.0, 0.0)) -> np.ndarray:
+    """2-D segments (N, 2, 2) draped onto the surface, (N, 2, 3) float32 relative to the display
+    ``origin`` (world x, y); unknown cells take ``default_z`` (:func:`fill_z` when None)."""
     if len(segs2d) == 0:
         return np.zeros((0, 2, 3), np.float32)
     pts = drape(emap, segs2d.reshape(-1, 2), lift, default_z)
+    pts[:, 0] -= origin[0]
+    pts[:, 1] -= origin[1]
     return pts.reshape(-1, 2, 3).astype(np.float32)
 
 

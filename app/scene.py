@@ -147,6 +147,9 @@ class SceneView:
         self._zfill = 0.0
         self._map_fp = None
         self.drawn_occupancy = None        # the OccupancyGrid the clients show (tests)
+        # display origin (world x, y) subtracted from everything sent: the browser draws in float32,
+        # which steps by 0.5 m at UTM northings (see set_origin); (0, 0) for poses near the world origin
+        self.origin = np.zeros(2)
         for name in LAYERS:
             self._groups[name] = self.scene.add_frame(f"/{name}", show_axes=False, visible=self.visible[name])
 
@@ -162,6 +165,27 @@ class SceneView:
         self.visible[name] = bool(on)
         if not on or name not in self._stale:
             self._groups[name].visible = bool(on)
+
+    def set_origin(self, xy) -> None:
+        """Draw relative to world point ``xy`` from now on (what was drawn relative to another is removed)."""
+        o = np.asarray(xy, dtype=np.float64).reshape(2)
+        if not np.array_equal(o, self.origin):
+            self.clear()
+            self.origin = o
+
+    def to_display(self, xyz) -> np.ndarray:
+        """World points (..., 3) -> the scene's coordinates (float64; x, y less the display origin)."""
+        a = np.array(xyz, dtype=np.float64)
+        a[..., 0] -= self.origin[0]
+        a[..., 1] -= self.origin[1]
+        return a
+
+    def to_world(self, xyz) -> np.ndarray:
+        """The scene's coordinates (..., 3), e.g. a click ray's origin or the camera -> world points."""
+        a = np.array(xyz, dtype=np.float64)
+        a[..., 0] += self.origin[0]
+        a[..., 1] += self.origin[1]
+        return a
 
     def clear(self) -> None:
         """Forget everything drawn (a new recording)."""
@@ -261,6 +285,8 @@ class SceneView:
             if self.unlit:
                 vc = layers.hillshade(vc, mesh.vertex_normals)
             mesh.visual.vertex_colors = vc
+            if self.origin.any():
+                mesh.apply_translation((-self.origin[0], -self.origin[1], 0.0))
             name = f"/terrain/tile_{key[0]}_{key[1]}".replace("-", "m")
             data = glb_bytes(mesh, unlit=self.unlit)
             old = self._tiles.get(key)          # (a tile's handle leaves _tiles when it is removed)
@@ -282,7 +308,7 @@ class SceneView:
         zlift = 0.02
         fp = hash((np.asarray(cb.cls).tobytes(), np.asarray(cb.plane).tobytes(), cb.geometry))
         if self._changed("/chessboard/planes", fp):
-            for c, (verts, faces) in layers.chessboard_class_meshes(cb, lift=zlift).items():
+            for c, (verts, faces) in layers.chessboard_class_meshes(cb, lift=zlift, origin=self.origin).items():
                 name = f"/chessboard/{CLASS_NODES[c]}"
                 h = self.scene.get_handle_by_name(name)
                 if len(faces) == 0:
@@ -305,7 +331,7 @@ class SceneView:
         if self._changed("/occupancy/grid", fp):
             img = layers.occupancy_image(occ.occupied, occ.raw, v.show_inflated, v.show_raw, occ.unknown)
             f = layers.upscale_factor(img.shape, 1024, 4)
-            pl = layers.image_placement(occ.geometry, z_over)
+            pl = layers.image_placement(occ.geometry, z_over, self.origin)
             self.scene.add_image("/occupancy/grid", layers.upscale(img, f), pl["render_width"],
                                  pl["render_height"], format="png", position=pl["position"],
                                  cast_shadow=False, receive_shadow=False)
@@ -320,10 +346,11 @@ class SceneView:
         gl = self.gl_lines and not light_playing
         if self._changed("/cells/outlines", (fp, light_playing)):
             step = None if light_playing else 0.5
-            segs = layers.lift_segments(v.emap, layers.polygon_segments(polys, step=step), 0.05, self._zfill)
+            segs = layers.lift_segments(v.emap, layers.polygon_segments(polys, step=step), 0.05, self._zfill,
+                                        self.origin)
             self._outline("/cells/outlines", segs, colors.CELL_OUTLINE_RGB, 1.5, gl)
         if self._changed("/graph/edges", (fp, light_playing)):
-            gseg3 = layers.lift_segments(v.emap, layers.graph_segments(dec), 0.08, self._zfill)
+            gseg3 = layers.lift_segments(v.emap, layers.graph_segments(dec), 0.08, self._zfill, self.origin)
             self._outline("/graph/edges", gseg3, colors.GRAPH_RGB, 2.0, gl)
 
     def _draw_plan(self, v: FrameView) -> None:
@@ -344,7 +371,7 @@ class SceneView:
         fp = hash((path.tobytes(), p.status, self._map_fp))
         if self._changed("/path/spline", fp):
             if len(path) >= 2:
-                pts = layers.drape(emap, path[:, :2], 0.08, self._zfill).astype(np.float32)
+                pts = self.to_display(layers.drape(emap, path[:, :2], 0.08, self._zfill)).astype(np.float32)
                 # thin to <= 80 control points: the spline is smooth between them
                 if len(pts) > 80:
                     pts = pts[np.linspace(0, len(pts) - 1, 80).round().astype(int)]
@@ -362,7 +389,7 @@ class SceneView:
         fp = hash((via.tobytes(), self._map_fp))
         if self._changed("/via_points/points", fp):
             if len(via):
-                pts = layers.drape(emap, via, 0.1, self._zfill).astype(np.float32)
+                pts = self.to_display(layers.drape(emap, via, 0.1, self._zfill)).astype(np.float32)
                 h = self.scene.get_handle_by_name("/via_points/points")
                 if h is None:
                     self.scene.add_point_cloud("/via_points/points", pts, colors.VIA_RGB, point_size=0.07,
@@ -392,7 +419,7 @@ class SceneView:
                 self.scene.add_frame("/robot/body/axes", axes_length=0.4, axes_radius=0.015)
                 self._sent["/robot/body"] = True
             h = self.scene.get_handle_by_name("/robot/body")
-            h.position = (x, y, float(z) + 0.1)
+            h.position = tuple(self.to_display((x, y, float(z) + 0.1)))
             h.wxyz = layers.yaw_wxyz(yaw)
         if v.T_world_camera is not None and v.camera is not None:
             cam = v.camera
@@ -404,13 +431,13 @@ class SceneView:
                                               thickness_units="screen", cast_shadow=False)
                 self._sent["/robot/frustum"] = True
             h = self.scene.get_handle_by_name("/robot/frustum")
-            h.position = T[:3, 3]
+            h.position = self.to_display(T[:3, 3])
             h.wxyz = layers.wxyz_from_matrix(T[:3, :3])
         if v.trajectory is not None and len(v.trajectory) >= 2:
             tr = np.asarray(v.trajectory, dtype=np.float64)
             fp = hash((tr.tobytes(), self._map_fp))
             if self._changed("/trajectory/line", fp):
-                pts = layers.drape(v.emap, tr, 0.03, self._zfill)
+                pts = self.to_display(layers.drape(v.emap, tr, 0.03, self._zfill))
                 segs = np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32)
                 self._segments("/trajectory/line", segs, colors.TRAJ_RGB, 3.0)
         elif v.trajectory is not None:
@@ -421,7 +448,7 @@ class SceneView:
 
         Made once; moving it afterwards only sets the two nodes' positions (pose messages, which
         the client applies in the frame that receives them, with no re-mount)."""
-        base = np.asarray(base, dtype=np.float64)
+        base = self.to_display(base)      # (world in, display out)
         top = base + [0.0, 0.0, height]
         marker = self.scene.get_handle_by_name(f"{group}/marker")
         pole = self.scene.get_handle_by_name(f"{group}/pole")
@@ -496,6 +523,8 @@ class SceneView:
     def draw_bounds(self, extent, z: float = 0.0) -> None:
         """Outline of a simulated world's extent (x0, x1, y0, y1) at height ``z``: where a goal may go."""
         x0, x1, y0, y1 = (float(v) for v in extent)
+        x0, x1 = x0 - self.origin[0], x1 - self.origin[0]
+        y0, y1 = y0 - self.origin[1], y1 - self.origin[1]
         c = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
         segs2 = np.stack([c, np.roll(c, -1, axis=0)], axis=1)
         segs = np.concatenate([segs2, np.full((4, 2, 1), z)], axis=2).astype(np.float32)
@@ -509,7 +538,7 @@ class SceneView:
 
     def mark_inspect(self, xyz) -> None:
         self.scene.add_icosphere("/inspect/marker", radius=0.05, color=(255, 255, 255),
-                                 position=np.asarray(xyz, dtype=np.float64) + [0, 0, 0.05], cast_shadow=False)
+                                 position=self.to_display(xyz) + [0, 0, 0.05], cast_shadow=False)
 
     def _remove(self, name: str) -> None:
         self._sent.pop(name, None)

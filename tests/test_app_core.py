@@ -463,26 +463,57 @@ def test_saved_runs_are_listed_and_an_explore_folder_opens_as_its_recording(tmp_
     assert core.resolve_recording(str(root / core.RUNS_FOLDER / "field-seed0-20261218-101010")).name == "recording"
 
 
-def test_poses_far_from_the_origin_are_opened_and_the_coarse_view_said(app, tmp_path):
+def test_poses_far_from_the_origin_are_drawn_relative_to_a_local_origin(app, tmp_path):
+    """UTM-style poses: the browser draws in float32 (0.5 m steps at 5.4e6 m), so the scene is sent
+    relative to a display origin; it then shows what the same drive near the origin shows, and a
+    click maps back to world coordinates."""
     import json
     import shutil
     settle(app)
     home = app.recording.root
-    assert not any(t == "Far from the world origin" for t, _ in app.notes)
+    assert tuple(app.scene.origin) == (0.0, 0.0)
+    off = (450_000.0, 5_400_000.0)
     far = tmp_path / "utm"
     shutil.copytree(home, far)
     doc = json.loads((far / "recording.json").read_text())
     for fr in doc["frames"]:
-        fr["T_world_body"][0][3] += 450_000.0
-        fr["T_world_body"][1][3] += 5_400_000.0
-    doc.pop("goal_xy", None)
+        fr["T_world_body"][0][3] += off[0]
+        fr["T_world_body"][1][3] += off[1]
+    if doc.get("goal_xy") is not None:
+        doc["goal_xy"] = [doc["goal_xy"][0] + off[0], doc["goal_xy"][1] + off[1]]
     (far / "recording.json").write_text(json.dumps(doc))
+
+    def drawn():
+        sc = app.server.scene
+        return {name: np.array(getattr(sc.get_handle_by_name(name), attr), dtype=np.float64)
+                for name, attr in (("/robot/body", "position"), ("/robot/frustum", "position"),
+                                   ("/chessboard/free_good", "vertices"), ("/chessboard/free_poor", "vertices"),
+                                   ("/chessboard/obstacle_good", "vertices"),
+                                   ("/chessboard/occupied_poor", "vertices"), ("/path/spline", "points"),
+                                   ("/cells/outlines_live", "points"))
+                if sc.get_handle_by_name(name) is not None}
+
+    app.load_recording(home)                      # the recording's own goal, as the copy will have
+    settle(app)
+    near = drawn()
+    assert any(n.startswith("/chessboard/") for n in near) and "/path/spline" in near
     app.notes.clear()
     app.load_recording(far)
     settle(app)
     assert app.recording.root == far
-    notes = [b for t, b in app.notes if t == "Far from the world origin"]
-    assert len(notes) == 1 and str(far) in notes[0] and "5400 km" in notes[0] and "50.0 cm" in notes[0]
+    assert tuple(app.scene.origin) == off          # the first pose, rounded to 1 km
+    notes = [b for t, b in app.notes if t == "Drawn relative to a local origin"]
+    assert len(notes) == 1 and str(far) in notes[0] and "x - 450000 m" in notes[0]
+    shown = drawn()
+    assert shown.keys() == near.keys()
+    for name in near:
+        a, b = shown[name], near[name]
+        if name == "/path/spline":   # a start on a pixel border (the robot at y = 0) falls on either side
+            a, b = a[[0, -1]], b[[0, -1]]    # of it once shifted: the spline may differ, not its ends
+        np.testing.assert_allclose(a, b, atol=2e-3, err_msg=name)
+    # a click straight down at display (1, 0) lands at world (450001, 5400000)
+    p, _ = app.pick((1.0, 0.0, 5.0), (0.0, 0.0, -1.0))
+    np.testing.assert_allclose(p[:2], (off[0] + 1.0, off[1]), atol=1e-6)
     app.load_recording(home)
     settle(app)
-    assert app.recording.root == home
+    assert app.recording.root == home and tuple(app.scene.origin) == (0.0, 0.0)
