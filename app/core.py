@@ -218,7 +218,8 @@ class App:
             self.notify("Drawn relative to a local origin",
                         f"{path}: the poses lie far from the world origin, where the browser's 32-bit floats "
                         f"are coarse; the 3-D view shows x - {o[0]:.0f} m, y - {o[1]:.0f} m. Clicks, the inspector, "
-                        f"the maps, plans and exported files are in world coordinates.",
+                        f"the maps, plans and exported files are in world coordinates (the GLB/PLY mesh's 32-bit "
+                        f"vertices, and chessboard.npz's float32 planes, are coarse there too).",
                         client, color="blue", seconds=15.0)
 
     def load_recording(self, name_or_path, *, block: bool = False, client=None) -> None:
@@ -276,7 +277,9 @@ class App:
         xy = rec.positions_xy()
         start = xy[0] if len(xy) else np.zeros(2)
         goal = np.asarray(rec.goal_xy) if rec.goal_xy is not None else (xy[-1] if len(xy) else start + [3, 0])
-        self._set_camera_over(start, goal)
+        # the body frame's origin is on the ground under the robot (CONTRACTS.md): real poses may carry an altitude
+        ground_z = float(rec.frames[0].T_world_body[2, 3]) if len(rec.frames) else 0.0
+        self._set_camera_over(start, goal, ground_z)
 
     # ------------------------------------------------------------ requests
     def request_render(self) -> None:
@@ -628,10 +631,10 @@ class App:
             self._render()
         self.worker.submit("load", job)
 
-    def _set_camera_over(self, start, goal) -> None:
+    def _set_camera_over(self, start, goal, ground_z: float = 0.0) -> None:
         """Every tab (and new tabs) look over the way from ``start`` to ``goal`` from behind and to the right,
         about 40 degrees down, with the view shifted left of the side panel."""
-        eye, look = camera_over(start, goal)
+        eye, look = camera_over(start, goal, ground_z)
         eye, look = tuple(self.scene.to_display(eye)), tuple(self.scene.to_display(look))
         self.server.initial_camera.position = eye
         self.server.initial_camera.look_at = look
@@ -774,8 +777,8 @@ class App:
         self.request_render()
 
 
-def camera_over(start, goal) -> tuple[tuple, tuple]:
-    """(eye, look_at) of a view over the way from ``start`` to ``goal`` (world x, y; ground at z = 0)."""
+def camera_over(start, goal, ground_z: float = 0.0) -> tuple[tuple, tuple]:
+    """(eye, look_at) of a view over the way from ``start`` to ``goal`` (world x, y; ground at ``ground_z``)."""
     start = np.asarray(start, dtype=np.float64)[:2]
     d = np.asarray(goal, dtype=np.float64)[:2] - start
     L = float(np.linalg.norm(d))
@@ -788,7 +791,8 @@ def camera_over(start, goal) -> tuple[tuple, tuple]:
     right = np.array([v[1], -v[0]]) / (np.linalg.norm(v) + 1e-12)
     shift = 0.07 * reach * right            # the side panel covers the right of the canvas
     look, eye = look + shift, eye + shift
-    return ((float(eye[0]), float(eye[1]), 0.45 * reach), (float(look[0]), float(look[1]), 0.0))
+    z = float(ground_z)
+    return ((float(eye[0]), float(eye[1]), z + 0.45 * reach), (float(look[0]), float(look[1]), z))
 
 
 def map_server_files(occ, image_name: str) -> tuple[bytes, bytes]:

@@ -272,14 +272,20 @@ class Session:
         cam = self.recording.camera
         with np.errstate(divide="ignore", invalid="ignore"):
             z = float(cam.fx) * float(cam.baseline_m) / (d[np.isfinite(d)] + float(cam.doffs_px))
-        zm = float(np.nanmedian(np.where(z > 0, z, np.nan))) if np.any(z > 0) else float("nan")
+        where = f"{fr.left_path}: only {len(pts.xyz)} of {n_valid} pixels with a disparity make a 3-D point"
+        if not np.any(z > 0):
+            self.warnings.append(f"{where}: fx * baseline_m / (disparity + doffs_px) is never positive; "
+                                 f"check the signs of camera.baseline_m and camera.doffs_px")
+            return
+        zm = float(np.median(z[z > 0]))
         if sp.min_range_m <= zm <= sp.max_range_m:     # most depths in range: the points went elsewhere
             return
+        hint = ("raise stereo.max_range_m for a distant scene" if zm > sp.max_range_m else
+                "lower stereo.min_range_m for a near scene")
         self.warnings.append(
-            f"{fr.left_path}: only {len(pts.xyz)} of {n_valid} pixels with a disparity make a 3-D point: their "
-            f"median depth fx * baseline_m / disparity is {zm:.3g} m, outside stereo.min_range_m..max_range_m "
-            f"({sp.min_range_m:g}..{sp.max_range_m:g} m); check camera.baseline_m (metres) and camera.fx, "
-            f"or raise stereo.max_range_m for a distant scene")
+            f"{where}: their median depth fx * baseline_m / (disparity + doffs_px) is {zm:.3g} m, outside "
+            f"stereo.min_range_m..max_range_m ({sp.min_range_m:g}..{sp.max_range_m:g} m); check "
+            f"camera.baseline_m (metres) and camera.fx, or {hint}")
 
     def process(self, upto: int) -> None:
         """Fuse frames 0..upto (those already fused are skipped)."""

@@ -342,7 +342,7 @@ def main(argv=None) -> int:
                 g = cand[pick[(r * 7919) % len(pick)]] if len(pick) else np.array([x + 1.0, y])
                 z = float(v.emap.height[v.emap.geometry.world_to_index(g)]) if np.isfinite(
                     v.emap.height[v.emap.geometry.world_to_index(g)]) else 0.0
-                px = project(cam, np.array([g[0], g[1], z]), box["width"], box["height"])
+                px = project(cam, app.scene.to_display([g[0], g[1], z]), box["width"], box["height"])
                 # a point under the side panel (a small viewport) would click the panel, not the scene
                 if px is None:
                     continue

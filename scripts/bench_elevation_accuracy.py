@@ -310,7 +310,9 @@ def run_recording(name: str, params: Params, *, radius_m: float = 5.0, n_frames:
         disp = compute_disparity(left, right, params.stereo)
         if disparity == "truth":   # what the map would be with exact stereo on the pixels ours keeps
             d = disp.disparity
+            tr = time.perf_counter()
             t = true_disparity(world, rec, k, seed, left)
+            t0 += time.perf_counter() - tr            # (the render is not the stereo's time)
             ok = np.isfinite(d) & np.isfinite(t)
             d = np.where(ok, t + truth_rng.normal(0.0, truth_noise_px, t.shape), np.nan).astype(np.float32)
             disp = DisparityResult(disparity=d, confidence=np.where(ok, disp.confidence, 0).astype(np.float32))

@@ -129,3 +129,9 @@ def test_a_baseline_in_millimetres_is_reported_not_silently_an_empty_map(rec):
     w = s.warnings[0]
     assert str(rec.frames[0].left_path) in w and "camera.baseline_m" in w and "stereo.max_range_m" in w
     assert "median depth" in w
+    # depths below the range: the hint points the other way
+    p = Params()
+    p = dataclasses.replace(p, stereo=dataclasses.replace(p.stereo, min_range_m=5.5, max_range_m=6.0))
+    s = Session(rec, p, frame_indices=[0])
+    s.process(0)
+    assert len(s.warnings) == 1 and "lower stereo.min_range_m" in s.warnings[0]
