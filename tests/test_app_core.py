@@ -517,3 +517,12 @@ def test_poses_far_from_the_origin_are_drawn_relative_to_a_local_origin(app, tmp
     app.load_recording(home)
     settle(app)
     assert app.recording.root == home and tuple(app.scene.origin) == (0.0, 0.0)
+
+
+def test_the_initial_view_looks_at_the_ground_under_the_first_pose():
+    from app.core import camera_over
+    eye0, look0 = camera_over((0.0, 0.0), (5.0, 0.0))
+    eye, look = camera_over((0.0, 0.0), (5.0, 0.0), ground_z=412.5)      # poses with an altitude
+    assert look[2] == 412.5 and look0[2] == 0.0
+    assert eye[2] - look[2] == eye0[2] - look0[2] > 0
+    assert eye[:2] == eye0[:2] and look[:2] == look0[:2]
