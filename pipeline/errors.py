@@ -44,7 +44,7 @@ def read_text(path: str | Path, what: str) -> str:
     """
     path = Path(path)
     try:
-        return path.read_text(encoding="utf-8")
+        return path.read_text(encoding="utf-8-sig")   # (a leading BOM, as Windows editors write, is skipped)
     except FileNotFoundError:
         raise InputError(path, None, f"{what} file not found") from None
     except (OSError, UnicodeDecodeError) as e:

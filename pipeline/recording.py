@@ -126,7 +126,7 @@ def open_recording(path: str | Path) -> Recording:
     if not jpath.is_file():
         raise InputError(jpath, None, "not found (a recording folder must hold recording.json)")
     try:
-        doc = json.loads(jpath.read_text(encoding="utf-8"))
+        doc = json.loads(jpath.read_text(encoding="utf-8-sig"))   # (a BOM, as Windows editors write, is skipped)
     except (OSError, UnicodeDecodeError) as e:
         raise InputError(jpath, None, f"cannot read: {e}") from None
     except json.JSONDecodeError as e:

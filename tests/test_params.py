@@ -36,6 +36,12 @@ def test_toml_and_overrides(tmp_path):
     assert p.stereo.lr_check is False
 
 
+def test_a_toml_file_with_a_byte_order_mark_loads(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_bytes(b"\xef\xbb\xbf[terrain]\nh_max_m = 0.2\n")
+    assert Params.load(cfg, []).terrain.h_max_m == 0.2
+
+
 def test_toml_round_trip(tmp_path):
     p = Params().set("terrain", "h_max_m", 0.123)
     f = tmp_path / "p.toml"

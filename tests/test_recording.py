@@ -77,6 +77,12 @@ def test_not_json(tiny_recording):
         open_recording(tiny_recording)
 
 
+def test_a_json_with_a_byte_order_mark_opens(tiny_recording):
+    p = tiny_recording / "recording.json"
+    p.write_bytes(b"\xef\xbb\xbf" + p.read_bytes())     # what Windows editors write
+    assert len(open_recording(tiny_recording)) == 3
+
+
 def test_missing_folder_and_json(tmp_path):
     with pytest.raises(InputError, match="not found"):
         open_recording(tmp_path / "nowhere")
