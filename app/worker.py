@@ -19,6 +19,9 @@ from typing import Callable
 class LatestWorker:
     """A single daemon thread running the newest job of each slot.
 
+    A failing idle job is retried after ``IDLE_RETRY_S`` (or the next request), and the same failure
+    again is not handed to ``on_error`` again.
+
     Parameters
     ----------
     on_error : callable(slot, exception), optional
@@ -27,6 +30,9 @@ class LatestWorker:
         Called when no job waits; returns True when it did some work (e.g.
         processed one more frame ahead), False to sleep until a submit.
     """
+
+    IDLE_RETRY_S = 2.0
+    MAX_ERRORS = 200
 
     def __init__(self, on_error: Callable[[str, BaseException], None] | None = None,
                  idle: Callable[[], bool] | None = None, name: str = "app-worker"):
@@ -38,7 +44,8 @@ class LatestWorker:
         self._busy = False
         self.dropped = 0
         self.completed = 0
-        self.errors: list[str] = []
+        self.errors: list[str] = []         # the last MAX_ERRORS failures, "slot: exception"
+        self._last_idle_error = None
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
 
@@ -84,6 +91,8 @@ class LatestWorker:
                 self._busy = slot != "idle"      # idle prefetching does not count as busy
             try:
                 did = job()
+                if slot == "idle":
+                    self._last_idle_error = None
                 if slot == "idle" and not did:
                     with self._cv:
                         self._busy = False
@@ -94,14 +103,26 @@ class LatestWorker:
                 if slot != "idle":
                     self.completed += 1
             except BaseException as e:  # noqa: BLE001 - a failed job must not kill the worker
-                self.errors.append(f"{slot}: {e!r}")
-                if self.on_error is not None:
+                msg = f"{slot}: {e!r}"
+                self.errors.append(msg)
+                del self.errors[:-self.MAX_ERRORS]
+                # the same idle work fails again when retried: report it once, and back off (below)
+                repeat = slot == "idle" and msg == self._last_idle_error
+                if slot == "idle":
+                    self._last_idle_error = msg
+                if not repeat and self.on_error is not None:
                     try:
                         self.on_error(slot, e)
                     except Exception:  # pragma: no cover
                         traceback.print_exc()
-                else:  # pragma: no cover
+                elif not repeat:  # pragma: no cover
                     traceback.print_exc()
+                if slot == "idle":   # retried at once, it would fail thousands of times a second
+                    with self._cv:
+                        self._busy = False
+                        self._cv.notify_all()
+                        if not self._pending and not self._stop:
+                            self._cv.wait(self.IDLE_RETRY_S)
             finally:
                 with self._cv:
                     self._busy = False

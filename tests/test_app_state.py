@@ -173,6 +173,30 @@ def test_worker_idle_work_yields_to_requests():
         w.stop()
 
 
+def test_a_failing_idle_job_backs_off_and_is_reported_once():
+    # an unreadable frame or an impossible parameter makes the idle prefetch fail at every try: it was
+    # retried at once, thousands of times a second, each time notifying every tab
+    seen, tries = [], []
+
+    def idle():
+        tries.append(time.monotonic())
+        raise ValueError("frame 4 unreadable")
+
+    class Quick(LatestWorker):
+        IDLE_RETRY_S = 0.2
+
+    w = Quick(on_error=lambda slot, e: seen.append((slot, str(e))), idle=idle)
+    try:
+        time.sleep(1.0)
+        assert 2 <= len(tries) <= 7            # about one try per IDLE_RETRY_S
+        assert seen == [("idle", "frame 4 unreadable")]
+        w.submit("render", lambda: seen.append("request served"))
+        assert w.wait_idle(5) and seen[-1] == "request served"
+        assert len(w.errors) == len(tries) <= w.MAX_ERRORS
+    finally:
+        w.stop()
+
+
 # ------------------------------------------------------------------ tuning
 def test_tunables_come_from_params_describe():
     ts = {t.path: t for t in tunables()}
