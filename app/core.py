@@ -271,7 +271,7 @@ class App:
         if self.session_factory is not None:
             return self.session_factory(rec, self.tuning.params)
         from pipeline.session import Session
-        return Session(rec, self.tuning.params)
+        return Session(rec, self.tuning.params, skip_unreadable=True)   # one bad image must not stop the rest
 
     def _set_initial_camera(self, rec) -> None:
         xy = rec.positions_xy()
@@ -302,9 +302,25 @@ class App:
         self.goal = (float(xy[0]), float(xy[1]))
         self.request_render()
 
+    def _check_fits(self, params) -> None:
+        """InputError when ``params`` cannot run on the open recording's images (the search range)."""
+        if self.recording is not None:
+            from pipeline.stereo import check_search_range
+            try:
+                check_search_range(params.stereo, self.recording.camera.width)
+            except InputError as e:
+                raise InputError(e.source, e.field, f"{e.problem} (the images of {self.recording.root})") from None
+
     def edit_param(self, section: str, key: str, value, client=None) -> bool:
         self._last_edit_t = time.monotonic()
+        before = self.tuning.params
         ok, msg = self.tuning.edit(section, key, value)
+        if ok and section == "stereo":
+            try:
+                self._check_fits(self.tuning.params)
+            except InputError as e:
+                self.tuning.replace(before)
+                ok, msg = False, str(e)
         if not ok:
             self.notify("Parameter refused", msg, client, color="yellow")
             return False
@@ -751,6 +767,8 @@ class App:
             elif what in ("glb", "ply"):
                 from pipeline.elevation import elevation_mesh
                 mesh = elevation_mesh(v.emap)
+                if len(mesh.faces) == 0:
+                    raise InputError("export", what, "the map has no known surface yet (no mesh to write)")
                 mesh.visual.vertex_colors = layers.vertex_colors_by_height(mesh.vertices, *v.zrange)
                 buf = io.BytesIO()
                 mesh.export(buf, file_type=what)
@@ -772,6 +790,7 @@ class App:
                 params = Params.load(p)
             except InputError as e:
                 raise InputError(name, e.field, e.problem) from None
+        self._check_fits(params)
         self.tuning.replace(params)
         self.panel.sync_params()
         self.request_render()

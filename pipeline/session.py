@@ -139,6 +139,11 @@ class Session:
         Defaults when omitted.
     frame_indices : sequence of int, optional
         Which of the recording's frames to use, in order (default: all).
+    skip_unreadable : bool
+        A frame whose images cannot be read (damaged or deleted since the recording was opened)
+        is skipped with a warning, as a frame that saw nothing (its pose still counts), instead of
+        raising :class:`InputError` (what ``run`` does: the app skips, so one bad image does not stop
+        every later frame).
     """
 
     #: bytes of analyses kept (chessboards, occupancy grids, decompositions); beyond, the least recently
@@ -147,8 +152,11 @@ class Session:
     #: dense maps kept ready (rebuilt from the history otherwise, ~2 ms on field)
     MAP_CACHE_FRAMES = 8
 
-    def __init__(self, recording: Recording, params: Params | None = None, frame_indices=None):
+    def __init__(self, recording: Recording, params: Params | None = None, frame_indices=None,
+                 skip_unreadable: bool = False):
         self.recording = recording
+        self.skip_unreadable = bool(skip_unreadable)
+        self.skipped: set[int] = set()          # frames (k) skipped as unreadable
         self.params = params or Params()
         self.frame_indices = list(range(len(recording))) if frame_indices is None else list(frame_indices)
         if not self.frame_indices:
@@ -242,7 +250,12 @@ class Session:
         from pipeline.stereo import compute_disparity, disparity_to_points
         fr = self.frame(k)
         t0 = time.perf_counter()
-        left, right = fr.load_pair(grey=True)
+        try:
+            left, right = fr.load_pair(grey=True)
+        except InputError as e:
+            if not self.skip_unreadable:
+                raise
+            return self._unreadable(k, fr, e)
         self._time("load_ms", _ms(t0))
         t0 = time.perf_counter()
         disp = compute_disparity(left, right, self.params.stereo)
@@ -259,6 +272,21 @@ class Session:
         else:
             self._check_depths(fr, disp, pts)
         return prod, pts
+
+    def _unreadable(self, k: int, fr, err: InputError) -> tuple[FrameProducts, object]:
+        """What a frame whose images cannot be read gives with ``skip_unreadable``: nothing seen."""
+        from pipeline.stereo import DisparityResult, PointCloud
+        if k not in self.skipped:
+            self.skipped.add(k)
+            self.warnings.append(f"{err}; frame {k} is skipped (it adds nothing to the map)")
+        cam = self.recording.camera
+        disp = DisparityResult(disparity=np.full((cam.height, cam.width), np.nan, np.float32),
+                               confidence=np.zeros((cam.height, cam.width), np.float32))
+        pts = PointCloud(xyz=np.zeros((0, 3), np.float32), depth_var=np.zeros(0, np.float32),
+                         confidence=np.zeros(0, np.float32), uv=np.zeros((0, 2), np.int32))
+        T_wc = fr.T_world_body @ self.recording.T_body_camera
+        left = np.zeros((cam.height, cam.width), np.uint8)
+        return FrameProducts(k, left, disp, fr.T_world_body, T_wc, 0, 0.0), pts
 
     def _check_depths(self, fr, disp, pts) -> None:
         """Warn when a frame's disparities exist but almost none make a point in the depth range:

@@ -193,6 +193,12 @@ def _check_image(img, name: str) -> np.ndarray:
     return img
 
 
+def check_search_range(params: StereoParams, width: int) -> None:
+    """Raise :class:`InputError` (naming ``stereo.num_disparities``) when the search range does not fit
+    images ``width`` px wide (every frame would fail): for checks before any frame is matched."""
+    _search_range(params, None, int(width))
+
+
 def _search_range(params: StereoParams, max_disparity: int | None, width: int) -> tuple[int, int]:
     """(min_disparity, num_disparities) with num a positive multiple of 16."""
     lo = int(params.min_disparity)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from app_helpers import quiet_app
+from pipeline.errors import InputError
 
 
 @pytest.fixture(scope="module")
@@ -526,3 +527,38 @@ def test_the_initial_view_looks_at_the_ground_under_the_first_pose():
     assert look[2] == 412.5 and look0[2] == 0.0
     assert eye[2] - look[2] == eye0[2] - look0[2] > 0
     assert eye[:2] == eye0[:2] and look[:2] == look0[:2]
+
+
+def test_a_search_range_wider_than_the_images_is_refused_and_the_edit_undone(app):
+    import dataclasses
+    settle(app)
+    rec = app.recording
+    # as if its images were 320 px wide (the search range's limit, 512, is below the demo's 640)
+    app.recording = dataclasses.replace(rec, camera=dataclasses.replace(rec.camera, width=320))
+    try:
+        before = app.tuning.params
+        app.notes.clear()
+        assert app.edit_param("stereo", "num_disparities", 336) is False
+        assert app.tuning.params == before
+        assert app.notes and app.notes[-1][0] == "Parameter refused"
+        assert "stereo.num_disparities" in app.notes[-1][1] and str(rec.root) in app.notes[-1][1]
+        assert app.edit_param("stereo", "num_disparities", 304) is True      # 304 < 320 fits
+        assert app.tuning.params.stereo.num_disparities == 304
+        assert app.edit_param("stereo", "num_disparities", 128) is True
+    finally:
+        app.recording = rec
+    settle(app)
+
+
+def test_an_empty_map_has_no_mesh_to_export(app):
+    import dataclasses
+    settle(app)
+    v = app.view
+    empty = dataclasses.replace(v.emap, height=np.full_like(v.emap.height, np.nan))
+    app.view = dataclasses.replace(v, emap=empty)
+    try:
+        for what in ("glb", "ply"):
+            with pytest.raises(InputError, match="no known surface"):
+                app.export_bytes(what)
+    finally:
+        app.view = v

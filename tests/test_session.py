@@ -135,3 +135,25 @@ def test_a_baseline_in_millimetres_is_reported_not_silently_an_empty_map(rec):
     s = Session(rec, p, frame_indices=[0])
     s.process(0)
     assert len(s.warnings) == 1 and "lower stereo.min_range_m" in s.warnings[0]
+
+
+def test_an_unreadable_frame_is_skipped_with_a_warning_or_refused(tmp_path):
+    import shutil
+    from pipeline.errors import InputError
+    src = small_recording(tmp_path / "src", n_frames=3)
+    folder = tmp_path / "damaged"
+    shutil.copytree(src, folder)
+    rec = open_recording(folder)
+    bad = rec.frames[1].left_path
+    bad.write_bytes(bad.read_bytes()[:40] + b"\0" * 4000)   # damaged after the recording was opened
+    strict = Session(rec, Params())
+    with pytest.raises(InputError, match="frames\\[1\\].left"):
+        strict.process(2)
+    s = Session(rec, Params(), skip_unreadable=True)
+    s.process(2)
+    assert s.skipped == {1} and s.n_processed == 3
+    assert len(s.warnings) == 1 and str(bad) in s.warnings[0] and "frame 1 is skipped" in s.warnings[0]
+    # frame 1 added nothing, frame 2 did; the skipped frame's products say it saw nothing
+    assert s.frame_products(1).n_points == 0 and s.frame_products(1).valid_fraction == 0.0
+    assert np.array_equal(s.elevation(0).known, s.elevation(1).known)
+    assert s.elevation(2).known.sum() > s.elevation(1).known.sum()
