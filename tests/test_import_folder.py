@@ -257,3 +257,54 @@ def test_motorcycle_runs_end_to_end(motorcycle, tmp_path):
     assert known.size > 100
     # the estimated mount puts the floor at z = 0: the lowest tenth of the map is within 3 cm of it
     assert abs(np.percentile(known, 5)) < 0.03
+
+
+def test_numbered_names_sort_as_numbers_and_an_unpaired_image_keeps_the_poses_in_step(tmp_path):
+    # 1.png, 2.png, 10.png: a string sort put 10 before 2, pairing image 10 with the second pose
+    src = tmp_path / "num"
+    names = ["1", "2", "10"]
+    for k, nm in enumerate(names):
+        left, right = _texture(k)
+        _write(src / "left" / f"{nm}.png", left)
+        _write(src / "right" / f"{nm}.png", right)
+    (src / "calib.json").write_text(json.dumps({"fx": 50, "fy": 50, "cx": 31.5, "cy": 23.5, "baseline_m": 0.1}))
+    (src / "poses.txt").write_text("\n".join(f"1 0 0 {k} 0 1 0 0 0 0 1 0 0 0 0 1" for k in range(3)))
+    (src / "times.txt").write_text("0.0\n0.1\n0.2\n")
+    cam = ["--camera-height", "0.5", "--camera-pitch-deg", "20", "--poses-frame", "body"]
+    import_source(src, tmp_path / "r", FAST + cam)
+    rec = open_recording(tmp_path / "r")
+    assert [f.T_world_body[0, 3] for f in rec.frames] == [0.0, 1.0, 2.0]
+    for k, f in enumerate(rec.frames):
+        np.testing.assert_array_equal(f.load_pair()[0], _texture(k)[0])
+    # the first right image missing: the other pairs keep their own pose and time lines
+    (src / "right" / "1.png").unlink()
+    import_source(src, tmp_path / "r2", FAST + cam)
+    rec = open_recording(tmp_path / "r2")
+    assert [f.T_world_body[0, 3] for f in rec.frames] == [1.0, 2.0]
+    assert [round(f.t - rec.frames[0].t, 6) for f in rec.frames] == [0.0, 0.1]
+    np.testing.assert_array_equal(rec.frames[0].load_pair()[0], _texture(1)[0])
+
+
+def test_non_finite_calibration_values_and_times_are_refused(tmp_path):
+    p = tmp_path / "calib.txt"
+    for bad, field in (("baseline=inf", "baseline"), ("doffs=nan", "doffs")):
+        kv = {"cam0": "[50 0 31.5; 0 50 23.5; 0 0 1]", "doffs": "0", "baseline": "100"}
+        k, v = bad.split("=")
+        kv[k] = v
+        p.write_text("".join(f"{a}={b}\n" for a, b in kv.items()))
+        with pytest.raises(InputError, match=rf"calib.txt: {field}: must be a finite number"):
+            read_calib(p, image_size=(64, 48))
+    P2 = KITTI_P["P2"].split()
+    P2[5] = "-" + P2[5]                  # fy < 0
+    p.write_text(f"P2: {' '.join(P2)}\nP3: {KITTI_P['P3']}\n")
+    with pytest.raises(InputError, match=r"P2: focal lengths must be positive"):
+        read_calib(p, image_size=(1241, 376))
+    src = tmp_path / "lr"
+    for k in range(2):
+        left, right = _texture(k)
+        _write(src / "left" / f"{k}.png", left)
+        _write(src / "right" / f"{k}.png", right)
+    (src / "calib.json").write_text(json.dumps({"fx": 50, "fy": 50, "cx": 31.5, "cy": 23.5, "baseline_m": 0.1}))
+    (src / "times.txt").write_text("0.0\ninf\n")
+    with pytest.raises(InputError, match=r"times.txt: need 2 finite increasing times"):
+        import_source(src, tmp_path / "r", FAST + ["--static", "--camera-height", "0.5", "--camera-pitch-deg", "20"])

@@ -367,3 +367,31 @@ def test_unreadable_bag_file(tmp_path):
     q.write_bytes(b"\x89MCAP0\r\n")
     with pytest.raises(InputError, match=r"metadata.yaml"):
         import_source(q, tmp_path / "r", FAST)
+
+
+def test_frames_follow_their_header_stamps_not_the_log_order(tmp_path):
+    # images logged in the order 2, 0, 1 while their header stamps say 0, 1, 2 (a recorder that logs late):
+    # the frames must come in stamp order, each with its own image and pose
+    bm = BagMaker(tmp_path / "late.bag", "ros1")
+    bm.tf("/tf_static", "base_link", "left_optical", MOUNT, T0)
+    for j in range(12):
+        t = T0 - 0.05 + 0.05 * j
+        bm.tf("/tf", "odom", "base_link", body_pose(t), t)
+    for i, k in enumerate((2, 0, 1)):
+        t, t_log = T0 + 0.1 * k, T0 + 0.1 * i
+        left, right = _pair_images(k)
+        bm.info("/stereo/left/camera_info", t)
+        bm.info("/stereo/right/camera_info", t + 0.003, right=True)
+        for topic, img, dt in (("/stereo/left/image_rect", left, 0.0), ("/stereo/right/image_rect", right, 0.003)):
+            h, w = img.shape[:2]
+            msg = bm.T["sensor_msgs/msg/Image"](header=bm.header(t + dt, "left_optical"), height=h, width=w,
+                                                encoding="mono8", is_bigendian=0, step=w, data=img.reshape(-1))
+            bm.write(topic, msg, t_log + dt)
+    bm.close()
+    import_source(tmp_path / "late.bag", tmp_path / "rec", FAST, progress=False)
+    rec = open_recording(tmp_path / "rec")
+    assert len(rec) == 3
+    for k, fr in enumerate(rec.frames):
+        assert fr.t == pytest.approx(0.1 * k, abs=1e-6)
+        np.testing.assert_allclose(fr.T_world_body, body_pose(T0 + 0.1 * k), atol=1e-6)
+        np.testing.assert_array_equal(fr.load_pair()[0], _pair_images(k)[0])

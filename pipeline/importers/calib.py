@@ -155,9 +155,12 @@ def _middlebury_calib(path, text, image_size) -> CameraModel:
                 raise InputError(path, key, "missing")
             return default
         try:
-            return float(kv[key])
+            v = float(kv[key])
         except ValueError:
             raise InputError(path, key, f"expected a number, got {kv[key]!r}") from None
+        if not math.isfinite(v):
+            raise InputError(path, key, f"must be a finite number, got {kv[key]!r}")
+        return v
 
     baseline_mm = scalar("baseline")
     if not baseline_mm > 0:
@@ -199,8 +202,8 @@ def _kitti_calib(path, text, image_size, kitti_pair) -> CameraModel:
         raise InputError(path, f"P{kitti_pair[0]}/P{kitti_pair[1]}",
                          f"projection matrices of cameras {kitti_pair} missing; found: {have or 'none'}")
     fx = Pl[0, 0]
-    if not fx > 0:
-        raise InputError(path, kl, "focal length must be positive")
+    if not (fx > 0 and Pl[1, 1] > 0):
+        raise InputError(path, kl, f"focal lengths must be positive, got fx {fx:g}, fy {Pl[1, 1]:g}")
     # P[0,3] = -fx * b_x (b_x: camera's x offset from the reference camera in the rectified frame)
     baseline = (Pl[0, 3] - Pr[0, 3]) / fx
     if not baseline > 0:

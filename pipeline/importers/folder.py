@@ -26,6 +26,7 @@ frame gets the identity).
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import cv2
@@ -39,8 +40,14 @@ IMAGE_EXT = (".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".bmp", ".tif", ".tiff")
 LAYOUTS = (("left", "right"), ("image_2", "image_3"), ("image_0", "image_1"))
 
 
+def _natural(name: str) -> list:
+    """Sort key reading digit runs as numbers: ``2.png`` before ``10.png`` (as a camera names frames)."""
+    return [(0, int(t), t) if t.isdigit() else (1, 0, t) for t in re.split(r"(\d+)", name) if t]
+
+
 def _images(folder: Path) -> list[Path]:
-    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXT)
+    return sorted((p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXT),
+                  key=lambda p: _natural(p.name))
 
 
 def read_image(path: Path) -> np.ndarray:
@@ -66,11 +73,17 @@ def _image_size(path: Path) -> tuple[int, int]:
     return img.shape[1], img.shape[0]
 
 
-def find_pairs(src: Path) -> tuple[list[tuple[Path, Path]], str]:
-    """Left/right image paths of a folder and the layout's name."""
+def find_pairs(src: Path, with_index: bool = False):
+    """Left/right image paths of a folder and the layout's name.
+
+    With ``with_index`` also the position of each pair's left image among all the left images
+    (sorted by name, digit runs as numbers): what a poses or times file given by line refers to
+    when some left image has no right partner.
+    """
     singles = {p.stem.lower(): p for p in _images(src)}
     if "im0" in singles and "im1" in singles:
-        return [(singles["im0"], singles["im1"])], "Middlebury im0/im1"
+        out = [(singles["im0"], singles["im1"])], "Middlebury im0/im1"
+        return (*out, [0], 1) if with_index else out
     for lname, rname in LAYOUTS:
         ld, rd = src / lname, src / rname
         if ld.is_dir() and rd.is_dir():
@@ -78,11 +91,14 @@ def find_pairs(src: Path) -> tuple[list[tuple[Path, Path]], str]:
             if not L or not R:
                 raise InputError(ld if not L else rd, None, "no images in this folder")
             ls, rs = {p.stem: p for p in L}, {p.stem: p for p in R}
-            common = sorted(set(ls) & set(rs))
+            common = set(ls) & set(rs)
             if common and len(common) >= min(len(L), len(R)) // 2:
-                return [(ls[s], rs[s]) for s in common], f"{lname}/ + {rname}/ (matched by name)"
+                idx = [i for i, p in enumerate(L) if p.stem in common]
+                out = [(L[i], rs[L[i].stem]) for i in idx], f"{lname}/ + {rname}/ (matched by name)"
+                return (*out, idx, len(L)) if with_index else out
             if len(L) == len(R):
-                return list(zip(L, R)), f"{lname}/ + {rname}/ (matched by sorted order)"
+                out = list(zip(L, R)), f"{lname}/ + {rname}/ (matched by sorted order)"
+                return (*out, list(range(len(L))), len(L)) if with_index else out
             raise InputError(src, f"{lname}/, {rname}/", f"{len(L)} left and {len(R)} right images with no "
                                                          "common names: cannot pair them")
     raise InputError(src, None, "no stereo pairs found: expected im0.png + im1.png, left/ + right/, "
@@ -134,9 +150,10 @@ def _times(src: Path, n: int, fps: float) -> list[float]:
             t = [float(x) for x in tp.read_text().split()]
         except ValueError:
             raise InputError(tp, None, "expected one time (seconds) per line") from None
-        if len(t) >= n and np.all(np.diff(t[:n]) > 0):
+        if len(t) >= n and np.all(np.isfinite(t[:n])) and np.all(np.diff(t[:n]) > 0):
             return t[:n]
-        raise InputError(tp, None, f"need {n} increasing times, got {len(t)}")
+        raise InputError(tp, None, f"need {n} finite increasing times, got {len(t)}"
+                         + ("" if np.all(np.isfinite(t)) else " (not all finite)"))
     return [k / fps for k in range(n)]
 
 
@@ -147,7 +164,7 @@ def open_folder(src: str | Path, *, calib: str | Path | None = None, poses: str 
     src = Path(src)
     if not src.is_dir():
         raise InputError(src, None, "not found" if not src.exists() else "not a folder or a known bag file")
-    pairs, layout = find_pairs(src)
+    pairs, layout, left_idx, n_left = find_pairs(src, with_index=True)
     size = _image_size(pairs[0][0])
     rsize = _image_size(pairs[0][1])
     if rsize != size:
@@ -164,11 +181,15 @@ def open_folder(src: str | Path, *, calib: str | Path | None = None, poses: str 
     ppath = Path(poses) if poses else next((src / n for n in ("poses.txt", "poses.json") if (src / n).is_file()),
                                            None)
     kind = "body"
+    # a poses or times file has one line per left image: where some left image has no right partner,
+    # a pair takes the line of its left image, not the next line
     if ppath is not None:
-        mats, kind = read_poses(ppath, len(pairs), poses_frame)
+        mats, kind = read_poses(ppath, n_left, poses_frame)
+        mats = [mats[i] for i in left_idx]
     else:
         mats = [None] * len(pairs)
-    times = _times(src, len(pairs), fps)
+    times = _times(src, n_left, fps)
+    times = [times[i] for i in left_idx]
     frames = [FrameDesc(t, M, key) for t, M, key in zip(times, mats, pairs)]
 
     def load(selected):
@@ -177,5 +198,8 @@ def open_folder(src: str | Path, *, calib: str | Path | None = None, poses: str 
 
     notes = [f"folder layout: {layout}; calibration: {cpath}"
              + (f"; poses: {ppath} ({kind} frame)" if ppath else "")]
+    if len(pairs) < n_left:
+        notes.append(f"{n_left - len(pairs)} of {n_left} left images have no right image of the same name and "
+                     f"were left out (their lines of the poses/times files are skipped)")
     return Source(description=str(src), camera=camera, frames=frames, load=load, pose_kind=kind, notes=notes,
                   extra={"layout": layout, "calibration": str(cpath), "poses": str(ppath) if ppath else None})

@@ -510,6 +510,10 @@ def open_bag(path: str | Path, *, left_topic=None, right_topic=None, left_info=N
                              f"{lt}, {len(tr)} right on {rt}; the closest stamps differ by {best / 1e6:.1f} ms): "
                              "unsynchronised cameras or wrong topics; raise --pair-tolerance-ms if they are known "
                              "to be close enough")
+        # in the order of their header stamps (a bag is in log order, which need not be the stamps'), and
+        # each stamp once
+        o = np.argsort(tl[il], kind="stable")
+        il, ir = il[o], ir[o]
         keep = np.ones(len(il), bool)
         keep[1:] = np.diff(tl[il]) > 0
         il, ir = il[keep], ir[keep]
