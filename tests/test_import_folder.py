@@ -31,6 +31,16 @@ def _texture(k=0, h=48, w=64, shift=4):
     return base[:, :w].copy(), base[:, shift:].copy()
 
 
+def _lr_folder(src, names):
+    """left/ + right/ textured pairs named ``names`` (pair k from ``_texture(k)``) and a JSON calibration."""
+    for k, nm in enumerate(names):
+        left, right = _texture(k)
+        _write(src / "left" / f"{nm}.png", left)
+        _write(src / "right" / f"{nm}.png", right)
+    (src / "calib.json").write_text(json.dumps({"fx": 50, "fy": 50, "cx": 31.5, "cy": 23.5, "baseline_m": 0.1}))
+    return src
+
+
 @pytest.fixture(scope="module")
 def motorcycle(tmp_path_factory):
     data = pytest.importorskip("skimage.data")
@@ -146,12 +156,7 @@ def test_kitti_folder_with_camera_poses_and_times(tmp_path):
 
 
 def test_left_right_folders_json_calib_static_and_errors(tmp_path):
-    src = tmp_path / "lr"
-    for k in range(3):
-        left, right = _texture(k)
-        _write(src / "left" / f"a{k}.png", left)
-        _write(src / "right" / f"a{k}.png", right)
-    (src / "calib.json").write_text(json.dumps({"fx": 50, "fy": 50, "cx": 31.5, "cy": 23.5, "baseline_m": 0.1}))
+    src = _lr_folder(tmp_path / "lr", ["a0", "a1", "a2"])
     with pytest.raises(InputError, match=r"poses: 3 of 3 frames have no pose.*--static"):
         import_source(src, tmp_path / "r", FAST + ["--camera-height", "0.5", "--camera-pitch-deg", "20"])
     import_source(src, tmp_path / "r", FAST + ["--static", "--camera-height", "0.5", "--camera-pitch-deg", "20"])
@@ -261,13 +266,7 @@ def test_motorcycle_runs_end_to_end(motorcycle, tmp_path):
 
 def test_numbered_names_sort_as_numbers_and_an_unpaired_image_keeps_the_poses_in_step(tmp_path):
     # 1.png, 2.png, 10.png: a string sort put 10 before 2, pairing image 10 with the second pose
-    src = tmp_path / "num"
-    names = ["1", "2", "10"]
-    for k, nm in enumerate(names):
-        left, right = _texture(k)
-        _write(src / "left" / f"{nm}.png", left)
-        _write(src / "right" / f"{nm}.png", right)
-    (src / "calib.json").write_text(json.dumps({"fx": 50, "fy": 50, "cx": 31.5, "cy": 23.5, "baseline_m": 0.1}))
+    src = _lr_folder(tmp_path / "num", ["1", "2", "10"])
     (src / "poses.txt").write_text("\n".join(f"1 0 0 {k} 0 1 0 0 0 0 1 0 0 0 0 1" for k in range(3)))
     (src / "times.txt").write_text("0.0\n0.1\n0.2\n")
     cam = ["--camera-height", "0.5", "--camera-pitch-deg", "20", "--poses-frame", "body"]
@@ -299,12 +298,7 @@ def test_non_finite_calibration_values_and_times_are_refused(tmp_path):
     p.write_text(f"P2: {' '.join(P2)}\nP3: {KITTI_P['P3']}\n")
     with pytest.raises(InputError, match=r"P2: focal lengths must be positive"):
         read_calib(p, image_size=(1241, 376))
-    src = tmp_path / "lr"
-    for k in range(2):
-        left, right = _texture(k)
-        _write(src / "left" / f"{k}.png", left)
-        _write(src / "right" / f"{k}.png", right)
-    (src / "calib.json").write_text(json.dumps({"fx": 50, "fy": 50, "cx": 31.5, "cy": 23.5, "baseline_m": 0.1}))
+    src = _lr_folder(tmp_path / "lr", ["0", "1"])
     (src / "times.txt").write_text("0.0\ninf\n")
     with pytest.raises(InputError, match=r"times.txt: need 2 finite increasing times"):
         import_source(src, tmp_path / "r", FAST + ["--static", "--camera-height", "0.5", "--camera-pitch-deg", "20"])
