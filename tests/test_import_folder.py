@@ -302,3 +302,22 @@ def test_non_finite_calibration_values_and_times_are_refused(tmp_path):
     (src / "times.txt").write_text("0.0\ninf\n")
     with pytest.raises(InputError, match=r"times.txt: need 2 finite increasing times"):
         import_source(src, tmp_path / "r", FAST + ["--static", "--camera-height", "0.5", "--camera-pitch-deg", "20"])
+
+
+def test_a_kitti_raw_drive_imports_with_the_date_folders_calibration(tmp_path):
+    # 2011_09_26/calib_cam_to_cam.txt + 2011_09_26/2011_09_26_drive_0001_sync/image_02/data/*.png;
+    # macOS "._" files beside the images are not images
+    date = tmp_path / "2011_09_26"
+    drive = date / "2011_09_26_drive_0001_sync"
+    for k in range(2):
+        left, right = _texture(k, h=375, w=1242)
+        _write(drive / "image_02" / "data" / f"{k:010d}.png", left)
+        _write(drive / "image_03" / "data" / f"{k:010d}.png", right)
+        (drive / "image_02" / "data" / f"._{k:010d}.png").write_bytes(b"\0\5\26\7 Mac OS X resource fork")
+    (date / "calib_cam_to_cam.txt").write_text(f"S_rect_02: 1.242000e+03 3.750000e+02\nP_rect_02: {KITTI_P['P2']}\n"
+                                               f"S_rect_03: 1.242000e+03 3.750000e+02\nP_rect_03: {KITTI_P['P3']}\n")
+    import_source(drive, tmp_path / "rec", FAST + ["--static", "--camera-height", "1.65", "--camera-pitch-deg", "0"])
+    rec = open_recording(tmp_path / "rec")
+    assert len(rec) == 2 and (rec.camera.width, rec.camera.height) == (1242, 375)
+    assert rec.camera.baseline_m == pytest.approx((45.38225 + 337.2877) / 718.856)   # P2/P3, not P0/P1
+    np.testing.assert_array_equal(rec.frames[1].load_pair()[0], _texture(1, h=375, w=1242)[0])

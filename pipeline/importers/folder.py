@@ -4,7 +4,9 @@ Layouts (first match wins):
 
 - ``im0.png`` + ``im1.png`` (Middlebury: one pair; any image extension),
 - ``left/`` + ``right/`` sub-folders,
-- ``image_2/`` + ``image_3/`` (KITTI colour) or ``image_0/`` + ``image_1/`` (KITTI grey).
+- ``image_2/`` + ``image_3/`` (KITTI colour) or ``image_0/`` + ``image_1/`` (KITTI grey),
+- ``image_02/data/`` + ``image_03/data/`` or ``image_00/data/`` + ``image_01/data/`` (a KITTI raw
+  drive; its ``calib_cam_to_cam.txt`` lies in the parent, date folder).
 
 Pairs are matched by file name (stem) when the two sides share names, else by
 sorted order when both sides hold the same number of images.  The calibration
@@ -37,7 +39,8 @@ from pipeline.importers.calib import find_calib, read_calib
 from pipeline.importers.core import FrameDesc, Source
 
 IMAGE_EXT = (".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".bmp", ".tif", ".tiff")
-LAYOUTS = (("left", "right"), ("image_2", "image_3"), ("image_0", "image_1"))
+LAYOUTS = (("left", "right"), ("image_2", "image_3"), ("image_0", "image_1"),
+           ("image_02/data", "image_03/data"), ("image_00/data", "image_01/data"))   # KITTI raw drives
 
 
 def _natural(name: str) -> list:
@@ -46,7 +49,9 @@ def _natural(name: str) -> list:
 
 
 def _images(folder: Path) -> list[Path]:
-    return sorted((p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXT),
+    # (macOS writes "._name" resource-fork files beside the images on foreign disks: not images)
+    return sorted((p for p in folder.iterdir()
+                   if p.is_file() and p.suffix.lower() in IMAGE_EXT and not p.name.startswith("._")),
                   key=lambda p: _natural(p.name))
 
 
@@ -102,7 +107,8 @@ def find_pairs(src: Path, with_index: bool = False):
             raise InputError(src, f"{lname}/, {rname}/", f"{len(L)} left and {len(R)} right images with no "
                                                          "common names: cannot pair them")
     raise InputError(src, None, "no stereo pairs found: expected im0.png + im1.png, left/ + right/, "
-                                "image_2/ + image_3/ or image_0/ + image_1/ (or a ROS bag: .bag, .mcap, .db3, "
+                                "image_2/ + image_3/, image_0/ + image_1/, image_02/data/ + image_03/data/ "
+                                "(or a ROS bag: .bag, .mcap, .db3, "
                                 "or a rosbag2 folder with metadata.yaml)")
 
 
@@ -174,7 +180,7 @@ def open_folder(src: str | Path, *, calib: str | Path | None = None, poses: str 
         raise InputError(src, "calibration", "no calibration file: put calib.txt (Middlebury or KITTI) or "
                                              "calib.json (fx, fy, cx, cy, baseline_m) in the folder, or pass "
                                              "--calib FILE")
-    if kitti_pair is None and "image_0" in layout:
+    if kitti_pair is None and layout.startswith(("image_0/", "image_00/")):
         kitti_pair = (0, 1)
     camera = read_calib(cpath, image_size=size, kitti_pair=kitti_pair)
 
