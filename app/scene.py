@@ -175,16 +175,15 @@ class SceneView:
 
     def to_display(self, xyz) -> np.ndarray:
         """World points (..., 3) -> the scene's coordinates (float64; x, y less the display origin)."""
-        a = np.array(xyz, dtype=np.float64)
-        a[..., 0] -= self.origin[0]
-        a[..., 1] -= self.origin[1]
-        return a
+        return self._shifted(xyz, -1.0)
 
     def to_world(self, xyz) -> np.ndarray:
         """The scene's coordinates (..., 3), e.g. a click ray's origin or the camera -> world points."""
+        return self._shifted(xyz, 1.0)
+
+    def _shifted(self, xyz, sign: float) -> np.ndarray:
         a = np.array(xyz, dtype=np.float64)
-        a[..., 0] += self.origin[0]
-        a[..., 1] += self.origin[1]
+        a[..., :2] += sign * self.origin
         return a
 
     def clear(self) -> None:

@@ -75,6 +75,14 @@ class LatestWorker:
         if threading.current_thread() is not self._thread:
             self._thread.join(timeout)
 
+    def _pause(self, seconds: float) -> None:
+        """Between idle jobs: not busy; sleep ``seconds`` unless a request comes (or the worker stops)."""
+        with self._cv:
+            self._busy = False
+            self._cv.notify_all()
+            if not self._pending and not self._stop:
+                self._cv.wait(seconds)
+
     def _run(self):
         while True:
             with self._cv:
@@ -94,11 +102,7 @@ class LatestWorker:
                 if slot == "idle":
                     self._last_idle_error = None
                 if slot == "idle" and not did:
-                    with self._cv:
-                        self._busy = False
-                        self._cv.notify_all()
-                        if not self._pending and not self._stop:
-                            self._cv.wait(0.5)
+                    self._pause(0.5)
                     continue
                 if slot != "idle":
                     self.completed += 1
@@ -110,19 +114,16 @@ class LatestWorker:
                 repeat = slot == "idle" and msg == self._last_idle_error
                 if slot == "idle":
                     self._last_idle_error = msg
-                if not repeat and self.on_error is not None:
+                if not repeat:
                     try:
-                        self.on_error(slot, e)
+                        if self.on_error is None:  # pragma: no cover
+                            traceback.print_exc()
+                        else:
+                            self.on_error(slot, e)
                     except Exception:  # pragma: no cover
                         traceback.print_exc()
-                elif not repeat:  # pragma: no cover
-                    traceback.print_exc()
                 if slot == "idle":   # retried at once, it would fail thousands of times a second
-                    with self._cv:
-                        self._busy = False
-                        self._cv.notify_all()
-                        if not self._pending and not self._stop:
-                            self._cv.wait(self.IDLE_RETRY_S)
+                    self._pause(self.IDLE_RETRY_S)
             finally:
                 with self._cv:
                     self._busy = False

@@ -78,17 +78,13 @@ def _image_size(path: Path) -> tuple[int, int]:
     return img.shape[1], img.shape[0]
 
 
-def find_pairs(src: Path, with_index: bool = False):
-    """Left/right image paths of a folder and the layout's name.
-
-    With ``with_index`` also the position of each pair's left image among all the left images
-    (sorted by name, digit runs as numbers): what a poses or times file given by line refers to
-    when some left image has no right partner.
-    """
+def find_pairs(src: Path) -> tuple[list[tuple[Path, Path]], str, list[int], int]:
+    """Left/right image paths of a folder, the layout's name, the position of each pair's left image
+    among all the left images (sorted by name, digit runs as numbers) and their number: a poses or
+    times file has a line per left image, also where some left image has no right partner."""
     singles = {p.stem.lower(): p for p in _images(src)}
     if "im0" in singles and "im1" in singles:
-        out = [(singles["im0"], singles["im1"])], "Middlebury im0/im1"
-        return (*out, [0], 1) if with_index else out
+        return [(singles["im0"], singles["im1"])], "Middlebury im0/im1", [0], 1
     for lname, rname in LAYOUTS:
         ld, rd = src / lname, src / rname
         if ld.is_dir() and rd.is_dir():
@@ -99,11 +95,10 @@ def find_pairs(src: Path, with_index: bool = False):
             common = set(ls) & set(rs)
             if common and len(common) >= min(len(L), len(R)) // 2:
                 idx = [i for i, p in enumerate(L) if p.stem in common]
-                out = [(L[i], rs[L[i].stem]) for i in idx], f"{lname}/ + {rname}/ (matched by name)"
-                return (*out, idx, len(L)) if with_index else out
+                return [(L[i], rs[L[i].stem]) for i in idx], f"{lname}/ + {rname}/ (matched by name)", idx, len(L)
             if len(L) == len(R):
-                out = list(zip(L, R)), f"{lname}/ + {rname}/ (matched by sorted order)"
-                return (*out, list(range(len(L))), len(L)) if with_index else out
+                return (list(zip(L, R)), f"{lname}/ + {rname}/ (matched by sorted order)", list(range(len(L))),
+                        len(L))
             raise InputError(src, f"{lname}/, {rname}/", f"{len(L)} left and {len(R)} right images with no "
                                                          "common names: cannot pair them")
     raise InputError(src, None, "no stereo pairs found: expected im0.png + im1.png, left/ + right/, "
@@ -170,7 +165,7 @@ def open_folder(src: str | Path, *, calib: str | Path | None = None, poses: str 
     src = Path(src)
     if not src.is_dir():
         raise InputError(src, None, "not found" if not src.exists() else "not a folder or a known bag file")
-    pairs, layout, left_idx, n_left = find_pairs(src, with_index=True)
+    pairs, layout, left_idx, n_left = find_pairs(src)
     size = _image_size(pairs[0][0])
     rsize = _image_size(pairs[0][1])
     if rsize != size:
