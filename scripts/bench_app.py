@@ -24,7 +24,7 @@ was drawn).
 Usage::
 
     python scripts/bench_app.py [RECORDING] [--repeats 7] [--play-seconds 6] [--fps 10] [--viewport 1280x720]
-                                [--only edit|click|play|frame] [--screenshot docs/screenshot.png]
+                                [--only edit|click|play|frame] [--screenshot static/screenshot.png]
 
 Times include Playwright's input dispatch (a few ms); the browser renders in
 software (SwiftShader), so they are pessimistic for a desktop with a GPU.
@@ -165,7 +165,7 @@ def project(cam, p_world, width, height):
 
 
 def screenshot(args) -> int:
-    """docs/screenshot.png: mesh, chessboard, cells, path, goal and auxiliary point, with the plan in the panel."""
+    """static/screenshot.png: mesh, chessboard, cells, path, goal and auxiliary point, with the plan in the panel."""
     from playwright.sync_api import sync_playwright
 
     from app.core import App, default_recording, resolve_recording
