@@ -45,6 +45,9 @@ def demo_names() -> list[str]:
 
 #: the folder of recordings/ where the app's "save run" writes (one explore output folder per run)
 RUNS_FOLDER = "explore-runs"
+#: world (z up) -> glTF axes (+Y up, +Z towards the viewer): a -90 deg rotation about x
+GLTF_FROM_WORLD = np.array([[1.0, 0, 0, 0], [0, 0, 1.0, 0], [0, -1.0, 0, 0], [0, 0, 0, 1.0]])
+
 #: float32 step (metres) of the poses' coordinates beyond which the scene is drawn relative to a display
 #: origin (5 mm: poses beyond 65.5 km from the world origin; three.js draws in float32)
 FAR_STEP_M = 0.005
@@ -770,12 +773,15 @@ class App:
                 if len(mesh.faces) == 0:
                     raise InputError("export", what, "the map has no known surface yet (no mesh to write)")
                 mesh.visual.vertex_colors = layers.vertex_colors_by_height(mesh.vertices, *v.zrange)
+                if what == "glb":   # glTF 2.0 is +Y up: world (x, y, z) -> (x, z, -y); PLY stays z-up
+                    mesh.apply_transform(GLTF_FROM_WORLD)
                 buf = io.BytesIO()
                 mesh.export(buf, file_type=what)
                 out.append((f"elevation_mesh.{what}", buf.getvalue()))
-            elif what == "pgm":
-                pgm, yaml = map_server_files(v.analysis.occupancy, "occupancy.pgm")
-                out += [("occupancy.pgm", pgm), ("occupancy.yaml", yaml)]
+            elif what in ("pgm", "pgm_planner"):
+                stem = "occupancy" if what == "pgm" else "occupancy_inflated"
+                pgm, yaml = map_server_files(v.analysis.occupancy, f"{stem}.pgm", planner=what != "pgm")
+                out += [(f"{stem}.pgm", pgm), (f"{stem}.yaml", yaml)]
             elif what == "params":
                 out.append(("params.toml", self.tuning.params.to_toml().encode()))
             else:
@@ -814,17 +820,24 @@ def camera_over(start, goal, ground_z: float = 0.0) -> tuple[tuple, tuple]:
     return ((float(eye[0]), float(eye[1]), z + 0.45 * reach), (float(look[0]), float(look[1]), z))
 
 
-def map_server_files(occ, image_name: str) -> tuple[bytes, bytes]:
+def map_server_files(occ, image_name: str, *, planner: bool = False) -> tuple[bytes, bytes]:
     """ROS map_server files of an occupancy grid: binary PGM and its YAML.
 
     PGM: 0 = occupied, 254 = free, 205 = unknown; the image's top row is the grid's
     largest y (map_server convention), origin = world of the lower-left corner.
+
+    By default the map holds the obstacles *before* inflation (``occ.raw``), as a nav2 static
+    layer expects (its inflation layer adds the robot's radius); with ``planner`` it holds the
+    planner's own grid (``occ.occupied``: inflated, holes filled).  Unknown (205) is only what
+    was never measured (``occ.unseen``); poorly measured cells are occupied, as the planner
+    treats them (a nav2 planner would otherwise drive through them as unknown).
     """
-    grid = np.full(occ.occupied.shape, 254, np.uint8)
-    unknown = getattr(occ, "unknown", None)
-    if unknown is not None:
-        grid[np.asarray(unknown, bool) & occ.occupied] = 205
-    grid[occ.occupied & ~(grid == 205)] = 0
+    occupied = np.asarray(occ.occupied if planner else occ.raw, bool)
+    unseen = getattr(occ, "unseen", None)
+    unseen = np.zeros_like(occupied) if unseen is None else np.asarray(unseen, bool) & occupied
+    grid = np.full(occupied.shape, 254, np.uint8)
+    grid[occupied] = 0
+    grid[unseen] = 205
     img = grid[::-1]
     H, W = img.shape
     pgm = f"P5\n{W} {H}\n255\n".encode() + img.tobytes()

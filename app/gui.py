@@ -191,7 +191,8 @@ class Panel:
             for what, label in (("elevation", "elevation.npz"), ("chessboard", "chessboard.npz"),
                                 ("occupancy", "occupancy.npz"), ("plan", "plan.json"),
                                 ("glb", "mesh (GLB)"), ("ply", "mesh (PLY)"),
-                                ("pgm", "occupancy map_server PGM + YAML"), ("params", "parameters (TOML)")):
+                                ("pgm", "obstacles for nav2 (map_server PGM + YAML)"),
+                                ("pgm_planner", "planner's inflated grid (PGM + YAML)"), ("params", "parameters (TOML)")):
                 b = gui.add_button(label, icon=None)
                 b.on_click(lambda ev, what=what: self._on_export(ev, what))
                 self.exports[what] = b

@@ -175,6 +175,21 @@ class OccupancyGrid:
         """bool (H, W): ``~occupied``."""
         return ~self.occupied
 
+    @property
+    def unseen(self) -> np.ndarray:
+        """bool (H, W): map cells of UNKNOWN chessboard cells (never measured), footprint excluded.
+
+        Unlike ``unknown`` it leaves out the poorly measured cells: they were seen, and the
+        planner treats them as occupied.
+        """
+        if self.cell_cls is None or self.cell_geometry is None or self.cell_geometry.rows == 0:
+            return np.asarray(self.unknown, bool).copy()
+        k = self.geometry.rows // self.cell_geometry.rows
+        out = _up(self.cell_cls == TerrainClass.UNKNOWN, k)
+        if self.footprint is not None:
+            out &= ~self.footprint
+        return out
+
     def free_at(self, xy) -> np.ndarray:
         """True where world points (..., 2) fall in a free map cell (False off the grid)."""
         i, j = self.geometry.world_to_index(xy)

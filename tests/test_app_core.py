@@ -137,8 +137,25 @@ def test_exports_are_in_the_contract_formats(app, tmp_path):
     assert glb[:4] == b"glTF"
     ply = dict(app.export_bytes("ply"))["elevation_mesh.ply"]
     assert ply.startswith(b"ply")
+    # the PLY is in world axes (z up); the GLB in glTF's (+Y up): (x, y, z) -> (x, z, -y)
+    import trimesh
+    for _ in range(20):                     # one view for both files and the map they are checked against
+        v = app.view
+        glb = dict(app.export_bytes("glb"))["elevation_mesh.glb"]
+        ply = dict(app.export_bytes("ply"))["elevation_mesh.ply"]
+        if app.view is v:
+            break
+    zk = v.emap.height[np.isfinite(v.emap.height)]
+    vp = trimesh.load(io.BytesIO(ply), file_type="ply", force="mesh", process=False).vertices
+    vg = trimesh.load(io.BytesIO(glb), file_type="glb", force="mesh", process=False).vertices
+    assert vp[:, 2].min() == pytest.approx(zk.min(), abs=1e-3) and vp[:, 2].max() == pytest.approx(zk.max(), abs=1e-3)
+    lo, hi = vp.min(0), vp.max(0)
+    np.testing.assert_allclose(vg.min(0), [lo[0], lo[2], -hi[1]], atol=1e-4)
+    np.testing.assert_allclose(vg.max(0), [hi[0], hi[2], -lo[1]], atol=1e-4)
     f = dict(app.export_bytes("pgm"))
     assert f["occupancy.pgm"].startswith(b"P5") and b"image: occupancy.pgm" in f["occupancy.yaml"]
+    f = dict(app.export_bytes("pgm_planner"))
+    assert f["occupancy_inflated.pgm"].startswith(b"P5") and b"image: occupancy_inflated.pgm" in f["occupancy_inflated.yaml"]
 
 
 def test_parameters_round_trip_through_toml(app):

@@ -137,16 +137,61 @@ def test_drape_follows_the_surface_with_default_for_unknown():
     np.testing.assert_allclose(p[:, 2], [0.6, 0.6, 0.6])
 
 
+def _read_map_server(pgm: bytes, yaml: bytes):
+    """(occupancy per map_server's trinary rule: 100 / 0 / -1, row 0 = lowest y; origin (x, y); resolution)."""
+    head = pgm.split(b"\n", 3)
+    W, H = (int(v) for v in head[1].split())
+    px = np.frombuffer(head[3], np.uint8).reshape(H, W)[::-1]          # image row 0 is the largest y
+    p = (255 - px.astype(np.float64)) / 255.0                           # negate: 0
+    occ = np.where(p > 0.65, 100, np.where(p < 0.196, 0, -1))
+    meta = dict(line.split(": ", 1) for line in yaml.decode().splitlines())
+    origin = [float(v) for v in meta["origin"].strip("[]").split(",")]
+    return occ, origin[:2], float(meta["resolution"])
+
+
 def test_map_server_files():
-    occ = SimpleNamespace(occupied=np.array([[True, False], [False, False]]),
-                          unknown=np.array([[False, False], [False, False]]),
-                          geometry=GridGeometry((-1.0, 2.0), 0.05, (2, 2)))
+    g = GridGeometry((-1.0, 2.0), 0.05, (2, 3))
+    occ = SimpleNamespace(raw=np.array([[True, False, True], [False, False, True]]),
+                          occupied=np.array([[True, True, True], [False, True, True]]),
+                          unseen=np.array([[False, False, False], [False, False, True]]),
+                          geometry=g)
     pgm, yaml = map_server_files(occ, "occupancy.pgm")
-    head = b"P5\n2 2\n255\n"
-    assert pgm.startswith(head)
-    px = np.frombuffer(pgm[len(head):], np.uint8).reshape(2, 2)
-    assert px[1, 0] == 0 and px[0, 0] == 254          # row 0 of the grid is the image's bottom row
-    assert b"resolution: 0.05" in yaml and b"origin: [-1.0, 2.0, 0.0]" in yaml
+    assert pgm.startswith(b"P5\n3 2\n255\n")
+    grid, origin, res = _read_map_server(pgm, yaml)
+    # obstacles before inflation (nav2 inflates by itself); only the never-measured cell is unknown
+    np.testing.assert_array_equal(grid, [[100, 0, 100], [0, 0, -1]])
+    assert origin == [-1.0, 2.0] and res == 0.05
+    assert b"image: occupancy.pgm" in yaml and b"mode: trinary" in yaml
+    grid, _, _ = _read_map_server(*map_server_files(occ, "x.pgm", planner=True))
+    np.testing.assert_array_equal(grid, [[100, 100, 100], [0, 100, -1]])    # the planner's inflated grid
+
+
+def test_map_server_export_of_a_real_grid_puts_cells_where_the_world_has_them():
+    from pipeline.elevation import ElevationMap
+    from pipeline.occupancy import build_occupancy
+    from pipeline.params import Params
+    from pipeline.terrain import TerrainClass, build_chessboard
+    z = np.zeros((16, 16), np.float32)             # 4 x 4 chessboard cells of 0.2 m, from (1, -2)
+    z[0:4, 0:4] = np.nan                            # cell [0, 0]: never measured
+    ver = np.ones_like(z)
+    ver[4:8, 0:4] = 0.2
+    z[4:8, 0:2] = 0.3                               # cell [1, 0]: occupied, poorly measured
+    z[12, 13] = 0.5                                 # a rock in cell [3, 3]
+    em = ElevationMap(geometry=GridGeometry((1.0, -2.0), 0.05, z.shape), height=z,
+                      variance=np.where(np.isnan(z), np.nan, 1e-4).astype(np.float32),
+                      veridicity=np.where(np.isnan(z), np.nan, ver).astype(np.float32))
+    p = Params()
+    cb = build_chessboard(em, p.terrain)
+    assert cb.cls[1, 0] == TerrainClass.OCCUPIED_POOR
+    occ = build_occupancy(cb, p)
+    grid, (ox, oy), res = _read_map_server(*map_server_files(occ, "occupancy.pgm"))
+
+    def at(x, y):                                   # map_server's cell of a world point
+        return grid[int((y - oy) // res), int((x - ox) // res)]
+    assert at(1.0 + 13.5 * 0.05, -2.0 + 12.5 * 0.05) == 100     # the rock
+    assert at(1.05, -2.0 + 5.5 * 0.05) == 100                    # poorly measured: occupied, not unknown
+    assert at(1.05, -1.95) == -1                                 # never measured
+    assert at(1.0 + 9.5 * 0.05, -2.0 + 9.5 * 0.05) == 0          # free ground (the rock's margin is not in it)
 
 
 # ------------------------------------------------------------------ raycast

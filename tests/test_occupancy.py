@@ -79,6 +79,9 @@ def test_unknown_and_poor_cells_are_occupied_and_unknown():
     expect_unknown[0:8, 0:4] = True
     expect_unknown[0:4, 4:8] = True
     np.testing.assert_array_equal(occ.unknown, expect_unknown)
+    expect_unseen = np.zeros((16, 16), bool)      # never measured: the unknown cell alone
+    expect_unseen[0:4, 0:4] = True
+    np.testing.assert_array_equal(occ.unseen, expect_unseen)
     # radius 0 and no robot: final = raw
     np.testing.assert_array_equal(occ.occupied, expect_raw)
 
