@@ -40,6 +40,13 @@ cells per chessboard cell edge, aligned to world multiples of the cell size):
    grid is extended by whole (unknown) chessboard cells so that it covers
    every visited pose and ``robot_xy`` with a margin of the radius plus two
    map cells: the robot never starts off the grid.
+   Disks at the poses alone leave the centre no room between them (a disk
+   shrunk by its own radius is its centre): with ``trail_xy``, the poses in
+   driving order, the straight segments between consecutive poses that are
+   close and nearly straight (``TRAIL_MAX_GAP_M``,
+   ``TRAIL_MAX_DEVIATION_M``) are driven ground too: the disks along them are
+   footprint, and the map cells their centre line crosses (4-connected) stay
+   free after inflation, so a goal back on the driven trail is reachable.
 4. **Inflation** (``inflated``): map cells whose centre is within
    ``robot_radius_m`` (``<=``) of the centre of a raw-occupied map cell, by the
    exact Euclidean distance transform (``scipy.ndimage.distance_transform_edt``).
@@ -143,6 +150,9 @@ class OccupancyGrid:
     steps : ndarray of bool, shape (H, W)
         Map cells of free ground marked by the map-resolution step test
         (:func:`step_points`; part of ``raw``).
+    trail : ndarray of bool, shape (H, W)
+        Map cells the centre line of the driven trail crosses (step 3): part of the
+        footprint, and free after inflation however near an occupied cell they lie.
     """
 
     geometry: GridGeometry
@@ -169,6 +179,7 @@ class OccupancyGrid:
     robot_radius_m: float = 0.0
     max_step_m: float = 0.0
     steps: np.ndarray = None
+    trail: np.ndarray = None
 
     @property
     def free(self) -> np.ndarray:
@@ -272,6 +283,9 @@ class OccupancyGrid:
         if not self.reachable[i, j]:
             return (f"{where} is free ground ({clear:.3f} m clearance) but occupied by hole filling: "
                     f"it cannot be reached from the robot (4-connected).")
+        if self.trail is not None and self.trail[i, j] and clear <= r + 1e-9:
+            return (f"{where} is free: the robot's centre drove through it (the trail between two recorded poses), "
+                    f"{clear:.3f} m from the nearest occupied map cell (robot radius {r:.3f} m).")
         return f"{where} is free: {clear:.3f} m from the nearest occupied map cell (robot radius {r:.3f} m){fp}."
 
     def explain_xy(self, xy) -> str:
@@ -361,6 +375,87 @@ def _footprint(geo: GridGeometry, poses: np.ndarray, radius: float) -> np.ndarra
     hit = (np.hypot(gx, gy) <= radius + 1e-9) & geo.contains(ci, cj)
     fp[ci[hit], cj[hit]] = True
     return fp
+
+
+#: consecutive trail poses are joined by a straight segment (the robot's centre drove along it) when at most
+#: TRAIL_MAX_GAP_M apart and a smooth path between them, leaving and arriving along their headings, strays at
+#: most TRAIL_MAX_DEVIATION_M from the chord: a cubic (Hermite) path with end headings at angles a, b to a chord
+#: of length L strays up to (4/27) L (|sin a| + |sin b|) <= 0.3 L max(|sin a|, |sin b|) (either way along the
+#: chord: a robot may reverse).  A longer gap or a sharper turn between two poses is not guessed at.
+TRAIL_MAX_GAP_M = 1.0
+TRAIL_MAX_DEVIATION_M = 0.025
+
+
+def _as_poses(v) -> np.ndarray:
+    """Finite (x, y, yaw) rows of an (N, 3) array (None or empty: none)."""
+    if v is None:
+        return np.zeros((0, 3))
+    a = np.asarray(v, dtype=np.float64)
+    if a.size == 0:
+        return np.zeros((0, 3))
+    a = np.atleast_2d(a)
+    if a.shape[-1] < 3:
+        raise ValueError(f"expected poses of shape (N, 3) (x, y, yaw), got {a.shape}")
+    a = a.reshape(-1, a.shape[-1])[:, :3]
+    return a[np.all(np.isfinite(a), axis=1)]
+
+
+def trail_points(poses: np.ndarray, resolution_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points at most a quarter map cell apart along the joined segments of a driven trail.
+
+    Parameters
+    ----------
+    poses : ndarray, float64 (N, 3)
+        ``x, y, yaw`` of the robot's centre in driving order.
+    resolution_m : float
+        Map cell size.
+
+    Returns
+    -------
+    points : ndarray, float64 (M, 2)
+        Both ends and the samples of every joined segment (see ``TRAIL_MAX_GAP_M``).
+    segment : ndarray, int64 (M,)
+        Index of the segment (its first pose) of each point, non-decreasing.
+    """
+    if len(poses) < 2:
+        return np.zeros((0, 2)), np.zeros(0, np.int64)
+    a, b = poses[:-1, :2], poses[1:, :2]
+    d = b - a
+    L = np.hypot(d[:, 0], d[:, 1])
+    phi = np.arctan2(d[:, 1], d[:, 0])
+    sin_max = np.maximum(np.abs(np.sin(poses[:-1, 2] - phi)), np.abs(np.sin(poses[1:, 2] - phi)))
+    straight = (0.3 * L * sin_max <= TRAIL_MAX_DEVIATION_M) & (np.abs(np.cos(poses[:-1, 2] - phi)) >= 0.7)
+    seg = np.flatnonzero((L <= TRAIL_MAX_GAP_M) & (straight | (L <= resolution_m)))
+    if len(seg) == 0:
+        return np.zeros((0, 2)), np.zeros(0, np.int64)
+    n = np.ceil(L[seg] / (0.25 * resolution_m)).astype(np.int64) + 1          # samples per segment, ends included
+    sid = np.repeat(seg, n)
+    start = np.repeat(np.cumsum(n) - n, n)
+    t = (np.arange(int(n.sum())) - start) / np.repeat(np.maximum(n - 1, 1), n)
+    return a[sid] + t[:, None] * d[sid], sid
+
+
+def _trail_cells(geo: GridGeometry, points: np.ndarray, segment: np.ndarray) -> np.ndarray:
+    """Map cells a trail's segments pass through, 4-connected along each segment.
+
+    Samples a quarter cell apart move at most one cell in each direction; where a step
+    changes both (the segment crosses near a corner), the cell holding the step's midpoint
+    joins them (or, for a segment through the corner itself, the cell beside the first).
+    """
+    out = np.zeros(geo.shape, bool)
+    if len(points) == 0 or out.size == 0:
+        return out
+    i, j = geo.world_to_index(points)
+    di, dj = i[1:] != i[:-1], j[1:] != j[:-1]
+    diag = np.flatnonzero(di & dj & (segment[1:] == segment[:-1]))
+    mi, mj = geo.world_to_index(0.5 * (points[diag] + points[diag + 1]))
+    at_end = ((mi == i[diag]) & (mj == j[diag])) | ((mi == i[diag + 1]) & (mj == j[diag + 1]))
+    mi = np.where(at_end, i[diag], mi)
+    mj = np.where(at_end, j[diag + 1], mj)
+    ci, cj = np.concatenate([i, mi]), np.concatenate([j, mj])
+    ok = geo.contains(ci, cj)
+    out[ci[ok], cj[ok]] = True
+    return out
 
 
 def _nearest(geo: GridGeometry, mask: np.ndarray, xy) -> tuple[int, int]:
@@ -459,7 +554,8 @@ def inflate(raw: np.ndarray, resolution_m: float, radius_m: float, *, outside_oc
 
 
 # ------------------------------------------------------------------ building
-def build_occupancy(cb: Chessboard, params: Params, *, robot_xy=None, visited_xy=None) -> OccupancyGrid:
+def build_occupancy(cb: Chessboard, params: Params, *, robot_xy=None, visited_xy=None,
+                    trail_xy=None) -> OccupancyGrid:
     """Occupancy grid of a chessboard: raw, connection condition, footprint, inflation, holes.
 
     Parameters
@@ -473,6 +569,12 @@ def build_occupancy(cb: Chessboard, params: Params, *, robot_xy=None, visited_xy
         World position of the robot: anchor of hole filling.
     visited_xy : array_like (N, 2), optional
         Poses the robot has occupied (x, y first; extra columns such as yaw ignored).
+    trail_xy : array_like (N, 3), optional
+        ``x, y, yaw`` of the robot in driving order (e.g. a recording's frames): with
+        ``planning.footprint_known``, the straight segments between consecutive poses
+        (see ``TRAIL_MAX_GAP_M``) are driven ground too, their swept footprint known
+        traversable, and the map cells their centre line crosses stay free after
+        inflation (step 3), so that the trail back to an earlier pose is connected.
 
     Returns
     -------
@@ -482,14 +584,17 @@ def build_occupancy(cb: Chessboard, params: Params, *, robot_xy=None, visited_xy
     k = cb.cell_factor
     robot = _as_xy(robot_xy)[:1]
     visited = _as_xy(visited_xy)
-    if not params.planning.footprint_known:
-        visited_fp = np.zeros((0, 2))
-    else:
-        visited_fp = visited
-
-    # ---- cell layers, extended by unknown cells to hold the robot and its footprints
     cs = cb.geometry.resolution_m
     res_map = cs / k if cb.fine_geometry is None else cb.fine_geometry.resolution_m
+    if not params.planning.footprint_known:
+        visited_fp = np.zeros((0, 2))
+        t_pts, t_seg = np.zeros((0, 2)), np.zeros(0, np.int64)
+    else:
+        t_pts, t_seg = trail_points(_as_poses(trail_xy), res_map)
+        # the body swept along the segments: disks half a cell apart (their scallops are < 2 mm deep)
+        visited_fp = np.concatenate([visited, t_pts[::2], t_pts[-1:]])
+
+    # ---- cell layers, extended by unknown cells to hold the robot and its footprints
     top, bottom, left, right = _extension(cb, np.concatenate([robot, visited_fp]), radius + 2 * res_map)
     pad = ((top, bottom), (left, right))
     cls = np.pad(cb.cls, pad, constant_values=TerrainClass.UNKNOWN)
@@ -551,11 +656,14 @@ def build_occupancy(cb: Chessboard, params: Params, *, robot_xy=None, visited_xy
 
     # ---- 3. footprint of visited poses is known traversable
     footprint = _footprint(fgeo, visited_fp, radius)
+    trail = _trail_cells(fgeo, t_pts, t_seg)
+    footprint |= trail
     raw &= ~footprint
     unknown &= ~footprint
 
-    # ---- 4. inflation (exact EDT)
+    # ---- 4. inflation (exact EDT); the robot's centre drove through the trail's cells
     inflated, clearance = inflate(raw, res, radius)
+    inflated &= ~trail
 
     # ---- 5. hole filling from the robot (or the last visited pose)
     free = ~inflated
@@ -593,5 +701,5 @@ def build_occupancy(cb: Chessboard, params: Params, *, robot_xy=None, visited_xy
         cell_geometry=cgeo, blocked_x=blocked_x, blocked_y=blocked_y, cell_offset=(top, left),
         robot_ij=robot_ij, anchor_ij=anchor_ij, robot_free=robot_free, island_ij=island_ij, cell_cls=cls,
         step_x=step_x.astype(np.float32), step_y=step_y.astype(np.float32), chessboard=cb,
-        robot_radius_m=radius, max_step_m=float(params.terrain.max_step_m), steps=steps,
+        robot_radius_m=radius, max_step_m=float(params.terrain.max_step_m), steps=steps, trail=trail,
     )

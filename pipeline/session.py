@@ -216,6 +216,11 @@ class Session:
         k = self._check_k(k)
         return np.array([self.recording.frames[i].T_world_body[:2, 3] for i in self.frame_indices[:k + 1]])
 
+    def trajectory_poses(self, k: int) -> np.ndarray:
+        """Body poses ``x, y, yaw`` of frames 0..k, float64 (k+1, 3)."""
+        k = self._check_k(k)
+        return np.array([self.robot_pose(i) for i in range(k + 1)], dtype=np.float64).reshape(-1, 3)
+
     def _check_k(self, k: int) -> int:
         k = int(k)
         if k < 0:
@@ -402,7 +407,8 @@ class Session:
         t["terrain_ms"] = _ms(t0)
         t0 = time.perf_counter()
         x, y, _ = self.robot_pose(k)
-        occ = build_occupancy(cb, params, robot_xy=(x, y), visited_xy=self.trajectory(k))
+        occ = build_occupancy(cb, params, robot_xy=(x, y), visited_xy=self.trajectory(k),
+                              trail_xy=self.trajectory_poses(k))
         t["occupancy_ms"] = _ms(t0)
         t0 = time.perf_counter()
         dec = decompose(~occ.occupied, occ.geometry)

@@ -441,3 +441,56 @@ def test_a_ramp_far_from_the_world_origin_is_as_free_as_near_it():
     assert np.array_equal(occ1.raw, occ0.raw)
     np.testing.assert_allclose(cb1.height_at(np.array([[far[0] + 1.01, far[1] + 2.01]])), 0.3 * 1.01 + 0.1 * 2.01,
                                atol=1e-4)
+
+
+# ---------------------------------------------------------------- driven trail
+def test_a_goal_back_on_the_driven_trail_through_the_blind_zone_is_reachable():
+    z = np.zeros((40, 60), np.float32)            # map 3 m x 2 m from (0, 0)
+    z[:, :24] = np.nan                            # x < 1.2 m never seen (the blind zone behind the robot)
+    poses = np.array([[0.3 + 0.39 * n, 1.0 + 0.02 * n, 0.05] for n in range(5)])   # 0.39 m apart, ~straight
+    p = params(radius=0.25)
+    robot = poses[-1, :2]
+    _, occ = occ_of(z, p, robot_xy=robot, visited_xy=poses, trail_xy=poses)
+    first = occ.geometry.world_to_index(poses[0, :2])
+    assert occ.reachable[first], "the first pose is connected to the robot along the trail"
+    # the trail cells: free, one 4-connected chain from the first pose to the robot
+    from scipy import ndimage
+    lab, n = ndimage.label(occ.trail, structure=[[0, 1, 0], [1, 1, 1], [0, 1, 0]])
+    assert n == 1 and not occ.occupied[occ.trail].any() and occ.footprint[occ.trail].all()
+    assert occ.trail[occ.geometry.world_to_index(robot)]
+    assert " is free" in occ.explain(*occ.geometry.world_to_index((0.5, 1.01)))
+    # the pose disks alone (no trail) leave only isolated pose cells in the blind zone
+    _, alone = occ_of(z, p, robot_xy=robot, visited_xy=poses)
+    assert not alone.reachable[first]
+    # footprint_known off: nothing of the trail is assumed
+    _, off = occ_of(z, params(radius=0.25, footprint=False), robot_xy=robot, visited_xy=poses, trail_xy=poses)
+    assert not off.trail.any() and not off.reachable[first]
+
+
+def test_poses_with_a_turn_or_a_gap_between_them_are_not_joined():
+    from pipeline.occupancy import TRAIL_MAX_GAP_M, trail_points
+    straight = np.array([[0.0, 0.0, 0.0], [0.4, 0.0, 0.0]])
+    pts, seg = trail_points(straight, RES)
+    assert len(pts) >= 0.4 / (RES / 4) and np.all(seg == 0)
+    assert np.max(np.hypot(*np.diff(pts, axis=0).T)) <= RES / 4 + 1e-12
+    turned = np.array([[0.0, 0.0, 0.0], [0.4, 0.0, np.pi / 2]])        # arrives sideways: it did not drive the chord
+    assert len(trail_points(turned, RES)[0]) == 0
+    reversing = np.array([[0.0, 0.0, np.pi], [0.4, 0.0, np.pi]])       # backing up along the chord
+    assert len(trail_points(reversing, RES)[0]) > 0
+    far = np.array([[0.0, 0.0, 0.0], [TRAIL_MAX_GAP_M + 0.1, 0.0, 0.0]])
+    assert len(trail_points(far, RES)[0]) == 0
+
+
+def test_trail_cells_are_4_connected_on_any_heading():
+    from scipy import ndimage
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        a = rng.uniform(0.6, 1.4, 2)
+        phi = rng.uniform(-np.pi, np.pi)
+        L = rng.uniform(0.05, 0.9)
+        poses = np.array([[a[0], a[1], phi], [a[0] + L * np.cos(phi), a[1] + L * np.sin(phi), phi]])
+        z = np.full((40, 40), np.nan, np.float32)
+        _, occ = occ_of(z, params(radius=0.1), robot_xy=poses[1, :2], visited_xy=poses, trail_xy=poses)
+        _, n = ndimage.label(occ.trail, structure=[[0, 1, 0], [1, 1, 1], [0, 1, 0]])
+        assert n == 1
+        assert occ.reachable[occ.geometry.world_to_index(poses[0, :2])]

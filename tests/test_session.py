@@ -157,3 +157,14 @@ def test_an_unreadable_frame_is_skipped_with_a_warning_or_refused(tmp_path):
     assert s.frame_products(1).n_points == 0 and s.frame_products(1).valid_fraction == 0.0
     assert np.array_equal(s.elevation(0).known, s.elevation(1).known)
     assert s.elevation(2).known.sum() > s.elevation(1).known.sum()
+
+
+def test_a_goal_at_the_first_pose_is_reached_back_along_the_driven_trail(tmp_path_factory):
+    # the first pose lies in the blind zone behind the camera: only the driven trail connects it
+    rec6 = open_recording(small_recording(tmp_path_factory.mktemp("rec6") / "field6", n_frames=6))
+    s = Session(rec6, Params())
+    x0, y0, _ = s.robot_pose(0)
+    plan = s.plan(5, (x0, y0), s.params)
+    assert plan.status == "reached", plan.reason
+    occ = s.analysis(5, s.params).occupancy
+    assert occ.free_at(plan.path[:, :2]).all()
