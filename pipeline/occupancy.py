@@ -82,6 +82,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import numba
 import numpy as np
 from scipy import ndimage
 
@@ -356,25 +357,39 @@ def _footprint(geo: GridGeometry, poses: np.ndarray, radius: float) -> np.ndarra
     is).  Since that distance never exceeds the distance between the two cells'
     centres, every raw-occupied centre left outside lies more than ``radius``
     from the centre of the pose's own cell: inflation by the same radius leaves
-    the pose's cell free.  Vectorised over poses x window offsets.
+    the pose's cell free.  Compiled loop over poses x window offsets (a driven
+    trail brings thousands of disks: 200 m of it took 170 ms in numpy).
     """
     fp = np.zeros(geo.shape, bool)
     if len(poses) == 0 or fp.size == 0:
         return fp
     res = geo.resolution_m
     n = int(np.ceil(max(radius, 0.0) / res)) + 1
-    off = np.arange(-n, n + 1)
-    di, dj = [a.ravel() for a in np.meshgrid(off, off, indexing="ij")]      # (M,)
-    pi, pj = geo.world_to_index(poses)                                       # (N,)
-    ci = pi[:, None] + di[None]                                              # (N, M)
-    cj = pj[:, None] + dj[None]
-    cx = geo.origin_xy[0] + (cj + 0.5) * res
-    cy = geo.origin_xy[1] + (ci + 0.5) * res
-    gx = np.maximum(np.abs(cx - poses[:, :1]) - res / 2, 0.0)
-    gy = np.maximum(np.abs(cy - poses[:, 1:2]) - res / 2, 0.0)
-    hit = (np.hypot(gx, gy) <= radius + 1e-9) & geo.contains(ci, cj)
-    fp[ci[hit], cj[hit]] = True
+    pi, pj = geo.world_to_index(poses)
+    _footprint_kernel(np.ascontiguousarray(pi, np.int64), np.ascontiguousarray(pj, np.int64),
+                      np.ascontiguousarray(poses[:, 0], np.float64), np.ascontiguousarray(poses[:, 1], np.float64),
+                      float(geo.origin_xy[0]), float(geo.origin_xy[1]), float(res), float(radius) + 1e-9, n, fp)
     return fp
+
+
+@numba.njit(cache=True, nogil=True)
+def _footprint_kernel(pi, pj, px, py, ox, oy, res, radius, n, fp):  # pragma: no cover (compiled)
+    H, W = fp.shape
+    r2 = radius * radius
+    h = 0.5 * res
+    for k in range(pi.shape[0]):
+        for di in range(-n, n + 1):
+            i = pi[k] + di
+            if i < 0 or i >= H:
+                continue
+            gy = max(abs(oy + (i + 0.5) * res - py[k]) - h, 0.0)
+            for dj in range(-n, n + 1):
+                j = pj[k] + dj
+                if j < 0 or j >= W:
+                    continue
+                gx = max(abs(ox + (j + 0.5) * res - px[k]) - h, 0.0)
+                if gx * gx + gy * gy <= r2:
+                    fp[i, j] = True
 
 
 #: consecutive trail poses are joined by a straight segment (the robot's centre drove along it) when at most
