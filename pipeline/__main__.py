@@ -10,17 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from pipeline.errors import ArgumentParser, InputError, whole_number
-
-
-def _finite(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if v != v or v in (float("inf"), float("-inf")):
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-    return v
+from pipeline.errors import ArgumentParser, InputError, coordinate, whole_number
 
 
 def _out_dir(path: str, flag: str = "--out", create: bool = True) -> Path:
@@ -137,7 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("recording")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--frames", metavar="A:B", help="Python-style slice of the frames to process")
-    p.add_argument("--goal", nargs=2, type=_finite, metavar=("X", "Y"))
+    p.add_argument("--goal", nargs=2, type=coordinate, metavar=("X", "Y"))
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_config(p)
     p.set_defaults(func=cmd_run)
@@ -160,7 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("explore", help="closed-loop exploration of a simulated world")
     p.add_argument("scenario")
-    p.add_argument("--goal", nargs=2, type=_finite, metavar=("X", "Y"), required=True)
+    p.add_argument("--goal", nargs=2, type=coordinate, metavar=("X", "Y"), required=True)
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--seed", type=whole_number(0), default=0)
     p.add_argument("--quiet", action="store_true")

@@ -9,8 +9,14 @@ into a notification.  Anything else that escapes is a bug in this project.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
+
+#: metres: the largest magnitude of a world coordinate (a goal, a pose's translation).  1e8 m is beyond
+#: the Earth's size, so a larger value is a mistake (other units, a stray exponent) that would size grids
+#: by it or overflow their integer cell indices.
+MAX_COORDINATE_M = 1e8
 
 
 class InputError(ValueError):
@@ -72,6 +78,39 @@ def whole_number(lo: int, hi: int | None = None):
                                              else f"expected {lo} .. {hi}, got {v}")
         return v
     return parse
+
+
+def coordinate_problem(v: float) -> str | None:
+    """Why ``v`` is no world coordinate in metres (not finite, or beyond :data:`MAX_COORDINATE_M`), or None."""
+    if not math.isfinite(v):
+        return f"expected a finite number, got {v}"
+    if abs(v) > MAX_COORDINATE_M:
+        return f"{v:g} m is beyond {MAX_COORDINATE_M:g} m in magnitude (larger than the Earth): expected metres"
+    return None
+
+
+def check_coordinates(xy, source: str | Path | None, field: str | None) -> tuple[float, ...]:
+    """``xy`` as floats, or an :class:`InputError` naming ``source`` and ``field`` when a value is no world
+    coordinate (see :func:`coordinate_problem`)."""
+    vals = tuple(float(v) for v in xy)
+    for v in vals:
+        why = coordinate_problem(v)
+        if why:
+            raise InputError(source, field, why)
+    return vals
+
+
+def coordinate(text: str) -> float:
+    """An argparse ``type`` accepting a world coordinate in metres: finite, at most
+    :data:`MAX_COORDINATE_M` in magnitude."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    why = coordinate_problem(v)
+    if why:
+        raise argparse.ArgumentTypeError(why)
+    return v
 
 
 def run_main(main, prog: str) -> None:

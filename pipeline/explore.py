@@ -137,7 +137,7 @@ from scipy import ndimage, sparse
 from scipy.sparse import csgraph
 
 from pipeline.control import ClearanceMap, PurePursuit, turn_command, unicycle_step
-from pipeline.errors import InputError
+from pipeline.errors import InputError, check_coordinates
 from pipeline.grid import GridGeometry
 from pipeline.occupancy import FOUR_CONNECTED, _up
 from pipeline.params import Params
@@ -1706,8 +1706,8 @@ def explore_cli(scenario: str, goal_xy, out_dir, *, seed: int = 0, params: Param
                 progress: bool = True) -> dict:
     """``python -m pipeline explore``: run and write the outputs into ``out_dir``."""
     from pipeline.sim.world import make_world
-    if goal_xy is not None and not all(math.isfinite(float(v)) for v in goal_xy):
-        raise InputError("--goal", None, f"expected finite numbers, got {goal_xy}")
+    if goal_xy is not None:
+        goal_xy = check_coordinates(goal_xy, "--goal", None)
     world = make_world(scenario, seed)
     g = world.geometry
     if goal_xy is not None and not bool(g.contains_xy(np.asarray(goal_xy, dtype=float))):

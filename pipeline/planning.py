@@ -74,7 +74,7 @@ from scipy import ndimage as ndi
 from scipy.interpolate import CubicSpline
 
 from pipeline.decomposition import segments_hit
-from pipeline.errors import InputError
+from pipeline.errors import InputError, check_coordinates
 
 __all__ = ["Plan", "plan_path", "route_cells", "funnel", "auxiliary_point", "path_collides"]
 
@@ -572,6 +572,7 @@ def _finite(v, n, name):
         raise InputError("plan", name, f"expected {n} numbers, got {v!r}") from None
     if a.shape[0] != n or not np.all(np.isfinite(a)):
         raise InputError("plan", name, f"expected {n} finite numbers, got {v!r}")
+    check_coordinates(a[:2], "plan", name)       # (a goal of 1e308 m overflows the cell indices)
     return a
 
 

@@ -19,7 +19,7 @@ from typing import Iterable
 import cv2
 import numpy as np
 
-from pipeline.errors import InputError
+from pipeline.errors import InputError, check_coordinates
 from pipeline.types import CameraModel, is_rigid
 
 FORMAT = "stereo-recording"
@@ -190,8 +190,7 @@ def open_recording(path: str | Path) -> Recording:
 
     goal = doc.get("goal_xy")
     if goal is not None:
-        goal = _parse_numbers(goal, 2, jpath, "goal_xy")
-        goal = (float(goal[0]), float(goal[1]))
+        goal = check_coordinates(_parse_numbers(goal, 2, jpath, "goal_xy"), jpath, "goal_xy")
     return Recording(root, name, camera, T_bc, frames, goal)
 
 

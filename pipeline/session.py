@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import InputError
+from pipeline.errors import InputError, check_coordinates
 from pipeline.params import Params
 from pipeline.recording import Recording, open_recording
 from pipeline.types import yaw_of
@@ -416,9 +416,7 @@ class Session:
         from pipeline.planning import plan_path
         params = params or self.params
         k = self._check_k(k)
-        goal = (float(goal_xy[0]), float(goal_xy[1]))
-        if not all(np.isfinite(goal)):
-            raise InputError("goal", None, f"goal must be finite, got {goal}")
+        goal = check_coordinates(goal_xy[:2], "goal", None)
         with self._lock:
             an = self.analysis(k, params)
             key = self._plan_key(k, goal, params)

@@ -86,6 +86,17 @@ def test_bad_arguments_are_one_line_before_any_work(tiny_recording, tmp_path):
     _one_line_2(_run("config", "--bogus"), "--bogus")
 
 
+@pytest.mark.parametrize("goal", [("1e308", "1"), ("0", "2e8")])
+def test_a_goal_beyond_the_earth_is_refused_before_any_work(tiny_recording, tmp_path, goal):
+    """A goal of 1e308 m overflowed the planner's cell indices (a traceback after the maps were written);
+    explore printed RuntimeWarnings before its error."""
+    out = tmp_path / "o"
+    _one_line_2(_run("run", str(tiny_recording), "--out", str(out), "--goal", *goal), "--goal", "1e+08 m")
+    assert not out.exists()
+    _one_line_2(_run("explore", "field", "--goal", *goal, "--out", str(out)), "--goal", "1e+08 m")
+    assert not out.exists()
+
+
 def test_a_bad_value_in_the_config_file_is_blamed_on_the_file_even_with_set(tmp_path):
     cfg = tmp_path / "c.toml"
     cfg.write_text("[terrain]\nh_max_m = -1.0\n")

@@ -335,3 +335,9 @@ def test_bad_start_is_an_input_error():
         plan_path(occ, dec, (0.1, float("nan"), 0.0), (0.3, 0.3), P)
     with pytest.raises(InputError, match="goal"):
         plan_path(occ, dec, (0.1, 0.1, 0.0), (0.3,), P)
+
+
+def test_a_goal_beyond_the_earth_is_an_input_error_not_an_overflow():
+    occ, dec = _world(np.zeros((10, 10), bool))
+    with pytest.raises(InputError, match="goal.*1e\\+08 m"):
+        plan_path(occ, dec, (0.1, 0.1, 0.0), (1e308, 1.0), P)     # (was OverflowError in the cell index)

@@ -58,6 +58,7 @@ BAD_CASES = {
     "image name not text": (lambda d: d["frames"][1].update(right=5), "frames[1].right"),
     "goal not two numbers": (lambda d: d.update(goal_xy=[1.0]), "goal_xy"),
     "goal non-finite": (lambda d: d.update(goal_xy=[1.0, float("nan")]), "goal_xy"),
+    "goal beyond the Earth": (lambda d: d.update(goal_xy=[1e308, 1.0]), "goal_xy"),
 }
 
 
