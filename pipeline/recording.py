@@ -25,6 +25,10 @@ from pipeline.types import CameraModel, is_rigid
 FORMAT = "stereo-recording"
 VERSION = 1
 _CAMERA_KEYS = ("width", "height", "fx", "fy", "cx", "cy", "baseline_m")
+#: metres: the largest move of the body between two consecutive frames (a robot at 10 frames a second
+#: would drive at 1 km/s); more is a pose in other units or a gap in the data, and would stretch the
+#: maps over the space between
+MAX_FRAME_STEP_M = 100.0
 
 
 @dataclass(frozen=True)
@@ -178,6 +182,8 @@ def open_recording(path: str | Path) -> Recording:
             T_wb = np.eye(4)
         else:
             raise InputError(jpath, f"{where}.T_world_body", "missing (optional only for a one-frame recording)")
+        if frames:
+            _check_step(frames[-1].T_world_body, T_wb, jpath, k)
         paths = []
         for side in ("left", "right"):
             rel = fr.get(side)
@@ -252,10 +258,21 @@ def _parse_pose(v, jpath, fieldname) -> np.ndarray:
             if not math.isfinite(x):
                 raise InputError(jpath, fieldname, f"not finite: {x}")
     T = np.array(v, dtype=np.float64)
+    for i in range(3):      # (a translation of 1e300 m is rigid, but sizes the maps by it)
+        check_coordinates(T[i:i + 1, 3], jpath, f"{fieldname}[{i}][3]")
     if not is_rigid(T):
         raise InputError(jpath, fieldname, "not a rigid transform (rotation must be orthonormal with "
                                            "determinant 1, last row 0 0 0 1)")
     return T
+
+
+def _check_step(T_prev: np.ndarray, T: np.ndarray, jpath, k: int) -> None:
+    """Refuse frame k's pose when the body moved more than :data:`MAX_FRAME_STEP_M` since frame k - 1."""
+    step = float(np.linalg.norm(T[:3, 3] - T_prev[:3, 3]))
+    if step > MAX_FRAME_STEP_M:
+        raise InputError(jpath, f"frames[{k}].T_world_body",
+                         f"moves {step:.1f} m from frames[{k - 1}], more than {MAX_FRAME_STEP_M:g} m between two "
+                         f"frames (a pose in other units, or a gap in the data): split the recording")
 
 
 def _png_complete(read, size: int) -> bool:

@@ -50,6 +50,10 @@ BAD_CASES = {
     "pose non-finite": (lambda d: d["frames"][2]["T_world_body"][0].__setitem__(3, float("inf")),
                         "frames[2].T_world_body"),
     "pose missing": (lambda d: d["frames"][1].pop("T_world_body"), "frames[1].T_world_body"),
+    "pose beyond the Earth": (lambda d: d["frames"][1]["T_world_body"][0].__setitem__(3, 1e300),
+                              "frames[1].T_world_body[0][3]"),
+    "T_body_camera beyond the Earth": (lambda d: d["T_body_camera"][2].__setitem__(3, -2e8),
+                                       "T_body_camera[2][3]"),
     "no frames": (lambda d: d.update(frames=[]), "frames"),
     "t non-increasing": (lambda d: d["frames"][2].update(t=0.1), "frames[2].t"),
     "t non-finite": (lambda d: d["frames"][0].update(t=float("nan")), "frames[0].t"),
@@ -70,6 +74,28 @@ def test_bad_json_cases(tiny_recording, case):
         open_recording(tiny_recording)
     msg = str(e.value)
     assert "recording.json" in msg and fieldname in msg and "\n" not in msg
+
+
+def _move_frame(k, dx):
+    def fn(d):
+        d["frames"][k]["T_world_body"][0][3] += dx
+    return fn
+
+
+@pytest.mark.parametrize("dx", [1e4, 1e6, -150.0])
+def test_a_jump_of_more_than_100_m_between_frames_is_refused(tiny_recording, dx):
+    """A pose 10 km or 1000 km off sized the maps by it (5 GB, or a MemoryError) and validated."""
+    edit_json(tiny_recording, _move_frame(1, dx))
+    with pytest.raises(InputError) as e:
+        open_recording(tiny_recording)
+    msg = str(e.value)
+    assert "recording.json: frames[1].T_world_body: moves" in msg and "from frames[0]" in msg
+    assert "100 m" in msg and "split the recording" in msg and "\n" not in msg
+
+
+def test_a_step_under_100_m_between_frames_is_accepted(tiny_recording):
+    edit_json(tiny_recording, _move_frame(2, 99.0))       # (frames 1 -> 2: 99.2 m; 0 -> 1: 0.2 m)
+    assert open_recording(tiny_recording).frames[2].T_world_body[0, 3] == pytest.approx(99.4)
 
 
 def test_not_json(tiny_recording):
