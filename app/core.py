@@ -613,6 +613,9 @@ class App:
                 k += 1
             try:
                 run.explorer.write(out)
+            except InputError as e:         # (a write that failed, naming the file)
+                self.notify("Cannot write the run", str(e), client)
+                return
             except OSError as e:
                 self.notify("Cannot write the run", f"{out}: {e}", client)
                 return

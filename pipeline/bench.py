@@ -13,7 +13,7 @@ import platform
 import time
 from pathlib import Path
 
-from pipeline.errors import InputError
+from pipeline.errors import InputError, check_outputs, writing
 
 BENCHMARKS = ("render", "stereo", "perception", "elevation", "planning")
 
@@ -23,6 +23,8 @@ def main(what: list[str] | None = None, quick: bool = False, out: str | None = N
     for n in names:
         if n not in BENCHMARKS:
             raise InputError("bench", n, f"unknown benchmark; known: {', '.join(BENCHMARKS)}")
+    if out:
+        check_outputs(Path(out).parent, (Path(out).name,))     # (before the benchmarks, not after them)
     print(f"# python -m pipeline bench {' '.join(names)}{' --quick' if quick else ''}")
     print(f"# {platform.processor() or platform.machine()}, python {platform.python_version()}, "
           f"{time.strftime('%Y-%m-%d %H:%M')}")
@@ -32,5 +34,6 @@ def main(what: list[str] | None = None, quick: bool = False, out: str | None = N
         print(f"\n## {n}")
         results[n] = mod.run(quick=quick)
     if out:
-        Path(out).write_text(json.dumps(results, indent=1, default=float))
+        with writing(out):
+            Path(out).write_text(json.dumps(results, indent=1, default=float))
     return 0

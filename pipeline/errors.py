@@ -9,7 +9,9 @@ into a notification.  Anything else that escapes is a bug in this project.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -55,6 +57,33 @@ def read_text(path: str | Path, what: str) -> str:
         raise InputError(path, None, f"{what} file not found") from None
     except (OSError, UnicodeDecodeError) as e:
         raise InputError(path, None, f"cannot read {what}: {e}") from None
+
+
+@contextlib.contextmanager
+def writing(path: str | Path, doing: str = "write"):
+    """A block that writes ``path``: an ``OSError`` in it (a folder where the file goes, no permission, a
+    full disk) becomes an :class:`InputError` naming the file the system names (else ``path``) and what
+    went wrong, e.g. ``out/elevation.npz: cannot write: Is a directory``."""
+    try:
+        yield
+    except OSError as e:
+        raise InputError(e.filename or path, None, f"cannot {doing}: {e.strerror or e}") from None
+
+
+def check_outputs(folder: str | Path, files=(), folders=()) -> None:
+    """Refuse, before the work, an output ``folder`` that cannot take the ``files`` and ``folders`` to be
+    written into it: no permission to write there, a folder where a file goes or a file where a folder goes
+    (failures while writing are :func:`writing`'s)."""
+    folder = Path(folder)
+    if folder.is_dir() and not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(folder, None, "cannot write into this folder: permission denied")
+    for name in files:
+        if (folder / name).is_dir():
+            raise InputError(folder / name, None, "cannot write: a folder of that name is in the way")
+    for name in folders:
+        p = folder / name
+        if p.exists() and not p.is_dir():
+            raise InputError(p, None, "cannot write: a file of that name is in the way (a folder goes there)")
 
 
 class ArgumentParser(argparse.ArgumentParser):

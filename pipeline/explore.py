@@ -137,7 +137,7 @@ from scipy import ndimage, sparse
 from scipy.sparse import csgraph
 
 from pipeline.control import ClearanceMap, PurePursuit, turn_command, unicycle_step
-from pipeline.errors import InputError, check_coordinates
+from pipeline.errors import InputError, check_coordinates, check_outputs, writing
 from pipeline.grid import GridGeometry
 from pipeline.occupancy import FOUR_CONNECTED, _up
 from pipeline.params import Params
@@ -628,6 +628,10 @@ def _roomier_point(ok: np.ndarray, g: GridGeometry, xy, max_m: float):
 
 
 # =========================================================== explorer
+#: the files :meth:`Explorer.write` puts beside ``recording/`` (CONTRACTS.md: ``summary.json``)
+EXPLORE_FILES = ("trajectory.json", "plans.json", "summary.json")
+
+
 class Explorer:
     """Closed-loop exploration of one simulated world.
 
@@ -1671,7 +1675,9 @@ class Explorer:
         """Write recording/, trajectory.json, plans.json and summary.json into ``out_dir``."""
         from pipeline.recording import write_recording
         out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
+        check_outputs(out, EXPLORE_FILES, ("recording",))
+        with writing(out, "create the folder"):
+            out.mkdir(parents=True, exist_ok=True)
         gt = self.world.ground_truth()
         write_recording(out / "recording", camera=self.camera, T_body_camera=self.T_body_camera,
                         frames=[(c.t, c.left, c.right, c.T_world_body) for c in self.captures],
@@ -1679,11 +1685,14 @@ class Explorer:
                              f"seed {getattr(self.world, 'seed', 0)}",
                         goal_xy=self.goal, ground_truth=gt)
         traj = np.asarray(self.traj, dtype=np.float64)
-        (out / "trajectory.json").write_text(json.dumps({
-            "columns": ["t", "x", "y", "yaw"], "poses": np.round(traj, 5).tolist(),
-            "collisions": [list(map(float, c)) for c in self.collision_steps]}), encoding="utf-8")
-        (out / "plans.json").write_text(json.dumps(self.plans), encoding="utf-8")
-        (out / "summary.json").write_text(json.dumps(self.summary(), indent=1), encoding="utf-8")
+        docs = {"trajectory.json": json.dumps({
+                    "columns": ["t", "x", "y", "yaw"], "poses": np.round(traj, 5).tolist(),
+                    "collisions": [list(map(float, c)) for c in self.collision_steps]}),
+                "plans.json": json.dumps(self.plans),
+                "summary.json": json.dumps(self.summary(), indent=1)}
+        for name, text in docs.items():
+            with writing(out / name):
+                (out / name).write_text(text, encoding="utf-8")
         return out
 
 
@@ -1708,6 +1717,7 @@ def explore_cli(scenario: str, goal_xy, out_dir, *, seed: int = 0, params: Param
     from pipeline.sim.world import make_world
     if goal_xy is not None:
         goal_xy = check_coordinates(goal_xy, "--goal", None)
+    check_outputs(out_dir, EXPLORE_FILES, ("recording",))        # (before the run, not after it)
     world = make_world(scenario, seed)
     g = world.geometry
     if goal_xy is not None and not bool(g.contains_xy(np.asarray(goal_xy, dtype=float))):

@@ -19,7 +19,7 @@ from typing import Iterable
 import cv2
 import numpy as np
 
-from pipeline.errors import InputError, check_coordinates
+from pipeline.errors import InputError, check_coordinates, check_outputs, writing
 from pipeline.types import CameraModel, is_rigid
 
 FORMAT = "stereo-recording"
@@ -417,10 +417,17 @@ def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, 
         ``resolution_m``, optionally ``obstacle``).
     extra : dict, optional
         Additional top-level JSON keys (readers ignore unknown keys).
+
+    Raises
+    ------
+    InputError
+        A file or folder cannot be written (naming it and why).
     """
     out = Path(out_dir)
-    (out / "left").mkdir(parents=True, exist_ok=True)
-    (out / "right").mkdir(parents=True, exist_ok=True)
+    check_outputs(out, ("recording.json", "ground_truth.npz"), ("left", "right"))
+    for sub in ("left", "right"):
+        with writing(out / sub, "create the folder"):
+            (out / sub).mkdir(parents=True, exist_ok=True)
     doc_frames = []
     for k, (t, left, right, T_wb) in enumerate(frames):
         names = {}
@@ -429,8 +436,11 @@ def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, 
             arr = np.asarray(img)
             if arr.ndim == 3:
                 arr = cv2.cvtColor(arr, cv2.COLOR_RGB2BGR)
-            if not cv2.imwrite(str(out / rel), arr):
-                raise OSError(f"could not write {out / rel}")
+            ok, png = cv2.imencode(".png", arr)
+            if not ok:
+                raise ValueError(f"cannot encode a {arr.dtype} {arr.shape} image as PNG")
+            with writing(out / rel):        # (cv2.imwrite says only False, not why)
+                (out / rel).write_bytes(png.tobytes())
             names[side] = rel
         doc_frames.append({"t": float(t), "left": names["left"], "right": names["right"],
                            "T_world_body": np.asarray(T_wb, dtype=float).tolist()})
@@ -440,7 +450,9 @@ def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, 
         doc["goal_xy"] = [float(goal_xy[0]), float(goal_xy[1])]
     if extra:
         doc.update(extra)
-    (out / "recording.json").write_text(json.dumps(doc, indent=1), encoding="utf-8")
+    with writing(out / "recording.json"):
+        (out / "recording.json").write_text(json.dumps(doc, indent=1), encoding="utf-8")
     if ground_truth is not None:
-        np.savez_compressed(out / "ground_truth.npz", **ground_truth)
+        with writing(out / "ground_truth.npz"):
+            np.savez_compressed(out / "ground_truth.npz", **ground_truth)
     return out

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import InputError, check_coordinates
+from pipeline.errors import InputError, check_coordinates, check_outputs, writing
 from pipeline.params import Params
 from pipeline.recording import Recording, open_recording
 from pipeline.types import yaw_of
@@ -435,6 +435,10 @@ class Session:
 
 
 # ------------------------------------------------------------------- run
+#: the files ``run`` writes into its output folder (CONTRACTS.md)
+RUN_FILES = ("elevation.npz", "chessboard.npz", "occupancy.npz", "plan.json", "timings.json")
+
+
 def run_recording(recording_path, out_dir: Path, *, params: Params | None = None, frames: slice = slice(None),
                   goal_xy=None, progress: bool = True) -> dict:
     """``python -m pipeline run``: process frames, plan, write every contract file.
@@ -451,6 +455,7 @@ def run_recording(recording_path, out_dir: Path, *, params: Params | None = None
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise InputError(out_dir, None, f"cannot create output folder: {e}") from None
+    check_outputs(out_dir, RUN_FILES)
     sess = Session(rec, params, idx)
     bar = None
     if progress:
@@ -466,18 +471,24 @@ def run_recording(recording_path, out_dir: Path, *, params: Params | None = None
         print(f"warning: {w}", file=__import__("sys").stderr)
     last = sess.n_frames - 1
     emap = sess.elevation(last)
-    emap.save_npz(out_dir / "elevation.npz")
+    with writing(out_dir / "elevation.npz"):
+        emap.save_npz(out_dir / "elevation.npz")
     an = sess.analysis(last)
-    an.chessboard.save_npz(out_dir / "chessboard.npz")
-    an.occupancy.save_npz(out_dir / "occupancy.npz")
+    with writing(out_dir / "chessboard.npz"):
+        an.chessboard.save_npz(out_dir / "chessboard.npz")
+    with writing(out_dir / "occupancy.npz"):
+        an.occupancy.save_npz(out_dir / "occupancy.npz")
     goal = goal_xy if goal_xy is not None else rec.goal_xy
     if goal is not None:
         plan = sess.plan(last, goal)
-        (out_dir / "plan.json").write_text(json.dumps(plan.to_json(), indent=1))
+        with writing(out_dir / "plan.json"):
+            (out_dir / "plan.json").write_text(json.dumps(plan.to_json(), indent=1))
     else:       # no goal, no plan: not an earlier run's plan left beside the new maps
-        (out_dir / "plan.json").unlink(missing_ok=True)
+        with writing(out_dir / "plan.json", "remove an earlier run's plan"):
+            (out_dir / "plan.json").unlink(missing_ok=True)
     per_stage = {k: [round(x, 3) for x in v] for k, v in sess.timings.items()}
     timings = {"unit": "ms", "frames": idx, "per_frame": per_stage,
                "summary": {k: round(v["median"], 3) for k, v in sess.timing_summary().items()}}
-    (out_dir / "timings.json").write_text(json.dumps(timings, indent=1))
+    with writing(out_dir / "timings.json"):
+        (out_dir / "timings.json").write_text(json.dumps(timings, indent=1))
     return timings

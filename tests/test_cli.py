@@ -1,5 +1,6 @@
 """Command-line contract: exit status 2 and one line naming the field for a user's mistake."""
 
+import os
 import subprocess
 import sys
 
@@ -119,6 +120,51 @@ def test_a_rerun_without_a_goal_leaves_no_old_plan(tiny_recording, tmp_path):
     (tiny_recording / "recording.json").write_text(json.dumps(doc))
     r = _run("run", str(tiny_recording), "--out", str(out), *small)
     assert r.returncode == 0 and (out / "elevation.npz").is_file() and not (out / "plan.json").exists()
+
+
+@pytest.mark.parametrize("name", ["elevation.npz", "chessboard.npz", "plan.json", "timings.json"])
+def test_run_refuses_a_folder_where_an_output_file_goes(tiny_recording, tmp_path, name):
+    """A folder named elevation.npz (plan.json, ...) in --out was an IsADirectoryError traceback after the work."""
+    out = tmp_path / "o"
+    (out / name).mkdir(parents=True)
+    r = _run("run", str(tiny_recording), "--out", str(out), "--goal", "1", "0", "--quiet",
+             "--set", "stereo.num_disparities=16")
+    _one_line_2(r, str(out / name), "cannot write")
+    assert not (out / "timings.json").is_file()
+
+
+def test_make_recording_and_explore_refuse_outputs_in_the_way(tmp_path):
+    mr = tmp_path / "mr"
+    mr.mkdir()
+    (mr / "left").write_text("")           # a file where the left/ folder goes: was FileExistsError
+    _one_line_2(_run("make-recording", "field", "--out", str(mr), "--frames", "1", "--quiet"),
+                str(mr / "left"), "cannot write")
+    ex = tmp_path / "ex"
+    (ex / "summary.json").mkdir(parents=True)      # was IsADirectoryError after the whole run
+    _one_line_2(_run("explore", "field", "--goal", "1", "0", "--out", str(ex), "--quiet"),
+                str(ex / "summary.json"), "cannot write")
+    assert not (ex / "recording").exists()          # refused before the run
+
+
+def test_a_write_that_fails_is_an_input_error_naming_the_file(tmp_path):
+    from pipeline.errors import InputError, writing
+    p = tmp_path / "plan.json"
+    p.mkdir()
+    with pytest.raises(InputError) as e:
+        with writing(p):
+            p.write_text("{}")
+    assert str(e.value) == f"{p}: cannot write: Is a directory"
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() == 0, reason="root writes into read-only folders")
+def test_run_into_a_read_only_folder_is_one_line(tiny_recording, tmp_path):
+    out = tmp_path / "ro"
+    out.mkdir()
+    out.chmod(0o555)
+    try:
+        _one_line_2(_run("run", str(tiny_recording), "--out", str(out), "--quiet"), str(out), "cannot write")
+    finally:
+        out.chmod(0o755)
 
 
 def test_app_refuses_a_port_out_of_range():
