@@ -12,6 +12,7 @@ import argparse
 import contextlib
 import math
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -86,9 +87,21 @@ def check_outputs(folder: str | Path, files=(), folders=()) -> None:
             raise InputError(p, None, "cannot write: a file of that name is in the way (a folder goes there)")
 
 
+#: what an argument starting with "-" may be without being an option: a number (-2, -1.5, -2e-3, -inf) or a
+#: frame slice (-3:, -5:-1, -6::2).  argparse alone takes only -2 and -1.5 for values, so ``--frames -3:``
+#: and ``--goal -2e-3 0`` were refused ("expected one argument") although the contract's slice is Python's.
+NEGATIVE_VALUE = re.compile(r"^-(?:(?:\d+\.?\d*|\.\d+)(?:e[-+]?\d+)?|inf(?:inity)?|nan|\d+:[-\d:]*)$", re.I)
+
+
 class ArgumentParser(argparse.ArgumentParser):
     """argparse with one-line errors and exit status 2, naming the command whose arguments were wrong
-    (argparse prints its usage block first; subparsers inherit this class)."""
+    (argparse prints its usage block first; subparsers inherit this class), and values that start with
+    "-" (:data:`NEGATIVE_VALUE`) taken as values."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        # (argparse's own test of "a negative number, not an option"; no option of ours looks like one)
+        self._negative_number_matcher = NEGATIVE_VALUE
 
     def error(self, message):
         print(f"error: {self.prog}: {message} (see {self.prog} --help)", file=sys.stderr)

@@ -37,6 +37,18 @@ def test_bad_frame_slice_exits_2(tiny_recording, tmp_path):
     assert r.returncode == 2 and "selects no frame" in r.stderr
 
 
+@pytest.mark.parametrize("frames, expected", [("-2:", [1, 2]), ("-3:-1", [0, 1]), ("-1", [2])])
+def test_a_negative_frame_slice_is_taken_as_the_value_of_frames(tiny_recording, tmp_path, frames, expected):
+    """``--frames -3:`` was refused by argparse ("expected one argument"): only ``--frames=-3:`` worked."""
+    import json
+    out = tmp_path / "o"
+    r = _run("run", str(tiny_recording), "--out", str(out), "--frames", frames, "--goal", "-2e-3", "0",
+             "--quiet", "--set", "stereo.num_disparities=16")
+    assert r.returncode == 0, r.stderr
+    assert json.loads((out / "timings.json").read_text())["frames"] == expected
+    assert json.loads((out / "plan.json").read_text())["goal"] == [-0.002, 0.0]     # (-2e-3 was refused too)
+
+
 def test_unknown_command_exits_2():
     r = _run("fly")
     assert r.returncode == 2

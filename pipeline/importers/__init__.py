@@ -27,7 +27,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from pipeline.errors import InputError
+from pipeline.errors import ArgumentParser, InputError
 from pipeline.importers.core import (ImportOptions, ImportReport, MIN_VALID_FRACTION, Source,
                                      check_pair_validity, convert)
 
@@ -35,7 +35,7 @@ __all__ = ["import_cli", "import_source", "open_source", "check_pair_validity", 
            "build_parser"]
 
 
-class _Parser(argparse.ArgumentParser):
+class _Parser(ArgumentParser):
     def error(self, message):  # argparse would exit 2 with usage; we want one InputError line
         raise InputError("import", None, message)
 
