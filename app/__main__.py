@@ -25,7 +25,8 @@ def main(argv=None) -> int:
     try:
         from pipeline.params import Params
         params = Params.load(args.config, args.set)
-        from app.core import App, default_recording, resolve_recording
+        from app.core import App, check_host, default_recording, resolve_recording
+        check_host(args.host)               # (before a demo is rendered for it)
         rec = resolve_recording(args.recording, progress=True) if args.recording else default_recording(progress=True)
         from pipeline.recording import open_recording
         open_recording(rec)                 # refuse a bad recording before serving anything

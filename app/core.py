@@ -104,6 +104,30 @@ def default_recording(progress: bool = True) -> Path:
     return resolve_recording(names[0], progress=progress)
 
 
+def check_host(host: str) -> None:
+    """Refuse a ``host`` this machine cannot serve on (a name that does not resolve, an address that is
+    not its own) with an :class:`InputError` naming ``--host``: viser would retry port after port in its
+    server thread and never start, the program waiting forever without a word.
+
+    The address is tested by binding port 0 (any free port); a taken port is viser's to skip.
+    """
+    import socket
+    try:
+        infos = socket.getaddrinfo(host or None, 0, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except (OSError, UnicodeError) as e:
+        raise InputError("--host", None, f"{host!r} does not resolve to an address "
+                                         f"({getattr(e, 'strerror', None) or e})") from None
+    why = ""
+    for family, kind, proto, _, addr in infos:
+        try:
+            with socket.socket(family, kind, proto) as s:
+                s.bind((addr[0], 0) + tuple(addr[2:]))
+            return                          # (as asyncio: one address that binds serves)
+        except OSError as e:
+            why = e.strerror or str(e)
+    raise InputError("--host", None, f"cannot serve on {host!r}: {why} (not an address of this machine?)")
+
+
 # ------------------------------------------------------------ the app
 class App:
     """The viser app around one :class:`pipeline.session.Session`.
@@ -127,6 +151,7 @@ class App:
                  prefetch: bool = True, verbose: bool = True):
         import viser
 
+        check_host(host)                    # (viser would wait forever for a server that cannot start)
         self.server = viser.ViserServer(host=host, port=port, label="stereo planner", verbose=verbose)
         self.server.scene.configure_default_lights(cast_shadow=False)
         if light:

@@ -184,6 +184,15 @@ def test_app_refuses_a_port_out_of_range():
     _one_line_2(r, "--port", "65535")
 
 
+@pytest.mark.parametrize("host", ["999.999.1.1", "192.0.2.1"])
+def test_app_refuses_a_host_it_cannot_serve_on(tiny_recording, host):
+    """An unresolvable host, or an address not of this machine (192.0.2.1 is documentation-only), printed
+    nothing and hung forever (viser's server thread retried port after port and never started)."""
+    r = subprocess.run([sys.executable, "-m", "app", str(tiny_recording), "--host", host, "--port", "18126"],
+                       capture_output=True, text=True, timeout=60)
+    _one_line_2(r, "--host", host)
+
+
 @pytest.mark.parametrize("script, args, names", [
     ("bench_explore.py", ["--set", "explore.comfort_m=-1"], "explore.comfort_m"),
     ("bench_explore.py", ["--scenarios", "nosuch"], "nosuch"),
