@@ -421,9 +421,11 @@ def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, 
     Raises
     ------
     InputError
-        A file or folder cannot be written (naming it and why).
+        A file or folder cannot be written (naming it and why), a goal not finite or beyond 1e8 m.
     """
     out = Path(out_dir)
+    if goal_xy is not None:     # (a NaN would be written as NaN, which is not JSON)
+        goal_xy = check_coordinates(goal_xy, out / "recording.json", "goal_xy")
     check_outputs(out, ("recording.json", "ground_truth.npz"), ("left", "right"))
     for sub in ("left", "right"):
         with writing(out / sub, "create the folder"):

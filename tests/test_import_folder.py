@@ -321,3 +321,18 @@ def test_a_kitti_raw_drive_imports_with_the_date_folders_calibration(tmp_path):
     assert len(rec) == 2 and (rec.camera.width, rec.camera.height) == (1242, 375)
     assert rec.camera.baseline_m == pytest.approx((45.38225 + 337.2877) / 718.856)   # P2/P3, not P0/P1
     np.testing.assert_array_equal(rec.frames[1].load_pair()[0], _texture(1, h=375, w=1242)[0])
+
+
+@pytest.mark.parametrize("goal", [("nan", "1"), ("1e308", "1"), ("-2e8", "0")])
+def test_cli_refuses_a_goal_that_is_not_finite_or_beyond_the_earth(tmp_path, goal):
+    """--goal nan 1 exited 0 and wrote "goal_xy": [NaN, 1.0] (not JSON), which validate then refused."""
+    src = _lr_folder(tmp_path / "src", ["0"])
+    out = tmp_path / "rec"
+    r = subprocess.run([sys.executable, "-m", "pipeline", "import", str(src), "--out", str(out), "--goal", *goal,
+                        "--camera-height", "0.5", "--camera-pitch-deg", "20", *FAST],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--goal" in r.stderr, r.stderr
+    assert r.stderr.strip().count("\n") == 0 and "Traceback" not in r.stderr
+    assert not (out / "recording.json").exists()
+    import_source(src, out, FAST + ["--camera-height", "0.5", "--camera-pitch-deg", "20", "--goal", "-2e-3", "7"])
+    assert open_recording(out).goal_xy == (-0.002, 7.0)

@@ -189,3 +189,14 @@ def test_validate_cli(tiny_recording):
                          capture_output=True, text=True)
     assert bad.returncode == 2
     assert bad.stderr.count("\n") == 1 and "version" in bad.stderr and "Traceback" not in bad.stderr
+
+
+@pytest.mark.parametrize("goal", [(float("nan"), 1.0), (1e9, 0.0)])
+def test_the_writer_refuses_a_goal_it_could_not_read_back(tmp_path, goal):
+    """A NaN goal was written as NaN (not JSON) and refused only when the recording was opened."""
+    from pipeline.recording import write_recording
+    from pipeline.types import CameraModel
+    with pytest.raises(InputError, match=r"recording.json: goal_xy"):
+        write_recording(tmp_path / "r", camera=CameraModel(64, 48, 50.0, 50.0, 31.5, 23.5, 0.1),
+                        T_body_camera=np.eye(4), frames=[], goal_xy=goal)
+    assert not (tmp_path / "r").exists()

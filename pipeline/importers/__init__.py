@@ -27,7 +27,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from pipeline.errors import ArgumentParser, InputError
+from pipeline.errors import ArgumentParser, InputError, coordinate
 from pipeline.importers.core import (ImportOptions, ImportReport, MIN_VALID_FRACTION, Source,
                                      check_pair_validity, convert)
 
@@ -78,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--no-check", action="store_true", help="skip the per-pair valid-disparity check")
     a.add_argument("--min-valid-fraction", type=float, default=MIN_VALID_FRACTION)
     a.add_argument("--name")
-    a.add_argument("--goal", nargs=2, type=float, metavar=("X", "Y"))
+    a.add_argument("--goal", nargs=2, type=coordinate, metavar=("X", "Y"))   # (finite, within 1e8 m)
     a.add_argument("--config")
     a.add_argument("--set", action="append", default=[])
     a.add_argument("--quiet", action="store_true")
