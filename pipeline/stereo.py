@@ -93,6 +93,7 @@ over pixels.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -946,7 +947,8 @@ def disparity_files(left_path, right_path, out_path, *, params: Params, max_disp
     ------
     InputError
         Missing/unreadable image (naming the file), different image sizes, a bad
-        search range, an output folder that does not exist.
+        search range (naming the left image), an output folder that does not exist,
+        an output that is one of the input images.
     """
     left_path, right_path, out_path = Path(left_path), Path(right_path), Path(out_path)
     left = _read_image(left_path)
@@ -956,6 +958,14 @@ def disparity_files(left_path, right_path, out_path, *, params: Params, max_disp
                          f"{left_path} ({left.shape[1]}x{left.shape[0]})")
     if not out_path.parent.is_dir():
         raise InputError(out_path, None, "output folder does not exist")
+    for side, p in (("left", left_path), ("right", right_path)):
+        if out_path.exists() and os.path.samefile(out_path, p):
+            raise InputError(out_path, "--out", f"is the {side} input image: it would be overwritten with the "
+                                                f"disparity; choose another file")
+    try:
+        _search_range(params.stereo, max_disparity, left.shape[1])
+    except InputError as e:     # (the range is the option's, the width the image's: name both)
+        raise InputError(left_path, e.source, e.problem) from None
     res = compute_disparity(left, right, params.stereo, max_disparity=max_disparity)
     try:
         with open(out_path, "wb") as f:

@@ -76,3 +76,26 @@ def test_files_errors_name_the_file(tmp_path):
         disparity_files(lp, small, tmp_path / "d.npy", params=p)
     with pytest.raises(InputError, match="output folder"):
         disparity_files(lp, rp, tmp_path / "no" / "d.npy", params=p)
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+def test_cli_refuses_to_overwrite_an_input_image(tmp_path, side):
+    """--out L.png silently overwrote the left image with the .npy data."""
+    lp, rp = _pair(tmp_path)
+    target = lp if side == "left" else rp
+    before = target.read_bytes()
+    r = _cli(lp, rp, "--out", target)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert str(target) in r.stderr and f"{side} input image" in r.stderr and "Traceback" not in r.stderr
+    assert target.read_bytes() == before
+    link = tmp_path / "d.npy"                  # the same file under another name
+    link.symlink_to(target)
+    assert _cli(lp, rp, "--out", link).returncode == 2 and target.read_bytes() == before
+
+
+def test_a_search_range_wider_than_the_images_names_the_image(tmp_path):
+    """On a 100 px wide pair the error named only stereo.num_disparities, not which image is too narrow."""
+    lp, rp = _pair(tmp_path, w=100)
+    r = _cli(lp, rp, "--out", tmp_path / "d.npy", "--set", "stereo.num_disparities=128")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert str(lp) in r.stderr and "stereo.num_disparities" in r.stderr and "100 px wide" in r.stderr
