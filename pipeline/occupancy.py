@@ -272,11 +272,13 @@ class OccupancyGrid:
 
         Fields: ``occupied`` bool (H, W); ``raw`` bool (H, W); ``origin_xy``
         float64 (2,); ``resolution_m`` float64; optional extras ``unknown``
-        bool (H, W) and ``clearance_m`` float32 (H, W).
+        bool (H, W) and ``clearance_m`` float32 (H, W), NaN on ``unknown`` cells
+        (the contract's "unknown is NaN"; in memory it is 0 there, as on every
+        raw-occupied cell).
         """
         extra = {}
         if self.clearance_m is not None:
-            extra["clearance_m"] = self.clearance_m.astype(np.float32)
+            extra["clearance_m"] = np.where(self.unknown, np.nan, self.clearance_m).astype(np.float32)
         np.savez_compressed(Path(path), occupied=self.occupied.astype(bool), raw=self.raw.astype(bool),
                             unknown=self.unknown.astype(bool), **extra,
                             **self.geometry.to_npz_fields("resolution_m"))

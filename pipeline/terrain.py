@@ -228,16 +228,19 @@ class Chessboard:
         Fields: ``cls`` uint8 (h, w); ``plane`` float32 (h, w, 3); ``slope_deg``
         float32 (h, w); ``origin_xy`` float64 (2,); ``cell_size_m`` float64;
         optional extras ``residual_max_m``, ``known_fraction``, ``veridicity``
-        float32 (h, w).
+        float32 (h, w).  Every float layer is NaN on UNKNOWN cells (the contract's
+        "unknown is NaN"; in memory ``known_fraction`` and ``veridicity`` keep their
+        values there, which say why the cell is unknown).
         """
+        unknown = self.cls == TerrainClass.UNKNOWN
         np.savez_compressed(
             Path(path),
             cls=self.cls.astype(np.uint8),
             plane=self.plane.astype(np.float32),
             slope_deg=self.slope_deg.astype(np.float32),
             residual_max_m=self.residual_max_m.astype(np.float32),
-            known_fraction=self.known_fraction.astype(np.float32),
-            veridicity=self.veridicity.astype(np.float32),
+            known_fraction=np.where(unknown, np.nan, self.known_fraction).astype(np.float32),
+            veridicity=np.where(unknown, np.nan, self.veridicity).astype(np.float32),
             **self.geometry.to_npz_fields("cell_size_m"),
         )
 

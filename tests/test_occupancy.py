@@ -341,6 +341,19 @@ def test_save_npz_round_trip(tmp_path):
     assert isinstance(occ, OccupancyGrid)
 
 
+def test_saved_clearance_is_nan_on_unknown_cells(tmp_path):
+    """"Unknown is NaN in float layers" (CONTRACTS.md): clearance_m was written 0 on unknown cells."""
+    z = _walled_pocket()
+    z[:, :12] = np.nan                                  # an unseen strip
+    _, occ = occ_of(z, params(radius=0.1), robot_xy=(2.0, 1.6))
+    assert occ.unknown.any() and (~occ.unknown).any()
+    occ.save_npz(tmp_path / "occupancy.npz")
+    with np.load(tmp_path / "occupancy.npz") as f:
+        unknown, clr = f["unknown"], f["clearance_m"]
+        assert np.isnan(clr[unknown]).all() and np.isfinite(clr[~unknown]).all()
+        np.testing.assert_array_equal(clr[~unknown], occ.clearance_m[~unknown])
+
+
 # ---------------------------------------------------------------- hard case: bands wider than the obstacle
 def test_goal_between_three_boxes_stays_free_with_point_footprint():
     """PLANNING_NOTES.md: three 0.4 m boxes 1 m apart; the goal between them must stay free."""

@@ -289,6 +289,14 @@ def test_save_npz_round_trip(tmp_path):
         np.testing.assert_allclose(f["origin_xy"], [0.4, -0.2])
         assert float(f["cell_size_m"]) == pytest.approx(0.2)
         assert set(np.unique(f["cls"])) == {0, 1, 2}
+        # "Unknown is NaN in float layers" (CONTRACTS.md): known_fraction and veridicity were finite there
+        unknown = f["cls"] == 0
+        for key in f.files:
+            a = f[key]
+            if a.dtype.kind == "f" and a.shape[:2] == unknown.shape:
+                assert np.isnan(a[unknown]).all() and np.isfinite(a[~unknown]).all(), key
+        np.testing.assert_array_equal(f["known_fraction"][~unknown], cb.known_fraction[~unknown])
+    assert np.isfinite(cb.known_fraction[cb.cls == 0]).all()       # (in memory: the reason it is unknown)
     assert isinstance(cb, Chessboard)
 
 
