@@ -9,8 +9,17 @@ into a notification.  Anything else that escapes is a bug in this project.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import math
+import os
+import re
 import sys
 from pathlib import Path
+
+#: metres: the largest magnitude of a world coordinate (a goal, a pose's translation).  1e8 m is beyond
+#: the Earth's size, so a larger value is a mistake (other units, a stray exponent) that would size grids
+#: by it or overflow their integer cell indices.
+MAX_COORDINATE_M = 1e8
 
 
 class InputError(ValueError):
@@ -51,9 +60,48 @@ def read_text(path: str | Path, what: str) -> str:
         raise InputError(path, None, f"cannot read {what}: {e}") from None
 
 
+@contextlib.contextmanager
+def writing(path: str | Path, doing: str = "write"):
+    """A block that writes ``path``: an ``OSError`` in it (a folder where the file goes, no permission, a
+    full disk) becomes an :class:`InputError` naming the file the system names (else ``path``) and what
+    went wrong, e.g. ``out/elevation.npz: cannot write: Is a directory``."""
+    try:
+        yield
+    except OSError as e:
+        raise InputError(e.filename or path, None, f"cannot {doing}: {e.strerror or e}") from None
+
+
+def check_outputs(folder: str | Path, files=(), folders=()) -> None:
+    """Refuse, before the work, an output ``folder`` that cannot take the ``files`` and ``folders`` to be
+    written into it: no permission to write there, a folder where a file goes or a file where a folder goes
+    (failures while writing are :func:`writing`'s)."""
+    folder = Path(folder)
+    if folder.is_dir() and not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(folder, None, "cannot write into this folder: permission denied")
+    for name in files:
+        if (folder / name).is_dir():
+            raise InputError(folder / name, None, "cannot write: a folder of that name is in the way")
+    for name in folders:
+        p = folder / name
+        if p.exists() and not p.is_dir():
+            raise InputError(p, None, "cannot write: a file of that name is in the way (a folder goes there)")
+
+
+#: what an argument starting with "-" may be without being an option: a number (-2, -1.5, -2e-3, -inf) or a
+#: frame slice (-3:, -5:-1, -6::2).  argparse alone takes only -2 and -1.5 for values, so ``--frames -3:``
+#: and ``--goal -2e-3 0`` were refused ("expected one argument") although the contract's slice is Python's.
+NEGATIVE_VALUE = re.compile(r"^-(?:(?:\d+\.?\d*|\.\d+)(?:e[-+]?\d+)?|inf(?:inity)?|nan|\d+:[-\d:]*)$", re.I)
+
+
 class ArgumentParser(argparse.ArgumentParser):
     """argparse with one-line errors and exit status 2, naming the command whose arguments were wrong
-    (argparse prints its usage block first; subparsers inherit this class)."""
+    (argparse prints its usage block first; subparsers inherit this class), and values that start with
+    "-" (:data:`NEGATIVE_VALUE`) taken as values."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        # (argparse's own test of "a negative number, not an option"; no option of ours looks like one)
+        self._negative_number_matcher = NEGATIVE_VALUE
 
     def error(self, message):
         print(f"error: {self.prog}: {message} (see {self.prog} --help)", file=sys.stderr)
@@ -72,6 +120,39 @@ def whole_number(lo: int, hi: int | None = None):
                                              else f"expected {lo} .. {hi}, got {v}")
         return v
     return parse
+
+
+def coordinate_problem(v: float) -> str | None:
+    """Why ``v`` is no world coordinate in metres (not finite, or beyond :data:`MAX_COORDINATE_M`), or None."""
+    if not math.isfinite(v):
+        return f"expected a finite number, got {v}"
+    if abs(v) > MAX_COORDINATE_M:
+        return f"{v:g} m is beyond {MAX_COORDINATE_M:g} m in magnitude (larger than the Earth): expected metres"
+    return None
+
+
+def check_coordinates(xy, source: str | Path | None, field: str | None) -> tuple[float, ...]:
+    """``xy`` as floats, or an :class:`InputError` naming ``source`` and ``field`` when a value is no world
+    coordinate (see :func:`coordinate_problem`)."""
+    vals = tuple(float(v) for v in xy)
+    for v in vals:
+        why = coordinate_problem(v)
+        if why:
+            raise InputError(source, field, why)
+    return vals
+
+
+def coordinate(text: str) -> float:
+    """An argparse ``type`` accepting a world coordinate in metres: finite, at most
+    :data:`MAX_COORDINATE_M` in magnitude."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    why = coordinate_problem(v)
+    if why:
+        raise argparse.ArgumentTypeError(why)
+    return v
 
 
 def run_main(main, prog: str) -> None:

@@ -19,12 +19,16 @@ from typing import Iterable
 import cv2
 import numpy as np
 
-from pipeline.errors import InputError
+from pipeline.errors import InputError, check_coordinates, check_outputs, writing
 from pipeline.types import CameraModel, is_rigid
 
 FORMAT = "stereo-recording"
 VERSION = 1
 _CAMERA_KEYS = ("width", "height", "fx", "fy", "cx", "cy", "baseline_m")
+#: metres: the largest move of the body between two consecutive frames (a robot at 10 frames a second
+#: would drive at 1 km/s); more is a pose in other units or a gap in the data, and would stretch the
+#: maps over the space between
+MAX_FRAME_STEP_M = 100.0
 
 
 @dataclass(frozen=True)
@@ -178,6 +182,8 @@ def open_recording(path: str | Path) -> Recording:
             T_wb = np.eye(4)
         else:
             raise InputError(jpath, f"{where}.T_world_body", "missing (optional only for a one-frame recording)")
+        if frames:
+            _check_step(frames[-1].T_world_body, T_wb, jpath, k)
         paths = []
         for side in ("left", "right"):
             rel = fr.get(side)
@@ -190,8 +196,7 @@ def open_recording(path: str | Path) -> Recording:
 
     goal = doc.get("goal_xy")
     if goal is not None:
-        goal = _parse_numbers(goal, 2, jpath, "goal_xy")
-        goal = (float(goal[0]), float(goal[1]))
+        goal = check_coordinates(_parse_numbers(goal, 2, jpath, "goal_xy"), jpath, "goal_xy")
     return Recording(root, name, camera, T_bc, frames, goal)
 
 
@@ -253,10 +258,21 @@ def _parse_pose(v, jpath, fieldname) -> np.ndarray:
             if not math.isfinite(x):
                 raise InputError(jpath, fieldname, f"not finite: {x}")
     T = np.array(v, dtype=np.float64)
+    for i in range(3):      # (a translation of 1e300 m is rigid, but sizes the maps by it)
+        check_coordinates(T[i:i + 1, 3], jpath, f"{fieldname}[{i}][3]")
     if not is_rigid(T):
         raise InputError(jpath, fieldname, "not a rigid transform (rotation must be orthonormal with "
                                            "determinant 1, last row 0 0 0 1)")
     return T
+
+
+def _check_step(T_prev: np.ndarray, T: np.ndarray, jpath, k: int) -> None:
+    """Refuse frame k's pose when the body moved more than :data:`MAX_FRAME_STEP_M` since frame k - 1."""
+    step = float(np.linalg.norm(T[:3, 3] - T_prev[:3, 3]))
+    if step > MAX_FRAME_STEP_M:
+        raise InputError(jpath, f"frames[{k}].T_world_body",
+                         f"moves {step:.1f} m from frames[{k - 1}], more than {MAX_FRAME_STEP_M:g} m between two "
+                         f"frames (a pose in other units, or a gap in the data): split the recording")
 
 
 def _png_complete(read, size: int) -> bool:
@@ -401,10 +417,19 @@ def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, 
         ``resolution_m``, optionally ``obstacle``).
     extra : dict, optional
         Additional top-level JSON keys (readers ignore unknown keys).
+
+    Raises
+    ------
+    InputError
+        A file or folder cannot be written (naming it and why), a goal not finite or beyond 1e8 m.
     """
     out = Path(out_dir)
-    (out / "left").mkdir(parents=True, exist_ok=True)
-    (out / "right").mkdir(parents=True, exist_ok=True)
+    if goal_xy is not None:     # (a NaN would be written as NaN, which is not JSON)
+        goal_xy = check_coordinates(goal_xy, out / "recording.json", "goal_xy")
+    check_outputs(out, ("recording.json", "ground_truth.npz"), ("left", "right"))
+    for sub in ("left", "right"):
+        with writing(out / sub, "create the folder"):
+            (out / sub).mkdir(parents=True, exist_ok=True)
     doc_frames = []
     for k, (t, left, right, T_wb) in enumerate(frames):
         names = {}
@@ -413,8 +438,11 @@ def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, 
             arr = np.asarray(img)
             if arr.ndim == 3:
                 arr = cv2.cvtColor(arr, cv2.COLOR_RGB2BGR)
-            if not cv2.imwrite(str(out / rel), arr):
-                raise OSError(f"could not write {out / rel}")
+            ok, png = cv2.imencode(".png", arr)
+            if not ok:
+                raise ValueError(f"cannot encode a {arr.dtype} {arr.shape} image as PNG")
+            with writing(out / rel):        # (cv2.imwrite says only False, not why)
+                (out / rel).write_bytes(png.tobytes())
             names[side] = rel
         doc_frames.append({"t": float(t), "left": names["left"], "right": names["right"],
                            "T_world_body": np.asarray(T_wb, dtype=float).tolist()})
@@ -424,7 +452,9 @@ def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, 
         doc["goal_xy"] = [float(goal_xy[0]), float(goal_xy[1])]
     if extra:
         doc.update(extra)
-    (out / "recording.json").write_text(json.dumps(doc, indent=1), encoding="utf-8")
+    with writing(out / "recording.json"):
+        (out / "recording.json").write_text(json.dumps(doc, indent=1), encoding="utf-8")
     if ground_truth is not None:
-        np.savez_compressed(out / "ground_truth.npz", **ground_truth)
+        with writing(out / "ground_truth.npz"):
+            np.savez_compressed(out / "ground_truth.npz", **ground_truth)
     return out

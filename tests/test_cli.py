@@ -1,5 +1,6 @@
 """Command-line contract: exit status 2 and one line naming the field for a user's mistake."""
 
+import os
 import subprocess
 import sys
 
@@ -34,6 +35,18 @@ def test_bad_frame_slice_exits_2(tiny_recording, tmp_path):
     assert r.returncode == 2 and "--frames" in r.stderr
     r = _run("run", str(tiny_recording), "--out", str(tmp_path / "o"), "--frames", "5:9")
     assert r.returncode == 2 and "selects no frame" in r.stderr
+
+
+@pytest.mark.parametrize("frames, expected", [("-2:", [1, 2]), ("-3:-1", [0, 1]), ("-1", [2])])
+def test_a_negative_frame_slice_is_taken_as_the_value_of_frames(tiny_recording, tmp_path, frames, expected):
+    """``--frames -3:`` was refused by argparse ("expected one argument"): only ``--frames=-3:`` worked."""
+    import json
+    out = tmp_path / "o"
+    r = _run("run", str(tiny_recording), "--out", str(out), "--frames", frames, "--goal", "-2e-3", "0",
+             "--quiet", "--set", "stereo.num_disparities=16")
+    assert r.returncode == 0, r.stderr
+    assert json.loads((out / "timings.json").read_text())["frames"] == expected
+    assert json.loads((out / "plan.json").read_text())["goal"] == [-0.002, 0.0]     # (-2e-3 was refused too)
 
 
 def test_unknown_command_exits_2():
@@ -86,6 +99,17 @@ def test_bad_arguments_are_one_line_before_any_work(tiny_recording, tmp_path):
     _one_line_2(_run("config", "--bogus"), "--bogus")
 
 
+@pytest.mark.parametrize("goal", [("1e308", "1"), ("0", "2e8")])
+def test_a_goal_beyond_the_earth_is_refused_before_any_work(tiny_recording, tmp_path, goal):
+    """A goal of 1e308 m overflowed the planner's cell indices (a traceback after the maps were written);
+    explore printed RuntimeWarnings before its error."""
+    out = tmp_path / "o"
+    _one_line_2(_run("run", str(tiny_recording), "--out", str(out), "--goal", *goal), "--goal", "1e+08 m")
+    assert not out.exists()
+    _one_line_2(_run("explore", "field", "--goal", *goal, "--out", str(out)), "--goal", "1e+08 m")
+    assert not out.exists()
+
+
 def test_a_bad_value_in_the_config_file_is_blamed_on_the_file_even_with_set(tmp_path):
     cfg = tmp_path / "c.toml"
     cfg.write_text("[terrain]\nh_max_m = -1.0\n")
@@ -110,9 +134,63 @@ def test_a_rerun_without_a_goal_leaves_no_old_plan(tiny_recording, tmp_path):
     assert r.returncode == 0 and (out / "elevation.npz").is_file() and not (out / "plan.json").exists()
 
 
+@pytest.mark.parametrize("name", ["elevation.npz", "chessboard.npz", "plan.json", "timings.json"])
+def test_run_refuses_a_folder_where_an_output_file_goes(tiny_recording, tmp_path, name):
+    """A folder named elevation.npz (plan.json, ...) in --out was an IsADirectoryError traceback after the work."""
+    out = tmp_path / "o"
+    (out / name).mkdir(parents=True)
+    r = _run("run", str(tiny_recording), "--out", str(out), "--goal", "1", "0", "--quiet",
+             "--set", "stereo.num_disparities=16")
+    _one_line_2(r, str(out / name), "cannot write")
+    assert not (out / "timings.json").is_file()
+
+
+def test_make_recording_and_explore_refuse_outputs_in_the_way(tmp_path):
+    mr = tmp_path / "mr"
+    mr.mkdir()
+    (mr / "left").write_text("")           # a file where the left/ folder goes: was FileExistsError
+    _one_line_2(_run("make-recording", "field", "--out", str(mr), "--frames", "1", "--quiet"),
+                str(mr / "left"), "cannot write")
+    ex = tmp_path / "ex"
+    (ex / "summary.json").mkdir(parents=True)      # was IsADirectoryError after the whole run
+    _one_line_2(_run("explore", "field", "--goal", "1", "0", "--out", str(ex), "--quiet"),
+                str(ex / "summary.json"), "cannot write")
+    assert not (ex / "recording").exists()          # refused before the run
+
+
+def test_a_write_that_fails_is_an_input_error_naming_the_file(tmp_path):
+    from pipeline.errors import InputError, writing
+    p = tmp_path / "plan.json"
+    p.mkdir()
+    with pytest.raises(InputError) as e:
+        with writing(p):
+            p.write_text("{}")
+    assert str(e.value) == f"{p}: cannot write: Is a directory"
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() == 0, reason="root writes into read-only folders")
+def test_run_into_a_read_only_folder_is_one_line(tiny_recording, tmp_path):
+    out = tmp_path / "ro"
+    out.mkdir()
+    out.chmod(0o555)
+    try:
+        _one_line_2(_run("run", str(tiny_recording), "--out", str(out), "--quiet"), str(out), "cannot write")
+    finally:
+        out.chmod(0o755)
+
+
 def test_app_refuses_a_port_out_of_range():
     r = subprocess.run([sys.executable, "-m", "app", "--port", "99999"], capture_output=True, text=True, timeout=60)
     _one_line_2(r, "--port", "65535")
+
+
+@pytest.mark.parametrize("host", ["999.999.1.1", "192.0.2.1"])
+def test_app_refuses_a_host_it_cannot_serve_on(tiny_recording, host):
+    """An unresolvable host, or an address not of this machine (192.0.2.1 is documentation-only), printed
+    nothing and hung forever (viser's server thread retried port after port and never started)."""
+    r = subprocess.run([sys.executable, "-m", "app", str(tiny_recording), "--host", host, "--port", "18126"],
+                       capture_output=True, text=True, timeout=60)
+    _one_line_2(r, "--host", host)
 
 
 @pytest.mark.parametrize("script, args, names", [
