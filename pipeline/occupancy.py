@@ -320,17 +320,18 @@ def _up(a: np.ndarray, k: int) -> np.ndarray:
     return np.repeat(np.repeat(a, k, axis=0), k, axis=1)
 
 
-def _as_xy(v) -> np.ndarray:
-    """Finite world (x, y) rows of a point or an (N, >=2) array; extra columns dropped."""
+def _as_xy(v, cols: int = 2) -> np.ndarray:
+    """Finite world (x, y) rows (the first ``cols`` columns) of a point or an (N, >=cols) array; extra
+    columns dropped."""
     if v is None:
-        return np.zeros((0, 2))
+        return np.zeros((0, cols))
     a = np.asarray(v, dtype=np.float64)
     if a.size == 0:
-        return np.zeros((0, 2))
+        return np.zeros((0, cols))
     a = np.atleast_2d(a)
-    if a.shape[-1] < 2:
-        raise ValueError(f"expected points of shape (N, 2), got {a.shape}")
-    a = a.reshape(-1, a.shape[-1])[:, :2]
+    if a.shape[-1] < cols:
+        raise ValueError(f"expected rows of {cols} numbers, got shape {a.shape}")
+    a = a.reshape(-1, a.shape[-1])[:, :cols]
     return a[np.all(np.isfinite(a), axis=1)]
 
 
@@ -404,17 +405,8 @@ TRAIL_MAX_DEVIATION_M = 0.025
 
 
 def _as_poses(v) -> np.ndarray:
-    """Finite (x, y, yaw) rows of an (N, 3) array (None or empty: none)."""
-    if v is None:
-        return np.zeros((0, 3))
-    a = np.asarray(v, dtype=np.float64)
-    if a.size == 0:
-        return np.zeros((0, 3))
-    a = np.atleast_2d(a)
-    if a.shape[-1] < 3:
-        raise ValueError(f"expected poses of shape (N, 3) (x, y, yaw), got {a.shape}")
-    a = a.reshape(-1, a.shape[-1])[:, :3]
-    return a[np.all(np.isfinite(a), axis=1)]
+    """Finite (x, y, yaw) rows of an (N, >=3) array (None or empty: none)."""
+    return _as_xy(v, 3)
 
 
 def trail_points(poses: np.ndarray, resolution_m: float) -> tuple[np.ndarray, np.ndarray]:
