@@ -533,15 +533,26 @@ class App:
             self._clear_inspect()
             self.scene.draw_bounds(run.extent)
             self.panel.on_explore(None, run)
+            if run.paused:
+                self.panel.set_status(f"run to ({g[0]:.2f}, {g[1]:.2f}) **paused** before its first cycle: "
+                                      "Resume (P) starts it")
         else:
             self._render_explore()          # the goal moves at once; the old path stays until the new plan
-            self.panel.set_status(f"new goal ({g[0]:.2f}, {g[1]:.2f}): replanning from where the rover "
-                                  "stands, with the map it has")
+            if run.paused:
+                self.panel.set_status(f"exploring **{run.scenario}**: **paused** with a new goal "
+                                      f"({g[0]:.2f}, {g[1]:.2f}); Resume (P) replans from where the rover stands, "
+                                      "with the map it has")
+            else:
+                self.panel.set_status(f"new goal ({g[0]:.2f}, {g[1]:.2f}): replanning from where the rover "
+                                      "stands, with the map it has")
 
     def explore_pause(self, paused: bool | None = None) -> None:
-        """Pause, resume (or toggle, when ``paused`` is None) the live run."""
+        """Pause, resume (or toggle, when ``paused`` is None) the live run.
+
+        A pause holds whenever it is pressed: before the run's first goal is applied (the run then
+        waits before its first cycle), and across goal clicks and *Start over* (until resumed)."""
         run = self.explore_run
-        if run is None or run.explorer is None or self.mode != "explore":
+        if run is None or self.mode != "explore":
             return
         paused = (not run.paused) if paused is None else paused
         if paused:

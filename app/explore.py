@@ -54,6 +54,7 @@ class ExploreRun:
         self.state = None                                   # last ExploreState
         self.paused = False
         self.goal: tuple[float, float] | None = None
+        self.goal_unplanned = False                         # a goal set (start, retarget) and no cycle run since
         self._gen = None
         self._lock = threading.Lock()
 
@@ -90,7 +91,8 @@ class ExploreRun:
         """A new run from the world's start pose toward ``goal_xy`` (the world's goal when None).
 
         The explorer is built here (its ground-truth safety map takes a moment):
-        call it from the worker, not from a GUI callback.
+        call it from the worker, not from a GUI callback.  A paused run stays
+        paused (its first cycle waits for :meth:`resume`).
         """
         from pipeline.explore import Explorer
         g = self.check_goal(goal_xy if goal_xy is not None else self.world.goal_xy)
@@ -101,12 +103,13 @@ class ExploreRun:
             self.explorer = ex
             self.goal = g
             self.state = None
-            self.paused = False
+            self.goal_unplanned = True
             self._gen = ex.step()
 
     def retarget(self, goal_xy) -> None:
         """Send the rover of the current run to ``goal_xy`` from where it stands (its map is kept);
-        with no run yet, :meth:`start` one.  Call it from the worker (no cycle runs meanwhile)."""
+        with no run yet, :meth:`start` one.  Call it from the worker (no cycle runs meanwhile).
+        A paused run stays paused: the new goal is planned for at the first cycle after :meth:`resume`."""
         g = self.check_goal(goal_xy)
         if self.explorer is None:
             self.start(g)
@@ -116,7 +119,7 @@ class ExploreRun:
                 self._gen.close()       # suspended after its last cycle; the next generator goes on
             self.explorer.retarget(g)
             self.goal = g
-            self.paused = False
+            self.goal_unplanned = True
             self._gen = self.explorer.step()
 
     def pause(self) -> None:
@@ -137,6 +140,7 @@ class ExploreRun:
                 self._gen = None
                 return None
             self.state = st
+            self.goal_unplanned = False
             return st
 
     # ------------------------------------------------------------ drawing
@@ -186,17 +190,26 @@ class ExploreRun:
         st = self.state
         if self.explorer is None:
             return (f"**{self.scenario}** (seed {self.seed}): click a goal anywhere in the world, "
-                    "or press *Start over with the world's goal*.")
-        if st is None:
-            return "starting …"
-        d = float(np.hypot(st.pose[0] - self.goal[0], st.pose[1] - self.goal[1]))
+                    "or press *Start over with the world's goal*."
+                    + ("\n\n**paused**: the run will wait before its first cycle for *Resume* (P)."
+                       if self.paused else ""))
+        gx, gy = self.goal
         status = self.explorer.status
         state = "paused" if (self.paused and status == "running") else status
-        line = (f"**{state}** · cycle {st.cycle} · {st.n_frames} frames · "
-                f"{self.explorer.distance_m:.2f} m driven · {d:.2f} m to the goal · "
-                f"collisions **{st.collisions}**\n\n{st.event}")
+        if st is None:
+            if state == "running":
+                return f"starting a run to ({gx:.2f}, {gy:.2f}) …"
+            line = f"**{state}** before the first cycle · goal ({gx:.2f}, {gy:.2f})"
+        else:
+            d = float(np.hypot(st.pose[0] - gx, st.pose[1] - gy))
+            line = (f"**{state}** · cycle {st.cycle} · {st.n_frames} frames · "
+                    f"{self.explorer.distance_m:.2f} m driven · {d:.2f} m to the goal · "
+                    f"collisions **{st.collisions}**\n\n{st.event}")
         if status != "running":
             line += f"\n\n{self.explorer.reason}"
+        elif self.paused and self.goal_unplanned:
+            line += (f"\n\nnew goal ({gx:.2f}, {gy:.2f}) set while paused: *Resume* (P) replans from where "
+                     "the rover stands" if st is not None else "\n\n*Resume* (P) starts the run")
         if self.explorer.legs:
             line += f"\n\nleg {len(self.explorer.legs) + 1} (a new goal from where the rover stood; map kept)"
         return line

@@ -300,7 +300,8 @@ class Panel:
         _set(self.buttons, "visible", not exploring)       # (viser cannot disable a button group)
         _set(self.ex_start, "disabled", not exploring)
         _set(self.ex_leave, "disabled", not exploring)
-        _set(self.ex_pause, "disabled", not (exploring and run.explorer is not None and not run.finished))
+        _set(self.ex_pause, "disabled", not (exploring and (run.paused or (run.explorer is not None
+                                                                            and not run.finished))))
         _set(self.ex_replay, "disabled", not (exploring and run.explorer is not None and bool(run.explorer.captures)))
         if not exploring:
             _set(self.ex_md, "content", "")

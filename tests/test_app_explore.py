@@ -128,3 +128,71 @@ def test_a_new_goal_mid_run_keeps_the_map_and_start_over_does_not(app):
     app.explore_pause(True)
     assert app.worker.wait_idle(120)
     assert not app.worker.errors, app.worker.errors
+
+
+def test_a_goal_clicked_on_a_paused_run_is_applied_and_the_run_stays_paused(app):
+    app.open_scenario("hidden_goal", 0, perception="truth")
+    assert app.worker.wait_idle(60)
+    run = app.explore_run
+    assert app.explore_goal(run.world.goal_xy)
+    wait_for(lambda: run.state is not None and run.state.cycle >= 2, what="two cycles")
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    ex, c = run.explorer, run.state.cycle
+    x, y = run.state.pose[:2]
+    new_goal = (x + 1.0, y)
+    # a click, then P pressed again before the worker applied the click: the goal is applied, the pause holds
+    assert app.explore_goal(new_goal)
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    time.sleep(1.0)
+    assert app.worker.wait_idle(60)
+    assert run.paused and run.state.cycle == c                     # no cycle ran
+    assert run.explorer is ex and ex.goal == pytest.approx(new_goal) and run.goal == pytest.approx(new_goal)
+    assert app.view.goal == pytest.approx(new_goal)
+    assert "paused" in run.summary_md() and "new goal" in run.summary_md()
+    assert "paused" in app.panel.status.content and "new goal" in app.panel.status.content
+    assert app.panel.ex_pause.label == "Resume" and not app.panel.ex_pause.disabled
+    # a click alone on the paused run does not resume it either
+    assert app.explore_goal((x + 0.8, y))
+    assert app.worker.wait_idle(120)
+    time.sleep(0.5)
+    assert app.worker.wait_idle(60) and run.paused and run.state.cycle == c
+    assert ex.goal == pytest.approx((x + 0.8, y))
+    # Resume plans for the new goal from where the rover stands
+    app.explore_pause(False)
+    wait_for(lambda: run.state.cycle > c, what="a cycle after resuming")
+    assert ex.legs and run.state.plan is not None and tuple(run.state.plan.goal) == pytest.approx((x + 0.8, y))
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    # Start over on the paused run: a new run, waiting before its first cycle
+    assert app.explore_goal(run.world.goal_xy, restart=True)
+    assert app.worker.wait_idle(120)
+    time.sleep(0.5)
+    assert app.worker.wait_idle(60)
+    assert run.explorer is not ex and run.state is None and run.paused
+    assert "paused" in run.summary_md() and "before the first cycle" in run.summary_md()
+    app.explore_pause(False)
+    wait_for(lambda: run.state is not None, what="the new run's first cycle")
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    assert not app.worker.errors, app.worker.errors
+
+
+def test_a_pause_pressed_before_the_first_goal_is_applied_holds(app):
+    app.open_scenario("hidden_goal", 0, perception="truth")
+    assert app.worker.wait_idle(60)
+    run = app.explore_run
+    assert app.explore_goal(run.world.goal_xy)
+    app.explore_pause(True)                 # the worker is still building the run's explorer
+    assert app.worker.wait_idle(120)
+    time.sleep(0.5)
+    assert app.worker.wait_idle(60)
+    assert run.explorer is not None and run.paused and run.state is None      # built, and no cycle ran
+    assert "paused" in run.summary_md()
+    assert app.panel.ex_pause.label == "Resume" and not app.panel.ex_pause.disabled
+    app.explore_pause(False)
+    wait_for(lambda: run.state is not None, what="the first cycle after resuming")
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    assert not app.worker.errors, app.worker.errors
