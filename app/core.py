@@ -303,19 +303,28 @@ class App:
         self.request_render()
 
     def _check_fits(self, params) -> None:
-        """InputError when ``params`` cannot run on the open recording's images (the search range)."""
+        """InputError when ``params`` cannot run on the open recording's images, or on the images of the
+        explore mode's simulated camera (``explore.camera_scale``): the stereo search range."""
+        from pipeline.explore import explore_camera
+        from pipeline.stereo import check_search_range
         if self.recording is not None:
-            from pipeline.stereo import check_search_range
             try:
                 check_search_range(params.stereo, self.recording.camera.width)
             except InputError as e:
                 raise InputError(e.source, e.field, f"{e.problem} (the images of {self.recording.root})") from None
+        cam = explore_camera(params)
+        try:
+            check_search_range(params.stereo, cam.width)
+        except InputError as e:
+            raise InputError(e.source, e.field, f"{e.problem} (the explore camera's {cam.width}x{cam.height} "
+                                                f"images: explore.camera_scale = {params.explore.camera_scale:g})"
+                             ) from None
 
     def edit_param(self, section: str, key: str, value, client=None) -> bool:
         self._last_edit_t = time.monotonic()
         before = self.tuning.params
         ok, msg = self.tuning.edit(section, key, value)
-        if ok and section == "stereo":
+        if ok and section in ("stereo", "explore"):
             try:
                 self._check_fits(self.tuning.params)
             except InputError as e:

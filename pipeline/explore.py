@@ -143,7 +143,7 @@ from pipeline.occupancy import FOUR_CONNECTED, _up
 from pipeline.params import Params
 from pipeline.terrain import TerrainClass
 
-__all__ = ["scaled_camera", "GroundTruthSafety", "ground_truth_untraversable", "shortest_path_length", "ExploreState",
+__all__ = ["scaled_camera", "explore_camera", "GroundTruthSafety", "ground_truth_untraversable", "shortest_path_length", "ExploreState",
            "Explorer", "explore", "explore_cli", "roomier_route"]
 
 
@@ -160,6 +160,13 @@ def scaled_camera(camera, scale: float):
     return dataclasses.replace(camera, width=w, height=h, fx=camera.fx * sx, fy=camera.fy * sy,
                                cx=(camera.cx + 0.5) * sx - 0.5, cy=(camera.cy + 0.5) * sy - 0.5,
                                doffs_px=camera.doffs_px * sx)
+
+
+def explore_camera(params: Params):
+    """The simulated camera an :class:`Explorer` renders and matches with under ``params`` (the default
+    640x480 camera scaled by ``explore.camera_scale``), e.g. to check the stereo search range fits it."""
+    from pipeline.sim.recordings import DEFAULT_CAMERA
+    return scaled_camera(DEFAULT_CAMERA, params.explore.camera_scale)
 
 
 # =========================================================== ground truth
@@ -676,8 +683,8 @@ class Explorer:
         ep = self.params.explore
         self.goal = tuple(float(v) for v in (goal_xy if goal_xy is not None else world.goal_xy))
         if camera is None or T_body_camera is None:
-            from pipeline.sim.recordings import DEFAULT_CAMERA, DEFAULT_MOUNT
-            camera = camera or scaled_camera(DEFAULT_CAMERA, ep.camera_scale)
+            from pipeline.sim.recordings import DEFAULT_MOUNT
+            camera = camera or explore_camera(self.params)
             T_body_camera = DEFAULT_MOUNT if T_body_camera is None else T_body_camera
         self.camera = camera
         self.T_body_camera = np.asarray(T_body_camera, dtype=np.float64)

@@ -196,3 +196,27 @@ def test_a_pause_pressed_before_the_first_goal_is_applied_holds(app):
     app.explore_pause(True)
     assert app.worker.wait_idle(120)
     assert not app.worker.errors, app.worker.errors
+
+
+def test_parameters_the_explore_camera_cannot_match_with_are_refused_and_the_edit_undone(app):
+    from pipeline.errors import InputError
+    assert app.worker.wait_idle(60)
+    before = app.tuning.params
+    assert before.stereo.num_disparities == 128
+    app.notes.clear()
+    # 0.2 x 640 = 128 px wide images: the 128 px search range does not fit them (every cycle would fail)
+    assert app.edit_param("explore", "camera_scale", 0.2) is False
+    assert app.tuning.params == before
+    assert app.notes and app.notes[-1][0] == "Parameter refused"
+    assert "stereo.num_disparities" in app.notes[-1][1] and "explore.camera_scale = 0.2" in app.notes[-1][1]
+    with pytest.raises(InputError, match="explore camera"):
+        app.load_params_bytes("small_cam.toml", b"[explore]\ncamera_scale = 0.2\n")
+    assert app.tuning.params == before
+    try:
+        assert app.edit_param("explore", "camera_scale", 0.5) is True          # 320 px: fits
+        assert app.edit_param("stereo", "num_disparities", 336) is False       # does not fit 320 px
+        assert app.tuning.params.stereo.num_disparities == 128
+        assert "explore camera" in app.notes[-1][1]
+    finally:
+        app.tuning.replace(before)
+    assert app.worker.wait_idle(60)
