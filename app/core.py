@@ -575,14 +575,17 @@ class App:
         run = self.explore_run
         if run is None or self.mode != "explore":
             return
-        self._apply_goal_request(run)
-        st = run.cycle()
-        if st is not None:
-            self._render_explore()
-        else:
-            self.panel.on_explore(self.view, run)
-        if run.running and not run.paused:
-            self.worker.submit("explore", self._explore_cycle)
+        st = None
+        try:
+            self._apply_goal_request(run)
+            st = run.cycle()            # (a cycle that raises has ended the run: status "error")
+        finally:                        # (the worker reports an exception; the panel shows where the run is)
+            if st is not None:
+                self._render_explore()
+            else:
+                self.panel.on_explore(self.view, run)
+            if run.running and not run.paused:
+                self.worker.submit("explore", self._explore_cycle)
 
     def _render_explore(self) -> None:
         run = self.explore_run

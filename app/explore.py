@@ -70,7 +70,7 @@ class ExploreRun:
 
     @property
     def finished(self) -> bool:
-        """The run's current leg has ended (reached, no_path, budget); a new goal runs it again."""
+        """The run's current leg has ended (reached, no_path, budget, error); a new goal runs it again."""
         return self.explorer is not None and self.explorer.status != "running"
 
     def check_goal(self, xy) -> tuple[float, float]:
@@ -130,7 +130,10 @@ class ExploreRun:
 
     def cycle(self):
         """Run one cycle (capture, map, plan, act); returns the new state, or None when
-        there is nothing to do (no run, paused, or the run has ended)."""
+        there is nothing to do (no run, paused, or the run has ended).
+
+        A cycle that raises ends the run (status ``"error"``, the one-line message as the
+        reason; the last state stays) and the exception goes on to the caller, which reports it."""
         with self._lock:
             if self._gen is None or self.paused or self.finished:
                 return None
@@ -139,6 +142,11 @@ class ExploreRun:
             except StopIteration:
                 self._gen = None
                 return None
+            except Exception as e:              # the generator cannot go on
+                self._gen = None
+                msg = str(e) if isinstance(e, InputError) else f"{type(e).__name__}: {e}"
+                self.explorer.fail(" ".join(f"cycle {self.explorer.cycle} failed: {msg}".split()))
+                raise
             self.state = st
             self.goal_unplanned = False
             return st

@@ -392,7 +392,8 @@ class ExploreState:
     pose : (x, y, yaw)
         Pose after the cycle's action, world metres and radians.
     status : str
-        ``"running"`` or the final ``"reached" | "no_path" | "budget"``.
+        ``"running"`` or the final ``"reached" | "no_path" | "budget"`` (the explorer's
+        status can also become ``"error"``, without a state: :meth:`Explorer.fail`).
     event : str
         What the cycle did, in words.
     plan : pipeline.planning.Plan or None
@@ -762,7 +763,7 @@ class Explorer:
         :meth:`summary` goes to :attr:`legs`; the new leg starts at the current pose with
         fresh budgets (``explore.max_cycles``, ``explore.max_time_s``) and its own figures
         (distance, shortest path, replans, ...); ``explore.max_run_frames`` still counts the
-        whole run.  A run that had ended (reached, no_path, budget) runs again.  Call :meth:`step` for a new generator afterwards (the old one
+        whole run.  A run that had ended (reached, no_path, budget, error) runs again.  Call :meth:`step` for a new generator afterwards (the old one
         has returned if the run had ended).
         """
         try:
@@ -1363,6 +1364,11 @@ class Explorer:
     def _finish(self, status: str, reason: str) -> None:
         self.status = status
         self.reason = reason
+
+    def fail(self, reason: str) -> None:
+        """End the current leg with status ``"error"`` and ``reason``: a cycle raised, so its
+        generator cannot go on.  :meth:`retarget` runs the rover again from where it stands."""
+        self._finish("error", reason)
 
     def _state(self, event: str, plan=None) -> ExploreState:
         prod = self._products

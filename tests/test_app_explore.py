@@ -220,3 +220,80 @@ def test_parameters_the_explore_camera_cannot_match_with_are_refused_and_the_edi
     finally:
         app.tuning.replace(before)
     assert app.worker.wait_idle(60)
+
+
+def test_a_cycle_that_raises_ends_the_run_with_status_error_and_start_over_works(app):
+    from pipeline.params import Params
+    before = app.tuning.params
+    # parameters that got past the app's checks (as a --config given at start): every stereo cycle raises
+    app.tuning.replace(Params().set("explore", "camera_scale", 0.2))
+    n_err = len(app.worker.errors)
+    try:
+        app.open_scenario("hidden_goal", 0, perception="stereo")
+        assert app.worker.wait_idle(60)
+        run = app.explore_run
+        app.notes.clear()
+        assert app.explore_goal(run.world.goal_xy)
+        wait_for(lambda: run.finished, what="the run to end")
+        assert app.worker.wait_idle(60)
+        ex = run.explorer
+        assert ex.status == "error" and not run.running and run.state is None
+        assert "stereo.num_disparities" in ex.reason and "\n" not in ex.reason
+        assert len(app.notes) == 1 and "stereo.num_disparities" in app.notes[0][1]      # one notification
+        assert len(app.worker.errors) == n_err + 1
+        md = app.panel.ex_md.content
+        assert "**error**" in md and ex.reason in md and "starting" not in md
+        assert app.panel.ex_pause.disabled and app.panel.ex_pause.label == "Pause"
+        app.explore_pause(False)                  # Resume (P) does nothing more: nothing to resume
+        assert app.worker.wait_idle(60)
+        assert ex.status == "error" and len(app.notes) == 1 and len(app.worker.errors) == n_err + 1
+        # Start over with parameters that fit: a new run that cycles
+        app.tuning.replace(Params().set("explore", "camera_scale", 0.5))
+        assert app.explore_goal(run.world.goal_xy, restart=True)
+        wait_for(lambda: run.state is not None, what="the new run's first cycle")
+        app.explore_pause(True)
+        assert app.worker.wait_idle(120)
+        assert run.explorer is not ex and run.explorer.status == "running" and not run.finished
+        assert "**paused**" in app.panel.ex_md.content and not app.panel.ex_pause.disabled
+        assert len(app.worker.errors) == n_err + 1
+    finally:
+        app.tuning.replace(before)
+        del app.worker.errors[n_err:]           # (the app is shared by this module's tests)
+
+
+def test_any_exception_in_a_cycle_ends_the_run_with_its_message(app):
+    app.open_scenario("hidden_goal", 0, perception="truth")
+    assert app.worker.wait_idle(60)
+    run = app.explore_run
+    assert app.explore_goal(run.world.goal_xy)
+    wait_for(lambda: run.state is not None and run.state.cycle >= 1, what="a cycle")
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    ex, c = run.explorer, run.state.cycle
+    n_err = len(app.worker.errors)
+
+    def broken_capture():
+        raise RuntimeError("renderer\nlost")
+    ex._capture = broken_capture
+    app.notes.clear()
+    app.explore_pause(False)
+    wait_for(lambda: run.finished, what="the run to end")
+    assert app.worker.wait_idle(60)
+    assert ex.status == "error" and ex.reason == f"cycle {c + 1} failed: RuntimeError: renderer lost"
+    assert run.state.cycle == c and not run.running                        # the last good state stays shown
+    assert len(app.notes) == 1 and len(app.worker.errors) == n_err + 1
+    assert "**error**" in app.panel.ex_md.content and ex.reason in app.panel.ex_md.content
+    assert app.panel.ex_pause.disabled
+    assert ex.summary()["status"] == "error"
+    # a new goal runs the rover on from where it stands (the failing capture is still there: it fails again)
+    assert app.explore_goal(run.world.goal_xy)
+    wait_for(lambda: run.finished, what="the retargeted run to end")
+    assert app.worker.wait_idle(60)
+    assert ex.legs[-1]["status"] == "error" and ex.status == "error" and len(app.notes) == 2
+    del ex._capture
+    assert app.explore_goal(run.world.goal_xy, restart=True)       # Start over
+    wait_for(lambda: run.explorer is not ex and run.state is not None, what="the new run's first cycle")
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    assert run.explorer.status == "running" and len(app.worker.errors) == n_err + 2
+    del app.worker.errors[n_err:]               # (the app is shared by this module's tests)
