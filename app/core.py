@@ -783,8 +783,15 @@ class App:
                 v.analysis.occupancy.save_npz(td / "occupancy.npz")
                 out.append(("occupancy.npz", (td / "occupancy.npz").read_bytes()))
             elif what == "plan":
+                run = self.explore_run if self.mode == "explore" else None
+                ex = run.explorer if run is not None else None
+                if ex is not None and run.goal_unplanned:
+                    raise InputError("export", "plan", f"the goal ({run.goal[0]:.2f}, {run.goal[1]:.2f}) has no "
+                                     "plan yet: the run plans for it at its next cycle"
+                                     + (" (press Resume)" if run.paused else ""))
                 if v.plan is None:
-                    raise InputError("export", "plan", "no goal set, so there is no plan")
+                    raise InputError("export", "plan", "no goal set, so there is no plan" if ex is None else
+                                     f"the run made no plan for this goal ({ex.status}: {ex.reason})")
                 import json
                 out.append(("plan.json", json.dumps(v.plan.to_json(), indent=1).encode()))
             elif what in ("glb", "ply"):

@@ -52,6 +52,7 @@ class ExploreRun:
         self.world = make_world(scenario, self.seed)        # InputError for an unknown scenario
         self.explorer = None
         self.state = None                                   # last ExploreState
+        self.last_plan = None                               # the run's last plan (a state carries one or None)
         self.paused = False
         self.goal: tuple[float, float] | None = None
         self.goal_unplanned = False                         # a goal set (start, retarget) and no cycle run since
@@ -103,6 +104,7 @@ class ExploreRun:
             self.explorer = ex
             self.goal = g
             self.state = None
+            self.last_plan = None
             self.goal_unplanned = True
             self._gen = ex.step()
 
@@ -148,6 +150,8 @@ class ExploreRun:
                 self.explorer.fail(" ".join(f"cycle {self.explorer.cycle} failed: {msg}".split()))
                 raise
             self.state = st
+            if st.plan is not None:
+                self.last_plan = st.plan
             self.goal_unplanned = False
             return st
 
@@ -161,11 +165,12 @@ class ExploreRun:
         return Analysis(st.n_frames - 1, st.chessboard, st.occupancy, st.decomposition, dict(st.stage_ms))
 
     def shown_plan(self):
-        """The cycle's plan, with the path the rover actually follows (kept plans included)."""
+        """The cycle's plan, with the path the rover actually follows (kept plans included); a cycle
+        without a plan (the arrival, a budget used up) shows the run's last plan, the one that led there."""
         st = self.state
-        if st is None or st.plan is None:
+        p = None if st is None else (st.plan if st.plan is not None else self.last_plan)
+        if p is None:
             return None
-        p = st.plan
         if st.path is not None and len(st.path):
             path = np.asarray(st.path, dtype=np.float64)
             if path.shape != np.asarray(p.path).shape or not np.allclose(path, p.path):

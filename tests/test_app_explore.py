@@ -297,3 +297,34 @@ def test_any_exception_in_a_cycle_ends_the_run_with_its_message(app):
     assert app.worker.wait_idle(120)
     assert run.explorer.status == "running" and len(app.worker.errors) == n_err + 2
     del app.worker.errors[n_err:]               # (the app is shared by this module's tests)
+
+
+def test_after_arriving_the_plan_that_led_there_is_shown_and_exported(app):
+    import json
+    from pipeline.errors import InputError
+    app.open_scenario("hidden_goal", 0, perception="truth")
+    assert app.worker.wait_idle(60)
+    run = app.explore_run
+    x0, y0, _ = run.world.start_pose
+    goal = (x0 + 1.0, y0)
+    assert app.explore_goal(goal)
+    wait_for(lambda: run.finished, what="the near goal reached")
+    assert app.worker.wait_idle(60)
+    assert run.explorer.status == "reached" and run.state.plan is None        # the arrival makes no plan
+    assert app.view.plan is not None and app.view.plan.status == "reached"
+    assert "path to the goal" in app.panel.plan_md.content
+    doc = json.loads(dict(app.export_bytes("plan"))["plan.json"])
+    assert doc["status"] == "reached" and doc["goal"][:2] == pytest.approx(list(goal))
+    # a new goal on the paused run: no plan for it yet, and the export says so (not the old goal's plan)
+    app.explore_pause(True)
+    assert app.explore_goal((x0, y0 + 0.5))
+    assert app.worker.wait_idle(60)
+    with pytest.raises(InputError, match=r"no plan yet.*Resume"):
+        app.export_bytes("plan")
+    app.explore_pause(False)
+    wait_for(lambda: not run.goal_unplanned, what="a cycle toward the new goal")
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    doc = json.loads(dict(app.export_bytes("plan"))["plan.json"])
+    assert doc["goal"][:2] == pytest.approx([x0, y0 + 0.5])
+    assert not app.worker.errors, app.worker.errors
