@@ -541,19 +541,9 @@ class App:
             self.scene.clear()
             self._clear_inspect()
             self.scene.draw_bounds(run.extent)
-            self.panel.on_explore(None, run)
-            if run.paused:
-                self.panel.set_status(f"run to ({g[0]:.2f}, {g[1]:.2f}) **paused** before its first cycle: "
-                                      "Resume (P) starts it")
+            self._show_explore(None, run)
         else:
             self._render_explore()          # the goal moves at once; the old path stays until the new plan
-            if run.paused:
-                self.panel.set_status(f"exploring **{run.scenario}**: **paused** with a new goal "
-                                      f"({g[0]:.2f}, {g[1]:.2f}); Resume (P) replans from where the rover stands, "
-                                      "with the map it has")
-            else:
-                self.panel.set_status(f"new goal ({g[0]:.2f}, {g[1]:.2f}): replanning from where the rover "
-                                      "stands, with the map it has")
 
     def explore_pause(self, paused: bool | None = None) -> None:
         """Pause, resume (or toggle, when ``paused`` is None) the live run.
@@ -569,7 +559,14 @@ class App:
         else:
             run.resume()
             self.worker.submit("explore", self._explore_cycle)
-        self.panel.on_explore(self.view, run)
+        self._show_explore(self.view, run)
+
+    def _show_explore(self, view, run) -> None:
+        """The explore panel and the status line on where ``run`` is (``view``: what the scene shows)."""
+        self.panel.on_explore(view, run)
+        line = run.status_line()
+        if line is not None:
+            self.panel.set_status(line)
 
     def _explore_cycle(self) -> None:
         run = self.explore_run
@@ -583,7 +580,7 @@ class App:
             if st is not None:
                 self._render_explore()
             else:
-                self.panel.on_explore(self.view, run)
+                self._show_explore(self.view, run)
             if run.running and not run.paused:
                 self.worker.submit("explore", self._explore_cycle)
 
@@ -593,7 +590,7 @@ class App:
             return
         st = run.state
         if st is None or st.elevation is None:
-            self.panel.on_explore(None, run)
+            self._show_explore(None, run)
             return
         t_req = self.last_request_t
         self.last_request_t = None
@@ -607,9 +604,7 @@ class App:
                          zrange=self.zrange, show_raw=self.show_raw, show_inflated=self.show_inflated)
         stt = self.scene.update(view)
         self.view = view
-        self.panel.on_explore(view, run)
-        state = "paused" if (run.paused and st.status == "running") else st.status
-        self.panel.set_status(f"exploring **{run.scenario}**: {state}, cycle {st.cycle}: {st.event}")
+        self._show_explore(view, run)
         ms = an.timings_ms if an is not None else {}
         row = {"fuse": sum(ms.get(k, 0.0) for k in ("render", "stereo", "elevation")),
                "terrain_ms": ms.get("terrain", 0.0), "occupancy_ms": ms.get("occupancy", 0.0),

@@ -198,6 +198,26 @@ class ExploreRun:
         return np.asarray(st.trajectory, dtype=np.float64)[:, 1:3]
 
 
+    def status_line(self) -> str | None:
+        """The app's status line for where the run is (None before a goal)."""
+        if self.explorer is None:
+            return None
+        st = self.state
+        gx, gy = self.goal
+        status = self.explorer.status
+        if status == "running" and self.goal_unplanned:
+            if st is None:
+                return (f"run to ({gx:.2f}, {gy:.2f}) **paused** before its first cycle: Resume (P) starts it"
+                        if self.paused else f"starting a run to ({gx:.2f}, {gy:.2f}) …")
+            if self.paused:
+                return (f"exploring **{self.scenario}**: **paused** with a new goal ({gx:.2f}, {gy:.2f}); "
+                        "Resume (P) replans from where the rover stands, with the map it has")
+            return f"new goal ({gx:.2f}, {gy:.2f}): replanning from where the rover stands, with the map it has"
+        state = "paused" if (self.paused and status == "running") else status
+        if st is None or status == "error":
+            return f"exploring **{self.scenario}**: {state}: {self.explorer.reason}"
+        return f"exploring **{self.scenario}**: {state}, cycle {st.cycle}: {st.event}"
+
     def summary_md(self) -> str:
         """Markdown line of where the run is."""
         st = self.state
@@ -220,6 +240,8 @@ class ExploreRun:
                     f"collisions **{st.collisions}**\n\n{st.event}")
         if status != "running":
             line += f"\n\n{self.explorer.reason}"
+            if self.paused:
+                line += "\n\n**paused**: a new goal waits for *Resume* (P)"
         elif self.paused and self.goal_unplanned:
             line += (f"\n\nnew goal ({gx:.2f}, {gy:.2f}) set while paused: *Resume* (P) replans from where "
                      "the rover stands" if st is not None else "\n\n*Resume* (P) starts the run")

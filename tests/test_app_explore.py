@@ -328,3 +328,46 @@ def test_after_arriving_the_plan_that_led_there_is_shown_and_exported(app):
     doc = json.loads(dict(app.export_bytes("plan"))["plan.json"])
     assert doc["goal"][:2] == pytest.approx([x0, y0 + 0.5])
     assert not app.worker.errors, app.worker.errors
+
+
+def test_the_status_line_and_the_panel_say_where_the_run_is(app):
+    from pipeline.params import Params
+    app.open_scenario("hidden_goal", 0, perception="truth")
+    assert app.worker.wait_idle(60)
+    run = app.explore_run
+    x0, y0, _ = run.world.start_pose
+    assert app.explore_goal((x0 + 1.0, y0))
+    wait_for(lambda: run.state is not None, what="a cycle")
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    assert "paused" in app.panel.status.content and "**paused**" in app.panel.ex_md.content
+    app.explore_pause(False)                    # at once, not only after the next cycle
+    assert "paused" not in app.panel.status.content and "running" in app.panel.status.content
+    wait_for(lambda: run.finished, what="the near goal reached")
+    assert app.worker.wait_idle(60)
+    assert run.explorer.status == "reached"
+    assert "reached" in app.panel.status.content and "**reached**" in app.panel.ex_md.content
+    assert run.explorer.reason in app.panel.ex_md.content and app.panel.ex_pause.disabled
+    # P after arriving: the next goal waits for Resume, and the panel says so
+    app.explore_pause(True)
+    assert "**reached**" in app.panel.ex_md.content and "a new goal waits" in app.panel.ex_md.content
+    assert app.panel.ex_pause.label == "Resume" and not app.panel.ex_pause.disabled
+    c = run.state.cycle
+    assert app.explore_goal((x0, y0 + 0.5))
+    assert app.worker.wait_idle(60)
+    assert run.paused and run.state.cycle == c and "paused" in app.panel.status.content
+    app.explore_pause(False)
+    # a budget used up: Start over with a two-cycle budget
+    before = app.tuning.params
+    app.tuning.replace(Params().set("explore", "max_cycles", 2))
+    try:
+        ex = run.explorer
+        assert app.explore_goal(run.world.goal_xy, restart=True)
+        wait_for(lambda: run.explorer is not ex and run.finished, what="the budget used up")
+        assert app.worker.wait_idle(60)
+    finally:
+        app.tuning.replace(before)
+    assert run.explorer.status == "budget"
+    assert "budget" in app.panel.status.content and "**budget**" in app.panel.ex_md.content
+    assert run.explorer.reason in app.panel.ex_md.content and app.panel.ex_pause.disabled
+    assert not app.worker.errors, app.worker.errors
