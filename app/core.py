@@ -331,19 +331,28 @@ class App:
         self.request_render()
 
     def _check_fits(self, params) -> None:
-        """InputError when ``params`` cannot run on the open recording's images (the search range)."""
+        """InputError when ``params`` cannot run on the open recording's images, or on the images of the
+        explore mode's simulated camera (``explore.camera_scale``): the stereo search range."""
+        from pipeline.explore import explore_camera
+        from pipeline.stereo import check_search_range
         if self.recording is not None:
-            from pipeline.stereo import check_search_range
             try:
                 check_search_range(params.stereo, self.recording.camera.width)
             except InputError as e:
                 raise InputError(e.source, e.field, f"{e.problem} (the images of {self.recording.root})") from None
+        cam = explore_camera(params)
+        try:
+            check_search_range(params.stereo, cam.width)
+        except InputError as e:
+            raise InputError(e.source, e.field, f"{e.problem} (the explore camera's {cam.width}x{cam.height} "
+                                                f"images: explore.camera_scale = {params.explore.camera_scale:g})"
+                             ) from None
 
     def edit_param(self, section: str, key: str, value, client=None) -> bool:
         self._last_edit_t = time.monotonic()
         before = self.tuning.params
         ok, msg = self.tuning.edit(section, key, value)
-        if ok and section == "stereo":
+        if ok and section in ("stereo", "explore"):
             try:
                 self._check_fits(self.tuning.params)
             except InputError as e:
@@ -560,16 +569,17 @@ class App:
             self.scene.clear()
             self._clear_inspect()
             self.scene.draw_bounds(run.extent)
-            self.panel.on_explore(None, run)
+            self._show_explore(None, run)
         else:
             self._render_explore()          # the goal moves at once; the old path stays until the new plan
-            self.panel.set_status(f"new goal ({g[0]:.2f}, {g[1]:.2f}): replanning from where the rover "
-                                  "stands, with the map it has")
 
     def explore_pause(self, paused: bool | None = None) -> None:
-        """Pause, resume (or toggle, when ``paused`` is None) the live run."""
+        """Pause, resume (or toggle, when ``paused`` is None) the live run.
+
+        A pause holds whenever it is pressed: before the run's first goal is applied (the run then
+        waits before its first cycle), and across goal clicks and *Start over* (until resumed)."""
         run = self.explore_run
-        if run is None or run.explorer is None or self.mode != "explore":
+        if run is None or self.mode != "explore":
             return
         paused = (not run.paused) if paused is None else paused
         if paused:
@@ -577,20 +587,30 @@ class App:
         else:
             run.resume()
             self.worker.submit("explore", self._explore_cycle)
-        self.panel.on_explore(self.view, run)
+        self._show_explore(self.view, run)
+
+    def _show_explore(self, view, run) -> None:
+        """The explore panel and the status line on where ``run`` is (``view``: what the scene shows)."""
+        self.panel.on_explore(view, run)
+        line = run.status_line()
+        if line is not None:
+            self.panel.set_status(line)
 
     def _explore_cycle(self) -> None:
         run = self.explore_run
         if run is None or self.mode != "explore":
             return
-        self._apply_goal_request(run)
-        st = run.cycle()
-        if st is not None:
-            self._render_explore()
-        else:
-            self.panel.on_explore(self.view, run)
-        if run.running and not run.paused:
-            self.worker.submit("explore", self._explore_cycle)
+        st = None
+        try:
+            self._apply_goal_request(run)
+            st = run.cycle()            # (a cycle that raises has ended the run: status "error")
+        finally:                        # (the worker reports an exception; the panel shows where the run is)
+            if st is not None:
+                self._render_explore()
+            else:
+                self._show_explore(self.view, run)
+            if run.running and not run.paused:
+                self.worker.submit("explore", self._explore_cycle)
 
     def _render_explore(self) -> None:
         run = self.explore_run
@@ -598,7 +618,7 @@ class App:
             return
         st = run.state
         if st is None or st.elevation is None:
-            self.panel.on_explore(None, run)
+            self._show_explore(None, run)
             return
         t_req = self.last_request_t
         self.last_request_t = None
@@ -612,9 +632,7 @@ class App:
                          zrange=self.zrange, show_raw=self.show_raw, show_inflated=self.show_inflated)
         stt = self.scene.update(view)
         self.view = view
-        self.panel.on_explore(view, run)
-        state = "paused" if (run.paused and st.status == "running") else st.status
-        self.panel.set_status(f"exploring **{run.scenario}**: {state}, cycle {st.cycle}: {st.event}")
+        self._show_explore(view, run)
         ms = an.timings_ms if an is not None else {}
         row = {"fuse": sum(ms.get(k, 0.0) for k in ("render", "stereo", "elevation")),
                "terrain_ms": ms.get("terrain", 0.0), "occupancy_ms": ms.get("occupancy", 0.0),
@@ -791,8 +809,15 @@ class App:
                 v.analysis.occupancy.save_npz(td / "occupancy.npz")
                 out.append(("occupancy.npz", (td / "occupancy.npz").read_bytes()))
             elif what == "plan":
+                run = self.explore_run if self.mode == "explore" else None
+                ex = run.explorer if run is not None else None
+                if ex is not None and run.goal_unplanned:
+                    raise InputError("export", "plan", f"the goal ({run.goal[0]:.2f}, {run.goal[1]:.2f}) has no "
+                                     "plan yet: the run plans for it at its next cycle"
+                                     + (" (press Resume)" if run.paused else ""))
                 if v.plan is None:
-                    raise InputError("export", "plan", "no goal set, so there is no plan")
+                    raise InputError("export", "plan", "no goal set, so there is no plan" if ex is None else
+                                     f"the run made no plan for this goal ({ex.status}: {ex.reason})")
                 import json
                 out.append(("plan.json", json.dumps(v.plan.to_json(), indent=1).encode()))
             elif what in ("glb", "ply"):

@@ -52,8 +52,10 @@ class ExploreRun:
         self.world = make_world(scenario, self.seed)        # InputError for an unknown scenario
         self.explorer = None
         self.state = None                                   # last ExploreState
+        self.last_plan = None                               # the run's last plan (a state carries one or None)
         self.paused = False
         self.goal: tuple[float, float] | None = None
+        self.goal_unplanned = False                         # a goal set (start, retarget) and no cycle run since
         self._gen = None
         self._lock = threading.Lock()
 
@@ -69,7 +71,7 @@ class ExploreRun:
 
     @property
     def finished(self) -> bool:
-        """The run's current leg has ended (reached, no_path, budget); a new goal runs it again."""
+        """The run's current leg has ended (reached, no_path, budget, error); a new goal runs it again."""
         return self.explorer is not None and self.explorer.status != "running"
 
     def check_goal(self, xy) -> tuple[float, float]:
@@ -90,7 +92,8 @@ class ExploreRun:
         """A new run from the world's start pose toward ``goal_xy`` (the world's goal when None).
 
         The explorer is built here (its ground-truth safety map takes a moment):
-        call it from the worker, not from a GUI callback.
+        call it from the worker, not from a GUI callback.  A paused run stays
+        paused (its first cycle waits for :meth:`resume`).
         """
         from pipeline.explore import Explorer
         g = self.check_goal(goal_xy if goal_xy is not None else self.world.goal_xy)
@@ -101,12 +104,14 @@ class ExploreRun:
             self.explorer = ex
             self.goal = g
             self.state = None
-            self.paused = False
+            self.last_plan = None
+            self.goal_unplanned = True
             self._gen = ex.step()
 
     def retarget(self, goal_xy) -> None:
         """Send the rover of the current run to ``goal_xy`` from where it stands (its map is kept);
-        with no run yet, :meth:`start` one.  Call it from the worker (no cycle runs meanwhile)."""
+        with no run yet, :meth:`start` one.  Call it from the worker (no cycle runs meanwhile).
+        A paused run stays paused: the new goal is planned for at the first cycle after :meth:`resume`."""
         g = self.check_goal(goal_xy)
         if self.explorer is None:
             self.start(g)
@@ -116,7 +121,7 @@ class ExploreRun:
                 self._gen.close()       # suspended after its last cycle; the next generator goes on
             self.explorer.retarget(g)
             self.goal = g
-            self.paused = False
+            self.goal_unplanned = True
             self._gen = self.explorer.step()
 
     def pause(self) -> None:
@@ -127,7 +132,10 @@ class ExploreRun:
 
     def cycle(self):
         """Run one cycle (capture, map, plan, act); returns the new state, or None when
-        there is nothing to do (no run, paused, or the run has ended)."""
+        there is nothing to do (no run, paused, or the run has ended).
+
+        A cycle that raises ends the run (status ``"error"``, the one-line message as the
+        reason; the last state stays) and the exception goes on to the caller, which reports it."""
         with self._lock:
             if self._gen is None or self.paused or self.finished:
                 return None
@@ -136,7 +144,15 @@ class ExploreRun:
             except StopIteration:
                 self._gen = None
                 return None
+            except Exception as e:              # the generator cannot go on
+                self._gen = None
+                msg = str(e) if isinstance(e, InputError) else f"{type(e).__name__}: {e}"
+                self.explorer.fail(" ".join(f"cycle {self.explorer.cycle} failed: {msg}".split()))
+                raise
             self.state = st
+            if st.plan is not None:
+                self.last_plan = st.plan
+            self.goal_unplanned = False
             return st
 
     # ------------------------------------------------------------ drawing
@@ -149,11 +165,12 @@ class ExploreRun:
         return Analysis(st.n_frames - 1, st.chessboard, st.occupancy, st.decomposition, dict(st.stage_ms))
 
     def shown_plan(self):
-        """The cycle's plan, with the path the rover actually follows (kept plans included)."""
+        """The cycle's plan, with the path the rover actually follows (kept plans included); a cycle
+        without a plan (the arrival, a budget used up) shows the run's last plan, the one that led there."""
         st = self.state
-        if st is None or st.plan is None:
+        p = None if st is None else (st.plan if st.plan is not None else self.last_plan)
+        if p is None:
             return None
-        p = st.plan
         if st.path is not None and len(st.path):
             path = np.asarray(st.path, dtype=np.float64)
             if path.shape != np.asarray(p.path).shape or not np.allclose(path, p.path):
@@ -181,22 +198,53 @@ class ExploreRun:
         return np.asarray(st.trajectory, dtype=np.float64)[:, 1:3]
 
 
+    def status_line(self) -> str | None:
+        """The app's status line for where the run is (None before a goal)."""
+        if self.explorer is None:
+            return None
+        st = self.state
+        gx, gy = self.goal
+        status = self.explorer.status
+        if status == "running" and self.goal_unplanned:
+            if st is None:
+                return (f"run to ({gx:.2f}, {gy:.2f}) **paused** before its first cycle: Resume (P) starts it"
+                        if self.paused else f"starting a run to ({gx:.2f}, {gy:.2f}) …")
+            if self.paused:
+                return (f"exploring **{self.scenario}**: **paused** with a new goal ({gx:.2f}, {gy:.2f}); "
+                        "Resume (P) replans from where the rover stands, with the map it has")
+            return f"new goal ({gx:.2f}, {gy:.2f}): replanning from where the rover stands, with the map it has"
+        state = "paused" if (self.paused and status == "running") else status
+        if st is None or status == "error":
+            return f"exploring **{self.scenario}**: {state}: {self.explorer.reason}"
+        return f"exploring **{self.scenario}**: {state}, cycle {st.cycle}: {st.event}"
+
     def summary_md(self) -> str:
         """Markdown line of where the run is."""
         st = self.state
         if self.explorer is None:
             return (f"**{self.scenario}** (seed {self.seed}): click a goal anywhere in the world, "
-                    "or press *Start over with the world's goal*.")
-        if st is None:
-            return "starting …"
-        d = float(np.hypot(st.pose[0] - self.goal[0], st.pose[1] - self.goal[1]))
+                    "or press *Start over with the world's goal*."
+                    + ("\n\n**paused**: the run will wait before its first cycle for *Resume* (P)."
+                       if self.paused else ""))
+        gx, gy = self.goal
         status = self.explorer.status
         state = "paused" if (self.paused and status == "running") else status
-        line = (f"**{state}** · cycle {st.cycle} · {st.n_frames} frames · "
-                f"{self.explorer.distance_m:.2f} m driven · {d:.2f} m to the goal · "
-                f"collisions **{st.collisions}**\n\n{st.event}")
+        if st is None:
+            if state == "running":
+                return f"starting a run to ({gx:.2f}, {gy:.2f}) …"
+            line = f"**{state}** before the first cycle · goal ({gx:.2f}, {gy:.2f})"
+        else:
+            d = float(np.hypot(st.pose[0] - gx, st.pose[1] - gy))
+            line = (f"**{state}** · cycle {st.cycle} · {st.n_frames} frames · "
+                    f"{self.explorer.distance_m:.2f} m driven · {d:.2f} m to the goal · "
+                    f"collisions **{st.collisions}**\n\n{st.event}")
         if status != "running":
             line += f"\n\n{self.explorer.reason}"
+            if self.paused:
+                line += "\n\n**paused**: a new goal waits for *Resume* (P)"
+        elif self.paused and self.goal_unplanned:
+            line += (f"\n\nnew goal ({gx:.2f}, {gy:.2f}) set while paused: *Resume* (P) replans from where "
+                     "the rover stands" if st is not None else "\n\n*Resume* (P) starts the run")
         if self.explorer.legs:
             line += f"\n\nleg {len(self.explorer.legs) + 1} (a new goal from where the rover stood; map kept)"
         return line

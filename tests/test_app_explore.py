@@ -128,3 +128,246 @@ def test_a_new_goal_mid_run_keeps_the_map_and_start_over_does_not(app):
     app.explore_pause(True)
     assert app.worker.wait_idle(120)
     assert not app.worker.errors, app.worker.errors
+
+
+def test_a_goal_clicked_on_a_paused_run_is_applied_and_the_run_stays_paused(app):
+    app.open_scenario("hidden_goal", 0, perception="truth")
+    assert app.worker.wait_idle(60)
+    run = app.explore_run
+    assert app.explore_goal(run.world.goal_xy)
+    wait_for(lambda: run.state is not None and run.state.cycle >= 2, what="two cycles")
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    ex, c = run.explorer, run.state.cycle
+    x, y = run.state.pose[:2]
+    new_goal = (x + 1.0, y)
+    # a click, then P pressed again before the worker applied the click: the goal is applied, the pause holds
+    assert app.explore_goal(new_goal)
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    time.sleep(1.0)
+    assert app.worker.wait_idle(60)
+    assert run.paused and run.state.cycle == c                     # no cycle ran
+    assert run.explorer is ex and ex.goal == pytest.approx(new_goal) and run.goal == pytest.approx(new_goal)
+    assert app.view.goal == pytest.approx(new_goal)
+    assert "paused" in run.summary_md() and "new goal" in run.summary_md()
+    assert "paused" in app.panel.status.content and "new goal" in app.panel.status.content
+    assert app.panel.ex_pause.label == "Resume" and not app.panel.ex_pause.disabled
+    # a click alone on the paused run does not resume it either
+    assert app.explore_goal((x + 0.8, y))
+    assert app.worker.wait_idle(120)
+    time.sleep(0.5)
+    assert app.worker.wait_idle(60) and run.paused and run.state.cycle == c
+    assert ex.goal == pytest.approx((x + 0.8, y))
+    # Resume plans for the new goal from where the rover stands
+    app.explore_pause(False)
+    wait_for(lambda: run.state.cycle > c, what="a cycle after resuming")
+    assert ex.legs and run.state.plan is not None and tuple(run.state.plan.goal) == pytest.approx((x + 0.8, y))
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    # Start over on the paused run: a new run, waiting before its first cycle
+    assert app.explore_goal(run.world.goal_xy, restart=True)
+    assert app.worker.wait_idle(120)
+    time.sleep(0.5)
+    assert app.worker.wait_idle(60)
+    assert run.explorer is not ex and run.state is None and run.paused
+    assert "paused" in run.summary_md() and "before the first cycle" in run.summary_md()
+    app.explore_pause(False)
+    wait_for(lambda: run.state is not None, what="the new run's first cycle")
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    assert not app.worker.errors, app.worker.errors
+
+
+def test_a_pause_pressed_before_the_first_goal_is_applied_holds(app):
+    app.open_scenario("hidden_goal", 0, perception="truth")
+    assert app.worker.wait_idle(60)
+    run = app.explore_run
+    assert app.explore_goal(run.world.goal_xy)
+    app.explore_pause(True)                 # the worker is still building the run's explorer
+    assert app.worker.wait_idle(120)
+    time.sleep(0.5)
+    assert app.worker.wait_idle(60)
+    assert run.explorer is not None and run.paused and run.state is None      # built, and no cycle ran
+    assert "paused" in run.summary_md()
+    assert app.panel.ex_pause.label == "Resume" and not app.panel.ex_pause.disabled
+    app.explore_pause(False)
+    wait_for(lambda: run.state is not None, what="the first cycle after resuming")
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    assert not app.worker.errors, app.worker.errors
+
+
+def test_parameters_the_explore_camera_cannot_match_with_are_refused_and_the_edit_undone(app):
+    from pipeline.errors import InputError
+    assert app.worker.wait_idle(60)
+    before = app.tuning.params
+    assert before.stereo.num_disparities == 128
+    app.notes.clear()
+    # 0.2 x 640 = 128 px wide images: the 128 px search range does not fit them (every cycle would fail)
+    assert app.edit_param("explore", "camera_scale", 0.2) is False
+    assert app.tuning.params == before
+    assert app.notes and app.notes[-1][0] == "Parameter refused"
+    assert "stereo.num_disparities" in app.notes[-1][1] and "explore.camera_scale = 0.2" in app.notes[-1][1]
+    with pytest.raises(InputError, match="explore camera"):
+        app.load_params_bytes("small_cam.toml", b"[explore]\ncamera_scale = 0.2\n")
+    assert app.tuning.params == before
+    try:
+        assert app.edit_param("explore", "camera_scale", 0.5) is True          # 320 px: fits
+        assert app.edit_param("stereo", "num_disparities", 336) is False       # does not fit 320 px
+        assert app.tuning.params.stereo.num_disparities == 128
+        assert "explore camera" in app.notes[-1][1]
+    finally:
+        app.tuning.replace(before)
+    assert app.worker.wait_idle(60)
+
+
+def test_a_cycle_that_raises_ends_the_run_with_status_error_and_start_over_works(app):
+    from pipeline.params import Params
+    before = app.tuning.params
+    # parameters that got past the app's checks (as a --config given at start): every stereo cycle raises
+    app.tuning.replace(Params().set("explore", "camera_scale", 0.2))
+    n_err = len(app.worker.errors)
+    try:
+        app.open_scenario("hidden_goal", 0, perception="stereo")
+        assert app.worker.wait_idle(60)
+        run = app.explore_run
+        app.notes.clear()
+        assert app.explore_goal(run.world.goal_xy)
+        wait_for(lambda: run.finished, what="the run to end")
+        assert app.worker.wait_idle(60)
+        ex = run.explorer
+        assert ex.status == "error" and not run.running and run.state is None
+        assert "stereo.num_disparities" in ex.reason and "\n" not in ex.reason
+        assert len(app.notes) == 1 and "stereo.num_disparities" in app.notes[0][1]      # one notification
+        assert len(app.worker.errors) == n_err + 1
+        md = app.panel.ex_md.content
+        assert "**error**" in md and ex.reason in md and "starting" not in md
+        assert app.panel.ex_pause.disabled and app.panel.ex_pause.label == "Pause"
+        app.explore_pause(False)                  # Resume (P) does nothing more: nothing to resume
+        assert app.worker.wait_idle(60)
+        assert ex.status == "error" and len(app.notes) == 1 and len(app.worker.errors) == n_err + 1
+        # Start over with parameters that fit: a new run that cycles
+        app.tuning.replace(Params().set("explore", "camera_scale", 0.5))
+        assert app.explore_goal(run.world.goal_xy, restart=True)
+        wait_for(lambda: run.state is not None, what="the new run's first cycle")
+        app.explore_pause(True)
+        assert app.worker.wait_idle(120)
+        assert run.explorer is not ex and run.explorer.status == "running" and not run.finished
+        assert "**paused**" in app.panel.ex_md.content and not app.panel.ex_pause.disabled
+        assert len(app.worker.errors) == n_err + 1
+    finally:
+        app.tuning.replace(before)
+        del app.worker.errors[n_err:]           # (the app is shared by this module's tests)
+
+
+def test_any_exception_in_a_cycle_ends_the_run_with_its_message(app):
+    app.open_scenario("hidden_goal", 0, perception="truth")
+    assert app.worker.wait_idle(60)
+    run = app.explore_run
+    assert app.explore_goal(run.world.goal_xy)
+    wait_for(lambda: run.state is not None and run.state.cycle >= 1, what="a cycle")
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    ex, c = run.explorer, run.state.cycle
+    n_err = len(app.worker.errors)
+
+    def broken_capture():
+        raise RuntimeError("renderer\nlost")
+    ex._capture = broken_capture
+    app.notes.clear()
+    app.explore_pause(False)
+    wait_for(lambda: run.finished, what="the run to end")
+    assert app.worker.wait_idle(60)
+    assert ex.status == "error" and ex.reason == f"cycle {c + 1} failed: RuntimeError: renderer lost"
+    assert run.state.cycle == c and not run.running                        # the last good state stays shown
+    assert len(app.notes) == 1 and len(app.worker.errors) == n_err + 1
+    assert "**error**" in app.panel.ex_md.content and ex.reason in app.panel.ex_md.content
+    assert app.panel.ex_pause.disabled
+    assert ex.summary()["status"] == "error"
+    # a new goal runs the rover on from where it stands (the failing capture is still there: it fails again)
+    assert app.explore_goal(run.world.goal_xy)
+    wait_for(lambda: run.finished, what="the retargeted run to end")
+    assert app.worker.wait_idle(60)
+    assert ex.legs[-1]["status"] == "error" and ex.status == "error" and len(app.notes) == 2
+    del ex._capture
+    assert app.explore_goal(run.world.goal_xy, restart=True)       # Start over
+    wait_for(lambda: run.explorer is not ex and run.state is not None, what="the new run's first cycle")
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    assert run.explorer.status == "running" and len(app.worker.errors) == n_err + 2
+    del app.worker.errors[n_err:]               # (the app is shared by this module's tests)
+
+
+def test_after_arriving_the_plan_that_led_there_is_shown_and_exported(app):
+    import json
+    from pipeline.errors import InputError
+    app.open_scenario("hidden_goal", 0, perception="truth")
+    assert app.worker.wait_idle(60)
+    run = app.explore_run
+    x0, y0, _ = run.world.start_pose
+    goal = (x0 + 1.0, y0)
+    assert app.explore_goal(goal)
+    wait_for(lambda: run.finished, what="the near goal reached")
+    assert app.worker.wait_idle(60)
+    assert run.explorer.status == "reached" and run.state.plan is None        # the arrival makes no plan
+    assert app.view.plan is not None and app.view.plan.status == "reached"
+    assert "path to the goal" in app.panel.plan_md.content
+    doc = json.loads(dict(app.export_bytes("plan"))["plan.json"])
+    assert doc["status"] == "reached" and doc["goal"][:2] == pytest.approx(list(goal))
+    # a new goal on the paused run: no plan for it yet, and the export says so (not the old goal's plan)
+    app.explore_pause(True)
+    assert app.explore_goal((x0, y0 + 0.5))
+    assert app.worker.wait_idle(60)
+    with pytest.raises(InputError, match=r"no plan yet.*Resume"):
+        app.export_bytes("plan")
+    app.explore_pause(False)
+    wait_for(lambda: not run.goal_unplanned, what="a cycle toward the new goal")
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    doc = json.loads(dict(app.export_bytes("plan"))["plan.json"])
+    assert doc["goal"][:2] == pytest.approx([x0, y0 + 0.5])
+    assert not app.worker.errors, app.worker.errors
+
+
+def test_the_status_line_and_the_panel_say_where_the_run_is(app):
+    from pipeline.params import Params
+    app.open_scenario("hidden_goal", 0, perception="truth")
+    assert app.worker.wait_idle(60)
+    run = app.explore_run
+    x0, y0, _ = run.world.start_pose
+    assert app.explore_goal((x0 + 1.0, y0))
+    wait_for(lambda: run.state is not None, what="a cycle")
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    assert "paused" in app.panel.status.content and "**paused**" in app.panel.ex_md.content
+    app.explore_pause(False)                    # at once, not only after the next cycle
+    assert "paused" not in app.panel.status.content and "running" in app.panel.status.content
+    wait_for(lambda: run.finished, what="the near goal reached")
+    assert app.worker.wait_idle(60)
+    assert run.explorer.status == "reached"
+    assert "reached" in app.panel.status.content and "**reached**" in app.panel.ex_md.content
+    assert run.explorer.reason in app.panel.ex_md.content and app.panel.ex_pause.disabled
+    # P after arriving: the next goal waits for Resume, and the panel says so
+    app.explore_pause(True)
+    assert "**reached**" in app.panel.ex_md.content and "a new goal waits" in app.panel.ex_md.content
+    assert app.panel.ex_pause.label == "Resume" and not app.panel.ex_pause.disabled
+    c = run.state.cycle
+    assert app.explore_goal((x0, y0 + 0.5))
+    assert app.worker.wait_idle(60)
+    assert run.paused and run.state.cycle == c and "paused" in app.panel.status.content
+    app.explore_pause(False)
+    # a budget used up: Start over with a two-cycle budget
+    before = app.tuning.params
+    app.tuning.replace(Params().set("explore", "max_cycles", 2))
+    try:
+        ex = run.explorer
+        assert app.explore_goal(run.world.goal_xy, restart=True)
+        wait_for(lambda: run.explorer is not ex and run.finished, what="the budget used up")
+        assert app.worker.wait_idle(60)
+    finally:
+        app.tuning.replace(before)
+    assert run.explorer.status == "budget"
+    assert "budget" in app.panel.status.content and "**budget**" in app.panel.ex_md.content
+    assert run.explorer.reason in app.panel.ex_md.content and app.panel.ex_pause.disabled
+    assert not app.worker.errors, app.worker.errors
