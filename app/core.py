@@ -330,16 +330,19 @@ class App:
         self.goal = (float(xy[0]), float(xy[1]))
         self.request_render()
 
-    def _check_fits(self, params) -> None:
-        """InputError when ``params`` cannot run on the open recording's images, or on the images of the
-        explore mode's simulated camera (``explore.camera_scale``): the stereo search range."""
+    def _check_fits(self, params, explore: bool | None = None) -> None:
+        """InputError when ``params`` cannot run on the open recording's images or, in explore mode (or
+        with ``explore``), on the images of its simulated camera (``explore.camera_scale``): the stereo
+        search range.  (A recording's wider images may take a range the explore camera cannot.)"""
         from pipeline.explore import explore_camera
         from pipeline.stereo import check_search_range
-        if self.recording is not None:
+        if self.recording is not None and self.mode != "explore":
             try:
                 check_search_range(params.stereo, self.recording.camera.width)
             except InputError as e:
                 raise InputError(e.source, e.field, f"{e.problem} (the images of {self.recording.root})") from None
+        if not (self.mode == "explore" if explore is None else explore):
+            return
         cam = explore_camera(params)
         try:
             check_search_range(params.stereo, cam.width)
@@ -504,6 +507,7 @@ class App:
         def job():
             from app.explore import ExploreRun
             try:
+                self._check_fits(self.tuning.params, explore=True)
                 run = ExploreRun(scenario, seed, self.tuning.params, perception=perception)
             except InputError as e:
                 self.notify("Cannot open the scenario", str(e), client)

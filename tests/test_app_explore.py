@@ -200,7 +200,8 @@ def test_a_pause_pressed_before_the_first_goal_is_applied_holds(app):
 
 def test_parameters_the_explore_camera_cannot_match_with_are_refused_and_the_edit_undone(app):
     from pipeline.errors import InputError
-    assert app.worker.wait_idle(60)
+    app.open_scenario("hidden_goal", 0, perception="truth")   # (the explore camera binds in explore mode only)
+    assert app.worker.wait_idle(60) and app.mode == "explore"
     before = app.tuning.params
     assert before.stereo.num_disparities == 128
     app.notes.clear()
@@ -225,12 +226,20 @@ def test_parameters_the_explore_camera_cannot_match_with_are_refused_and_the_edi
 def test_a_cycle_that_raises_ends_the_run_with_status_error_and_start_over_works(app):
     from pipeline.params import Params
     before = app.tuning.params
-    # parameters that got past the app's checks (as a --config given at start): every stereo cycle raises
-    app.tuning.replace(Params().set("explore", "camera_scale", 0.2))
     n_err = len(app.worker.errors)
+    bad = Params().set("explore", "camera_scale", 0.2)
     try:
+        # opening a world with parameters its camera cannot match with is refused ...
+        app.tuning.replace(bad)
+        app.notes.clear()
+        app.open_scenario("kerb", 0, perception="stereo")
+        assert app.worker.wait_idle(60)
+        assert app.notes and app.notes[-1][0] == "Cannot open the scenario" and "explore camera" in app.notes[-1][1]
+        # ... but parameters that got past the app's checks (set directly): every stereo cycle raises
+        app.tuning.replace(before)
         app.open_scenario("hidden_goal", 0, perception="stereo")
         assert app.worker.wait_idle(60)
+        app.tuning.replace(bad)
         run = app.explore_run
         app.notes.clear()
         assert app.explore_goal(run.world.goal_xy)
@@ -371,3 +380,21 @@ def test_the_status_line_and_the_panel_say_where_the_run_is(app):
     assert "budget" in app.panel.status.content and "**budget**" in app.panel.ex_md.content
     assert run.explorer.reason in app.panel.ex_md.content and app.panel.ex_pause.disabled
     assert not app.worker.errors, app.worker.errors
+
+
+def test_in_recording_mode_the_explore_camera_does_not_limit_the_search_range(app, tmp_path):
+    before = app.tuning.params
+    try:
+        app.load_recording(str(app.recording.root), block=True)
+        assert app.worker.wait_idle(60) and app.mode == "recording"
+        app.notes.clear()
+        # a 320 px explore camera, and a range its images cannot take but the recording's 640 px ones can
+        assert app.edit_param("explore", "camera_scale", 0.5) is True
+        assert app.edit_param("stereo", "num_disparities", 336) is True
+        assert app.worker.wait_idle(60)
+        app.open_scenario("kerb", 0, perception="truth")          # the world's camera cannot: refused
+        assert app.worker.wait_idle(60)
+        assert app.mode == "recording" and app.notes[-1][0] == "Cannot open the scenario"
+    finally:
+        app.tuning.replace(before)
+    assert app.worker.wait_idle(60)
