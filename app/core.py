@@ -364,8 +364,16 @@ class App:
         if not ok:
             self.notify("Parameter refused", msg, client, color="yellow")
             return False
+        self.panel.set_status(f"{section}.{key} = {getattr(getattr(self.tuning.params, section), key)!r}")
         self.request_render()
         return True
+
+    def reset_params(self) -> None:
+        """All parameters back to their defaults (the status line says so, replacing any refusal)."""
+        self.tuning.reset()
+        self.panel.sync_params()
+        self.panel.set_status("parameters reset to their defaults")
+        self.request_render()
 
     def _sync_perception(self, params) -> None:
         """Give the session the stereo/elevation parameters in force before it fuses anything.
@@ -763,6 +771,7 @@ class App:
         """Forget the inspected point (another recording or world: its cell means nothing there)."""
         self.inspect_xy = None
         self.panel.show_inspect(None)
+        self.scene.mark_inspect(None)
 
     def inspect(self, xy) -> str:
         """Markdown describing the map cell and chessboard cell under ``xy``."""

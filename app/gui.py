@@ -73,7 +73,7 @@ class Panel:
             self.frame = gui.add_slider("frame", 1, 2, 1, 1, hint="frame of the recording (map as it was then)")
             self.buttons = gui.add_button_group("playback", ("|◀", "◀", "play/pause", "▶", "▶|"),
                                                 hint="first, step back, play/pause, step forward, last "
-                                                     "(keys: H, J, K, L, E)")
+                                                     "(keys: H, J, K, L, G)")
             self.speed = gui.add_slider("speed (frames/s)", 1, 30, 1, 10)
             self.loop = gui.add_checkbox("loop", False)
             self.frame_info = gui.add_markdown("")
@@ -81,11 +81,12 @@ class Panel:
         self.buttons.on_click(self._on_buttons)
         self.speed.on_update(lambda ev: self.app.timeline.set_fps(float(self.speed.value)))
         self.loop.on_update(lambda ev: setattr(self.app.timeline, "loop", bool(self.loop.value)))
-        # J / K / L as in video players; no arrow or Home/End keys, which sliders use
+        # J / K / L as in video players, H / G first / last (vim's G); no arrow or Home/End keys, which sliders
+        # use, and none of W A S D Q E, which move viser's camera
         for label, key, fn in (("Play / pause", "K", self._toggle), ("Step back", "J", lambda: self._step(-1)),
                                ("Step forward", "L", lambda: self._step(1)),
                                ("First frame", "H", lambda: self._seek(0)),
-                               ("Last frame", "E", lambda: self._seek(10**9))):
+                               ("Last frame", "G", lambda: self._seek(10**9))):
             cmd = gui.add_command(label, hotkey=key)
             cmd.on_trigger(lambda ev, fn=fn: fn())
 
@@ -462,9 +463,7 @@ class Panel:
         self._refresh_param_md()
 
     def _on_reset(self, ev) -> None:
-        self.app.tuning.reset()
-        self.sync_params()
-        self.app.request_render()
+        self.app.reset_params()
 
     def _refresh_param_md(self) -> None:
         rows = []

@@ -536,6 +536,11 @@ class SceneView:
         self._sent["/bounds/ground"] = True
 
     def mark_inspect(self, xyz) -> None:
+        """The white marker of the inspected point (``None``: removed)."""
+        if xyz is None:
+            self._remove("/inspect/marker")
+            return
+        self._sent["/inspect/marker"] = True       # (so that :meth:`clear` removes it with the rest)
         self.scene.add_icosphere("/inspect/marker", radius=0.05, color=(255, 255, 255),
                                  position=self.to_display(xyz) + [0, 0, 0.05], cast_shadow=False)
 

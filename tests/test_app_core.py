@@ -173,6 +173,27 @@ def test_parameters_round_trip_through_toml(app):
     settle(app)
 
 
+def test_a_refusal_leaves_the_status_line_once_an_edit_or_a_reset_succeeds(app):
+    from app.core import App
+    from pipeline.params import Params
+    settle(app)
+    quiet = app.notify
+    app.notify = lambda *a, **k: App.notify(app, *a, **k)      # the real one: it sets the status line too
+    try:
+        assert not app.edit_param("planning", "robot_radius_m", 7.0)
+        assert "refused" in app.panel.status.content
+        assert app.edit_param("planning", "robot_radius_m", 0.3)
+        assert "refused" not in app.panel.status.content and "robot_radius_m = 0.3" in app.panel.status.content
+        assert not app.edit_param("planning", "robot_radius_m", 7.0)
+        app.reset_params()
+        assert app.panel.status.content == "parameters reset to their defaults"
+        assert app.tuning.params.planning.robot_radius_m == Params().planning.robot_radius_m
+    finally:
+        app.notify = quiet
+        app.tuning.reset()
+        settle(app)
+
+
 def test_scrubbing_back_shows_the_map_as_it_was(app):
     """Tiles known only in later frames leave the scene when the timeline goes back."""
     app.set_frame(app.session.n_frames - 1)
@@ -415,6 +436,7 @@ def test_the_inspected_cell_is_described_again_after_an_edit(app):
     app._on_click(_Ray(x, y), force_inspect=True)
     before = app.panel.inspect_md.content
     assert "h_max 0.100 m" in before
+    assert app.server.scene.get_handle_by_name("/inspect/marker") is not None
     assert app.edit_param("terrain", "h_max_m", 0.3)
     settle(app)
     after = app.panel.inspect_md.content
@@ -424,8 +446,9 @@ def test_the_inspected_cell_is_described_again_after_an_edit(app):
     app.request_render()
     settle(app)
     assert "h_max 0.100 m" in app.panel.inspect_md.content
-    app._clear_inspect()
+    app._clear_inspect()       # (as another recording or world does)
     assert app.inspect_xy is None and "Shift+click" in app.panel.inspect_md.content
+    assert app.server.scene.get_handle_by_name("/inspect/marker") is None      # the marker went with it
 
 
 def test_the_progress_bar_ends_when_a_render_fused_the_last_frames(tmp_path):
