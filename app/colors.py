@@ -29,7 +29,7 @@ PATH_RGB = {"reached": (0, 230, 255), "auxiliary": (255, 120, 220), "no_path": (
 GOAL_RGB = (255, 40, 40)
 AUX_RGB = (255, 120, 220)
 ROBOT_RGB = (20, 120, 255)
-TRAJ_RGB = (20, 200, 255)
+TRAJ_RGB = (30, 80, 230)       # deep blue, the robot's: apart from the planned path's cyan
 BOUNDS_RGB = (120, 120, 120)
 
 
@@ -90,6 +90,16 @@ def height_legend_html(zmin: float, zmax: float) -> str:
             f'<span style="display:inline-block;width:55%;height:0.8em;vertical-align:middle;'
             f'background:linear-gradient(to right, {stops})"></span> '
             f"≤ {zmin:+.2f} … ≥ {zmax:+.2f} m</div>")
+
+
+def scene_legend_html() -> str:
+    """HTML legend of the plan and robot colours (two columns)."""
+    items = [(ROBOT_RGB, "robot"), (TRAJ_RGB, "driven trajectory"), (PATH_RGB["reached"], "path to the goal"),
+             (PATH_RGB["auxiliary"], "path to the auxiliary point"), (VIA_RGB, "via-points"),
+             (GOAL_RGB, "goal flag"), (AUX_RGB, "auxiliary point flag"), (CELL_OUTLINE_RGB, "convex cells"),
+             (GRAPH_RGB, "cell graph"), ((255, 255, 255), "inspected point (Shift+click)")]
+    cells = "".join(f'<div style="width:50%">{_swatch(rgb)}{name}</div>' for rgb, name in items)
+    return f'<div style="font-size:0.8em;display:flex;flex-wrap:wrap">{cells}</div>'
 
 
 def occupancy_legend_html() -> str:

@@ -533,6 +533,7 @@ class App:
             self.scene.set_origin((0.0, 0.0))     # simulated worlds lie at the world origin
             self._clear_inspect()
             self.scene.draw_bounds(run.extent)
+            self.scene.draw_robot_pose(run.world.start_pose)     # where the rover will start
             self._set_camera_over(run.world.start_pose[:2], run.world.goal_xy)
             self.panel.progress.visible = False
             self.panel.set_status(f"world **{scenario}** (seed {seed}): click a goal anywhere on the grid")

@@ -99,6 +99,12 @@ class Panel:
             self.rec_info = gui.add_markdown("")
             self.rec_dropdown.on_update(self._on_rec_dropdown)
             self.rec_open.on_click(lambda ev: self.app.load_recording(self.rec_path.value, client=ev.client))
+            # the legend above the (long) layer list, so that it shows without scrolling
+            with gui.add_folder("Legend"):
+                self.legend_height = gui.add_html(colors.height_legend_html(0.0, 1.0))
+                self.legend_class = gui.add_html(colors.class_legend_html())
+                self.legend_occ = gui.add_html(colors.occupancy_legend_html())
+                self.legend_scene = gui.add_html(colors.scene_legend_html())
             with gui.add_folder("Layers"):
                 self.layer_boxes = {}
                 for name in LAYERS:
@@ -116,10 +122,6 @@ class Panel:
                 self.occ_infl = gui.add_checkbox("occupancy: inflated", True)
                 self.occ_raw.on_update(self._on_occ)
                 self.occ_infl.on_update(self._on_occ)
-            with gui.add_folder("Legend"):
-                self.legend_height = gui.add_html(colors.height_legend_html(0.0, 1.0))
-                self.legend_class = gui.add_html(colors.class_legend_html())
-                self.legend_occ = gui.add_html(colors.occupancy_legend_html())
             with gui.add_folder("Camera"):
                 blank = np.zeros((60, 80, 3), np.uint8)
                 self.img_left = gui.add_image(blank, label="left image", format="jpeg", jpeg_quality=80)

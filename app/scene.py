@@ -406,6 +406,12 @@ class SceneView:
             self._remove("/auxiliary/marker")
             self._remove("/auxiliary/pole")
 
+    def draw_robot_pose(self, pose) -> None:
+        """The robot alone at ``pose`` (x, y, yaw) on the ground (a world opened, nothing known yet)."""
+        from types import SimpleNamespace
+        self._draw_robot(SimpleNamespace(pose=tuple(pose), emap=None, T_world_camera=None, camera=None,
+                                         trajectory=None))
+
     def _draw_robot(self, v: FrameView) -> None:
         if v.pose is not None:
             x, y, yaw = v.pose

@@ -49,6 +49,10 @@ def test_scenario_goal_click_cycles_pause_resume_replay(app, tmp_path):
     run = app.explore_run
     x0, x1, y0, y1 = run.extent
     assert "/bounds/outline" in app.scene._sent
+    # the rover stands at the world's start before any goal (a user sees where it will start from)
+    body = app.server.scene.get_handle_by_name("/robot/body")
+    assert body is not None
+    np.testing.assert_allclose(np.asarray(body.position)[:2], run.world.start_pose[:2], atol=1e-6)
     # the timeline is the recording's: disabled while exploring, its keys do nothing
     assert app.panel.frame.disabled and not app.panel.buttons.visible
     app.panel._toggle()

@@ -230,3 +230,13 @@ def test_hillshade_darkens_slopes_facing_away_from_the_light():
     assert 100 < out[0, 0] < 200 and (out[:, 3] == 200).all()      # alpha untouched
     lin = layers.hillshade(rgba, n[2:], ambient=0.5, linear=True)   # sRGB 200 -> linear ~148
     assert abs(int(lin[0, 0]) - 148) <= 1
+
+
+def test_the_scene_legend_shows_each_plan_and_robot_colour_once_and_path_and_trajectory_differ():
+    html = colors.scene_legend_html()
+    for rgb in (colors.ROBOT_RGB, colors.TRAJ_RGB, colors.PATH_RGB["reached"], colors.PATH_RGB["auxiliary"],
+                colors.VIA_RGB, colors.GOAL_RGB, colors.GRAPH_RGB):
+        assert f"rgb({rgb[0]},{rgb[1]},{rgb[2]})" in html
+    # the driven trajectory and the planned path must not look alike (they were 20 RGB units apart)
+    d = np.abs(np.subtract(colors.TRAJ_RGB, colors.PATH_RGB["reached"])).sum()
+    assert d >= 150
