@@ -77,7 +77,8 @@ is never measured before the first move.  The convention chosen here:
 
 1. *Footprint known*: every pose the rover has occupied is passed to
    ``build_occupancy`` as ``visited_xy`` (its footprint is known traversable,
-   ``planning.footprint_known``).
+   ``planning.footprint_known``), and its control steps as ``trail_xy`` (the
+   ground swept between them too, so the way back along the trail is open).
 2. *Start apron*: at a cold start the strip straight ahead of the start pose,
    up to ``explore.start_apron_m`` (default 0.6 m, the blind zone plus a
    margin) and 2 (robot_radius + 0.1) m wide, is declared traversable too, by
@@ -883,7 +884,8 @@ class Explorer:
         cb = build_chessboard(emap, p.terrain)
         ms["terrain"] = _ms(t0)
         t0 = time.perf_counter()
-        occ = build_occupancy(cb, p, robot_xy=self.pose[:2], visited_xy=self._visited_xy())
+        occ = build_occupancy(cb, p, robot_xy=self.pose[:2], visited_xy=self._visited_xy(),
+                              trail_xy=np.asarray(self.traj, dtype=np.float64)[:, 1:4])
         occ = self._with_margin(occ)
         ms["occupancy"] = _ms(t0)
         t0 = time.perf_counter()
