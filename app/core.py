@@ -332,11 +332,11 @@ class App:
 
     def _check_fits(self, params, explore: bool | None = None) -> None:
         """InputError when ``params`` cannot run on the open recording's images or, in explore mode (or
-        with ``explore``), on the images of its simulated camera (``explore.camera_scale``): the stereo
-        search range.  (A recording's wider images may take a range the explore camera cannot.)"""
+        with ``explore``), on the images of its simulated camera (``explore.camera_scale``) too: the
+        stereo search range.  (A recording's wider images may take a range the explore camera cannot.)"""
         from pipeline.explore import explore_camera
         from pipeline.stereo import check_search_range
-        if self.recording is not None and self.mode != "explore":
+        if self.recording is not None:     # (also while exploring: the recording is shown again after)
             try:
                 check_search_range(params.stereo, self.recording.camera.width)
             except InputError as e:
@@ -582,6 +582,7 @@ class App:
             self.scene.clear()
             self._clear_inspect()
             self.scene.draw_bounds(run.extent)
+            self.scene.draw_robot_pose(run.world.start_pose)     # (until the first cycle draws it; a paused run)
             self._show_explore(None, run)
         else:
             self._render_explore()          # the goal moves at once; the old path stays until the new plan
@@ -661,6 +662,7 @@ class App:
             self.notify("Nothing to replay", "start a run first (click a goal)", client, color="yellow")
             return
         run.pause()
+        self._show_explore(self.view, run)     # (the panel says so: if the write fails, the run stays paused)
 
         def job():
             # one folder per saved run (a second run of the same world must not overwrite the first)
@@ -825,7 +827,7 @@ class App:
             elif what == "plan":
                 run = self.explore_run if self.mode == "explore" else None
                 ex = run.explorer if run is not None else None
-                if ex is not None and run.goal_unplanned:
+                if ex is not None and run.goal_unplanned and ex.status == "running":
                     raise InputError("export", "plan", f"the goal ({run.goal[0]:.2f}, {run.goal[1]:.2f}) has no "
                                      "plan yet: the run plans for it at its next cycle"
                                      + (" (press Resume)" if run.paused else ""))

@@ -122,6 +122,7 @@ class ExploreRun:
             self.explorer.retarget(g)
             self.goal = g
             self.goal_unplanned = True
+            self.last_plan = None       # the old goal's plan must not stand in for the new one's
             self._gen = self.explorer.step()
 
     def pause(self) -> None:

@@ -35,5 +35,6 @@ def main(what: list[str] | None = None, quick: bool = False, out: str | None = N
         results[n] = mod.run(quick=quick)
     if out:
         with writing(out):
+            Path(out).parent.mkdir(parents=True, exist_ok=True)
             Path(out).write_text(json.dumps(results, indent=1, default=float))
     return 0

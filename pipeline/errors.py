@@ -76,8 +76,13 @@ def check_outputs(folder: str | Path, files=(), folders=()) -> None:
     written into it: no permission to write there, a folder where a file goes or a file where a folder goes
     (failures while writing are :func:`writing`'s)."""
     folder = Path(folder)
-    if folder.is_dir() and not os.access(folder, os.W_OK | os.X_OK):
-        raise InputError(folder, None, "cannot write into this folder: permission denied")
+    base = folder                    # the folder, or the nearest of its parents that exists (made into)
+    while not base.exists() and base != base.parent:
+        base = base.parent
+    if base.exists() and not base.is_dir():
+        raise InputError(base, None, "cannot write: a file of that name is in the way (a folder goes there)")
+    if base.is_dir() and not os.access(base, os.W_OK | os.X_OK):
+        raise InputError(base, None, "cannot write into this folder: permission denied")
     for name in files:
         if (folder / name).is_dir():
             raise InputError(folder / name, None, "cannot write: a folder of that name is in the way")

@@ -782,6 +782,7 @@ class Explorer:
             self._finish("retargeted", f"a new goal was set {d:.2f} m before this one")
         leg = self.summary()
         del leg["legs"]
+        leg["status"] = leg.pop("ended_by")     # a leg (an extra) keeps how it ended: retargeted, error, ...
         self.legs.append(leg)
         self.goal = g
         self.status = "running"
@@ -1656,8 +1657,11 @@ class Explorer:
         dist = self.distance_m - L["distance_m"]
         cms = self.cycle_ms[L["cycle_ms"]:]
         cycles = self.cycle - L["cycle"]
-        return {"status": self.status if self.status != "running" else "budget",
+        # the contract's statuses: a run stopped before its end (still running, or a cycle that raised) is
+        # "budget", the reason saying why; "error" stays in the extra key "ended_by"
+        return {"status": self.status if self.status in ("reached", "no_path", "budget") else "budget",
                 "reason": self.reason or "stopped before the end",
+                "ended_by": self.status,
                 "collisions": int(self.collisions - L["collisions"]),
                 "distance_m": round(float(dist), 4),
                 "shortest_m": round(float(sp), 4) if math.isfinite(sp) else None,

@@ -433,7 +433,8 @@ def trail_points(poses: np.ndarray, resolution_m: float) -> tuple[np.ndarray, np
     L = np.hypot(d[:, 0], d[:, 1])
     phi = np.arctan2(d[:, 1], d[:, 0])
     sin_max = np.maximum(np.abs(np.sin(poses[:-1, 2] - phi)), np.abs(np.sin(poses[1:, 2] - phi)))
-    straight = (0.3 * L * sin_max <= TRAIL_MAX_DEVIATION_M) & (np.abs(np.cos(poses[:-1, 2] - phi)) >= 0.7)
+    cos_min = np.minimum(np.abs(np.cos(poses[:-1, 2] - phi)), np.abs(np.cos(poses[1:, 2] - phi)))
+    straight = (0.3 * L * sin_max <= TRAIL_MAX_DEVIATION_M) & (cos_min >= 0.7)     # (within ~45 deg)
     seg = np.flatnonzero((L <= TRAIL_MAX_GAP_M) & (straight | (L <= resolution_m)))
     if len(seg) == 0:
         return np.zeros((0, 2)), np.zeros(0, np.int64)

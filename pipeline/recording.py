@@ -431,7 +431,14 @@ def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, 
         with writing(out / sub, "create the folder"):
             (out / sub).mkdir(parents=True, exist_ok=True)
     doc_frames = []
+    T_prev = None
     for k, (t, left, right, T_wb) in enumerate(frames):
+        # the reader's pose limits, so that nothing writes a recording it then refuses
+        T_wb = np.asarray(T_wb, dtype=np.float64)
+        check_coordinates(T_wb[:3, 3], out / "recording.json", f"frames[{k}].T_world_body translation")
+        if T_prev is not None:
+            _check_step(T_prev, T_wb, out / "recording.json", k)
+        T_prev = T_wb
         names = {}
         for side, img in (("left", left), ("right", right)):
             rel = f"{side}/{k:06d}.png"

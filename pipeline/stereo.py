@@ -964,7 +964,9 @@ def disparity_files(left_path, right_path, out_path, *, params: Params, max_disp
                                                 f"disparity; choose another file")
     try:
         _search_range(params.stereo, max_disparity, left.shape[1])
-    except InputError as e:     # (the range is the option's, the width the image's: name both)
+    except InputError as e:     # a range that does not fit: the range is the option's, the width the image's
+        if "does not fit" not in e.problem:
+            raise
         raise InputError(left_path, e.source, e.problem) from None
     res = compute_disparity(left, right, params.stereo, max_disparity=max_disparity)
     try:

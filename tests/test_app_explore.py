@@ -297,7 +297,7 @@ def test_any_exception_in_a_cycle_ends_the_run_with_its_message(app):
     assert len(app.notes) == 1 and len(app.worker.errors) == n_err + 1
     assert "**error**" in app.panel.ex_md.content and ex.reason in app.panel.ex_md.content
     assert app.panel.ex_pause.disabled
-    assert ex.summary()["status"] == "error"
+    assert ex.summary()["status"] == "budget" and ex.summary()["ended_by"] == "error"   # (the contract's statuses)
     # a new goal runs the rover on from where it stands (the failing capture is still there: it fails again)
     assert app.explore_goal(run.world.goal_xy)
     wait_for(lambda: run.finished, what="the retargeted run to end")

@@ -216,7 +216,7 @@ def test_timeline_hotkeys(app, page):
     page.keyboard.press("l")                                  # step forward
     wait_for(lambda: app.timeline.frame == 1, what="L: step forward")
     page.keyboard.press("g")                                  # last frame
-    wait_for(lambda: app.timeline.frame == app.session.n_frames - 1, what="E: last frame")
+    wait_for(lambda: app.timeline.frame == app.session.n_frames - 1, what="G: last frame")
     page.keyboard.press("j")                                  # step back
     wait_for(lambda: app.timeline.frame == app.session.n_frames - 2, what="J: step back")
     page.keyboard.press("k")                                  # play / pause

@@ -156,6 +156,10 @@ def test_make_recording_and_explore_refuse_outputs_in_the_way(tmp_path):
     _one_line_2(_run("explore", "field", "--goal", "1", "0", "--out", str(ex), "--quiet"),
                 str(ex / "summary.json"), "cannot write")
     assert not (ex / "recording").exists()          # refused before the run
+    f = tmp_path / "a_file"
+    f.write_text("")                                # --out under a file: refused before the run too
+    _one_line_2(_run("explore", "field", "--goal", "1", "0", "--out", str(f / "sub"), "--quiet"),
+                str(f), "cannot")
 
 
 def test_a_write_that_fails_is_an_input_error_naming_the_file(tmp_path):

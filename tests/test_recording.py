@@ -200,3 +200,15 @@ def test_the_writer_refuses_a_goal_it_could_not_read_back(tmp_path, goal):
         write_recording(tmp_path / "r", camera=CameraModel(64, 48, 50.0, 50.0, 31.5, 23.5, 0.1),
                         T_body_camera=np.eye(4), frames=[], goal_xy=goal)
     assert not (tmp_path / "r").exists()
+
+
+def test_the_writer_refuses_poses_the_reader_would_refuse(tmp_path):
+    """An import of a drive with a 150 m gap between two frames wrote a recording validate then refused."""
+    from pipeline.recording import write_recording
+    from pipeline.types import CameraModel
+    img = np.zeros((48, 64), np.uint8)
+    T1 = np.eye(4)
+    T1[0, 3] = 150.0
+    with pytest.raises(InputError, match=r"frames\[1\]\.T_world_body.*150"):
+        write_recording(tmp_path / "r", camera=CameraModel(64, 48, 50.0, 50.0, 31.5, 23.5, 0.1),
+                        T_body_camera=np.eye(4), frames=[(0.0, img, img, np.eye(4)), (1.0, img, img, T1)])
