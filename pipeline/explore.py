@@ -77,8 +77,9 @@ is never measured before the first move.  The convention chosen here:
 
 1. *Footprint known*: every pose the rover has occupied is passed to
    ``build_occupancy`` as ``visited_xy`` (its footprint is known traversable,
-   ``planning.footprint_known``), and its control steps as ``trail_xy`` (the
-   ground swept between them too, so the way back along the trail is open).
+   ``planning.footprint_known``).  Not its driven trail (``trail_xy``, which
+   recordings use): kept free through the safety margin, the open way back
+   made the rover drive the benchmark worlds less directly.
 2. *Start apron*: at a cold start the strip straight ahead of the start pose,
    up to ``explore.start_apron_m`` (default 0.6 m, the blind zone plus a
    margin) and 2 (robot_radius + 0.1) m wide, is declared traversable too, by
@@ -885,8 +886,9 @@ class Explorer:
         cb = build_chessboard(emap, p.terrain)
         ms["terrain"] = _ms(t0)
         t0 = time.perf_counter()
-        occ = build_occupancy(cb, p, robot_xy=self.pose[:2], visited_xy=self._visited_xy(),
-                              trail_xy=np.asarray(self.traj, dtype=np.float64)[:, 1:4])
+        # (no trail_xy: with the driven trail kept free through the safety margin the 20 benchmark worlds
+        # were driven less directly, mean 1.033 / max 1.235 x the shortest against 1.021 / 1.113)
+        occ = build_occupancy(cb, p, robot_xy=self.pose[:2], visited_xy=self._visited_xy())
         occ = self._with_margin(occ)
         ms["occupancy"] = _ms(t0)
         t0 = time.perf_counter()
