@@ -96,12 +96,35 @@ def test_scenario_goal_click_cycles_pause_resume_replay(app, tmp_path):
     assert not app.worker.errors, app.worker.errors
 
 
-def test_a_new_goal_mid_run_keeps_the_map_and_start_over_does_not(app):
+def running(app, cycles: int):
+    """The hidden_goal world's run (ground-truth perception) toward its goal, after ``cycles`` cycles."""
     app.open_scenario("hidden_goal", 0, perception="truth")
     assert app.worker.wait_idle(60)
     run = app.explore_run
     assert app.explore_goal(run.world.goal_xy)
-    wait_for(lambda: run.state is not None and run.state.cycle >= 3, what="three cycles")
+    wait_for(lambda: run.state is not None and run.state.cycle >= cycles, what=f"{cycles} cycle(s)")
+    return run
+
+
+def paused_after(app, cycles: int):
+    """:func:`running`, then paused with no job left."""
+    run = running(app, cycles)
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    return run
+
+
+def resume_for_a_cycle(app, run):
+    """Resume ``run`` until it has a state, pause it again; no worker error on the way."""
+    app.explore_pause(False)
+    wait_for(lambda: run.state is not None, what="a cycle after resuming")
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    assert not app.worker.errors, app.worker.errors
+
+
+def test_a_new_goal_mid_run_keeps_the_map_and_start_over_does_not(app):
+    run = running(app, 3)
     ex = run.explorer
     n0 = len(ex.captures)
     x, y = run.state.pose[:2]
@@ -135,13 +158,7 @@ def test_a_new_goal_mid_run_keeps_the_map_and_start_over_does_not(app):
 
 
 def test_a_goal_clicked_on_a_paused_run_is_applied_and_the_run_stays_paused(app):
-    app.open_scenario("hidden_goal", 0, perception="truth")
-    assert app.worker.wait_idle(60)
-    run = app.explore_run
-    assert app.explore_goal(run.world.goal_xy)
-    wait_for(lambda: run.state is not None and run.state.cycle >= 2, what="two cycles")
-    app.explore_pause(True)
-    assert app.worker.wait_idle(120)
+    run = paused_after(app, 2)
     ex, c = run.explorer, run.state.cycle
     x, y = run.state.pose[:2]
     new_goal = (x + 1.0, y)
@@ -176,11 +193,7 @@ def test_a_goal_clicked_on_a_paused_run_is_applied_and_the_run_stays_paused(app)
     assert app.worker.wait_idle(60)
     assert run.explorer is not ex and run.state is None and run.paused
     assert "paused" in run.summary_md() and "before the first cycle" in run.summary_md()
-    app.explore_pause(False)
-    wait_for(lambda: run.state is not None, what="the new run's first cycle")
-    app.explore_pause(True)
-    assert app.worker.wait_idle(120)
-    assert not app.worker.errors, app.worker.errors
+    resume_for_a_cycle(app, run)
 
 
 def test_a_pause_pressed_before_the_first_goal_is_applied_holds(app):
@@ -195,11 +208,7 @@ def test_a_pause_pressed_before_the_first_goal_is_applied_holds(app):
     assert run.explorer is not None and run.paused and run.state is None      # built, and no cycle ran
     assert "paused" in run.summary_md()
     assert app.panel.ex_pause.label == "Resume" and not app.panel.ex_pause.disabled
-    app.explore_pause(False)
-    wait_for(lambda: run.state is not None, what="the first cycle after resuming")
-    app.explore_pause(True)
-    assert app.worker.wait_idle(120)
-    assert not app.worker.errors, app.worker.errors
+    resume_for_a_cycle(app, run)
 
 
 def test_parameters_the_explore_camera_cannot_match_with_are_refused_and_the_edit_undone(app):
@@ -275,13 +284,7 @@ def test_a_cycle_that_raises_ends_the_run_with_status_error_and_start_over_works
 
 
 def test_any_exception_in_a_cycle_ends_the_run_with_its_message(app):
-    app.open_scenario("hidden_goal", 0, perception="truth")
-    assert app.worker.wait_idle(60)
-    run = app.explore_run
-    assert app.explore_goal(run.world.goal_xy)
-    wait_for(lambda: run.state is not None and run.state.cycle >= 1, what="a cycle")
-    app.explore_pause(True)
-    assert app.worker.wait_idle(120)
+    run = paused_after(app, 1)
     ex, c = run.explorer, run.state.cycle
     n_err = len(app.worker.errors)
 
