@@ -198,7 +198,6 @@ class ExploreRun:
             return None
         return np.asarray(st.trajectory, dtype=np.float64)[:, 1:3]
 
-
     def status_line(self) -> str | None:
         """The app's status line for where the run is (None before a goal)."""
         if self.explorer is None:

@@ -406,26 +406,23 @@ class SceneView:
             self._remove("/auxiliary/marker")
             self._remove("/auxiliary/pole")
 
-    def draw_robot_pose(self, pose) -> None:
-        """The robot alone at ``pose`` (x, y, yaw) on the ground (a world opened, nothing known yet)."""
-        from types import SimpleNamespace
-        self._draw_robot(SimpleNamespace(pose=tuple(pose), emap=None, T_world_camera=None, camera=None,
-                                         trajectory=None))
+    def draw_robot_pose(self, pose, z: float = 0.0) -> None:
+        """The robot's body at ``pose`` (x, y, yaw), standing on ground at height ``z``."""
+        x, y, yaw = (float(v) for v in pose[:3])
+        if "/robot/body" not in self._sent:
+            self.scene.add_box("/robot/body", color=colors.ROBOT_RGB, dimensions=(0.5, 0.35, 0.2),
+                               position=(0, 0, 0.1), cast_shadow=False)
+            self.scene.add_frame("/robot/body/axes", axes_length=0.4, axes_radius=0.015)
+            self._sent["/robot/body"] = True
+        h = self.scene.get_handle_by_name("/robot/body")
+        h.position = tuple(self.to_display((x, y, float(z) + 0.1)))
+        h.wxyz = layers.yaw_wxyz(yaw)
 
     def _draw_robot(self, v: FrameView) -> None:
         if v.pose is not None:
-            x, y, yaw = v.pose
+            x, y, _ = v.pose
             z = layers.drape(v.emap, np.asarray([[x, y]]), 0.0, default_z=0.0)[0, 2] if v.emap is not None else 0.0
-            if not np.isfinite(z):
-                z = 0.0
-            if "/robot/body" not in self._sent:
-                self.scene.add_box("/robot/body", color=colors.ROBOT_RGB, dimensions=(0.5, 0.35, 0.2),
-                                   position=(0, 0, 0.1), cast_shadow=False)
-                self.scene.add_frame("/robot/body/axes", axes_length=0.4, axes_radius=0.015)
-                self._sent["/robot/body"] = True
-            h = self.scene.get_handle_by_name("/robot/body")
-            h.position = tuple(self.to_display((x, y, float(z) + 0.1)))
-            h.wxyz = layers.yaw_wxyz(yaw)
+            self.draw_robot_pose(v.pose, z if np.isfinite(z) else 0.0)
         if v.T_world_camera is not None and v.camera is not None:
             cam = v.camera
             fov = 2 * np.arctan2(cam.height / 2, cam.fy)

@@ -404,11 +404,6 @@ TRAIL_MAX_GAP_M = 1.0
 TRAIL_MAX_DEVIATION_M = 0.025
 
 
-def _as_poses(v) -> np.ndarray:
-    """Finite (x, y, yaw) rows of an (N, >=3) array (None or empty: none)."""
-    return _as_xy(v, 3)
-
-
 def trail_points(poses: np.ndarray, resolution_m: float) -> tuple[np.ndarray, np.ndarray]:
     """Points at most a quarter map cell apart along the joined segments of a driven trail.
 
@@ -600,7 +595,7 @@ def build_occupancy(cb: Chessboard, params: Params, *, robot_xy=None, visited_xy
         visited_fp = np.zeros((0, 2))
         t_pts, t_seg = np.zeros((0, 2)), np.zeros(0, np.int64)
     else:
-        t_pts, t_seg = trail_points(_as_poses(trail_xy), res_map)
+        t_pts, t_seg = trail_points(_as_xy(trail_xy, 3), res_map)
         # the body swept along the segments: disks half a cell apart (their scallops are < 2 mm deep)
         visited_fp = np.concatenate([visited, t_pts[::2], t_pts[-1:]])
 

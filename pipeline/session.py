@@ -406,9 +406,8 @@ class Session:
         cb = build_chessboard(emap, params.terrain)
         t["terrain_ms"] = _ms(t0)
         t0 = time.perf_counter()
-        x, y, _ = self.robot_pose(k)
-        occ = build_occupancy(cb, params, robot_xy=(x, y), visited_xy=self.trajectory(k),
-                              trail_xy=self.trajectory_poses(k))
+        poses = self.trajectory_poses(k)    # (x, y, yaw): the visited disks read x, y, the trail all three
+        occ = build_occupancy(cb, params, robot_xy=poses[-1, :2], visited_xy=poses, trail_xy=poses)
         t["occupancy_ms"] = _ms(t0)
         t0 = time.perf_counter()
         dec = decompose(~occ.occupied, occ.geometry)
