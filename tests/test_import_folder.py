@@ -336,3 +336,39 @@ def test_cli_refuses_a_goal_that_is_not_finite_or_beyond_the_earth(tmp_path, goa
     assert not (out / "recording.json").exists()
     import_source(src, out, FAST + ["--camera-height", "0.5", "--camera-pitch-deg", "20", "--goal", "-2e-3", "7"])
     assert open_recording(out).goal_xy == (-0.002, 7.0)
+
+
+@pytest.mark.parametrize("bits", [12, 16])
+def test_16_bit_images_are_scaled_by_the_bits_the_camera_uses(tmp_path, bits):
+    """A 12-bit camera's pixels stored in 16-bit PNGs (values 0-4095) keep their contrast: the top 8 of the
+    12 bits used, not of 16 (that would leave values 0-15); a true 16-bit stream drops its low byte."""
+    src = tmp_path / "lr"
+    for k in range(2):
+        left, right = _texture(k)
+        _write(src / "left" / f"{k}.png", left.astype(np.uint16) << (bits - 8))
+        _write(src / "right" / f"{k}.png", right.astype(np.uint16) << (bits - 8))
+    (src / "calib.json").write_text(json.dumps({"fx": 50, "fy": 50, "cx": 31.5, "cy": 23.5, "baseline_m": 0.1}))
+    rep = import_source(src, tmp_path / "r", FAST + ["--static", "--camera-height", "0.5",
+                                                     "--camera-pitch-deg", "20"])
+    rec = open_recording(tmp_path / "r")
+    for k, fr in enumerate(rec.frames):
+        left, right = fr.load_pair()
+        np.testing.assert_array_equal(left, _texture(k)[0])
+        np.testing.assert_array_equal(right, _texture(k)[1])
+    assert any(f"using {bits} bits" in n for n in rep.notes)
+
+
+def test_16_bit_stream_keeps_one_scale_once_its_range_is_seen():
+    from pipeline.importers.core import SignificantBits
+    notes = []
+    sb = SignificantBits(notes.append, [])
+    dark = np.full((4, 4), 200, np.uint16)     # a dark first frame of a 12-bit camera fits in 8 bits
+    a, b = sb.to_8bit(dark, dark)
+    assert a.dtype == np.uint8 and a.max() == 200 and not notes
+    bright = np.full((4, 4), 4000, np.uint16)
+    a, b = sb.to_8bit(bright, dark)            # both images of a pair get the same gain
+    assert (a.max(), b.max()) == (4000 >> 4, 200 >> 4) and len(notes) == 1
+    a, _ = sb.to_8bit(dark, dark)              # and later frames keep it
+    assert a.max() == 200 >> 4
+    eight = np.full((4, 4), 9, np.uint8)
+    assert sb.to_8bit(eight, eight)[0] is eight

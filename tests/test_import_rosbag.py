@@ -395,3 +395,17 @@ def test_frames_follow_their_header_stamps_not_the_log_order(tmp_path):
         assert fr.t == pytest.approx(0.1 * k, abs=1e-6)
         np.testing.assert_allclose(fr.T_world_body, body_pose(T0 + 0.1 * k), atol=1e-6)
         np.testing.assert_array_equal(fr.load_pair()[0], _pair_images(k)[0])
+
+
+@pytest.mark.parametrize("big_endian", [0, 1])
+def test_mono16_messages_decode_to_their_16_bit_values(big_endian):
+    from types import SimpleNamespace
+
+    from pipeline.importers.rosbag import decode_image
+    v = (np.arange(12, dtype=np.uint16).reshape(3, 4) * 341)    # 0..3751: 12-bit data
+    data = v.astype(">u2" if big_endian else "<u2").tobytes()
+    msg = SimpleNamespace(data=np.frombuffer(data, np.uint8), encoding="mono16", height=3, width=4, step=8,
+                          is_bigendian=big_endian)
+    out = decode_image(msg, "sensor_msgs/msg/Image")
+    assert out.dtype == np.uint16
+    np.testing.assert_array_equal(out, v)

@@ -56,13 +56,12 @@ def _images(folder: Path) -> list[Path]:
 
 
 def read_image(path: Path) -> np.ndarray:
-    """An 8-bit grey (H, W) or RGB (H, W, 3) image; 16-bit images are scaled to 8 bits."""
+    """A grey (H, W) or RGB (H, W, 3) image, uint8 or uint16 (``core.convert`` scales 16-bit pairs to 8 bits
+    by the bits the stream actually uses)."""
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise InputError(path, None, "not a readable image (corrupt, truncated or not an image)")
-    if img.dtype == np.uint16:
-        img = (img >> 8).astype(np.uint8)
-    elif img.dtype != np.uint8:
+    if img.dtype not in (np.uint8, np.uint16):
         raise InputError(path, None, f"expected an 8- or 16-bit image, got {img.dtype}")
     if img.ndim == 3 and img.shape[2] == 4:
         img = img[:, :, :3]

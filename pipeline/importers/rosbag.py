@@ -145,7 +145,8 @@ _BAYER = {"bayer_rggb8": cv2.COLOR_BayerRG2RGB, "bayer_bggr8": cv2.COLOR_BayerBG
 
 
 def decode_image(msg, msgtype: str) -> np.ndarray:
-    """uint8 (H, W) grey or (H, W, 3) RGB pixels of an Image / CompressedImage message.
+    """uint8 (H, W) grey or (H, W, 3) RGB pixels of an Image / CompressedImage message (uint16 for 16-bit
+    data: ``core.convert`` scales 16-bit pairs to 8 bits by the bits the stream actually uses).
 
     Raises
     ------
@@ -159,8 +160,8 @@ def decode_image(msg, msgtype: str) -> np.ndarray:
         img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
         if img is None:
             raise ValueError(f"cannot decode the compressed data (format {msg.format!r})")
-        if img.dtype == np.uint16:
-            img = (img >> 8).astype(np.uint8)
+        if img.dtype not in (np.uint8, np.uint16):
+            raise ValueError(f"expected 8- or 16-bit pixels, got {img.dtype} (format {msg.format!r})")
         if img.ndim == 3 and img.shape[2] == 4:
             img = img[:, :, :3]
         if img.ndim == 3:
@@ -178,7 +179,7 @@ def decode_image(msg, msgtype: str) -> np.ndarray:
     if enc in ("mono16", "16uc1"):
         v = rows.reshape(h, w, 2).astype(np.uint16)
         v = (v[..., 0] << 8 | v[..., 1]) if msg.is_bigendian else (v[..., 1] << 8 | v[..., 0])
-        return (v >> 8).astype(np.uint8)
+        return v
     img = np.ascontiguousarray(rows.reshape(h, w, ch) if ch > 1 else rows)
     if enc in _BAYER:
         return cv2.cvtColor(img, _BAYER[enc])
