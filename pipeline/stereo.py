@@ -904,6 +904,27 @@ def disparity_to_points(disp: DisparityResult, camera: CameraModel, params: Ster
 
 
 # ------------------------------------------------------------------ files
+def pair_to_8bit(left: np.ndarray, right: np.ndarray, bits: int = 8) -> tuple[np.ndarray, np.ndarray, int]:
+    """A stereo pair as uint8, 16-bit images scaled by the bits they use.
+
+    Cameras store 10-, 12- or 14-bit pixels in 16-bit words (ROS ``mono16``, 16-bit PNG); keeping the
+    top 8 of 16 bits would leave a 12-bit image values 0-15, on which no matcher works.  The shift is
+    ``b - 8`` with ``b`` the larger of ``bits`` and the ``bit_length`` of the pair's largest 16-bit value,
+    applied to both images alike (a matcher needs the same gain in both).  8-bit images pass unchanged.
+
+    Returns
+    -------
+    (left, right, b)
+        uint8 images and the bits ``b`` used (pass it back as ``bits`` to keep one scale over a stream).
+    """
+    wide = [im for im in (left, right) if im.dtype == np.uint16]
+    if not wide:
+        return left, right, bits
+    b = max(8, int(bits), max(int(im.max()) for im in wide).bit_length())
+    out = tuple(np.right_shift(im, b - 8).astype(np.uint8) if im.dtype == np.uint16 else im for im in (left, right))
+    return out[0], out[1], b
+
+
 def _read_image(path: Path) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
@@ -911,8 +932,8 @@ def _read_image(path: Path) -> np.ndarray:
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise InputError(path, None, "cannot read image (not an image file, or damaged)")
-    if img.dtype != np.uint8:
-        raise InputError(path, None, f"expected an 8-bit image, got {img.dtype}")
+    if img.dtype not in (np.uint8, np.uint16):
+        raise InputError(path, None, f"expected an 8- or 16-bit image, got {img.dtype}")
     if img.ndim == 3 and img.shape[2] == 3:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
     elif img.ndim == 3 and img.shape[2] == 4:
@@ -930,7 +951,8 @@ def disparity_files(left_path, right_path, out_path, *, params: Params, max_disp
     Parameters
     ----------
     left_path, right_path : path-like
-        8-bit grey or colour images of the same size.
+        8- or 16-bit grey or colour images of the same size (a 16-bit pair is scaled to 8 bits by
+        :func:`pair_to_8bit`).
     out_path : path-like
         Output ``.npy`` file (its folder must exist).
     params : Params
@@ -951,8 +973,7 @@ def disparity_files(left_path, right_path, out_path, *, params: Params, max_disp
         an output that is one of the input images.
     """
     left_path, right_path, out_path = Path(left_path), Path(right_path), Path(out_path)
-    left = _read_image(left_path)
-    right = _read_image(right_path)
+    left, right, _ = pair_to_8bit(_read_image(left_path), _read_image(right_path))
     if left.shape[:2] != right.shape[:2]:
         raise InputError(right_path, None, f"size {right.shape[1]}x{right.shape[0]} differs from "
                          f"{left_path} ({left.shape[1]}x{left.shape[0]})")

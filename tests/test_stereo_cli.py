@@ -99,3 +99,13 @@ def test_a_search_range_wider_than_the_images_names_the_image(tmp_path):
     r = _cli(lp, rp, "--out", tmp_path / "d.npy", "--set", "stereo.num_disparities=128")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert str(lp) in r.stderr and "stereo.num_disparities" in r.stderr and "100 px wide" in r.stderr
+
+
+def test_a_12_bit_pair_in_16_bit_pngs_gives_the_disparity_of_its_8_bit_version(tmp_path):
+    lp, rp = _pair(tmp_path, d=8)
+    ref = disparity_files(lp, rp, tmp_path / "ref.npy", params=Params(), max_disparity=31)
+    for p in (lp, rp):     # the same pixels as a 12-bit camera stores them (values 0-4080)
+        cv2.imwrite(str(p), cv2.imread(str(p), cv2.IMREAD_UNCHANGED).astype(np.uint16) << 4)
+    assert cv2.imread(str(lp), cv2.IMREAD_UNCHANGED).dtype == np.uint16
+    out = disparity_files(lp, rp, tmp_path / "d.npy", params=Params(), max_disparity=31)
+    np.testing.assert_array_equal(np.load(out), np.load(ref))

@@ -133,14 +133,10 @@ class ImportReport:
 
 # ----------------------------------------------------------- validity
 class SignificantBits:
-    """Scales 16-bit image pairs to 8 bits by the bits the stream actually uses.
-
-    Cameras store 10-, 12- or 14-bit pixels in 16-bit words (ROS ``mono16``, 16-bit PNG); keeping the top
-    8 of 16 bits would leave a 12-bit image values 0-15, on which no matcher works.  The shift is set by
-    the largest value seen so far in the stream (``bit_length`` of it, at least 8), for both images of a
-    pair alike (a matcher needs the same gain in both), and only ever grows, so the frames of a recording
-    keep one scale once the stream's range is known.  Each change of scale is logged and noted.
-    """
+    """Scales a stream's 16-bit image pairs to 8 bits by the bits it actually uses
+    (:func:`pipeline.stereo.pair_to_8bit`, with the largest value seen so far: the scale only ever grows,
+    so the frames of a recording keep one once the stream's range is known).  Each change is logged and
+    noted."""
 
     def __init__(self, log: Callable[[str], None], notes: list[str]):
         self.bits = 8
@@ -148,19 +144,15 @@ class SignificantBits:
 
     def to_8bit(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The pair as uint8 (8-bit images pass unchanged)."""
-        wide = [im for im in (left, right) if im.dtype == np.uint16]
-        if not wide:
-            return left, right
-        bits = max(8, max(int(im.max()) for im in wide).bit_length())
+        from pipeline.stereo import pair_to_8bit
+        left, right, bits = pair_to_8bit(left, right, self.bits)
         if bits > self.bits:
             self.bits = bits
             note = (f"16-bit images using {bits} bits (values up to {2 ** bits - 1}): "
                     f"scaled to 8 bits by dropping the lowest {bits - 8}")
             self._log(note)
             self._notes.append(note)
-        shift = self.bits - 8
-        return tuple(np.right_shift(im, shift).astype(np.uint8) if im.dtype == np.uint16 else im
-                     for im in (left, right))
+        return left, right
 
 
 def check_pair_validity(disparity, min_fraction: float = MIN_VALID_FRACTION) -> tuple[float, str | None]:
