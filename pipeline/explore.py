@@ -235,7 +235,7 @@ def ground_truth_untraversable(height, geometry: GridGeometry, obstacle=None, *,
 
 
 def _world_untraversable(world, params: Params):
-    """GT untraversable mask of a World (see :func:`ground_truth_untraversable`).
+    """GT untraversable mask of a World and its parts (see :func:`ground_truth_untraversable`).
 
     Placed objects count with their exact outline (cells more than h_max above
     the bare ground); slope and step are measured on the bare ground
@@ -244,10 +244,9 @@ def _world_untraversable(world, params: Params):
     """
     t = params.terrain
     ground = getattr(world, "ground", None)
-    un, _ = ground_truth_untraversable(world.height, world.geometry, getattr(world, "obstacle", None),
-                                       h_max_m=t.h_max_m, max_slope_deg=t.max_slope_deg,
-                                       max_step_m=t.max_step_m, slope_window_m=t.cell_size_m, ground=ground)
-    return un
+    return ground_truth_untraversable(world.height, world.geometry, getattr(world, "obstacle", None),
+                                      h_max_m=t.h_max_m, max_slope_deg=t.max_slope_deg,
+                                      max_step_m=t.max_step_m, slope_window_m=t.cell_size_m, ground=ground)
 
 
 class GroundTruthSafety:
@@ -267,7 +266,7 @@ class GroundTruthSafety:
     def __init__(self, world, params: Params):
         self.geometry = world.geometry
         self.radius_m = float(params.planning.robot_radius_m)
-        self.untraversable = _world_untraversable(world, params)
+        self.untraversable, self.parts = _world_untraversable(world, params)
         self.clearance = ClearanceMap(self.untraversable, self.geometry, outside_blocked=True)
 
     def collides(self, xy) -> np.ndarray:
@@ -283,6 +282,17 @@ class GroundTruthSafety:
 
     def ground_z(self, world, xy) -> float:
         return float(world.height_at(np.asarray(xy, dtype=np.float64).reshape(1, 2))[0])
+
+    def why_untraversable(self, xy) -> str | None:
+        """What makes the ground-truth cell holding ``xy`` untraversable (``"a placed obstacle taller than
+        h_max"``, ...), or None when it is traversable (or off the grid).  For reports only: the rover never
+        sees the ground truth."""
+        i, j = (int(v) for v in self.geometry.world_to_index(np.asarray(xy, dtype=np.float64)[:2]))
+        if not bool(self.geometry.contains(i, j)) or not self.untraversable[i, j]:
+            return None
+        words = {"obstacle": "a placed obstacle taller than h_max", "slope": "ground steeper than max_slope",
+                 "step": "a step higher than max_step"}
+        return " and ".join(w for k, w in words.items() if self.parts[k][i, j])
 
 
 _OFFSETS_16 = [(0, 1), (1, 0), (1, 1), (1, -1), (1, 2), (2, 1), (1, -2), (2, -1)]
@@ -750,6 +760,7 @@ class Explorer:
         self._no_path_after_look = 0
         self._exhausted: list[tuple] = []  # points whose surrounding unknown space is out of sight
         self._enclosed_run = 0  # consecutive cycles the optimistic map showed the goal enclosed
+        self._goal_obstacle_run = 0  # consecutive cycles the map showed the goal's cell a measured obstacle
         self._look_xy = None  # where to look at the end of the current path (frontier targets)
         self._frontier_target = None
         self._frontier_look = None
@@ -1436,6 +1447,10 @@ class Explorer:
     def _decide(self, plan, prod) -> tuple[str, bool]:
         """Choose and carry out this cycle's action; returns (event, adopted)."""
         ep = self.params.explore
+        why = self._goal_on_obstacle(prod.occupancy, prod.emap)
+        if why:
+            self._finish("no_path", why)
+            return "no_path", False
         # a pending look-around turn always runs first (its capture is the next cycle)
         if plan.status == "no_path":
             return self._on_no_path(plan, prod)
@@ -1516,6 +1531,40 @@ class Explorer:
                      "point): it is unreachable from the explored free space")
         del ep
         return "no_path", adopted
+
+    def _goal_on_obstacle(self, occ, emap) -> str | None:
+        """Why the run must end because the goal lies on an obstacle the map sees, or None.
+
+        The goal's own map cell is a well-measured obstacle (raw-occupied, in a red chessboard
+        cell: an obstacle point or a too steep cell; not a connection-condition line, not a
+        step mark, not unknown or poorly measured, with a height in the elevation map ``emap``)
+        for ``explore.goal_obstacle_cycles`` cycles in a row.  Arrival means the centre within ``explore.goal_tolerance_m`` of the
+        goal; when that is less than ``planning.robot_radius_m`` the footprint of every arrival
+        pose covers the goal's point, so no arrival is collision-free.  The map alone decides
+        (the ground truth is never looked at).
+        """
+        ep = self.params.explore
+        r = self.params.planning.robot_radius_m
+        cc = getattr(occ, "cell_cls", None)
+        hit = False
+        if occ is not None and cc is not None and ep.goal_tolerance_m < r:
+            g = occ.geometry
+            i, j = (int(v) for v in g.world_to_index(np.asarray(self.goal, dtype=np.float64)))
+            red = _cells_on_map(occ, cc == TerrainClass.OBSTACLE_GOOD)
+            if red is not None and bool(g.contains(i, j)):
+                hit = bool(red[i, j] and occ.raw[i, j] and not occ.unknown[i, j])
+                ei, ej = (int(v) for v in emap.geometry.world_to_index(np.asarray(self.goal, dtype=np.float64)))
+                hit = hit and bool(emap.geometry.contains(ei, ej)) and bool(np.isfinite(emap.height[ei, ej]))
+                for layer in (occ.blocked, occ.steps, occ.footprint):
+                    if layer is not None and layer[i, j]:
+                        hit = False
+        self._goal_obstacle_run = self._goal_obstacle_run + 1 if hit else 0
+        if self._goal_obstacle_run < ep.goal_obstacle_cycles:
+            return None
+        return (f"the goal ({self.goal[0]:.2f}, {self.goal[1]:.2f}) lies on an obstacle the map sees: its map cell "
+                f"has been a well-measured obstacle for {self._goal_obstacle_run} cycles in a row "
+                f"({occ.explain_xy(self.goal)}), and any pose within the arrival tolerance of "
+                f"{ep.goal_tolerance_m:.2f} m would put the rover's footprint (radius {r:.2f} m) over it")
 
     def _goal_unseeable(self, occ) -> str | None:
         """Why the goal's surroundings cannot be measured from where the rover can go, or None.
@@ -1661,8 +1710,16 @@ class Explorer:
         cycles = self.cycle - L["cycle"]
         # the contract's statuses: a run stopped before its end (still running, or a cycle that raised) is
         # "budget", the reason saying why; "error" stays in the extra key "ended_by"
+        reason = self.reason or "stopped before the end"
+        gt_why = self.safety.why_untraversable(self.goal)
+        if gt_why and self.status != "reached":
+            # an evaluation note, like shortest_m: the rover never used the ground truth
+            reason = (f"{reason.rstrip('.')}. Ground truth (not known to the rover): the goal lies on {gt_why}, "
+                      "so no collision-free path to it exists"
+                      + (" (shortest_m is null)." if not math.isfinite(sp) else "."))
         return {"status": self.status if self.status in ("reached", "no_path", "budget") else "budget",
-                "reason": self.reason or "stopped before the end",
+                "reason": reason,
+                "goal_untraversable": bool(gt_why),
                 "ended_by": self.status,
                 "collisions": int(self.collisions - L["collisions"]),
                 "distance_m": round(float(dist), 4),

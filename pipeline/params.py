@@ -231,6 +231,10 @@ class ExploreParams:
                          "from a reachable goal, beside a poorly measured patch of flat ground; the field seed 0 goal it was "
                          "made for ends no_path only with comfort_m = 0)",
                          min=0, max=100)
+    goal_obstacle_cycles: int = _f(3, "consecutive cycles the map must show the goal's own map cell as a "
+                                   "well-measured obstacle (an obstacle point or a steep cell of a red chessboard "
+                                   "cell) before the run ends no_path: with goal_tolerance_m below robot_radius_m "
+                                   "every arrival pose's footprint would cover it", min=1, max=1000)
     enclosed_cycles: int = _f(3, "consecutive cycles the optimistic map (unknown counted free) must show the "
                               "goal enclosed by well-measured obstacles before that overrules the planner's "
                               "auxiliary point with no_path", min=1, max=1000)

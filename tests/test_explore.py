@@ -76,6 +76,48 @@ def test_enclosed_goal_ends_no_path_with_a_reason(wall_h):
     assert s["shortest_m"] is None  # the ground truth agrees: no path exists
 
 
+def _box_world(box=(2.0, 0.0), half=0.12, h=0.3) -> World:
+    """Gentle rough ground with one 0.24 m box, 0.3 m tall, straddling four chessboard cells; the goal on it."""
+    w = _enclosed_world(wall_h=0.0)
+    x, y = w.geometry.cell_centers()
+    top = (np.abs(x - box[0]) <= half) & (np.abs(y - box[1]) <= half)
+    return World(geometry=w.geometry, height=w.ground + h * top, obstacle=top, scenario="box", seed=0,
+                 start_pose=(0.0, 0.0, 0.0), goal_xy=(box[0] + 0.05, box[1] + 0.05), ground=w.ground,
+                 texture_seed=5)
+
+
+def test_a_goal_on_an_obstacle_the_map_sees_ends_no_path_early_and_says_so():
+    # the goal lies on a box the cameras measure well (red chessboard cells, obstacle points at the
+    # goal's own map cell): no arrival pose within the tolerance (0.15 m) keeps the footprint (0.25 m)
+    # off it, so the run ends as soon as the map has shown it for goal_obstacle_cycles cycles (it took
+    # 60 cycles of approaching and looking around before)
+    p = Params()
+    ex = Explorer(_box_world(), None, p, camera=HALF, seed=0, perception="truth")
+    s = ex.run()
+    assert s["status"] == "no_path", s["reason"]
+    assert "lies on an obstacle the map sees" in s["reason"]
+    assert s["cycles"] <= 12 and s["collisions"] == 0
+    # the summary's ground-truth note (the rover never used it) agrees, and explains the null
+    assert s["shortest_m"] is None and s["goal_untraversable"] is True
+    assert "Ground truth (not known to the rover): the goal lies on a placed obstacle taller than h_max" in s["reason"]
+
+
+def test_a_goal_in_a_wall_too_tall_to_measure_ends_budget_with_the_ground_truth_reason():
+    # a 0.6 m wall (above the camera) is measured poorly: the map never shows the goal's cell as a
+    # well-measured obstacle, so the loop runs to its budget; the summary says why it could not arrive
+    world = _enclosed_world(goal=(2.0, 0.0), half=0.0, thickness=0.3, wall_h=0.6)   # a solid 0.3 m post
+    p = Params()
+    p = dataclasses.replace(p, explore=dataclasses.replace(p.explore, max_cycles=3))
+    s = Explorer(world, None, p, camera=HALF, seed=0, perception="truth").run()
+    assert s["status"] == "budget" and s["goal_untraversable"] is True and s["shortest_m"] is None
+    assert s["reason"].startswith("cycle budget of 3 cycles used up")
+    assert "the goal lies on a placed obstacle taller than h_max" in s["reason"]
+    assert "(shortest_m is null)" in s["reason"]
+    # a free goal's budget says nothing of the kind
+    s = Explorer(world, (1.0, 1.0), p, camera=HALF, seed=0, perception="truth").run()
+    assert s["status"] == "budget" and s["goal_untraversable"] is False and "Ground truth" not in s["reason"]
+
+
 def test_retarget_keeps_the_map_and_drives_on_from_where_the_rover_stands():
     # open rough ground (the enclosure's wall lowered to nothing): goal A, then a new goal B in
     # mid-run, then, once B is reached, a goal C; one map and one trajectory throughout
