@@ -223,7 +223,7 @@ class ExploreRun:
         st = self.state
         if self.explorer is None:
             return (f"**{self.scenario}** (seed {self.seed}): click a goal anywhere in the world, "
-                    "or press *Start over with the world's goal*."
+                    "or press *Start with the world's goal*."
                     + ("\n\n**paused**: the run will wait before its first cycle for *Resume* (P)."
                        if self.paused else ""))
         gx, gy = self.goal

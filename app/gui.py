@@ -27,6 +27,8 @@ TIMING_SERIES = ("fuse", "terrain_ms", "occupancy_ms", "decomposition_ms", "plan
 SERIES_COLORS = ("#888", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf", "#d62728", "#000")
 
 
+START_WORLD_GOAL = "Start with the world's goal"
+START_OVER = "Start over with the world's goal"
 INSPECT_HINT = "*Shift+click (or 'click sets: inspect') a cell to see its measures and why it got its class.*"
 
 
@@ -163,9 +165,10 @@ class Panel:
                                                   initial_value=tuple(PERCEPTION)[0])
             self.ex_open = gui.add_button("Open world")
             self.ex_open.on_click(self._on_ex_open)
-            self.ex_start = gui.add_button("Start over with the world's goal", disabled=True,
-                                          hint="a new run from the start pose, with the current parameters "
-                                               "(a click on the terrain sends the rover on from where it is)")
+            self.ex_start = gui.add_button(START_OVER, disabled=True,
+                                          hint="a new run from the start pose toward the world's goal, with "
+                                               "the current parameters (a click on the terrain sends the rover "
+                                               "on from where it is)")
             self.ex_start.on_click(self._on_ex_start)
             self.ex_pause = gui.add_button("Pause", disabled=True, hint="pause or resume the run (key P)")
             self.ex_pause.on_click(lambda ev: self.app.explore_pause())
@@ -303,6 +306,8 @@ class Panel:
             _set(h, "disabled", exploring)
         _set(self.buttons, "visible", not exploring)       # (viser cannot disable a button group)
         _set(self.ex_start, "disabled", not exploring)
+        # before any run there is nothing to start over: the button starts the first run
+        _set(self.ex_start, "label", START_WORLD_GOAL if (exploring and run.explorer is None) else START_OVER)
         _set(self.ex_leave, "disabled", not exploring)
         _set(self.ex_pause, "disabled", not (exploring and (run.paused or (run.explorer is not None
                                                                             and not run.finished))))

@@ -123,6 +123,25 @@ def resume_for_a_cycle(app, run):
     assert not app.worker.errors, app.worker.errors
 
 
+def test_before_any_run_the_world_goal_button_starts_the_first_run_and_says_so(app):
+    from types import SimpleNamespace
+    app.open_scenario("hidden_goal", 0, perception="truth")
+    assert app.worker.wait_idle(60)
+    run = app.explore_run
+    assert run.explorer is None
+    # enabled, and labelled for what it does now: there is no run to start over yet
+    assert not app.panel.ex_start.disabled
+    assert app.panel.ex_start.label == "Start with the world's goal"
+    assert "*Start with the world's goal*" in run.summary_md()
+    app.panel._on_ex_start(SimpleNamespace(client=None))
+    wait_for(lambda: run.state is not None, what="the first run's first cycle")
+    assert run.explorer.goal == pytest.approx(tuple(run.world.goal_xy)) and run.explorer.legs == []
+    app.explore_pause(True)
+    assert app.worker.wait_idle(120)
+    assert app.panel.ex_start.label == "Start over with the world's goal" and not app.panel.ex_start.disabled
+    assert not app.worker.errors, app.worker.errors
+
+
 def test_a_new_goal_mid_run_keeps_the_map_and_start_over_does_not(app):
     run = running(app, 3)
     ex = run.explorer
