@@ -403,7 +403,14 @@ class Panel:
         if ev.client is None:
             return
         self.app.timeline.pause()
-        self.app.set_frame(int(self.frame.value) - 1)
+        v = float(self.frame.value)
+        n = self.app.session.n_frames if self.app.session is not None else 1
+        k = min(max(int(round(v)), 1), n)
+        if k != v:      # typed into the number box: not a frame of the recording; clamped, and said so
+            self.frame.value = k
+            self.app.notify("Frame out of range", f"{v:g} is not a frame of this recording (1 to {n}): "
+                                                  f"showing frame {k}", ev.client, color="yellow", seconds=5)
+        self.app.set_frame(k - 1)
 
     def _on_buttons(self, ev) -> None:
         v = ev.target.value

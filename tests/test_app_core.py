@@ -94,6 +94,26 @@ def test_burst_of_frame_requests_renders_the_latest(app):
     assert app.render_count - n0 < 30
 
 
+def test_a_frame_number_typed_out_of_range_is_clamped_and_notified(app):
+    from types import SimpleNamespace
+    settle(app)
+    user = SimpleNamespace(client=object())         # a value a browser sent (the number box beside the slider)
+    for typed, shown in ((99, 6), (0, 1), (-2, 1)):
+        app.notes.clear()
+        app.panel.frame.value = typed
+        app.panel._on_frame_slider(user)
+        assert app.panel.frame.value == shown        # the box shows the frame actually shown
+        settle(app)
+        assert app.timeline.frame == shown - 1 and app.view.k == shown - 1 and app.panel.frame.value == shown
+        assert app.notes and app.notes[-1][0] == "Frame out of range", app.notes
+        assert f"{typed} is not a frame of this recording (1 to 6): showing frame {shown}" in app.notes[-1][1]
+    app.notes.clear()
+    app.panel.frame.value = 3                        # a frame of the recording: no notification
+    app.panel._on_frame_slider(user)
+    settle(app)
+    assert app.timeline.frame == 2 and app.view.k == 2 and not app.notes
+
+
 def test_bad_recording_keeps_the_current_one(app, tmp_path):
     settle(app)
     sess = app.session
