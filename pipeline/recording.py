@@ -11,7 +11,11 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import struct
+import sys
+import tempfile
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
@@ -367,7 +371,10 @@ def _check_image_file(p: Path, camera: CameraModel, jpath, fieldname):
     except OSError as e:
         raise InputError(p, fieldname, f"cannot read image: {e}") from None
     if size is None:
-        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        try:
+            img = decode_image(p.read_bytes())
+        except OSError as e:
+            raise InputError(p, fieldname, f"cannot read image: {e}") from None
         if img is None:
             raise InputError(p, fieldname, "not a readable image")
         size = (img.shape[1], img.shape[0])
@@ -378,6 +385,52 @@ def _check_image_file(p: Path, camera: CameraModel, jpath, fieldname):
                                        f"{camera.width}x{camera.height}")
 
 
+_STDERR_LOCK = threading.Lock()
+
+
+def decode_image(data: bytes, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray | None:
+    """``cv2.imdecode`` of a file's bytes without the decoder's own stderr lines.
+
+    libpng reports a damaged file on the process's stderr (``libpng error: IDAT: incorrect
+    data check``) before OpenCV returns None, and the caller's one-line message would come
+    second.  File descriptor 2 is pointed at a temporary file for the decode (under a lock,
+    so concurrent decodes cannot swap it back wrongly) and restored in a ``finally``, even
+    when the decode raises; what else was written to stderr meanwhile (other threads) is
+    passed on afterwards, only the ``libpng`` lines are dropped.
+
+    Returns
+    -------
+    ndarray or None
+        As ``cv2.imdecode`` (None when the bytes are not a readable image).
+    """
+    buf = np.frombuffer(data, np.uint8)
+    if buf.size == 0:
+        return None
+    with _STDERR_LOCK:
+        try:
+            saved = os.dup(2)
+        except OSError:             # no stderr to guard
+            return cv2.imdecode(buf, flags)
+        try:
+            with tempfile.TemporaryFile() as tmp:
+                try:
+                    sys.stderr.flush()
+                except (AttributeError, OSError, ValueError):
+                    pass
+                try:
+                    os.dup2(tmp.fileno(), 2)
+                    return cv2.imdecode(buf, flags)
+                finally:
+                    os.dup2(saved, 2)
+                    tmp.seek(0)
+                    rest = b"".join(line for line in tmp.read().splitlines(keepends=True)
+                                    if not line.startswith(b"libpng "))
+                    if rest:
+                        os.write(2, rest)
+        finally:
+            os.close(saved)
+
+
 def _read_image(p: Path, camera: CameraModel, grey: bool, fieldname: str | None = None) -> np.ndarray:
     try:
         data = p.read_bytes()       # read once: checked, then decoded
@@ -385,7 +438,7 @@ def _read_image(p: Path, camera: CameraModel, grey: bool, fieldname: str | None 
         raise InputError(p, fieldname, f"cannot read image: {e}") from None
     if _truncated_bytes(data):      # (changed since the recording was opened)
         raise InputError(p, fieldname, "truncated image (it ends before its end marker)")
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
+    img = decode_image(data)
     if img is None:
         raise InputError(p, fieldname, "not a readable image (corrupt or truncated)")
     if img.dtype != np.uint8:

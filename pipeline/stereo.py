@@ -104,6 +104,7 @@ import numpy as np
 
 from pipeline.errors import InputError
 from pipeline.params import Params, StereoParams
+from pipeline.recording import decode_image
 from pipeline.types import CameraModel
 
 __all__ = ["DisparityResult", "PointCloud", "compute_disparity", "disparity_to_points", "disparity_files",
@@ -908,7 +909,10 @@ def _read_image(path: Path) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise InputError(path, None, "image file not found")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    try:
+        img = decode_image(path.read_bytes())
+    except OSError as e:
+        raise InputError(path, None, f"cannot read image: {e}") from None
     if img is None:
         raise InputError(path, None, "cannot read image (not an image file, or damaged)")
     if img.dtype != np.uint8:

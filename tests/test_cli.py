@@ -239,6 +239,8 @@ def test_validate_decodes_every_image(tiny_recording):
     _damage_png_pixels(bad)
     r = subprocess.run([sys.executable, "-m", "pipeline", "validate", str(tiny_recording)],
                        capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2
-    last = r.stderr.strip().splitlines()[-1]
-    assert str(bad) in last and "frames[1].right" in last and "Traceback" not in r.stderr
+    _one_line_2(r, str(bad), "frames[1].right")        # libpng's own "libpng error: ..." line held back
+    # the disparity command decodes its images alike
+    out = tiny_recording.parent / "d.npy"
+    left = sorted((tiny_recording / "left").iterdir())[1]
+    _one_line_2(_run("disparity", str(bad), str(left), "--out", str(out)), str(bad), "damaged")

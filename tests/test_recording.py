@@ -212,3 +212,34 @@ def test_the_writer_refuses_poses_the_reader_would_refuse(tmp_path):
     with pytest.raises(InputError, match=r"frames\[1\]\.T_world_body.*150"):
         write_recording(tmp_path / "r", camera=CameraModel(64, 48, 50.0, 50.0, 31.5, 23.5, 0.1),
                         T_body_camera=np.eye(4), frames=[(0.0, img, img, np.eye(4)), (1.0, img, img, T1)])
+
+
+def test_a_damaged_png_decodes_to_none_without_libpng_s_stderr_line_and_stderr_is_restored(tmp_path, capfd,
+                                                                                          monkeypatch):
+    import os
+
+    import cv2
+
+    import pipeline.recording as recording
+    from test_cli import _damage_png_pixels
+    good = tmp_path / "good.png"
+    cv2.imwrite(str(good), np.arange(64 * 48, dtype=np.uint8).reshape(48, 64))
+    bad = tmp_path / "bad.png"
+    bad.write_bytes(good.read_bytes())
+    _damage_png_pixels(bad)
+    capfd.readouterr()
+    assert recording.decode_image(bad.read_bytes()) is None
+    assert recording.decode_image(good.read_bytes()).shape == (48, 64)
+    os.write(2, b"after\n")                      # fd 2 is stderr again
+    err = capfd.readouterr().err
+    assert "libpng" not in err and err == "after\n", err
+
+    # a decode that raises still restores fd 2, and what was written meanwhile (not libpng's) is passed on
+    def boom(buf, flags):
+        os.write(2, b"libpng error: dropped\nanother thread's line\n")
+        raise RuntimeError("decoder crashed")
+    monkeypatch.setattr(recording.cv2, "imdecode", boom)
+    with pytest.raises(RuntimeError, match="decoder crashed"):
+        recording.decode_image(good.read_bytes())
+    os.write(2, b"after\n")
+    assert capfd.readouterr().err == "another thread's line\nafter\n"
