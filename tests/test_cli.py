@@ -244,3 +244,17 @@ def test_validate_decodes_every_image(tiny_recording):
     out = tiny_recording.parent / "d.npy"
     left = sorted((tiny_recording / "left").iterdir())[1]
     _one_line_2(_run("disparity", str(bad), str(left), "--out", str(out)), str(bad), "damaged")
+
+
+def test_an_import_of_a_damaged_png_is_one_line(tiny_recording, tmp_path):
+    import json
+    import shutil
+    src = tmp_path / "folder"
+    for side in ("left", "right"):
+        shutil.copytree(tiny_recording / side, src / side)
+    (src / "calib.json").write_text(json.dumps({"fx": 50, "fy": 50, "cx": 31.5, "cy": 23.5, "baseline_m": 0.1}))
+    bad = sorted((src / "right").iterdir())[1]
+    _damage_png_pixels(bad)
+    r = _run("import", str(src), "--out", str(tmp_path / "rec"), "--static", "--no-check", "--quiet",
+             "--camera-height", "0.5", "--camera-pitch-deg", "20")
+    _one_line_2(r, bad.name, "not a readable image")      # libpng's own line held back here too

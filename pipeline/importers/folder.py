@@ -37,6 +37,7 @@ import numpy as np
 from pipeline.errors import InputError, read_text
 from pipeline.importers.calib import find_calib, read_calib
 from pipeline.importers.core import FrameDesc, Source
+from pipeline.recording import decode_image
 
 IMAGE_EXT = (".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".bmp", ".tif", ".tiff")
 LAYOUTS = (("left", "right"), ("image_2", "image_3"), ("image_0", "image_1"),
@@ -58,7 +59,10 @@ def _images(folder: Path) -> list[Path]:
 def read_image(path: Path) -> np.ndarray:
     """A grey (H, W) or RGB (H, W, 3) image, uint8 or uint16 (``core.convert`` scales 16-bit pairs to 8 bits
     by the bits the stream actually uses)."""
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    try:
+        img = decode_image(Path(path).read_bytes())
+    except OSError as e:
+        raise InputError(path, None, f"cannot read image: {e}") from None
     if img is None:
         raise InputError(path, None, "not a readable image (corrupt, truncated or not an image)")
     if img.dtype not in (np.uint8, np.uint16):

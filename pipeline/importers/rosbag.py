@@ -37,6 +37,7 @@ import numpy as np
 
 from pipeline.errors import InputError
 from pipeline.importers.core import FrameDesc, Source
+from pipeline.recording import decode_image as decode_bytes
 from pipeline.types import CameraModel
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
@@ -157,7 +158,7 @@ def decode_image(msg, msgtype: str) -> np.ndarray:
     if msgtype.endswith("CompressedImage"):
         if data.size == 0:
             raise ValueError("empty compressed image")
-        img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+        img = decode_bytes(data.tobytes())
         if img is None:
             raise ValueError(f"cannot decode the compressed data (format {msg.format!r})")
         if img.dtype not in (np.uint8, np.uint16):
