@@ -99,8 +99,8 @@ Safety
 At every control step the rover's footprint (a disk of
 ``planning.robot_radius_m``) is checked against the *ground truth*: placed
 obstacles taller than ``terrain.h_max_m`` above the surrounding ground, ground
-steeper than ``terrain.max_slope_deg`` (plane over a ``terrain.cell_size_m``
-window), and steps larger than ``terrain.max_step_m`` between neighbouring
+steeper than ``terrain.max_slope_deg`` (plane over a fixed 0.2 m window,
+``GT_SLOPE_WINDOW_M``: the judge's, not the map's ``terrain.cell_size_m``), and steps larger than ``terrain.max_step_m`` between neighbouring
 cells.  A step where it overlaps is counted in ``summary["collisions"]``; the
 simulation does not stop the rover (a real one would not know).  The rover's
 own guard uses only what it mapped: it stops and replans before a step whose
@@ -234,6 +234,15 @@ def ground_truth_untraversable(height, geometry: GridGeometry, obstacle=None, *,
     return tall | step | slope, {"obstacle": tall, "slope": slope, "step": step}
 
 
+#: edge of the window over which the ground truth measures the slope, metres.  Fixed: the rover's
+#: limits (``terrain.h_max_m``, ``max_slope_deg``, ``max_step_m``, ``planning.robot_radius_m``) are
+#: the user's, but ``terrain.cell_size_m`` is how the map is discretised and must not change what
+#: counts as a collision (over a 0.4 m window the kerb's 0.21 m long 30 deg ramp smooths to 17 deg:
+#: the judge let the rover climb it, and its shortest path took it).  0.2 m is the default
+#: chessboard cell, so runs with the default cell size are judged as before.
+GT_SLOPE_WINDOW_M = 0.2
+
+
 def _world_untraversable(world, params: Params):
     """GT untraversable mask of a World (see :func:`ground_truth_untraversable`).
 
@@ -246,7 +255,7 @@ def _world_untraversable(world, params: Params):
     ground = getattr(world, "ground", None)
     un, _ = ground_truth_untraversable(world.height, world.geometry, getattr(world, "obstacle", None),
                                        h_max_m=t.h_max_m, max_slope_deg=t.max_slope_deg,
-                                       max_step_m=t.max_step_m, slope_window_m=t.cell_size_m, ground=ground)
+                                       max_step_m=t.max_step_m, slope_window_m=GT_SLOPE_WINDOW_M, ground=ground)
     return un
 
 

@@ -137,6 +137,42 @@ def test_ground_truth_untraversable_parts():
     assert not at(5.5, 1.0) and not at(2.5, 1.0)
 
 
+
+@pytest.mark.parametrize("cell_size_m", [0.2, 0.4, 0.1])
+def test_ground_truth_judge_does_not_depend_on_the_chessboard_cell(cell_size_m):
+    """The rover's limits decide what a collision is; the map's cell size does not.
+
+    A 30 deg ramp rising 0.12 m over 0.21 m (the kerb world's steep ramp) is
+    steeper than max_slope_deg = 20 whatever ``terrain.cell_size_m`` the rover maps
+    with (a 0.4 m window smoothed it to 17 deg and the judge let the rover climb it);
+    flat ground and a 10 deg ramp stay traversable.
+    """
+    from types import SimpleNamespace
+
+    from pipeline.explore import GroundTruthSafety, GT_SLOPE_WINDOW_M
+    from pipeline.params import Params
+
+    r = 0.02
+    g = GridGeometry((0.0, 0.0), r, (100, 250))  # 2 m x 5 m
+    x, _ = g.cell_centers()
+    run = 0.12 / math.tan(math.radians(30))
+    ground = np.clip((x - 1.0) / run, 0, 1) * 0.12                                  # steep, x in [1, 1.21]
+    ground += np.clip(x - 3.0, 0, 1) * math.tan(math.radians(10))                    # gentle, x in [3, 4]
+    world = SimpleNamespace(height=ground, ground=ground, geometry=g, obstacle=np.zeros(g.shape, bool))
+    p = Params.load(None, [f"terrain.cell_size_m={cell_size_m}"])
+    un = GroundTruthSafety(world, p).untraversable
+    ref, _ = ground_truth_untraversable(ground, g, None, h_max_m=0.1, max_slope_deg=20, max_step_m=0.08,
+                                        slope_window_m=GT_SLOPE_WINDOW_M)
+
+    def at(px):
+        i, j = g.world_to_index(np.array([px, 1.0]))
+        return bool(un[int(i), int(j)])
+
+    assert at(1.0 + run / 2)                      # the 30 deg ramp
+    assert not at(0.5) and not at(2.5) and not at(3.5) and not at(4.7)
+    assert np.array_equal(un, ref)
+
+
 def test_shortest_path_open_and_around_a_wall():
     g = GridGeometry((0.0, 0.0), 0.05, (80, 120))  # 4 m x 6 m
     free = np.ones(g.shape, bool)
