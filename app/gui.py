@@ -8,6 +8,7 @@ ignored so that syncing a control never triggers work.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import replace
 
@@ -405,7 +406,7 @@ class Panel:
         self.app.timeline.pause()
         v = float(self.frame.value)
         n = self.app.session.n_frames if self.app.session is not None else 1
-        k = min(max(int(round(v)), 1), n)
+        k = min(max(int(round(v)), 1), n) if math.isfinite(v) else self.app.timeline.frame + 1
         if k != v:      # typed into the number box: not a frame of the recording; clamped, and said so
             self.frame.value = k
             self.app.notify("Frame out of range", f"{v:g} is not a frame of this recording (1 to {n}): "

@@ -1460,7 +1460,7 @@ class Explorer:
         if why:
             self._finish("no_path", why)
             return "no_path", False
-        # a pending look-around turn always runs first (its capture is the next cycle)
+        # (after the goal-on-obstacle end above) a pending look-around turn runs first (its capture is the next cycle)
         if plan.status == "no_path":
             return self._on_no_path(plan, prod)
         self._no_path_run = 0
@@ -1723,8 +1723,7 @@ class Explorer:
         gt_why = self.safety.why_untraversable(self.goal)
         if gt_why and self.status != "reached":
             # an evaluation note, like shortest_m: the rover never used the ground truth
-            reason = (f"{reason.rstrip('.')}. Ground truth (not known to the rover): the goal lies on {gt_why}, "
-                      "so no collision-free path to it exists"
+            reason = (f"{reason.rstrip('.')}. Ground truth (not known to the rover): the goal lies on {gt_why}"
                       + (" (shortest_m is null)." if not math.isfinite(sp) else "."))
         return {"status": self.status if self.status in ("reached", "no_path", "budget") else "budget",
                 "reason": reason,

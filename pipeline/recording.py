@@ -371,12 +371,7 @@ def _check_image_file(p: Path, camera: CameraModel, jpath, fieldname):
     except OSError as e:
         raise InputError(p, fieldname, f"cannot read image: {e}") from None
     if size is None:
-        try:
-            img = decode_image(p.read_bytes())
-        except OSError as e:
-            raise InputError(p, fieldname, f"cannot read image: {e}") from None
-        if img is None:
-            raise InputError(p, fieldname, "not a readable image")
+        img = read_image_file(p, fieldname)
         size = (img.shape[1], img.shape[0])
     if size[0] == -1:
         raise InputError(p, fieldname, f"expected an 8-bit image, got {size[1]}-bit")
@@ -396,7 +391,11 @@ def decode_image(data: bytes, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray |
     second.  File descriptor 2 is pointed at a temporary file for the decode (under a lock,
     so concurrent decodes cannot swap it back wrongly) and restored in a ``finally``, even
     when the decode raises; what else was written to stderr meanwhile (other threads) is
-    passed on afterwards, only the ``libpng`` lines are dropped.
+    passed on, only the ``libpng`` lines are dropped.  Lines another thread writes while fd 2
+    is put back may come out before the held-back ones; output of a crash inside the decoder
+    itself would be lost with the temporary file.  The guard is best-effort: without a
+    temporary file, or with a stderr that cannot be written, the decode runs unguarded or its
+    held-back lines are dropped, never failing the decode.
 
     Returns
     -------
@@ -409,26 +408,77 @@ def decode_image(data: bytes, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray |
     with _STDERR_LOCK:
         try:
             saved = os.dup(2)
-        except OSError:             # no stderr to guard
+            tmp = tempfile.TemporaryFile()
+        except OSError:             # no stderr to guard, or no temporary file: decode unguarded
+            if "saved" in locals():
+                os.close(saved)
             return cv2.imdecode(buf, flags)
         try:
-            with tempfile.TemporaryFile() as tmp:
-                try:
-                    sys.stderr.flush()
-                except (AttributeError, OSError, ValueError):
-                    pass
-                try:
-                    os.dup2(tmp.fileno(), 2)
-                    return cv2.imdecode(buf, flags)
-                finally:
-                    os.dup2(saved, 2)
-                    tmp.seek(0)
-                    rest = b"".join(line for line in tmp.read().splitlines(keepends=True)
-                                    if not line.startswith(b"libpng "))
-                    if rest:
-                        os.write(2, rest)
+            try:
+                sys.stderr.flush()
+            except (AttributeError, OSError, ValueError):
+                pass
+            os.dup2(tmp.fileno(), 2)
+            try:
+                return cv2.imdecode(buf, flags)
+            finally:
+                os.dup2(saved, 2)
+                _pass_on(tmp, saved)
         finally:
+            tmp.close()
             os.close(saved)
+
+
+def _pass_on(tmp, fd: int) -> None:
+    """Write what ``tmp`` caught, less libpng's lines, to ``fd`` (best-effort: a closed or full stderr drops it)."""
+    try:
+        tmp.seek(0)
+        rest = b"".join(line for line in tmp.read().splitlines(keepends=True) if not line.startswith(b"libpng "))
+        while rest:
+            rest = rest[os.write(fd, rest):]
+    except OSError:
+        pass
+
+
+def image_channels(img: np.ndarray) -> np.ndarray:
+    """A decoded image (OpenCV's BGR order) as grey (H, W) or RGB (H, W, 3), uint8 or uint16.
+
+    Raises
+    ------
+    ValueError
+        Another pixel type (e.g. float TIFF), with a short reason.
+    """
+    if img.dtype not in (np.uint8, np.uint16):
+        raise ValueError(f"expected an 8- or 16-bit image, got {img.dtype}")
+    if img.ndim == 3 and img.shape[2] == 1:
+        return np.ascontiguousarray(img[:, :, 0])
+    if img.ndim == 3 and img.shape[2] == 4:
+        return cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
+    if img.ndim == 3:
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    return img
+
+
+def read_image_file(path, fieldname: str | None = None) -> np.ndarray:
+    """An image file as grey (H, W) or RGB (H, W, 3), uint8 or uint16 (:func:`image_channels`).
+
+    Raises
+    ------
+    InputError
+        Naming ``path`` (and ``fieldname``): unreadable, damaged or not an image, or another pixel type.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise InputError(path, fieldname, f"cannot read image: {e.strerror or e}") from None
+    img = decode_image(data)
+    if img is None:
+        raise InputError(path, fieldname, "not a readable image (damaged, truncated or not an image)")
+    try:
+        return image_channels(img)
+    except ValueError as e:
+        raise InputError(path, fieldname, str(e)) from None
 
 
 def _read_image(p: Path, camera: CameraModel, grey: bool, fieldname: str | None = None) -> np.ndarray:

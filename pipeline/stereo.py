@@ -104,7 +104,7 @@ import numpy as np
 
 from pipeline.errors import InputError
 from pipeline.params import Params, StereoParams
-from pipeline.recording import decode_image
+from pipeline.recording import read_image_file
 from pipeline.types import CameraModel
 
 __all__ = ["DisparityResult", "PointCloud", "compute_disparity", "disparity_to_points", "disparity_files",
@@ -917,10 +917,18 @@ def pair_to_8bit(left: np.ndarray, right: np.ndarray, bits: int = 8) -> tuple[np
     -------
     (left, right, b)
         uint8 images and the bits ``b`` used (pass it back as ``bits`` to keep one scale over a stream).
+
+    Raises
+    ------
+    ValueError
+        One image 8-bit and the other 16-bit (their gains cannot be matched).
     """
     wide = [im for im in (left, right) if im.dtype == np.uint16]
     if not wide:
         return left, right, bits
+    if len(wide) == 1:
+        raise ValueError(f"the left image is {8 * left.dtype.itemsize}-bit and the right one "
+                         f"{8 * right.dtype.itemsize}-bit: a pair needs one pixel format (and gain)")
     b = max(8, int(bits), max(int(im.max()) for im in wide).bit_length())
     out = tuple(np.right_shift(im, b - 8).astype(np.uint8) if im.dtype == np.uint16 else im for im in (left, right))
     return out[0], out[1], b
@@ -930,20 +938,7 @@ def _read_image(path: Path) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise InputError(path, None, "image file not found")
-    try:
-        img = decode_image(path.read_bytes())
-    except OSError as e:
-        raise InputError(path, None, f"cannot read image: {e}") from None
-    if img is None:
-        raise InputError(path, None, "cannot read image (not an image file, or damaged)")
-    if img.dtype not in (np.uint8, np.uint16):
-        raise InputError(path, None, f"expected an 8- or 16-bit image, got {img.dtype}")
-    if img.ndim == 3 and img.shape[2] == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-    elif img.ndim == 3 and img.shape[2] == 4:
-        img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
-    if img.ndim == 3 and img.shape[2] == 1:
-        img = img[:, :, 0]
+    img = read_image_file(path)
     if img.shape[0] < 8 or img.shape[1] < 8:
         raise InputError(path, None, f"image too small: {img.shape[1]}x{img.shape[0]}")
     return img
@@ -977,7 +972,10 @@ def disparity_files(left_path, right_path, out_path, *, params: Params, max_disp
         an output that is one of the input images.
     """
     left_path, right_path, out_path = Path(left_path), Path(right_path), Path(out_path)
-    left, right, _ = pair_to_8bit(_read_image(left_path), _read_image(right_path))
+    try:
+        left, right, _ = pair_to_8bit(_read_image(left_path), _read_image(right_path))
+    except ValueError as e:
+        raise InputError(right_path, None, str(e)) from None
     if left.shape[:2] != right.shape[:2]:
         raise InputError(right_path, None, f"size {right.shape[1]}x{right.shape[0]} differs from "
                          f"{left_path} ({left.shape[1]}x{left.shape[0]})")

@@ -243,3 +243,47 @@ def test_a_damaged_png_decodes_to_none_without_libpng_s_stderr_line_and_stderr_i
         recording.decode_image(good.read_bytes())
     os.write(2, b"after\n")
     assert capfd.readouterr().err == "another thread's line\nafter\n"
+
+
+def test_the_stderr_guard_of_a_decode_never_fails_a_good_image(tmp_path, monkeypatch):
+    """No temporary file, or a stderr that cannot take the held-back lines: the image still decodes."""
+    import os
+    import tempfile
+
+    import cv2
+
+    import pipeline.recording as recording
+    good = tmp_path / "good.png"
+    cv2.imwrite(str(good), np.arange(64 * 48, dtype=np.uint8).reshape(48, 64))
+    data = good.read_bytes()
+    with monkeypatch.context() as m:
+        m.setattr(tempfile, "TemporaryFile", lambda *a, **k: (_ for _ in ()).throw(OSError("no temp dir")))
+        assert recording.decode_image(data).shape == (48, 64)
+    real_imdecode, real_write = cv2.imdecode, os.write
+
+    def noisy(buf, flags):       # a decoder warning, held back and then written to a broken stderr
+        real_write(2, b"a decoder's warning\n")
+        return real_imdecode(buf, flags)
+
+    def broken(fd, b):
+        if fd not in (0, 1, 2):
+            raise BrokenPipeError(32, "Broken pipe")
+        return real_write(fd, b)
+    with monkeypatch.context() as m:
+        m.setattr(recording.cv2, "imdecode", noisy)
+        m.setattr(recording.os, "write", broken)
+        assert recording.decode_image(data).shape == (48, 64)
+
+
+def test_a_pair_of_an_8_bit_and_a_16_bit_image_is_refused_naming_the_right_image(tmp_path):
+    import cv2
+
+    from pipeline.params import Params
+    from pipeline.stereo import disparity_files, pair_to_8bit
+    img = np.random.default_rng(0).integers(0, 255, (48, 64)).astype(np.uint8)
+    with pytest.raises(ValueError, match="8-bit and the right one 16-bit"):
+        pair_to_8bit(img, img.astype(np.uint16) << 4)
+    cv2.imwrite(str(tmp_path / "l.png"), img)
+    cv2.imwrite(str(tmp_path / "r.png"), img.astype(np.uint16) << 4)
+    with pytest.raises(InputError, match=r"r.png: the left image is 8-bit"):
+        disparity_files(tmp_path / "l.png", tmp_path / "r.png", tmp_path / "d.npy", params=Params())

@@ -325,8 +325,11 @@ def convert(source: Source, out: str | Path, opts: ImportOptions, params=None,
     depth = SignificantBits(log, source.notes)
 
     def pixels() -> Iterator[tuple[np.ndarray, np.ndarray]]:
-        for left, right in source.load(frames):
-            left, right = depth.to_8bit(left, right)
+        for k, (left, right) in enumerate(source.load(frames)):
+            try:
+                left, right = depth.to_8bit(left, right)
+            except ValueError as e:
+                raise InputError(source.description, f"frame {k}", str(e)) from None
             if opts.scale != 1.0:
                 left = cv2.resize(left, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
                 right = cv2.resize(right, (camera.width, camera.height), interpolation=cv2.INTER_AREA)

@@ -31,13 +31,12 @@ import json
 import re
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from pipeline.errors import InputError, read_text
 from pipeline.importers.calib import find_calib, read_calib
 from pipeline.importers.core import FrameDesc, Source
-from pipeline.recording import decode_image
+from pipeline.recording import read_image_file
 
 IMAGE_EXT = (".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".bmp", ".tif", ".tiff")
 LAYOUTS = (("left", "right"), ("image_2", "image_3"), ("image_0", "image_1"),
@@ -59,21 +58,7 @@ def _images(folder: Path) -> list[Path]:
 def read_image(path: Path) -> np.ndarray:
     """A grey (H, W) or RGB (H, W, 3) image, uint8 or uint16 (``core.convert`` scales 16-bit pairs to 8 bits
     by the bits the stream actually uses)."""
-    try:
-        img = decode_image(Path(path).read_bytes())
-    except OSError as e:
-        raise InputError(path, None, f"cannot read image: {e}") from None
-    if img is None:
-        raise InputError(path, None, "not a readable image (corrupt, truncated or not an image)")
-    if img.dtype not in (np.uint8, np.uint16):
-        raise InputError(path, None, f"expected an 8- or 16-bit image, got {img.dtype}")
-    if img.ndim == 3 and img.shape[2] == 4:
-        img = img[:, :, :3]
-    if img.ndim == 3 and img.shape[2] == 1:
-        img = img[:, :, 0]
-    if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-    return np.ascontiguousarray(img)
+    return read_image_file(path)
 
 
 def _image_size(path: Path) -> tuple[int, int]:

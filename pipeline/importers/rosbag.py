@@ -37,7 +37,7 @@ import numpy as np
 
 from pipeline.errors import InputError
 from pipeline.importers.core import FrameDesc, Source
-from pipeline.recording import decode_image as decode_bytes
+from pipeline.recording import decode_image as decode_image_bytes, image_channels
 from pipeline.types import CameraModel
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
@@ -158,16 +158,10 @@ def decode_image(msg, msgtype: str) -> np.ndarray:
     if msgtype.endswith("CompressedImage"):
         if data.size == 0:
             raise ValueError("empty compressed image")
-        img = decode_bytes(data.tobytes())
+        img = decode_image_bytes(data.tobytes())
         if img is None:
             raise ValueError(f"cannot decode the compressed data (format {msg.format!r})")
-        if img.dtype not in (np.uint8, np.uint16):
-            raise ValueError(f"expected 8- or 16-bit pixels, got {img.dtype} (format {msg.format!r})")
-        if img.ndim == 3 and img.shape[2] == 4:
-            img = img[:, :, :3]
-        if img.ndim == 3:
-            img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-        return np.ascontiguousarray(img)
+        return image_channels(img)
     enc = str(msg.encoding).lower()
     if enc not in _CHANNELS:
         raise ValueError(f"unsupported image encoding {msg.encoding!r}")
