@@ -144,6 +144,11 @@ class Session:
         is skipped with a warning, as a frame that saw nothing (its pose still counts), instead of
         raising :class:`InputError` (what ``run`` does: the app skips, so one bad image does not stop
         every later frame).
+    keep_history : bool
+        Keep every frame's map (:class:`pipeline.elevation.MapHistory`, about one view's worth of
+        cells per frame) so any past frame can be shown again.  ``run`` needs only the last frame's
+        and passes False: then only the latest fused frame's map can be asked for, and memory stays
+        proportional to the area seen rather than growing with every frame.
     """
 
     #: bytes of analyses kept (chessboards, occupancy grids, decompositions); beyond, the least recently
@@ -153,8 +158,9 @@ class Session:
     MAP_CACHE_FRAMES = 8
 
     def __init__(self, recording: Recording, params: Params | None = None, frame_indices=None,
-                 skip_unreadable: bool = False):
+                 skip_unreadable: bool = False, keep_history: bool = True):
         self.recording = recording
+        self.keep_history = bool(keep_history)
         self.skip_unreadable = bool(skip_unreadable)
         self.skipped: set[int] = set()          # frames (k) skipped as unreadable
         self.params = params or Params()
@@ -178,12 +184,12 @@ class Session:
 
     @property
     def n_processed(self) -> int:
-        return len(self._history)
+        return self._n_fused
 
     @property
     def map_history_bytes(self) -> int:
         """Bytes the per-frame maps take (see :class:`pipeline.elevation.MapHistory`)."""
-        return self._history.nbytes
+        return self._history.nbytes if self._history is not None else 0
 
     def prefetch_analysis(self, k: int, params: Params | None = None) -> bool:
         """Analyse frame k under ``params`` ahead of a request and keep it, unless keeping it would drop
@@ -244,7 +250,8 @@ class Session:
     def _reset_fusion(self):
         from pipeline.elevation import ElevationMapper, MapHistory
         self._mapper = ElevationMapper(self.params.elevation)
-        self._history = MapHistory(self._mapper)
+        self._history = MapHistory(self._mapper) if self.keep_history else None
+        self._n_fused = 0
         self._maps = _LRU(self.MAP_CACHE_FRAMES)
         self._products.clear()
         self._analysis.clear()
@@ -324,8 +331,8 @@ class Session:
         """Fuse frames 0..upto (those already fused are skipped)."""
         upto = self._check_k(upto)
         with self._lock:
-            while len(self._history) <= upto:
-                k = len(self._history)
+            while self._n_fused <= upto:
+                k = self._n_fused
                 t_frame = time.perf_counter()
                 prod, pts = self._perceive(k)
                 t0 = time.perf_counter()
@@ -333,8 +340,12 @@ class Session:
                                        camera_position_world=prod.T_world_camera[:3, 3])
                 self._time("fusion_ms", _ms(t0))
                 t0 = time.perf_counter()
-                self._history.record(self._mapper)
-                self._time("snapshot_ms", _ms(t0))
+                if self._history is not None:
+                    self._history.record(self._mapper)
+                else:       # only the latest map is kept: the previous frame's is no longer available
+                    self._maps.clear()
+                self._time("snapshot_ms", _ms(t0))      # (kept in timings.json either way)
+                self._n_fused += 1
                 self._products[k] = prod
                 while len(self._products) > self._products.size:
                     self._products.popitem(last=False)
@@ -345,7 +356,12 @@ class Session:
         k = self._check_k(k)
         with self._lock:
             self.process(k)
-            return self._maps.get_or(k, lambda: self._history.snapshot(k))
+            if self._history is not None:
+                return self._maps.get_or(k, lambda: self._history.snapshot(k))
+            if k != self._n_fused - 1:
+                raise ValueError(f"frame {k}'s map was not kept (keep_history=False keeps only the latest "
+                                 f"fused frame's, {self._n_fused - 1})")
+            return self._maps.get_or(k, self._mapper.snapshot)
 
     def frame_products(self, k: int) -> FrameProducts:
         """Left image and disparity of frame k (recomputed if evicted)."""
@@ -461,7 +477,7 @@ def run_recording(recording_path, out_dir: Path, *, params: Params | None = None
     except OSError as e:
         raise InputError(out_dir, None, f"cannot create output folder: {e}") from None
     check_outputs(out_dir, RUN_FILES)
-    sess = Session(rec, params, idx)
+    sess = Session(rec, params, idx, keep_history=False)   # (only the last frame's map is written)
     bar = None
     if progress:
         from tqdm import tqdm

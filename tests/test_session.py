@@ -168,3 +168,34 @@ def test_a_goal_at_the_first_pose_is_reached_back_along_the_driven_trail(tmp_pat
     assert plan.status == "reached", plan.reason
     occ = s.analysis(5, s.params).occupancy
     assert occ.free_at(plan.path[:, :2]).all()
+
+
+def test_run_keeps_no_per_frame_maps_and_writes_the_same_maps(rec, tmp_path, monkeypatch):
+    """``run`` writes only the last frame's maps: it keeps no per-frame history (memory that grew with
+    every frame of a long recording, ~0.36 MB a frame), and its files are those of a session that does."""
+    import pipeline.elevation as elevation
+    from pipeline.session import run_recording
+    frames = [0, 1, 2] * 3
+    full = Session(rec, Params(), frame_indices=frames)
+    want = full.elevation(len(frames) - 1)
+    want_an = full.analysis(len(frames) - 1)
+    recorded = []
+    real = elevation.MapHistory.record
+    monkeypatch.setattr(elevation.MapHistory, "record", lambda self, m: (recorded.append(1), real(self, m)))
+    lean = Session(rec, Params(), frame_indices=frames, keep_history=False)
+    got = lean.elevation(len(frames) - 1)
+    assert lean.n_processed == len(frames) and lean.map_history_bytes == 0 and not recorded
+    assert got.geometry == want.geometry
+    for n in ("height", "variance", "veridicity", "n_frames"):
+        assert np.array_equal(getattr(got, n), getattr(want, n), equal_nan=True), n
+    an = lean.analysis(len(frames) - 1)
+    assert np.array_equal(an.chessboard.cls, want_an.chessboard.cls)
+    assert np.array_equal(an.occupancy.occupied, want_an.occupancy.occupied)
+    with pytest.raises(ValueError, match="not kept"):
+        lean.elevation(3)                     # (an earlier frame's map is gone)
+    t = run_recording(rec.root, tmp_path / "out", progress=False)
+    assert not recorded and len(t["per_frame"]["snapshot_ms"]) == len(rec)
+    out = np.load(tmp_path / "out" / "elevation.npz")
+    ref = Session(rec, Params()).elevation(len(rec) - 1)
+    assert np.array_equal(out["height"], ref.height, equal_nan=True)
+
