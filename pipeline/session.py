@@ -168,6 +168,7 @@ class Session:
         if not self.frame_indices:
             raise InputError(recording.root, "frames", "the frame selection is empty")
         self._lock = threading.RLock()
+        self._poses = None                      # (n_frames, 3) x, y, yaw of every frame, on first use
         self._products = _LRU(12)
         # analyses and plans of every frame fit (playback and scrubbing revisit them all; the fused
         # maps themselves are kept per frame anyway)
@@ -219,13 +220,16 @@ class Session:
 
     def trajectory(self, k: int) -> np.ndarray:
         """Body positions of frames 0..k, float64 (k+1, 2)."""
-        k = self._check_k(k)
-        return np.array([self.recording.frames[i].T_world_body[:2, 3] for i in self.frame_indices[:k + 1]])
+        return self.trajectory_poses(k)[:, :2].copy()
 
     def trajectory_poses(self, k: int) -> np.ndarray:
-        """Body poses ``x, y, yaw`` of frames 0..k, float64 (k+1, 3)."""
+        """Body poses ``x, y, yaw`` of frames 0..k, float64 (k+1, 3) (a copy of a table made once: asked
+        for by every analysis and render, a loop over all earlier frames each time would grow with them)."""
         k = self._check_k(k)
-        return np.array([self.robot_pose(i) for i in range(k + 1)], dtype=np.float64).reshape(-1, 3)
+        if self._poses is None:
+            self._poses = np.array([self.robot_pose(i) for i in range(self.n_frames)],
+                                   dtype=np.float64).reshape(-1, 3)
+        return self._poses[:k + 1].copy()
 
     def _check_k(self, k: int) -> int:
         k = int(k)

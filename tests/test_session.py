@@ -199,3 +199,23 @@ def test_run_keeps_no_per_frame_maps_and_writes_the_same_maps(rec, tmp_path, mon
     ref = Session(rec, Params()).elevation(len(rec) - 1)
     assert np.array_equal(out["height"], ref.height, equal_nan=True)
 
+
+def test_trajectories_come_from_one_table_not_a_loop_over_every_earlier_frame(rec, monkeypatch):
+    """Every analysis and render asks for the trajectory up to its frame: building it by a Python loop
+    over all earlier frames made each request grow with the frames (7 ms at frame 1000, quadratic in
+    all).  The poses are read once; later requests read no frame's pose."""
+    import pipeline.session as session
+    frames = [0, 1, 2] * 4
+    s = Session(rec, Params(), frame_indices=frames)
+    want = np.array([s.robot_pose(k) for k in range(len(frames))])
+    assert np.array_equal(s.trajectory_poses(len(frames) - 1), want)
+    calls = []
+    real = session.yaw_of
+    monkeypatch.setattr(session, "yaw_of", lambda T: (calls.append(1), real(T))[1])
+    for k in range(len(frames)):
+        got = s.trajectory_poses(k)
+        assert np.array_equal(got, want[:k + 1])
+        assert np.array_equal(s.trajectory(k), want[:k + 1, :2])
+    assert not calls
+    got[:] = 0                                # (a copy: the caller cannot change the table)
+    assert np.array_equal(s.trajectory_poses(len(frames) - 1), want)
