@@ -131,6 +131,42 @@ def check_host(host: str) -> None:
     raise InputError("--host", None, f"cannot serve on {host!r}: {why} (not an address of this machine?)")
 
 
+class Thumbs:
+    """A frame's side-panel images and valid fraction, read as ``(left, disparity, valid)``, held as
+    lossless PNG (grey when the channels agree) and decoded when read: every frame's are kept (playback
+    cannot recompute a pair), raw they took 0.46 MB a frame (0.9 GB for 2000 frames), packed ~0.1 MB."""
+
+    __slots__ = ("_png", "valid")
+
+    def __init__(self, left: np.ndarray, disparity: np.ndarray, valid: float):
+        self._png = tuple(self._pack(im) for im in (left, disparity))
+        self.valid = float(valid)
+
+    @staticmethod
+    def _pack(img: np.ndarray) -> tuple[bytes, bool]:
+        import cv2
+        grey = img.ndim == 3 and img.shape[2] == 3 and bool((img[..., 1:] == img[..., :1]).all())
+        ok, buf = cv2.imencode(".png", img[..., 0] if grey else img)    # (any channel order round-trips)
+        if not ok:
+            raise ValueError("cannot encode a side-panel image")
+        return buf.tobytes(), grey
+
+    @property
+    def nbytes(self) -> int:
+        return sum(len(b) for b, _ in self._png)
+
+    def __getitem__(self, i: int):
+        if i == 2 or i == -1:
+            return self.valid
+        import cv2
+        buf, grey = self._png[i]
+        img = cv2.imdecode(np.frombuffer(buf, np.uint8), cv2.IMREAD_UNCHANGED)
+        return np.ascontiguousarray(np.repeat(img[..., None], 3, axis=2)) if grey else img
+
+    def __len__(self) -> int:
+        return 3
+
+
 # ------------------------------------------------------------ the app
 class App:
     """The viser app around one :class:`pipeline.session.Session`.
@@ -184,7 +220,7 @@ class App:
         self._goal_request = None                 # (run, goal, start over?): applied by the next explore job
         self.runs_dir = recordings_root() / RUNS_FOLDER      # where "save run" writes
         self._warned = 0                          # session warnings already notified
-        self._thumbs: dict[int, tuple] = {}       # frame -> (left, disparity, valid fraction) for the panel
+        self._thumbs: dict[int, Thumbs] = {}      # frame -> (left, disparity, valid fraction) for the panel
         self._last_edit_t = 0.0
         self._analysis_fresh = False
         self._lock = threading.RLock()
@@ -406,7 +442,7 @@ class App:
         """Side-panel images of frame k (left, colour-mapped disparity) and its valid fraction, kept per frame."""
         from app.gui import _thumb
         prod = self.session.frame_products(k)
-        t = (_thumb(prod.left), _thumb(colors.disparity_image(prod.disparity.disparity)), prod.valid_fraction)
+        t = Thumbs(_thumb(prod.left), _thumb(colors.disparity_image(prod.disparity.disparity)), prod.valid_fraction)
         self._thumbs[k] = t
         return t
 

@@ -229,6 +229,24 @@ def test_scrubbing_back_shows_the_map_as_it_was(app):
     assert len(app.scene._tiles) < len(late)
 
 
+def test_every_frames_side_panel_images_are_kept_packed_and_read_back_exactly(app):
+    """The side-panel images of every frame are kept (playback cannot recompute a stereo pair): raw
+    RGB they took 0.46 MB a frame (0.9 GB over a 2000-frame recording); packed losslessly they take
+    less than a third of that and read back pixel for pixel."""
+    from app import colors
+    from app.gui import _thumb
+    app.set_frame(3)
+    settle(app)
+    t = app._thumbs[3]
+    prod = app.session.frame_products(3)
+    left, disp = _thumb(prod.left), _thumb(colors.disparity_image(prod.disparity.disparity))
+    assert np.array_equal(t[0], left) and t[0].dtype == left.dtype and t[0].flags.c_contiguous
+    assert np.array_equal(t[1], disp) and t[1].dtype == disp.dtype
+    assert t[2] == prod.valid_fraction and len(t) == 3
+    import pickle
+    assert len(pickle.dumps(t)) < (left.nbytes + disp.nbytes) / 3      # (what it holds, however held)
+
+
 def test_a_new_goal_updates_the_path_nodes_in_place(app):
     """A new goal changes the spline's points and moves the flag: the same nodes, no re-creation
     (a re-added node costs four messages and a re-mount in every browser)."""
