@@ -221,7 +221,9 @@ class ExploreParams:
     unknown_margin_m: float = _f(0.2, "margin kept from unknown and poorly measured free map cells (instead of "
                                  "safety_margin_m, when larger; poorly measured obstacle cells standing up "
                                  "from their free neighbours keep safety_margin_m): an unseen edge such as a "
-                                 "ditch rim can lie anywhere inside the neighbouring chessboard cell, metres",
+                                 "ditch rim can lie anywhere inside the neighbouring chessboard cell (0.2 m is the default "
+                                 "terrain.cell_size_m; it does not follow that setting: raise it with larger cells), "
+                                 "metres",
                                  min=0, max=2)
     goal_looks: int = _f(0, "places (auxiliary points looked from, out of sight from there, with no mapped "
                          "obstacle between them and the goal, within sight_distance_m + exhausted_radius_m of "
