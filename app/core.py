@@ -156,7 +156,8 @@ class Thumbs:
         return sum(len(b) for b, _ in self._png)
 
     def __getitem__(self, i: int):
-        if i == 2 or i == -1:
+        i = range(3)[i]             # (negative indices as a tuple's; IndexError past the end ends iteration)
+        if i == 2:
             return self.valid
         import cv2
         buf, grey = self._png[i]

@@ -1554,19 +1554,7 @@ class Explorer:
         """
         ep = self.params.explore
         r = self.params.planning.robot_radius_m
-        cc = getattr(occ, "cell_cls", None)
-        hit = False
-        if occ is not None and cc is not None and ep.goal_tolerance_m < r:
-            g = occ.geometry
-            i, j = (int(v) for v in g.world_to_index(np.asarray(self.goal, dtype=np.float64)))
-            red = _cells_on_map(occ, cc == TerrainClass.OBSTACLE_GOOD)
-            if red is not None and bool(g.contains(i, j)):
-                hit = bool(red[i, j] and occ.raw[i, j] and not occ.unknown[i, j])
-                ei, ej = (int(v) for v in emap.geometry.world_to_index(np.asarray(self.goal, dtype=np.float64)))
-                hit = hit and bool(emap.geometry.contains(ei, ej)) and bool(np.isfinite(emap.height[ei, ej]))
-                for layer in (occ.blocked, occ.steps, occ.footprint):
-                    if layer is not None and layer[i, j]:
-                        hit = False
+        hit = occ is not None and ep.goal_tolerance_m < r and self._goal_cell_is_red_obstacle(occ, emap)
         self._goal_obstacle_run = self._goal_obstacle_run + 1 if hit else 0
         if self._goal_obstacle_run < ep.goal_obstacle_cycles:
             return None
@@ -1574,6 +1562,24 @@ class Explorer:
                 f"has been a well-measured obstacle for {self._goal_obstacle_run} cycles in a row "
                 f"({occ.explain_xy(self.goal)}), and any pose within the arrival tolerance of "
                 f"{ep.goal_tolerance_m:.2f} m would put the rover's footprint (radius {r:.2f} m) over it")
+
+    def _goal_cell_is_red_obstacle(self, occ, emap) -> bool:
+        """The goal's map cell is raw-occupied, known, measured in ``emap``, in a red (obstacle, good)
+        chessboard cell, and not only a connection line, step mark or footprint cell."""
+        cc = getattr(occ, "cell_cls", None)
+        g = occ.geometry
+        goal = np.asarray(self.goal, dtype=np.float64)
+        i, j = (int(v) for v in g.world_to_index(goal))
+        ei, ej = (int(v) for v in emap.geometry.world_to_index(goal))
+        H, W = g.shape
+        if cc is None or H % cc.shape[0] or (H // cc.shape[0]) * cc.shape[1] != W or not g.contains(i, j):
+            return False      # (no cell layer tiling the map, as _cells_on_map requires)
+        k = H // cc.shape[0]
+        if cc[i // k, j // k] != TerrainClass.OBSTACLE_GOOD or not occ.raw[i, j] or occ.unknown[i, j]:
+            return False
+        if not (emap.geometry.contains(ei, ej) and np.isfinite(emap.height[ei, ej])):
+            return False
+        return not any(layer is not None and layer[i, j] for layer in (occ.blocked, occ.steps, occ.footprint))
 
     def _goal_unseeable(self, occ) -> str | None:
         """Why the goal's surroundings cannot be measured from where the rover can go, or None.

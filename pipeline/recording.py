@@ -408,10 +408,12 @@ def decode_image(data: bytes, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray |
     with _STDERR_LOCK:
         try:
             saved = os.dup(2)
+        except OSError:             # no stderr to guard: decode unguarded
+            return cv2.imdecode(buf, flags)
+        try:
             tmp = tempfile.TemporaryFile()
-        except OSError:             # no stderr to guard, or no temporary file: decode unguarded
-            if "saved" in locals():
-                os.close(saved)
+        except OSError:             # no temporary file: decode unguarded
+            os.close(saved)
             return cv2.imdecode(buf, flags)
         try:
             try:

@@ -220,16 +220,19 @@ class Session:
 
     def trajectory(self, k: int) -> np.ndarray:
         """Body positions of frames 0..k, float64 (k+1, 2)."""
-        return self.trajectory_poses(k)[:, :2].copy()
+        return self._pose_table()[:self._check_k(k) + 1, :2].copy()
 
     def trajectory_poses(self, k: int) -> np.ndarray:
-        """Body poses ``x, y, yaw`` of frames 0..k, float64 (k+1, 3) (a copy of a table made once: asked
-        for by every analysis and render, a loop over all earlier frames each time would grow with them)."""
-        k = self._check_k(k)
+        """Body poses ``x, y, yaw`` of frames 0..k, float64 (k+1, 3)."""
+        return self._pose_table()[:self._check_k(k) + 1].copy()
+
+    def _pose_table(self) -> np.ndarray:
+        """``x, y, yaw`` of every frame, float64 (n_frames, 3), made once (asked for by every analysis and
+        render: a loop over all earlier frames each time would grow with them)."""
         if self._poses is None:
             self._poses = np.array([self.robot_pose(i) for i in range(self.n_frames)],
                                    dtype=np.float64).reshape(-1, 3)
-        return self._poses[:k + 1].copy()
+        return self._poses
 
     def _check_k(self, k: int) -> int:
         k = int(k)

@@ -243,6 +243,8 @@ def test_every_frames_side_panel_images_are_kept_packed_and_read_back_exactly(ap
     assert np.array_equal(t[0], left) and t[0].dtype == left.dtype and t[0].flags.c_contiguous
     assert np.array_equal(t[1], disp) and t[1].dtype == disp.dtype
     assert t[2] == prod.valid_fraction and len(t) == 3
+    l2, d2, v2 = t                                                     # unpacks, and indexes, as a tuple
+    assert np.array_equal(l2, left) and np.array_equal(t[-2], disp) and v2 == t[-1] == prod.valid_fraction
     import pickle
     assert len(pickle.dumps(t)) < (left.nbytes + disp.nbytes) / 3      # (what it holds, however held)
 
