@@ -46,18 +46,30 @@ class StereoParams:
     speckle_window_px: int = _f(100, "largest blob of disparity removed as a speckle, pixels", min=0, max=10000)
     speckle_range_px: float = _f(1.0, "disparity spread inside one connected blob, pixels", min=0, max=64)
     lr_check: bool = _f(True, "left-right check: invalidate pixels the right view cannot confirm (see lr_matcher)")
-    lr_max_diff_px: float = _f(1.0, "largest left-right disagreement kept, pixels", min=0, max=64)
-    lr_matcher: str = _f("bm", "how the LR check tests a left pixel: 'visibility' (from the left "
+    lr_max_diff_px: float = _f(1.0, "largest left-right disagreement kept, pixels (lr_matcher 'bm', 'same', "
+                              "'visibility')", min=0, max=64)
+    lr_matcher: str = _f("bm", "how the LR check tests a left pixel: 'photometric' (the right image "
+                         "warped to the left view by the left disparity and compared with the left in windows of "
+                         "lr_photo_window_px: rejected where the horizontal gradients differ, beyond what the "
+                         "image noise explains, by more than lr_photo_max_ratio of their sum; ~3 ms per 640x480 "
+                         "frame), 'visibility' (from the left "
                          "disparity alone: rejected if a nearer pixel of its row hides its right-image point, "
                          "or its match is (partly) outside the right image, plus the edge band on the near "
-                         "side of occluded holes; ~1 ms per 640x480 frame), 'bm' (the right view's disparity "
+                         "side of occluded holes; ~1 ms), 'bm' (the right view's disparity "
                          "from a StereoBM match of the mirrored pair, ~0.5x SGBM's time; rejects only explicit "
                          "disagreement) "
                          "or 'same' (the main algorithm again: full cost, strict check). Middlebury bad-2.0 / "
-                         "no value: visibility 2.97 % / 19.6 %, bm 3.04 % / 18.4 %. 'bm' is the default: "
-                         "with 'visibility' the closed-loop rover collided on a simulated field (seed 2; "
-                         "mismatches that break no ordering reach the map), with 'bm' it did not",
-                         choices=("visibility", "bm", "same"))
+                         "no value: photometric 3.00 % / 18.9 %, visibility 2.97 % / 19.6 %, bm 3.04 % / 18.4 %. "
+                         "'bm' is the default: with 'visibility' the closed-loop rover collided on a simulated "
+                         "field (seed 2; mismatches that break no ordering reach the map); with 'photometric' "
+                         "it grazed a ditch's end once in 120 runs (field seed 33, 2 control steps; 'bm' "
+                         "none; see README)",
+                         choices=("visibility", "bm", "same", "photometric"))
+    lr_photo_max_ratio: float = _f(0.5, "lr_matcher 'photometric': largest window sum of |gradient difference| "
+                                   "(less the expected noise) over the sum of |gradients| kept; 0 = only exact "
+                                   "matches, 1 = none rejected", min=0.0, max=1.0)
+    lr_photo_window_px: int = _f(7, "lr_matcher 'photometric': comparison window edge in pixels (odd)",
+                                 min=3, max=31)
     lr_block_size: int = _f(9, "correlation window of the StereoBM right-view matcher (lr_matcher 'bm', odd)",
                             min=5, max=31)
     lr_scale: int = _f(1, "lr_matcher 'bm': the StereoBM right view is matched at 1/lr_scale resolution (s^3 "

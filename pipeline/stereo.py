@@ -12,8 +12,26 @@ a map:
    (``texture_threshold``; StereoBM applies it itself, we apply the same test
    to SGBM).
 2. **left-right consistency** (``lr_matcher``): by default (``"bm"``) the right view's
-   disparity from StereoBM, described below; or **from the left disparity
-   alone** (``"visibility"``, the visibility / ordering constraint): a left pixel x with
+   disparity from StereoBM, described below.  Or the **right image warped to the left
+   view by the left disparity** (``"photometric"``) and compared with the left image, pixel
+   by pixel, on the matchers' own prefilter (the horizontal Sobel gradient): over a window
+   of ``lr_photo_window_px`` (7), the summed absolute difference, less the share the image
+   noise alone explains (:func:`noise_sigma`), divided by the summed absolute gradients of
+   both; a pixel whose ratio exceeds ``lr_photo_max_ratio`` (0.5; two unrelated textures
+   give 0.5-0.7) is dropped, as is one mapping outside the right image.  A pixel occluded
+   in the right view, or a mismatch, has no right pixel showing its point, so its window
+   disagrees; every pixel of the window is compared at its own disparity, so a slanted
+   ground agrees as well as a fronto-parallel wall.  ~3 ms per 640x480 frame (a remap and
+   two box filters) against 15-24 ms for the StereoBM view, with the same accuracy
+   (Middlebury Motorcycle 3.00 % bad-2.0 with 18.9 % without value against 3.04 % / 18.4 %;
+   under right gain x0.7 / x1.3, noise sigma 5 / 10, JPEG q60 and the right image 0.5 px
+   lower, within 0.3 points of it; the step pair of tests/test_stereo.py: 0.5 % of its
+   occluded band kept, the StereoBM view 0.4 %).  It is not the default: in the closed
+   loop of ``scripts/bench_explore.py`` one run of 120 grazed the end of a ditch (field,
+   seed 33; the StereoBM view 0 of 120), and it keeps a few more points a pixel off, which
+   the StereoBM view's 1 px tolerance rejects (elevation RMSE 0-4 mm higher on the demo
+   worlds; see the README).  Or **from the left
+   disparity alone** (``"visibility"``, the visibility / ordering constraint): a left pixel x with
    disparity d shows the point the right camera sees at column x - d; if a pixel x' > x of
    the same row maps to x' - d' < x - d - ``lr_max_diff_px``, the two rays cross in front of
    the right camera, the nearer point (x') hides the farther one, and x -- occluded in the
@@ -407,16 +425,79 @@ def _lr_difference(d_left: np.ndarray, raw_right: np.ndarray, s: int, lo: int, n
     d_right = raw_right.astype(np.float32) * np.float32(s / 16.0)
     d_right[raw_right < lo_s * 16] = np.nan
     map_x = cv2.scaleAdd(d_left, -1.0 / s, cols)  # the right pixel x - d in the reduced grid
-    # x - d < -0.5 at full resolution; with lo >= 0 only the left strip x < lo + n can map there
-    # (elsewhere x >= lo + n > d), and only lo < 0 can map beyond the right edge
+    outside = _maps_outside(map_x, W / s, lo, n)
+    dr = cv2.remap(d_right, map_x, rows, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                   borderValue=float("nan"))
+    return cv2.absdiff(dr, d_left, dst=dr), outside
+
+
+def _maps_outside(map_x: np.ndarray, width: float, lo: int, n: int) -> np.ndarray:
+    """bool (H, W): left pixels whose right-image column ``map_x`` (in a grid ``width`` pixels wide) lies
+    outside the right image (beyond half a pixel)."""
+    # with lo >= 0 only the left strip x < lo + n can map left of the image (elsewhere x >= lo + n > d),
+    # and only lo < 0 can map beyond its right edge
+    H, W = map_x.shape
     outside = np.zeros((H, W), bool)
     strip = min(W, lo + n) if lo >= 0 else W
     np.less(map_x[:, :strip], -0.5, out=outside[:, :strip])
     if lo < 0:
-        outside |= map_x > W / s - 0.5
-    dr = cv2.remap(d_right, map_x, rows, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
-                   borderValue=float("nan"))
-    return cv2.absdiff(dr, d_left, dst=dr), outside
+        outside |= map_x > width - 0.5
+    return outside
+
+
+def _photometric_ratio(lg: np.ndarray, rg: np.ndarray, d_left: np.ndarray, window: int, sigma: float,
+                       lo: int, n: int):
+    """Photometric left-right disagreement per left pixel.
+
+    The right image's horizontal gradient (Sobel x, the matchers' own prefilter) is warped to the left
+    view by the left disparity itself (bilinear, so sub-pixel values count) and compared with the left's,
+    pixel by pixel: a right pixel that shows the same surface point gives the same gradient up to the
+    noise of the two images. Over a ``window`` x ``window`` square, the sum of the absolute differences,
+    less what the noise alone gives (a mean |difference| of sqrt(2) x ``SOBEL_NOISE_GAIN`` x ``sigma``
+    per pixel), is divided by the sum of the absolute gradients of both images: 0 for a match up to the
+    noise, about 0.5-0.7 for two unrelated textures, 1 for a textured window matched to a flat one. A
+    left pixel occluded in the right image (or a mismatch) has no right pixel showing its point, so its
+    window disagrees; the window being compared per pixel, a slanted surface (disparity changing inside
+    the window) agrees as well as a fronto-parallel one.
+
+    Parameters
+    ----------
+    lg, rg : uint8 (H, W)
+        The grey pair.
+    d_left : float32 (H, W)
+        The matcher's left disparity, px, at every pixel (no NaN; values where it found none are
+        arbitrary, and so are their results).
+    window : int
+        Comparison window edge, pixels (odd).
+    sigma : float
+        The images' noise standard deviation, grey levels (:func:`noise_sigma`).
+    lo, n : int
+        Smallest disparity and number of disparities searched.
+
+    Returns
+    -------
+    ratio : float32 (H, W)
+        The disagreement, >= 0.
+    outside : bool (H, W)
+        Left pixels with a disparity that maps outside the right image.
+    """
+    H, W = lg.shape
+    cols, rows = _grid(H, W, 1)
+    sl = cv2.Sobel(lg, cv2.CV_32F, 1, 0, ksize=3)
+    sr = cv2.Sobel(rg, cv2.CV_32F, 1, 0, ksize=3)
+    map_x = cv2.subtract(cols, d_left)
+    outside = _maps_outside(map_x, W, lo, n)
+    # (replicated columns have no gradient: a window matched into the border disagrees with a textured one)
+    wr = cv2.remap(sr, map_x, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    win = (window, window)
+    diff = cv2.boxFilter(cv2.absdiff(sl, wr), -1, win, normalize=False)
+    cv2.subtract(diff, float(window * window * np.sqrt(2.0) * SOBEL_NOISE_GAIN * sigma), dst=diff)
+    cv2.max(diff, 0.0, dst=diff)
+    cv2.absdiff(sl, 0.0, dst=sl)
+    cv2.absdiff(wr, 0.0, dst=wr)
+    total = cv2.boxFilter(cv2.add(sl, wr, dst=sl), -1, win, normalize=False)
+    cv2.add(total, 1e-3, dst=total)
+    return cv2.divide(diff, total, dst=diff), outside
 
 
 @numba.njit(cache=True, nogil=True)
@@ -800,8 +881,10 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
         floor = params.texture_threshold / float(block * block)
     # ... and relative to the image noise: a window whose gradients are no stronger than the sensor noise
     # carries no match (it only inherits one from a textured neighbour: e.g. sky above a wall)
+    photometric = params.lr_check and params.lr_matcher == "photometric"
+    sigma = noise_sigma(lg) if params.min_texture_snr > 0 or photometric else 0.0
     if params.min_texture_snr > 0:
-        floor = max(floor, params.min_texture_snr * SOBEL_NOISE_GAIN * noise_sigma(lg))
+        floor = max(floor, params.min_texture_snr * SOBEL_NOISE_GAIN * sigma)
     if floor > 0:   # mean >= floor, on the window sums (the table of means is non-decreasing)
         valid &= tsum >= int(np.searchsorted(_texture_table(block)[0], np.float32(floor), "left"))
     clock("texture")
@@ -809,7 +892,16 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
     # 2. left-right consistency
     c_lr = None
     visibility = params.lr_check and params.lr_matcher == "visibility"   # applied after the speckles
-    if params.lr_check and not builtin_lr and not visibility:
+    if photometric:
+        ratio, outside = _photometric_ratio(lg, rg, raw * np.float32(1.0 / 16.0),
+                                            int(params.lr_photo_window_px) | 1, sigma, lo, n)
+        thr = float(params.lr_photo_max_ratio)
+        valid &= (ratio <= thr) & ~outside
+        # agreement term exp(-0.5 (ratio / thr)^2): 0.61 at the threshold, as a 'bm' disagreement at the tolerance
+        scale = max(thr, 0.05)
+        c_lr = cv2.multiply(ratio, ratio, scale=-0.5 / (scale * scale))
+        cv2.exp(c_lr, dst=c_lr)
+    elif params.lr_check and not builtin_lr and not visibility:
         raw_right, s = _right_view_raw(lg, rg, lo, n, params)
         d_all = raw * np.float32(1.0 / 16.0)   # every pixel's matcher output, px (no NaN)
         diff, outside = _lr_difference(d_all, raw_right, s, lo, n)

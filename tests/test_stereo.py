@@ -153,10 +153,56 @@ def test_right_view_lr_check_rejects_occluded_mismatches(lr_scale):
     # full resolution removes most of them (83 % measured); the half-resolution right view of lr_scale=2
     # is a weaker occlusion test (35 % measured)
     keep = {1: 0.5, 2: 0.8}[lr_scale]
-    for m in ("bm", "same"):
+    matchers = ("bm", "same", "photometric") if lr_scale == 1 else ("bm", "same")
+    for m in matchers:
         d = compute_disparity(left, right, replace(p, lr_matcher=m), max_disparity=47).disparity
         assert np.isfinite(d[occl]).mean() < keep * np.isfinite(without[occl]).mean()
     assert np.isfinite(with_lr[occl]).mean() < np.isfinite(without[occl]).mean()
+
+
+def test_photometric_ratio_known_answers():
+    """The photometric disagreement of a shifted pair is ~0 at the true disparity, also under noise (its
+    expected share is taken off), and near the ratio of two unrelated textures 1 px off."""
+    from pipeline.stereo import _photometric_ratio, noise_sigma
+
+    left, right = shifted_pair(12, h=120, w=200)
+    inner = np.s_[8:-8, 24:-8]        # windows inside both images
+    true = np.full(left.shape, 12.0, np.float32)
+    r, outside = _photometric_ratio(left, right, true, 7, 0.0, 0, 32)
+    assert float(np.max(r[inner])) < 1e-3
+    assert outside[:, :11].all() and not outside[:, 13:].any()
+    # a disparity 3 px off compares unrelated texture (correlation length ~1 px): around 0.5 or more
+    r_off, _ = _photometric_ratio(left, right, true + 3, 7, 0.0, 0, 32)
+    assert float(np.median(r_off[inner])) > 0.4
+    # Gaussian noise of sigma 4 on both images: the true disparity stays far below the default threshold
+    rng = np.random.default_rng(3)
+    noisy = [np.clip(im + rng.normal(0, 4, im.shape), 0, 255).astype(np.uint8) for im in (left, right)]
+    sig = noise_sigma(noisy[0])
+    assert 3.0 < sig < 5.0
+    r_noisy, _ = _photometric_ratio(*noisy, true, 7, sig, 0, 32)
+    thr = P.lr_photo_max_ratio
+    assert np.mean(r_noisy[inner] <= thr) > 0.99
+    r_noisy_off, _ = _photometric_ratio(*noisy, true + 3, 7, sig, 0, 32)
+    assert np.mean(r_noisy_off[inner] > thr) > 0.5
+
+
+def test_photometric_lr_check_keeps_a_slanted_plane():
+    """A plane whose disparity changes by 0.25 px per row (a rover's ground) keeps its values: the window
+    is compared pixel by pixel, each at its own disparity."""
+    h, w = 160, 240
+    tex = texture(h, w + 80, seed=5).astype(np.float32)
+    rows, cols = np.mgrid[0:h, 0:w].astype(np.float32)
+    d = (10.0 + 0.25 * rows).astype(np.float32)
+    # right pixel x shows the left pixel x + d: right(x) = tex(x + d) with left(x) = tex(x)
+    right = cv2.remap(tex, cols + d, rows, cv2.INTER_LINEAR).astype(np.uint8)
+    left = tex[:, :w].astype(np.uint8)
+    p = replace(P, lr_matcher="photometric")
+    res = compute_disparity(left, right, p, max_disparity=63)
+    ref = compute_disparity(left, right, replace(p, lr_check=False), max_disparity=63)
+    area = np.s_[10:-10, 70:-10]
+    assert np.isfinite(ref.disparity[area]).mean() > 0.95
+    assert np.isfinite(res.disparity[area]).mean() > np.isfinite(ref.disparity[area]).mean() - 0.01
+    assert np.nanmax(np.abs(res.disparity[area] - d[area])) < 1.0
 
 
 def _overlap_brute_force(d):

@@ -11,7 +11,9 @@ frame is processed by
   parameters;
 - **variants**, each changing one setting of ``ours`` (whole perception, its own map):
   the LR check toggled; the LR check from the left disparity alone (``stereo.lr_matcher =
-  "visibility"``, ~12 ms cheaper, not the default: see ``StereoParams``); the left strip matched alone at half horizontal
+  "visibility"``, ~12 ms cheaper, not the default: see ``StereoParams``); the LR check by
+  comparing the warped right image (``stereo.lr_matcher = "photometric"``, ~3 ms, not the
+  default either: see ``pipeline.stereo``); the left strip matched alone at half horizontal
   resolution instead of padding the whole pair (``stereo.border_scale = 2``, off by default
   because it costs accuracy: see ``StereoParams``);
 - **reference**: plain OpenCV SGBM alone (``pipeline.stereo.raw_disparity``: the bare
@@ -60,8 +62,10 @@ def _variants(sp) -> dict:
     v = {("ours, no LR check" if sp.lr_check else "ours + LR check"): replace(sp, lr_check=not sp.lr_check)}
     if sp.lr_check and sp.lr_matcher != "bm":
         v["ours, LR check with a StereoBM right view"] = replace(sp, lr_matcher="bm", lr_scale=1)
-    elif sp.lr_check:
+    if sp.lr_check and sp.lr_matcher != "visibility":
         v["ours, LR check by visibility"] = replace(sp, lr_matcher="visibility")
+    if sp.lr_check and sp.lr_matcher != "photometric":
+        v["ours, LR check photometric"] = replace(sp, lr_matcher="photometric")
     if sp.pad_left_border:
         v["ours, whole pair padded" if sp.border_scale != 1 else "ours, strip alone at half resolution"] = \
             replace(sp, border_scale=1 if sp.border_scale != 1 else 2)

@@ -22,7 +22,8 @@ with the default ``StereoParams`` (the whole pair padded on the left, texture te
 suppression, speckles, and the left-right check with the right view matched by StereoBM at
 full resolution: ``lr_matcher = "bm"``); the other ``ours`` rows change one setting each
 (``LR visibility``: ``lr_matcher = "visibility"``, the check from the left disparity alone;
-``LR BM half res``: the same at half resolution, ``lr_scale = 2``;
+``LR BM half res``: the same at half resolution, ``lr_scale = 2``; ``LR photometric``:
+``lr_matcher = "photometric"``, the right image warped by the left disparity and compared;
 ``strip half res``: ``border_scale = 2``, the left strip matched alone at half horizontal
 resolution; ``LR same``: the right view matched by SGBM too; ``no LR``: ``lr_check`` off).
 The last line of the Middlebury table checks the target: bad-2.0 <= 3.5 % among matched
@@ -54,6 +55,7 @@ def _methods(p: StereoParams) -> dict:
         "ours-SGBM (defaults)": ours(p),
         "ours, LR visibility": ours(replace(p, lr_check=True, lr_matcher="visibility")),
         "ours, LR BM half res": ours(replace(p, lr_check=True, lr_matcher="bm", lr_scale=2)),
+        "ours, LR photometric": ours(replace(p, lr_check=True, lr_matcher="photometric")),
         "ours, strip half res": ours(replace(p, border_scale=2)),
         "ours-SGBM, LR same": ours(replace(p, lr_check=True, lr_matcher="same")),
         "ours-SGBM, no LR": ours(replace(p, lr_check=False)),
