@@ -59,16 +59,17 @@ class StereoParams:
                          "from a StereoBM match of the mirrored pair, ~0.5x SGBM's time; rejects only explicit "
                          "disagreement) "
                          "or 'same' (the main algorithm again: full cost, strict check). Middlebury bad-2.0 / "
-                         "no value: photometric 3.00 % / 18.9 %, visibility 2.97 % / 19.6 %, bm 3.04 % / 18.4 %. "
+                         "no value: photometric 2.89 % / 19.1 %, visibility 2.97 % / 19.6 %, bm 3.04 % / 18.4 %. "
                          "'bm' is the default: with 'visibility' the closed-loop rover collided on a simulated "
                          "field (seed 2; mismatches that break no ordering reach the map); with 'photometric' "
                          "it grazed a ditch's end once in 120 runs (field seed 33, 2 control steps; 'bm' "
                          "none; see README)",
                          choices=("visibility", "bm", "same", "photometric"))
     lr_photo_max_ratio: float = _f(0.5, "lr_matcher 'photometric': largest window sum of |gradient difference| "
-                                   "(less the expected noise) over the sum of |gradients| kept; 0 = only exact "
-                                   "matches, 1 = none rejected", min=0.0, max=1.0)
-    lr_photo_window_px: int = _f(7, "lr_matcher 'photometric': comparison window edge in pixels (odd)",
+                                   "over the sum of |gradients| (both less the noise's expected share) kept; 0 = "
+                                   "only matches within the expected noise, 1 = none rejected", min=0.0, max=1.0)
+    lr_photo_window_px: int = _f(7, "lr_matcher 'photometric': comparison window edge in pixels (odd; an even "
+                                 "value is rounded up)",
                                  min=3, max=31)
     lr_block_size: int = _f(9, "correlation window of the StereoBM right-view matcher (lr_matcher 'bm', odd)",
                             min=5, max=31)

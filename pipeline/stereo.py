@@ -14,23 +14,21 @@ a map:
 2. **left-right consistency** (``lr_matcher``): by default (``"bm"``) the right view's
    disparity from StereoBM, described below.  Or the **right image warped to the left
    view by the left disparity** (``"photometric"``) and compared with the left image, pixel
-   by pixel, on the matchers' own prefilter (the horizontal Sobel gradient): over a window
-   of ``lr_photo_window_px`` (7), the summed absolute difference, less the share the image
-   noise alone explains (:func:`noise_sigma`), divided by the summed absolute gradients of
-   both; a pixel whose ratio exceeds ``lr_photo_max_ratio`` (0.5; two unrelated textures
-   give 0.5-0.7) is dropped, as is one mapping outside the right image.  A pixel occluded
-   in the right view, or a mismatch, has no right pixel showing its point, so its window
-   disagrees; every pixel of the window is compared at its own disparity, so a slanted
-   ground agrees as well as a fronto-parallel wall.  ~3 ms per 640x480 frame (a remap and
-   two box filters) against 15-24 ms for the StereoBM view, with the same accuracy
-   (Middlebury Motorcycle 3.00 % bad-2.0 with 18.9 % without value against 3.04 % / 18.4 %;
+   by pixel, on the horizontal Sobel gradient (the matchers' prefilter, unclipped): over a
+   window of ``lr_photo_window_px`` (7), the summed absolute difference divided by the summed
+   absolute gradients of both, each less the share the image noise alone explains
+   (:func:`noise_sigma`); a pixel whose ratio exceeds ``lr_photo_max_ratio`` (0.5; two
+   unrelated textures give about 0.7) is dropped, as is one mapping outside the right image.
+   A pixel occluded in the right view, or a mismatch, has no right pixel showing its point,
+   so its window disagrees; every pixel of the window is compared at its own disparity, so a
+   slanted ground agrees as well as a fronto-parallel wall.  ~3-6 ms per 640x480 frame (a
+   remap and two box filters) against 15-26 ms for the StereoBM view.  Middlebury
+   Motorcycle 2.89 % bad-2.0 with 19.1 % without value (StereoBM view 3.04 % / 18.4 %);
    under right gain x0.7 / x1.3, noise sigma 5 / 10, JPEG q60 and the right image 0.5 px
-   lower, within 0.3 points of it; the step pair of tests/test_stereo.py: 0.5 % of its
-   occluded band kept, the StereoBM view 0.4 %).  It is not the default: in the closed
-   loop of ``scripts/bench_explore.py`` one run of 120 grazed the end of a ditch (field,
-   seed 33; the StereoBM view 0 of 120), and it keeps a few more points a pixel off, which
-   the StereoBM view's 1 px tolerance rejects (elevation RMSE 0-4 mm higher on the demo
-   worlds; see the README).  Or **from the left
+   lower (:func:`pipeline.benchmarks.stereo.perturbations`), bad-2.0 0.3 points lower to
+   equal, with 2.4 points fewer to 2.8 more pixels without value; the step pair of tests/test_stereo.py: 0.2 % of its occluded band kept
+   (StereoBM view 0.4 %).  It is not the default: see the README (Benchmarks) for the
+   closed loop and the elevation maps.  Or **from the left
    disparity alone** (``"visibility"``, the visibility / ordering constraint): a left pixel x with
    disparity d shows the point the right camera sees at column x - d; if a pixel x' > x of
    the same row maps to x' - d' < x - d - ``lr_max_diff_px``, the two rays cross in front of
@@ -449,13 +447,18 @@ def _photometric_ratio(lg: np.ndarray, rg: np.ndarray, d_left: np.ndarray, windo
                        lo: int, n: int):
     """Photometric left-right disagreement per left pixel.
 
-    The right image's horizontal gradient (Sobel x, the matchers' own prefilter) is warped to the left
-    view by the left disparity itself (bilinear, so sub-pixel values count) and compared with the left's,
-    pixel by pixel: a right pixel that shows the same surface point gives the same gradient up to the
-    noise of the two images. Over a ``window`` x ``window`` square, the sum of the absolute differences,
-    less what the noise alone gives (a mean |difference| of sqrt(2) x ``SOBEL_NOISE_GAIN`` x ``sigma``
-    per pixel), is divided by the sum of the absolute gradients of both images: 0 for a match up to the
-    noise, about 0.5-0.7 for two unrelated textures, 1 for a textured window matched to a flat one. A
+    The right image's horizontal gradient (Sobel x, the matchers' prefilter without its clipping) is
+    warped to the left view by the left disparity itself (bilinear, so sub-pixel values count) and
+    compared with the left's, pixel by pixel: a right pixel that shows the same surface point gives the
+    same gradient up to the noise of the two images. Over a ``window`` x ``window`` square, the sum of
+    the absolute differences less what the noise alone gives (a mean |difference| of sqrt(2) x
+    ``SOBEL_NOISE_GAIN`` x ``sigma`` per pixel) is divided by the sum of the absolute gradients of both
+    images less the noise's share of it (``SOBEL_NOISE_GAIN`` x ``sigma`` per pixel and image): 0 for a
+    match up to the noise, about 0.7 for two unrelated textures of equal contrast at any signal-to-noise
+    ratio (measured 0.6-0.95 on the test textures; without the second correction a weak texture's
+    unrelated windows fell below 0.5), 1 for a textured window matched to a flat one.  (The bilinear
+    warp lowers the right image's noise at fractional disparities, by up to 16 % at half a pixel, which
+    the noise estimate reading about 25 % low roughly offsets.) A
     left pixel occluded in the right image (or a mismatch) has no right pixel showing its point, so its
     window disagrees; the window being compared per pixel, a slanted surface (disparity changing inside
     the window) agrees as well as a fronto-parallel one.
@@ -496,7 +499,10 @@ def _photometric_ratio(lg: np.ndarray, rg: np.ndarray, d_left: np.ndarray, windo
     cv2.absdiff(sl, 0.0, dst=sl)
     cv2.absdiff(wr, 0.0, dst=wr)
     total = cv2.boxFilter(cv2.add(sl, wr, dst=sl), -1, win, normalize=False)
-    cv2.add(total, 1e-3, dst=total)
+    # the gradients' own share of noise comes off the sum too: else, as the texture weakens towards the
+    # noise, two unrelated windows differ by little more than the noise allowance and pass
+    cv2.subtract(total, float(window * window * 2.0 * SOBEL_NOISE_GAIN * sigma), dst=total)
+    cv2.max(total, 1e-3, dst=total)
     return cv2.divide(diff, total, dst=diff), outside
 
 

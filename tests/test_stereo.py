@@ -161,29 +161,46 @@ def test_right_view_lr_check_rejects_occluded_mismatches(lr_scale):
 
 
 def test_photometric_ratio_known_answers():
-    """The photometric disagreement of a shifted pair is ~0 at the true disparity, also under noise (its
-    expected share is taken off), and near the ratio of two unrelated textures 1 px off."""
-    from pipeline.stereo import _photometric_ratio, noise_sigma
+    """The photometric disagreement of a shifted pair is 0 at the true disparity and about 0.7 (two
+    unrelated textures) 3 px off; the outside test marks exactly the pixels mapping left of the image."""
+    from pipeline.stereo import _photometric_ratio
 
     left, right = shifted_pair(12, h=120, w=200)
     inner = np.s_[8:-8, 24:-8]        # windows inside both images
     true = np.full(left.shape, 12.0, np.float32)
     r, outside = _photometric_ratio(left, right, true, 7, 0.0, 0, 32)
     assert float(np.max(r[inner])) < 1e-3
-    assert outside[:, :11].all() and not outside[:, 13:].any()
-    # a disparity 3 px off compares unrelated texture (correlation length ~1 px): around 0.5 or more
+    # x - 12 < -0.5 for x <= 11; x = 12 maps to the right image's column 0
+    assert outside[:, :12].all() and not outside[:, 12:].any()
+    # a disparity 3 px off compares unrelated texture (correlation length ~1 px)
     r_off, _ = _photometric_ratio(left, right, true + 3, 7, 0.0, 0, 32)
-    assert float(np.median(r_off[inner])) > 0.4
-    # Gaussian noise of sigma 4 on both images: the true disparity stays far below the default threshold
+    assert 0.6 < float(np.median(r_off[inner])) < 0.95
+
+
+@pytest.mark.parametrize("contrast", [1.0, 0.15])
+def test_photometric_ratio_under_noise(contrast):
+    """Gaussian noise of sigma 4 on both images: at the true disparity the ratio stays below the default
+    threshold only because the noise's expected share is taken off, and 3 px off it stays above it -- also
+    on a weak texture (contrast 0.15: gradients about twice the noise's), where without the noise's share
+    taken off the sum of gradients too two unrelated windows passed."""
+    from pipeline.stereo import _photometric_ratio, noise_sigma
+
+    tex = texture(160, 260, seed=4).astype(np.float32)
+    tex = 128 + (tex - tex.mean()) * contrast
     rng = np.random.default_rng(3)
-    noisy = [np.clip(im + rng.normal(0, 4, im.shape), 0, 255).astype(np.uint8) for im in (left, right)]
-    sig = noise_sigma(noisy[0])
-    assert 3.0 < sig < 5.0
-    r_noisy, _ = _photometric_ratio(*noisy, true, 7, sig, 0, 32)
+    left, right = (np.clip(im + rng.normal(0, 4, im.shape), 0, 255).astype(np.uint8)
+                   for im in (tex[:, :240], tex[:, 12:252]))
+    inner = np.s_[8:-8, 24:-8]
+    true = np.full(left.shape, 12.0, np.float32)
     thr = P.lr_photo_max_ratio
-    assert np.mean(r_noisy[inner] <= thr) > 0.99
-    r_noisy_off, _ = _photometric_ratio(*noisy, true + 3, 7, sig, 0, 32)
-    assert np.mean(r_noisy_off[inner] > thr) > 0.5
+    sig = noise_sigma(left)
+    assert 2.5 < sig < 5.0                       # (the estimate reads pure noise ~25 % low)
+    r, _ = _photometric_ratio(left, right, true, 7, sig, 0, 32)
+    r_raw, _ = _photometric_ratio(left, right, true, 7, 0.0, 0, 32)
+    assert np.mean(r[inner] <= thr) > 0.95
+    assert float(np.median(r[inner])) < 0.5 * float(np.median(r_raw[inner]))
+    r_off, _ = _photometric_ratio(left, right, true + 3, 7, sig, 0, 32)
+    assert np.mean(r_off[inner] > thr) > 0.8
 
 
 def test_photometric_lr_check_keeps_a_slanted_plane():

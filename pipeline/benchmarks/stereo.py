@@ -27,7 +27,10 @@ full resolution: ``lr_matcher = "bm"``); the other ``ours`` rows change one sett
 ``strip half res``: ``border_scale = 2``, the left strip matched alone at half horizontal
 resolution; ``LR same``: the right view matched by SGBM too; ``no LR``: ``lr_check`` off).
 The last line of the Middlebury table checks the target: bad-2.0 <= 3.5 % among matched
-pixels with at most 20 % of the ground-truth pixels left without value.
+pixels with at most 20 % of the ground-truth pixels left without value.  A second table
+gives plain SGBM, the defaults and the two cheap LR checks on the same pair with a real
+camera pair's imperfections (:func:`perturbations`: right gain, noise, JPEG, a 0.5 px
+rectification error).
 
 Run: ``python -m pipeline bench stereo [--quick]``.
 """
@@ -78,6 +81,25 @@ def _plain_sgbm_rgb(left, right, p: StereoParams, max_disparity):
     d = raw.astype(np.float32) / 16.0
     d[raw < p.min_disparity * 16] = np.nan
     return d
+
+
+def perturbations(left: np.ndarray, right: np.ndarray, seed: int = 0) -> dict:
+    """name -> (left, right): a grey uint8 pair with the imperfections of a real camera pair, seeded.
+
+    Right gain x0.7 and x1.3 (clipped), Gaussian noise of sigma 5 and 10 on both images, JPEG at
+    quality 60 on both, and the right image shifted 0.5 px down (a rectification error).
+    """
+    rng = np.random.default_rng(seed)
+    u8 = lambda x: np.clip(np.round(x), 0, 255).astype(np.uint8)  # noqa: E731
+    noisy = lambda im, s: u8(im + rng.normal(0.0, s, im.shape))  # noqa: E731
+    jpeg = lambda im: cv2.imdecode(cv2.imencode(".jpg", im, [cv2.IMWRITE_JPEG_QUALITY, 60])[1],  # noqa: E731
+                                   cv2.IMREAD_GRAYSCALE)
+    down = cv2.warpAffine(right, np.float32([[1, 0, 0], [0, 1, 0.5]]), right.shape[::-1], flags=cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_REPLICATE)
+    r32 = right.astype(np.float32)
+    return {"clean": (left, right), "gain x0.7": (left, u8(r32 * 0.7)), "gain x1.3": (left, u8(r32 * 1.3)),
+            "noise 5": (noisy(left, 5), noisy(right, 5)), "noise 10": (noisy(left, 10), noisy(right, 10)),
+            "JPEG q60": (jpeg(left), jpeg(right)), "0.5 px down": (left, down)}
 
 
 def _figures(d, gt) -> tuple[float, float]:
@@ -144,6 +166,22 @@ def run(quick: bool = False) -> dict:
     print(f"target (defaults): bad-2.0 <= 3.5 % among matched with <= 20 % of GT pixels without value: "
           f"{mine['bad2'] * 100:.2f} % / {mine['invalid'] * 100:.1f} % -> {'met' if ok else 'NOT met'} "
           f"(plain SGBM: {ref['bad2'] * 100:.2f} % / {ref['invalid'] * 100:.1f} %)")
+
+    # ---- robustness: the same pair with a real camera's imperfections
+    pert = perturbations(lg, rg)
+    rows = {k: methods[k] for k in ("plain SGBM", "ours-SGBM (defaults)", "ours, LR visibility",
+                                    "ours, LR photometric")}
+    print("\nMiddlebury Motorcycle perturbed (right gain, Gaussian noise on both, JPEG q60 on both, right image "
+          "shifted down); bad-2.0 / invalid, %")
+    print(f"{'method':22s} " + " ".join(f"{k:>12s}" for k in pert))
+    out["middlebury_perturbed"] = {}
+    for k, f in rows.items():
+        cells = []
+        for name, (pl, pr) in pert.items():
+            bad, inv = _figures(f(pl, pr, max_d), gt)
+            out["middlebury_perturbed"].setdefault(k, {})[name] = {"bad2": bad, "invalid": inv}
+            cells.append(f"{bad * 100:5.2f}/{inv * 100:4.1f}")
+        print(f"{k:22s} " + " ".join(f"{c:>12s}" for c in cells))
 
     # ---- speed at the rover's size and default search range
     l6 = cv2.resize(lg, (640, 480), interpolation=cv2.INTER_AREA)
