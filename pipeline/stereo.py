@@ -26,10 +26,10 @@ a map:
    Motorcycle 2.89 % bad-2.0 with 19.1 % without value (StereoBM view 3.04 % / 18.4 %);
    under right gain x0.7 / x1.3, noise sigma 5 / 10, JPEG q60 and the right image 0.5 px
    lower (:func:`pipeline.benchmarks.stereo.perturbations`), bad-2.0 0.3 points lower to
-   equal, with 2.4 points fewer to 2.8 more pixels without value; the step pair of tests/test_stereo.py: 0.2 % of its occluded band kept
-   (StereoBM view 0.4 %).  It is not the default: see the README (Benchmarks) for the
-   closed loop and the elevation maps.  Or **from the left
-   disparity alone** (``"visibility"``, the visibility / ordering constraint): a left pixel x with
+   equal, with 2.4 points fewer to 2.8 more pixels without value; the step pair of
+   tests/test_stereo.py: 0.2 % of its occluded band kept (StereoBM view 0.4 %).  It is not
+   the default: see the README (Benchmarks) for the closed loop and the elevation maps.  Or
+   **from the left disparity alone** (``"visibility"``, the visibility / ordering constraint): a left pixel x with
    disparity d shows the point the right camera sees at column x - d; if a pixel x' > x of
    the same row maps to x' - d' < x - d - ``lr_max_diff_px``, the two rays cross in front of
    the right camera, the nearer point (x') hides the farther one, and x -- occluded in the
