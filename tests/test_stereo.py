@@ -478,3 +478,27 @@ def test_middlebury_motorcycle_accuracy_and_coverage():
     assert bad <= 0.035, bad
     assert invalid <= 0.20, invalid
     assert bad_plain > 0.05  # the plain matcher is what we improve on
+
+
+def test_benchmark_perturbations_are_what_they_say():
+    """The perturbed pairs of ``python -m pipeline bench stereo`` (the README's robustness figures):
+    seeded, the gains exact, the noise of the stated sigma, the rectification error half a row."""
+    from pipeline.benchmarks.stereo import perturbations
+
+    left, right = shifted_pair(8, h=120, w=200)
+    p = perturbations(left, right)
+    assert list(p) == ["clean", "gain x0.7", "gain x1.3", "noise 5", "noise 10", "JPEG q60", "0.5 px down"]
+    assert p["clean"][0] is left and p["gain x0.7"][0] is left
+    r32 = right.astype(np.float32)
+    np.testing.assert_array_equal(p["gain x0.7"][1], np.round(r32 * np.float32(0.7)).astype(np.uint8))
+    np.testing.assert_array_equal(p["gain x1.3"][1], np.clip(np.round(r32 * np.float32(1.3)), 0, 255).astype(np.uint8))
+    for name, sigma in (("noise 5", 5.0), ("noise 10", 10.0)):
+        for noisy, clean in zip(p[name], (left, right)):
+            inside = (clean > 40) & (clean < 215)          # away from clipping
+            assert abs(float(np.std(noisy[inside].astype(float) - clean[inside])) - sigma) < 0.05 * sigma
+    down = p["0.5 px down"][1].astype(float)
+    np.testing.assert_allclose(down[1:-1], 0.5 * (right[:-2].astype(float) + right[1:-1]), atol=1.0)
+    jl, jr = p["JPEG q60"]
+    assert jl.dtype == np.uint8 and jl.shape == left.shape and 0 < np.abs(jl.astype(int) - left).mean() < 10
+    again = perturbations(left, right)
+    np.testing.assert_array_equal(again["noise 5"][0], p["noise 5"][0])
