@@ -100,8 +100,9 @@ At every control step the rover's footprint (a disk of
 ``planning.robot_radius_m``) is checked against the *ground truth*: placed
 obstacles taller than ``terrain.h_max_m`` above the surrounding ground, ground
 steeper than ``terrain.max_slope_deg`` (plane over a fixed 0.2 m window,
-``GT_SLOPE_WINDOW_M``: the judge's, not the map's ``terrain.cell_size_m``), and steps larger than ``terrain.max_step_m`` between neighbouring
-cells.  A step where it overlaps is counted in ``summary["collisions"]``; the
+``GT_SLOPE_WINDOW_M``: the judge's, not the map's ``terrain.cell_size_m``),
+and steps larger than ``terrain.max_step_m`` between neighbouring cells.  A
+step where it overlaps is counted in ``summary["collisions"]``; the
 simulation does not stop the rover (a real one would not know).  The rover's
 own guard uses only what it mapped: it stops and replans before a step whose
 footprint would overlap a mapped (raw, un-inflated) obstacle.
@@ -531,14 +532,23 @@ def _neighbour_median(z: np.ndarray, use: np.ndarray) -> np.ndarray:
     return out
 
 
-def _cells_on_map(occ, cells: np.ndarray):
-    """A mask over the occupancy's cell layer (``cell_cls``) on its map cells, or None when there is
+def _cell_factor(occ) -> int | None:
+    """Map cells per edge of a cell of the occupancy's cell layer (``cell_cls``), or None when there is
     no cell layer or it does not tile the map."""
     cc = getattr(occ, "cell_cls", None)
     H, W = occ.geometry.shape
-    if cc is None or cells.shape != cc.shape or H % cc.shape[0] or (H // cc.shape[0]) * cc.shape[1] != W:
+    if cc is None or H % cc.shape[0] or (H // cc.shape[0]) * cc.shape[1] != W:
         return None
-    return _up(cells, H // cc.shape[0])
+    return H // cc.shape[0]
+
+
+def _cells_on_map(occ, cells: np.ndarray):
+    """A mask over the occupancy's cell layer (``cell_cls``) on its map cells, or None when there is
+    no cell layer or it does not tile the map."""
+    k = _cell_factor(occ)
+    if k is None or cells.shape != occ.cell_cls.shape:
+        return None
+    return _up(cells, k)
 
 
 def _lowered_on_cells(occ) -> np.ndarray:
@@ -1547,8 +1557,9 @@ class Explorer:
         The goal's own map cell is a well-measured obstacle (raw-occupied, in a red chessboard
         cell: an obstacle point or a too steep cell; not a connection-condition line, not a
         step mark, not unknown or poorly measured, with a height in the elevation map ``emap``)
-        for ``explore.goal_obstacle_cycles`` cycles in a row.  Arrival means the centre within ``explore.goal_tolerance_m`` of the
-        goal; when that is less than ``planning.robot_radius_m`` the footprint of every arrival
+        for ``explore.goal_obstacle_cycles`` cycles in a row.  Arrival means the centre within
+        ``explore.goal_tolerance_m`` of the goal; when that is less than ``planning.robot_radius_m``
+        the footprint of every arrival
         pose covers the goal's point, so no arrival is collision-free.  The map alone decides
         (the ground truth is never looked at).
         """
@@ -1566,16 +1577,14 @@ class Explorer:
     def _goal_cell_is_red_obstacle(self, occ, emap) -> bool:
         """The goal's map cell is raw-occupied, known, measured in ``emap``, in a red (obstacle, good)
         chessboard cell, and not only a connection line, step mark or footprint cell."""
-        cc = getattr(occ, "cell_cls", None)
         g = occ.geometry
         goal = np.asarray(self.goal, dtype=np.float64)
         i, j = (int(v) for v in g.world_to_index(goal))
         ei, ej = (int(v) for v in emap.geometry.world_to_index(goal))
-        H, W = g.shape
-        if cc is None or H % cc.shape[0] or (H // cc.shape[0]) * cc.shape[1] != W or not g.contains(i, j):
-            return False      # (no cell layer tiling the map, as _cells_on_map requires)
-        k = H // cc.shape[0]
-        if cc[i // k, j // k] != TerrainClass.OBSTACLE_GOOD or not occ.raw[i, j] or occ.unknown[i, j]:
+        k = _cell_factor(occ)
+        if k is None or not g.contains(i, j):
+            return False
+        if occ.cell_cls[i // k, j // k] != TerrainClass.OBSTACLE_GOOD or not occ.raw[i, j] or occ.unknown[i, j]:
             return False
         if not (emap.geometry.contains(ei, ej) and np.isfinite(emap.height[ei, ej])):
             return False
