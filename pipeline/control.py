@@ -9,7 +9,7 @@ References
   at distance L and bearing alpha is ``k = 2 sin(alpha) / L``.  Where the
   bearing is large the tracker turns in place instead (a unicycle can).
 - Footprint collision against a mask through a Euclidean distance transform
-  (scipy.ndimage.distance_transform_edt): a disk of radius r centred at p
+  (pipeline.grid.distance_to): a disk of radius r centred at p
   overlaps a blocked cell when the distance from p's cell to the nearest
   blocked cell centre is below r.
 
@@ -22,9 +22,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
-from pipeline.grid import GridGeometry
+from pipeline.grid import GridGeometry, distance_to
 
 
 def wrap_angle(a):
@@ -212,7 +211,7 @@ class ClearanceMap:
         self.geometry = geometry
         self.outside_blocked = outside_blocked
         if blocked.any():
-            self.dist_m = (ndimage.distance_transform_edt(~blocked) * geometry.resolution_m).astype(np.float32)
+            self.dist_m = distance_to(blocked) * np.float32(geometry.resolution_m)
         else:
             self.dist_m = np.full(blocked.shape, np.inf, dtype=np.float32)
 

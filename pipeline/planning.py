@@ -70,11 +70,11 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import ndimage as ndi
 from scipy.interpolate import CubicSpline
 
 from pipeline.decomposition import segments_hit
 from pipeline.errors import InputError, check_coordinates
+from pipeline.grid import distance_to, within
 
 __all__ = ["Plan", "plan_path", "route_cells", "funnel", "auxiliary_point", "path_collides"]
 
@@ -542,11 +542,11 @@ def auxiliary_point(decomp, reach_px: np.ndarray, unknown: np.ndarray, goal_px, 
     R[m:m + H, m:m + W] = reach_px
     U = np.ones_like(R)
     U[m:m + H, m:m + W] = unknown
-    near = ndi.distance_transform_edt(~R) <= reach_gap_px + 1e-9
+    near = within(distance_to(R), reach_gap_px + 1e-9)
     F = U & near
     if not F.any():
         return None
-    d = ndi.distance_transform_edt(~F)[m:m + H, m:m + W] - 0.5
+    d = distance_to(F)[m:m + H, m:m + W].astype(np.float64) - 0.5
     ii, jj = np.nonzero(reach_px)
     if ii.size == 0:
         return None

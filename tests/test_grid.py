@@ -2,8 +2,9 @@
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
-from pipeline.grid import GridGeometry
+from pipeline.grid import GridGeometry, distance_to, within
 from pipeline.types import camera_mount, invert, is_rigid, pose_2d, transform_points, yaw_of
 
 
@@ -48,3 +49,31 @@ def test_transforms():
     assert np.allclose(axis, [np.cos(np.radians(20)), 0, -np.sin(np.radians(20))])
     assert np.allclose(M[:3, :3] @ [1, 0, 0], [0, -1, 0])  # image right = robot's right
     assert M[2, 3] == 0.5 and is_rigid(M)
+
+
+def test_distance_to_is_the_exact_euclidean_distance():
+    rng = np.random.default_rng(3)
+    for shape, p in [((120, 90), 0.01), ((40, 300), 0.2), ((1, 50), 0.1), ((64, 64), 0.0005)]:
+        src = rng.random(shape) < p
+        src.flat[rng.integers(src.size)] = True
+        ref = ndimage.distance_transform_edt(~src)
+        d = distance_to(src)
+        assert d.dtype == np.float32 and d.shape == shape
+        np.testing.assert_allclose(d, ref, rtol=1e-6, atol=0)
+        # the radius test gives scipy's float64 answer exactly, at and around every distance present
+        for r in np.unique(np.round(ref, 9))[:40]:
+            for radius in (r, r - 1e-7, r + 1e-7, r + 0.5):
+                assert np.array_equal(within(d, radius), ref <= radius), (shape, radius)
+    assert np.isinf(distance_to(np.zeros((3, 4), bool))).all()
+    assert distance_to(np.zeros((0, 4), bool)).shape == (0, 4)
+    assert not within(np.zeros((2, 2), np.float32), -1.0).any()
+
+
+def test_within_at_exact_radii():
+    src = np.zeros((21, 21), bool)
+    src[10, 10] = True
+    d = distance_to(src)
+    assert within(d, 5.0)[10, 15] and not within(d, 4.999999)[10, 15]          # 5 cells along a row
+    assert within(d, 5.0)[13, 14] and not within(d, 4.9999)[13, 14]            # the (3, 4) diagonal is 5 too
+    assert within(d, 2 ** 0.5)[11, 11] and not within(d, 1.4142)[11, 11]
+    assert within(d, 7.0).sum() == ((np.add.outer((np.arange(21) - 10) ** 2, (np.arange(21) - 10) ** 2)) <= 49).sum()
