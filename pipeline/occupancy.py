@@ -49,7 +49,7 @@ cells per chessboard cell edge, aligned to world multiples of the cell size):
    free after inflation, so a goal back on the driven trail is reachable.
 4. **Inflation** (``inflated``): map cells whose centre is within
    ``robot_radius_m`` (``<=``) of the centre of a raw-occupied map cell, by the
-   exact Euclidean distance transform (``scipy.ndimage.distance_transform_edt``).
+   exact Euclidean distance transform (:func:`pipeline.grid.distance_to`).
    Outside the grid counts as occupied (it is unseen), so free space keeps the
    radius from the grid edge.  ``clearance_m`` is that distance field (metres
    from each map cell centre to the nearest raw-occupied centre or to the
@@ -87,7 +87,7 @@ import numpy as np
 from scipy import ndimage
 
 from pipeline.errors import InputError
-from pipeline.grid import GridGeometry
+from pipeline.grid import GridGeometry, distance_to, within
 from pipeline.params import Params
 from pipeline.terrain import Chessboard, TerrainClass
 
@@ -497,31 +497,41 @@ def step_points(z: np.ndarray, resolution_m: float, max_step_m: float, max_slope
     -------
     ndarray of bool, shape (H, W)
     """
-    z = np.asarray(z, dtype=np.float64)
+    z = np.ascontiguousarray(z, dtype=np.float64)
     out = np.zeros(z.shape, bool)
-    H, W = z.shape
     rise = resolution_m * np.tan(np.radians(max_slope_deg))
     n_max = max(1, int(np.floor(0.75 * max_step_m / max(rise, 1e-12))))
-    n_max = min(n_max, 4)
-    for zz, o in ((z, out), (z.T, out.T)):
-        finite = np.isfinite(zz)
-        for n in range(1, n_max + 1):
-            if zz.shape[1] <= n:
-                break
-            with np.errstate(invalid="ignore"):
-                big = np.abs(zz[:, n:] - zz[:, :-n]) > max_step_m
-            # every cell of the run known
-            run_ok = np.ones_like(big)
-            for m in range(n + 1):
-                run_ok &= finite[:, m:zz.shape[1] - n + m]
-            big &= run_ok
-            if n == 1:
-                o[:, :-1] |= big
-                o[:, 1:] |= big
-            else:
-                for m in range(1, n):
-                    o[:, m:zz.shape[1] - n + m] |= big
+    _step_kernel(z, float(max_step_m), min(n_max, 4), out)
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _step_kernel(z, max_step, n_max, out):  # pragma: no cover (compiled)
+    """:func:`step_points` along rows, then along columns: runs of 1..n_max cells from every known cell."""
+    H, W = z.shape
+    for i in range(H):
+        for x in range(W):
+            z0 = z[i, x]
+            if not np.isfinite(z0):
+                continue
+            for n in range(1, n_max + 1):              # along the row
+                if x + n >= W or not np.isfinite(z[i, x + n]):
+                    break                              # (a longer run holds this cell too)
+                if abs(z[i, x + n] - z0) > max_step:
+                    if n == 1:
+                        out[i, x] = True
+                        out[i, x + 1] = True
+                    for m in range(1, n):
+                        out[i, x + m] = True
+            for n in range(1, n_max + 1):              # along the column
+                if i + n >= H or not np.isfinite(z[i + n, x]):
+                    break
+                if abs(z[i + n, x] - z0) > max_step:
+                    if n == 1:
+                        out[i, x] = True
+                        out[i + 1, x] = True
+                    for m in range(1, n):
+                        out[i + m, x] = True
 
 
 def inflate(raw: np.ndarray, resolution_m: float, radius_m: float, *, outside_occupied: bool = True):
@@ -551,11 +561,10 @@ def inflate(raw: np.ndarray, resolution_m: float, radius_m: float, *, outside_oc
     src = np.pad(raw, 1, constant_values=True) if outside_occupied else raw
     if not src.any():
         return raw.copy(), np.full(raw.shape, np.inf, np.float32)
-    d = ndimage.distance_transform_edt(~src)
+    d = distance_to(src)
     if outside_occupied:
         d = d[1:-1, 1:-1]
-    d = d * resolution_m
-    return (d <= radius_m + 1e-9) | raw, d.astype(np.float32)
+    return within(d, (radius_m + 1e-9) / resolution_m) | raw, d * np.float32(resolution_m)
 
 
 # ------------------------------------------------------------------ building

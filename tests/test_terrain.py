@@ -92,6 +92,30 @@ def test_every_cell_gets_its_own_plane():
     np.testing.assert_allclose(cb.plane[k], coef[k].astype(np.float32), atol=5e-5)
 
 
+def test_plane_of_noisy_points_is_their_least_squares_plane():
+    """Scattered heights with holes: every cell's plane and largest residual are numpy's lstsq answer."""
+    rng = np.random.default_rng(5)
+    h, w, kk = 5, 6, 4
+    z = rng.normal(0.0, 0.05, (h * kk, w * kk))
+    z[rng.random(z.shape) < 0.3] = np.nan
+    x, y = grid_xy(z.shape, origin=(1.0, -2.0))
+    cb = build_chessboard(emap_from(z, origin=(1.0, -2.0)),
+                          replace(P, h_max_m=10.0, max_slope_deg=89.0, robust_fit=False, min_known_fraction=0.0))
+    checked = 0
+    for ci in range(h):
+        for cj in range(w):
+            sl = np.s_[ci * kk:(ci + 1) * kk, cj * kk:(cj + 1) * kk]
+            zz, ok = z[sl].astype(np.float32).astype(np.float64), np.isfinite(z[sl])
+            if ok.sum() < 4:
+                continue
+            A = np.stack([x[sl][ok], y[sl][ok], np.ones(ok.sum())], -1)
+            ref, *_ = np.linalg.lstsq(A, zz[ok], rcond=None)
+            np.testing.assert_allclose(cb.plane[ci, cj], ref, atol=1e-9)
+            assert cb.residual_max_m[ci, cj] == pytest.approx(np.abs(zz[ok] - A @ ref).max(), abs=1e-6)
+            checked += 1
+    assert checked >= 0.8 * h * w
+
+
 def test_degenerate_cells_are_unknown():
     z = np.zeros((8, 8), np.float32)            # 2 x 2 cells of 4 x 4 map cells
     z[:4, :4] = np.nan
