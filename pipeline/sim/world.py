@@ -268,10 +268,10 @@ def make_world(scenario: str, seed: int = 0) -> World:
 class _Builder:
     """Mutable scratch state while a world is generated (loops over objects only)."""
 
-    def __init__(self, rng):
+    def __init__(self, rng, origin_xy=WORLD_ORIGIN_XY, size_m=WORLD_SIZE_M):
         r = RESOLUTION_M
-        shape = (int(round(WORLD_SIZE_M[1] / r)), int(round(WORLD_SIZE_M[0] / r)))
-        self.geom = GridGeometry(WORLD_ORIGIN_XY, r, shape)
+        shape = (int(round(size_m[1] / r)), int(round(size_m[0] / r)))
+        self.geom = GridGeometry(origin_xy, r, shape)
         self.X, self.Y = self.geom.cell_centers()
         self.relief, self.rough = _rough_ground(rng, self.geom, self.X, self.Y)
         self.ground = self.relief + self.rough
