@@ -526,7 +526,8 @@ def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, 
     Raises
     ------
     InputError
-        A file or folder cannot be written (naming it and why), a goal not finite or beyond 1e8 m.
+        A file or folder cannot be written (naming it and why), a goal not finite or beyond 1e8 m, an
+        image that is not uint8 or not the camera's size (the reader would refuse it).
     """
     out = Path(out_dir)
     if goal_xy is not None:     # (a NaN would be written as NaN, which is not JSON)
@@ -548,6 +549,14 @@ def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, 
         for side, img in (("left", left), ("right", right)):
             rel = f"{side}/{k:06d}.png"
             arr = np.asarray(img)
+            # the reader's image checks (_read_image), so that nothing writes a recording it then refuses
+            if arr.dtype != np.uint8:
+                raise InputError(out / rel, f"frames[{k}].{side}", f"expected an 8-bit (uint8) image, got {arr.dtype}"
+                                 " (the recording format holds 8-bit images; scale 16-bit ones first, e.g. "
+                                 "pipeline.stereo.pair_to_8bit)")
+            if arr.ndim not in (2, 3) or arr.shape[:2] != (camera.height, camera.width):
+                raise InputError(out / rel, f"frames[{k}].{side}", f"image of shape {arr.shape} but camera says "
+                                 f"{camera.width}x{camera.height}")
             if arr.ndim == 3:
                 arr = cv2.cvtColor(arr, cv2.COLOR_RGB2BGR)
             ok, png = cv2.imencode(".png", arr)

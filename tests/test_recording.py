@@ -287,3 +287,21 @@ def test_a_pair_of_an_8_bit_and_a_16_bit_image_is_refused_naming_the_right_image
     cv2.imwrite(str(tmp_path / "r.png"), img.astype(np.uint16) << 4)
     with pytest.raises(InputError, match=r"r.png: the left image is 8-bit"):
         disparity_files(tmp_path / "l.png", tmp_path / "r.png", tmp_path / "d.npy", params=Params())
+
+
+@pytest.mark.parametrize("bad", ["uint16", "size"])
+def test_the_writer_refuses_images_the_reader_would_refuse(tmp_path, bad):
+    """A 16-bit pair (or one of another size than the camera) was written, then refused by validate/run."""
+    from pipeline.recording import write_recording
+    from pipeline.types import CameraModel
+    good = np.zeros((48, 64), np.uint8)
+    img = np.zeros((48, 64), np.uint16) if bad == "uint16" else np.zeros((48, 65), np.uint8)
+    cam = CameraModel(64, 48, 50.0, 50.0, 31.5, 23.5, 0.1)
+    with pytest.raises(InputError, match=r"right/000001.png: frames\[1\]\.right"):
+        write_recording(tmp_path / "r", camera=cam, T_body_camera=np.eye(4),
+                        frames=[(0.0, good, good, np.eye(4)), (1.0, good, img, np.eye(4))])
+    # what it does write opens: grey and RGB uint8 of the camera's size
+    rgb = np.zeros((48, 64, 3), np.uint8)
+    write_recording(tmp_path / "ok", camera=cam, T_body_camera=np.eye(4),
+                    frames=[(0.0, good, good, np.eye(4)), (1.0, rgb, rgb, np.eye(4))])
+    assert len(open_recording(tmp_path / "ok")) == 2
