@@ -64,6 +64,10 @@ def cmd_validate(args) -> int:
     for fr in rec.frames:
         fr.load_pair(grey=False)
     print(rec.summary())
+    from pipeline.params import Params
+    from pipeline.stereo import search_range_warnings
+    for w in search_range_warnings(rec.camera, rec.T_body_camera, Params().stereo):
+        print(f"warning: {rec.root}: with the default stereo parameters, {w}", file=sys.stderr)
     return 0
 
 

@@ -176,6 +176,9 @@ class Session:
         self._plans = _LRU(max(64, 2 * self.n_frames + 8))
         self.timings: dict[str, list[float]] = {}
         self.warnings: list[str] = []
+        from pipeline.stereo import search_range_warnings
+        self.warnings += [f"{recording.root}: {w}" for w in
+                          search_range_warnings(recording.camera, recording.T_body_camera, self.params.stereo)]
         self._reset_fusion()
 
     # ------------------------------------------------------------ basics

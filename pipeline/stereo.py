@@ -124,6 +124,7 @@ from pipeline.recording import read_image_file
 from pipeline.types import CameraModel
 
 __all__ = ["DisparityResult", "PointCloud", "compute_disparity", "disparity_to_points", "disparity_files",
+           "ground_depth_range", "search_range_warnings",
            "raw_disparity", "to_grey"]
 
 #: confidence of a pixel the LR check could not test (the right view had no value there)
@@ -215,6 +216,78 @@ def check_search_range(params: StereoParams, width: int) -> None:
     """Raise :class:`InputError` (naming ``stereo.num_disparities``) when the search range does not fit
     images ``width`` px wide (every frame would fail): for checks before any frame is matched."""
     _search_range(params, None, int(width))
+
+
+def ground_depth_range(camera, T_body_camera) -> tuple[float, float]:
+    """(nearest, farthest) camera depth Z of the body's ground plane (body z = 0) within the image, metres.
+
+    The inverse depth of a plane's points is an affine function of the pixel coordinates, so its
+    extremes over the image lie at the four corner pixels.  The farthest is ``inf`` when a corner's ray
+    does not descend (the horizon is in view); the nearest is ``inf`` when no corner's ray reaches the
+    ground (or the camera is not above it).
+    """
+    T = np.asarray(T_body_camera, dtype=np.float64)
+    h = float(T[2, 3])
+    if not h > 0:
+        return float("inf"), float("inf")
+    us = (0.0, camera.width - 1.0)
+    vs = (0.0, camera.height - 1.0)
+    rays = np.array([[(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, 1.0] for u in us for v in vs])
+    rz = rays @ T[2, :3]            # body-z component of each corner ray (unit camera z)
+    inv_z = -rz / h                 # 1 / Z of the ground hit, <= 0 where the ray does not descend
+    near = 1.0 / inv_z.max() if inv_z.max() > 0 else float("inf")
+    far = 1.0 / inv_z.min() if inv_z.min() > 0 else float("inf")
+    return float(near), float(far)
+
+
+def search_range_warnings(camera, T_body_camera, params: StereoParams) -> list[str]:
+    """Why the disparity search range cannot hold the ground this camera sees (empty when it can).
+
+    The matcher searches ``[min_disparity, min_disparity + num_disparities - 1]`` (the count rounded up
+    to 16) whatever the camera; the ground under a rover in the depths the stereo keeps
+    (``min_range_m`` .. ``max_range_m``) has disparities ``fx * baseline_m / Z - doffs_px``, from
+    :func:`ground_depth_range`.  Ground whose disparity lies outside the searched range gets no value
+    or a wrong one (a wide baseline or a long focal length: the near ground; a positive ``doffs_px``:
+    far ground with a negative disparity).  Measured on the simulated field (``T_body_camera`` 0.5 m up,
+    pitched 20 deg): with ``baseline_m = 0.30`` the near ground's pixels got no value in the first frame
+    and, in later ones, a few wrong ones ~20 px instead of ~200 px, which put map cells 4.5 m below the
+    ground.  Each message names the setting and the value that covers flat ground (a nearer object
+    needs more).
+    """
+    try:
+        lo, n = _search_range(params, None, int(camera.width))
+    except InputError:
+        return []                   # (does not fit the image at all: reported where frames are matched)
+    hi = lo + n - 1
+    fb = float(camera.fx) * float(camera.baseline_m)
+    if not fb > 0:
+        return []
+    near, far = ground_depth_range(camera, T_body_camera)
+    z_near = max(near, float(params.min_range_m))
+    z_far = min(far, float(params.max_range_m))
+    out = []
+    if z_near < z_far:
+        d_hi = fb / max(z_near, 1e-9) - float(camera.doffs_px)
+        d_lo = fb / z_far - float(camera.doffs_px)
+        if d_hi > hi + 0.5:
+            need = int(np.ceil(d_hi)) - lo + 1
+            if need < int(camera.width):    # (else a camera in wrong units: the per-frame depth check says so)
+                z_min = float(params.min_range_m)
+                every = (f" (objects nearer than the ground need more: "
+                         f"{int(np.ceil(fb / z_min - float(camera.doffs_px))) - lo + 1} covers every depth down to "
+                         f"stereo.min_range_m = {z_min:g} m)" if z_min > 0 else "")
+                out.append(f"camera fx * baseline_m = {fb:.4g} px m: the ground at {z_near:.2f} m depth (the "
+                           f"nearest the camera sees) has disparity {d_hi:.0f} px, beyond the {hi} px searched "
+                           f"(stereo.min_disparity + stereo.num_disparities - 1), so anything nearer than "
+                           f"{fb / (hi + float(camera.doffs_px)):.2f} m gets no disparity or a wrong, far smaller "
+                           f"one (a point metres off): set stereo.num_disparities >= {need}{every}")
+        if d_lo < lo - 0.5:
+            beyond = (f"farther than {fb / (lo + float(camera.doffs_px)):.2f} m" if lo + float(camera.doffs_px) > 0
+                      else "at every depth")
+            out.append(f"camera doffs_px = {float(camera.doffs_px):g}: the ground at {z_far:.2f} m depth has "
+                       f"disparity {d_lo:.1f} px, below the {lo} px searched (stereo.min_disparity), so ground "
+                       f"{beyond} gets no disparities: set stereo.min_disparity <= {int(np.floor(d_lo))}")
+    return out
 
 
 def _search_range(params: StereoParams, max_disparity: int | None, width: int) -> tuple[int, int]:

@@ -219,3 +219,15 @@ def test_trajectories_come_from_one_table_not_a_loop_over_every_earlier_frame(re
     assert not calls
     got[:] = 0                                # (a copy: the caller cannot change the table)
     assert np.array_equal(s.trajectory_poses(len(frames) - 1), want)
+
+
+def test_a_search_range_that_cannot_hold_the_ground_is_reported(rec):
+    """A 0.30 m baseline on the simulated rover: the near ground's disparity (~227 px) was beyond the
+    128 px searched, and the map got cells metres below the ground without a word."""
+    assert Session(rec, Params()).warnings == []
+    wide = dataclasses.replace(rec, camera=dataclasses.replace(rec.camera, baseline_m=0.30))
+    (w,) = Session(wide, Params()).warnings
+    assert str(rec.root) in w and "stereo.num_disparities >= " in w
+    p = Params()
+    p = dataclasses.replace(p, stereo=dataclasses.replace(p.stereo, num_disparities=240))
+    assert Session(wide, p).warnings == []

@@ -502,3 +502,51 @@ def test_benchmark_perturbations_are_what_they_say():
     assert jl.dtype == np.uint8 and jl.shape == left.shape and 0 < np.abs(jl.astype(int) - left).mean() < 10
     again = perturbations(left, right)
     np.testing.assert_array_equal(again["noise 5"][0], p["noise 5"][0])
+
+
+# ------------------------------------------------ the search range against the camera
+def _mount(h=0.5, pitch=20.0):
+    from pipeline.types import camera_mount
+    return camera_mount(h, pitch, x_m=0.1)
+
+
+def test_ground_depth_range_known_answers():
+    from pipeline.stereo import ground_depth_range
+    cam = CameraModel(640, 480, 450.0, 450.0, 319.5, 239.5, 0.12)
+    half = np.arctan(239.5 / 450.0)          # half the vertical field of view
+    # 0.5 m up, pitched 20 deg: the bottom row's ray descends at 20 deg + half; its depth Z is the range
+    # along the ray times cos(half); the top row looks above the horizon (no farthest ground)
+    near, far = ground_depth_range(cam, _mount(0.5, 20.0))
+    assert near == pytest.approx(0.5 / np.sin(np.radians(20.0) + half) * np.cos(half), rel=1e-9)
+    assert far == np.inf
+    # pitched 35 deg: the top row descends too (35 deg - half)
+    near, far = ground_depth_range(cam, _mount(0.5, 35.0))
+    assert far == pytest.approx(0.5 / np.sin(np.radians(35.0) - half) * np.cos(half), rel=1e-9)
+    # a camera on or under the ground sees no ground plane
+    assert ground_depth_range(cam, np.eye(4)) == (np.inf, np.inf)
+
+
+def test_search_range_warnings_name_the_setting_that_covers_the_ground():
+    import re
+    from pipeline.stereo import search_range_warnings
+    p = StereoParams()
+    base = CameraModel(640, 480, 450.0, 450.0, 319.5, 239.5, 0.12)
+    assert search_range_warnings(base, _mount(), p) == []   # the project's camera: ground at 9..91 px
+    # a 0.30 m baseline: the ground 0.59 m ahead has disparity 135 / 0.594 = 227 px > the 127 searched
+    wide = replace(base, baseline_m=0.30)
+    (w,) = search_range_warnings(wide, _mount(), p)
+    assert "stereo.num_disparities >= 229" in w and "227 px" in w
+    need = int(re.search(r"num_disparities >= (\d+)", w).group(1))
+    assert search_range_warnings(wide, _mount(), replace(p, num_disparities=need)) == []
+    # the same camera at 1280x720 (same horizontal field of view: fx doubled)
+    hd = CameraModel(1280, 720, 900.0, 900.0, 639.5, 359.5, 0.12)
+    (w,) = search_range_warnings(hd, _mount(), p)
+    assert "stereo.num_disparities >= 156" in w
+    # doffs 20 px: ground at max_range_m (6 m) has disparity 54 / 6 - 20 = -11 px, below min_disparity 0
+    off = replace(base, doffs_px=20.0)
+    (w,) = search_range_warnings(off, _mount(), p)
+    assert "stereo.min_disparity <= -11" in w and "farther than 2.70 m" in w
+    assert search_range_warnings(off, _mount(), replace(p, min_disparity=-11)) == []
+    # a horizon out of view limits the farthest ground: pitched 60 deg down, doffs 20 is harmless
+    # (the top row meets the ground at 0.5 / sin(60 - 28) * cos 28 = 0.83 m: 65 - 20 = 45 px)
+    assert search_range_warnings(off, _mount(0.5, 60.0), p) == []

@@ -57,3 +57,34 @@ def test_sim_points_lie_on_the_terrain(field_pair):
     true_z = rs.depth[pts.uv[:, 1], pts.uv[:, 0]]
     ok = np.isfinite(true_z)
     assert np.mean(np.abs(pts.xyz[ok, 2] - true_z[ok]) <= 3 * np.sqrt(pts.depth_var[ok])) > 0.9
+
+
+def test_the_advised_search_range_recovers_the_near_ground_of_a_wide_baseline():
+    """B = 0.30 m: the near ground's true disparity (up to ~225 px) lies beyond the default 128 px search;
+    those pixels get (almost) no value, silently.  search_range_warnings says so, and the range it
+    advises gives many of them their true disparity and none a wrong one."""
+    import re
+    from dataclasses import replace
+
+    from pipeline.stereo import search_range_warnings
+    cam = replace(CAM, baseline_m=0.30)
+    mount = camera_mount(0.5, 20.0)
+    w = world_mod.make_world("field", seed=1)
+    x, y, yaw = w.start_pose
+    T = pose_2d(x, y, yaw, float(w.ground_at(np.array([[x, y]]))[0])) @ mount
+    rs = render.render_stereo(w, cam, T, rng=np.random.default_rng(5), noise=True)
+    (msg,) = search_range_warnings(cam, mount, P)
+    need = int(re.search(r"num_disparities >= (\d+)", msg).group(1))
+    gt = rs.disparity
+    kept = np.isfinite(gt) & (rs.depth >= P.min_range_m) & (rs.depth <= P.max_range_m)
+    near = kept & (gt > P.min_disparity + P.num_disparities - 1)
+    assert near.mean() > 0.2                                # a third of the image: the near ground
+    assert np.nanmax(gt[kept]) <= P.min_disparity + need - 1   # the advice covers the ground in view
+    before = compute_disparity(rs.left, rs.right, P).disparity
+    after = compute_disparity(rs.left, rs.right, replace(P, num_disparities=need)).disparity
+    assert np.isfinite(before[near]).mean() < 0.01          # measured 0.2 %, nearly all > 3 px wrong
+    # measured 36 %: a quarter of these pixels' matches lie left of the right image, and the wide
+    # baseline's strong foreshortening of the near ground defeats the matcher on half the others
+    assert (np.abs(after[near] - gt[near]) <= 1.0).mean() > 0.3
+    has = near & np.isfinite(after)
+    assert (np.abs(after[has] - gt[has]) > 3.0).mean() < 0.01
