@@ -20,7 +20,7 @@ cls   TerrainClass         colour  meaning
 4     OCCUPIED_POOR        yellow  obstacle or too steep, measures poor
 ====  ===================  ======  ===========================================
 
-Tests (all per cell, vectorised over every cell at once):
+Tests (all per cell):
 
 * **Known**: ``known_fraction >= terrain.min_known_fraction`` and the known
   points determine a plane (at least three, not collinear); else UNKNOWN.

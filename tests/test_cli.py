@@ -203,6 +203,10 @@ def test_app_refuses_a_host_it_cannot_serve_on(tiny_recording, host):
     ("bench_elevation_accuracy.py", ["--set", "elevation.carve_reach_cells=0"], "elevation.carve_reach_cells"),
     ("bench_elevation_accuracy.py", ["--demos", "nosuch"], "nosuch"),
     ("bench_app.py", ["--rounds", "0"], "--rounds"),
+    ("bench_analysis.py", ["--frames", "99999"], "--frames"),
+    ("bench_analysis.py", ["--repeats", "0"], "--repeats"),
+    ("make_long_drive.py", ["unwritten_drive", "--frames", "1"], "--frames"),
+    ("make_long_drive.py", ["unwritten_drive", "--length", "0"], "--length"),
 ])
 def test_benchmark_scripts_refuse_bad_input_in_one_line(script, args, names):
     """The benchmark scripts are commands too: a bad option is one line naming it, exit status 2."""
