@@ -228,3 +228,22 @@ def test_make_recording_cli_writes_a_valid_recording(tmp_path):
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "moon" in res.stderr and "Traceback" not in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
+
+
+def test_ground_beyond_the_world_edge_continues_at_the_edge_height():
+    """A level world at z = 1 m: a ray that leaves the grid still hits z = 1 (the edge values continue), not
+    the z = 0 plane, which drew a 1 m wall or cliff at the edge of any world whose border is not at z = 0
+    (a hillside, a world at another altitude)."""
+    from pipeline.grid import GridGeometry
+    from pipeline.sim.render import cast_rays
+    from pipeline.sim.world import World
+    g = GridGeometry((-1.0, -1.0), 0.02, (100, 100))        # x, y in [-1, 1]
+    for z0 in (1.0, -1.0):
+        w = World(geometry=g, height=np.full(g.shape, z0), obstacle=np.zeros(g.shape, bool))
+        o = np.array([0.0, 0.0, z0 + 0.5])
+        # rays along +x descending 5..20 deg: they meet the plane z = z0 at x = 0.5 / tan(dep), from 1.4 m
+        # to 5.7 m, i.e. mostly beyond the edge x = 1
+        dep = np.radians(np.linspace(5.0, 20.0, 16))
+        dirs = np.column_stack([np.cos(dep), np.zeros_like(dep), -np.sin(dep)])
+        t = cast_rays(w, o, dirs)
+        assert np.allclose(t, 0.5 / np.sin(dep), rtol=1e-4, atol=1e-4), (z0, t, 0.5 / np.sin(dep))

@@ -42,7 +42,7 @@ PATH_LENGTH_M = 2.0
 SPEED_MPS = 0.4
 YAW_SWEEP_RAD = np.radians(20.0)
 #: bumped whenever the generator's output changes, so stale demos are regenerated
-SIM_VERSION = 1
+SIM_VERSION = 2
 
 #: name -> (scenario, seed, frames)
 DEMOS = {

@@ -215,8 +215,8 @@ def cast_rays(world, origin, dirs) -> np.ndarray:
     Returns
     -------
     ndarray float64 (N,)
-        ``t`` of the first intersection (ground plane z = 0 beyond the world
-        edge), NaN when the ray escapes (sky) or ``t > FAR_M`` (for unit-z
+        ``t`` of the first intersection (beyond the world edge: a level plane
+        at the height of the edge where the ray leaves the grid), NaN when the ray escapes (sky) or ``t > FAR_M`` (for unit-z
         camera rays, ``t`` is the depth).
     """
     sc = _scene(world)
@@ -292,11 +292,15 @@ def cast_rays(world, origin, dirs) -> np.ndarray:
                 th = t_lo + (t_hi.astype(np.float64) - t_lo) * w
                 result[idx[hi]] = np.where(kfirst == 0, t[hi], th)
                 done[hi] = True
-        # rays leaving the world: the ground plane z = 0 continues beyond the edge
+        # rays leaving the world: beyond the edge the ground continues as a level plane at the height of
+        # the edge where the ray leaves (edge values continue, as in World.height_at); not at z = 0, which
+        # put a wall or a cliff at the edge of any world whose border is not at z = 0 (a hillside, a
+        # world at another altitude)
         oi = np.nonzero(out)[0]
         if oi.size:
             dzo = dz[oi].astype(np.float64)
-            tz = np.where(dzo < 0, (0.0 - o[2]) / np.minimum(dzo, -1e-12), np.inf)
+            ze = sc.height(ox + t[oi] * dx[oi], oy + t[oi] * dy[oi]).astype(np.float64)
+            tz = np.where(dzo < 0, (ze - o[2]) / np.minimum(dzo, -1e-12), np.inf)
             tz = np.maximum(tz, t[oi])
             result[idx[oi]] = np.where(tz <= FAR_M, tz, np.nan)
         keep = ~done
