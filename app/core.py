@@ -781,17 +781,33 @@ class App:
     # ------------------------------------------------------------ clicks
     def pick(self, origin, direction):
         """World point under a click ray (``origin`` in the scene's coordinates, see
-        :meth:`SceneView.to_world`): the known surface, else the z = 0 plane."""
+        :meth:`SceneView.to_world`): the known surface, else the level plane of the ground
+        (:meth:`_ground_level`: not z = 0, which put a click beside a map at 400 m altitude
+        hundreds of metres away)."""
         from pipeline.raycast import ray_heightfield_intersection
         v = self.view
         origin = self.scene.to_world(np.asarray(origin, float).reshape(3))
+        z0 = self._ground_level()
         if v is None or v.emap is None:
             o = np.asarray(origin, float)
             d = np.asarray(direction, float)
-            if abs(d[2]) < 1e-9 or (-o[2] / d[2]) < 0:
+            if abs(d[2]) < 1e-9 or ((z0 - o[2]) / d[2]) < 0:
                 return None
-            return o + (-o[2] / d[2]) * d, False
-        return ray_heightfield_intersection(v.emap, origin, direction, fallback_z=0.0)
+            return o + ((z0 - o[2]) / d[2]) * d, False
+        return ray_heightfield_intersection(v.emap, origin, direction, fallback_z=z0)
+
+    def _ground_level(self) -> float:
+        """Height of the plane a click off the known map lands on: the median known map height, else the
+        first pose's ground (as the initial view), else 0."""
+        v = self.view
+        h = getattr(getattr(v, "emap", None), "height", None)
+        if h is not None and np.isfinite(h).any():
+            return float(np.nanmedian(h))
+        rec = getattr(self, "recording", None)
+        frames = getattr(rec, "frames", None)
+        if frames:
+            return float(frames[0].T_world_body[2, 3])
+        return 0.0
 
     def _on_click(self, ev, force_inspect: bool = False) -> None:
         hit = self.pick(ev.ray_origin, ev.ray_direction)

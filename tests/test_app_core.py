@@ -642,3 +642,24 @@ def test_an_empty_map_has_no_mesh_to_export(app):
                 app.export_bytes(what)
     finally:
         app.view = v
+
+
+def test_a_click_beside_the_map_lands_on_the_ground_level_not_on_z_0(app):
+    """Poses with an altitude (the map 400 m up): a click ray that misses the known surface lands on the
+    level plane of the map's median height, near where it was aimed -- not 400 m away on z = 0."""
+    import dataclasses
+    settle(app)
+    v = app.view
+    hi = dataclasses.replace(v.emap, height=v.emap.height + 400.0)
+    zmed = float(np.nanmedian(hi.height))
+    x0, x1, y0, y1 = hi.geometry.extent
+    try:
+        app.view = dataclasses.replace(v, emap=hi)
+        # a ray 45 deg down, beside the map (y beyond its extent), from 10 m above the ground level
+        o = np.array([0.5 * (x0 + x1), y1 + 5.0, zmed + 10.0])
+        d = np.array([0.0, 1.0, -1.0])
+        p, on_surface = app.pick(app.scene.to_display(o), d)
+        assert not on_surface
+        np.testing.assert_allclose(p, o + 10.0 * d, atol=1e-6)
+    finally:
+        app.view = v
