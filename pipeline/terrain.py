@@ -74,9 +74,10 @@ centred on the cell centre, which keeps the 3x3 normal equations well
 conditioned, and they are solved by Cramer's rule.  Degenerate cells (fewer
 than three points or collinear points: normalised determinant below
 ``_DET_EPS``) are not solved and stay UNKNOWN.  On the map at the end of a
-simulated 100 m drive (364 x 2144 map cells) this takes 16-28 ms where the
-batched numpy version it replaced took 290-316 ms, with identical classes,
-on a loaded machine (``python scripts/bench_analysis.py``).
+simulated 100 m drive (364 x 2144 map cells; ``scripts/make_long_drive.py``,
+``scripts/bench_analysis.py``) this takes 17-19 ms where the batched numpy
+version it replaced took 126-131 ms on the same map, run alternately, with
+identical classes.
 """
 
 from __future__ import annotations
