@@ -75,7 +75,9 @@ def _render_points(scenario, height, pitch):
     r = sim_render.render_stereo(w, cam, pose_2d(x, y, yaw, z) @ camera_mount(height, pitch))
     params = Params()
     pc = disparity_to_points(pair_disparity(r.left, r.right, cam, params), cam, params.stereo)
-    v = np.isfinite(r.depth)
+    # the true depth within the stereo's own depth range (like for like: beyond it lies ground the
+    # stereo never returns, since simulator version 2 beyond the world's edge too)
+    v = np.isfinite(r.depth) & (r.depth >= params.stereo.min_range_m) & (r.depth <= params.stereo.max_range_m)
     rr, cc = np.nonzero(v)
     Z = r.depth[v].astype(float)
     true_pts = np.column_stack([(cc - cam.cx) * Z / cam.fx, (rr - cam.cy) * Z / cam.fy, Z])
