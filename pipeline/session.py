@@ -176,9 +176,7 @@ class Session:
         self._plans = _LRU(max(64, 2 * self.n_frames + 8))
         self.timings: dict[str, list[float]] = {}
         self.warnings: list[str] = []
-        from pipeline.stereo import search_range_warnings
-        self.warnings += [f"{recording.root}: {w}" for w in
-                          search_range_warnings(recording.camera, recording.T_body_camera, self.params.stereo)]
+        self._warn_search_range()
         self._reset_fusion()
 
     # ------------------------------------------------------------ basics
@@ -253,9 +251,19 @@ class Session:
         """Use new parameters; refuse the fused maps only when perception changed."""
         with self._lock:
             same = self._same_perception(params)
+            stereo_changed = params.stereo != self.params.stereo
             self.params = params
+            if stereo_changed:
+                self._warn_search_range()
             if not same:
                 self._reset_fusion()      # (builds the mapper from the new self.params)
+
+    def _warn_search_range(self) -> None:
+        """Warn when the stereo search range cannot hold the ground the recording's camera sees."""
+        from pipeline.stereo import search_range_warnings
+        rec = self.recording
+        self.warnings += [f"{rec.root}: {w}" for w in
+                          search_range_warnings(rec.camera, rec.T_body_camera, self.params.stereo)]
 
     def _reset_fusion(self):
         from pipeline.elevation import ElevationMapper, MapHistory

@@ -230,4 +230,10 @@ def test_a_search_range_that_cannot_hold_the_ground_is_reported(rec):
     assert str(rec.root) in w and "stereo.num_disparities >= " in w
     p = Params()
     p = dataclasses.replace(p, stereo=dataclasses.replace(p.stereo, num_disparities=240))
-    assert Session(wide, p).warnings == []
+    s = Session(wide, p)
+    assert s.warnings == []
+    # parameters edited later (a loaded config, the app) are checked too, once per stereo change
+    s.set_params(dataclasses.replace(p, terrain=dataclasses.replace(p.terrain, h_max_m=0.2)))
+    assert s.warnings == []
+    s.set_params(Params())
+    assert len(s.warnings) == 1 and "stereo.num_disparities >= " in s.warnings[0]
