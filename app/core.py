@@ -784,17 +784,15 @@ class App:
         :meth:`SceneView.to_world`): the known surface, else the level plane of the ground
         (:meth:`_ground_level`: not z = 0, which put a click beside a map at 400 m altitude
         hundreds of metres away)."""
-        from pipeline.raycast import ray_heightfield_intersection
+        from pipeline.raycast import ray_heightfield_intersection, ray_plane_z
         v = self.view
         origin = self.scene.to_world(np.asarray(origin, float).reshape(3))
-        z0 = self._ground_level()
-        if v is None or v.emap is None:
-            o = np.asarray(origin, float)
-            d = np.asarray(direction, float)
-            if abs(d[2]) < 1e-9 or ((z0 - o[2]) / d[2]) < 0:
-                return None
-            return o + ((z0 - o[2]) / d[2]) * d, False
-        return ray_heightfield_intersection(v.emap, origin, direction, fallback_z=z0)
+        if v is not None and v.emap is not None:
+            hit = ray_heightfield_intersection(v.emap, origin, direction, fallback_z=None)
+            if hit is not None:
+                return hit
+        p = ray_plane_z(origin, direction, self._ground_level())   # (the map's median only when needed)
+        return None if p is None else (p, False)
 
     def _ground_level(self) -> float:
         """Height of the plane a click off the known map lands on: the median known map height, else the

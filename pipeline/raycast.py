@@ -71,9 +71,17 @@ def ray_heightfield_intersection(emap, origin, direction, *, fallback_z: float |
                 else:
                     tt = t[k]
                 return o + tt * d, True
-    if fallback_z is None or abs(d[2]) < 1e-12:
+    if fallback_z is None:
         return None
-    tt = (fallback_z - o[2]) / d[2]
-    if tt < 0:
+    p = ray_plane_z(o, d, fallback_z)
+    return None if p is None else (p, False)
+
+
+def ray_plane_z(origin, direction, z: float):
+    """Where a ray meets the horizontal plane at height ``z`` (ndarray (3,)), or None (parallel, or behind)."""
+    o = np.asarray(origin, dtype=np.float64).reshape(3)
+    d = np.asarray(direction, dtype=np.float64).reshape(3)
+    if abs(d[2]) < 1e-12:
         return None
-    return o + tt * d, False
+    tt = (float(z) - o[2]) / d[2]
+    return None if tt < 0 else o + tt * d
