@@ -12,7 +12,14 @@ Cycle
 One *cycle* is: render the stereo pair at the current pose -> disparity ->
 points -> elevation fusion -> chessboard -> occupancy -> decomposition -> plan,
 then one action: follow the path until the next capture point (or its end), or
-an in-place turn (face the goal at an auxiliary point; look around).
+an in-place turn (face the goal at an auxiliary point; look around).  The
+cycle after an in-place look captures three views, at the look heading and
+``explore.look_scan_deg`` to either side (like the start scan below): what the
+look shows is then seen in independent agreeing frames, so it is well measured
+(a single frame leaves it poorly measured, which the planner treats as
+occupied).  With one capture per look a rover started facing away from its
+goal (field, seed 0, start heading turned by pi) looked around, saw every cell
+once and ended ``no_path`` 0.96 m from the start.
 
 Decisions after each plan
 -------------------------
@@ -57,7 +64,7 @@ Decisions after each plan
   is off).
 * ``no_path``: not final at once.  The rover keeps a still-free current path
   (twice at most); drives to the reachable point nearest to the goal and looks
-  at the goal from there; looks around (in-place turns, one capture each).
+  at the goal from there; looks around (in-place turns, a look scan each).
   Only ``explore.max_no_path_cycles`` more ``no_path`` cycles after that end
   the run, with the reason.
 * Room: the plan's route is planned again on the free space shrunk by
@@ -753,6 +760,7 @@ class Explorer:
         self._visited = [self.pose[:2]]
         self._apron = self._apron_points() if ep.start_apron_m > 0 else np.zeros((0, 2))
         self._since_capture = 0.0
+        self._scan_next = False   # the next cycle's capture is a look scan (after an in-place look)
         self.legs: list[dict] = []   # summaries of the legs before the current one (see retarget)
         self._reset_goal_state()
         self._leg = self._leg_marks()
@@ -1309,6 +1317,20 @@ class Explorer:
                 return
             self._move(0.0, w)
 
+    def _look(self, yaw_target: float) -> None:
+        """Turn in place to look along ``yaw_target``; the next cycle captures a look scan there."""
+        self._turn_to(yaw_target)
+        self._scan_next = True
+
+    def _scan(self, deg: float) -> None:
+        """Capture at the current heading and ``deg`` to either side (in-place turns), ending at the
+        heading's last view: the cycle's own capture follows, so the view is seen in three frames whose
+        directions differ (independent views: agreeing cells become well measured)."""
+        yaw0 = self.pose[2]
+        for dy in (deg, -deg):
+            self._capture()
+            self._turn_to(yaw0 + math.radians(dy))
+
     def _drive(self) -> str:
         """Follow the current path until the next capture point or its end; returns what happened."""
         ep = self.params.explore
@@ -1441,14 +1463,13 @@ class Explorer:
                 return
             self.cycle += 1
             c0 = time.perf_counter()
-            if self.cycle == 1 and ep.start_scan_deg > 0:
-                # cold start: three views a few degrees apart, so that the
-                # first map has independent agreeing frames (veridicity)
-                yaw0 = self.pose[2]
-                for dy in (ep.start_scan_deg, -ep.start_scan_deg):
-                    self._capture()
-                    self._turn_to(yaw0 + math.radians(dy))
-                    c0 = time.perf_counter()
+            # three views a few degrees apart, so that what they show is seen in independent agreeing
+            # frames (veridicity): at the cold start, and after an in-place look
+            scan = ep.start_scan_deg if self.cycle == 1 else (ep.look_scan_deg if self._scan_next else 0.0)
+            self._scan_next = False
+            if scan > 0:
+                self._scan(scan)
+                c0 = time.perf_counter()
             prod = self._capture()
             if self._at_goal():
                 self.cycle_ms.append(_ms(c0))
@@ -1497,7 +1518,7 @@ class Explorer:
         self._stuck = 0
         what = self._drive()
         if what == "end" and self._plan.status == "auxiliary" and not self._at_goal():
-            self._turn_to(self._look_yaw())
+            self._look(self._look_yaw())
             self._looked_from.append(self.pose[:2])
             return "auxiliary point reached; turned toward the goal", adopted
         if what == "guard":
@@ -1520,7 +1541,7 @@ class Explorer:
         """
         ep = self.params.explore
         if not self._near(self.pose[:2], self._looked_from, 0.3):
-            self._turn_to(self._look_yaw())
+            self._look(self._look_yaw())
             self._looked_from.append(self.pose[:2])
             return "at the auxiliary point; turned toward the goal", adopted
         if self._look_xy is not None:
@@ -1534,7 +1555,7 @@ class Explorer:
             return "at the frontier point again; the unseen space around here is out of sight", adopted
         self._stuck += 1
         if self._stuck <= 2:
-            self._turn_to(self._goal_yaw() + math.radians(70 if self._stuck == 1 else -70))
+            self._look(self._goal_yaw() + math.radians(70 if self._stuck == 1 else -70))
             return f"no new auxiliary point; looking aside ({self._stuck}/2)", adopted
         if self._stuck <= 4:
             self._exhausted.append(self.pose[:2])
@@ -1542,7 +1563,7 @@ class Explorer:
             if why:
                 self._finish("no_path", why)
                 return "no_path", adopted
-            self._turn_to(self._goal_yaw())
+            self._look(self._goal_yaw())
             return "no new auxiliary point; the unseen space around here is out of sight", adopted
         d = math.hypot(self.pose[0] - self.goal[0], self.pose[1] - self.goal[1])
         self._finish("no_path", "every auxiliary point toward the goal has been reached and looked from, and "
@@ -1651,7 +1672,7 @@ class Explorer:
 
         In order: keep a still-free current path (twice at most); drive to the
         reachable point nearest to the goal and look at the goal from there
-        (once per such point); look around (in-place turns, one capture each);
+        (once per such point); look around (in-place turns, a look scan each);
         only then ``explore.max_no_path_cycles`` more ``no_path`` plans end the
         run with the planner's reason.
         """
@@ -1675,21 +1696,21 @@ class Explorer:
                                                 reason=f"approach: {p2.reason}"))
                 what = self._drive()
                 if what == "end":
-                    self._turn_to(self._goal_yaw())
+                    self._look(self._goal_yaw())
                     self._looked_from.append(self.pose[:2])
                 return "planner found no path; approaching the reachable point nearest to the goal", True
         if not self._look_started:
             self._look_started = True
             self._look_queue = self._look_around_headings()
         if self._look_queue:
-            self._turn_to(self._look_queue.pop(0))
+            self._look(self._look_queue.pop(0))
             return "planner found no path; looking around", False
         self._no_path_after_look += 1
         if self._no_path_after_look >= ep.max_no_path_cycles:
             reason = getattr(plan, "reason", "") or "no path"
             self._finish("no_path", f"no path after approaching and looking around: {reason}")
             return "no_path", False
-        self._turn_to(self._goal_yaw())
+        self._look(self._goal_yaw())
         return "planner found no path; retrying", False
 
     def _nearest_reachable(self, occ):

@@ -214,6 +214,10 @@ class ExploreParams:
     start_scan_deg: float = _f(5.0, "cold start: capture at the start heading and this far to either side "
                                "(three views, so the first map already has agreeing frames), degrees; 0 disables",
                                min=0, max=90)
+    look_scan_deg: float = _f(5.0, "an in-place look (toward the goal at an auxiliary point, aside, around): "
+                              "capture at the look heading and this far to either side, so what it shows is "
+                              "seen in agreeing frames (one frame leaves it poorly measured), degrees; "
+                              "0: one capture", min=0, max=90)
     exhausted_radius_m: float = _f(0.6, "unknown space this close to an auxiliary point that was reached, looked "
                                    "from and proposed again stops being a frontier, metres", min=0, max=20)
     safety_margin_m: float = _f(0.08, "the loop maps and plans with planning.robot_radius_m plus this margin "

@@ -400,6 +400,52 @@ def test_closed_loop_runs_that_failed_arrive_clean(scenario, seed, camera):
     assert s["distance_m"] <= 1.3 * s["shortest_m"]
 
 
+def _capture_yaws(ex) -> np.ndarray:
+    R = np.array([c.T_world_body for c in ex.captures])
+    return np.arctan2(R[:, 1, 0], R[:, 0, 0])
+
+
+def test_a_goal_behind_the_start_is_reached_after_looking_toward_it():
+    """The rover starts facing away from its goal (field, seed 0, turned by pi): it must turn in place
+    to see toward the goal.  Each in-place look captures three views ``explore.look_scan_deg`` apart,
+    so what it shows is seen in agreeing independent frames; with one capture per look every cell
+    looked at was poorly measured (one frame), which the planner treats as occupied, and the run
+    ended ``no_path`` 0.96 m from the start (measured before the look scan)."""
+    world = dataclasses.replace(make_world("field", 0), start_pose=(0.0, 0.0, math.pi))
+    ex = Explorer(world, None, Params(), seed=0, camera=HALF)
+    ex.run()
+    s = ex.summary()
+    assert s["status"] == "reached", s["reason"]
+    assert s["collisions"] == 0, ex.collision_steps[:3]
+    assert s["distance_m"] <= 1.3 * s["shortest_m"]
+    # the first look toward the goal was a scan: three captures at one position, 5 deg apart
+    yaw = _capture_yaws(ex)
+    xy = np.array([c.T_world_body[:2, 3] for c in ex.captures])
+    d = np.degrees(np.abs(np.angle(np.exp(1j * (yaw[4:6] - yaw[3])))))
+    assert np.allclose(xy[3:6], xy[3], atol=1e-6)
+    assert np.allclose(d, Params().explore.look_scan_deg, atol=1.0)
+
+
+def test_a_look_scans_three_views_and_without_it_captures_one():
+    """After ``_look`` the next cycle captures at the look heading and ``look_scan_deg`` to either side
+    (like the cold start's scan); with ``look_scan_deg = 0`` it captures once."""
+    for deg, n_new in ((5.0, 3), (0.0, 1)):
+        p = Params.load(None, [f"explore.look_scan_deg={deg}"])
+        ex = Explorer(_enclosed_world(), (3.0, 0.0), p, camera=HALF, perception="truth")
+        it = ex.step()
+        next(it)                               # cycle 1: the start scan (three captures)
+        assert len(ex.captures) == 3
+        ex._tracker = None
+        ex._look(1.0)
+        n0 = len(ex.captures)
+        next(it)
+        new = _capture_yaws(ex)[n0:]
+        assert len(new) == n_new              # a cycle captures only at its start (its action does not)
+        want = [1.0, 1.0 + math.radians(deg), 1.0 - math.radians(deg)][:n_new]
+        assert np.allclose(new, want, atol=math.radians(1.0)), np.degrees(new)
+        it.close()
+
+
 def test_a_goal_cut_off_by_a_sliver_of_margin_is_reached_within_the_arrival_tolerance():
     """A goal 0.06 m inside a box's radius margin has no path, but free ground within the arrival
     tolerance of it does: the loop plans there (status reached) instead of touring frontiers; a goal
