@@ -107,7 +107,10 @@ At every control step the rover's footprint (a disk of
 ``planning.robot_radius_m``) is checked against the *ground truth*: placed
 obstacles taller than ``terrain.h_max_m`` above the surrounding ground, ground
 steeper than ``terrain.max_slope_deg`` (plane over a fixed 0.2 m window,
-``GT_SLOPE_WINDOW_M``: the judge's, not the map's ``terrain.cell_size_m``),
+``GT_SLOPE_WINDOW_M``: the judge's, not the map's ``terrain.cell_size_m``;
+a steep stretch rising no more than ``terrain.max_step_m`` in all over twice
+the window is a step, not a slope: the window smooths a 0.075 m step into a
+20.6 deg slope, yet the rover may climb it),
 and steps larger than ``terrain.max_step_m`` between neighbouring cells.  A
 step where it overlaps is counted in ``summary["collisions"]``; the
 simulation does not stop the rover (a real one would not know).  The rover's
@@ -206,9 +209,11 @@ def ground_truth_untraversable(height, geometry: GridGeometry, obstacle=None, *,
         ``tall_obstacle | steep | step`` where ``tall_obstacle`` are obstacle
         cells higher than ``h_max_m`` above the nearest obstacle-free ground,
         ``steep`` ground whose slope (height smoothed over the window) exceeds
-        ``max_slope_deg`` and ``step`` cells with a neighbour (8-connected) more
-        than ``max_step_m`` higher or lower; slope and step are measured on the
-        ground with obstacles replaced by their nearest free ground.
+        ``max_slope_deg`` and whose height range over twice the window exceeds
+        ``max_step_m`` (a lone climbable step is no slope), and ``step`` cells
+        with a neighbour (8-connected) more than ``max_step_m`` higher or lower;
+        slope and step are measured on the ground with obstacles replaced by
+        their nearest free ground.
     parts : dict of bool (H, W)
         The three masks, keys ``"obstacle"``, ``"slope"``, ``"step"``.
     """
@@ -239,6 +244,14 @@ def ground_truth_untraversable(height, geometry: GridGeometry, obstacle=None, *,
     sm = ndimage.uniform_filter(ground, size=n, mode="nearest")
     gy, gx = np.gradient(sm, r)
     slope = np.degrees(np.arctan(np.hypot(gx, gy))) > max_slope_deg
+    # ... but a steep stretch whose whole rise is no more than one climbable step is a step, which the
+    # step test judges: the window smooths a 0.075 m step into a 20.6 deg slope, while the rover's limit
+    # (max_step_m = 0.08) and its map let it climb the step.  The rise is the ground's height range over
+    # twice the window, so a long slope (rising on beyond one window) stays a slope.
+    m = 2 * n + 1
+    rise = ndimage.maximum_filter(ground, size=m, mode="nearest") - ndimage.minimum_filter(ground, size=m,
+                                                                                           mode="nearest")
+    slope &= rise > max_step_m
     return tall | step | slope, {"obstacle": tall, "slope": slope, "step": step}
 
 

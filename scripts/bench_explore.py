@@ -22,11 +22,13 @@ Usage::
     python scripts/bench_explore.py --camera-scale 0.5    # 320x240 renders (4x faster), same field of view
     python scripts/bench_explore.py --seeds 2 --scenarios hidden_goal kerb
     python scripts/bench_explore.py --perception truth    # renderer's true disparity
+    python scripts/bench_explore.py --start-yaw 180 90 -90   # each world with the start turned away from its goal
     python scripts/bench_explore.py --out bench.json --write runs/   # figures + each run's files
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -42,16 +44,19 @@ from pipeline.sim.world import SCENARIOS, make_world
 
 
 def run_one(scenario: str, seed: int, params: Params, perception: str, write: Path | None,
-            camera_scale: float = 1.0) -> dict:
+            camera_scale: float = 1.0, start_yaw_deg: float = 0.0) -> dict:
     world = make_world(scenario, seed)
+    if start_yaw_deg:
+        x, y, yaw = world.start_pose
+        world = dataclasses.replace(world, start_pose=(x, y, yaw + math.radians(start_yaw_deg)))
     t0 = time.perf_counter()
     ex = Explorer(world, None, params, seed=seed, perception=perception,
                   camera=scaled_camera(DEFAULT_CAMERA, camera_scale))  # same as explore.camera_scale
     s = ex.run()
     s["wall_s"] = round(time.perf_counter() - t0, 2)
     if write is not None:
-        ex.write(write / f"{scenario}_{seed}")
-    s["scenario"], s["seed"] = scenario, seed
+        ex.write(write / (f"{scenario}_{seed}" + (f"_yaw{start_yaw_deg:g}" if start_yaw_deg else "")))
+    s["scenario"], s["seed"], s["start_yaw_deg"] = scenario, seed, start_yaw_deg
     return s
 
 
@@ -65,6 +70,9 @@ def main(argv=None) -> int:
     ap.add_argument("--perception", choices=("stereo", "truth"), default="stereo")
     ap.add_argument("--camera-scale", type=float, default=1.0,
                     help="render the explorer's camera at this fraction of 640x480 (focal lengths scaled too)")
+    ap.add_argument("--start-yaw", type=float, nargs="+", default=[0.0], metavar="DEG",
+                    help="turn each world's start heading by these angles, degrees (one run per angle; the "
+                         "worlds' goals lie ahead of their start: 180 puts the goal behind the rover)")
     ap.add_argument("--set", action="append", default=[], metavar="section.key=value")
     ap.add_argument("--out", metavar="FILE.json")
     ap.add_argument("--write", metavar="DIR", help="write each run's explore outputs under DIR")
@@ -72,25 +80,26 @@ def main(argv=None) -> int:
     params = Params.load(None, args.set)
     write = Path(args.write) if args.write else None
 
-    hdr = (f"{'scenario':<12}{'seed':>5} {'status':<8}{'coll':>5}{'dist_m':>8}{'short_m':>8}{'ratio':>7}"
+    hdr = (f"{'scenario':<12}{'seed':>5}{'yaw':>5} {'status':<8}{'coll':>5}{'dist_m':>8}{'short_m':>8}{'ratio':>7}"
            f"{'replan':>7}{'aux':>4}{'cyc':>5}{'ms/cyc':>8}{'wall_s':>8}  reason")
     print(hdr)
     print("-" * len(hdr))
     rows = []
-    for sc in args.scenarios:
-        for seed in range(args.first_seed, args.first_seed + args.seeds):
-            try:
-                s = run_one(sc, seed, params, args.perception, write, args.camera_scale)
-            except Exception as e:  # a crash is a failed run, reported, never hidden
-                s = {"status": "error", "reason": f"{type(e).__name__}: {e}", "collisions": 0, "distance_m": 0.0,
-                     "shortest_m": None, "distance_ratio": None, "replans": 0, "auxiliary_points": 0, "cycles": 0,
-                     "cycle_ms_median": 0.0, "wall_s": 0.0, "scenario": sc, "seed": seed}
-            rows.append(s)
-            ratio = s.get("distance_ratio")
-            print(f"{sc:<12}{seed:>5} {s['status']:<8}{s['collisions']:>5}{s['distance_m']:>8.2f}"
-                  f"{(s['shortest_m'] or float('nan')):>8.2f}{(ratio or float('nan')):>7.2f}{s['replans']:>7}"
-                  f"{s['auxiliary_points']:>4}{s['cycles']:>5}{s['cycle_ms_median']:>8.0f}{s['wall_s']:>8.1f}  "
-                  f"{s['reason'][:70]}", flush=True)
+    runs = [(sc, seed, yaw) for sc in args.scenarios for seed in range(args.first_seed, args.first_seed + args.seeds)
+            for yaw in args.start_yaw]
+    for sc, seed, yaw in runs:
+        try:
+            s = run_one(sc, seed, params, args.perception, write, args.camera_scale, yaw)
+        except Exception as e:  # a crash is a failed run, reported, never hidden
+            s = {"status": "error", "reason": f"{type(e).__name__}: {e}", "collisions": 0, "distance_m": 0.0,
+                 "shortest_m": None, "distance_ratio": None, "replans": 0, "auxiliary_points": 0, "cycles": 0,
+                 "cycle_ms_median": 0.0, "wall_s": 0.0, "scenario": sc, "seed": seed, "start_yaw_deg": yaw}
+        rows.append(s)
+        ratio = s.get("distance_ratio")
+        print(f"{sc:<12}{seed:>5}{yaw:>5g} {s['status']:<8}{s['collisions']:>5}{s['distance_m']:>8.2f}"
+              f"{(s['shortest_m'] or float('nan')):>8.2f}{(ratio or float('nan')):>7.2f}{s['replans']:>7}"
+              f"{s['auxiliary_points']:>4}{s['cycles']:>5}{s['cycle_ms_median']:>8.0f}{s['wall_s']:>8.1f}  "
+              f"{s['reason'][:70]}", flush=True)
     n = len(rows)
     # success: arrived with no ground-truth collision (a collision is a failure, never ignored)
     ok = [r for r in rows if r["status"] == "reached" and r["collisions"] == 0]

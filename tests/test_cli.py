@@ -200,6 +200,7 @@ def test_app_refuses_a_host_it_cannot_serve_on(tiny_recording, host):
 @pytest.mark.parametrize("script, args, names", [
     ("bench_explore.py", ["--set", "explore.comfort_m=-1"], "explore.comfort_m"),
     ("bench_explore.py", ["--scenarios", "nosuch"], "nosuch"),
+    ("bench_explore.py", ["--start-yaw", "behind"], "--start-yaw"),
     ("bench_elevation_accuracy.py", ["--set", "elevation.carve_reach_cells=0"], "elevation.carve_reach_cells"),
     ("bench_elevation_accuracy.py", ["--demos", "nosuch"], "nosuch"),
     ("bench_app.py", ["--rounds", "0"], "--rounds"),

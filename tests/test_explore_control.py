@@ -138,6 +138,29 @@ def test_ground_truth_untraversable_parts():
 
 
 
+@pytest.mark.parametrize("rise_m, judged", [(0.06, False), (0.075, False), (0.079, False), (0.085, True),
+                                             (0.12, True)])
+def test_a_step_the_rover_may_climb_is_no_slope_to_the_judge(rise_m, judged):
+    """A lone step is untraversable when it exceeds max_step_m (0.08), whatever the slope the judge's
+    0.2 m window smooths it into (0.075 m: 20.6 deg, over max_slope_deg = 20); long slopes of 21 deg
+    and more stay untraversable, 19 deg does not."""
+    r = 0.02
+    g = GridGeometry((0.0, 0.0), r, (50, 300))  # 1 m x 6 m
+    x, _ = g.cell_centers()
+    ground = np.where(x >= 1.0, rise_m, 0.0)                                          # the step, at x = 1
+    ground += np.clip(x - 2.5, 0, 1) * math.tan(math.radians(19))                     # x in [2.5, 3.5]
+    ground += np.clip(x - 4.0, 0, 1) * math.tan(math.radians(21))                     # x in [4, 5]
+    un, parts = ground_truth_untraversable(ground, g, None, h_max_m=0.1, max_slope_deg=20, max_step_m=0.08,
+                                           slope_window_m=0.2)
+    near_step = un[:, np.abs(x[0] - 1.0) < 0.3]
+    assert near_step.any() == judged
+    if judged:
+        assert parts["step"][:, np.abs(x[0] - 1.0) < 0.05].any(axis=1).all()   # every row, at the edge
+    assert not un[:, (x[0] > 2.7) & (x[0] < 3.3)].any()                             # 19 deg
+    assert parts["slope"][:, (x[0] > 4.2) & (x[0] < 4.8)].all()                      # 21 deg
+    assert not un[:, (x[0] > 1.5) & (x[0] < 2.3)].any() and not un[:, x[0] > 5.3].any()
+
+
 @pytest.mark.parametrize("cell_size_m", [0.2, 0.4, 0.1])
 def test_ground_truth_judge_does_not_depend_on_the_chessboard_cell(cell_size_m):
     """The rover's limits decide what a collision is; the map's cell size does not.
