@@ -16,8 +16,8 @@ an in-place turn (face the goal at an auxiliary point; look around).  The
 cycle after an in-place look captures three views, at the look heading and
 ``explore.look_scan_deg`` to either side (like the start scan below): what the
 look shows is then seen in independent agreeing frames, so it is well measured
-(a single frame leaves it poorly measured, which the planner treats as
-occupied).  With one capture per look a rover started facing away from its
+(a single frame leaves it poorly measured: occupied in the occupancy grid).
+A retry looking the same way from the same place does not scan again.  With one capture per look a rover started facing away from its
 goal (field, seed 0, start heading turned by pi) looked around, saw every cell
 once and ended ``no_path`` 0.96 m from the start.
 
@@ -99,7 +99,7 @@ is never measured before the first move.  The convention chosen here:
 3. *Start scan*: the first cycle captures three frames, at the start heading
    and ``explore.start_scan_deg`` to either side (in-place turns), so the
    first map already holds independent agreeing views (a single frame leaves
-   every cell "poorly measured", which the planner treats as unknown).
+   every cell "poorly measured": occupied in the occupancy grid).
 
 Safety
 ------
@@ -108,8 +108,8 @@ At every control step the rover's footprint (a disk of
 obstacles taller than ``terrain.h_max_m`` above the surrounding ground, ground
 steeper than ``terrain.max_slope_deg`` (plane over a fixed 0.2 m window,
 ``GT_SLOPE_WINDOW_M``: the judge's, not the map's ``terrain.cell_size_m``;
-a steep stretch rising no more than ``terrain.max_step_m`` in all over twice
-the window is a step, not a slope: the window smooths a 0.075 m step into a
+a steep stretch rising no more than ``terrain.max_step_m`` in all within one
+window of it (a square about twice the window across) is a step, not a slope: the window smooths a 0.075 m step into a
 20.6 deg slope, yet the rover may climb it),
 and steps larger than ``terrain.max_step_m`` between neighbouring cells.  A
 step where it overlaps is counted in ``summary["collisions"]``; the
@@ -149,7 +149,7 @@ import numpy as np
 from scipy import ndimage, sparse
 from scipy.sparse import csgraph
 
-from pipeline.control import ClearanceMap, PurePursuit, turn_command, unicycle_step
+from pipeline.control import ClearanceMap, PurePursuit, turn_command, unicycle_step, wrap_angle
 from pipeline.errors import InputError, check_coordinates, check_outputs, writing
 from pipeline.grid import GridGeometry
 from pipeline.occupancy import FOUR_CONNECTED, _up
@@ -209,8 +209,9 @@ def ground_truth_untraversable(height, geometry: GridGeometry, obstacle=None, *,
         ``tall_obstacle | steep | step`` where ``tall_obstacle`` are obstacle
         cells higher than ``h_max_m`` above the nearest obstacle-free ground,
         ``steep`` ground whose slope (height smoothed over the window) exceeds
-        ``max_slope_deg`` and whose height range over twice the window exceeds
-        ``max_step_m`` (a lone climbable step is no slope), and ``step`` cells
+        ``max_slope_deg`` and whose height range within one window of it (a square
+        of 2n + 1 cells, n = the window in cells) exceeds ``max_step_m`` (a lone
+        climbable step is no slope), and ``step`` cells
         with a neighbour (8-connected) more than ``max_step_m`` higher or lower;
         slope and step are measured on the ground with obstacles replaced by
         their nearest free ground.
@@ -246,8 +247,8 @@ def ground_truth_untraversable(height, geometry: GridGeometry, obstacle=None, *,
     slope = np.degrees(np.arctan(np.hypot(gx, gy))) > max_slope_deg
     # ... but a steep stretch whose whole rise is no more than one climbable step is a step, which the
     # step test judges: the window smooths a 0.075 m step into a 20.6 deg slope, while the rover's limit
-    # (max_step_m = 0.08) and its map let it climb the step.  The rise is the ground's height range over
-    # twice the window, so a long slope (rising on beyond one window) stays a slope.
+    # (max_step_m = 0.08) and its map let it climb the step.  The rise is the ground's height range within
+    # one window of the cell (a (2n + 1)-cell square), so a long slope (rising on beyond one window) stays one.
     m = 2 * n + 1
     rise = ndimage.maximum_filter(ground, size=m, mode="nearest") - ndimage.minimum_filter(ground, size=m,
                                                                                            mode="nearest")
@@ -773,7 +774,7 @@ class Explorer:
         self._visited = [self.pose[:2]]
         self._apron = self._apron_points() if ep.start_apron_m > 0 else np.zeros((0, 2))
         self._since_capture = 0.0
-        self._scan_next = False   # the next cycle's capture is a look scan (after an in-place look)
+        self._last_scan = None    # (x, y, centre heading) of the last scan
         self.legs: list[dict] = []   # summaries of the legs before the current one (see retarget)
         self._reset_goal_state()
         self._leg = self._leg_marks()
@@ -806,6 +807,7 @@ class Explorer:
         self._frontier_look = None
         self._fields = None
         self._steer_info = {}
+        self._scan_next = False   # a look of the last leg does not carry over
 
     def _leg_marks(self) -> dict:
         """The run's counters when the current leg (start or last retarget -> its goal) began."""
@@ -869,7 +871,9 @@ class Explorer:
         T[:3, 3] = [x, y, z]
         return T
 
-    def _capture(self) -> _Products:
+    def _capture(self, analyse: bool = True) -> _Products | None:
+        """Render the pair at the current pose and fuse it; then (``analyse``) chessboard, occupancy and
+        decomposition of the map, returned and kept as the current products (else None)."""
         from pipeline.elevation import ElevationMapper
         from pipeline.sim.render import render_stereo
         from pipeline.stereo import DisparityResult, compute_disparity, disparity_to_points
@@ -897,11 +901,14 @@ class Explorer:
         t1 = time.perf_counter()
         self.mapper.integrate(pts, T_wc, frame_index=len(self.captures), camera_position_world=T_wc[:3, 3])
         self.captures.append(_Capture(self.t, r.left, r.right, T_wb))
+        self._since_capture = 0.0
+        if not analyse:
+            ms["elevation"] = _ms(t1)
+            return None
         emap = self.mapper.snapshot()
         ms["elevation"] = _ms(t1)
         prod = self._analyse(emap)
         prod.ms = {**ms, **prod.ms}
-        self._since_capture = 0.0
         self._products = prod
         return prod
 
@@ -1331,17 +1338,24 @@ class Explorer:
             self._move(0.0, w)
 
     def _look(self, yaw_target: float) -> None:
-        """Turn in place to look along ``yaw_target``; the next cycle captures a look scan there."""
+        """Turn in place to look along ``yaw_target``; the next cycle captures a look scan there, unless
+        the last scan was taken from here (0.05 m) along a heading within ``explore.look_scan_deg`` of this
+        one (a retry looking the same way again: the same three views would add frames, not views)."""
         self._turn_to(yaw_target)
-        self._scan_next = True
+        last = self._last_scan
+        deg = self.params.explore.look_scan_deg
+        self._scan_next = not (last is not None and math.hypot(self.pose[0] - last[0], self.pose[1] - last[1]) <= 0.05
+                               and abs(wrap_angle(self.pose[2] - last[2])) <= math.radians(deg))
 
     def _scan(self, deg: float) -> None:
         """Capture at the current heading and ``deg`` to either side (in-place turns), ending at the
         heading's last view: the cycle's own capture follows, so the view is seen in three frames whose
-        directions differ (independent views: agreeing cells become well measured)."""
+        directions differ (independent views: agreeing cells become well measured).  The first two
+        captures are fused only; the cycle's own capture is analysed."""
         yaw0 = self.pose[2]
+        self._last_scan = (self.pose[0], self.pose[1], yaw0)
         for dy in (deg, -deg):
-            self._capture()
+            self._capture(analyse=False)
             self._turn_to(yaw0 + math.radians(dy))
 
     def _drive(self) -> str:
@@ -1465,6 +1479,11 @@ class Explorer:
                              "from the goal")
                 yield self._state("budget")
                 return
+            # three views a few degrees apart, so that what they show is seen in independent agreeing
+            # frames (veridicity): at the cold start, and after an in-place look
+            scan = ep.start_scan_deg if self.cycle == 0 else (ep.look_scan_deg if self._scan_next else 0.0)
+            if scan > 0 and len(self.captures) + 3 > ep.max_run_frames:
+                scan = 0.0                # no room left for a scan's three frames: one capture
             if len(self.captures) >= ep.max_run_frames:
                 self._finish("budget", f"the run holds {len(self.captures)} frames, its limit "
                              f"(explore.max_run_frames): start over to go on")
@@ -1475,14 +1494,10 @@ class Explorer:
                 yield self._state("budget")
                 return
             self.cycle += 1
-            c0 = time.perf_counter()
-            # three views a few degrees apart, so that what they show is seen in independent agreeing
-            # frames (veridicity): at the cold start, and after an in-place look
-            scan = ep.start_scan_deg if self.cycle == 1 else (ep.look_scan_deg if self._scan_next else 0.0)
+            c0 = time.perf_counter()      # the cycle's time includes its scan
             self._scan_next = False
             if scan > 0:
                 self._scan(scan)
-                c0 = time.perf_counter()
             prod = self._capture()
             if self._at_goal():
                 self.cycle_ms.append(_ms(c0))

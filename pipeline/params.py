@@ -217,7 +217,8 @@ class ExploreParams:
     look_scan_deg: float = _f(5.0, "an in-place look (toward the goal at an auxiliary point, aside, around): "
                               "capture at the look heading and this far to either side, so what it shows is "
                               "seen in agreeing frames (one frame leaves it poorly measured), degrees; "
-                              "0: one capture", min=0, max=90)
+                              "0: one capture (an in-place turn stops within 2 deg: use at least 3)",
+                              min=0, max=90)
     exhausted_radius_m: float = _f(0.6, "unknown space this close to an auxiliary point that was reached, looked "
                                    "from and proposed again stops being a frontier, metres", min=0, max=20)
     safety_margin_m: float = _f(0.08, "the loop maps and plans with planning.robot_radius_m plus this margin "

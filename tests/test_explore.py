@@ -428,7 +428,8 @@ def test_a_goal_behind_the_start_is_reached_after_looking_toward_it():
 
 def test_a_look_scans_three_views_and_without_it_captures_one():
     """After ``_look`` the next cycle captures at the look heading and ``look_scan_deg`` to either side
-    (like the cold start's scan); with ``look_scan_deg = 0`` it captures once."""
+    (like the cold start's scan); a plain turn, or ``look_scan_deg = 0``, gives one capture; a look the
+    same way from the same place again (a retry) does not scan again."""
     for deg, n_new in ((5.0, 3), (0.0, 1)):
         p = Params.load(None, [f"explore.look_scan_deg={deg}"])
         ex = Explorer(_enclosed_world(), (3.0, 0.0), p, camera=HALF, perception="truth")
@@ -436,13 +437,27 @@ def test_a_look_scans_three_views_and_without_it_captures_one():
         next(it)                               # cycle 1: the start scan (three captures)
         assert len(ex.captures) == 3
         ex._tracker = None
+        ex._scan_next = False                  # (cycle 1 may itself have ended in a look)
+        ex._turn_to(-0.8)                      # a plain turn: one capture
+        n0 = len(ex.captures)
+        next(it)
+        assert len(ex.captures) - n0 == 1      # a cycle captures only at its start (its action does not)
+        ex._tracker = None
         ex._look(1.0)
         n0 = len(ex.captures)
         next(it)
         new = _capture_yaws(ex)[n0:]
-        assert len(new) == n_new              # a cycle captures only at its start (its action does not)
+        assert len(new) == n_new
         want = [1.0, 1.0 + math.radians(deg), 1.0 - math.radians(deg)][:n_new]
         assert np.allclose(new, want, atol=math.radians(1.0)), np.degrees(new)
+        if deg:
+            sx, sy, syaw = ex._last_scan       # where and along what the scan looked
+            assert abs(syaw - 1.0) < math.radians(1.0)
+            ex.pose = (sx, sy, ex.pose[2])     # (the cycle's action may have driven on) back there
+            ex._look(1.0)                      # the same look again, from the same place: no second scan
+            assert not ex._scan_next
+            ex._look(1.0 + math.radians(3 * deg))
+            assert ex._scan_next               # another heading: a scan
         it.close()
 
 

@@ -161,6 +161,22 @@ def test_a_step_the_rover_may_climb_is_no_slope_to_the_judge(rise_m, judged):
     assert not un[:, (x[0] > 1.5) & (x[0] < 2.3)].any() and not un[:, x[0] > 5.3].any()
 
 
+def test_short_steep_rises_beyond_one_step_stay_slopes_to_the_judge():
+    """What the step exemption must not free: a 45 deg ramp rising 0.10 m over 0.10 m, and a 0.15 m
+    wall built of two 0.075 m one-cell steps (each under max_step_m, so the step test alone misses it)."""
+    r = 0.02
+    g = GridGeometry((0.0, 0.0), r, (50, 200))  # 1 m x 4 m
+    x, _ = g.cell_centers()
+    ground = np.clip((x - 1.0) / 0.10, 0, 1) * 0.10                                  # ramp, x in [1, 1.1]
+    ground += np.where(x >= 2.5, 0.075, 0.0) + np.where(x >= 2.5 + r, 0.075, 0.0)    # two steps at 2.5
+    un, parts = ground_truth_untraversable(ground, g, None, h_max_m=0.1, max_slope_deg=20, max_step_m=0.08,
+                                           slope_window_m=0.2)
+    assert not parts["step"].any()
+    assert parts["slope"][:, np.abs(x[0] - 1.05) < 0.03].all()
+    assert parts["slope"][:, np.abs(x[0] - 2.51) < 0.03].all()
+    assert not un[:, (x[0] > 0.2) & (x[0] < 0.7)].any() and not un[:, (x[0] > 1.6) & (x[0] < 2.0)].any()
+
+
 @pytest.mark.parametrize("cell_size_m", [0.2, 0.4, 0.1])
 def test_ground_truth_judge_does_not_depend_on_the_chessboard_cell(cell_size_m):
     """The rover's limits decide what a collision is; the map's cell size does not.
