@@ -17,9 +17,10 @@ cycle after an in-place look captures three views, at the look heading and
 ``explore.look_scan_deg`` to either side (like the start scan below): what the
 look shows is then seen in independent agreeing frames, so it is well measured
 (a single frame leaves it poorly measured: occupied in the occupancy grid).
-A retry looking the same way from the same place does not scan again.  With one capture per look a rover started facing away from its
-goal (field, seed 0, start heading turned by pi) looked around, saw every cell
-once and ended ``no_path`` 0.96 m from the start.
+A retry looking the same way from the same place does not scan again.  With
+one capture per look a rover started facing away from its goal (field, seed 0,
+start heading turned by pi) looked around, saw every cell once and ended
+``no_path`` 0.96 m from the start.
 
 Decisions after each plan
 -------------------------
@@ -109,8 +110,9 @@ obstacles taller than ``terrain.h_max_m`` above the surrounding ground, ground
 steeper than ``terrain.max_slope_deg`` (plane over a fixed 0.2 m window,
 ``GT_SLOPE_WINDOW_M``: the judge's, not the map's ``terrain.cell_size_m``;
 a steep stretch rising no more than ``terrain.max_step_m`` in all within one
-window of it (a square about twice the window across) is a step, not a slope: the window smooths a 0.075 m step into a
-20.6 deg slope, yet the rover may climb it),
+window of it (a square about twice the window across) is a step, not a slope:
+the window smooths a 0.075 m step into a 20.6 deg slope, yet the rover may
+climb it),
 and steps larger than ``terrain.max_step_m`` between neighbouring cells.  A
 step where it overlaps is counted in ``summary["collisions"]``; the
 simulation does not stop the rover (a real one would not know).  The rover's
@@ -1344,8 +1346,9 @@ class Explorer:
         self._turn_to(yaw_target)
         last = self._last_scan
         deg = self.params.explore.look_scan_deg
-        self._scan_next = not (last is not None and math.hypot(self.pose[0] - last[0], self.pose[1] - last[1]) <= 0.05
-                               and abs(wrap_angle(self.pose[2] - last[2])) <= math.radians(deg))
+        same = (last is not None and math.hypot(self.pose[0] - last[0], self.pose[1] - last[1]) <= 0.05
+                and abs(wrap_angle(self.pose[2] - last[2])) <= math.radians(deg))
+        self._scan_next = not same
 
     def _scan(self, deg: float) -> None:
         """Capture at the current heading and ``deg`` to either side (in-place turns), ending at the
