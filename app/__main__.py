@@ -10,7 +10,7 @@ from __future__ import annotations
 import sys
 import time
 
-from pipeline.errors import ArgumentParser, InputError, whole_number
+from pipeline.errors import ArgumentParser, InputError, number_in, whole_number
 
 
 def main(argv=None) -> int:
@@ -21,6 +21,10 @@ def main(argv=None) -> int:
     ap.add_argument("--config", metavar="FILE.toml", help="parameters file (TOML)")
     ap.add_argument("--set", metavar="section.key=value", action="append", default=[])
     ap.add_argument("--light", action="store_true", help="cheap rendering (no environment map), for software WebGL")
+    ap.add_argument("--pixel-ratio", type=number_in(0.25, 4.0), metavar="R",
+                    help="the printed URL asks the browser to draw R pixels per CSS pixel (viser's fixedDpr; "
+                         "default: the screen's own); 0.5 makes software WebGL about a third quicker to show a change, "
+                         "in a softer view")
     args = ap.parse_args(argv)
     try:
         from pipeline.params import Params
@@ -30,7 +34,8 @@ def main(argv=None) -> int:
         rec = resolve_recording(args.recording, progress=True) if args.recording else default_recording(progress=True)
         from pipeline.recording import open_recording
         open_recording(rec)                 # refuse a bad recording before serving anything
-        app = App(rec, host=args.host, port=args.port, params=params, light=args.light, verbose=False)
+        app = App(rec, host=args.host, port=args.port, params=params, light=args.light,
+                  pixel_ratio=args.pixel_ratio, verbose=False)
     except InputError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

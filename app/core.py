@@ -182,16 +182,23 @@ class App:
         Cheap rendering for software WebGL: no environment map, an unlit terrain mesh with every
         other cell, flat ground merged into larger triangles (within 1 cm), cell outlines as
         1-pixel GL lines while the scene is still.
+    pixel_ratio : float, optional
+        Drawing-buffer pixels per CSS pixel that :attr:`url` asks the browser for (viser's
+        ``fixedDpr`` URL parameter); None leaves the browser its screen's own (viser's default).
     session_factory : callable(Recording, Params) -> Session, optional
         For tests.
     """
 
     def __init__(self, recording=None, *, host: str = "127.0.0.1", port: int = 8080,
-                 params: Params | None = None, light: bool = False, session_factory=None,
+                 params: Params | None = None, light: bool = False, pixel_ratio: float | None = None,
+                 session_factory=None,
                  prefetch: bool = True, verbose: bool = True):
         import viser
 
         check_host(host)                    # (viser would wait forever for a server that cannot start)
+        if pixel_ratio is not None and not 0 < pixel_ratio <= 16:
+            raise ValueError(f"pixel_ratio must lie in (0, 16], got {pixel_ratio}")
+        self.pixel_ratio = pixel_ratio
         self.server = viser.ViserServer(host=host, port=port, label="stereo planner", verbose=verbose)
         self.server.scene.configure_default_lights(cast_shadow=False)
         if light:
@@ -241,7 +248,9 @@ class App:
     # ------------------------------------------------------------ lifecycle
     @property
     def url(self) -> str:
-        return f"http://{self.server.get_host()}:{self.server.get_port()}"
+        """The address to open; with ``pixel_ratio`` it carries viser's ``fixedDpr`` parameter."""
+        base = f"http://{self.server.get_host()}:{self.server.get_port()}"
+        return base if self.pixel_ratio is None else f"{base}/?fixedDpr={self.pixel_ratio:g}"
 
     def _record_stats(self, view, row: dict, t_req, t_end: float) -> None:
         """Keep one update's stage times and latency (last 120 / 60) and show them in the panel."""

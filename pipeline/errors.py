@@ -127,6 +127,19 @@ def whole_number(lo: int, hi: int | None = None):
     return parse
 
 
+def number_in(lo: float, hi: float):
+    """An argparse ``type`` accepting finite numbers in ``lo .. hi``."""
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not (lo <= v <= hi):       # (NaN fails too)
+            raise argparse.ArgumentTypeError(f"expected {lo:g} .. {hi:g}, got {text}")
+        return v
+    return parse
+
+
 def coordinate_problem(v: float) -> str | None:
     """Why ``v`` is no world coordinate in metres (not finite, or beyond :data:`MAX_COORDINATE_M`), or None."""
     if not math.isfinite(v):

@@ -13,7 +13,7 @@ Measures, on the default recording (or the one given), in a real browser:
   every frame);
 * frame cost (``--only frame``, not run by default): the time to render the
   default view once (synchronous render + a one-pixel read-back, device pixel
-  ratio fixed at 1), with every layer shown, with each shown layer hidden in
+  ratio fixed at 1, or at ``--pixel-ratio``), with every layer shown, with each shown layer hidden in
   turn, and with all hidden (viser's own background quad); rounds interleave
   the variants, fastest and median round reported (the machine's speed
   drifts).
@@ -21,9 +21,14 @@ Measures, on the default recording (or the one given), in a real browser:
 "Data applied" is when the client's scene state held the new data (before it
 was drawn).
 
+``--pixel-ratio R`` opens the app at the URL ``python -m app --pixel-ratio R``
+prints (viser's ``fixedDpr``: the browser draws R pixels per CSS pixel, e.g.
+0.75 for software WebGL); the default is the browser's own ratio (1 here).
+
 Usage::
 
     python scripts/bench_app.py [RECORDING] [--repeats 7] [--play-seconds 6] [--fps 10] [--viewport 1280x720]
+                                [--pixel-ratio R]
                                 [--only edit|click|play|frame] [--screenshot static/screenshot.png]
 
 Times include Playwright's input dispatch (a few ms); the browser renders in
@@ -207,7 +212,7 @@ def frame_costs(browser, app, vw: int, vh: int, rounds: int) -> dict:
     ``{"all": (fastest, median), "without": {layer: (fastest, median)}, "none": ..., "triangles", "size"}``."""
     from app.scene import LAYERS
     page = browser.new_page(viewport={"width": vw, "height": vh})
-    page.goto(app.url + ("&" if "?" in app.url else "?") + "fixedDpr=1")
+    page.goto(f"http://{app.server.get_host()}:{app.server.get_port()}/?fixedDpr={app.pixel_ratio or 1:g}")
     page.wait_for_function("() => window.__viserMutable && window.__viserTestpoints && "
                            "Object.keys(window.__viserSceneTree.getState()).some(k => k.startsWith('/chessboard/'))")
     app._set_initial_camera(app.recording)
@@ -233,13 +238,16 @@ def frame_costs(browser, app, vw: int, vh: int, rounds: int) -> dict:
 
 
 def main(argv=None) -> int:
-    from pipeline.errors import ArgumentParser, whole_number
+    from pipeline.errors import ArgumentParser, number_in, whole_number
     ap = ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("recording", nargs="?")
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--play-seconds", type=float, default=6.0)
     ap.add_argument("--fps", type=float, default=10.0)
     ap.add_argument("--viewport", default="1280x720", help="browser window, WxH")
+    ap.add_argument("--pixel-ratio", type=number_in(0.25, 4.0), metavar="R",
+                    help="open the app as python -m app --pixel-ratio R prints it (viser's fixedDpr; "
+                         "default: the browser's own, 1 here)")
     ap.add_argument("--rounds", type=whole_number(1), default=8, help="frame cost: rounds over the variants")
     ap.add_argument("--click-tab", default="Goal", help="side-panel tab open during the click test")
     ap.add_argument("--only", choices=("edit", "click", "play", "frame"), action="append",
@@ -258,7 +266,7 @@ def main(argv=None) -> int:
     from app.core import App, default_recording, resolve_recording
     rec = resolve_recording(args.recording, progress=True) if args.recording else default_recording(progress=True)
     t0 = time.perf_counter()
-    app = App(rec, port=free_port(), light=True, verbose=False)
+    app = App(rec, port=free_port(), light=True, pixel_ratio=args.pixel_ratio, verbose=False)
     sess = app.session
     while sess.n_processed < sess.n_frames:           # the worker fuses every frame ahead when idle
         time.sleep(0.2)
@@ -389,7 +397,8 @@ def main(argv=None) -> int:
         v = [x[i] for x in xs]
         return f"median {statistics.median(v):.0f} ms, max {max(v):.0f} ms" if v else "no sample"
 
-    print(f"browser (software WebGL, {args.viewport}): requestAnimationFrame {res['idle']['raf']:.0f}/s, "
+    ratio = f", pixel ratio {args.pixel_ratio:g}" if args.pixel_ratio else ""
+    print(f"browser (software WebGL, {args.viewport}{ratio}): requestAnimationFrame {res['idle']['raf']:.0f}/s, "
           f"{res['idle']['rendered']:.1f} frames/s rendered with the scene idle")
     if want("edit"):
         print(f"edit -> update (h_max key press -> new chessboard drawn in the browser): {fmt(edit, 1)} "

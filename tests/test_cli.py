@@ -188,6 +188,25 @@ def test_app_refuses_a_port_out_of_range():
     _one_line_2(r, "--port", "65535")
 
 
+@pytest.mark.parametrize("value, says", [("0", "0.25 .. 4"), ("nan", "0.25 .. 4"), ("fast", "expected a number")])
+def test_app_refuses_a_pixel_ratio_it_cannot_ask_for(value, says):
+    r = subprocess.run([sys.executable, "-m", "app", "--pixel-ratio", value], capture_output=True, text=True,
+                       timeout=60)
+    _one_line_2(r, "--pixel-ratio", says)
+
+
+def test_the_app_url_asks_for_the_pixel_ratio():
+    from app.core import App
+    from app_helpers import free_port
+    a = App(None, port=free_port(), pixel_ratio=0.75, prefetch=False, verbose=False)
+    try:
+        assert a.url == f"http://127.0.0.1:{a.server.get_port()}/?fixedDpr=0.75"
+    finally:
+        a.stop()
+    with pytest.raises(ValueError, match="pixel_ratio"):
+        App(None, port=free_port(), pixel_ratio=-1.0, verbose=False)
+
+
 @pytest.mark.parametrize("host", ["999.999.1.1", "192.0.2.1"])
 def test_app_refuses_a_host_it_cannot_serve_on(tiny_recording, host):
     """An unresolvable host, or an address not of this machine (192.0.2.1 is documentation-only), printed
