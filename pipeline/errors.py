@@ -135,7 +135,7 @@ def number_in(lo: float, hi: float):
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
         if not (lo <= v <= hi):       # (NaN fails too)
-            raise argparse.ArgumentTypeError(f"expected {lo:g} .. {hi:g}, got {text}")
+            raise argparse.ArgumentTypeError(f"expected {lo:g} .. {hi:g}, got {v:g}")
         return v
     return parse
 

@@ -23,7 +23,9 @@ was drawn).
 
 ``--pixel-ratio R`` opens the app at the URL ``python -m app --pixel-ratio R``
 prints (viser's ``fixedDpr``: the browser draws R pixels per CSS pixel, e.g.
-0.75 for software WebGL); the default is the browser's own ratio (1 here).
+0.5 for software WebGL); the default is the browser's own ratio (1 here, which
+viser lowers to as little as 0.75 while frames are slow); ``--screenshot``
+uses it too.
 
 Usage::
 
@@ -175,7 +177,7 @@ def screenshot(args) -> int:
 
     from app.core import App, default_recording, resolve_recording
     rec = resolve_recording(args.recording, progress=True) if args.recording else default_recording(progress=True)
-    app = App(rec, port=free_port(), light=True, verbose=False)
+    app = App(rec, port=free_port(), light=True, pixel_ratio=args.pixel_ratio, verbose=False)
     app.scene.mesh_stride, app.scene.unlit = 1, False      # the full, lit mesh for a still picture
     sess = app.session
     while sess.n_processed < sess.n_frames:
@@ -247,7 +249,7 @@ def main(argv=None) -> int:
     ap.add_argument("--viewport", default="1280x720", help="browser window, WxH")
     ap.add_argument("--pixel-ratio", type=number_in(0.25, 4.0), metavar="R",
                     help="open the app as python -m app --pixel-ratio R prints it (viser's fixedDpr; "
-                         "default: the browser's own, 1 here)")
+                         "default: the browser's own, which viser adapts between 0.75 and 1 here)")
     ap.add_argument("--rounds", type=whole_number(1), default=8, help="frame cost: rounds over the variants")
     ap.add_argument("--click-tab", default="Goal", help="side-panel tab open during the click test")
     ap.add_argument("--only", choices=("edit", "click", "play", "frame"), action="append",

@@ -250,17 +250,17 @@ def test_tabs_share_the_session_and_a_closed_tab_stalls_nothing(app, page):
 
 
 def test_pixel_ratio_url_draws_fewer_pixels(app, page):
-    """``python -m app --pixel-ratio 0.75`` prints a URL whose page draws 0.75 pixels per CSS pixel."""
+    """``python -m app --pixel-ratio 0.5`` prints a URL whose page draws 0.5 pixels per CSS pixel."""
     old = app.pixel_ratio
-    app.pixel_ratio = 0.75
+    app.pixel_ratio = 0.5
     try:
         url = app.url
     finally:
         app.pixel_ratio = old
-    assert url.endswith("/?fixedDpr=0.75") and app.url.endswith(str(app.server.get_port()))
+    assert url.endswith("/?fixedDpr=0.5") and app.url.endswith(str(app.server.get_port()))
     size = "() => { const c = window.__viserMutable.canvas; return [c.width, c.height, c.clientWidth, c.clientHeight]; }"
     # (without it viser adapts the ratio between 0.75 and 1 to the frame rate: this module's page is often
-    # at 0.75 by now; a fixed ratio turns that off)
+    # at 0.75 by now; a fixed ratio turns that off, and 0.5 lies below anything the adaptation gives)
     second = page.context.browser.new_page(viewport={"width": 800, "height": 600})
     second.set_default_timeout(30000)
     try:
@@ -269,7 +269,7 @@ def test_pixel_ratio_url_draws_fewer_pixels(app, page):
                                  "window.__viserMutable.canvas.clientWidth > 0", timeout=60000)
         w, h, cw, ch = wait_for(lambda: (lambda v: v if v[0] != v[2] else None)(second.evaluate(size)),
                                 what="the canvas at the asked pixel ratio")
-        assert (cw, ch) == (800, 600) and abs(w - 600) <= 1 and abs(h - 450) <= 1, (w, h, cw, ch)
+        assert (cw, ch) == (800, 600) and abs(w - 400) <= 1 and abs(h - 300) <= 1, (w, h, cw, ch)
     finally:
         second.close()
     wait_for(lambda: len(app.server.get_clients()) == 1, what="the second tab to leave")

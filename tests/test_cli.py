@@ -203,7 +203,7 @@ def test_the_app_url_asks_for_the_pixel_ratio():
         assert a.url == f"http://127.0.0.1:{a.server.get_port()}/?fixedDpr=0.75"
     finally:
         a.stop()
-    with pytest.raises(ValueError, match="pixel_ratio"):
+    with pytest.raises(ValueError, match="pixel_ratio"):    # refused before any server or thread starts
         App(None, port=free_port(), pixel_ratio=-1.0, verbose=False)
 
 
