@@ -249,7 +249,9 @@ class App:
     @property
     def url(self) -> str:
         """The address to open; with ``pixel_ratio`` it carries viser's ``fixedDpr`` parameter."""
-        base = f"http://{self.server.get_host()}:{self.server.get_port()}"
+        host = self.server.get_host()
+        host = f"[{host}]" if ":" in host else host         # an IPv6 address goes in brackets (RFC 3986)
+        base = f"http://{host}:{self.server.get_port()}"
         return base if self.pixel_ratio is None else f"{base}/?fixedDpr={self.pixel_ratio:g}"
 
     def _record_stats(self, view, row: dict, t_req, t_end: float) -> None:

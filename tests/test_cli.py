@@ -207,6 +207,21 @@ def test_the_app_url_asks_for_the_pixel_ratio():
         App(None, port=free_port(), pixel_ratio=-1.0, verbose=False)
 
 
+def test_the_app_url_of_an_ipv6_host_has_brackets():
+    """``--host ::1`` printed ``http://::1:8080``, which no browser opens."""
+    from app.core import App
+    from app_helpers import free_port
+    from pipeline.errors import InputError
+    try:
+        a = App(None, host="::1", port=free_port(), prefetch=False, verbose=False)
+    except InputError as e:
+        pytest.skip(f"no IPv6 loopback here: {e}")
+    try:
+        assert a.url == f"http://[::1]:{a.server.get_port()}"
+    finally:
+        a.stop()
+
+
 @pytest.mark.parametrize("host", ["999.999.1.1", "192.0.2.1"])
 def test_app_refuses_a_host_it_cannot_serve_on(tiny_recording, host):
     """An unresolvable host, or an address not of this machine (192.0.2.1 is documentation-only), printed
