@@ -23,8 +23,8 @@ def main(argv=None) -> int:
     ap.add_argument("--light", action="store_true", help="cheap rendering (no environment map), for software WebGL")
     ap.add_argument("--pixel-ratio", type=number_in(0.25, 4.0), metavar="R",
                     help="the printed URL asks the browser to draw R pixels per CSS pixel (viser's fixedDpr; "
-                         "default: the screen's own); with 0.5, edits and clicks in software WebGL met their latency "
-                         "targets in the README's runs, in a softer 3-D view")
+                         "default: the screen's own); with 0.5, edits in software WebGL met their latency target in "
+                         "every run the README lists and clicks in most, in a softer 3-D view")
     args = ap.parse_args(argv)
     try:
         from pipeline.params import Params
