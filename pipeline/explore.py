@@ -905,7 +905,6 @@ class Explorer:
         self.captures.append(_Capture(self.t, r.left, r.right, T_wb))
         self._since_capture = 0.0
         if not analyse:
-            ms["elevation"] = _ms(t1)
             return None
         emap = self.mapper.snapshot()
         ms["elevation"] = _ms(t1)
@@ -1351,10 +1350,10 @@ class Explorer:
         self._scan_next = not same
 
     def _scan(self, deg: float) -> None:
-        """Capture at the current heading and ``deg`` to either side (in-place turns), ending at the
-        heading's last view: the cycle's own capture follows, so the view is seen in three frames whose
-        directions differ (independent views: agreeing cells become well measured).  The first two
-        captures are fused only; the cycle's own capture is analysed."""
+        """Capture at the current heading and at ``deg`` to one side, then turn ``deg`` to the other side,
+        where the cycle's own capture follows: the view is seen in three frames whose directions differ
+        (independent views: agreeing cells become well measured).  The first two captures are fused
+        only; the cycle's own capture is analysed."""
         yaw0 = self.pose[2]
         self._last_scan = (self.pose[0], self.pose[1], yaw0)
         for dy in (deg, -deg):
