@@ -10,7 +10,9 @@ Measures, on the default recording (or the one given), in a real browser:
   view) until a frame with the new spline was drawn;
 * playback: distinct robot poses per second in the frames the browser actually
   drew while playing at the requested speed (after the idle prefetch analysed
-  every frame);
+  every frame), and how many frames the drawn robot trailed the timeline (a
+  view that drops frames keeps a steady lag; one that falls behind, a growing
+  one);
 * frame cost (``--only frame``, not run by default): the time to render the
   default view once (synchronous render + a one-pixel read-back, device pixel
   ratio fixed at 1, or at ``--pixel-ratio``), with every layer shown, with each shown layer hidden in
@@ -42,6 +44,7 @@ from __future__ import annotations
 import socket
 import statistics
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -133,10 +136,11 @@ RENDER_MS_JS = """(n) => {
 # tag of the topmost element at a viewport point (the canvas, or the side panel over it)
 TOP_ELEMENT_JS = "([x, y]) => { const e = document.elementFromPoint(x, y); return e ? e.tagName : null; }"
 
-# playback: distinct robot poses in frames the renderer actually drew, per second
+# playback: distinct robot poses in frames the renderer actually drew, per second; and, per drawn
+# frame, the wall-clock ms and the robot's pose (x, y, z, qw, qx, qy, qz) it showed
 COUNT_POSES_JS = """(seconds) => new Promise((resolve) => {
   let changes = 0, last = null, lastFrame = window.__frame();
-  const t0 = performance.now();
+  const t0 = performance.now(); const shown = [];
   function step() {
     const f = window.__frame();
     if (f > lastFrame) {
@@ -144,12 +148,13 @@ COUNT_POSES_JS = """(seconds) => new Promise((resolve) => {
       const e = window.__viserMutable.nodePoseData['/robot/body'];
       const key = e ? Array.from(e.position).map(v => v.toFixed(4)).join(',') : null;
       if (key !== last) { changes++; last = key; }
+      if (e) shown.push([Date.now(), ...Array.from(e.position), ...Array.from(e.wxyz)]);
     }
     if (performance.now() - t0 < seconds * 1000) requestAnimationFrame(step);
-    else resolve({changes, elapsed: (performance.now() - t0) / 1000});
+    else resolve({changes, elapsed: (performance.now() - t0) / 1000, shown});
   }
   requestAnimationFrame(step);
-  setTimeout(() => resolve({changes, elapsed: seconds, timeout: true}), seconds * 1000 + 5000);
+  setTimeout(() => resolve({changes, elapsed: seconds, timeout: true, shown}), seconds * 1000 + 5000);
 })"""
 
 
@@ -157,6 +162,52 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def display_poses(app) -> np.ndarray:
+    """(n_frames, 3): each frame's robot x, y in the scene's coordinates and its yaw."""
+    sess = app.session
+    poses = np.array([sess.robot_pose(k) for k in range(sess.n_frames)], dtype=np.float64)
+    poses[:, :2] = app.scene.to_display(np.c_[poses[:, :2], np.zeros(len(poses))])[:, :2]
+    return poses
+
+
+_BACK = 2      # frames_behind: a drawn frame at most this far ahead of the timeline is sampling noise
+
+
+def frames_behind(shown, timeline, poses: np.ndarray, n_frames: int) -> dict:
+    """How far the drawn robot trails the timeline while playing (looping), in frames.
+
+    ``shown``: per drawn frame, [wall ms, x, y, z, qw, qx, qy, qz] of the robot the browser drew;
+    ``timeline``: (wall ms, frame) samples of the server's timeline.  Each drawn pose is matched to
+    the nearest recorded pose (position, plus yaw at 0.2 m per radian); the lag is the timeline's
+    frame at that moment less the drawn one, both counted across the loop's wraps.  Returns the
+    median, 95th percentile and maximum over the drawn frames, and the medians of the first and
+    second half (a view that falls behind shows a growing lag; one that drops frames does not)."""
+    if not shown or not timeline:
+        return {"n": 0}
+    s = np.asarray(shown, dtype=np.float64)
+    qw, qz = s[:, 4], s[:, 7]
+    yaw = 2.0 * np.arctan2(qz, qw)                 # the robot turns about z only
+    dyaw = np.angle(np.exp(1j * (yaw[:, None] - poses[None, :, 2])))
+    cost = np.hypot(s[:, 1, None] - poses[None, :, 0], s[:, 2, None] - poses[None, :, 1]) + 0.2 * np.abs(dyaw)
+    drawn = np.argmin(cost, axis=1)
+    tl = np.asarray(timeline, dtype=np.float64)
+    # both sequences unwrapped across the loop: the timeline's by its wraps, the drawn one by steps
+    # taken forward modulo the loop (the display only moves on while playing, however many frames it
+    # drops), except a step back of at most _BACK frames (neighbouring poses matched the other way)
+    t_frames = tl[:, 1] + n_frames * np.r_[0, np.cumsum(np.diff(tl[:, 1]) < 0)]
+    i = np.clip(np.searchsorted(tl[:, 0], s[:, 0], side="right") - 1, 0, len(tl) - 1)
+    step = np.diff(drawn) % n_frames
+    step = np.where(step >= n_frames - _BACK, step - n_frames, step)
+    drawn_u = np.r_[0, np.cumsum(step)].astype(np.float64)
+    first = (t_frames[i[0]] - drawn[0]) % n_frames        # the first drawn frame: at most _BACK ahead
+    first = first - n_frames if first >= n_frames - _BACK else first
+    lag = t_frames[i] - t_frames[i[0]] + first - drawn_u
+    half = len(lag) // 2
+    return {"n": int(len(lag)), "median": float(np.median(lag)), "p95": float(np.percentile(lag, 95)),
+            "max": int(lag.max()), "first_half": float(np.median(lag[:half])) if half else float("nan"),
+            "second_half": float(np.median(lag[half:]))}
 
 
 def project(cam, p_world, width, height):
@@ -382,14 +433,25 @@ def main(argv=None) -> int:
             app.timeline.loop = True
             app.panel.loop.value = True
             app.timeline.seek(0)
+            timeline, stop = [], threading.Event()
+
+            def sample_timeline():          # (wall-clock ms, the timeline's frame) every 5 ms
+                while not stop.is_set():
+                    timeline.append((time.time() * 1000.0, app.timeline.frame))
+                    time.sleep(0.005)
+            sampler = threading.Thread(target=sample_timeline, daemon=True)
             app.timeline.play()
+            sampler.start()
             n0 = app.render_count
             t = time.perf_counter()
             out = page.evaluate(COUNT_POSES_JS, args.play_seconds)
             el = time.perf_counter() - t
+            stop.set()
+            sampler.join()
             app.timeline.pause()
             res["playback_client_fps"] = out["changes"] / out["elapsed"]
             res["playback_server_fps"] = (app.render_count - n0) / el
+            res["playback_behind"] = frames_behind(out["shown"], timeline, display_poses(app), sess.n_frames)
         if want("frame"):
             res["frame"] = frame_costs(browser, app, vw, vh, args.rounds)
         browser.close()
@@ -423,6 +485,14 @@ def main(argv=None) -> int:
     if want("play"):
         print(f"playback at {args.fps:.0f} frames/s requested: the browser drew {res['playback_client_fps']:.1f} "
               f"distinct frames/s, the server sent {res['playback_server_fps']:.1f} frames/s  target >= 10")
+        b = res["playback_behind"]
+        if b["n"]:
+            ms = 1000.0 / args.fps
+            print(f"  the drawn robot trailed the timeline by median {b['median']:.0f}, 95th percentile "
+                  f"{b['p95']:.0f}, max {b['max']} frames (max {b['max'] * ms:.0f} ms at this speed; "
+                  f"median {b['first_half']:.0f} in the first half, {b['second_half']:.0f} in the second: "
+                  f"{'falling behind' if b['second_half'] > b['first_half'] + 1 else 'not falling behind'}; "
+                  f"{b['n']} drawn frames)")
     return 0
 
 
