@@ -89,9 +89,10 @@ def cmd_disparity(args) -> int:
 
 
 def cmd_make_recording(args) -> int:
-    from pipeline.sim.recordings import make_recording
+    from pipeline.sim.recordings import check_frames, make_recording
     from pipeline.sim.world import check_scenario
     check_scenario(args.scenario)           # (before the output folder is made)
+    check_frames(args.frames)
     make_recording(args.scenario, _out_dir(args.out), seed=args.seed, n_frames=args.frames,
                    progress=not args.quiet)
     return 0

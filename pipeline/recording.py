@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import struct
 import sys
 import tempfile
@@ -431,11 +432,21 @@ def decode_image(data: bytes, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray |
             os.close(saved)
 
 
+_OPENCV_CODEC_LOG = re.compile(rb"^\[ *(WARN|ERROR|INFO):[^\]]*\] global grfmt_")
+
+
+def _decoder_line(line: bytes) -> bool:
+    """A line the image decoders print about a damaged file: libpng's, or OpenCV's own codec log
+    (``[ WARN:0@0.250] global grfmt_png.cpp:855 read_chunk ...``)."""
+    return line.startswith(b"libpng ") or _OPENCV_CODEC_LOG.match(line) is not None
+
+
 def _pass_on(tmp, fd: int) -> None:
-    """Write what ``tmp`` caught, less libpng's lines, to ``fd`` (best-effort: a closed or full stderr drops it)."""
+    """Write what ``tmp`` caught, less the decoders' lines, to ``fd`` (best-effort: a closed or full stderr
+    drops it)."""
     try:
         tmp.seek(0)
-        rest = b"".join(line for line in tmp.read().splitlines(keepends=True) if not line.startswith(b"libpng "))
+        rest = b"".join(line for line in tmp.read().splitlines(keepends=True) if not _decoder_line(line))
         while rest:
             rest = rest[os.write(fd, rest):]
     except OSError:

@@ -167,6 +167,7 @@ class Session:
         self.frame_indices = list(range(len(recording))) if frame_indices is None else list(frame_indices)
         if not self.frame_indices:
             raise InputError(recording.root, "frames", "the frame selection is empty")
+        self._check_search_range()
         self._lock = threading.RLock()
         self._poses = None                      # (n_frames, 3) x, y, yaw of every frame, on first use
         self._products = _LRU(12)
@@ -258,6 +259,17 @@ class Session:
             if not same:
                 self._reset_fusion()      # (builds the mapper from the new self.params)
 
+    def _check_search_range(self) -> None:
+        """InputError naming the recording when the stereo search range cannot fit its images (every
+        frame would fail), before any frame is matched."""
+        from pipeline.stereo import check_search_range
+        rec = self.recording
+        try:
+            check_search_range(self.params.stereo, rec.camera.width)
+        except InputError as e:
+            raise InputError(Path(rec.root) / "recording.json", "camera.width",
+                             f"{e.problem}: lower {e.source or 'the range'}") from None
+
     def _warn_search_range(self) -> None:
         """Warn when the stereo search range cannot hold the ground the recording's camera sees."""
         from pipeline.stereo import search_range_warnings
@@ -308,7 +320,7 @@ class Session:
         from pipeline.stereo import DisparityResult, PointCloud
         if k not in self.skipped:
             self.skipped.add(k)
-            self.warnings.append(f"{err}; frame {k} is skipped (it adds nothing to the map)")
+            self.warnings.append(f"{err}; frame {k + 1} of the timeline is skipped (it adds nothing to the map)")
         cam = self.recording.camera
         disp = DisparityResult(disparity=np.full((cam.height, cam.width), np.nan, np.float32),
                                confidence=np.zeros((cam.height, cam.width), np.float32))
@@ -489,13 +501,13 @@ def run_recording(recording_path, out_dir: Path, *, params: Params | None = None
     idx = list(range(len(rec)))[frames]
     if not idx:
         raise InputError("--frames", None, f"the slice selects no frame of the {len(rec)} in {rec.root}")
-    out_dir = Path(out_dir)
+    sess = Session(rec, params, idx, keep_history=False)   # (only the last frame's map is written; its
+    out_dir = Path(out_dir)                                # checks come before the folder is made)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise InputError(out_dir, None, f"cannot create output folder: {e}") from None
     check_outputs(out_dir, RUN_FILES)
-    sess = Session(rec, params, idx, keep_history=False)   # (only the last frame's map is written)
     bar = None
     if progress:
         from tqdm import tqdm

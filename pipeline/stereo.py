@@ -1143,9 +1143,10 @@ def disparity_files(left_path, right_path, out_path, *, params: Params, max_disp
         an output that is one of the input images.
     """
     left_path, right_path, out_path = Path(left_path), Path(right_path), Path(out_path)
+    left, right = _read_image(left_path), _read_image(right_path)     # each names its own file
     try:
-        left, right, _ = pair_to_8bit(_read_image(left_path), _read_image(right_path))
-    except ValueError as e:
+        left, right, _ = pair_to_8bit(left, right)
+    except ValueError as e:     # a bit depth the left image does not share
         raise InputError(right_path, None, str(e)) from None
     if left.shape[:2] != right.shape[:2]:
         raise InputError(right_path, None, f"size {right.shape[1]}x{right.shape[0]} differs from "

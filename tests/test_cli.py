@@ -4,6 +4,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 
@@ -93,6 +94,8 @@ def test_bad_arguments_are_one_line_before_any_work(tiny_recording, tmp_path):
     assert not (tmp_path / "o").exists()          # refused before anything was written
     _one_line_2(_run("run", str(tiny_recording), "--out", str(afile)), "--out", "not a folder")
     _one_line_2(_run("make-recording", "field", "--out", str(tmp_path / "m"), "--seed", "-1"), "--seed")
+    _one_line_2(_run("make-recording", "field", "--out", str(tmp_path / "m"), "--frames", "0"), "--frames")
+    assert not (tmp_path / "m").exists()          # refused before the folder was made
     _one_line_2(_run("make-recording", "field", "--out", str(afile), "--frames", "1"), "--out")
     _one_line_2(_run("explore", "field", "--goal", "2", "0", "--out", str(afile)), "--out")
     _one_line_2(_run("disparity", "L", "R"), "--out")
@@ -297,3 +300,19 @@ def test_an_import_of_a_damaged_png_is_one_line(tiny_recording, tmp_path):
     r = _run("import", str(src), "--out", str(tmp_path / "rec"), "--static", "--no-check", "--quiet",
              "--camera-height", "0.5", "--camera-pitch-deg", "20")
     _one_line_2(r, bad.name, "not a readable image")      # libpng's own line held back here too
+
+
+def test_run_with_a_search_range_wider_than_the_images_names_the_recording(tmp_path):
+    """On a 320 px wide recording the error named only stereo.num_disparities, no file."""
+    from pathlib import Path
+
+    from pipeline.recording import CameraModel, write_recording
+    img = np.zeros((48, 64), np.uint8)
+    rec = write_recording(tmp_path / "narrow", camera=CameraModel(64, 48, 50.0, 50.0, 31.5, 23.5, 0.1),
+                          T_body_camera=np.eye(4), frames=[(0.0, img, img, np.eye(4))])
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "pipeline", "run", str(rec), "--out", str(out),
+                        "--set", "stereo.num_disparities=64", "--quiet"], capture_output=True, text=True, timeout=120)
+    _one_line_2(r, str(Path(rec) / "recording.json"), "camera.width")
+    assert "stereo.num_disparities" in r.stderr and "64 px wide" in r.stderr
+    assert not out.exists()

@@ -245,6 +245,20 @@ def test_a_damaged_png_decodes_to_none_without_libpng_s_stderr_line_and_stderr_i
     assert capfd.readouterr().err == "another thread's line\nafter\n"
 
 
+def test_a_bad_png_header_decodes_to_none_without_opencv_s_own_log_lines(capfd):
+    """A file with a PNG signature but no IHDR chunk: OpenCV's codec logged "[ WARN:0@0.250] global
+    grfmt_png.cpp:855 ..." and "[ERROR:0@0.250] ..." lines before the caller's one-line message."""
+    import os
+
+    import pipeline.recording as recording
+    capfd.readouterr()
+    assert recording.decode_image(b"\x89PNG\r\n\x1a\n truncated") is None
+    os.write(2, b"after\n")
+    err = capfd.readouterr().err
+    assert err == "after\n", err
+    assert not recording._decoder_line(b"[ WARN:0@1.0] global persistence.cpp:1 something else\n")
+
+
 def test_the_stderr_guard_of_a_decode_never_fails_a_good_image(tmp_path, monkeypatch):
     """No temporary file, or a stderr that cannot take the held-back lines: the image still decodes."""
     import os

@@ -152,7 +152,8 @@ def test_an_unreadable_frame_is_skipped_with_a_warning_or_refused(tmp_path):
     s = Session(rec, Params(), skip_unreadable=True)
     s.process(2)
     assert s.skipped == {1} and s.n_processed == 3
-    assert len(s.warnings) == 1 and str(bad) in s.warnings[0] and "frame 1 is skipped" in s.warnings[0]
+    assert len(s.warnings) == 1 and str(bad) in s.warnings[0] and "frames[1].left" in s.warnings[0]
+    assert "frame 2 of the timeline is skipped" in s.warnings[0]      # (counted from 1, as the app's timeline)
     # frame 1 added nothing, frame 2 did; the skipped frame's products say it saw nothing
     assert s.frame_products(1).n_points == 0 and s.frame_products(1).valid_fraction == 0.0
     assert np.array_equal(s.elevation(0).known, s.elevation(1).known)

@@ -79,6 +79,20 @@ def test_files_errors_name_the_file(tmp_path):
 
 
 @pytest.mark.parametrize("side", ["left", "right"])
+def test_an_unreadable_image_is_named_once_and_alone(tmp_path, side):
+    """A bad left image was reported as "RIGHT: LEFT: not a readable image", a bad right one twice."""
+    lp, rp = _pair(tmp_path)
+    junk = tmp_path / "junk.png"
+    junk.write_bytes(b"\x89PNG\r\n\x1a\n truncated")
+    args = (junk, rp) if side == "left" else (lp, junk)
+    r = _cli(*args, "--out", tmp_path / "d.npy")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert r.stderr.count("junk.png") == 1, r.stderr
+    good = rp if side == "left" else lp
+    assert good.name not in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
 def test_cli_refuses_to_overwrite_an_input_image(tmp_path, side):
     """--out L.png silently overwrote the left image with the .npy data."""
     lp, rp = _pair(tmp_path)

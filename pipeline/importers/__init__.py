@@ -42,7 +42,8 @@ class _Parser(ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     """The import command's own options (parsed from ``args.extra``)."""
-    ap = _Parser(prog="python -m pipeline import SOURCE --out RECORDING", add_help=False,
+    ap = _Parser(prog="python -m pipeline import", usage="%(prog)s SOURCE --out RECORDING [options]",
+                 add_help=False,
                  description="Convert a ROS bag / MCAP / image folder into a recording.")
     b = ap.add_argument_group("ROS bags")
     b.add_argument("--left-topic")

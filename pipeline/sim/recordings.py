@@ -86,7 +86,7 @@ def trajectory(world: World, n_frames: int = DEFAULT_FRAMES) -> list[tuple[float
     return [(float(sk / SPEED_MPS), pose_2d(xk, yk, ak, zk)) for sk, xk, yk, ak, zk in zip(s, xs, ys, yaws, zs)]
 
 
-def _check_frames(n_frames):
+def check_frames(n_frames):
     if n_frames is None:
         return DEFAULT_FRAMES
     if isinstance(n_frames, bool) or not isinstance(n_frames, (int, np.integer)) or not 1 <= n_frames <= 2000:
@@ -121,7 +121,7 @@ def make_recording(scenario: str, out_dir, seed: int = 0, n_frames: int | None =
     InputError
         Unknown scenario (naming the known ones) or a bad frame count.
     """
-    n = _check_frames(n_frames)
+    n = check_frames(n_frames)
     world = make_world(scenario, seed)
     poses = trajectory(world, n)
     xy = np.array([T[:2, 3] for _, T in poses])
