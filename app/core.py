@@ -97,6 +97,9 @@ def resolve_recording(name_or_path: str, progress: bool = False) -> Path:
         p = recordings_root() / text
     if not (p / "recording.json").exists() and (p / "recording" / "recording.json").exists():
         p = p / "recording"     # an explore output folder (CONTRACTS.md: DIR/recording/)
+    if not p.exists():
+        demos = ", ".join(demo_names())
+        raise InputError(p, None, "recording folder not found" + (f" (the demos: {demos})" if demos else ""))
     return p
 
 
@@ -820,7 +823,9 @@ class App:
 
     def _on_click(self, ev, force_inspect: bool = False) -> None:
         hit = self.pick(ev.ray_origin, ev.ray_direction)
-        if hit is None:
+        if hit is None:         # above the horizon: the ray meets neither the map nor the ground's plane
+            self.notify("No ground there", "the click is above the horizon: click on the terrain or the "
+                        "ground below it", getattr(ev, "client", None), color="yellow", seconds=4)
             return
         p, on_surface = hit
         if force_inspect or self.click_mode == "inspect":

@@ -82,7 +82,7 @@ class Panel:
             self.frame_info = gui.add_markdown("")
         self.frame.on_update(self._on_frame_slider)
         self.buttons.on_click(self._on_buttons)
-        self.speed.on_update(lambda ev: self.app.timeline.set_fps(float(self.speed.value)))
+        self.speed.on_update(self._on_speed)
         self.loop.on_update(lambda ev: setattr(self.app.timeline, "loop", bool(self.loop.value)))
         # J / K / L as in video players, H / G first / last (vim's G); no arrow or Home/End keys, which sliders
         # use, and none of W A S D Q E, which move viser's camera
@@ -271,7 +271,7 @@ class Panel:
         x, y, yaw = v.pose
         valid = f" · valid disparity {thumbs[2]:.0%}" if thumbs is not None else ""
         _set(self.frame_info, "content", f"frame **{v.k + 1} / {sess.n_frames}** · robot ({x:.2f}, {y:.2f}) m, "
-                                         f"yaw {np.degrees(yaw):.0f}°{valid}")
+                                         f"yaw {round(float(np.degrees(yaw)))}°{valid}")
         now = time.monotonic()
         if thumbs is not None and self._img_k != v.k and (not self.app.timeline.playing or now - self._last_img_t > 0.25):
             self._last_img_t = now
@@ -325,7 +325,7 @@ class Panel:
         if st is not None:
             x, y, yaw = st.pose
             _set(self.frame_info, "content", f"exploring **{run.scenario}** · cycle **{st.cycle}** · "
-                                             f"robot ({x:.2f}, {y:.2f}) m, yaw {np.degrees(yaw):.0f}°")
+                                             f"robot ({x:.2f}, {y:.2f}) m, yaw {round(float(np.degrees(yaw)))}°")
             left = run.last_left()
             now = time.monotonic()
             if left is not None and self._img_k != ("explore", st.n_frames) and now - self._last_img_t > 0.25:
@@ -412,6 +412,16 @@ class Panel:
             self.app.notify("Frame out of range", f"{v:g} is not a frame of this recording (1 to {n}): "
                                                   f"showing frame {k}", ev.client, color="yellow", seconds=5)
         self.app.set_frame(k - 1)
+
+    def _on_speed(self, ev) -> None:
+        v = float(self.speed.value)
+        lo, hi = self.speed.min, self.speed.max
+        fps = min(max(v, lo), hi) if math.isfinite(v) else self.app.timeline.fps
+        if fps != v:    # typed into the number box beyond the slider's range: clamped, and said so
+            self.speed.value = fps
+            self.app.notify("Speed out of range", f"{v:g} frames/s is not a playback speed ({lo:g} to {hi:g}): "
+                                                  f"playing at {fps:g}", ev.client, color="yellow", seconds=5)
+        self.app.timeline.set_fps(fps)
 
     def _on_buttons(self, ev) -> None:
         v = ev.target.value

@@ -114,6 +114,24 @@ def test_a_frame_number_typed_out_of_range_is_clamped_and_notified(app):
     assert app.timeline.frame == 2 and app.view.k == 2 and not app.notes
 
 
+def test_a_speed_typed_out_of_range_is_clamped_and_notified(app):
+    from types import SimpleNamespace
+    user = SimpleNamespace(client=object())
+    for typed, used in ((0, 1), (-1, 1), (500, 30)):
+        app.timeline.set_fps(10.0)
+        app.notes.clear()
+        app.panel.speed.value = typed
+        app.panel._on_speed(user)                    # no exception: the value is clamped
+        assert app.timeline.fps == used and app.panel.speed.value == used
+        assert app.notes and app.notes[-1][0] == "Speed out of range", app.notes
+    app.notes.clear()
+    app.panel.speed.value = 12
+    app.panel._on_speed(user)
+    assert app.timeline.fps == 12 and not app.notes
+    app.panel.speed.value = 10
+    app.panel._on_speed(user)
+
+
 def test_bad_recording_keeps_the_current_one(app, tmp_path):
     settle(app)
     sess = app.session
@@ -663,3 +681,16 @@ def test_a_click_beside_the_map_lands_on_the_ground_level_not_on_z_0(app):
         np.testing.assert_allclose(p, o + 10.0 * d, atol=1e-6)
     finally:
         app.view = v
+
+
+def test_a_click_above_the_horizon_says_so_and_changes_nothing(app):
+    from types import SimpleNamespace
+    settle(app)
+    goal, n0 = app.goal, app.render_count
+    app.notes.clear()
+    v = app.view
+    o = app.scene.to_display(np.array([*v.pose[:2], 5.0]))
+    app._on_click(SimpleNamespace(ray_origin=o, ray_direction=np.array([1.0, 0.0, 0.2]), client=None))
+    assert app.notes and app.notes[-1][0] == "No ground there", app.notes
+    settle(app)
+    assert app.goal == goal and app.render_count == n0

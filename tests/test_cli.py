@@ -191,6 +191,12 @@ def test_app_refuses_a_port_out_of_range():
     _one_line_2(r, "--port", "65535")
 
 
+def test_app_names_the_demos_when_a_recording_is_not_found():
+    r = subprocess.run([sys.executable, "-m", "app", "nosuchdemo", "--port", "8799"], capture_output=True, text=True,
+                       timeout=60)
+    _one_line_2(r, "nosuchdemo: recording folder not found", "field", "kerb")
+
+
 @pytest.mark.parametrize("value, says", [("0", "0.25 .. 4"), ("nan", "0.25 .. 4"), ("fast", "expected a number")])
 def test_app_refuses_a_pixel_ratio_it_cannot_ask_for(value, says):
     r = subprocess.run([sys.executable, "-m", "app", "--pixel-ratio", value], capture_output=True, text=True,
