@@ -120,7 +120,8 @@ class Recording:
 
 # -------------------------------------------------------------------- reading
 def open_recording(path: str | Path) -> Recording:
-    """Open and fully validate a recording folder (or its ``recording.json``).
+    """Open and fully validate a recording folder (or its ``recording.json``, or the output folder of
+    ``python -m pipeline explore``, whose ``recording/`` it opens: CONTRACTS.md).
 
     Raises
     ------
@@ -129,6 +130,8 @@ def open_recording(path: str | Path) -> Recording:
     """
     path = Path(path)
     root = path.parent if path.name == "recording.json" else path
+    if not (root / "recording.json").exists() and (root / "recording" / "recording.json").is_file():
+        root = root / "recording"           # an explore output folder
     jpath = root / "recording.json"
     if not root.exists():
         raise InputError(root, None, "recording folder not found")

@@ -319,3 +319,16 @@ def test_the_writer_refuses_images_the_reader_would_refuse(tmp_path, bad):
     write_recording(tmp_path / "ok", camera=cam, T_body_camera=np.eye(4),
                     frames=[(0.0, good, good, np.eye(4)), (1.0, rgb, rgb, np.eye(4))])
     assert len(open_recording(tmp_path / "ok")) == 2
+
+
+def test_an_explore_output_folder_opens_as_the_recording_it_holds(tmp_path):
+    """`pipeline explore --out DIR` writes DIR/recording/ (CONTRACTS.md); the app opened DIR, validate and
+    run said "DIR/recording.json: not found"."""
+    from pipeline.recording import CameraModel, write_recording
+    img = np.zeros((48, 64), np.uint8)
+    write_recording(tmp_path / "run" / "recording", camera=CameraModel(64, 48, 50.0, 50.0, 31.5, 23.5, 0.1),
+                    T_body_camera=np.eye(4), frames=[(0.0, img, img, np.eye(4))])
+    rec = open_recording(tmp_path / "run")
+    assert rec.root == tmp_path / "run" / "recording" and len(rec) == 1
+    with pytest.raises(InputError, match="recording.json: not found"):
+        open_recording(tmp_path)                 # two levels up: not a recording
