@@ -435,21 +435,29 @@ def decode_image(data: bytes, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray |
             os.close(saved)
 
 
-_OPENCV_CODEC_LOG = re.compile(rb"^\[ *(WARN|ERROR|INFO):[^\]]*\] global grfmt_")
+_OPENCV_CODEC_LOG = re.compile(rb"^\[ *(WARN|ERROR|INFO|DEBUG|FATAL):[^\]]*\] global (grfmt_\w+|loadsave|bitstrm)\.cpp")
 
 
 def _decoder_line(line: bytes) -> bool:
     """A line the image decoders print about a damaged file: libpng's, or OpenCV's own codec log
-    (``[ WARN:0@0.250] global grfmt_png.cpp:855 read_chunk ...``)."""
+    (``[ WARN:0@0.250] global grfmt_png.cpp:855 read_chunk ...``, ``[ERROR:0@0.018] global
+    loadsave.cpp:1412 imdecode_ ...: Unexpected end of input stream``)."""
     return line.startswith(b"libpng ") or _OPENCV_CODEC_LOG.match(line) is not None
 
 
 def _pass_on(tmp, fd: int) -> None:
-    """Write what ``tmp`` caught, less the decoders' lines, to ``fd`` (best-effort: a closed or full stderr
-    drops it)."""
+    """Write what ``tmp`` caught, less the decoders' lines (and the blank line OpenCV ends a message with), to
+    ``fd`` (best-effort: a closed or full stderr drops it)."""
     try:
         tmp.seek(0)
-        rest = b"".join(line for line in tmp.read().splitlines(keepends=True) if not _decoder_line(line))
+        kept, dropped = [], False
+        for line in tmp.read().splitlines(keepends=True):
+            if _decoder_line(line) or (dropped and not line.strip()):
+                dropped = True
+                continue
+            dropped = False
+            kept.append(line)
+        rest = b"".join(kept)
         while rest:
             rest = rest[os.write(fd, rest):]
     except OSError:

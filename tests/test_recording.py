@@ -245,18 +245,42 @@ def test_a_damaged_png_decodes_to_none_without_libpng_s_stderr_line_and_stderr_i
     assert capfd.readouterr().err == "another thread's line\nafter\n"
 
 
-def test_a_bad_png_header_decodes_to_none_without_opencv_s_own_log_lines(capfd):
-    """A file with a PNG signature but no IHDR chunk: OpenCV's codec logged "[ WARN:0@0.250] global
-    grfmt_png.cpp:855 ..." and "[ERROR:0@0.250] ..." lines before the caller's one-line message."""
+@pytest.mark.parametrize("ext", ["png-header", "png", "pgm", "bmp", "tiff"])
+def test_a_damaged_image_decodes_to_none_without_opencv_s_own_log_lines(capfd, ext):
+    """OpenCV's codecs logged "[ WARN:0@0.250] global grfmt_png.cpp:855 ...", "[ERROR:0@0.018] global
+    loadsave.cpp:1412 imdecode_ ...: Unexpected end of input stream" (and a blank line) before the
+    caller's one-line message."""
     import os
 
+    import cv2
+
     import pipeline.recording as recording
+    if ext == "png-header":
+        data = b"\x89PNG\r\n\x1a\n truncated"          # a PNG signature and no IHDR chunk
+    else:
+        img = (np.arange(64 * 48) % 251).astype(np.uint8).reshape(48, 64)
+        ok, buf = cv2.imencode("." + ext, img)
+        data = buf.tobytes()[:len(buf) // 3]            # truncated
     capfd.readouterr()
-    assert recording.decode_image(b"\x89PNG\r\n\x1a\n truncated") is None
+    assert recording.decode_image(data) is None
     os.write(2, b"after\n")
     err = capfd.readouterr().err
     assert err == "after\n", err
+
+
+def test_only_the_decoders_lines_are_held_back(tmp_path):
+    import os
+
+    import pipeline.recording as recording
     assert not recording._decoder_line(b"[ WARN:0@1.0] global persistence.cpp:1 something else\n")
+    caught = tmp_path / "caught"
+    caught.write_bytes(b"libpng error: IDAT\n[ERROR:0@0.018] global loadsave.cpp:1412 imdecode_ x\n\n"
+                       b"another thread's line\n\nand its blank line above\n")
+    out = tmp_path / "out"
+    with open(caught, "rb") as tmp, open(out, "wb") as f:
+        recording._pass_on(tmp, f.fileno())
+    assert out.read_bytes() == b"another thread's line\n\nand its blank line above\n"
+    os.remove(out)
 
 
 def test_the_stderr_guard_of_a_decode_never_fails_a_good_image(tmp_path, monkeypatch):
