@@ -33,7 +33,9 @@ def main(argv=None) -> int:
         check_host(args.host)               # (before a demo is rendered for it)
         rec = resolve_recording(args.recording, progress=True) if args.recording else default_recording(progress=True)
         from pipeline.recording import open_recording
-        open_recording(rec)                 # refuse a bad recording before serving anything
+        from pipeline.session import check_search_range_fits
+        # refuse a bad recording, or parameters its images cannot take, before serving anything
+        check_search_range_fits(open_recording(rec), params)
         app = App(rec, host=args.host, port=args.port, params=params, light=args.light,
                   pixel_ratio=args.pixel_ratio, verbose=False)
     except InputError as e:

@@ -253,22 +253,16 @@ class Session:
         with self._lock:
             same = self._same_perception(params)
             stereo_changed = params.stereo != self.params.stereo
+            if stereo_changed:
+                self._check_search_range(params)      # refused: the session is left as it was
             self.params = params
             if stereo_changed:
                 self._warn_search_range()
             if not same:
                 self._reset_fusion()      # (builds the mapper from the new self.params)
 
-    def _check_search_range(self) -> None:
-        """InputError naming the recording when the stereo search range cannot fit its images (every
-        frame would fail), before any frame is matched."""
-        from pipeline.stereo import check_search_range
-        rec = self.recording
-        try:
-            check_search_range(self.params.stereo, rec.camera.width)
-        except InputError as e:
-            raise InputError(Path(rec.root) / "recording.json", "camera.width",
-                             f"{e.problem}: lower {e.source or 'the range'}") from None
+    def _check_search_range(self, params: Params | None = None) -> None:
+        check_search_range_fits(self.recording, params or self.params)
 
     def _warn_search_range(self) -> None:
         """Warn when the stereo search range cannot hold the ground the recording's camera sees."""
@@ -488,6 +482,17 @@ class Session:
 # ------------------------------------------------------------------- run
 #: the files ``run`` writes into its output folder (CONTRACTS.md)
 RUN_FILES = ("elevation.npz", "chessboard.npz", "occupancy.npz", "plan.json", "timings.json")
+
+
+def check_search_range_fits(recording: Recording, params: Params) -> None:
+    """InputError naming ``recording``'s ``camera.width`` when the stereo search range of ``params``
+    cannot fit its images (every frame would fail): for checks before any frame is matched."""
+    from pipeline.stereo import check_search_range
+    try:
+        check_search_range(params.stereo, recording.camera.width)
+    except InputError as e:
+        raise InputError(Path(recording.root) / "recording.json", "camera.width",
+                         f"{e.problem}: lower {e.source or 'the range'}") from None
 
 
 def run_recording(recording_path, out_dir: Path, *, params: Params | None = None, frames: slice = slice(None),

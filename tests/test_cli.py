@@ -197,6 +197,17 @@ def test_app_names_the_demos_when_a_recording_is_not_found():
     _one_line_2(r, "nosuchdemo: recording folder not found", "field", "kerb")
 
 
+def test_app_refuses_a_search_range_its_recording_cannot_take_before_serving(tmp_path):
+    from pipeline.recording import CameraModel, write_recording
+    img = np.zeros((48, 64), np.uint8)
+    rec = write_recording(tmp_path / "narrow", camera=CameraModel(64, 48, 50.0, 50.0, 31.5, 23.5, 0.1),
+                          T_body_camera=np.eye(4), frames=[(0.0, img, img, np.eye(4))])
+    r = subprocess.run([sys.executable, "-m", "app", str(rec), "--port", "8798", "--set", "stereo.num_disparities=64"],
+                       capture_output=True, text=True, timeout=60)
+    _one_line_2(r, "recording.json: camera.width", "64 px wide")
+    assert "viser" not in r.stdout.lower() and not r.stdout.strip(), r.stdout      # nothing was served
+
+
 @pytest.mark.parametrize("value, says", [("0", "0.25 .. 4"), ("nan", "0.25 .. 4"), ("fast", "expected a number")])
 def test_app_refuses_a_pixel_ratio_it_cannot_ask_for(value, says):
     r = subprocess.run([sys.executable, "-m", "app", "--pixel-ratio", value], capture_output=True, text=True,

@@ -238,3 +238,20 @@ def test_a_search_range_that_cannot_hold_the_ground_is_reported(rec):
     assert s.warnings == []
     s.set_params(Params())
     assert len(s.warnings) == 1 and "stereo.num_disparities >= " in s.warnings[0]
+
+
+def test_a_search_range_wider_than_the_images_is_refused_naming_the_recording(tmp_path):
+    from pipeline.errors import InputError
+    from pipeline.recording import CameraModel, write_recording
+    img = np.zeros((48, 64), np.uint8)
+    rec = open_recording(write_recording(tmp_path / "narrow", camera=CameraModel(64, 48, 50.0, 50.0, 31.5, 23.5, 0.1),
+                                         T_body_camera=np.eye(4), frames=[(0.0, img, img, np.eye(4))]))
+    narrow = Params().set("stereo", "num_disparities", 16)
+    wide = narrow.set("stereo", "num_disparities", 64)
+    with pytest.raises(InputError, match=r"narrow/recording.json: camera.width: .*64 px wide"):
+        Session(rec, wide)
+    s = Session(rec, narrow)
+    with pytest.raises(InputError, match="camera.width"):
+        s.set_params(wide)
+    assert s.params == narrow                  # the refused parameters were not taken
+    s.process(0)
