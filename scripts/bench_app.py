@@ -181,10 +181,11 @@ def frames_behind(shown, timeline, poses: np.ndarray, n_frames: int) -> dict:
     ``shown``: per drawn frame, [wall ms, x, y, z, qw, qx, qy, qz] of the robot the browser drew;
     ``timeline``: (wall ms, frame) samples of the server's timeline.  Each drawn pose is matched to
     the nearest recorded pose (position, plus yaw at 0.2 m per radian); the lag is the timeline's
-    frame at that moment less the drawn one, both counted across the loop's wraps.  Returns the
+    frame at that moment less the drawn one, both counted across the loop's wraps (a path that
+    passes a place twice with the same heading can be matched to the wrong lap).  Returns the
     median, 95th percentile and maximum over the drawn frames, and the medians of the first and
     second half (a view that falls behind shows a growing lag; one that drops frames does not)."""
-    if not shown or not timeline:
+    if not shown or not timeline or n_frames <= 2 * _BACK + 1:      # (a loop too short to tell laps apart)
         return {"n": 0}
     s = np.asarray(shown, dtype=np.float64)
     qw, qz = s[:, 4], s[:, 7]
@@ -193,17 +194,18 @@ def frames_behind(shown, timeline, poses: np.ndarray, n_frames: int) -> dict:
     cost = np.hypot(s[:, 1, None] - poses[None, :, 0], s[:, 2, None] - poses[None, :, 1]) + 0.2 * np.abs(dyaw)
     drawn = np.argmin(cost, axis=1)
     tl = np.asarray(timeline, dtype=np.float64)
-    # both sequences unwrapped across the loop: the timeline's by its wraps, the drawn one by steps
-    # taken forward modulo the loop (the display only moves on while playing, however many frames it
-    # drops), except a step back of at most _BACK frames (neighbouring poses matched the other way)
+    # the timeline unwrapped across the loop by its wraps; the drawn frames by steps taken, among those
+    # congruent modulo the loop, nearest the timeline's own advance between the two draws (the lag
+    # changes by less than half a loop from one drawn frame to the next, however many frames a long
+    # frame dropped); the first drawn frame at most _BACK ahead of the timeline (sampling noise)
     t_frames = tl[:, 1] + n_frames * np.r_[0, np.cumsum(np.diff(tl[:, 1]) < 0)]
     i = np.clip(np.searchsorted(tl[:, 0], s[:, 0], side="right") - 1, 0, len(tl) - 1)
-    step = np.diff(drawn) % n_frames
-    step = np.where(step >= n_frames - _BACK, step - n_frames, step)
-    drawn_u = np.r_[0, np.cumsum(step)].astype(np.float64)
-    first = (t_frames[i[0]] - drawn[0]) % n_frames        # the first drawn frame: at most _BACK ahead
+    tf = t_frames[i]
+    d = np.diff(drawn).astype(np.float64)
+    step = d + n_frames * np.round((np.diff(tf) - d) / n_frames)
+    first = (tf[0] - drawn[0]) % n_frames
     first = first - n_frames if first >= n_frames - _BACK else first
-    lag = t_frames[i] - t_frames[i[0]] + first - drawn_u
+    lag = (tf - tf[0]) - np.r_[0.0, np.cumsum(step)] + first
     half = len(lag) // 2
     return {"n": int(len(lag)), "median": float(np.median(lag)), "p95": float(np.percentile(lag, 95)),
             "max": int(lag.max()), "first_half": float(np.median(lag[:half])) if half else float("nan"),
@@ -432,7 +434,9 @@ def main(argv=None) -> int:
             app.timeline.set_fps(args.fps)
             app.timeline.loop = True
             app.panel.loop.value = True
-            app.timeline.seek(0)
+            app.set_frame(0)                 # drawn before counting: no frame left from the phases before
+            app.worker.wait_idle(30)
+            time.sleep(1.0)
             timeline, stop = [], threading.Event()
 
             def sample_timeline():          # (wall-clock ms, the timeline's frame) every 5 ms

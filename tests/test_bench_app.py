@@ -61,7 +61,7 @@ def test_a_view_drawing_at_half_speed_falls_behind(bench):
     times = np.arange(10.0, 6000.0, 200.0)
     frames = np.arange(len(times))
     b = bench.frames_behind(_shown(_poses(), times, frames), _timeline(), _poses(), N)
-    assert b["max"] == 29                                     # 59 timeline frames against drawn frame 29
+    assert b["max"] == 29                                     # 58 timeline frames against drawn frame 29
     assert b["second_half"] > b["first_half"] + 5
 
 
@@ -82,3 +82,27 @@ def test_a_view_that_drops_most_frames_of_a_fast_playback_still_keeps_up(bench):
     times = np.arange(20.0, 6000.0, 900.0)
     b = bench.frames_behind(_shown(_poses(), times, (times / 50.0).astype(int)), timeline, _poses(), N)
     assert b["max"] == 0 and b["n"] == len(times)
+
+
+def test_a_view_that_catches_up_after_a_long_stall_is_not_counted_a_lap_behind(bench):
+    # up to date, then one 3 s frame (30 timeline frames: a whole loop), then up to date again
+    times = np.r_[np.arange(10.0, 1500.0, 100.0), np.arange(4510.0, 6000.0, 100.0)]
+    frames = (times / 1000.0 * FPS).astype(int)
+    b = bench.frames_behind(_shown(_poses(), times, frames), _timeline(), _poses(), N)
+    assert b["max"] == 0 and b["second_half"] == 0
+
+
+def test_a_drawn_frame_just_ahead_of_the_sampled_timeline_is_not_a_loop_behind(bench):
+    # the 5 ms timeline samples trail the drawn frame now and then: drawn 0 or 1 frame ahead, alternately
+    times = np.arange(10.0, 6000.0, 100.0)
+    frames = (times / 1000.0 * FPS).astype(int) + (np.arange(len(times)) + 1) % 2     # the first one ahead
+    b = bench.frames_behind(_shown(_poses(), times, frames), _timeline(), _poses(), N)
+    assert b["max"] == 0 and b["median"] == -0.5
+
+
+def test_a_loop_too_short_to_tell_laps_apart_gives_no_figure(bench):
+    poses = _poses()[:3]
+    timeline = [(1e6 + ms, int(ms / 100.0) % 3) for ms in np.arange(0.0, 2000.0, 5.0)]
+    times = np.arange(10.0, 2000.0, 100.0)
+    shown = _shown(poses, times, (times / 100.0).astype(int) % 3)
+    assert bench.frames_behind(shown, timeline, poses, 3) == {"n": 0}
