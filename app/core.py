@@ -823,9 +823,10 @@ class App:
 
     def _on_click(self, ev, force_inspect: bool = False) -> None:
         hit = self.pick(ev.ray_origin, ev.ray_direction)
-        if hit is None:         # above the horizon: the ray meets neither the map nor the ground's plane
-            self.notify("No ground there", "the click is above the horizon: click on the terrain or the "
-                        "ground below it", getattr(ev, "client", None), color="yellow", seconds=4)
+        if hit is None:         # e.g. above the horizon: the ray meets neither the map nor the ground's plane
+            self.notify("No ground there", "the click meets neither the map nor the ground's level: click on "
+                        "the terrain or the ground below the horizon", getattr(ev, "client", None), color="yellow",
+                        seconds=4)
             return
         p, on_surface = hit
         if force_inspect or self.click_mode == "inspect":

@@ -59,6 +59,12 @@ def _set(handle, attr: str, value) -> None:
         setattr(handle, attr, value)
 
 
+def _degrees(angle_rad) -> str:
+    """Whole degrees of an angle, "0" rather than "-0" (and "nan" for a non-finite angle)."""
+    d = float(np.degrees(angle_rad))
+    return f"{round(d)}" if math.isfinite(d) else f"{d}"
+
+
 class Panel:
     """Builds the GUI of one :class:`app.core.App` and keeps it in sync."""
 
@@ -271,7 +277,7 @@ class Panel:
         x, y, yaw = v.pose
         valid = f" · valid disparity {thumbs[2]:.0%}" if thumbs is not None else ""
         _set(self.frame_info, "content", f"frame **{v.k + 1} / {sess.n_frames}** · robot ({x:.2f}, {y:.2f}) m, "
-                                         f"yaw {round(float(np.degrees(yaw)))}°{valid}")
+                                         f"yaw {_degrees(yaw)}°{valid}")
         now = time.monotonic()
         if thumbs is not None and self._img_k != v.k and (not self.app.timeline.playing or now - self._last_img_t > 0.25):
             self._last_img_t = now
@@ -325,7 +331,7 @@ class Panel:
         if st is not None:
             x, y, yaw = st.pose
             _set(self.frame_info, "content", f"exploring **{run.scenario}** · cycle **{st.cycle}** · "
-                                             f"robot ({x:.2f}, {y:.2f}) m, yaw {round(float(np.degrees(yaw)))}°")
+                                             f"robot ({x:.2f}, {y:.2f}) m, yaw {_degrees(yaw)}°")
             left = run.last_left()
             now = time.monotonic()
             if left is not None and self._img_k != ("explore", st.n_frames) and now - self._last_img_t > 0.25:
