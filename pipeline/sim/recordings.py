@@ -86,7 +86,8 @@ def trajectory(world: World, n_frames: int = DEFAULT_FRAMES) -> list[tuple[float
     return [(float(sk / SPEED_MPS), pose_2d(xk, yk, ak, zk)) for sk, xk, yk, ak, zk in zip(s, xs, ys, yaws, zs)]
 
 
-def check_frames(n_frames):
+def check_frames(n_frames) -> int:
+    """The frame count of a demo drive (``None``: the default), or an InputError naming ``--frames``."""
     if n_frames is None:
         return DEFAULT_FRAMES
     if isinstance(n_frames, bool) or not isinstance(n_frames, (int, np.integer)) or not 1 <= n_frames <= 2000:
