@@ -219,7 +219,14 @@ def _parse_numbers(v, n, jpath, fieldname):
     return v
 
 
-def _parse_camera(cam, jpath) -> CameraModel:
+def check_camera(camera: CameraModel, source, prefix: str = "") -> CameraModel:
+    """``camera`` if a recording could hold it (the checks of ``recording.json``'s ``camera``), else an
+    InputError naming ``source`` (e.g. a calibration file) and ``prefix + field``: for importers, which
+    must not write a recording their own reader refuses."""
+    return _parse_camera({k: getattr(camera, k) for k in _CAMERA_KEYS + ("doffs_px",)}, source, prefix)
+
+
+def _parse_camera(cam, jpath, prefix: str = "camera.") -> CameraModel:
     if not isinstance(cam, dict):
         raise InputError(jpath, "camera", "missing or not an object")
     vals = {}
@@ -228,28 +235,28 @@ def _parse_camera(cam, jpath) -> CameraModel:
             if key == "doffs_px":
                 vals[key] = 0.0
                 continue
-            raise InputError(jpath, f"camera.{key}", "missing")
+            raise InputError(jpath, f"{prefix}{key}", "missing")
         v = cam[key]
         if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise InputError(jpath, f"camera.{key}", f"expected a number, got {v!r}")
+            raise InputError(jpath, f"{prefix}{key}", f"expected a number, got {v!r}")
         if not math.isfinite(v):
-            raise InputError(jpath, f"camera.{key}", f"not finite: {v}")
+            raise InputError(jpath, f"{prefix}{key}", f"not finite: {v}")
         vals[key] = v
     for key in ("width", "height"):
         if not float(vals[key]).is_integer() or vals[key] < 1:
-            raise InputError(jpath, f"camera.{key}", f"expected a positive whole number, got {vals[key]}")
+            raise InputError(jpath, f"{prefix}{key}", f"expected a positive whole number, got {vals[key]}")
     for key in ("fx", "fy", "baseline_m"):
         if not vals[key] > 0:
-            raise InputError(jpath, f"camera.{key}", f"must be positive, got {vals[key]}")
+            raise InputError(jpath, f"{prefix}{key}", f"must be positive, got {vals[key]}")
     # a principal point beyond one image size outside the image, or a disparity offset of a whole image
     # width, is no rectified camera (and would size arrays by it)
     for key, size in (("cx", vals["width"]), ("cy", vals["height"])):
         if not -size <= vals[key] <= 2 * size:
-            raise InputError(jpath, f"camera.{key}", f"{vals[key]} px is not near the {int(size)} px image "
-                                                     f"(expected {-int(size)} .. {2 * int(size)})")
+            raise InputError(jpath, f"{prefix}{key}", f"{vals[key]} px is not near the {int(size)} px image "
+                                                      f"(expected {-int(size)} .. {2 * int(size)})")
     if not abs(vals["doffs_px"]) < vals["width"]:
-        raise InputError(jpath, "camera.doffs_px", f"{vals['doffs_px']} px: expected less than the image width "
-                                                   f"({int(vals['width'])} px) in magnitude")
+        raise InputError(jpath, f"{prefix}doffs_px", f"{vals['doffs_px']} px: expected less than the image "
+                                                     f"width ({int(vals['width'])} px) in magnitude")
     return CameraModel(int(vals["width"]), int(vals["height"]), float(vals["fx"]), float(vals["fy"]),
                        float(vals["cx"]), float(vals["cy"]), float(vals["baseline_m"]),
                        float(vals["doffs_px"]))

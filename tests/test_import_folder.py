@@ -98,6 +98,23 @@ def test_motorcycle_overrides_and_scale(motorcycle, tmp_path):
     s = 370 / 741
     assert c.fx == pytest.approx(994.97775 * s) and c.doffs_px == pytest.approx(31.08575 * s)
     assert c.cx == pytest.approx((311.193 + 0.5) * s - 0.5)
+    sy = 250 / 500          # the height halves exactly, the width does not: each axis keeps its own scale
+    assert c.fy == pytest.approx(994.97775 * sy) and c.cy == pytest.approx((1019.507 / 4 + 0.5) * sy - 0.5)
+
+
+def test_a_calibration_no_recording_may_hold_is_refused_naming_the_file(tmp_path):
+    """cx = 3190.5 on 64 px images was imported, and validate then refused the recording."""
+    src = _lr_folder(tmp_path / "src", ["0", "1"])
+    (src / "calib.json").write_text(json.dumps({"fx": 50, "fy": 50, "cx": 3190.5, "cy": 23.5, "baseline_m": 0.1}))
+    with pytest.raises(InputError, match=r"calib.json: cx: 3190.5 px is not near the 64 px image"):
+        import_source(src, tmp_path / "rec", FAST + ["--static"])
+    assert not (tmp_path / "rec" / "recording.json").exists()
+
+
+def test_a_scale_that_leaves_no_image_is_refused(tmp_path):
+    src = _lr_folder(tmp_path / "src", ["0"])
+    with pytest.raises(InputError, match=r"--scale: 0.0001 makes the 64x48 px images 0x0 px"):
+        import_source(src, tmp_path / "rec", FAST + ["--scale", "1e-4"])
 
 
 KITTI_P = {  # KITTI odometry sequence 00 calib.txt (rectified projections)

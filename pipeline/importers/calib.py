@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import InputError, read_text
+from pipeline.recording import check_camera
 from pipeline.types import CameraModel
 
 CALIB_NAMES = ("calib.txt", "calib.json", "calib_cam_to_cam.txt", "camera.json", "calibration.json")
@@ -82,7 +83,7 @@ def read_calib(path: str | Path, *, image_size: tuple[int, int] | None = None,
     if image_size is not None and (cam.width, cam.height) != tuple(image_size):
         raise InputError(path, "width/height", f"calibration is for {cam.width}x{cam.height} px but the "
                                                f"images are {image_size[0]}x{image_size[1]} px")
-    return cam
+    return check_camera(cam, path)      # what a recording may hold (its reader would refuse the rest)
 
 
 def _num(path, field, v, positive=False) -> float:

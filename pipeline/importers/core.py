@@ -29,6 +29,7 @@ import numpy as np
 
 from pipeline.errors import InputError
 from pipeline.importers.ground_plane import MountEstimate, estimate_mount, mount_matrix
+from pipeline.recording import check_camera
 from pipeline.types import CameraModel, invert
 
 MIN_VALID_FRACTION = 0.05
@@ -226,10 +227,12 @@ def select_frames(frames: list[FrameDesc], opts: ImportOptions) -> list[FrameDes
     return out
 
 
-def _scale_camera(cam: CameraModel, s: float, w: int, h: int) -> CameraModel:
+def _scale_camera(cam: CameraModel, sx: float, sy: float, w: int, h: int) -> CameraModel:
+    """The camera of images resized to ``w`` x ``h``: ``sx = w / width`` and ``sy = h / height`` (rounding
+    makes them differ slightly when the scale does not divide the size evenly)."""
     # pixel centres: x' + 0.5 = s (x + 0.5)
-    return CameraModel(w, h, cam.fx * s, cam.fy * s, (cam.cx + 0.5) * s - 0.5, (cam.cy + 0.5) * s - 0.5,
-                       cam.baseline_m, cam.doffs_px * s)
+    return CameraModel(w, h, cam.fx * sx, cam.fy * sy, (cam.cx + 0.5) * sx - 0.5, (cam.cy + 0.5) * sy - 0.5,
+                       cam.baseline_m, cam.doffs_px * sx)
 
 
 # ----------------------------------------------------------- mounting
@@ -316,11 +319,13 @@ def convert(source: Source, out: str | Path, opts: ImportOptions, params=None,
                              f"/tf or --odom-topic), import one pair (--max-frames 1), or pass --static if the "
                              f"camera did not move")
 
-    camera = source.camera
+    camera = check_camera(source.camera, source.description, "camera.")   # as the recording's reader would
     if opts.scale != 1.0:
         w, h = int(round(camera.width * opts.scale)), int(round(camera.height * opts.scale))
-        s = w / camera.width
-        camera = _scale_camera(camera, s, w, h)
+        if min(w, h) < 8:
+            raise InputError("--scale", None, f"{opts.scale:g} makes the {camera.width}x{camera.height} px images "
+                                              f"{w}x{h} px: too small to match")
+        camera = _scale_camera(camera, w / camera.width, h / camera.height, w, h)
 
     depth = SignificantBits(log, source.notes)
 
