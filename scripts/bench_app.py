@@ -237,7 +237,7 @@ def screenshot(args) -> int:
         time.sleep(0.2)
     app.set_frame(sess.n_frames - 1)
     app.worker.wait_idle(60)
-    vw, vh = (int(t) for t in (args.viewport if args.viewport != "1280x720" else "1600x900").split("x"))
+    vw, vh = args.viewport if args.viewport != (1280, 720) else (1600, 900)
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         page = browser.new_page(viewport={"width": vw, "height": vh})
@@ -292,14 +292,27 @@ def frame_costs(browser, app, vw: int, vh: int, rounds: int) -> dict:
             "triangles": info["triangles"], "size": f"{info['width']}x{info['height']}"}
 
 
+def _viewport(text: str) -> tuple[int, int]:
+    """argparse type of ``--viewport WxH``: whole numbers of pixels, 200 .. 8000 each."""
+    import argparse
+    w, _, h = text.lower().partition("x")
+    try:
+        size = int(w), int(h)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT in pixels, e.g. 1280x720, got {text!r}") from None
+    if not all(200 <= v <= 8000 for v in size):
+        raise argparse.ArgumentTypeError(f"expected 200 .. 8000 pixels each way, got {text!r}")
+    return size
+
+
 def main(argv=None) -> int:
     from pipeline.errors import ArgumentParser, number_in, whole_number
     ap = ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("recording", nargs="?")
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--play-seconds", type=float, default=6.0)
-    ap.add_argument("--fps", type=float, default=10.0)
-    ap.add_argument("--viewport", default="1280x720", help="browser window, WxH")
+    ap.add_argument("--fps", type=number_in(1.0, 60.0), default=10.0, help="playback speed, frames/s")
+    ap.add_argument("--viewport", type=_viewport, default="1280x720", help="browser window, WxH")
     ap.add_argument("--pixel-ratio", type=number_in(0.25, 4.0), metavar="R",
                     help="open the app as python -m app --pixel-ratio R prints it (viser's fixedDpr; "
                          "default: the browser's own, which viser adapts between 0.75 and 1 here)")
@@ -340,7 +353,7 @@ def main(argv=None) -> int:
         return what in args.only if args.only else what != "frame"
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        vw, vh = (int(t) for t in args.viewport.split("x"))
+        vw, vh = args.viewport
         page = browser.new_page(viewport={"width": vw, "height": vh})
         page.set_default_timeout(60000)
         page.goto(app.url)
@@ -466,7 +479,7 @@ def main(argv=None) -> int:
         return f"median {statistics.median(v):.0f} ms, max {max(v):.0f} ms" if v else "no sample"
 
     ratio = f", pixel ratio {args.pixel_ratio:g}" if args.pixel_ratio else ""
-    print(f"browser (software WebGL, {args.viewport}{ratio}): requestAnimationFrame {res['idle']['raf']:.0f}/s, "
+    print(f"browser (software WebGL, {vw}x{vh}{ratio}): requestAnimationFrame {res['idle']['raf']:.0f}/s, "
           f"{res['idle']['rendered']:.1f} frames/s rendered with the scene idle")
     if want("edit"):
         print(f"edit -> update (h_max key press -> new chessboard drawn in the browser): {fmt(edit, 1)} "

@@ -345,12 +345,12 @@ def run_recording(name: str, params: Params, *, radius_m: float = 5.0, n_frames:
 
 
 def main(argv=None) -> int:
-    from pipeline.errors import ArgumentParser
+    from pipeline.errors import ArgumentParser, whole_number
     ap = ArgumentParser(description=__doc__.split("\n\n")[0])
     from pipeline.sim.recordings import DEMOS
     ap.add_argument("--demos", nargs="*", choices=list(DEMOS), metavar="DEMO",
                     help=f"demo names (default: all of {', '.join(DEMOS)})")
-    ap.add_argument("--frames", type=int, default=None, help="use only the first N frames of each")
+    ap.add_argument("--frames", type=whole_number(1), default=None, help="use only the first N frames of each")
     ap.add_argument("--radius", type=float, default=5.0, help="evaluation radius around the cameras, metres")
     ap.add_argument("--config", default=None, help="parameters TOML")
     ap.add_argument("--set", action="append", default=[], help="section.key=value override")

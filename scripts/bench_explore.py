@@ -61,14 +61,14 @@ def run_one(scenario: str, seed: int, params: Params, perception: str, write: Pa
 
 
 def main(argv=None) -> int:
-    from pipeline.errors import ArgumentParser
+    from pipeline.errors import ArgumentParser, number_in, whole_number
     ap = ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", nargs="*", default=list(SCENARIOS), choices=list(SCENARIOS), metavar="SCENARIO",
                     help=f"scenarios to run (default: all of {', '.join(SCENARIOS)})")
-    ap.add_argument("--seeds", type=int, default=5, help="seeds per scenario (0..N-1)")
-    ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--seeds", type=whole_number(1), default=5, help="seeds per scenario (0..N-1)")
+    ap.add_argument("--first-seed", type=whole_number(0), default=0)
     ap.add_argument("--perception", choices=("stereo", "truth"), default="stereo")
-    ap.add_argument("--camera-scale", type=float, default=1.0,
+    ap.add_argument("--camera-scale", type=number_in(0.1, 2.0), default=1.0,
                     help="render the explorer's camera at this fraction of 640x480 (focal lengths scaled too)")
     ap.add_argument("--start-yaw", type=float, nargs="+", default=[0.0], metavar="DEG",
                     help="turn each world's start heading by these angles, degrees (one run per angle; the "
