@@ -389,3 +389,15 @@ def test_16_bit_stream_keeps_one_scale_once_its_range_is_seen():
     assert a.max() == 200 >> 4
     eight = np.full((4, 4), 9, np.uint8)
     assert sb.to_8bit(eight, eight)[0] is eight
+
+
+@pytest.mark.parametrize("which", ["right", "both"])
+def test_a_pair_of_another_size_is_refused_naming_its_files(tmp_path, which):
+    """A right image resized: "right image: size ... differs" named no file; both resized: no file either."""
+    src = _lr_folder(tmp_path / "src", ["a0", "a1", "a2"])
+    sides = ["right"] if which == "right" else ["left", "right"]
+    for side in sides:
+        img = cv2.imread(str(src / side / "a1.png"), cv2.IMREAD_UNCHANGED)
+        _write(src / side / "a1.png", cv2.resize(img, (32, 24)))
+    with pytest.raises(InputError, match=r"frame 1 \(a1.png, a1.png\): images are .* but the calibration is for 64x48"):
+        import_source(src, tmp_path / "rec", ["--quiet", "--static"])

@@ -227,6 +227,14 @@ def select_frames(frames: list[FrameDesc], opts: ImportOptions) -> list[FrameDes
     return out
 
 
+def _frame_name(f: FrameDesc, k: int) -> str:
+    """``frame k``, with its image files' names when the source has files (an image folder)."""
+    key = f.key
+    if isinstance(key, (tuple, list)) and len(key) == 2 and all(isinstance(x, (str, Path)) for x in key):
+        return f"frame {k} ({Path(key[0]).name}, {Path(key[1]).name})"
+    return f"frame {k}"
+
+
 def _scale_camera(cam: CameraModel, sx: float, sy: float, w: int, h: int) -> CameraModel:
     """The camera of images resized to ``w`` x ``h``: ``sx = w / width`` and ``sy = h / height`` (rounding
     makes them differ slightly when the scale does not divide the size evenly)."""
@@ -330,11 +338,16 @@ def convert(source: Source, out: str | Path, opts: ImportOptions, params=None,
     depth = SignificantBits(log, source.notes)
 
     def pixels() -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        src_cam = source.camera
         for k, (left, right) in enumerate(source.load(frames)):
+            if left.shape[:2] != (src_cam.height, src_cam.width) or right.shape[:2] != left.shape[:2]:
+                raise InputError(source.description, _frame_name(frames[k], k),
+                                 f"images are {left.shape[1]}x{left.shape[0]} and {right.shape[1]}x"
+                                 f"{right.shape[0]} px but the calibration is for {src_cam.width}x{src_cam.height}")
             try:
                 left, right = depth.to_8bit(left, right)
             except ValueError as e:
-                raise InputError(source.description, f"frame {k}", str(e)) from None
+                raise InputError(source.description, _frame_name(frames[k], k), str(e)) from None
             if opts.scale != 1.0:
                 left = cv2.resize(left, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
                 right = cv2.resize(right, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
@@ -372,10 +385,6 @@ def convert(source: Source, out: str | Path, opts: ImportOptions, params=None,
             for k, (left, right) in enumerate(itertools.chain(head, it)):
                 if k >= len(frames):
                     break
-                if left.shape[:2] != (camera.height, camera.width) or right.shape[:2] != left.shape[:2]:
-                    raise InputError(source.description, f"frame {k}",
-                                     f"images are {left.shape[1]}x{left.shape[0]} and {right.shape[1]}x"
-                                     f"{right.shape[0]} px but the camera is {camera.width}x{camera.height}")
                 if check:
                     frac, warn = check_pair_validity(pair_disparity(left, right, camera, params),
                                                      opts.min_valid_fraction)
