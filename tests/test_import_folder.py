@@ -401,3 +401,12 @@ def test_a_pair_of_another_size_is_refused_naming_its_files(tmp_path, which):
         _write(src / side / "a1.png", cv2.resize(img, (32, 24)))
     with pytest.raises(InputError, match=r"frame 1 \(a1.png, a1.png\): images are .* but the calibration is for 64x48"):
         import_source(src, tmp_path / "rec", ["--quiet", "--static"])
+
+
+def test_images_scaled_too_narrow_to_match_are_refused_naming_the_size_not_an_option_import_lacks(tmp_path):
+    """--scale 0.5 of 64 px wide images: "--max-disparity: disparity range 32 px does not fit" (import has no
+    --max-disparity)."""
+    src = _lr_folder(tmp_path / "src", ["0"])
+    with pytest.raises(InputError, match=r"32x24 px images: too narrow for a disparity search .*--scale") as e:
+        import_source(src, tmp_path / "rec", ["--quiet", "--scale", "0.5"])
+    assert "--max-disparity" not in str(e.value)

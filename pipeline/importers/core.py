@@ -204,7 +204,13 @@ def pair_disparity(left, right, camera: CameraModel, params):
     stereo = _stereo()
     if stereo is None:
         return None
-    return stereo.compute_disparity(left, right, params.stereo, max_disparity=_max_disparity(camera, params))
+    try:
+        return stereo.compute_disparity(left, right, params.stereo, max_disparity=_max_disparity(camera, params))
+    except InputError as e:     # (the range is the import's own choice, not a --max-disparity of the user's)
+        if "does not fit" not in e.problem:
+            raise
+        raise InputError(f"{camera.width}x{camera.height} px images", None,
+                         f"too narrow for a disparity search ({e.problem}): import them larger (--scale)") from None
 
 
 # ----------------------------------------------------------- selection
