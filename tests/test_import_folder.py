@@ -410,3 +410,20 @@ def test_images_scaled_too_narrow_to_match_are_refused_naming_the_size_not_an_op
     with pytest.raises(InputError, match=r"32x24 px images: too narrow for a disparity search .*--scale") as e:
         import_source(src, tmp_path / "rec", ["--quiet", "--scale", "0.5"])
     assert "--max-disparity" not in str(e.value)
+
+
+def test_the_report_tells_an_override_from_the_ground_plane_s_own_figures():
+    """--camera-height 0.5 wrote z = 0.5 but the report said "with --camera-height 0.5: camera 0.505 m above"."""
+    from types import SimpleNamespace
+
+    from pipeline.importers.core import ImportReport
+    est = SimpleNamespace(describe=lambda: "camera 0.505 m above the ground, pitched 19.17 deg down")
+    cam = CameraModel(64, 48, 50.0, 50.0, 31.5, 23.5, 0.1)
+    rep = ImportReport("out", 1, 1, cam, np.eye(4), "the ground plane of the first frames with --camera-height 0.5",
+                       est, [], [], [])
+    line = rep.describe().splitlines()[1]
+    assert line == ("T_body_camera from the ground plane of the first frames with --camera-height 0.5 "
+                    "(the ground plane alone gave: camera 0.505 m above the ground, pitched 19.17 deg down)")
+    rep.mount_source = "the ground plane of the first frames"
+    assert rep.describe().splitlines()[1] == ("T_body_camera from the ground plane of the first frames: "
+                                              "camera 0.505 m above the ground, pitched 19.17 deg down")

@@ -122,14 +122,20 @@ class ImportReport:
         lines = [f"wrote {self.out}: {self.n_frames} frames (of {self.n_source_frames} in the source), "
                  f"{self.camera.width}x{self.camera.height} px, fx {self.camera.fx:.2f}, "
                  f"baseline {self.camera.baseline_m:.4f} m, doffs {self.camera.doffs_px:.3f} px",
-                 f"T_body_camera from {self.mount_source}"
-                 + (f": {self.mount.describe()}" if self.mount is not None else "")]
+                 f"T_body_camera from {self.mount_source}" + self._mount_figures()]
         if self.valid_fractions:
             v = np.asarray(self.valid_fractions)
             lines.append(f"valid disparity per pair: median {100 * np.median(v):.1f}%, min {100 * v.min():.1f}%"
                          f" ({len(self.warnings)} pairs below the warning threshold)")
         lines += self.notes
         return "\n".join(lines)
+
+    def _mount_figures(self) -> str:
+        if self.mount is None:
+            return ""
+        if "--camera-" in self.mount_source:     # an override replaced part of the estimate: say which is which
+            return f" (the ground plane alone gave: {self.mount.describe()})"
+        return f": {self.mount.describe()}"
 
 
 # ----------------------------------------------------------- validity
