@@ -167,7 +167,7 @@ class Panel:
                              "fine) and watch it explore.")
             scs = scenarios()
             self.ex_scenario = gui.add_dropdown("scenario", scs, initial_value=scs[0])
-            self.ex_seed = gui.add_number("seed", 0, min=0, max=10**6, step=1)
+            self.ex_seed = gui.add_number("seed", 0, min=0, max=2**53 - 1, step=1)   # (the browser's exact integers)
             self.ex_perception = gui.add_dropdown("perception", tuple(PERCEPTION),
                                                   initial_value=tuple(PERCEPTION)[0])
             self.ex_open = gui.add_button("Open world")

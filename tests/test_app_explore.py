@@ -424,3 +424,15 @@ def test_in_recording_mode_the_explore_camera_does_not_limit_the_search_range(ap
     finally:
         app.tuning.replace(before)
     assert app.worker.wait_idle(60)
+
+
+def test_the_seed_box_takes_any_seed_the_command_line_does(app, monkeypatch):
+    """The box stopped at 10**6 (the browser clamped 1500000 to 1000000 without a word), while
+    `pipeline explore --seed` takes any whole number >= 0: a run above it could not be reproduced here."""
+    from types import SimpleNamespace
+    opened = []
+    monkeypatch.setattr(app, "open_scenario", lambda scen, seed, perception, client=None: opened.append(seed))
+    assert app.panel.ex_seed.max >= 2 ** 53 - 1
+    app.panel.ex_seed.value = 98765432109
+    app.panel._on_ex_open(SimpleNamespace(client=None))
+    assert opened == [98765432109]
