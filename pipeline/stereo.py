@@ -240,6 +240,12 @@ def ground_depth_range(camera, T_body_camera) -> tuple[float, float]:
     return float(near), float(far)
 
 
+def _field_max(params, name: str):
+    """The ``max`` a parameter's field declares (None when unbounded)."""
+    import dataclasses
+    return next((f.metadata.get("max") for f in dataclasses.fields(params) if f.name == name), None)
+
+
 def search_range_warnings(camera, T_body_camera, params: StereoParams) -> list[str]:
     """Why the disparity search range cannot hold the ground this camera sees (empty when it can).
 
@@ -273,14 +279,30 @@ def search_range_warnings(camera, T_body_camera, params: StereoParams) -> list[s
             need = int(np.ceil(d_hi)) - lo + 1
             if need < int(camera.width):    # (else a camera in wrong units: the per-frame depth check says so)
                 z_min = float(params.min_range_m)
-                every = (f" (objects nearer than the ground need more: "
-                         f"{int(np.ceil(fb / z_min - float(camera.doffs_px))) - lo + 1} covers every depth down to "
-                         f"stereo.min_range_m = {z_min:g} m)" if z_min > 0 else "")
+                n_max = _field_max(params, "num_disparities")
+
+                def beyond_max(n: int) -> bool:
+                    return n_max is not None and n > n_max
+
+                def range_for(n: int) -> float:     # the nearest depth a search of n px reaches
+                    return fb / (lo + n - 1 + float(camera.doffs_px))
+                if beyond_max(need):
+                    fix = (f"that needs stereo.num_disparities >= {need}, beyond the {n_max} px it can be: raise "
+                           f"stereo.min_range_m to {range_for(n_max):.2f} m, or use smaller images (import --scale)")
+                else:
+                    every = ""
+                    if z_min > 0:
+                        n_every = int(np.ceil(fb / z_min - float(camera.doffs_px))) - lo + 1
+                        every = (f" (objects nearer than the ground need more: {n_every} covers every depth down "
+                                 f"to stereo.min_range_m = {z_min:g} m" +
+                                 (f"; {n_max} px, the most it can be, reaches {range_for(n_max):.2f} m"
+                                  if beyond_max(n_every) else "") + ")")
+                    fix = f"set stereo.num_disparities >= {need}{every}"
                 out.append(f"camera fx * baseline_m = {fb:.4g} px m: the ground at {z_near:.2f} m depth (the "
                            f"nearest the camera sees) has disparity {d_hi:.0f} px, beyond the {hi} px searched "
                            f"(stereo.min_disparity + stereo.num_disparities - 1), so anything nearer than "
                            f"{fb / (hi + float(camera.doffs_px)):.2f} m gets no disparity or a wrong, far smaller "
-                           f"one (a point metres off): set stereo.num_disparities >= {need}{every}")
+                           f"one (a point metres off): {fix}")
         if d_lo < lo - 0.5:
             beyond = (f"farther than {fb / (lo + float(camera.doffs_px)):.2f} m" if lo + float(camera.doffs_px) > 0
                       else "at every depth")

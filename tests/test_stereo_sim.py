@@ -88,3 +88,24 @@ def test_the_advised_search_range_recovers_the_near_ground_of_a_wide_baseline():
     assert (np.abs(after[near] - gt[near]) <= 1.0).mean() > 0.3
     has = near & np.isfinite(after)
     assert (np.abs(after[has] - gt[has]) > 3.0).mean() < 0.01
+
+
+def test_advice_beyond_the_largest_search_range_says_what_can_be_done_instead():
+    """A camera whose near ground needs 703 px was told "set stereo.num_disparities >= 703", which the
+    parameters refuse (at most 512): the advice is the depth the largest range reaches."""
+    import math
+    import re
+    from dataclasses import replace
+
+    from pipeline.stereo import search_range_warnings
+    cam = CameraModel(2496, 1872, 1755.0, 1755.0, 1247.5, 935.5, 0.12)       # the default camera at 3.9x
+    mount = camera_mount(0.5, 20.0)
+    (msg,) = search_range_warnings(cam, mount, P)      # the ground needs 357 px, every depth 703
+    assert "set stereo.num_disparities >= 357" in msg and "512 px, the most it can be, reaches 0.41 m" in msg, msg
+    cam = replace(cam, baseline_m=0.30)                # the ground itself needs more than 512 px
+    (msg,) = search_range_warnings(cam, mount, P)
+    assert "beyond the 512 px it can be" in msg and "set stereo.num_disparities" not in msg, msg
+    z = float(re.search(r"raise stereo.min_range_m to ([0-9.]+) m", msg).group(1))
+    assert z == pytest.approx(1755.0 * 0.30 / 511, abs=0.006)
+    fixed = replace(P, num_disparities=512, min_range_m=math.ceil(z * 100) / 100)
+    assert search_range_warnings(cam, mount, fixed) == []                     # the advice, followed, is enough
