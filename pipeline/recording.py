@@ -607,4 +607,18 @@ def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, 
     if ground_truth is not None:
         with writing(out / "ground_truth.npz"):
             np.savez_compressed(out / "ground_truth.npz", **ground_truth)
+    _remove_stale(out, len(doc_frames), keep_truth=ground_truth is not None)
     return out
+
+
+def _remove_stale(out: Path, n_frames: int, keep_truth: bool) -> None:
+    """Remove what an earlier recording written to ``out`` left and this one does not describe: frame
+    images ``left|right/NNNNNN.png`` from ``n_frames`` on, and a ``ground_truth.npz`` this one lacks
+    (benchmarks would score the new map against another world's truth).  Other files are left alone."""
+    stale = [p for side in ("left", "right") for p in (out / side).glob("[0-9]" * 6 + ".png")
+             if int(p.stem) >= n_frames]
+    if not keep_truth and (out / "ground_truth.npz").is_file():
+        stale.append(out / "ground_truth.npz")
+    for p in stale:
+        with writing(p, "remove (left by an earlier recording)"):
+            p.unlink()

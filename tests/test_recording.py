@@ -356,3 +356,20 @@ def test_an_explore_output_folder_opens_as_the_recording_it_holds(tmp_path):
     assert rec.root == tmp_path / "run" / "recording" and len(rec) == 1
     with pytest.raises(InputError, match="recording.json: not found"):
         open_recording(tmp_path)                 # two levels up: not a recording
+
+
+def test_a_recording_written_over_a_longer_one_leaves_none_of_its_frames_or_its_truth(tmp_path):
+    """Re-importing 1 frame over 3 kept 3 images per side; a ground truth of the earlier world stayed."""
+    from pipeline.recording import CameraModel, write_recording
+    cam = CameraModel(64, 48, 50.0, 50.0, 31.5, 23.5, 0.1)
+    img = np.zeros((48, 64), np.uint8)
+    out = tmp_path / "rec"
+    truth = {"height": np.zeros((2, 2), np.float32)}
+    write_recording(out, camera=cam, T_body_camera=np.eye(4), frames=[(float(k), img, img, np.eye(4)) for k in range(3)],
+                    ground_truth=truth)
+    (out / "left" / "notes.txt").write_text("mine")          # not the writer's: kept
+    write_recording(out, camera=cam, T_body_camera=np.eye(4), frames=[(0.0, img, img, np.eye(4))])
+    assert sorted(p.name for p in (out / "left").iterdir()) == ["000000.png", "notes.txt"]
+    assert [p.name for p in (out / "right").iterdir()] == ["000000.png"]
+    assert not (out / "ground_truth.npz").exists()
+    assert len(open_recording(out)) == 1
