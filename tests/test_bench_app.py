@@ -1,22 +1,17 @@
 """scripts/bench_app.py's playback lag on hand-made drawn frames with known answers (no browser)."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-_PATH = Path(__file__).resolve().parent.parent / "scripts" / "bench_app.py"
+from script_helpers import load_script
+
 N = 30            # frames in the looping recording
 FPS = 10.0
 
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("bench_app", _PATH)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("bench_app")
 
 
 def _poses():

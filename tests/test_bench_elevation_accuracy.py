@@ -1,20 +1,14 @@
 """The figures of scripts/bench_elevation_accuracy.py on hand-made inputs with known answers."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-_PATH = Path(__file__).resolve().parent.parent / "scripts" / "bench_elevation_accuracy.py"
+from script_helpers import load_script
 
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("bench_elevation_accuracy", _PATH)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("bench_elevation_accuracy")
 
 
 def test_error_shares_split_by_place_visibility_and_sign(bench):
