@@ -287,8 +287,9 @@ def search_range_warnings(camera, T_body_camera, params: StereoParams) -> list[s
                 def range_for(n: int) -> float:     # the nearest depth a search of n px reaches
                     return fb / (lo + n - 1 + float(camera.doffs_px))
                 if beyond_max(need):
-                    fix = (f"that needs stereo.num_disparities >= {need}, beyond the {n_max} px it can be: raise "
-                           f"stereo.min_range_m to {range_for(n_max):.2f} m, or use smaller images (import --scale)")
+                    fix = (f"that needs stereo.num_disparities >= {need}, beyond the {n_max} px it can be: set "
+                           f"stereo.num_disparities = {n_max} and stereo.min_range_m >= {range_for(n_max):.2f} m, "
+                           f"or use smaller images (import --scale)")
                 else:
                     every = ""
                     if z_min > 0:
