@@ -104,7 +104,8 @@ def test_advice_beyond_the_largest_search_range_says_what_can_be_done_instead():
     assert "set stereo.num_disparities >= 357" in msg and "512 px, the most it can be, reaches 0.41 m" in msg, msg
     cam = replace(cam, baseline_m=0.30)                # the ground itself needs more than 512 px
     (msg,) = search_range_warnings(cam, mount, P)
-    assert "beyond the 512 px it can be" in msg and "set stereo.num_disparities" not in msg, msg
+    assert "beyond the 512 px it can be" in msg and "num_disparities >= 889," in msg, msg
+    assert "set stereo.num_disparities >=" not in msg, msg                     # (no value it can be)
     z = float(re.search(r"set stereo.num_disparities = 512 and stereo.min_range_m >= ([0-9.]+) m", msg).group(1))
     assert z == pytest.approx(1755.0 * 0.30 / 511, abs=0.006)
     fixed = replace(P, num_disparities=512, min_range_m=math.ceil(z * 100) / 100)
