@@ -267,7 +267,7 @@ def frame_costs(browser, app, vw: int, vh: int, rounds: int) -> dict:
     ``{"all": (fastest, median), "without": {layer: (fastest, median)}, "none": ..., "triangles", "size"}``."""
     from app.scene import LAYERS
     page = browser.new_page(viewport={"width": vw, "height": vh})
-    page.goto(f"http://{app.server.get_host()}:{app.server.get_port()}/?fixedDpr={app.pixel_ratio or 1:g}")
+    page.goto(app.url if app.pixel_ratio is not None else f"{app.url}/?fixedDpr=1")   # (fixed at 1 by default)
     page.wait_for_function("() => window.__viserMutable && window.__viserTestpoints && "
                            "Object.keys(window.__viserSceneTree.getState()).some(k => k.startsWith('/chessboard/'))")
     app._set_initial_camera(app.recording)
