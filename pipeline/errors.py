@@ -61,14 +61,22 @@ def read_text(path: str | Path, what: str) -> str:
 
 
 @contextlib.contextmanager
-def writing(path: str | Path, doing: str = "write"):
+def writing(path: str | Path, doing: str = "write", staged: tuple[Path, Path] | None = None):
     """A block that writes ``path``: an ``OSError`` in it (a folder where the file goes, no permission, a
     full disk) becomes an :class:`InputError` naming the file the system names (else ``path``) and what
-    went wrong, e.g. ``out/elevation.npz: cannot write: Is a directory``."""
+    went wrong, e.g. ``out/elevation.npz: cannot write: Is a directory``.  With ``staged = (stage, out)``
+    the block writes into a staging folder that stands for ``out``: a file the system names under
+    ``stage`` is named as the file of ``out`` it stands for."""
     try:
         yield
     except OSError as e:
-        raise InputError(e.filename or path, None, f"cannot {doing}: {e.strerror or e}") from None
+        name = e.filename or path
+        if staged is not None and e.filename:
+            try:
+                name = Path(staged[1]) / Path(e.filename).relative_to(staged[0])
+            except ValueError:
+                pass
+        raise InputError(name, None, f"cannot {doing}: {e.strerror or e}") from None
 
 
 def check_outputs(folder: str | Path, files=(), folders=()) -> None:

@@ -13,6 +13,7 @@ import json
 import math
 import os
 import re
+import shutil
 import struct
 import sys
 import tempfile
@@ -543,7 +544,11 @@ def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, 
     Parameters
     ----------
     out_dir : path
-        Created if missing; an existing ``recording.json`` is overwritten.
+        Created if missing; an existing recording there is replaced, but only once the new one is
+        whole: everything is first written into a hidden folder inside ``out_dir`` and moved into
+        place at the end (``recording.json`` last).  If ``frames`` raises (an import that meets a bad
+        pair at frame k) or a write fails, the hidden folder is removed and what ``out_dir`` held is
+        left as it was; a folder made for the new recording is removed again.
     frames : iterable of (t, left, right, T_world_body)
         ``left``/``right`` uint8 (H, W) grey or (H, W, 3) RGB arrays.
     ground_truth : dict, optional
@@ -562,9 +567,50 @@ def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, 
     if goal_xy is not None:     # (a NaN would be written as NaN, which is not JSON)
         goal_xy = check_coordinates(goal_xy, out / "recording.json", "goal_xy")
     check_outputs(out, ("recording.json", "ground_truth.npz"), ("left", "right"))
+    made = out              # the outermost folder this call makes (removed again if it fails)
+    while not made.parent.exists() and made.parent != made.parent.parent:
+        made = made.parent
+    made_any = not out.exists()
+    with writing(out, "create the folder"):
+        out.mkdir(parents=True, exist_ok=True)
+        stage = Path(tempfile.mkdtemp(prefix=".writing-", dir=out))
+    try:
+        n_frames = _write_staged(stage, out, camera, T_body_camera, frames, name, goal_xy, ground_truth, extra)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        if made_any:        # only folders left empty: nothing else can be in them
+            p = out
+            while True:
+                try:
+                    p.rmdir()
+                except OSError:
+                    break
+                if p == made:
+                    break
+                p = p.parent
+        raise
+    # commit: the images, the truth, then recording.json (a reader sees the old recording or the new one)
+    with writing(out, "move the new recording into place", (stage, out)):
+        for side in ("left", "right"):
+            (out / side).mkdir(exist_ok=True)
+            for f in (stage / side).iterdir():
+                os.replace(f, out / side / f.name)
+        if (stage / "ground_truth.npz").exists():
+            os.replace(stage / "ground_truth.npz", out / "ground_truth.npz")
+        os.replace(stage / "recording.json", out / "recording.json")
+    shutil.rmtree(stage, ignore_errors=True)
+    _remove_stale(out, n_frames, keep_truth=ground_truth is not None)
+    return out
+
+
+def _write_staged(stage: Path, out: Path, camera: CameraModel, T_body_camera, frames: Iterable, name: str,
+                  goal_xy, ground_truth: dict | None, extra: dict | None) -> int:
+    """Write the recording of :func:`write_recording` into ``stage``; errors name the files of ``out``
+    they stand for.  Returns the number of frames written."""
+    staged = (stage, out)
     for sub in ("left", "right"):
-        with writing(out / sub, "create the folder"):
-            (out / sub).mkdir(parents=True, exist_ok=True)
+        with writing(out / sub, "create the folder", staged):
+            (stage / sub).mkdir()
     doc_frames = []
     T_prev = None
     for k, (t, left, right, T_wb) in enumerate(frames):
@@ -591,8 +637,8 @@ def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, 
             ok, png = cv2.imencode(".png", arr)
             if not ok:
                 raise ValueError(f"cannot encode a {arr.dtype} {arr.shape} image as PNG")
-            with writing(out / rel):        # (cv2.imwrite says only False, not why)
-                (out / rel).write_bytes(png.tobytes())
+            with writing(out / rel, staged=staged):    # (cv2.imwrite says only False, not why)
+                (stage / rel).write_bytes(png.tobytes())
             names[side] = rel
         doc_frames.append({"t": float(t), "left": names["left"], "right": names["right"],
                            "T_world_body": np.asarray(T_wb, dtype=float).tolist()})
@@ -602,13 +648,12 @@ def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, 
         doc["goal_xy"] = [float(goal_xy[0]), float(goal_xy[1])]
     if extra:
         doc.update(extra)
-    with writing(out / "recording.json"):
-        (out / "recording.json").write_text(json.dumps(doc, indent=1), encoding="utf-8")
+    with writing(out / "recording.json", staged=staged):
+        (stage / "recording.json").write_text(json.dumps(doc, indent=1), encoding="utf-8")
     if ground_truth is not None:
-        with writing(out / "ground_truth.npz"):
-            np.savez_compressed(out / "ground_truth.npz", **ground_truth)
-    _remove_stale(out, len(doc_frames), keep_truth=ground_truth is not None)
-    return out
+        with writing(out / "ground_truth.npz", staged=staged):
+            np.savez_compressed(stage / "ground_truth.npz", **ground_truth)
+    return len(doc_frames)
 
 
 def _remove_stale(out: Path, n_frames: int, keep_truth: bool) -> None:

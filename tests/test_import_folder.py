@@ -427,3 +427,20 @@ def test_the_report_tells_an_override_from_the_ground_plane_s_own_figures():
     rep.mount_source = "the ground plane of the first frames"
     assert rep.describe().splitlines()[1] == ("T_body_camera from the ground plane of the first frames: "
                                               "camera 0.505 m above the ground, pitched 19.17 deg down")
+
+
+def test_an_import_that_fails_partway_leaves_the_recording_it_would_replace_as_it_was(tmp_path):
+    """Re-importing into a recording folder: pair 2 of the new source is damaged.  Frames 0 and 1 had
+    already been overwritten, so the old recording.json described frames 0-1 of one drive and frame 2 of
+    another."""
+    out = tmp_path / "rec"
+    import_source(_lr_folder(tmp_path / "old", ["a0", "a1", "a2"]), out, ["--quiet", "--static"])
+    before = {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+    src = _lr_folder(tmp_path / "new", ["b0", "b1", "b2"])
+    _write(src / "left" / "b0.png", np.full((48, 64), 77, np.uint8))       # unlike any of the old images
+    data = (src / "right" / "b2.png").read_bytes()
+    (src / "right" / "b2.png").write_bytes(data[:len(data) // 2])          # cut short: found when decoded
+    with pytest.raises(InputError, match=r"b2.png"):         # (a mount given: no pair read before writing)
+        import_source(src, out, ["--quiet", "--static", "--camera-height", "0.5", "--camera-pitch-deg", "20"])
+    assert {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()} == before
+    assert len(open_recording(out)) == 3

@@ -373,3 +373,75 @@ def test_a_recording_written_over_a_longer_one_leaves_none_of_its_frames_or_its_
     assert [p.name for p in (out / "right").iterdir()] == ["000000.png"]
     assert not (out / "ground_truth.npz").exists()
     assert len(open_recording(out)) == 1
+
+
+def _tree(folder):
+    """{relative path: bytes} of every file under ``folder``."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_a_write_that_fails_partway_leaves_the_earlier_recording_as_it_was(tmp_path):
+    """An import into an existing recording folder that met a bad pair at frame 2 had already overwritten
+    frames 0 and 1 with the new images: the old recording.json then described a mix of two drives."""
+    from pipeline.recording import CameraModel, write_recording
+    cam = CameraModel(64, 48, 50.0, 50.0, 31.5, 23.5, 0.1)
+    out = tmp_path / "rec"
+    old = [(float(k), np.full((48, 64), 10 + k, np.uint8), np.full((48, 64), 20 + k, np.uint8), np.eye(4))
+           for k in range(3)]
+    write_recording(out, camera=cam, T_body_camera=np.eye(4), frames=old, ground_truth={"height": np.zeros((2, 2))})
+    before = _tree(out)
+
+    def new_frames():
+        for k in range(2):
+            yield float(k), np.full((48, 64), 200, np.uint8), np.full((48, 64), 201, np.uint8), np.eye(4)
+        raise InputError("src/left/b2.png", None, "not a readable image")
+
+    with pytest.raises(InputError, match="b2.png"):
+        write_recording(out, camera=cam, T_body_camera=np.eye(4), frames=new_frames())
+    assert _tree(out) == before                      # every file as it was, and nothing added (no hidden folder)
+    assert [p.name for p in out.iterdir() if p.name.startswith(".")] == []
+    rec = open_recording(out)
+    assert len(rec) == 3 and int(rec.frames[1].load_pair()[0].max()) == 11
+
+    # a write refused by its own checks at frame 1 (an image of another size) likewise
+    bad = [old[0], (1.0, np.zeros((24, 32), np.uint8), np.zeros((24, 32), np.uint8), np.eye(4))]
+    with pytest.raises(InputError, match=r"rec/left/000001.png: frames\[1\].left: image of shape"):
+        write_recording(out, camera=cam, T_body_camera=np.eye(4), frames=bad)
+    assert _tree(out) == before
+
+
+def test_a_write_that_fails_into_a_new_folder_leaves_no_folder(tmp_path):
+    """The folders a failed write made (here two levels) are removed again; the parent it found is kept."""
+    from pipeline.recording import CameraModel, write_recording
+    cam = CameraModel(64, 48, 50.0, 50.0, 31.5, 23.5, 0.1)
+    img = np.zeros((48, 64), np.uint8)
+
+    def frames():
+        yield 0.0, img, img, np.eye(4)
+        raise KeyboardInterrupt          # e.g. Ctrl-C during an import
+
+    with pytest.raises(KeyboardInterrupt):
+        write_recording(tmp_path / "a" / "b" / "rec", camera=cam, T_body_camera=np.eye(4), frames=frames())
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_write_error_names_the_recording_s_file_not_the_staging_folder(tmp_path, monkeypatch):
+    """A full disk while writing frame 0's left image names rec/left/000000.png."""
+    import errno
+    from pathlib import Path
+
+    from pipeline.recording import CameraModel, write_recording
+    real = Path.write_bytes
+
+    def full(self, data):
+        if self.name == "000000.png" and self.parent.name == "left":
+            raise OSError(errno.ENOSPC, "No space left on device", str(self))
+        return real(self, data)
+
+    monkeypatch.setattr(Path, "write_bytes", full)
+    img = np.zeros((48, 64), np.uint8)
+    with pytest.raises(InputError) as e:
+        write_recording(tmp_path / "rec", camera=CameraModel(64, 48, 50.0, 50.0, 31.5, 23.5, 0.1),
+                        T_body_camera=np.eye(4), frames=[(0.0, img, img, np.eye(4))])
+    assert str(e.value) == f"{tmp_path / 'rec' / 'left' / '000000.png'}: cannot write: No space left on device"
+    assert not (tmp_path / "rec").exists()
