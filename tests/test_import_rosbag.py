@@ -118,16 +118,16 @@ class BagMaker:
                                                               translation=v, rotation=r))
         self.write(topic, self.T["tf2_msgs/msg/TFMessage"](transforms=[tr]), t)
 
-    def odom(self, topic, T, t):
+    def odom(self, topic, T, t, child="base_link", quat=None):
         P = self.T["geometry_msgs/msg/Point"](x=T[0, 3], y=T[1, 3], z=T[2, 3])
-        q = _quat_of(T[:3, :3])
+        q = _quat_of(T[:3, :3]) if quat is None else quat
         Q = self.T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3])
         pose = self.T["geometry_msgs/msg/PoseWithCovariance"](pose=self.T["geometry_msgs/msg/Pose"](
             position=P, orientation=Q), covariance=np.zeros(36))
         z3 = self.T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
         tw = self.T["geometry_msgs/msg/TwistWithCovariance"](twist=self.T["geometry_msgs/msg/Twist"](
             linear=z3, angular=z3), covariance=np.zeros(36))
-        self.write(topic, self.T["nav_msgs/msg/Odometry"](header=self.header(t, "odom"), child_frame_id="base_link",
+        self.write(topic, self.T["nav_msgs/msg/Odometry"](header=self.header(t, "odom"), child_frame_id=child,
                                                           pose=pose, twist=tw), t)
 
     def close(self):
@@ -409,3 +409,90 @@ def test_mono16_messages_decode_to_their_16_bit_values(big_endian):
     out = decode_image(msg, "sensor_msgs/msg/Image")
     assert out.dtype == np.uint16
     np.testing.assert_array_equal(out, v)
+
+
+def _odom_bag(path, n=4, child="base_link", pose=None, static_mount=False, bad_quat_at=None):
+    """A bag with /odom (and /tf_static base_link -> left_optical if ``static_mount``); ``pose(t)`` is what
+    the odometry says (default: the body's pose)."""
+    bm = BagMaker(path, "ros1")
+    if static_mount:
+        bm.tf("/tf_static", "base_link", "left_optical", MOUNT, T0)
+    for j in range(2 * n + 4):
+        t = T0 - 0.05 + 0.05 * j
+        bm.odom("/odom", (pose or body_pose)(t), t, child=child,
+                quat=np.zeros(4) if j == bad_quat_at else None)
+    for k in range(n):
+        t = T0 + 0.1 * k
+        left, right = _pair_images(k)
+        bm.info("/stereo/left/camera_info", t)
+        bm.info("/stereo/right/camera_info", t + 0.003, right=True)
+        bm.image("/stereo/left/image_rect", left, t)
+        bm.image("/stereo/right/image_rect", right, t + 0.003)
+    bm.close()
+    return path
+
+
+def test_a_pose_that_is_no_rotation_is_refused_naming_its_message(tmp_path):
+    """A zero quaternion (ROS's default-constructed orientation) in the odometry was normalised into NaN
+    poses, written with exit status 0; validate refused the recording only afterwards."""
+    bag = _odom_bag(tmp_path / "o.bag", bad_quat_at=3)
+    with pytest.raises(InputError, match=r"o.bag: /odom message 3: orientation \(x, y, z, w\) = \(0, 0, 0, 0\) is "
+                                         r"not a rotation"):
+        import_source(bag, tmp_path / "rec", FAST + ["--camera-height", "0.5", "--camera-pitch-deg", "20"])
+    assert not (tmp_path / "rec").exists()
+    # the same in /tf
+    bm = BagMaker(tmp_path / "t.bag", "ros1")
+    bm.tf("/tf_static", "base_link", "left_optical", MOUNT, T0)
+    bm.tf("/tf", "odom", "base_link", body_pose(T0 - 0.05), T0 - 0.05)
+    v = bm.T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
+    r = bm.T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=0.0)
+    tr = bm.T["geometry_msgs/msg/TransformStamped"](header=bm.header(T0, "odom"), child_frame_id="base_link",
+                                                    transform=bm.T["geometry_msgs/msg/Transform"](translation=v,
+                                                                                                  rotation=r))
+    bm.write("/tf", bm.T["tf2_msgs/msg/TFMessage"](transforms=[tr]), T0)
+    left, right = _pair_images(0)
+    bm.info("/stereo/left/camera_info", T0)
+    bm.info("/stereo/right/camera_info", T0, right=True)
+    bm.image("/stereo/left/image_rect", left, T0)
+    bm.image("/stereo/right/image_rect", right, T0)
+    bm.close()
+    with pytest.raises(InputError, match=r"/tf message 1: transform odom -> base_link: orientation .* not a rotation"):
+        import_source(tmp_path / "t.bag", tmp_path / "rec", FAST)
+
+
+def test_visual_odometry_of_the_camera_frame_gives_the_body_s_poses(tmp_path):
+    """Odometry whose child frame is the images' own frame (visual odometry: T_world_camera) was taken for
+    the body's pose, with the mount estimated on top: the map spanned -3.3..+4.3 m for a flat world."""
+    def cam_pose(t):
+        return body_pose(t) @ MOUNT
+
+    # no tf: the mount given (as the ground-plane estimate would give it)
+    bag = _odom_bag(tmp_path / "vo.bag", child="left_optical", pose=cam_pose)
+    rep = import_source(bag, tmp_path / "r1", FAST + ["--camera-height", "0.5", "--camera-pitch-deg", "20"])
+    rec = open_recording(tmp_path / "r1")
+    for k, fr in enumerate(rec.frames):
+        np.testing.assert_allclose(fr.T_world_body, body_pose(T0 + 0.1 * k), atol=1e-6)
+    assert any("gives the pose of the camera (left_optical" in n for n in rep.notes)
+    # with the mount in /tf_static: the poses are moved to base_link through it
+    bag = _odom_bag(tmp_path / "vo2.bag", child="left_optical", pose=cam_pose, static_mount=True)
+    rep = import_source(bag, tmp_path / "r2", FAST)
+    rec = open_recording(tmp_path / "r2")
+    np.testing.assert_allclose(rec.T_body_camera, MOUNT, atol=1e-6)
+    for k, fr in enumerate(rec.frames):
+        np.testing.assert_allclose(fr.T_world_body, body_pose(T0 + 0.1 * k), atol=1e-6)
+    assert any("moved to the body frame base_link through /tf" in n for n in rep.notes)
+
+
+def test_odometry_of_a_frame_not_linked_to_the_body_is_refused(tmp_path):
+    bag = _odom_bag(tmp_path / "o.bag", child="imu_link", static_mount=True)
+    with pytest.raises(InputError, match=r"--body-frame: /odom gives the pose of 'imu_link', not of the body frame "
+                                         r"'base_link', and /tf has no chain between them"):
+        import_source(bag, tmp_path / "rec", FAST + ["--body-frame", "base_link"])
+
+
+def test_poses_of_a_camera_s_optical_frame_taken_as_the_body_are_refused(tmp_path):
+    """--body-frame left_optical (the camera's frame, z forward) wrote poses whose ground maps as a wall."""
+    bag = make_bag(tmp_path / "b.bag", "ros1", n=3)
+    with pytest.raises(InputError, match=r"b.bag: frame 0 pose: the body's z axis points \(0.93, 0.09, -0.34\) in the "
+                                         r"world, 110 deg from up \(at most 60\)"):
+        import_source(bag, tmp_path / "rec", FAST + ["--body-frame", "left_optical"])

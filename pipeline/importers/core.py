@@ -45,7 +45,9 @@ class FrameDesc:
         Seconds (any origin; increasing).
     pose : ndarray (4, 4) float64 or None
         ``T_world_body`` (or, for a source with ``pose_kind == "camera"``,
-        the left camera's pose in the first camera's frame, KITTI style).
+        the left camera's pose in the first camera's frame, KITTI style; with
+        ``"world_camera"``, the rectified left camera's pose in the world, e.g.
+        visual odometry).
     key : object
         Whatever the source's loader needs to find the pixels.
     """
@@ -67,7 +69,7 @@ class Source:
     frames : list of FrameDesc
     load : callable(list of FrameDesc) -> iterator of (left, right)
         uint8 (H, W) or (H, W, 3) RGB arrays of the given frames, in order.
-    pose_kind : "body" or "camera"
+    pose_kind : "body", "camera" or "world_camera" (see :class:`FrameDesc`)
     T_body_camera : ndarray (4, 4) or None
         The mount when the source knows it (e.g. from tf).
     notes : list of str
@@ -314,6 +316,28 @@ def mount_disagreement(pairs, camera: CameraModel, params, T_bc: np.ndarray, *, 
 
 
 # ----------------------------------------------------------- conversion
+#: the most the body's z axis may lean from the world's up (CONTRACTS.md: both are z up; no rover drives
+#: a slope of 60 degrees, while a camera's optical frame, z forward, leans 90 degrees)
+MAX_BODY_TILT_DEG = 60.0
+
+
+def check_body_up(poses, source) -> None:
+    """Refuse poses whose body z axis leans more than :data:`MAX_BODY_TILT_DEG` from the world's up: they
+    are of another frame than the rover's body (a camera's optical frame, z forward), or in a world that is
+    not z up, and would map the ground as walls."""
+    if not poses:
+        return
+    cz = np.array([np.asarray(P, dtype=np.float64)[2, 2] for P in poses])
+    k = int(np.argmin(cz))
+    if cz[k] < np.cos(np.radians(MAX_BODY_TILT_DEG)):
+        z = np.asarray(poses[k], dtype=np.float64)[:3, 2]
+        raise InputError(source, f"frame {k} pose", f"the body's z axis points ({z[0]:.2f}, {z[1]:.2f}, {z[2]:.2f}) "
+                         f"in the world, {np.degrees(np.arccos(np.clip(cz[k], -1, 1))):.0f} deg from up (at most "
+                         f"{MAX_BODY_TILT_DEG:g}): the poses are not of the rover's body (x forward, z up; a camera's "
+                         "optical frame has z forward) or the world is not z up; check --body-frame, --odom-topic "
+                         "or the poses file")
+
+
 def convert(source: Source, out: str | Path, opts: ImportOptions, params=None,
             log: Callable[[str], None] | None = None) -> ImportReport:
     """Write ``source`` as a contract recording in ``out`` (see the module docstring)."""
@@ -386,6 +410,11 @@ def convert(source: Source, out: str | Path, opts: ImportOptions, params=None,
         # KITTI-style camera poses P_k = T_cam0_camk; world = body frame of the first frame
         Tcb = invert(T_bc)
         poses = [T_bc @ P @ Tcb for P in poses]
+    elif source.pose_kind == "world_camera":
+        # the camera's pose in the world: T_world_body = T_world_camera T_camera_body
+        Tcb = invert(T_bc)
+        poses = [P @ Tcb for P in poses]
+    check_body_up(poses, source.description)
 
     valid, warnings = [], []
     check = opts.check and _stereo() is not None

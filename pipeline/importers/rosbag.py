@@ -26,6 +26,14 @@ Pure Python (``rosbags.highlevel.AnyReader``, no ROS installation).  Steps:
    ``base_footprint`` (on the ground, as the body frame must be), else
    ``base_link``.  ``T_body_camera`` comes from tf too when the left image's
    ``frame_id`` is in the tree (times the rectification rotation ``R^T``).
+   An odometry topic gives the pose of its ``child_frame_id``: that frame is
+   the body, unless it is the images' own frame (visual odometry, the
+   camera's pose): then the poses are moved to the tree's body frame through
+   tf, or, with no such frame, divided by the mount (given or estimated).
+   Another child frame than the body, with no tf chain to it, is refused.
+   Every pose must be a rotation (a zero quaternion is refused, naming its
+   message), and :func:`~.core.check_body_up` refuses a body whose z axis
+   leans more than 60 deg from the world's up (a camera's optical frame).
 """
 
 from __future__ import annotations
@@ -202,6 +210,18 @@ def quat_to_R(q: np.ndarray) -> np.ndarray:
                      np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], 1)
 
 
+def pose_problem(trans, quat) -> str | None:
+    """What makes a (translation, quaternion x, y, z, w) no rigid pose, or None: a non-finite value, or a
+    quaternion too short to be normalised (ROS's default-constructed (0, 0, 0, 0) is the usual case)."""
+    v, q = np.asarray(trans, dtype=np.float64), np.asarray(quat, dtype=np.float64)
+    if not np.isfinite(v).all():
+        return f"position ({', '.join(f'{x:g}' for x in v)}) is not finite"
+    if not np.isfinite(q).all() or np.linalg.norm(q) < 1e-6:
+        return (f"orientation (x, y, z, w) = ({', '.join(f'{x:g}' for x in q)}) is not a rotation "
+                "(a zero or non-finite quaternion)")
+    return None
+
+
 def _slerp(q0: np.ndarray, q1: np.ndarray, a: np.ndarray) -> np.ndarray:
     dot = np.sum(q0 * q1, axis=1)
     q1 = np.where(dot[:, None] < 0, -q1, q1)
@@ -271,11 +291,15 @@ class TfTree:
         return f.lstrip("/")
 
     def add(self, msg, static: bool) -> None:
+        """Takes the transforms of one tf message; ``ValueError`` naming the transform that is no pose."""
         for tr in msg.transforms:
             p, c = self._name(tr.header.frame_id), self._name(tr.child_frame_id)
             s = tr.header.stamp
             t = int(s.sec) + int(getattr(s, "nanosec", getattr(s, "nsec", 0))) * 1e-9
             v, q = tr.transform.translation, tr.transform.rotation
+            bad = pose_problem((v.x, v.y, v.z), (q.x, q.y, q.z, q.w))
+            if bad:
+                raise ValueError(f"transform {p} -> {c}: {bad}")
             self._samples.setdefault((p, c), []).append((t, v.x, v.y, v.z, q.x, q.y, q.z, q.w))
             if static:
                 self._static.add((p, c))
@@ -524,9 +548,14 @@ def open_bag(path: str | Path, *, left_topic=None, right_topic=None, left_info=N
         tree, body_name = None, body_frame.lstrip("/") if body_frame else None
         if tf_topics:
             tree = TfTree()
+            count: dict[str, int] = {}
             for conn, ts, raw in reader.messages(connections=[c for c in reader.connections
                                                               if c.topic in tf_topics]):
-                tree.add(reader.deserialize(raw, conn.msgtype), static="static" in conn.topic)
+                k = count[conn.topic] = count.get(conn.topic, -1) + 1
+                try:
+                    tree.add(reader.deserialize(raw, conn.msgtype), static="static" in conn.topic)
+                except ValueError as e:
+                    raise InputError(bag, f"{conn.topic} message {k}", str(e)) from None
             tree.finish()
         if odom_topic is not None:
             _choose(bag, topics, odom_topic, POSE_TYPES, "", "odometry/pose", "--odom-topic")
@@ -538,20 +567,50 @@ def open_bag(path: str | Path, *, left_topic=None, right_topic=None, left_info=N
         elif (tree is None or not tree.dynamic) and len(pose_topics) > 1:
             raise InputError(bag, "--odom-topic", f"several pose topics ({', '.join(sorted(pose_topics))}) and "
                                                   "no moving /tf; pass --odom-topic")
+        camera_poses = False
         if odom_topic is not None:
-            rows = []
+            rows, odom_child = [], None
             for conn, ts, raw in reader.messages(connections=[c for c in reader.connections
                                                               if c.topic == odom_topic]):
                 m = reader.deserialize(raw, conn.msgtype)
-                if body_name is None:
-                    body_name = str(getattr(m, "child_frame_id", "") or "").lstrip("/") or None
+                if not rows:
+                    odom_child = str(getattr(m, "child_frame_id", "") or "").lstrip("/") or None
                 p, q = _pose_msg_to_T(m)
+                bad = pose_problem(p, q)
+                if bad:
+                    raise InputError(bag, f"{odom_topic} message {len(rows)}", bad)
                 rows.append((_stamp_ns(m, ts) * 1e-9, *p, *q))
             if not rows:
                 raise InputError(bag, "--odom-topic", f"{odom_topic} has no messages")
             a = np.array(rows)
             poses, ok = PoseSeries(a[:, 0], a[:, 1:4], a[:, 4:8]).at(t_pairs, pose_tolerance_s)
             notes.append(f"poses from {odom_topic}")
+            # the odometry's child frame is the body, unless it is the camera's own (visual odometry): then
+            # the body is the tree's body frame, if any, and the poses are moved to it
+            if body_name is None:
+                if odom_child and odom_child != frame_id:
+                    body_name = odom_child
+                elif tree is not None:
+                    body_name = next((f for f in BODY_NAMES if f in tree.frames), None)
+            if odom_child and body_name and odom_child != body_name:
+                if tree is not None and {odom_child, body_name} <= set(tree.frames) and \
+                        tree.chain(odom_child, body_name) is not None:
+                    T_cb, ok_cb = tree.lookup(odom_child, body_name, t_pairs, pose_tolerance_s)
+                    poses, ok = poses @ T_cb, ok & ok_cb
+                    notes.append(f"{odom_topic} gives the pose of {odom_child}: moved to the body frame "
+                                 f"{body_name} through /tf")
+                elif odom_child == frame_id:
+                    camera_poses = True
+                else:
+                    raise InputError(bag, "--body-frame", f"{odom_topic} gives the pose of {odom_child!r}, not of "
+                                     f"the body frame {body_name!r}, and /tf has no chain between them; pass "
+                                     f"--body-frame {odom_child} if it is the rover's body (x forward, z up)")
+            elif odom_child and odom_child == frame_id and body_name is None:
+                camera_poses = True
+            if camera_poses:
+                body_name = body_name if odom_child != body_name else None
+                notes.append(f"{odom_topic} gives the pose of the camera ({odom_child}, the images' frame): the "
+                             "body's pose is the camera's times the inverse of its mounting")
         elif tree is not None and tree.edges:
             frames = tree.frames
             if body_frame is not None:
@@ -650,5 +709,11 @@ def open_bag(path: str | Path, *, left_topic=None, right_topic=None, left_info=N
 
     extra = {"left_topic": lt, "right_topic": rt, "left_info": li, "right_info": ri,
              "rectified_here": bool(rect["raw"]), "pair_tolerance_ms": pair_tolerance_s * 1e3}
-    return Source(description=str(bag), camera=camera, frames=frames_out, load=load, pose_kind="body",
+    if camera_poses:   # poses of the images' raw optical frame: of the rectified camera, p_raw = R^T p_rect
+        T_rect = np.eye(4)
+        T_rect[:3, :3] = rect["R_left"].T
+        for f in frames_out:
+            f.pose = f.pose @ T_rect
+    return Source(description=str(bag), camera=camera, frames=frames_out, load=load,
+                  pose_kind="world_camera" if camera_poses else "body",
                   T_body_camera=T_bc, notes=notes, extra=extra)
