@@ -220,6 +220,11 @@ def _parse_numbers(v, n, jpath, fieldname):
     return v
 
 
+#: the widest stereo baseline a recording may hold: beyond, it is another unit (a baseline in millimetres,
+#: 120 for 0.12 m, put every depth 1000 times too far and left the map empty without a word)
+MAX_BASELINE_M = 10.0
+
+
 def check_camera(camera: CameraModel, source, prefix: str = "") -> CameraModel:
     """``camera`` if a recording could hold it (the checks of ``recording.json``'s ``camera``), else an
     InputError naming ``source`` (e.g. a calibration file) and ``prefix + field``: for importers, which
@@ -249,6 +254,9 @@ def _parse_camera(cam, jpath, prefix: str = "camera.") -> CameraModel:
     for key in ("fx", "fy", "baseline_m"):
         if not vals[key] > 0:
             raise InputError(jpath, f"{prefix}{key}", f"must be positive, got {vals[key]}")
+    if vals["baseline_m"] > MAX_BASELINE_M:
+        raise InputError(jpath, f"{prefix}baseline_m", f"{vals['baseline_m']:g} m: more than {MAX_BASELINE_M:g} m, "
+                         "no rover's stereo head (given in millimetres? the format wants metres)")
     # a principal point beyond one image size outside the image, or a disparity offset of a whole image
     # width, is no rectified camera (and would size arrays by it)
     for key, size in (("cx", vals["width"]), ("cy", vals["height"])):

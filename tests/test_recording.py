@@ -39,6 +39,7 @@ BAD_CASES = {
     "no camera": (lambda d: d.pop("camera"), "camera"),
     "camera field missing": (lambda d: d["camera"].pop("fx"), "camera.fx"),
     "camera negative baseline": (lambda d: d["camera"].update(baseline_m=-0.1), "camera.baseline_m"),
+    "baseline in millimetres": (lambda d: d["camera"].update(baseline_m=120.0), "camera.baseline_m"),
     "camera non-finite": (lambda d: d["camera"].update(cx=float("nan")), "camera.cx"),
     "camera text": (lambda d: d["camera"].update(fy="450"), "camera.fy"),
     "principal point far outside": (lambda d: d["camera"].update(cx=1e6), "camera.cx"),
