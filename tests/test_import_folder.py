@@ -444,3 +444,26 @@ def test_an_import_that_fails_partway_leaves_the_recording_it_would_replace_as_i
         import_source(src, out, ["--quiet", "--static", "--camera-height", "0.5", "--camera-pitch-deg", "20"])
     assert {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()} == before
     assert len(open_recording(out)) == 3
+
+
+def test_validity_summary_flags_a_low_median_and_pairs_far_below_it():
+    from pipeline.importers.core import validity_summary
+    assert validity_summary([]) == [] and validity_summary([0.7, 0.75, 0.72]) == []
+    (low,) = validity_summary([0.06, 0.07, 0.02])
+    assert low.startswith("the median pair has only 6.0% of its pixels with a valid disparity")
+    (few,) = validity_summary([0.7, 0.75, 0.1, 0.72, 0.74])     # 0.1 < 0.25 x 0.72; a fixed 5 % misses it
+    assert few == "1 pair(s) with under 25% of the median valid disparity (72.0%): frames 2 (a late, dropped or " \
+                  "covered image?)"
+
+
+def test_an_import_whose_right_camera_is_a_frame_late_is_reported(tmp_path, capsys):
+    """Right image k taken from pair k + 1: each pair matched a few % of its pixels, most above the fixed 5 %
+    threshold, and the import said nothing."""
+    src = tmp_path / "src"
+    _lr_folder(src, [f"a{k}" for k in range(4)])
+    for k in range(4):
+        _write(src / "right" / f"a{k}.png", _texture(k + 1)[1])
+    rep = import_source(src, tmp_path / "rec", ["--quiet", "--static", "--camera-height", "0.5",
+                                                "--camera-pitch-deg", "20"])
+    assert len(rep.summary_warnings) == 1 and "the median pair has only" in rep.summary_warnings[0]
+    assert "warning: the median pair has only" in capsys.readouterr().err

@@ -119,6 +119,8 @@ class ImportReport:
     valid_fractions: list[float]
     warnings: list[str]
     notes: list[str]
+    #: warnings on the whole import's valid fractions (:func:`validity_summary`), printed as it ends
+    summary_warnings: list[str] = field(default_factory=list)
 
     def describe(self) -> str:
         lines = [f"wrote {self.out}: {self.n_frames} frames (of {self.n_source_frames} in the source), "
@@ -191,6 +193,36 @@ def check_pair_validity(disparity, min_fraction: float = MIN_VALID_FRACTION) -> 
         return frac, (f"only {100 * frac:.1f}% of the pixels have a valid disparity (low texture, glare, "
                       f"darkness, a covered lens or a wrong calibration?); the rest stays unknown")
     return frac, None
+
+
+#: a median valid-disparity fraction below this is reported: a textured outdoor scene matches well over half
+#: of its pixels (the demo worlds 73-76 %, Middlebury Motorcycle 82 %); a right camera one frame late 6 %
+LOW_MEDIAN_VALID = 0.2
+#: a pair with less than this share of the median is reported (a dropped, late or covered frame)
+LOW_SHARE_OF_MEDIAN = 0.25
+
+
+def validity_summary(fractions) -> list[str]:
+    """Warnings on the valid-disparity fractions of a whole import, beyond each pair's own
+    (:func:`check_pair_validity`): a low median (every pair is bad alike: left and right from different
+    times, a wrong calibration), and pairs far below the median (which a fixed threshold misses when the
+    scene matches well)."""
+    v = np.asarray(fractions, dtype=np.float64)
+    if v.size == 0:
+        return []
+    med = float(np.median(v))
+    out = []
+    if med < LOW_MEDIAN_VALID:
+        out.append(f"the median pair has only {100 * med:.1f}% of its pixels with a valid disparity: are left "
+                   "and right images of the same moment (a camera one frame late?), the calibration right, "
+                   "and the scene textured? A wrong disparity makes a wrong map")
+    else:
+        low = np.flatnonzero(v < LOW_SHARE_OF_MEDIAN * med)
+        if low.size:
+            shown = ", ".join(str(int(k)) for k in low[:10]) + (" ..." if low.size > 10 else "")
+            out.append(f"{low.size} pair(s) with under {100 * LOW_SHARE_OF_MEDIAN:g}% of the median valid disparity "
+                       f"({100 * med:.1f}%): frames {shown} (a late, dropped or covered image?)")
+    return out
 
 
 def _stereo():
@@ -446,5 +478,8 @@ def convert(source: Source, out: str | Path, opts: ImportOptions, params=None,
     name = opts.name or Path(str(source.description)).name or "imported"
     out = write_recording(out, camera=camera, T_body_camera=T_bc, frames=rows(), name=name,
                           goal_xy=opts.goal_xy, extra=extra)
+    summary = validity_summary(valid)
+    for note in summary:
+        log(f"warning: {note}")
     return ImportReport(Path(out), len(frames), len(source.frames), camera, T_bc, mount_src, est, valid, warnings,
-                        list(source.notes))
+                        list(source.notes), summary)
