@@ -467,3 +467,23 @@ def test_an_import_whose_right_camera_is_a_frame_late_is_reported(tmp_path, caps
                                                 "--camera-pitch-deg", "20"])
     assert len(rep.summary_warnings) == 1 and "the median pair has only" in rep.summary_warnings[0]
     assert "warning: the median pair has only" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("fps,jitter,expect", [(10.0, 0.001, 10), (15.0, 0.001, 15), (29.0, 0.001, 29),
+                                               (30.0, 0.0, 30), (float("inf"), 0.0, 30)])
+def test_max_fps_keeps_the_rate_asked_for_on_a_jittery_stream(fps, jitter, expect):
+    """30 Hz with 1 ms of jitter: --max-fps 10 / 15 / 29 kept 8.4 / 11.7 / 16.4 frames a second."""
+    from pipeline.importers.core import FrameDesc, ImportOptions, select_frames
+    t = np.arange(300) / 30.0 + np.random.default_rng(0).uniform(-jitter, jitter, 300)
+    kept = select_frames([FrameDesc(float(x), None) for x in t], ImportOptions(max_fps=fps))
+    # 10 s of the stream (a 1/29 s slot may fall between two frames 35 ms apart: a frame or two fewer)
+    assert 10 * expect - 3 <= len(kept) <= 10 * expect
+    gaps = np.diff([f.t for f in kept])
+    assert gaps.min() > 1 / 30 - 2 * jitter - 1e-9        # never two frames of one source step
+
+
+def test_max_fps_at_just_under_the_source_rate_keeps_all_but_one_frame():
+    """Frames 0.5172 s apart with --max-fps 1.93 (slots of 0.518 s) kept every other frame (0.97 frames/s)."""
+    from pipeline.importers.core import FrameDesc, ImportOptions, select_frames
+    kept = select_frames([FrameDesc(0.5172 * k, None) for k in range(20)], ImportOptions(max_fps=1.93))
+    assert len(kept) == 19

@@ -46,8 +46,10 @@ def build_parser() -> argparse.ArgumentParser:
                  add_help=False,
                  description="Convert a ROS bag / MCAP / image folder into a recording.")
     b = ap.add_argument_group("ROS bags")
-    b.add_argument("--left-topic")
-    b.add_argument("--right-topic")
+    b.add_argument("--left-topic", help="left image topic (Image or CompressedImage; default: the one image "
+                                        "topic with 'left' in its name)")
+    b.add_argument("--right-topic", help="right image topic (default: the left topic with 'left' replaced by "
+                                         "'right', else the one with 'right' in its name)")
     b.add_argument("--left-info", help="left sensor_msgs/CameraInfo topic")
     b.add_argument("--right-info", help="right sensor_msgs/CameraInfo topic")
     b.add_argument("--odom-topic", help="nav_msgs/Odometry topic for poses (instead of /tf)")
@@ -69,20 +71,25 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--static", action="store_true",
                    help="several pairs without poses: the camera stood still (identity poses)")
     a = ap.add_argument_group("all sources")
-    a.add_argument("--max-fps", type=float)
+    a.add_argument("--max-fps", type=float, help="keep at most this many frames per second of the source's "
+                                                   "time (the first frame of each 1/max-fps slot)")
     a.add_argument("--min-distance-m", type=float, help="keep a frame only after travelling this far")
-    a.add_argument("--max-frames", type=int)
+    a.add_argument("--max-frames", type=int, help="keep at most this many frames (after the other subsampling)")
     a.add_argument("--scale", type=float, default=1.0, help="resize images (and calibration) by this factor")
     a.add_argument("--camera-height", type=float, help="camera height above the ground, metres")
     a.add_argument("--camera-pitch-deg", type=float, help="camera pitch below the horizontal, degrees")
     a.add_argument("--mount-frames", type=int, default=3, help="frames used to estimate the mounting")
     a.add_argument("--no-check", action="store_true", help="skip the per-pair valid-disparity check")
-    a.add_argument("--min-valid-fraction", type=float, default=MIN_VALID_FRACTION)
-    a.add_argument("--name")
-    a.add_argument("--goal", nargs=2, type=coordinate, metavar=("X", "Y"))   # (finite, within 1e8 m)
-    a.add_argument("--config")
-    a.add_argument("--set", action="append", default=[])
-    a.add_argument("--quiet", action="store_true")
+    a.add_argument("--min-valid-fraction", type=float, default=MIN_VALID_FRACTION,
+                   help=f"report a pair with less than this fraction of pixels with a valid disparity "
+                        f"(default {MIN_VALID_FRACTION:g})")
+    a.add_argument("--name", help="the recording's name (default: the source's file name)")
+    a.add_argument("--goal", nargs=2, type=coordinate, metavar=("X", "Y"),   # (finite, within 1e8 m)
+                   help="the recording's goal_xy, world metres")
+    a.add_argument("--config", help="parameters TOML (for the mounting estimate and the disparity check)")
+    a.add_argument("--set", action="append", default=[], metavar="section.key=value",
+                   help="override one parameter (repeatable)")
+    a.add_argument("--quiet", action="store_true", help="no progress bar (warnings are still printed)")
     return ap
 
 

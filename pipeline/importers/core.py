@@ -255,18 +255,26 @@ def pair_disparity(left, right, camera: CameraModel, params):
 
 # ----------------------------------------------------------- selection
 def select_frames(frames: list[FrameDesc], opts: ImportOptions) -> list[FrameDesc]:
-    """Subsample by frame rate, distance travelled and count (in that order)."""
+    """Subsample by frame rate, distance travelled and count (in that order).
+
+    The rate: time is cut into slots of ``1 / max_fps`` from the first frame, and a frame is kept when its
+    slot is later than the last kept frame's.  (Keeping a frame only ``1 / max_fps`` after the last one
+    lost a frame's worth of time at every step of a jittery stream: a 30 Hz stream with 1 ms of jitter
+    came out at 8.4 frames/s for ``--max-fps 10``.)
+    """
     out = []
-    last_t, last_xyz = None, None
-    min_dt = 1.0 / opts.max_fps if opts.max_fps else 0.0
+    last_slot, last_xyz = None, None
+    t0 = frames[0].t if frames else 0.0
     for f in frames:
-        if last_t is not None and min_dt and f.t - last_t < min_dt - 1e-6:
+        slot = (int(np.floor((f.t - t0) * opts.max_fps + 1e-6))
+                if opts.max_fps and np.isfinite(opts.max_fps) else None)
+        if last_slot is not None and slot is not None and slot <= last_slot:
             continue
         if opts.min_distance_m and last_xyz is not None and f.pose is not None:
             if np.linalg.norm(f.pose[:3, 3] - last_xyz) < opts.min_distance_m:
                 continue
         out.append(f)
-        last_t = f.t
+        last_slot = slot
         last_xyz = f.pose[:3, 3] if f.pose is not None else None
     if opts.max_frames is not None:
         out = out[:opts.max_frames]
