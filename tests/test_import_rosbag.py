@@ -496,3 +496,33 @@ def test_poses_of_a_camera_s_optical_frame_taken_as_the_body_are_refused(tmp_pat
     with pytest.raises(InputError, match=r"b.bag: frame 0 pose: the body's z axis points \(0.93, 0.09, -0.34\) in the "
                                          r"world, 110 deg from up \(at most 60\)"):
         import_source(bag, tmp_path / "rec", FAST + ["--body-frame", "left_optical"])
+
+
+def test_bags_without_the_images_asked_for_say_what_they_hold(tmp_path):
+    """An empty bag said "no left image topic with 'left' in its name"; a one-camera bag listed its left
+    topic as "right image topics"; a 32FC1 image was called a "corrupt image message"."""
+    bm = BagMaker(tmp_path / "tf_only.bag", "ros1")
+    bm.tf("/tf", "odom", "base_link", body_pose(T0), T0)
+    bm.close()
+    with pytest.raises(InputError, match=r"--left-topic: the bag has no Image or CompressedImage topic at all; its "
+                                         r"topics: /tf \(tf2_msgs/msg/TFMessage\)"):
+        import_source(tmp_path / "tf_only.bag", tmp_path / "r", FAST)
+    bm = BagMaker(tmp_path / "one.bag", "ros1")
+    bm.info("/stereo/left/camera_info", T0)
+    bm.image("/stereo/left/image_rect", _pair_images(0)[0], T0)
+    bm.close()
+    with pytest.raises(InputError, match=r"no right image topic with 'right' in its name; pass --right-topic; "
+                                         r"Image or CompressedImage topics: /stereo/left/image_rect \(Image\)$"):
+        import_source(tmp_path / "one.bag", tmp_path / "r", FAST)
+    bm = BagMaker(tmp_path / "f32.bag", "ros1")
+    for side in ("left", "right"):
+        bm.info(f"/stereo/{side}/camera_info", T0, right=side == "right")
+        msg = bm.T["sensor_msgs/msg/Image"](header=bm.header(T0, "left_optical"), height=H, width=W,
+                                            encoding="32FC1", is_bigendian=0, step=4 * W,
+                                            data=np.zeros(4 * W * H, np.uint8))
+        bm.write(f"/stereo/{side}/image_rect", msg, T0)
+    bm.close()
+    with pytest.raises(InputError) as e:
+        import_source(tmp_path / "f32.bag", tmp_path / "r", FAST + ["--static", "--camera-height", "0.5",
+                                                                   "--camera-pitch-deg", "20"])
+    assert "image encoding '32FC1' is not supported" in str(e.value) and "corrupt" not in str(e.value)

@@ -38,6 +38,7 @@ Pure Python (``rosbags.highlevel.AnyReader``, no ROS installation).  Steps:
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import cv2
@@ -83,7 +84,11 @@ def _reader(paths: list[Path]):
         reader = AnyReader(paths, default_typestore=get_typestore(Stores.LATEST))
         reader.open()
     except Exception as e:  # noqa: BLE001 - rosbags raises many types for a bad file
-        raise InputError(paths[0], None, f"cannot read the bag: {e}") from None
+        text = re.sub(r"\((['\"])(.*?)\1,?\)", r"\2", str(e))      # rosbags puts some causes in as a tuple
+        text = text.rstrip(". ")
+        hint = ("; rosbag reindex can rebuild a ROS 1 bag's index" if paths[0].suffix == ".bag"
+                and "index" in text.lower() else "")
+        raise InputError(paths[0], None, f"cannot read the bag: {text}{hint}") from None
     return reader
 
 
@@ -112,13 +117,14 @@ def _all_topics(topics: dict) -> str:
 
 
 def _choose(bag, topics: dict, given: str | None, types, word: str, what: str, option: str) -> str:
+    kinds = " or ".join(t.split("/")[-1] for t in types)     # the listing shows every topic of the types
     if given is not None:
         if given not in topics:
-            raise InputError(bag, option, f"topic {given!r} is not in the bag; {what} topics: "
+            raise InputError(bag, option, f"topic {given!r} is not in the bag; {kinds} topics: "
                                           f"{_listing(topics, types)}")
         if topics[given] not in types:
             raise InputError(bag, option, f"topic {given!r} is {topics[given]}, not {' or '.join(types)}; "
-                                          f"{what} topics: {_listing(topics, types)}")
+                                          f"{kinds} topics: {_listing(topics, types)}")
         return given
     words = SIDE_WORDS.get(word, (word,))
     cands = []
@@ -129,8 +135,10 @@ def _choose(bag, topics: dict, given: str | None, types, word: str, what: str, o
     if len(cands) == 1:
         return cands[0]
     if not cands:
+        if not any(ty in types for ty in topics.values()):
+            raise InputError(bag, option, f"the bag has no {kinds} topic at all; its topics: {_all_topics(topics)}")
         raise InputError(bag, option, f"no {what} topic with '{word}' in its name; pass {option}; "
-                                      f"{what} topics: {_listing(topics, types)}")
+                                      f"{kinds} topics: {_listing(topics, types)}")
     raise InputError(bag, option, f"{len(cands)} candidate {what} topics ({', '.join(cands)}); pass {option}")
 
 
@@ -153,6 +161,10 @@ _BAYER = {"bayer_rggb8": cv2.COLOR_BayerRG2RGB, "bayer_bggr8": cv2.COLOR_BayerBG
           "bayer_gbrg8": cv2.COLOR_BayerGB2RGB, "bayer_grbg8": cv2.COLOR_BayerGR2RGB}
 
 
+class UnsupportedEncoding(ValueError):
+    """An Image message of an encoding the import cannot read (e.g. 32FC1 depth): not a corrupt one."""
+
+
 def decode_image(msg, msgtype: str) -> np.ndarray:
     """uint8 (H, W) grey or (H, W, 3) RGB pixels of an Image / CompressedImage message (uint16 for 16-bit
     data: ``core.convert`` scales 16-bit pairs to 8 bits by the bits the stream actually uses).
@@ -172,7 +184,8 @@ def decode_image(msg, msgtype: str) -> np.ndarray:
         return image_channels(img)
     enc = str(msg.encoding).lower()
     if enc not in _CHANNELS:
-        raise ValueError(f"unsupported image encoding {msg.encoding!r}")
+        raise UnsupportedEncoding(f"image encoding {msg.encoding!r} is not supported (8- or 16-bit mono, RGB, "
+                                  f"BGR, Bayer or YUV 4:2:2: {', '.join(sorted(_CHANNELS))})")
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     ch = _CHANNELS[enc]
     bpp = 2 * ch if enc in ("mono16", "16uc1") else ch
@@ -687,6 +700,8 @@ def open_bag(path: str | Path, *, left_topic=None, right_topic=None, left_info=N
                     img = decode_image(rd.deserialize(raw, conn.msgtype), conn.msgtype)
                 except InputError:
                     raise
+                except UnsupportedEncoding as e:
+                    raise InputError(bag, where, str(e)) from None
                 except Exception as e:  # noqa: BLE001 - corrupt data of any kind
                     raise InputError(bag, where, f"corrupt image message: {e}") from None
                 if (img.shape[1], img.shape[0]) != rect["size"]:
