@@ -442,6 +442,23 @@ _NCH = 12
 _DEFAULTS = np.array([np.nan, np.nan, 0, 0, 0, np.nan, np.nan, 0, -1, -1, 0, 0], dtype=np.float32)
 
 
+def independent_viewpoints(T_world_cameras, params: ElevationParams) -> int:
+    """The most independent views any one cell of a drive can get: the cameras (4x4 world poses, in time
+    order) that moved at least ``independent_move_m`` or turned their optical axis by
+    ``independent_turn_deg`` since the last one counted (the per-cell rule of the fusion, step 6, applied
+    to the whole drive).  A cell's veridicity reaches at most ``min(n, agree_frames) / agree_frames``: a
+    camera that never moves (or a single frame) gives 1, i.e. 1/3 by default."""
+    move2 = float(params.independent_move_m) ** 2
+    cos_turn = float(np.cos(np.radians(params.independent_turn_deg)))
+    n, pos, axis = 0, None, None
+    for T in T_world_cameras:
+        T = np.asarray(T, dtype=np.float64)
+        p, a = T[:3, 3], T[:3, 2]
+        if pos is None or float(np.sum((p - pos) ** 2)) >= move2 or float(a @ axis) <= cos_turn:
+            n, pos, axis = n + 1, p, a
+    return n
+
+
 class ElevationMapper:
     """Recursive fusion of stereo point clouds into a growing tiled elevation map.
 

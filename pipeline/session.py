@@ -178,6 +178,7 @@ class Session:
         self.timings: dict[str, list[float]] = {}
         self.warnings: list[str] = []
         self._warn_search_range()
+        self._warn_viewpoints()
         self._reset_fusion()
 
     # ------------------------------------------------------------ basics
@@ -255,9 +256,12 @@ class Session:
             stereo_changed = params.stereo != self.params.stereo
             if stereo_changed:
                 self._check_search_range(params)      # refused: the session is left as it was
+            old = self.params
             self.params = params
             if stereo_changed:
                 self._warn_search_range()
+            if params.elevation != old.elevation or params.terrain.min_veridicity != old.terrain.min_veridicity:
+                self._warn_viewpoints()
             if not same:
                 self._reset_fusion()      # (builds the mapper from the new self.params)
 
@@ -270,6 +274,25 @@ class Session:
         rec = self.recording
         self.warnings += [f"{rec.root}: {w}" for w in
                           search_range_warnings(rec.camera, rec.T_body_camera, self.params.stereo)]
+
+    def _warn_viewpoints(self) -> None:
+        """Warn when no cell can reach ``terrain.min_veridicity``: too few independent viewpoints (a camera
+        that never moves, a single frame), so every cell is poor and nothing can be planned."""
+        from pipeline.elevation import independent_viewpoints
+        rec, ep = self.recording, self.params.elevation
+        n = independent_viewpoints([rec.frames[i].T_world_body @ rec.T_body_camera for i in self.frame_indices],
+                                   ep)
+        a = int(ep.agree_frames)
+        best = min(n, a) / a
+        need = float(self.params.terrain.min_veridicity)
+        if best < need:
+            self.warnings.append(
+                f"{rec.root}: the camera gives {n} independent viewpoint(s) in the {self.n_frames} frame(s) used "
+                f"(it moves less than elevation.independent_move_m = {ep.independent_move_m:g} m and turns less "
+                f"than {ep.independent_turn_deg:g} deg between them): a cell's veridicity reaches at most "
+                f"{n}/{a} = {best:.2f}, under terrain.min_veridicity = {need:g}, so every cell is poorly measured "
+                f"and no path can be planned on it; a terrain.min_veridicity below {best:.2f} lets the nearer, "
+                "better measured cells count (weak measurements all the same: seen from too few viewpoints)")
 
     def _reset_fusion(self):
         from pipeline.elevation import ElevationMapper, MapHistory

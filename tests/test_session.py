@@ -118,11 +118,12 @@ def test_prefetch_keeps_what_fits_and_never_evicts_an_analysis_under_the_same_pa
 
 
 def test_a_baseline_in_millimetres_is_reported_not_silently_an_empty_map(rec):
-    s = Session(rec, Params(), frame_indices=[0])
+    # (three frames of a moving camera: a single one would be warned of too, test_a_camera_that_never_moves_...)
+    s = Session(rec, Params(), frame_indices=[0, 1, 2])
     s.process(0)
     assert s.warnings == []                     # the simulated pair: depths in range
     wrong = dataclasses.replace(rec, camera=dataclasses.replace(rec.camera, baseline_m=rec.camera.baseline_m * 1000))
-    s = Session(wrong, Params(), frame_indices=[0])
+    s = Session(wrong, Params(), frame_indices=[0, 1, 2])
     s.process(0)
     assert not s.elevation(0).known.any()
     assert len(s.warnings) == 1
@@ -132,7 +133,7 @@ def test_a_baseline_in_millimetres_is_reported_not_silently_an_empty_map(rec):
     # depths below the range: the hint points the other way
     p = Params()
     p = dataclasses.replace(p, stereo=dataclasses.replace(p.stereo, min_range_m=5.5, max_range_m=6.0))
-    s = Session(rec, p, frame_indices=[0])
+    s = Session(rec, p, frame_indices=[0, 1, 2])
     s.process(0)
     assert len(s.warnings) == 1 and "lower stereo.min_range_m" in s.warnings[0]
 
@@ -255,3 +256,44 @@ def test_a_search_range_wider_than_the_images_is_refused_naming_the_recording(tm
         s.set_params(wide)
     assert s.params == narrow                  # the refused parameters were not taken
     s.process(0)
+
+
+def test_a_camera_that_never_moves_is_warned_of_every_cell_staying_poor(rec):
+    """A camera standing still (or one frame): veridicity never passes 1/3, under min_veridicity 0.5, so
+    every goal ended at an auxiliary point beside the robot, and nothing said why."""
+    still = dataclasses.replace(rec, frames=[dataclasses.replace(f, T_world_body=rec.frames[0].T_world_body)
+                                             for f in rec.frames])
+    s = Session(still, Params())
+    (w,) = s.warnings
+    assert w.startswith(f"{rec.root}: the camera gives 1 independent viewpoint(s) in the {len(rec)} frame(s) used")
+    assert "veridicity reaches at most 1/3 = 0.33, under terrain.min_veridicity = 0.5" in w
+    for k in range(len(rec)):
+        s.process(k)
+    v = s.elevation(len(rec) - 1).veridicity
+    assert np.nanmax(v) <= 1 / 3 + 1e-6                  # what the warning says
+    p = Params()
+    low = dataclasses.replace(p, terrain=dataclasses.replace(p.terrain, min_veridicity=0.3))
+    assert Session(still, low).warnings == []
+    s.set_params(low)
+    assert len(s.warnings) == 1
+    s.set_params(p)                                      # raised again: warned again
+    assert len(s.warnings) == 2
+    # one frame alone, and the moving camera's frames
+    assert len(Session(rec, Params(), frame_indices=[2]).warnings) == 1
+    assert Session(rec, Params()).warnings == []
+
+
+def test_independent_viewpoints_follow_the_fusion_s_move_and_turn_rule():
+    from pipeline.elevation import independent_viewpoints
+    from pipeline.params import ElevationParams
+    ep = ElevationParams()                               # 0.05 m or 3 deg
+    def cam(x, yaw_deg=0.0):
+        T = np.eye(4)
+        a = np.radians(yaw_deg)
+        T[:3, :3] = [[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]]   # axis z turned about y
+        T[0, 3] = x
+        return T
+    assert independent_viewpoints([], ep) == 0
+    assert independent_viewpoints([cam(0.0)] * 5, ep) == 1
+    assert independent_viewpoints([cam(0.01 * k) for k in range(11)], ep) == 3     # 0, 0.05, 0.10
+    assert independent_viewpoints([cam(0.0, 1.0 * k) for k in range(7)], ep) == 3  # 0, 3, 6 deg
