@@ -65,6 +65,11 @@ def _degrees(angle_rad) -> str:
     return f"{round(d)}" if math.isfinite(d) else f"{d}"
 
 
+
+def _count(n: int, noun: str) -> str:
+    """"1 frame", "2 frames"."""
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
+
 class Panel:
     """Builds the GUI of one :class:`app.core.App` and keeps it in sync."""
 
@@ -226,7 +231,7 @@ class Panel:
         self.progress.value = 100.0 * n / max(total, 1)
         self.progress.visible = n < total
         if n >= total:
-            self.set_status(f"all {total} frames fused")
+            self.set_status("the frame fused" if total == 1 else f"all {total} frames fused")
         else:
             self.set_status(f"fusing frames ahead: {n}/{total}")
 
@@ -244,9 +249,10 @@ class Panel:
         self.rec_path.value = str(rec.root)
         self.rec_info.content = rec.summary().replace(f"{rec.root}: ", "")
         self._img_k = None
-        self.frame.max = max(sess.n_frames, 2)
+        self.frame.max = max(sess.n_frames, 2)      # (a slider needs max > min: one frame disables it)
         self.frame.value = 1
-        self.set_status(f"opened **{rec.name}** ({sess.n_frames} frames)")
+        self.frame.disabled = sess.n_frames < 2
+        self.set_status(f"opened **{rec.name}** ({_count(sess.n_frames, 'frame')})")
 
     def sync_frame(self, k: int) -> None:
         self.frame.value = int(k) + 1
@@ -311,6 +317,8 @@ class Panel:
         exploring = run is not None
         for h in (self.frame, self.speed, self.loop):      # the timeline is the recording's
             _set(h, "disabled", exploring)
+        if not exploring and self.app.session is not None and self.app.session.n_frames < 2:
+            _set(self.frame, "disabled", True)             # one frame: nothing to scrub
         _set(self.buttons, "visible", not exploring)       # (viser cannot disable a button group)
         _set(self.ex_start, "disabled", not exploring)
         # before any run there is nothing to start over: the button starts the first run

@@ -694,3 +694,16 @@ def test_a_click_above_the_horizon_says_so_and_changes_nothing(app):
     assert app.notes and app.notes[-1][0] == "No ground there", app.notes
     settle(app)
     assert app.goal == goal and app.render_count == n0
+
+
+def test_a_one_frame_recording_disables_the_frame_slider_and_says_why_nothing_plans(tmp_path):
+    """One frame: the slider ran 1..2 (dragging it to 2 was refused), the status said "all 1 frames fused",
+    and every goal ended at an auxiliary point beside the robot without a word of why."""
+    a = quiet_app(tmp_path / "field1", n_frames=1)
+    try:
+        settle(a)
+        assert a.panel.frame.disabled and a.panel.frame.value == 1
+        assert "(1 frame)" in a.panel.status.content or a.panel.status.content == "the frame fused"
+        assert any(t == "Perception warning" and "1 independent viewpoint(s)" in b for t, b in a.notes), a.notes
+    finally:
+        a.stop()

@@ -39,7 +39,9 @@ def test_imported_folder_opens_and_a_blank_pair_is_notified(tmp_path):
         assert a.worker.wait_idle(60) and not a.worker.errors, a.worker.errors
         assert a.session is not None and a.session.n_frames == 2
         assert a.view is not None and np.isfinite(a.view.emap.height).any()
-        assert not notes                                   # the textured pair is fine
+        # the textured pair is fine; a static import gives one viewpoint, which is said at once
+        assert len(notes) == 1 and "1 independent viewpoint(s)" in notes[0][1], notes
+        notes.clear()
         a.set_frame(1)                                     # the blank pair
         assert a.worker.wait_idle(60) and not a.worker.errors, a.worker.errors
         assert a.view.k == 1

@@ -123,7 +123,8 @@ class ImportReport:
     summary_warnings: list[str] = field(default_factory=list)
 
     def describe(self) -> str:
-        lines = [f"wrote {self.out}: {self.n_frames} frames (of {self.n_source_frames} in the source), "
+        lines = [f"wrote {self.out}: {self.n_frames} frame{'s' if self.n_frames != 1 else ''} (of "
+                 f"{self.n_source_frames} stereo pair{'s' if self.n_source_frames != 1 else ''} in the source), "
                  f"{self.camera.width}x{self.camera.height} px, fx {self.camera.fx:.2f}, "
                  f"baseline {self.camera.baseline_m:.4f} m, doffs {self.camera.doffs_px:.3f} px",
                  f"T_body_camera from {self.mount_source}" + self._mount_figures()]
