@@ -526,3 +526,10 @@ def test_bags_without_the_images_asked_for_say_what_they_hold(tmp_path):
         import_source(tmp_path / "f32.bag", tmp_path / "r", FAST + ["--static", "--camera-height", "0.5",
                                                                    "--camera-pitch-deg", "20"])
     assert "image encoding '32FC1' is not supported" in str(e.value) and "corrupt" not in str(e.value)
+
+
+def test_a_world_frame_that_is_the_body_frame_is_refused_naming_it(tmp_path):
+    """--world-frame base_link said "6 of 6 frames have no pose; give poses ...", not what was wrong."""
+    bag = make_bag(tmp_path / "b.bag", "ros1", n=2)
+    with pytest.raises(InputError, match=r"--world-frame: 'base_link' is the body frame itself"):
+        import_source(bag, tmp_path / "rec", FAST + ["--world-frame", "base_link"])

@@ -650,6 +650,10 @@ def open_bag(path: str | Path, *, left_topic=None, right_topic=None, left_info=N
                     raise InputError(bag, "--world-frame", f"cannot tell the world frame (tree roots: "
                                                            f"{', '.join(tree.roots) or 'none'}); pass --world-frame;"
                                                            f" frames: {', '.join(frames)}")
+            if world == body:
+                raise InputError(bag, "--world-frame", f"{world!r} is the body frame itself: pass the fixed frame "
+                                                       f"the body moves in (e.g. odom or map); frames: "
+                                                       f"{', '.join(frames)}")
             if tree.chain(world, body) is None:
                 raise InputError(bag, "--world-frame", f"no tf chain from {world!r} to {body!r}; frames: "
                                                        f"{', '.join(frames)}")
