@@ -533,3 +533,23 @@ def test_a_world_frame_that_is_the_body_frame_is_refused_naming_it(tmp_path):
     bag = make_bag(tmp_path / "b.bag", "ros1", n=2)
     with pytest.raises(InputError, match=r"--world-frame: 'base_link' is the body frame itself"):
         import_source(bag, tmp_path / "rec", FAST + ["--world-frame", "base_link"])
+
+
+def test_a_pose_at_exactly_a_pair_s_stamp_holds_with_no_tolerance(tmp_path):
+    """--pose-tolerance-ms 0: the last pair, whose tf has exactly its stamp, was dropped (at 1.7e9 s the
+    stamp's float seconds from sec + nsec * 1e-9 and from its integer nanoseconds differ by rounding)."""
+    bm = BagMaker(tmp_path / "b.bag", "ros1")
+    bm.tf("/tf_static", "base_link", "left_optical", MOUNT, T0)
+    times = [1.7e9 + 0.5172413793103448 * k for k in range(4)]      # (stamps of a clock of today)
+    for t in times:
+        bm.tf("/tf", "odom", "base_link", body_pose(t - 1.7e9), t)
+        left, right = _pair_images(0)
+        bm.info("/stereo/left/camera_info", t)
+        bm.info("/stereo/right/camera_info", t, right=True)
+        bm.image("/stereo/left/image_rect", left, t)
+        bm.image("/stereo/right/image_rect", right, t)
+    bm.close()
+    rep = import_source(tmp_path / "b.bag", tmp_path / "rec", FAST + ["--pose-tolerance-ms", "0"])
+    assert rep.n_frames == 4
+    assert rep.mount_source == "/tf (base_link -> left_optical)"
+    assert not any(n.startswith("T_body_camera from") for n in rep.notes)    # said once, in the report's line

@@ -71,7 +71,7 @@ class Source:
         uint8 (H, W) or (H, W, 3) RGB arrays of the given frames, in order.
     pose_kind : "body", "camera" or "world_camera" (see :class:`FrameDesc`)
     T_body_camera : ndarray (4, 4) or None
-        The mount when the source knows it (e.g. from tf).
+        The mount when the source knows it (e.g. from tf); ``mount_from`` says from where.
     notes : list of str
         Printed after the import.
     extra : dict
@@ -85,6 +85,8 @@ class Source:
     pose_kind: str = "body"
     T_body_camera: np.ndarray | None = None
     notes: list[str] = field(default_factory=list)
+    #: where ``T_body_camera`` came from, for the report
+    mount_from: str = "the source (tf)"
     extra: dict = field(default_factory=dict)
 
 
@@ -300,14 +302,15 @@ def _scale_camera(cam: CameraModel, sx: float, sy: float, w: int, h: int) -> Cam
 
 # ----------------------------------------------------------- mounting
 def decide_mount(pairs: list[tuple[np.ndarray, np.ndarray]], camera: CameraModel, params, opts: ImportOptions,
-                 source_T: np.ndarray | None) -> tuple[np.ndarray, str, MountEstimate | None]:
+                 source_T: np.ndarray | None, source_name: str = "the source (tf)"
+                 ) -> tuple[np.ndarray, str, MountEstimate | None]:
     """``T_body_camera``, where it came from, and the ground-plane estimate (or None)."""
     h, p = opts.camera_height_m, opts.camera_pitch_deg
     if h is not None and p is not None:
         return mount_matrix(h, p), f"--camera-height {h} --camera-pitch-deg {p}", None
     stereo = _stereo()
     if source_T is not None and h is None and p is None:
-        return np.asarray(source_T, dtype=np.float64), "the source (tf)", None
+        return np.asarray(source_T, dtype=np.float64), source_name, None
 
     hint = ("pass --camera-height METRES and --camera-pitch-deg DEGREES (the camera's mounting) to "
             "import without estimating it")
@@ -434,7 +437,7 @@ def convert(source: Source, out: str | Path, opts: ImportOptions, params=None,
     need_mount = not (opts.camera_height_m is not None and opts.camera_pitch_deg is not None) and not (
         source.T_body_camera is not None and opts.camera_height_m is None and opts.camera_pitch_deg is None)
     head = list(itertools.islice(it, max(1, opts.mount_frames))) if need_mount else []
-    T_bc, mount_src, est = decide_mount(head, camera, params, opts, source.T_body_camera)
+    T_bc, mount_src, est = decide_mount(head, camera, params, opts, source.T_body_camera, source.mount_from)
     if est is not None:
         log(f"estimated mounting: {est.describe()}")
     elif source.T_body_camera is not None and opts.check and _stereo() is not None:

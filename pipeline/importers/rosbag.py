@@ -266,6 +266,9 @@ class PoseSeries:
 
     def at(self, t, tolerance_s: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
         t = np.asarray(t, dtype=np.float64).ravel()
+        # + 1 us: a stamp in integer nanoseconds and the same stamp as sec + nsec * 1e-9 differ by rounding
+        # (with --pose-tolerance-ms 0 the last pair, whose tf has exactly its stamp, was dropped)
+        tolerance_s = float(tolerance_s) + 1e-6
         n = len(self.t)
         if self.static or n == 1:
             i0 = np.full(len(t), n - 1)
@@ -557,7 +560,7 @@ def open_bag(path: str | Path, *, left_topic=None, right_topic=None, left_info=N
         # poses
         pose_topics = [t for t, ty in topics.items() if ty in POSE_TYPES]
         tf_topics = [t for t, ty in topics.items() if ty in TF_TYPES]
-        poses, ok, T_bc = None, np.ones(len(il), bool), None
+        poses, ok, T_bc, mount_from = None, np.ones(len(il), bool), None, "the source (tf)"
         tree, body_name = None, body_frame.lstrip("/") if body_frame else None
         if tf_topics:
             tree = TfTree()
@@ -670,7 +673,7 @@ def open_bag(path: str | Path, *, left_topic=None, right_topic=None, left_info=N
                 T_rect = np.eye(4)
                 T_rect[:3, :3] = rect["R_left"].T  # p_raw = R^T p_rect
                 T_bc = Tb[0] @ T_rect
-                notes.append(f"T_body_camera from /tf: {body_name} -> {frame_id}")
+                mount_from = f"/tf ({body_name} -> {frame_id})"
         if poses is not None and not ok.all():
             if not ok.any():
                 raise InputError(bag, "poses", f"no pose within {pose_tolerance_s * 1e3:g} ms of any image pair "
@@ -734,5 +737,5 @@ def open_bag(path: str | Path, *, left_topic=None, right_topic=None, left_info=N
         for f in frames_out:
             f.pose = f.pose @ T_rect
     return Source(description=str(bag), camera=camera, frames=frames_out, load=load,
-                  pose_kind="world_camera" if camera_poses else "body",
+                  pose_kind="world_camera" if camera_poses else "body", mount_from=mount_from,
                   T_body_camera=T_bc, notes=notes, extra=extra)
