@@ -62,7 +62,9 @@ a map:
    step pair's occluded band with the other filters off, the visibility check none), and
    such mismatches reached the map: with it the closed-loop rover of
    ``scripts/bench_explore.py`` collided 10 times on the field world of seed 2 (0 with the
-   StereoBM view), so it is not the default although it costs ~1 ms instead of ~13 ms.
+   StereoBM view); with the code of 2026-12-24 that is gone, but of the 120 runs of the six
+   seed sets one (kerb seed 51 at 320x240) grazed a ramp's side for one control step (the
+   StereoBM view: none), so it is not the default although it costs ~1 ms instead of ~13 ms.
    (SGBM's built-in ``disp12MaxDiff`` has no effect in OpenCV 5.1 -- measured -- so it
    cannot be used; StereoBM's works, and ``algorithm="bm"`` with ``lr_matcher="bm"`` uses it
    for free.)  With ``lr_scale = 2`` (``"bm"`` only) the StereoBM right view is matched on
