@@ -554,9 +554,11 @@ def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, 
     out_dir : path
         Created if missing; an existing recording there is replaced, but only once the new one is
         whole: everything is first written into a hidden folder inside ``out_dir`` and moved into
-        place at the end (``recording.json`` last).  If ``frames`` raises (an import that meets a bad
-        pair at frame k) or a write fails, the hidden folder is removed and what ``out_dir`` held is
-        left as it was; a folder made for the new recording is removed again.
+        place at the end (:func:`_commit`).  If ``frames`` raises (an import that meets a bad pair at
+        frame k) or a write fails, the hidden folder is removed and what ``out_dir`` held is left as it
+        was; a folder made for the new recording is removed again.  Should a move into place itself
+        fail, the folder is left without a ``recording.json`` (refused by every reader), never with old
+        poses over new images.
     frames : iterable of (t, left, right, T_world_body)
         ``left``/``right`` uint8 (H, W) grey or (H, W, 3) RGB arrays.
     ground_truth : dict, optional
@@ -597,18 +599,44 @@ def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, 
                     break
                 p = p.parent
         raise
-    # commit: the images, the truth, then recording.json (a reader sees the old recording or the new one)
-    with writing(out, "move the new recording into place", (stage, out)):
-        for side in ("left", "right"):
-            (out / side).mkdir(exist_ok=True)
-            for f in (stage / side).iterdir():
-                os.replace(f, out / side / f.name)
-        if (stage / "ground_truth.npz").exists():
-            os.replace(stage / "ground_truth.npz", out / "ground_truth.npz")
-        os.replace(stage / "recording.json", out / "recording.json")
-    shutil.rmtree(stage, ignore_errors=True)
+    try:
+        _commit(stage, out)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
     _remove_stale(out, n_frames, keep_truth=ground_truth is not None)
     return out
+
+
+def _commit(stage: Path, out: Path) -> None:
+    """Move the recording written into ``stage`` into ``out``, replacing the one there.
+
+    What could be in the way (a folder where a new file goes) is checked before anything moves, so such a
+    failure leaves the old recording whole.  Then the old ``recording.json`` goes first: a move that
+    fails after it (a full disk, Ctrl-C) leaves a folder without a recording.json, which every reader
+    refuses, never old poses over new images.  The new ``recording.json`` comes last.
+    """
+    moves = [(f, out / side / f.name) for side in ("left", "right") for f in sorted((stage / side).iterdir())]
+    if (stage / "ground_truth.npz").exists():
+        moves.append((stage / "ground_truth.npz", out / "ground_truth.npz"))
+    for _, dst in moves:
+        if dst.is_dir() or (dst.parent.exists() and not dst.parent.is_dir()):
+            bad = dst if dst.is_dir() else dst.parent
+            raise InputError(bad, None, "cannot write: a " + ("folder" if bad.is_dir() else "file") +
+                             " of that name is in the way (the recording there is left as it was)")
+    with writing(out, "move the new recording into place", (stage, out)):
+        (out / "recording.json").unlink(missing_ok=True)
+        try:
+            for side in ("left", "right"):
+                (out / side).mkdir(exist_ok=True)
+            for src, dst in moves:
+                os.replace(src, dst)
+            os.replace(stage / "recording.json", out / "recording.json")
+        except BaseException as e:
+            if isinstance(e, OSError):      # named as the recording's file, and what is left said
+                raise InputError(out / "recording.json", None,
+                                 f"moving the new recording into place failed ({e.strerror or e}): the folder "
+                                 "holds no recording now; write it again") from None
+            raise
 
 
 def _write_staged(stage: Path, out: Path, camera: CameraModel, T_body_camera, frames: Iterable, name: str,

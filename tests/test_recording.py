@@ -446,3 +446,45 @@ def test_a_write_error_names_the_recording_s_file_not_the_staging_folder(tmp_pat
                         T_body_camera=np.eye(4), frames=[(0.0, img, img, np.eye(4))])
     assert str(e.value) == f"{tmp_path / 'rec' / 'left' / '000000.png'}: cannot write: No space left on device"
     assert not (tmp_path / "rec").exists()
+
+
+def test_a_write_whose_move_into_place_fails_leaves_no_mixed_recording(tmp_path, monkeypatch):
+    """The moves into place overwrote the old images while the old recording.json stayed: a failure among
+    them left old poses over new images (and the hidden folder)."""
+    import os
+
+    from pipeline.recording import CameraModel, write_recording
+    cam = CameraModel(64, 48, 50.0, 50.0, 31.5, 23.5, 0.1)
+    out = tmp_path / "rec"
+
+    def frames(v):
+        return [(float(k), np.full((48, 64), v, np.uint8), np.full((48, 64), v, np.uint8), np.eye(4))
+                for k in range(3)]
+
+    write_recording(out, camera=cam, T_body_camera=np.eye(4), frames=frames(10))
+    # something in the way inside right/: found before anything moves, the old recording stays whole
+    (out / "right" / "000001.png").unlink()
+    (out / "right" / "000001.png").mkdir()
+    before = _tree(out)
+    with pytest.raises(InputError, match=r"rec/right/000001.png: cannot write: a folder of that name is in the way"):
+        write_recording(out, camera=cam, T_body_camera=np.eye(4), frames=frames(200))
+    assert _tree(out) == before and not list(out.glob(".writing-*"))
+    (out / "right" / "000001.png").rmdir()
+    write_recording(out, camera=cam, T_body_camera=np.eye(4), frames=frames(10))
+    # a move that fails half way (a full disk): no recording.json, so no reader takes the mix for a recording
+    real, calls = os.replace, []
+
+    def failing(src, dst):
+        calls.append(dst)
+        if len(calls) == 3:
+            raise OSError(28, "No space left on device")
+        return real(src, dst)
+
+    monkeypatch.setattr(os, "replace", failing)
+    with pytest.raises(InputError, match=r"rec/recording.json: moving the new recording into place failed \(No space "
+                                         r"left on device\): the folder holds no recording now"):
+        write_recording(out, camera=cam, T_body_camera=np.eye(4), frames=frames(200))
+    monkeypatch.setattr(os, "replace", real)
+    assert not list(out.glob(".writing-*"))
+    with pytest.raises(InputError, match="recording.json: not found"):
+        open_recording(out)
