@@ -362,6 +362,7 @@ def fuse_cells(pool, flat, z, R, frame_index, cam_idx, cam_pos, cam_dir, odomete
         distinct = 1.0 if lf != fi else 0.0
         li = int(lc) if lc >= 0 else cam_idx
         q = cam_pos[li]
+        # (elevation.independent_viewpoints applies this move/turn test to a whole drive: keep them alike)
         moved = (q[0] - cp[0]) ** 2 + (q[1] - cp[1]) ** 2 + (q[2] - cp[2]) ** 2 >= move2
         e = cam_dir[li]
         turned = e[0] * cd[0] + e[1] * cd[1] + e[2] * cd[2] <= cos_turn

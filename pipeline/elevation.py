@@ -447,7 +447,8 @@ def independent_viewpoints(T_world_cameras, params: ElevationParams) -> int:
     order) that moved at least ``independent_move_m`` or turned their optical axis by
     ``independent_turn_deg`` since the last one counted (the per-cell rule of the fusion, step 6, applied
     to the whole drive).  A cell's veridicity reaches at most ``min(n, agree_frames) / agree_frames``: a
-    camera that never moves (or a single frame) gives 1, i.e. 1/3 by default."""
+    camera that never moves (or a single frame) gives 1, i.e. 1/3 by default.  (The same move/turn test
+    as ``_fusion_kernels.fuse_cells``'s ``moved`` / ``turned``: change one, change both.)"""
     move2 = float(params.independent_move_m) ** 2
     cos_turn = float(np.cos(np.radians(params.independent_turn_deg)))
     n, pos, axis = 0, None, None

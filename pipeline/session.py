@@ -283,14 +283,14 @@ class Session:
         n = independent_viewpoints([rec.frames[i].T_world_body @ rec.T_body_camera for i in self.frame_indices],
                                    ep)
         a = int(ep.agree_frames)
-        best = min(n, a) / a
+        best = min(n, a) / a        # (a bound never reached: the variance term is below 1)
         need = float(self.params.terrain.min_veridicity)
-        if best < need:
+        if best <= need:
             self.warnings.append(
                 f"{rec.root}: the camera gives {n} independent viewpoint(s) in the {self.n_frames} frame(s) used "
                 f"(it moves less than elevation.independent_move_m = {ep.independent_move_m:g} m and turns less "
                 f"than {ep.independent_turn_deg:g} deg between them): a cell's veridicity reaches at most "
-                f"{n}/{a} = {best:.2f}, under terrain.min_veridicity = {need:g}, so every cell is poorly measured "
+                f"{n}/{a} = {best:.2f}, not above terrain.min_veridicity = {need:g}, so every cell is poorly measured "
                 f"and no path can be planned on it; a terrain.min_veridicity below {best:.2f} lets the nearer, "
                 "better measured cells count (weak measurements all the same: seen from too few viewpoints)")
 

@@ -482,8 +482,28 @@ def test_max_fps_keeps_the_rate_asked_for_on_a_jittery_stream(fps, jitter, expec
     assert gaps.min() > 1 / 30 - 2 * jitter - 1e-9        # never two frames of one source step
 
 
-def test_max_fps_at_just_under_the_source_rate_keeps_all_but_one_frame():
-    """Frames 0.5172 s apart with --max-fps 1.93 (slots of 0.518 s) kept every other frame (0.97 frames/s)."""
+def test_max_fps_at_just_under_the_source_rate_keeps_all_but_a_frame_in_hundreds():
+    """Frames 0.5172 s apart with --max-fps 1.93 (turns 0.518 s apart) kept every other frame (0.97 frames/s);
+    now one in about 320 goes (1.933 / 1.93 frames/s), as the cap asks."""
     from pipeline.importers.core import FrameDesc, ImportOptions, select_frames
-    kept = select_frames([FrameDesc(0.5172 * k, None) for k in range(20)], ImportOptions(max_fps=1.93))
-    assert len(kept) == 19
+    kept = select_frames([FrameDesc(0.5172 * k, None) for k in range(1000)], ImportOptions(max_fps=1.93))
+    assert 1000 - 4 <= len(kept) <= 1000 - 2
+    assert len(kept) / (kept[-1].t - kept[0].t) <= 1.93 * 1.001
+
+
+@pytest.mark.parametrize("fps,expect", [(30.0, 300), (10.0, 100), (15.0, 150)])
+def test_max_fps_on_epoch_stamps_in_whole_nanoseconds(fps, expect):
+    """Stamps at 1.7e9 s (a clock of today) in whole nanoseconds, 30 Hz: --max-fps 30 kept 280 of 300."""
+    from pipeline.importers.core import FrameDesc, ImportOptions, select_frames
+    ns = 1_700_000_000_000_000_000 + np.round(np.arange(300) * 1e9 / 30).astype(np.int64)
+    kept = select_frames([FrameDesc(float(x) * 1e-9, None) for x in ns], ImportOptions(max_fps=fps))
+    assert len(kept) == expect
+
+
+def test_max_fps_at_the_source_rate_keeps_a_jittery_stream_whole_and_a_gap_starts_a_new_turn():
+    from pipeline.importers.core import FrameDesc, ImportOptions, select_frames
+    t = np.arange(300) / 30.0 + np.random.default_rng(1).uniform(-0.001, 0.001, 300)
+    assert len(select_frames([FrameDesc(float(x), None) for x in t], ImportOptions(max_fps=30))) == 300
+    t = np.concatenate([np.arange(30) / 30.0, 10 + np.arange(30) / 30.0])       # 1 s, a 9 s gap, 1 s
+    kept = select_frames([FrameDesc(float(x), None) for x in t], ImportOptions(max_fps=10))
+    assert len(kept) == 20 and min(np.diff([f.t for f in kept])) > 0.09    # no burst after the gap

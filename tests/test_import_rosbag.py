@@ -432,32 +432,52 @@ def _odom_bag(path, n=4, child="base_link", pose=None, static_mount=False, bad_q
     return path
 
 
-def test_a_pose_that_is_no_rotation_is_refused_naming_its_message(tmp_path):
+def test_poses_that_are_no_rotation_are_skipped_with_a_note_and_refused_when_nothing_is_left(tmp_path):
     """A zero quaternion (ROS's default-constructed orientation) in the odometry was normalised into NaN
-    poses, written with exit status 0; validate refused the recording only afterwards."""
+    poses, written with exit status 0; validate refused the recording only afterwards.  Refusing the whole
+    bag for one such message (or a transform no chain uses) would lose good data: it is skipped."""
+    mount = ["--camera-height", "0.5", "--camera-pitch-deg", "20"]
     bag = _odom_bag(tmp_path / "o.bag", bad_quat_at=3)
-    with pytest.raises(InputError, match=r"o.bag: /odom message 3: orientation \(x, y, z, w\) = \(0, 0, 0, 0\) is "
-                                         r"not a rotation"):
-        import_source(bag, tmp_path / "rec", FAST + ["--camera-height", "0.5", "--camera-pitch-deg", "20"])
-    assert not (tmp_path / "rec").exists()
-    # the same in /tf
-    bm = BagMaker(tmp_path / "t.bag", "ros1")
-    bm.tf("/tf_static", "base_link", "left_optical", MOUNT, T0)
-    bm.tf("/tf", "odom", "base_link", body_pose(T0 - 0.05), T0 - 0.05)
-    v = bm.T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
-    r = bm.T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=0.0)
-    tr = bm.T["geometry_msgs/msg/TransformStamped"](header=bm.header(T0, "odom"), child_frame_id="base_link",
-                                                    transform=bm.T["geometry_msgs/msg/Transform"](translation=v,
-                                                                                                  rotation=r))
-    bm.write("/tf", bm.T["tf2_msgs/msg/TFMessage"](transforms=[tr]), T0)
+    rep = import_source(bag, tmp_path / "r1", FAST + mount)
+    assert any(n.startswith("skipped 1 of the 12 /odom messages, no rotation; the first: /odom message 3: "
+                            "orientation (x, y, z, w) = (0, 0, 0, 0) is not a rotation") for n in rep.notes), rep.notes
+    for k, fr in enumerate(open_recording(tmp_path / "r1").frames):      # its neighbours interpolate it
+        np.testing.assert_allclose(fr.T_world_body, body_pose(T0 + 0.1 * k), atol=1e-6)
+    bm = BagMaker(tmp_path / "all.bag", "ros1")              # every odometry message bad: refused
+    for j in range(3):
+        bm.odom("/odom", body_pose(T0 + 0.1 * j), T0 + 0.1 * j, quat=np.zeros(4))
     left, right = _pair_images(0)
     bm.info("/stereo/left/camera_info", T0)
     bm.info("/stereo/right/camera_info", T0, right=True)
     bm.image("/stereo/left/image_rect", left, T0)
     bm.image("/stereo/right/image_rect", right, T0)
     bm.close()
-    with pytest.raises(InputError, match=r"/tf message 1: transform odom -> base_link: orientation .* not a rotation"):
-        import_source(tmp_path / "t.bag", tmp_path / "rec", FAST)
+    with pytest.raises(InputError, match=r"--odom-topic: /odom has no usable pose: all 3 are no rotation; the first: "
+                                         r"/odom message 0: orientation"):
+        import_source(tmp_path / "all.bag", tmp_path / "r2", FAST + mount)
+    assert not (tmp_path / "r2").exists()
+    # a transform of /tf_static that no chain uses (a laser's): skipped, the import goes on
+    bm = BagMaker(tmp_path / "t2.bag", "ros1")
+    bm.tf("/tf_static", "base_link", "left_optical", MOUNT, T0)
+    v = bm.T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
+    r = bm.T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=0.0)
+    tr = bm.T["geometry_msgs/msg/TransformStamped"](header=bm.header(T0, "base_link"), child_frame_id="laser",
+                                                    transform=bm.T["geometry_msgs/msg/Transform"](translation=v,
+                                                                                                  rotation=r))
+    bm.write("/tf_static", bm.T["tf2_msgs/msg/TFMessage"](transforms=[tr]), T0)
+    for k in range(2):
+        t = T0 + 0.1 * k
+        bm.tf("/tf", "odom", "base_link", body_pose(t), t)
+        left, right = _pair_images(k)
+        bm.info("/stereo/left/camera_info", t)
+        bm.info("/stereo/right/camera_info", t, right=True)
+        bm.image("/stereo/left/image_rect", left, t)
+        bm.image("/stereo/right/image_rect", right, t)
+    bm.close()
+    rep = import_source(tmp_path / "t2.bag", tmp_path / "r3", FAST)
+    assert rep.n_frames == 2
+    assert any("skipped 1 tf transform(s) that are no rotation; the first: /tf_static message 1: transform "
+               "base_link -> laser" in n for n in rep.notes), rep.notes
 
 
 def test_visual_odometry_of_the_camera_frame_gives_the_body_s_poses(tmp_path):
@@ -553,3 +573,9 @@ def test_a_pose_at_exactly_a_pair_s_stamp_holds_with_no_tolerance(tmp_path):
     assert rep.n_frames == 4
     assert rep.mount_source == "/tf (base_link -> left_optical)"
     assert not any(n.startswith("T_body_camera from") for n in rep.notes)    # said once, in the report's line
+
+
+def test_a_baseline_in_millimetres_is_refused_naming_the_camera_info_field(tmp_path):
+    bag = make_bag(tmp_path / "mm.bag", "ros1", n=2, P_tx=-FX * 100.0)       # 100 (mm) for 0.1 m
+    with pytest.raises(InputError, match=r"right CameraInfo.P\[0,3\]: gives a baseline of 100 m, more than 10 m"):
+        import_source(bag, tmp_path / "rec", FAST)

@@ -266,7 +266,7 @@ def test_a_camera_that_never_moves_is_warned_of_every_cell_staying_poor(rec):
     s = Session(still, Params())
     (w,) = s.warnings
     assert w.startswith(f"{rec.root}: the camera gives 1 independent viewpoint(s) in the {len(rec)} frame(s) used")
-    assert "veridicity reaches at most 1/3 = 0.33, under terrain.min_veridicity = 0.5" in w
+    assert "veridicity reaches at most 1/3 = 0.33, not above terrain.min_veridicity = 0.5" in w
     for k in range(len(rec)):
         s.process(k)
     v = s.elevation(len(rec) - 1).veridicity
@@ -280,6 +280,10 @@ def test_a_camera_that_never_moves_is_warned_of_every_cell_staying_poor(rec):
     assert len(s.warnings) == 2
     # one frame alone, and the moving camera's frames
     assert len(Session(rec, Params(), frame_indices=[2]).warnings) == 1
+    # a bound equal to the threshold is warned of too: the variance term keeps every cell below it
+    two = dataclasses.replace(p, elevation=dataclasses.replace(p.elevation, agree_frames=2))
+    (w,) = Session(rec, two, frame_indices=[2]).warnings
+    assert "at most 1/2 = 0.50, not above terrain.min_veridicity = 0.5" in w
     assert Session(rec, Params()).warnings == []
 
 

@@ -260,24 +260,30 @@ def pair_disparity(left, right, camera: CameraModel, params):
 def select_frames(frames: list[FrameDesc], opts: ImportOptions) -> list[FrameDesc]:
     """Subsample by frame rate, distance travelled and count (in that order).
 
-    The rate: time is cut into slots of ``1 / max_fps`` from the first frame, and a frame is kept when its
-    slot is later than the last kept frame's.  (Keeping a frame only ``1 / max_fps`` after the last one
-    lost a frame's worth of time at every step of a jittery stream: a 30 Hz stream with 1 ms of jitter
-    came out at 8.4 frames/s for ``--max-fps 10``.)
+    The rate: kept frames take turns ``1 / max_fps`` apart, and a frame up to half the source's median
+    interval before its turn takes it.  (Keeping a frame only ``1 / max_fps`` after the last one lost a
+    step at every frame of a jittery stream: a 30 Hz stream with 1 ms of jitter came out at 8.4 frames/s
+    for ``--max-fps 10``; slots of ``1 / max_fps`` lost frames to jitter and to the float seconds of
+    epoch stamps when ``max_fps`` is the source's rate.)
     """
     out = []
-    last_slot, last_xyz = None, None
-    t0 = frames[0].t if frames else 0.0
+    due, last_xyz = None, None
+    rate = bool(opts.max_fps) and bool(np.isfinite(opts.max_fps))
+    if rate:
+        step = 1.0 / float(opts.max_fps)
+        # a frame up to half a source interval early still takes its turn (jitter, float seconds of epoch
+        # stamps): keeping one only 1 / max_fps after the last lost a step at every frame of a jittery stream
+        dt = np.diff([f.t for f in frames])
+        slack = 0.5 * float(np.median(dt)) if dt.size else 0.0
     for f in frames:
-        slot = (int(np.floor((f.t - t0) * opts.max_fps + 1e-6))
-                if opts.max_fps and np.isfinite(opts.max_fps) else None)
-        if last_slot is not None and slot is not None and slot <= last_slot:
+        if rate and due is not None and f.t < due - slack:
             continue
         if opts.min_distance_m and last_xyz is not None and f.pose is not None:
             if np.linalg.norm(f.pose[:3, 3] - last_xyz) < opts.min_distance_m:
                 continue
         out.append(f)
-        last_slot = slot
+        if rate:     # turns 1 / max_fps apart (no drift); after a gap in the stream, from this frame on
+            due = f.t + step if due is None or f.t - due > step - slack else due + step
         last_xyz = f.pose[:3, 3] if f.pose is not None else None
     if opts.max_frames is not None:
         out = out[:opts.max_frames]
@@ -371,6 +377,9 @@ def check_body_up(poses, source) -> None:
     not z up, and would map the ground as walls."""
     if not poses:
         return
+    for k, P in enumerate(poses):
+        if not np.isfinite(np.asarray(P, dtype=np.float64)).all():
+            raise InputError(source, f"frame {k} pose", "not finite")
     cz = np.array([np.asarray(P, dtype=np.float64)[2, 2] for P in poses])
     k = int(np.argmin(cz))
     if cz[k] < np.cos(np.radians(MAX_BODY_TILT_DEG)):
@@ -379,7 +388,8 @@ def check_body_up(poses, source) -> None:
                          f"in the world, {np.degrees(np.arccos(np.clip(cz[k], -1, 1))):.0f} deg from up (at most "
                          f"{MAX_BODY_TILT_DEG:g}): the poses are not of the rover's body (x forward, z up; a camera's "
                          "optical frame has z forward) or the world is not z up; check --body-frame, --odom-topic "
-                         "or the poses file")
+                         "or the poses file (a PoseStamped, with no child frame, is taken for the body's pose; "
+                         "poses in a camera's convention with a world that is not z up cannot be imported)")
 
 
 def convert(source: Source, out: str | Path, opts: ImportOptions, params=None,

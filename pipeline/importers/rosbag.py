@@ -301,21 +301,25 @@ class TfTree:
         self._samples: dict[tuple[str, str], list] = {}
         self._static: set[tuple[str, str]] = set()
         self.edges: dict[tuple[str, str], PoseSeries] = {}
+        self.skipped: list[str] = []             # transforms that were no pose (where, what)
 
     @staticmethod
     def _name(f: str) -> str:
         return f.lstrip("/")
 
-    def add(self, msg, static: bool) -> None:
-        """Takes the transforms of one tf message; ``ValueError`` naming the transform that is no pose."""
+    def add(self, msg, static: bool, where: str = "") -> None:
+        """Takes the transforms of one tf message (``where`` names it); one that is no pose is skipped and
+        listed in ``skipped``."""
         for tr in msg.transforms:
             p, c = self._name(tr.header.frame_id), self._name(tr.child_frame_id)
             s = tr.header.stamp
-            t = int(s.sec) + int(getattr(s, "nanosec", getattr(s, "nsec", 0))) * 1e-9
+            # (through integer nanoseconds, as the images' stamps: _stamp_ns)
+            t = (int(s.sec) * 1_000_000_000 + int(getattr(s, "nanosec", getattr(s, "nsec", 0)))) * 1e-9
             v, q = tr.transform.translation, tr.transform.rotation
             bad = pose_problem((v.x, v.y, v.z), (q.x, q.y, q.z, q.w))
             if bad:
-                raise ValueError(f"transform {p} -> {c}: {bad}")
+                self.skipped.append(f"{where}: transform {p} -> {c}: {bad}")
+                continue
             self._samples.setdefault((p, c), []).append((t, v.x, v.y, v.z, q.x, q.y, q.z, q.w))
             if static:
                 self._static.add((p, c))
@@ -376,6 +380,18 @@ class TfTree:
         return T, ok
 
 
+def _rect_transform(R_left) -> np.ndarray:
+    """``T_raw_rect``: the rectified left camera in the raw one's frame (``p_raw = R^T p_rect``)."""
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(R_left, dtype=np.float64).T
+    return T
+
+
+def _body_in(tree: "TfTree | None") -> str | None:
+    """The body frame of a tf tree by its usual names (:data:`BODY_NAMES`), or None."""
+    return None if tree is None else next((f for f in BODY_NAMES if f in tree.frames), None)
+
+
 def _pose_msg_to_T(msg) -> tuple[np.ndarray, np.ndarray]:
     pose = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose
     p, q = pose.position, pose.orientation
@@ -419,6 +435,11 @@ def camera_from_infos(bag, info_l, info_r, *, left_topic: str, rectified: str) -
         raise InputError(bag, "right CameraInfo.P[0,3]", f"gives a baseline of {baseline:.4f} m; the right "
                                                          "camera's P must hold -fx * baseline (stereo calibration "
                                                          "missing?)")
+    from pipeline.recording import MAX_BASELINE_M
+    if baseline > MAX_BASELINE_M:
+        raise InputError(bag, "right CameraInfo.P[0,3]", f"gives a baseline of {baseline:g} m, more than "
+                                                         f"{MAX_BASELINE_M:g} m: P[0,3] = -fx * baseline in "
+                                                         "millimetres? ROS wants metres")
     if rectified == "yes":
         raw = False
     elif rectified == "no":
@@ -568,11 +589,12 @@ def open_bag(path: str | Path, *, left_topic=None, right_topic=None, left_info=N
             for conn, ts, raw in reader.messages(connections=[c for c in reader.connections
                                                               if c.topic in tf_topics]):
                 k = count[conn.topic] = count.get(conn.topic, -1) + 1
-                try:
-                    tree.add(reader.deserialize(raw, conn.msgtype), static="static" in conn.topic)
-                except ValueError as e:
-                    raise InputError(bag, f"{conn.topic} message {k}", str(e)) from None
+                tree.add(reader.deserialize(raw, conn.msgtype), static="static" in conn.topic,
+                         where=f"{conn.topic} message {k}")
             tree.finish()
+            if tree.skipped:      # (a frame the chain needs and lacks is refused below, by name)
+                notes.append(f"skipped {len(tree.skipped)} tf transform(s) that are no rotation; the first: "
+                             f"{tree.skipped[0]}")
         if odom_topic is not None:
             _choose(bag, topics, odom_topic, POSE_TYPES, "", "odometry/pose", "--odom-topic")
         elif (world_frame or body_frame) and tree is None:
@@ -585,29 +607,33 @@ def open_bag(path: str | Path, *, left_topic=None, right_topic=None, left_info=N
                                                   "no moving /tf; pass --odom-topic")
         camera_poses = False
         if odom_topic is not None:
-            rows, odom_child = [], None
+            rows, odom_child, skipped, n_msgs = [], None, [], 0
             for conn, ts, raw in reader.messages(connections=[c for c in reader.connections
                                                               if c.topic == odom_topic]):
                 m = reader.deserialize(raw, conn.msgtype)
-                if not rows:
+                if odom_child is None:
                     odom_child = str(getattr(m, "child_frame_id", "") or "").lstrip("/") or None
                 p, q = _pose_msg_to_T(m)
                 bad = pose_problem(p, q)
-                if bad:
-                    raise InputError(bag, f"{odom_topic} message {len(rows)}", bad)
+                n_msgs += 1
+                if bad:      # e.g. a default orientation before the odometry has started: skipped
+                    skipped.append(f"{odom_topic} message {n_msgs - 1}: {bad}")
+                    continue
                 rows.append((_stamp_ns(m, ts) * 1e-9, *p, *q))
             if not rows:
-                raise InputError(bag, "--odom-topic", f"{odom_topic} has no messages")
+                raise InputError(bag, "--odom-topic", f"{odom_topic} has no messages" if not skipped else
+                                 f"{odom_topic} has no usable pose: all {n_msgs} are no rotation; the first: "
+                                 f"{skipped[0]}")
+            if skipped:
+                notes.append(f"skipped {len(skipped)} of the {n_msgs} {odom_topic} messages, no rotation; the "
+                             f"first: {skipped[0]}")
             a = np.array(rows)
             poses, ok = PoseSeries(a[:, 0], a[:, 1:4], a[:, 4:8]).at(t_pairs, pose_tolerance_s)
             notes.append(f"poses from {odom_topic}")
             # the odometry's child frame is the body, unless it is the camera's own (visual odometry): then
             # the body is the tree's body frame, if any, and the poses are moved to it
             if body_name is None:
-                if odom_child and odom_child != frame_id:
-                    body_name = odom_child
-                elif tree is not None:
-                    body_name = next((f for f in BODY_NAMES if f in tree.frames), None)
+                body_name = odom_child if odom_child and odom_child != frame_id else _body_in(tree)
             if odom_child and body_name and odom_child != body_name:
                 if tree is not None and {odom_child, body_name} <= set(tree.frames) and \
                         tree.chain(odom_child, body_name) is not None:
@@ -618,13 +644,13 @@ def open_bag(path: str | Path, *, left_topic=None, right_topic=None, left_info=N
                 elif odom_child == frame_id:
                     camera_poses = True
                 else:
+                    link = "the bag has no /tf to link them" if tree is None else "/tf has no chain between them"
                     raise InputError(bag, "--body-frame", f"{odom_topic} gives the pose of {odom_child!r}, not of "
-                                     f"the body frame {body_name!r}, and /tf has no chain between them; pass "
-                                     f"--body-frame {odom_child} if it is the rover's body (x forward, z up)")
+                                     f"the body frame {body_name!r}, and {link}; pass --body-frame {odom_child} "
+                                     "if it is the rover's body (x forward, z up)")
             elif odom_child and odom_child == frame_id and body_name is None:
                 camera_poses = True
             if camera_poses:
-                body_name = body_name if odom_child != body_name else None
                 notes.append(f"{odom_topic} gives the pose of the camera ({odom_child}, the images' frame): the "
                              "body's pose is the camera's times the inverse of its mounting")
         elif tree is not None and tree.edges:
@@ -635,7 +661,7 @@ def open_bag(path: str | Path, *, left_topic=None, right_topic=None, left_info=N
                     raise InputError(bag, "--body-frame", f"frame {body_frame!r} is not in /tf; frames: "
                                                           f"{', '.join(frames)}")
             else:
-                body = next((f for f in BODY_NAMES if f in frames), None)
+                body = _body_in(tree)
                 if body is None:
                     raise InputError(bag, "--body-frame", f"no body frame ({' or '.join(BODY_NAMES)}) in /tf; "
                                                           f"pass --body-frame; frames: {', '.join(frames)}")
@@ -660,19 +686,17 @@ def open_bag(path: str | Path, *, left_topic=None, right_topic=None, left_info=N
             if tree.chain(world, body) is None:
                 raise InputError(bag, "--world-frame", f"no tf chain from {world!r} to {body!r}; frames: "
                                                        f"{', '.join(frames)}")
-            if world != body and tree.dynamic:
+            if tree.dynamic:
                 poses, ok = tree.lookup(world, body, t_pairs, pose_tolerance_s)
                 notes.append(f"poses from /tf: {world} -> {body}")
             body_name = body
-        if tree is not None and body_name is None:
-            body_name = next((f for f in BODY_NAMES if f in tree.frames), None)
+        if body_name is None:
+            body_name = _body_in(tree)
         if (tree is not None and body_name and frame_id and frame_id in tree.frames
                 and tree.chain(body_name, frame_id) is not None):
             Tb, okb = tree.lookup(body_name, frame_id, t_pairs[:1], pose_tolerance_s)
             if okb[0]:
-                T_rect = np.eye(4)
-                T_rect[:3, :3] = rect["R_left"].T  # p_raw = R^T p_rect
-                T_bc = Tb[0] @ T_rect
+                T_bc = Tb[0] @ _rect_transform(rect["R_left"])
                 mount_from = f"/tf ({body_name} -> {frame_id})"
         if poses is not None and not ok.all():
             if not ok.any():
@@ -731,9 +755,8 @@ def open_bag(path: str | Path, *, left_topic=None, right_topic=None, left_info=N
 
     extra = {"left_topic": lt, "right_topic": rt, "left_info": li, "right_info": ri,
              "rectified_here": bool(rect["raw"]), "pair_tolerance_ms": pair_tolerance_s * 1e3}
-    if camera_poses:   # poses of the images' raw optical frame: of the rectified camera, p_raw = R^T p_rect
-        T_rect = np.eye(4)
-        T_rect[:3, :3] = rect["R_left"].T
+    if camera_poses:   # poses of the images' raw optical frame: those of the rectified camera
+        T_rect = _rect_transform(rect["R_left"])
         for f in frames_out:
             f.pose = f.pose @ T_rect
     return Source(description=str(bag), camera=camera, frames=frames_out, load=load,
