@@ -130,6 +130,14 @@ class BagMaker:
         self.write(topic, self.T["nav_msgs/msg/Odometry"](header=self.header(t, "odom"), child_frame_id=child,
                                                           pose=pose, twist=tw), t)
 
+    def pair(self, k, t, right_dt=0.0):
+        """Rectified pair k (``_pair_images``) with both CameraInfos, the right ``right_dt`` later."""
+        left, right = _pair_images(k)
+        self.info("/stereo/left/camera_info", t)
+        self.info("/stereo/right/camera_info", t + right_dt, right=True)
+        self.image("/stereo/left/image_rect", left, t)
+        self.image("/stereo/right/image_rect", right, t + right_dt)
+
     def close(self):
         self.w.close()
 
@@ -423,11 +431,7 @@ def _odom_bag(path, n=4, child="base_link", pose=None, static_mount=False, bad_q
                 quat=np.zeros(4) if j == bad_quat_at else None)
     for k in range(n):
         t = T0 + 0.1 * k
-        left, right = _pair_images(k)
-        bm.info("/stereo/left/camera_info", t)
-        bm.info("/stereo/right/camera_info", t + 0.003, right=True)
-        bm.image("/stereo/left/image_rect", left, t)
-        bm.image("/stereo/right/image_rect", right, t + 0.003)
+        bm.pair(k, t, right_dt=0.003)
     bm.close()
     return path
 
@@ -446,11 +450,7 @@ def test_poses_that_are_no_rotation_are_skipped_with_a_note_and_refused_when_not
     bm = BagMaker(tmp_path / "all.bag", "ros1")              # every odometry message bad: refused
     for j in range(3):
         bm.odom("/odom", body_pose(T0 + 0.1 * j), T0 + 0.1 * j, quat=np.zeros(4))
-    left, right = _pair_images(0)
-    bm.info("/stereo/left/camera_info", T0)
-    bm.info("/stereo/right/camera_info", T0, right=True)
-    bm.image("/stereo/left/image_rect", left, T0)
-    bm.image("/stereo/right/image_rect", right, T0)
+    bm.pair(0, T0)
     bm.close()
     with pytest.raises(InputError, match=r"--odom-topic: /odom has no usable pose: all 3 are no rotation; the first: "
                                          r"/odom message 0: orientation"):
@@ -468,11 +468,7 @@ def test_poses_that_are_no_rotation_are_skipped_with_a_note_and_refused_when_not
     for k in range(2):
         t = T0 + 0.1 * k
         bm.tf("/tf", "odom", "base_link", body_pose(t), t)
-        left, right = _pair_images(k)
-        bm.info("/stereo/left/camera_info", t)
-        bm.info("/stereo/right/camera_info", t, right=True)
-        bm.image("/stereo/left/image_rect", left, t)
-        bm.image("/stereo/right/image_rect", right, t)
+        bm.pair(k, t)
     bm.close()
     rep = import_source(tmp_path / "t2.bag", tmp_path / "r3", FAST)
     assert rep.n_frames == 2
@@ -563,11 +559,7 @@ def test_a_pose_at_exactly_a_pair_s_stamp_holds_with_no_tolerance(tmp_path):
     times = [1.7e9 + 0.5172413793103448 * k for k in range(4)]      # (stamps of a clock of today)
     for t in times:
         bm.tf("/tf", "odom", "base_link", body_pose(t - 1.7e9), t)
-        left, right = _pair_images(0)
-        bm.info("/stereo/left/camera_info", t)
-        bm.info("/stereo/right/camera_info", t, right=True)
-        bm.image("/stereo/left/image_rect", left, t)
-        bm.image("/stereo/right/image_rect", right, t)
+        bm.pair(0, t)
     bm.close()
     rep = import_source(tmp_path / "b.bag", tmp_path / "rec", FAST + ["--pose-tolerance-ms", "0"])
     assert rep.n_frames == 4
