@@ -389,14 +389,14 @@ class App:
         from pipeline.stereo import check_search_range
         if self.recording is not None:     # (also while exploring: the recording is shown again after)
             try:
-                check_search_range(params.stereo, self.recording.camera.width)
+                check_search_range(params.stereo, self.recording.camera.width, self.recording.camera.height)
             except InputError as e:
                 raise InputError(e.source, e.field, f"{e.problem} (the images of {self.recording.root})") from None
         if not (self.mode == "explore" if explore is None else explore):
             return
         cam = explore_camera(params)
         try:
-            check_search_range(params.stereo, cam.width)
+            check_search_range(params.stereo, cam.width, cam.height)
         except InputError as e:
             raise InputError(e.source, e.field, f"{e.problem} (the explore camera's {cam.width}x{cam.height} "
                                                 f"images: explore.camera_scale = {params.explore.camera_scale:g})"

@@ -509,12 +509,16 @@ RUN_FILES = ("elevation.npz", "chessboard.npz", "occupancy.npz", "plan.json", "t
 
 def check_search_range_fits(recording: Recording, params: Params) -> None:
     """InputError naming ``recording``'s ``camera.width`` when the stereo search range of ``params``
-    cannot fit its images (every frame would fail): for checks before any frame is matched."""
+    cannot fit its images, or ``camera.width/height`` when a correlation window cannot (every frame would
+    fail): for checks before any frame is matched."""
     from pipeline.stereo import check_search_range
+    cam = recording.camera
     try:
-        check_search_range(params.stereo, recording.camera.width)
+        check_search_range(params.stereo, cam.width, cam.height)
     except InputError as e:
-        raise InputError(Path(recording.root) / "recording.json", "camera.width",
+        field = "camera.width" if "num_disparities" in str(e.source) or "max-disparity" in str(e.source) else \
+            "camera.width/height"
+        raise InputError(Path(recording.root) / "recording.json", field,
                          f"{e.problem}: lower {e.source or 'the range'}") from None
 
 

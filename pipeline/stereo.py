@@ -214,10 +214,31 @@ def _check_image(img, name: str) -> np.ndarray:
     return img
 
 
-def check_search_range(params: StereoParams, width: int) -> None:
+def check_search_range(params: StereoParams, width: int, height: int | None = None) -> None:
     """Raise :class:`InputError` (naming ``stereo.num_disparities``) when the search range does not fit
-    images ``width`` px wide (every frame would fail): for checks before any frame is matched."""
+    images ``width`` px wide (every frame would fail), or (with ``height``) a correlation window does not
+    fit ``width`` x ``height`` px images (naming ``stereo.block_size`` or ``stereo.lr_block_size``): for
+    checks before any frame is matched."""
     _search_range(params, None, int(width))
+    if height is not None:
+        _check_windows(params, int(width), int(height))
+
+
+def _check_windows(params: StereoParams, width: int, height: int) -> None:
+    """InputError naming the setting whose correlation window the matcher would refuse on images of this
+    size (OpenCV's StereoBM: an odd window of 5..255 px, no larger than the image; SGBM likewise no larger)."""
+    block = int(params.block_size) | 1
+    windows = [("stereo.block_size", max(5, block) if params.algorithm == "bm" else block, 1)]
+    if params.lr_check and params.lr_matcher == "bm" and params.algorithm != "bm":
+        s = int(params.lr_scale)
+        windows.append(("stereo.lr_block_size", max(5, (int(params.lr_block_size) // s) | 1) if s > 1
+                        else max(5, int(params.lr_block_size) | 1), s))
+    for name, w, s in windows:
+        fit = min(width // s, height // s)
+        if w > fit or w > 255:
+            where = f"{width}x{height} px images" + (f" (matched at 1/{s}: {width // s}x{height // s})" if s > 1 else "")
+            raise InputError(name, None, f"a {w} px correlation window does not fit {where}: at most "
+                                         f"{min(fit, 255)} px")
 
 
 def ground_depth_range(camera, T_body_camera) -> tuple[float, float]:
@@ -963,6 +984,7 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
                          f"image's {left.shape[1]}x{left.shape[0]}")
     lg, rg = to_grey(left), to_grey(right)
     lo, n = _search_range(params, max_disparity, lg.shape[1])
+    _check_windows(params, lg.shape[1], lg.shape[0])
     block = int(params.block_size) | 1
     clock = _Clock(timings)
 
@@ -1089,6 +1111,10 @@ def disparity_to_points(disp: DisparityResult, camera: CameraModel, params: Ster
     if disp.disparity.shape != disp.confidence.shape or disp.disparity.ndim != 2:
         raise ValueError(f"disparity {disp.disparity.shape} and confidence {disp.confidence.shape} must be "
                          f"2-D images of the same size")
+    if disp.disparity.shape != (camera.height, camera.width):
+        raise InputError("camera", None, f"a {camera.width}x{camera.height} px camera for a disparity image of "
+                                         f"{disp.disparity.shape[1]}x{disp.disparity.shape[0]} px: its points "
+                                         "would be placed by another camera's intrinsics")
     fb = float(camera.fx) * float(camera.baseline_m)
     f32 = np.float32
     # float32 depths as the former numpy code gave them (Z = fb / (d + doffs) in float32), the rest in float64

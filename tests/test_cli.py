@@ -338,3 +338,10 @@ def test_run_with_a_search_range_wider_than_the_images_names_the_recording(tmp_p
     _one_line_2(r, str(Path(rec) / "recording.json"), "camera.width")
     assert "stereo.num_disparities" in r.stderr and "64 px wide" in r.stderr
     assert not out.exists()
+    # a correlation window taller than the images: OpenCV's traceback (exit 1) before
+    r = subprocess.run([sys.executable, "-m", "pipeline", "run", str(rec), "--out", str(out),
+                        "--set", "stereo.num_disparities=16", "--set", "stereo.lr_block_size=51", "--quiet"],
+                       capture_output=True, text=True, timeout=120)
+    _one_line_2(r, str(Path(rec) / "recording.json"), "camera.width/height")
+    assert "a 51 px correlation window does not fit 64x48 px images" in r.stderr and "stereo.lr_block_size" in r.stderr
+    assert not out.exists()

@@ -550,3 +550,29 @@ def test_search_range_warnings_name_the_setting_that_covers_the_ground():
     # a horizon out of view limits the farthest ground: pitched 60 deg down, doffs 20 is harmless
     # (the top row meets the ground at 0.5 / sin(60 - 28) * cos 28 = 0.83 m: 65 - 20 = 45 px)
     assert search_range_warnings(off, _mount(0.5, 60.0), p) == []
+
+
+def test_a_correlation_window_larger_than_the_images_is_refused_naming_its_setting():
+    """40x28 px images with stereo.lr_block_size = 31 (or algorithm bm with block_size 31): OpenCV's
+    "SADWindowSize must be odd, be within 5..255 and be not larger than image width or height" traceback."""
+    from pipeline.errors import InputError
+    left, right = shifted_pair(3)
+    left, right = left[:28, :40].copy(), right[:28, :40].copy()
+    for p, name in ((replace(P, lr_block_size=31), "stereo.lr_block_size"),
+                    (replace(P, algorithm="bm", block_size=31), "stereo.block_size")):
+        with pytest.raises(InputError, match=rf"{name}: a 31 px correlation window does not fit 40x28 px images: "
+                                             r"at most 28 px"):
+            compute_disparity(left, right, p, max_disparity=15)
+    d = compute_disparity(left, right, replace(P, lr_block_size=27), max_disparity=15).disparity  # it fits
+    assert np.isfinite(d).any()
+
+
+def test_points_refuse_a_camera_of_another_size():
+    """A 40x30 disparity with a 640x480 camera gave points 6 m to the side, without a word."""
+    from pipeline.errors import InputError
+    from pipeline.stereo import DisparityResult, disparity_to_points
+    from pipeline.types import CameraModel
+    d = DisparityResult(disparity=np.full((30, 40), 10.0, np.float32), confidence=np.ones((30, 40), np.float32))
+    with pytest.raises(InputError, match=r"camera: a 640x480 px camera for a disparity image of 40x30 px"):
+        disparity_to_points(d, CameraModel(640, 480, 450.0, 450.0, 319.5, 239.5, 0.12), P)
+    assert len(disparity_to_points(d, CameraModel(40, 30, 30.0, 30.0, 19.5, 14.5, 0.12), P)) > 0
