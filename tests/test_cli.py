@@ -339,9 +339,12 @@ def test_run_with_a_search_range_wider_than_the_images_names_the_recording(tmp_p
     assert "stereo.num_disparities" in r.stderr and "64 px wide" in r.stderr
     assert not out.exists()
     # a correlation window taller than the images: OpenCV's traceback (exit 1) before
+    img = np.zeros((28, 40), np.uint8)
+    rec = write_recording(tmp_path / "low", camera=CameraModel(40, 28, 30.0, 30.0, 19.5, 13.5, 0.1),
+                          T_body_camera=np.eye(4), frames=[(0.0, img, img, np.eye(4))])
     r = subprocess.run([sys.executable, "-m", "pipeline", "run", str(rec), "--out", str(out),
-                        "--set", "stereo.num_disparities=16", "--set", "stereo.lr_block_size=51", "--quiet"],
+                        "--set", "stereo.num_disparities=16", "--set", "stereo.lr_block_size=31", "--quiet"],
                        capture_output=True, text=True, timeout=120)
     _one_line_2(r, str(Path(rec) / "recording.json"), "camera.width/height")
-    assert "a 51 px correlation window does not fit 64x48 px images" in r.stderr and "stereo.lr_block_size" in r.stderr
+    assert "a 31 px correlation window does not fit 40x28 px images" in r.stderr and "stereo.lr_block_size" in r.stderr
     assert not out.exists()
