@@ -110,8 +110,12 @@ def _figures(d, gt) -> tuple[float, float]:
 
 
 def _best_time(fns: dict, args, repeats: int) -> dict:
-    """Best-of-``repeats`` seconds per function, runs interleaved so load affects all alike."""
+    """Best-of-``repeats`` seconds per function, runs interleaved so load affects all alike, after one
+    untimed call each (compiled kernels load on first use: with one repeat, ``bench stereo --quick`` showed
+    the defaults at 268 ms a Middlebury pair, 46 ms warm)."""
     ts = {k: [] for k in fns}
+    for f in fns.values():
+        f(*args)
     for _ in range(repeats):
         for k, f in fns.items():
             t0 = time.perf_counter()
