@@ -348,3 +348,18 @@ def test_run_with_a_search_range_wider_than_the_images_names_the_recording(tmp_p
     _one_line_2(r, str(Path(rec) / "recording.json"), "camera.width/height")
     assert "a 31 px correlation window does not fit 40x28 px images" in r.stderr and "stereo.lr_block_size" in r.stderr
     assert not out.exists()
+
+
+def test_bench_json_says_what_was_measured_and_which_targets_are_met(tmp_path):
+    """bench --out wrote figures without the run's date, machine or commit, and no target's verdict
+    (the text printed 'met' / 'NOT met'); planning printed none."""
+    import json
+    out = tmp_path / "b.json"
+    r = subprocess.run([sys.executable, "-m", "pipeline", "bench", "elevation", "--quick", "--out", str(out)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    d = json.loads(out.read_text())
+    assert d["meta"]["command"] == "python -m pipeline bench elevation --quick" and d["meta"]["quick"] is True
+    assert {"date", "machine", "python", "commit"} <= set(d["meta"])
+    t = d["elevation"]["target"]
+    assert t["met"] == (d["elevation"]["ours_ms_median"] < 10) and "10" in t["what"]

@@ -113,6 +113,7 @@ def run(quick: bool = False) -> dict:
           f"{res['tiles']} tiles ({res['pool_mb']:.1f} MB pool); ours is {res['speedup_vs_naive']:.1f}x "
           f"faster than the naive peer; target < 10 ms/frame: "
           f"{'met' if res['ours_ms_median'] < 10 else 'NOT met'}")
+    res["target"] = {"what": "fusion of the frame's points, median ms/frame < 10", "met": res["ours_ms_median"] < 10}
     return res
 
 

@@ -155,6 +155,9 @@ def run(quick: bool = False) -> dict:
     _print(out["one_thread"], "one OpenCV thread:")
     print(f"  points/frame (median) {out['default_threads']['points_per_frame_median']:.0f}")
     out["ratio"] = out["default_threads"]["ratio"]
+    out["target"] = {"what": f"whole perception / plain SGBM <= {TARGET_RATIO} (default threads; one thread)",
+                     "met": bool(out["ratio"] <= TARGET_RATIO),
+                     "met_one_thread": bool(out["one_thread"]["ratio"] <= TARGET_RATIO)}
     return out
 
 

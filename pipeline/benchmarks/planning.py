@@ -235,6 +235,16 @@ def run(quick: bool = False) -> dict:
     print(f"(peers per query: FMM {np.median([r['fmm_ms_median'] or np.nan for r in results.values()]):.1f} ms, "
           f"grid Dijkstra {np.median([r['grid_dijkstra_ms_median'] for r in results.values()]):.1f} ms; "
           f"lengths relative to scikit-fmm order-2 geodesic distance)")
+    rows = [r["methods"]["funnel"] for r in results.values()]      # the default via-points
+    worst_ms = max(m["decomp_plus_query_ms_median"] for m in rows)
+    worst_len = max(m["length_over_fmm_mean"] for m in rows)
+    coll = sum(m["collisions"] for m in rows)
+    met = {"ms": worst_ms < 20, "length": bool(worst_len <= 1.05), "collisions": coll == 0}
+    print(f"targets (funnel, every density): decomposition + one query < 20 ms: {worst_ms:.1f} ms "
+          f"{'met' if met['ms'] else 'NOT met'}; mean length / geodesic <= 1.05: {worst_len:.3f} "
+          f"{'met' if met['length'] else 'NOT met'}; collisions 0: {coll} {'met' if met['collisions'] else 'NOT met'}")
+    results["target"] = {"what": "funnel at every density: decomposition + query median < 20 ms, mean length / "
+                                 "geodesic <= 1.05, no collision", "met": all(met.values()), "parts": met}
     return results
 
 

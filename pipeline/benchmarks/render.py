@@ -63,6 +63,7 @@ def run(quick: bool = False) -> dict:
         print(f"peer: cv2.remap of one {cam.width}x{cam.height} image {remap_s * 1e3:.2f} ms")
         print(f"slowest pair {worst:.3f} s (target <= {TARGET_S:.1f} s on one core): "
               f"{'met' if worst <= TARGET_S else 'MISSED'}")
-        return {"scenarios": rows, "remap_s": remap_s, "worst_pair_s": worst, "target_s": TARGET_S}
+        return {"scenarios": rows, "remap_s": remap_s, "worst_pair_s": worst, "target_s": TARGET_S,
+                "target": {"what": f"slowest pair <= {TARGET_S:g} s on one core", "met": bool(worst <= TARGET_S)}}
     finally:
         cv2.setNumThreads(threads)

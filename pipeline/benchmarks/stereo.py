@@ -170,6 +170,9 @@ def run(quick: bool = False) -> dict:
     print(f"target (defaults): bad-2.0 <= 3.5 % among matched with <= 20 % of GT pixels without value: "
           f"{mine['bad2'] * 100:.2f} % / {mine['invalid'] * 100:.1f} % -> {'met' if ok else 'NOT met'} "
           f"(plain SGBM: {ref['bad2'] * 100:.2f} % / {ref['invalid'] * 100:.1f} %)")
+    out["units"] = {"bad2": "fraction of the matched pixels", "invalid": "fraction of the pixels with ground truth",
+                    "ms": "milliseconds per pair"}
+    out["target"] = {"what": "defaults: bad2 <= 0.035 with invalid <= 0.20 on Middlebury Motorcycle", "met": bool(ok)}
 
     # ---- robustness: the same pair with a real camera's imperfections
     pert = perturbations(lg, rg)
