@@ -18,6 +18,7 @@ thread-safe (one lock); the app calls them from a single worker thread.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import threading
 import time
@@ -275,17 +276,22 @@ class Session:
         self.warnings += [f"{rec.root}: {w}" for w in
                           search_range_warnings(rec.camera, rec.T_body_camera, self.params.stereo)]
 
-    def _warn_viewpoints(self) -> None:
-        """Warn when no cell can reach ``terrain.min_veridicity``: too few independent viewpoints (a camera
-        that never moves, a single frame), so every cell is poor and nothing can be planned."""
+    def _viewpoint_bound(self, params: Params) -> tuple[int, int, float, float]:
+        """(independent viewpoints of the frames used, ``agree_frames``, the veridicity bound they allow,
+        ``terrain.min_veridicity``) under ``params``."""
         from pipeline.elevation import independent_viewpoints
-        rec, ep = self.recording, self.params.elevation
+        rec, ep = self.recording, params.elevation
         n = independent_viewpoints([rec.frames[i].T_world_body @ rec.T_body_camera for i in self.frame_indices],
                                    ep)
         a = int(ep.agree_frames)
-        best = min(n, a) / a        # (a bound never reached: the variance term is below 1)
-        need = float(self.params.terrain.min_veridicity)
-        if best <= need:
+        return n, a, min(n, a) / a, float(params.terrain.min_veridicity)
+
+    def _warn_viewpoints(self) -> None:
+        """Warn when no cell can reach ``terrain.min_veridicity``: too few independent viewpoints (a camera
+        that never moves, a single frame), so every cell is poor and nothing can be planned."""
+        rec, ep = self.recording, self.params.elevation
+        n, a, best, need = self._viewpoint_bound(self.params)
+        if best <= need:        # (the bound is never reached: the variance term is below 1)
             self.warnings.append(
                 f"{rec.root}: the camera gives {n} independent viewpoint(s) in the {self.n_frames} frame(s) used "
                 f"(it moves less than elevation.independent_move_m = {ep.independent_move_m:g} m and turns less "
@@ -493,6 +499,13 @@ class Session:
                 t0 = time.perf_counter()
                 p = plan_path(an.occupancy, an.decomposition, self.robot_pose(k), goal, params.planning)
                 self._time("planning_ms", _ms(t0))
+                if p.status != "reached":       # say so in the plan too (plan.json is read on its own)
+                    n, a, best, need = self._viewpoint_bound(params)
+                    if best <= need:
+                        p = dataclasses.replace(p, reason=f"{p.reason} No cell can be well measured here: the "
+                                                f"camera gives {n} independent viewpoint(s), so veridicity stays "
+                                                f"at or below {best:.2f}, not above terrain.min_veridicity = "
+                                                f"{need:g}.")
                 return p
             return self._plans.get_or(key, make)
 

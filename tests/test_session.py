@@ -271,6 +271,11 @@ def test_a_camera_that_never_moves_is_warned_of_every_cell_staying_poor(rec):
         s.process(k)
     v = s.elevation(len(rec) - 1).veridicity
     assert np.nanmax(v) <= 1 / 3 + 1e-6                  # what the warning says
+    plan = s.plan(len(rec) - 1, (3.0, 0.0))              # and the plan says it too (plan.json alone)
+    assert plan.status != "reached" and plan.reason.endswith(
+        "No cell can be well measured here: the camera gives 1 independent viewpoint(s), so veridicity stays at "
+        "or below 0.33, not above terrain.min_veridicity = 0.5.")
+    assert "No cell can be well measured" not in Session(rec, Params()).plan(len(rec) - 1, (3.0, 0.0)).reason
     p = Params()
     low = dataclasses.replace(p, terrain=dataclasses.replace(p.terrain, min_veridicity=0.3))
     assert Session(still, low).warnings == []
