@@ -160,6 +160,8 @@ class Session:
 
     def __init__(self, recording: Recording, params: Params | None = None, frame_indices=None,
                  skip_unreadable: bool = False, keep_history: bool = True):
+        if isinstance(recording, (str, Path)):      # a folder: opened (and checked) here
+            recording = open_recording(recording)
         self.recording = recording
         self.keep_history = bool(keep_history)
         self.skip_unreadable = bool(skip_unreadable)
@@ -168,6 +170,10 @@ class Session:
         self.frame_indices = list(range(len(recording))) if frame_indices is None else list(frame_indices)
         if not self.frame_indices:
             raise InputError(recording.root, "frames", "the frame selection is empty")
+        bad = [i for i in self.frame_indices if not (isinstance(i, (int, np.integer)) and 0 <= i < len(recording))]
+        if bad:
+            raise InputError(recording.root, "frames", f"frame index {bad[0]!r} is not one of the recording's "
+                                                       f"{len(recording)} frames (0 to {len(recording) - 1})")
         self._check_search_range()
         self._lock = threading.RLock()
         self._poses = None                      # (n_frames, 3) x, y, yaw of every frame, on first use
@@ -535,15 +541,18 @@ def check_search_range_fits(recording: Recording, params: Params) -> None:
                          f"{e.problem}: lower {e.source or 'the range'}") from None
 
 
-def run_recording(recording_path, out_dir: Path, *, params: Params | None = None, frames: slice = slice(None),
+def run_recording(recording_path, out_dir: Path, *, params: Params | None = None, frames=slice(None),
                   goal_xy=None, progress: bool = True) -> dict:
     """``python -m pipeline run``: process frames, plan, write every contract file.
+
+    ``recording_path`` is a recording folder or an open :class:`~pipeline.recording.Recording`;
+    ``frames`` a slice of its frames or a sequence of frame indices (in time order).
 
     Returns the dict written to ``timings.json``.
     """
     params = params or Params()
-    rec = open_recording(recording_path)
-    idx = list(range(len(rec)))[frames]
+    rec = recording_path if isinstance(recording_path, Recording) else open_recording(recording_path)
+    idx = list(range(len(rec)))[frames] if isinstance(frames, slice) else list(frames)   # or frame indices
     if not idx:
         raise InputError("--frames", None, f"the slice selects no frame of the {len(rec)} in {rec.root}")
     sess = Session(rec, params, idx, keep_history=False)   # (only the last frame's map is written; its

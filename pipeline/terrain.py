@@ -436,10 +436,11 @@ def build_chessboard(emap, params: TerrainParams) -> Chessboard:
     emap : pipeline.elevation.ElevationMap
         ``geometry`` (origin a multiple of its resolution), ``height`` float32
         (H, W) metres NaN unknown, ``veridicity`` float32 (H, W) 0..1.
-    params : TerrainParams
+    params : TerrainParams or Params
         ``cell_size_m`` (a whole multiple of the map resolution), ``h_max_m``,
         ``max_slope_deg``, ``min_veridicity``, ``min_known_fraction``,
-        ``robust_fit``.
+        ``robust_fit`` (of ``params.terrain`` when given the whole parameters,
+        as :func:`pipeline.planning.plan_path` takes them).
 
     Returns
     -------
@@ -450,6 +451,7 @@ def build_chessboard(emap, params: TerrainParams) -> Chessboard:
     InputError
         When ``cell_size_m`` is not a whole multiple of the map resolution.
     """
+    params = getattr(params, "terrain", params)
     geo = emap.geometry
     res = geo.resolution_m
     cs = float(params.cell_size_m)

@@ -306,3 +306,34 @@ def test_independent_viewpoints_follow_the_fusion_s_move_and_turn_rule():
     assert independent_viewpoints([cam(0.0)] * 5, ep) == 1
     assert independent_viewpoints([cam(0.01 * k) for k in range(11)], ep) == 3     # 0, 0.05, 0.10
     assert independent_viewpoints([cam(0.0, 1.0 * k) for k in range(7)], ep) == 3  # 0, 3, 6 deg
+
+
+def test_the_library_entry_points_take_what_a_script_hands_them(rec, tmp_path):
+    """Session("folder"), run_recording(Recording, frames=range(...)), Session(frame_indices=[0, 99]) and
+    build_chessboard(emap, Params) raised AttributeError, TypeError or a bare IndexError."""
+    from pipeline.errors import InputError
+    from pipeline.session import run_recording
+    from pipeline.terrain import build_chessboard
+    s = Session(str(rec.root))
+    assert s.recording.root == rec.root
+    with pytest.raises(InputError, match=r"frames: frame index 99 is not one of the recording's 3 frames \(0 to 2\)"):
+        Session(rec, frame_indices=[0, 99])
+    t = run_recording(rec, tmp_path / "out", frames=range(0, 2), progress=False)
+    assert t["frames"] == [0, 1] and (tmp_path / "out" / "elevation.npz").exists()
+    s.process(0)
+    emap = s.elevation(0)
+    a, b = build_chessboard(emap, Params()), build_chessboard(emap, Params().terrain)
+    assert np.array_equal(a.cls, b.cls)
+
+
+def test_a_start_yaw_beyond_a_turn_is_wrapped():
+    """plan_path with a start yaw of 100 rad wrote 100 into the path's first pose."""
+    from pipeline.benchmarks.planning import SimpleOccupancy
+    from pipeline.decomposition import decompose
+    from pipeline.grid import GridGeometry
+    from pipeline.planning import plan_path
+    geo = GridGeometry((0.0, 0.0), 0.05, (40, 40))
+    occ = SimpleOccupancy(geo, np.zeros((40, 40), bool))
+    p = plan_path(occ, decompose(~occ.occupied, geo), (0.5, 0.5, 100.0), (1.5, 1.5), Params())
+    assert p.status == "reached" and -np.pi <= p.path[0, 2] < np.pi
+    assert np.isclose(p.path[0, 2], (100.0 + np.pi) % (2 * np.pi) - np.pi)
