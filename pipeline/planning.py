@@ -561,6 +561,16 @@ def auxiliary_point(decomp, reach_px: np.ndarray, unknown: np.ndarray, goal_px, 
 
 
 # ------------------------------------------------------------------ main
+def _cold_start_note(occ) -> str:
+    """A sentence for a plan at a cold start (the occupancy grid's ``island_ij``: the robot's free patch is
+    only the footprint of its poses, cut off from the ground its cameras saw beyond their blind zone), or ""."""
+    if getattr(occ, "island_ij", None) is None:
+        return ""
+    return (" The robot's own patch is cut off from the ground its cameras have seen, which begins beyond "
+            "their blind zone around it (it has turned in place or not yet driven): the ground between has "
+            "never been seen, so no path leaves the patch.")
+
+
 def _as_planning(params):
     return getattr(params, "planning", params)
 
@@ -691,7 +701,7 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params) -> "Plan":
             near, dist = nearest_reachable(g_px)
             return fail(f"No path: the goal {_fmt(goal)} is {what} and no frontier to unknown space is "
                         f"reachable from the start; the nearest reachable point is {_fmt(near)}, "
-                        f"{dist:.2f} m from the goal.")
+                        f"{dist:.2f} m from the goal.{_cold_start_note(occ)}")
         ai, aj, dfr = aux
         t_px = np.array([aj + 0.5, ai + 0.5])
         t_cell = int(lab[ai, aj])
@@ -705,12 +715,13 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params) -> "Plan":
         else:
             notes.insert(0, f"The goal {_fmt(goal)} is {what}; no reachable known point is "
                             f"{P.sight_distance_m:.2f} m from the unknown frontier, so the auxiliary point "
-                            f"{_fmt(tw)} is the one nearest the goal among the farthest ({far:.2f} m).")
+                            f"{_fmt(tw)} is the one nearest the goal among the farthest ({far:.2f} m)."
+                            f"{_cold_start_note(occ)}")
     elif blocked[gi, gj] and why_blocked == "cut_off":
         near, dist = nearest_reachable(g_px)
         return fail(f"No path: the goal {_fmt(goal)} is on known free ground that is not connected to "
                     f"the start (a step, a wall or an enclosed pocket is in between); the nearest reachable point is {_fmt(near)}, "
-                    f"{dist:.2f} m away.")
+                    f"{dist:.2f} m away.{_cold_start_note(occ)}")
     elif blocked[gi, gj]:
         near, dist = nearest_reachable(g_px)
         return fail(f"No path: the goal {_fmt(goal)} is inside a known obstacle or its robot-radius margin; "
@@ -721,7 +732,8 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params) -> "Plan":
         if not reach_cells[t_cell]:
             near, dist = nearest_reachable(g_px)
             return fail(f"No path: the goal {_fmt(goal)} is in known free space that is not connected to "
-                        f"the start; the nearest reachable point is {_fmt(near)}, {dist:.2f} m away.")
+                        f"the start; the nearest reachable point is {_fmt(near)}, {dist:.2f} m away."
+                        f"{_cold_start_note(occ)}")
 
     # ---------------- corridor
     s_pt = _clamp_into(decomp, s_cell, s_in)

@@ -343,3 +343,28 @@ def test_a_goal_beyond_the_earth_is_an_input_error_not_an_overflow():
     occ, dec = _world(np.zeros((10, 10), bool))
     with pytest.raises(InputError, match="goal.*1e\\+08 m"):
         plan_path(occ, dec, (0.1, 0.1, 0.0), (1e308, 1.0), P)     # (was OverflowError in the cell index)
+
+
+def test_a_cold_start_s_cut_off_patch_is_explained():
+    """Turned in place at its start: the ground seen begins beyond the cameras' blind zone, the robot's
+    patch is cut off from it, and the reason said only "not connected to the start"."""
+    from types import SimpleNamespace
+
+    from pipeline.benchmarks.planning import SimpleOccupancy
+    from pipeline.params import Params
+    geo = GridGeometry((0.0, 0.0), 0.05, (60, 60))
+    occupied = np.zeros((60, 60), bool)
+    occupied[20:40, 20:40] = True
+    occupied[27:33, 27:33] = False                     # the robot's patch, inside a ring of unseen ground
+    unknown = occupied.copy()
+    occ = SimpleOccupancy(geo, occupied, unknown=unknown)
+    dec = decompose(~occupied, geo)
+    start, goal = (1.5, 1.5, 0.0), (2.7, 1.5)
+    plain = plan_path(occ, dec, start, goal, Params())
+    assert plain.status == "no_path" and "blind zone" not in plain.reason
+    cold = SimpleNamespace(**vars(occ), island_ij=(30, 45))
+    p = plan_path(cold, dec, start, goal, Params())
+    assert p.status == "no_path" and p.reason.endswith(
+        "The robot's own patch is cut off from the ground its cameras have seen, which begins beyond their blind "
+        "zone around it (it has turned in place or not yet driven): the ground between has never been seen, so "
+        "no path leaves the patch.")
