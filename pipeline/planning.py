@@ -658,8 +658,9 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params) -> "Plan":
         k = int(np.argmin(dd))
         esc_m = float(dd[k]) * res
         limit = float(getattr(P, "start_escape_m", 0.5))
-        where = "outside the map" if not (0 <= si < H and 0 <= sj < W) else \
-            "inside an obstacle or its robot-radius margin"
+        where = ("outside the map" if not (0 <= si < H and 0 <= sj < W) else
+                 "in unknown or poorly measured space" if unknown[si, sj] else
+                 "inside an obstacle or its robot-radius margin")
         near = decomp.to_world([cx[k], cy[k]])
         if esc_m > limit:
             return fail(f"No path: the start {_fmt(start)} lies {where}, and the nearest free cell "

@@ -368,3 +368,13 @@ def test_a_cold_start_s_cut_off_patch_is_explained():
         "The robot's own patch is cut off from the ground its cameras have seen, which begins beyond their blind "
         "zone around it (it has turned in place or not yet driven): the ground between has never been seen, so "
         "no path leaves the patch.")
+
+
+def test_a_start_in_unknown_space_is_said_to_be_there_not_in_an_obstacle():
+    from pipeline.params import Params
+    geo = GridGeometry((0.0, 0.0), 0.05, (40, 40))
+    occupied = np.zeros((40, 40), bool)
+    occupied[:, :10] = True                            # unseen strip on the left
+    occ = SimpleOccupancy(geo, occupied, unknown=occupied.copy())
+    p = plan_path(occ, decompose(~occupied, geo), (0.3, 1.0, 0.0), (1.5, 1.0), Params())
+    assert "The start lies in unknown or poorly measured space; the path begins with a" in p.reason
