@@ -320,7 +320,7 @@ def _up(a: np.ndarray, k: int) -> np.ndarray:
     return np.repeat(np.repeat(a, k, axis=0), k, axis=1)
 
 
-def _as_xy(v, cols: int = 2) -> np.ndarray:
+def _as_xy(v, cols: int = 2, name: str = "points") -> np.ndarray:
     """Finite world (x, y) rows (the first ``cols`` columns) of a point or an (N, >=cols) array; extra
     columns dropped."""
     if v is None:
@@ -330,7 +330,8 @@ def _as_xy(v, cols: int = 2) -> np.ndarray:
         return np.zeros((0, cols))
     a = np.atleast_2d(a)
     if a.shape[-1] < cols:
-        raise ValueError(f"expected rows of {cols} numbers, got shape {a.shape}")
+        raise ValueError(f"{name}: expected rows of {cols} numbers ({'x, y, yaw' if cols == 3 else 'x, y'}), "
+                         f"got shape {a.shape}")
     a = a.reshape(-1, a.shape[-1])[:, :cols]
     return a[np.all(np.isfinite(a), axis=1)]
 
@@ -596,15 +597,15 @@ def build_occupancy(cb: Chessboard, params: Params, *, robot_xy=None, visited_xy
     """
     radius = float(params.planning.robot_radius_m)
     k = cb.cell_factor
-    robot = _as_xy(robot_xy)[:1]
-    visited = _as_xy(visited_xy)
+    robot = _as_xy(robot_xy, 2, "robot_xy")[:1]
+    visited = _as_xy(visited_xy, 2, "visited_xy")
     cs = cb.geometry.resolution_m
     res_map = cs / k if cb.fine_geometry is None else cb.fine_geometry.resolution_m
     if not params.planning.footprint_known:
         visited_fp = np.zeros((0, 2))
         t_pts, t_seg = np.zeros((0, 2)), np.zeros(0, np.int64)
     else:
-        t_pts, t_seg = trail_points(_as_xy(trail_xy, 3), res_map)
+        t_pts, t_seg = trail_points(_as_xy(trail_xy, 3, "trail_xy"), res_map)
         # the body swept along the segments: disks half a cell apart (their scallops are < 2 mm deep)
         visited_fp = np.concatenate([visited, t_pts[::2], t_pts[-1:]])
 

@@ -245,6 +245,8 @@ class Session:
         return self._poses
 
     def _check_k(self, k: int) -> int:
+        if int(k) != k:             # (1.7 was taken for frame 1)
+            raise IndexError(f"frame {k!r} is not a whole number")
         k = int(k)
         if k < 0:
             k += self.n_frames

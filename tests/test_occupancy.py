@@ -507,3 +507,10 @@ def test_trail_cells_are_4_connected_on_any_heading():
         _, n = ndimage.label(occ.trail, structure=[[0, 1, 0], [1, 1, 1], [0, 1, 0]])
         assert n == 1
         assert occ.reachable[occ.geometry.world_to_index(poses[0, :2])]
+
+
+def test_a_trail_of_the_wrong_shape_is_named():
+    """build_occupancy(trail_xy=<N x 2>) said only "expected rows of 3 numbers"."""
+    from pipeline.occupancy import _as_xy
+    with pytest.raises(ValueError, match=r"trail_xy: expected rows of 3 numbers \(x, y, yaw\), got shape \(4, 2\)"):
+        _as_xy(np.zeros((4, 2)), 3, "trail_xy")

@@ -337,3 +337,11 @@ def test_a_start_yaw_beyond_a_turn_is_wrapped():
     p = plan_path(occ, decompose(~occ.occupied, geo), (0.5, 0.5, 100.0), (1.5, 1.5), Params())
     assert p.status == "reached" and -np.pi <= p.path[0, 2] < np.pi
     assert np.isclose(p.path[0, 2], (100.0 + np.pi) % (2 * np.pi) - np.pi)
+
+
+def test_a_frame_number_that_is_not_whole_is_refused(rec):
+    s = Session(rec, Params())
+    with pytest.raises(IndexError, match="frame 1.7 is not a whole number"):
+        s.elevation(1.7)
+    with pytest.raises(IndexError, match="outside"):
+        s.elevation(7)
