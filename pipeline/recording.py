@@ -18,6 +18,7 @@ import struct
 import sys
 import tempfile
 import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
@@ -583,6 +584,7 @@ def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, 
     made_any = not out.exists()
     with writing(out, "create the folder"):
         out.mkdir(parents=True, exist_ok=True)
+        _remove_abandoned_stages(out)
         stage = Path(tempfile.mkdtemp(prefix=".writing-", dir=out))
     try:
         n_frames = _write_staged(stage, out, camera, T_body_camera, frames, name, goal_xy, ground_truth, extra)
@@ -605,6 +607,24 @@ def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, 
         shutil.rmtree(stage, ignore_errors=True)
     _remove_stale(out, n_frames, keep_truth=ground_truth is not None)
     return out
+
+
+#: a staging folder untouched for this long was left by a writer that was killed (SIGKILL, power loss):
+#: a live one adds a frame's images every few seconds at most
+ABANDONED_STAGE_S = 3600.0
+
+
+def _remove_abandoned_stages(out: Path) -> None:
+    """Remove the ``.writing-*`` folders in ``out`` that no writer has touched for :data:`ABANDONED_STAGE_S`
+    (an error or Ctrl-C removes its own; only a killed process leaves one)."""
+    now = time.time()
+    for st in out.glob(".writing-*"):
+        try:
+            newest = max(p.stat().st_mtime for p in (st, st / "left", st / "right") if p.exists())
+        except OSError:
+            continue
+        if st.is_dir() and now - newest > ABANDONED_STAGE_S:
+            shutil.rmtree(st, ignore_errors=True)
 
 
 def _commit(stage: Path, out: Path) -> None:

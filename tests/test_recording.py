@@ -488,3 +488,24 @@ def test_a_write_whose_move_into_place_fails_leaves_no_mixed_recording(tmp_path,
     assert not list(out.glob(".writing-*"))
     with pytest.raises(InputError, match="recording.json: not found"):
         open_recording(out)
+
+
+def test_a_staging_folder_a_killed_writer_left_is_removed_by_the_next_write(tmp_path):
+    """A killed import (SIGKILL) left .writing-* inside the recording folder for good; one in use stays."""
+    import os
+    import time
+
+    from pipeline.recording import CameraModel, write_recording
+    cam = CameraModel(64, 48, 50.0, 50.0, 31.5, 23.5, 0.1)
+    img = np.zeros((48, 64), np.uint8)
+    out = tmp_path / "rec"
+    write_recording(out, camera=cam, T_body_camera=np.eye(4), frames=[(0.0, img, img, np.eye(4))])
+    old, live = out / ".writing-old", out / ".writing-live"
+    for st in (old, live):
+        (st / "left").mkdir(parents=True)
+        (st / "left" / "000000.png").write_bytes(b"x")
+    two_hours_ago = time.time() - 7200
+    for p in (old, old / "left"):
+        os.utime(p, (two_hours_ago, two_hours_ago))
+    write_recording(out, camera=cam, T_body_camera=np.eye(4), frames=[(0.0, img, img, np.eye(4))])
+    assert not old.exists() and live.exists()
