@@ -618,7 +618,7 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params) -> "Plan":
         reason names the nearest reachable point.
     """
     P = _as_planning(params)
-    start = _finite(start_xyyaw, 3, "start")
+    start = _finite(start_xyyaw, 3, "start").copy()            # (a view of the caller's array otherwise)
     start[2] = (start[2] + np.pi) % (2 * np.pi) - np.pi        # a yaw of 100 rad is that of 100 - 32 pi
     goal = _finite(goal_xy, 2, "goal")
     geo = decomp.geometry

@@ -170,10 +170,13 @@ class Session:
         self.frame_indices = list(range(len(recording))) if frame_indices is None else list(frame_indices)
         if not self.frame_indices:
             raise InputError(recording.root, "frames", "the frame selection is empty")
-        bad = [i for i in self.frame_indices if not (isinstance(i, (int, np.integer)) and 0 <= i < len(recording))]
+        n = len(recording)
+        bad = [i for i in self.frame_indices
+               if isinstance(i, (bool, np.bool_)) or not (isinstance(i, (int, np.integer)) and -n <= i < n)]
         if bad:
             raise InputError(recording.root, "frames", f"frame index {bad[0]!r} is not one of the recording's "
-                                                       f"{len(recording)} frames (0 to {len(recording) - 1})")
+                                                       f"{n} frames (0 to {n - 1}, or -{n} to -1 from the end)")
+        self.frame_indices = [int(i) % n for i in self.frame_indices]
         self._check_search_range()
         self._lock = threading.RLock()
         self._poses = None                      # (n_frames, 3) x, y, yaw of every frame, on first use
@@ -533,14 +536,15 @@ def check_search_range_fits(recording: Recording, params: Params) -> None:
     cannot fit its images, or ``camera.width/height`` when a correlation window cannot (every frame would
     fail): for checks before any frame is matched."""
     from pipeline.stereo import check_search_range
+    from pipeline.stereo import check_windows
     cam = recording.camera
-    try:
-        check_search_range(params.stereo, cam.width, cam.height)
-    except InputError as e:
-        field = "camera.width" if "num_disparities" in str(e.source) or "max-disparity" in str(e.source) else \
-            "camera.width/height"
-        raise InputError(Path(recording.root) / "recording.json", field,
-                         f"{e.problem}: lower {e.source or 'the range'}") from None
+    for check, what in ((lambda: check_search_range(params.stereo, cam.width), "camera.width"),
+                        (lambda: check_windows(params.stereo, cam.width, cam.height), "camera.width/height")):
+        try:
+            check()
+        except InputError as e:
+            raise InputError(Path(recording.root) / "recording.json", what,
+                             f"{e.problem}: lower {e.source or 'the range'}") from None
 
 
 def run_recording(recording_path, out_dir: Path, *, params: Params | None = None, frames=slice(None),
@@ -556,7 +560,8 @@ def run_recording(recording_path, out_dir: Path, *, params: Params | None = None
     rec = recording_path if isinstance(recording_path, Recording) else open_recording(recording_path)
     idx = list(range(len(rec)))[frames] if isinstance(frames, slice) else list(frames)   # or frame indices
     if not idx:
-        raise InputError("--frames", None, f"the slice selects no frame of the {len(rec)} in {rec.root}")
+        raise InputError("--frames", None, f"the {'slice' if isinstance(frames, slice) else 'selection'} selects "
+                                           f"no frame of the {len(rec)} in {rec.root}")
     sess = Session(rec, params, idx, keep_history=False)   # (only the last frame's map is written; its
     out_dir = Path(out_dir)                                # checks come before the folder is made)
     try:

@@ -221,24 +221,45 @@ def check_search_range(params: StereoParams, width: int, height: int | None = No
     checks before any frame is matched."""
     _search_range(params, None, int(width))
     if height is not None:
-        _check_windows(params, int(width), int(height))
+        check_windows(params, int(width), int(height))
 
 
-def _check_windows(params: StereoParams, width: int, height: int) -> None:
-    """InputError naming the setting whose correlation window the matcher would refuse on images of this
-    size (OpenCV's StereoBM: an odd window of 5..255 px, no larger than the image; SGBM likewise no larger)."""
-    block = int(params.block_size) | 1
-    windows = [("stereo.block_size", max(5, block) if params.algorithm == "bm" else block, 1)]
-    if params.lr_check and params.lr_matcher == "bm" and params.algorithm != "bm":
+def _lr_window(params: StereoParams, s: int) -> int:
+    """The StereoBM right view's window at 1/s resolution (``lr_block_size`` scaled, odd, at least 5)."""
+    return max(5, (int(params.lr_block_size) // s) | 1)
+
+
+def check_windows(params: StereoParams, width: int, height: int, search: tuple[int, int] | None = None) -> None:
+    """InputError naming the setting whose correlation window a StereoBM matcher of ``params`` would refuse
+    on ``width`` x ``height`` px images: OpenCV's StereoBM takes an odd window of 5..255 px strictly smaller
+    than the image it matches (SGBM in 3-way mode takes any window).  The StereoBM matchers: the main one
+    with ``algorithm = "bm"`` (and its left strip with ``border_scale`` > 1), and the right view of
+    ``lr_matcher = "bm"`` (at 1/``lr_scale`` resolution).  ``search``: the (min, count) of disparities
+    searched (default: those of ``params``)."""
+    lo, n = search if search is not None else _search_range(params, None, int(width))
+    block = max(5, int(params.block_size) | 1)
+    runs = []           # (setting, window, matched width, matched height, scale)
+    if params.algorithm == "bm":
+        runs.append(("stereo.block_size", block, width, height, 1))
+        s = int(params.border_scale)
+        if params.pad_left_border and s > 1:
+            runs.append(("stereo.block_size", block, min(width, n + max(lo, 0) + block + 1) // s, height, s))
+    elif params.lr_check and params.lr_matcher == "bm":
         s = int(params.lr_scale)
-        windows.append(("stereo.lr_block_size", max(5, (int(params.lr_block_size) // s) | 1) if s > 1
-                        else max(5, int(params.lr_block_size) | 1), s))
-    for name, w, s in windows:
-        fit = min(width // s, height // s)
-        if w > fit or w > 255:
-            where = f"{width}x{height} px images" + (f" (matched at 1/{s}: {width // s}x{height // s})" if s > 1 else "")
-            raise InputError(name, None, f"a {w} px correlation window does not fit {where}: at most "
-                                         f"{min(fit, 255)} px")
+        runs.append(("stereo.lr_block_size", _lr_window(params, s), width // s if s > 1 else width,
+                     height // s if s > 1 else height, s))
+    for name, w, mw, mh, s in runs:
+        if w < min(mw, mh) and w <= 255:
+            continue
+        biggest = min(min(mw, mh) - 1, 255)
+        biggest -= 1 - biggest % 2                                  # the largest odd window that fits
+        where = f"{width}x{height} px images" + (f", matched at 1/{s} as {mw}x{mh}" if s > 1 else "")
+        if biggest < 5:     # no window fits: the scale is what must change
+            setting = ("stereo.lr_scale" if name == "stereo.lr_block_size" else "stereo.border_scale") \
+                if s > 1 else name
+            raise InputError(setting, None, f"StereoBM's smallest window (5 px) does not fit {where}")
+        raise InputError(name, None, f"a {w} px StereoBM correlation window does not fit {where}: at most "
+                                     f"{biggest} px")
 
 
 def ground_depth_range(camera, T_body_camera) -> tuple[float, float]:
@@ -479,7 +500,7 @@ def _right_view_raw(lg, rg, lo, n, params: StereoParams) -> tuple[np.ndarray, in
     if s > 1:
         lf, rf = cv2.flip(_downsample(rg, s, True), 1), cv2.flip(_downsample(lg, s, True), 1)
         lo_s, n_s = _scaled_range(lo, n, s)
-        m = _matcher("bm", lo_s, n_s, max(5, (int(params.lr_block_size) // s) | 1), params)
+        m = _matcher("bm", lo_s, n_s, _lr_window(params, s), params)
         # at 1/s fine texture is lost and BM's gross mismatches are more frequent; its own (free) left-right
         # check turns them into "no value" (untested, kept by the soft check) instead of false rejections
         m.setDisp12MaxDiff(1)
@@ -984,7 +1005,7 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: StereoParams,
                          f"image's {left.shape[1]}x{left.shape[0]}")
     lg, rg = to_grey(left), to_grey(right)
     lo, n = _search_range(params, max_disparity, lg.shape[1])
-    _check_windows(params, lg.shape[1], lg.shape[0])
+    check_windows(params, lg.shape[1], lg.shape[0], (lo, n))
     block = int(params.block_size) | 1
     clock = _Clock(timings)
 

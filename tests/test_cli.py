@@ -346,7 +346,8 @@ def test_run_with_a_search_range_wider_than_the_images_names_the_recording(tmp_p
                         "--set", "stereo.num_disparities=16", "--set", "stereo.lr_block_size=31", "--quiet"],
                        capture_output=True, text=True, timeout=120)
     _one_line_2(r, str(Path(rec) / "recording.json"), "camera.width/height")
-    assert "a 31 px correlation window does not fit 40x28 px images" in r.stderr and "stereo.lr_block_size" in r.stderr
+    assert "a 31 px StereoBM correlation window does not fit 40x28 px images" in r.stderr
+    assert "stereo.lr_block_size" in r.stderr
     assert not out.exists()
 
 

@@ -41,7 +41,8 @@ def _check_path(plan, occ, start, escape_ok=False):
     assert path.ndim == 2 and path.shape[1] == 3 and len(path) >= 1
     np.testing.assert_allclose(path[0, :2], start[:2], atol=1e-9)
     # the start's heading, wrapped to [-pi, pi)
-    assert -np.pi <= path[0, 2] < np.pi and np.isclose(np.cos(path[0, 2] - start[2]), 1.0, atol=1e-12)
+    d = (path[0, 2] - start[2] + np.pi) % (2 * np.pi) - np.pi
+    assert -np.pi <= path[0, 2] < np.pi and abs(d) < 1e-9
     np.testing.assert_allclose(path[-1, :2], plan.target, atol=1e-9)
     steps = np.hypot(*np.diff(path[:, :2], axis=0).T)
     assert (steps <= 0.05 + 1e-12).all()

@@ -316,8 +316,12 @@ def test_the_library_entry_points_take_what_a_script_hands_them(rec, tmp_path):
     from pipeline.terrain import build_chessboard
     s = Session(str(rec.root))
     assert s.recording.root == rec.root
-    with pytest.raises(InputError, match=r"frames: frame index 99 is not one of the recording's 3 frames \(0 to 2\)"):
+    with pytest.raises(InputError, match=r"frames: frame index 99 is not one of the recording's 3 frames \(0 to 2, or "
+                                         r"-3 to -1 from the end\)"):
         Session(rec, frame_indices=[0, 99])
+    with pytest.raises(InputError, match=r"frame index True"):
+        Session(rec, frame_indices=[True])
+    assert Session(rec, frame_indices=[-1]).frame_indices == [2]          # from the end, as before
     t = run_recording(rec, tmp_path / "out", frames=range(0, 2), progress=False)
     assert t["frames"] == [0, 1] and (tmp_path / "out" / "elevation.npz").exists()
     s.process(0)
@@ -334,7 +338,9 @@ def test_a_start_yaw_beyond_a_turn_is_wrapped():
     from pipeline.planning import plan_path
     geo = GridGeometry((0.0, 0.0), 0.05, (40, 40))
     occ = SimpleOccupancy(geo, np.zeros((40, 40), bool))
-    p = plan_path(occ, decompose(~occ.occupied, geo), (0.5, 0.5, 100.0), (1.5, 1.5), Params())
+    start = np.array([0.5, 0.5, 100.0])
+    p = plan_path(occ, decompose(~occ.occupied, geo), start, (1.5, 1.5), Params())
+    assert start[2] == 100.0                            # the caller's array is left alone
     assert p.status == "reached" and -np.pi <= p.path[0, 2] < np.pi
     assert np.isclose(p.path[0, 2], (100.0 + np.pi) % (2 * np.pi) - np.pi)
 

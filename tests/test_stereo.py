@@ -559,12 +559,21 @@ def test_a_correlation_window_larger_than_the_images_is_refused_naming_its_setti
     left, right = shifted_pair(3)
     left, right = left[:28, :40].copy(), right[:28, :40].copy()
     for p, name in ((replace(P, lr_block_size=31), "stereo.lr_block_size"),
+                    (replace(P, lr_block_size=29), "stereo.lr_block_size"),
                     (replace(P, algorithm="bm", block_size=31), "stereo.block_size")):
-        with pytest.raises(InputError, match=rf"{name}: a 31 px correlation window does not fit 40x28 px images: "
-                                             r"at most 28 px"):
+        w = p.lr_block_size if name == "stereo.lr_block_size" else 31
+        with pytest.raises(InputError, match=rf"{name}: a {w} px StereoBM correlation window does not fit 40x28 px "
+                                             r"images: at most 27 px"):     # (OpenCV: strictly smaller)
             compute_disparity(left, right, p, max_disparity=15)
-    d = compute_disparity(left, right, replace(P, lr_block_size=27), max_disparity=15).disparity  # it fits
-    assert np.isfinite(d).any()
+    # the right view of 40x16 px images at 1/4 (10x4): not even 5 px fits, so the scale is what must change
+    with pytest.raises(InputError, match=r"stereo.lr_scale: StereoBM's smallest window \(5 px\) does not fit 40x16 px "
+                                         r"images, matched at 1/4 as 10x4"):
+        compute_disparity(left[:16].copy(), right[:16].copy(), replace(P, lr_scale=4), max_disparity=15)
+    # what fits runs: the largest StereoBM window, and SGBM's own window (3-way SGBM takes any size)
+    quiet = replace(P, speckle_window_px=0)       # (the speckle filter empties so small an image)
+    for p in (replace(quiet, lr_block_size=27), replace(quiet, block_size=31, lr_matcher="visibility"),
+              replace(quiet, block_size=31, lr_check=False)):
+        assert np.isfinite(compute_disparity(left, right, p, max_disparity=15).disparity).any()
 
 
 def test_points_refuse_a_camera_of_another_size():

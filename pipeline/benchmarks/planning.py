@@ -237,14 +237,21 @@ def run(quick: bool = False) -> dict:
           f"lengths relative to scikit-fmm order-2 geodesic distance)")
     rows = [r["methods"]["funnel"] for r in results.values()]      # the default via-points
     worst_ms = max(m["decomp_plus_query_ms_median"] for m in rows)
-    worst_len = max(m["length_over_fmm_mean"] for m in rows)
+    lens = [m["length_over_fmm_mean"] for m in rows]
+    worst_len = None if any(not np.isfinite(v) for v in lens) else max(lens)    # None: no FMM reference
     coll = sum(m["collisions"] for m in rows)
-    met = {"ms": worst_ms < 20, "length": bool(worst_len <= 1.05), "collisions": coll == 0}
+    fails = sum(m["no_path"] for m in rows)        # (queries are drawn in one free component: all reachable)
+    met = {"ms": worst_ms < 20, "length": None if worst_len is None else bool(worst_len <= 1.05),
+           "collisions": coll == 0, "no_path": fails == 0}
+    verdict = {True: "met", False: "NOT met", None: "not measured (no scikit-fmm)"}
     print(f"targets (funnel, every density): decomposition + one query < 20 ms: {worst_ms:.1f} ms "
-          f"{'met' if met['ms'] else 'NOT met'}; mean length / geodesic <= 1.05: {worst_len:.3f} "
-          f"{'met' if met['length'] else 'NOT met'}; collisions 0: {coll} {'met' if met['collisions'] else 'NOT met'}")
+          f"{verdict[met['ms']]}; mean length / geodesic <= 1.05: "
+          f"{'-' if worst_len is None else f'{worst_len:.3f}'} {verdict[met['length']]}; collisions 0: {coll} "
+          f"{verdict[met['collisions']]}; queries without a path 0: {fails} {verdict[met['no_path']]}")
     results["target"] = {"what": "funnel at every density: decomposition + query median < 20 ms, mean length / "
-                                 "geodesic <= 1.05, no collision", "met": all(met.values()), "parts": met}
+                                 "geodesic <= 1.05, no collision, every query planned",
+                         "met": all(v is not False for v in met.values()) and met["length"] is not None,
+                         "parts": met}
     return results
 
 
