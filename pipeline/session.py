@@ -287,13 +287,13 @@ class Session:
         self.warnings += [f"{rec.root}: {w}" for w in
                           search_range_warnings(rec.camera, rec.T_body_camera, self.params.stereo)]
 
-    def _viewpoint_bound(self, params: Params) -> tuple[int, int, float, float]:
-        """(independent viewpoints of the frames used, ``agree_frames``, the veridicity bound they allow,
-        ``terrain.min_veridicity``) under ``params``."""
+    def _viewpoint_bound(self, params: Params, upto: int | None = None) -> tuple[int, int, float, float]:
+        """(independent viewpoints of the frames used (those fused by timeline frame ``upto``, if given),
+        ``agree_frames``, the veridicity bound they allow, ``terrain.min_veridicity``) under ``params``."""
         from pipeline.elevation import independent_viewpoints
         rec, ep = self.recording, params.elevation
-        n = independent_viewpoints([rec.frames[i].T_world_body @ rec.T_body_camera for i in self.frame_indices],
-                                   ep)
+        used = self.frame_indices if upto is None else self.frame_indices[:upto + 1]
+        n = independent_viewpoints([rec.frames[i].T_world_body @ rec.T_body_camera for i in used], ep)
         a = int(ep.agree_frames)
         return n, a, min(n, a) / a, float(params.terrain.min_veridicity)
 
@@ -511,7 +511,7 @@ class Session:
                 p = plan_path(an.occupancy, an.decomposition, self.robot_pose(k), goal, params.planning)
                 self._time("planning_ms", _ms(t0))
                 if p.status != "reached":       # say so in the plan too (plan.json is read on its own)
-                    n, a, best, need = self._viewpoint_bound(params)
+                    n, a, best, need = self._viewpoint_bound(params, upto=k)
                     if best <= need:
                         p = dataclasses.replace(p, reason=f"{p.reason} No cell can be well measured here: the "
                                                 f"camera gives {n} independent viewpoint(s), so veridicity stays "

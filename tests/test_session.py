@@ -275,7 +275,11 @@ def test_a_camera_that_never_moves_is_warned_of_every_cell_staying_poor(rec):
     assert plan.status != "reached" and plan.reason.endswith(
         "No cell can be well measured here: the camera gives 1 independent viewpoint(s), so veridicity stays at "
         "or below 0.33, not above terrain.min_veridicity = 0.5.")
-    assert "No cell can be well measured" not in Session(rec, Params()).plan(len(rec) - 1, (3.0, 0.0)).reason
+    moving = Session(rec, Params())
+    assert "No cell can be well measured" not in moving.plan(len(rec) - 1, (3.0, 0.0)).reason
+    # at the first frame of a moving drive, nothing has been seen twice yet: said too
+    first = moving.plan(0, (3.0, 0.0))
+    assert first.status != "reached" and "the camera gives 1 independent viewpoint(s)" in first.reason
     p = Params()
     low = dataclasses.replace(p, terrain=dataclasses.replace(p.terrain, min_veridicity=0.3))
     assert Session(still, low).warnings == []
