@@ -535,8 +535,7 @@ def check_search_range_fits(recording: Recording, params: Params) -> None:
     """InputError naming ``recording``'s ``camera.width`` when the stereo search range of ``params``
     cannot fit its images, or ``camera.width/height`` when a correlation window cannot (every frame would
     fail): for checks before any frame is matched."""
-    from pipeline.stereo import check_search_range
-    from pipeline.stereo import check_windows
+    from pipeline.stereo import check_search_range, check_windows
     cam = recording.camera
     for check, what in ((lambda: check_search_range(params.stereo, cam.width), "camera.width"),
                         (lambda: check_windows(params.stereo, cam.width, cam.height), "camera.width/height")):
