@@ -231,6 +231,7 @@ class App:
         self._goal_request = None                 # (run, goal, start over?): applied by the next explore job
         self.runs_dir = recordings_root() / RUNS_FOLDER      # where "save run" writes
         self._warned = 0                          # session warnings already notified
+        self._warning_notes: list = []            # their notifications (closed with their recording)
         self._thumbs: dict[int, Thumbs] = {}      # frame -> (left, disparity, valid fraction) for the panel
         self._last_edit_t = 0.0
         self._analysis_fresh = False
@@ -240,6 +241,7 @@ class App:
         self.worker = LatestWorker(on_error=self._on_error, idle=self._idle if prefetch else None)
         from app.gui import Panel
         self.panel = Panel(self)
+        self.server.on_client_connect(self._greet)
         self.server.scene.on_click()(self._on_click)
         self.server.scene.on_click(modifier="shift")(lambda ev: self._on_click(ev, force_inspect=True))
         self._stop = threading.Event()
@@ -273,15 +275,17 @@ class App:
         self.worker.stop()
         self.server.stop()
 
-    def notify(self, title: str, body: str, client=None, color="red", seconds: float | None = 8.0) -> None:
-        """A notification on one tab (``client``) or on every tab."""
+    def notify(self, title: str, body: str, client=None, color="red", seconds: float | None = 8.0) -> list:
+        """A notification on one tab (``client``) or on every tab; returns the notifications' handles."""
         targets = [client] if client is not None else list(self.server.get_clients().values())
+        handles = []
         for c in targets:
             try:
-                c.add_notification(title, body, color=color, auto_close_seconds=seconds)
+                handles.append(c.add_notification(title, body, color=color, auto_close_seconds=seconds))
             except Exception:  # noqa: BLE001 - a closed tab must not break the others
                 pass
         self.panel.set_status(f"**{title}**: {body}")
+        return handles or []
 
     def _on_error(self, slot: str, e: BaseException) -> None:
         if isinstance(e, InputError):
@@ -322,6 +326,7 @@ class App:
                 self.mode = "recording"
                 self.explore_run = None          # a run left behind must not draw over the recording
                 self._warned = 0
+                self._close_warnings()
                 self._thumbs.clear()
                 self.recording = rec
                 self.session = sess
@@ -498,9 +503,31 @@ class App:
         if not new:
             return
         body = new[0] if len(new) == 1 else f"{new[0]} (and {len(new) - 1} more: see the status line)"
-        self.notify("Perception warning", body, color="yellow", seconds=12.0)
+        self._warning_notes += self.notify("Perception warning", body, color="yellow", seconds=12.0) or []
         if len(new) > 1:
             self.panel.set_status("**Perception warnings**: " + "; ".join(new))
+
+    def _greet(self, client) -> None:
+        """A tab that connects after the session's warnings were notified gets them too (a recording given
+        on the command line warns before any tab is open)."""
+        ws = list(getattr(self.session, "warnings", []) or [])[:self._warned]
+        if not ws:
+            return
+        body = ws[0] if len(ws) == 1 else f"{ws[0]} (and {len(ws) - 1} more)"
+        try:
+            self._warning_notes.append(client.add_notification("Perception warning", body, color="yellow",
+                                                               auto_close_seconds=12.0))
+        except Exception:  # noqa: BLE001 - a tab closed meanwhile
+            pass
+
+    def _close_warnings(self) -> None:
+        """Close the notified warnings of a recording that is no longer shown."""
+        for h in self._warning_notes:
+            try:
+                h.remove()
+            except Exception:  # noqa: BLE001 - already closed, or its tab is gone
+                pass
+        self._warning_notes = []
 
     # ------------------------------------------------------------ render (worker thread)
     def _render(self) -> None:

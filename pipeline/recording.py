@@ -115,7 +115,8 @@ class Recording:
         dur = ts[-1] - ts[0] if ts else 0.0
         gt = "yes" if self.ground_truth_path else "no"
         goal = f"({self.goal_xy[0]:.2f}, {self.goal_xy[1]:.2f})" if self.goal_xy else "none"
-        return (f"{self.root}: '{self.name}', {len(self.frames)} frames, {dur:.2f} s, "
+        n = len(self.frames)
+        return (f"{self.root}: '{self.name}', {n} frame{'' if n == 1 else 's'}, {dur:.2f} s, "
                 f"{self.camera.width}x{self.camera.height} px, path driven {self.path_length_m():.2f} m, "
                 f"goal {goal}, ground truth {gt}")
 

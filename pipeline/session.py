@@ -308,8 +308,10 @@ class Session:
                 f"(it moves less than elevation.independent_move_m = {ep.independent_move_m:g} m and turns less "
                 f"than {ep.independent_turn_deg:g} deg between them): a cell's veridicity reaches at most "
                 f"{n}/{a} = {best:.2f}, not above terrain.min_veridicity = {need:g}, so every cell is poorly measured "
-                f"and no path can be planned on it; a terrain.min_veridicity below {best:.2f} lets the nearer, "
-                "better measured cells count (weak measurements all the same: seen from too few viewpoints)")
+                f"and no path can be planned on it. A terrain.min_veridicity below {best:.2f} lets the nearer, "
+                "better measured cells count (weak measurements all the same), but a robot that has not driven "
+                "stays cut off from them by its cameras' blind zone: the recording needs frames from a moving "
+                "camera")
 
     def _reset_fusion(self):
         from pipeline.elevation import ElevationMapper, MapHistory

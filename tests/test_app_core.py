@@ -707,3 +707,28 @@ def test_a_one_frame_recording_disables_the_frame_slider_and_says_why_nothing_pl
         assert any(t == "Perception warning" and "1 independent viewpoint(s)" in b for t, b in a.notes), a.notes
     finally:
         a.stop()
+
+
+def test_a_tab_that_connects_late_gets_the_warnings_and_they_close_with_their_recording(tmp_path):
+    """python -m app ONE_FRAME_RECORDING warned before any tab was open: no tab ever saw it; and a
+    recording's warning stayed up after another recording was opened."""
+    from types import SimpleNamespace
+
+    from app_helpers import small_recording
+    a = quiet_app(tmp_path / "field1", n_frames=1)
+    try:
+        settle(a)
+        got, closed = [], []
+        handle = SimpleNamespace(remove=lambda: closed.append(True))
+        late = SimpleNamespace(add_notification=lambda title, body, color=None, auto_close_seconds=None:
+                               got.append((title, body, color)) or handle)
+        a._greet(late)
+        assert len(got) == 1 and got[0][0] == "Perception warning" and got[0][2] == "yellow"
+        assert "1 independent viewpoint(s)" in got[0][1] and "needs frames from a moving camera" in got[0][1]
+        a.load_recording(small_recording(tmp_path / "field3", n_frames=3))
+        settle(a)
+        assert closed == [True]
+        a._greet(late)                                   # the moving recording has nothing to warn of
+        assert len(got) == 1
+    finally:
+        a.stop()

@@ -465,7 +465,8 @@ def test_an_import_whose_right_camera_is_a_frame_late_is_reported(tmp_path, caps
         _write(src / "right" / f"a{k}.png", _texture(k + 1)[1])
     rep = import_source(src, tmp_path / "rec", ["--quiet", "--static", "--camera-height", "0.5",
                                                 "--camera-pitch-deg", "20"])
-    assert len(rep.summary_warnings) == 1 and "the median pair has only" in rep.summary_warnings[0]
+    assert len(rep.summary_warnings) == 2 and "the median pair has only" in rep.summary_warnings[0]   # (and the
+    assert "stereo.num_disparities" in rep.summary_warnings[1]              # default range, too wide for 64 px)
     assert "warning: the median pair has only" in capsys.readouterr().err
 
 
@@ -507,3 +508,17 @@ def test_max_fps_at_the_source_rate_keeps_a_jittery_stream_whole_and_a_gap_start
     t = np.concatenate([np.arange(30) / 30.0, 10 + np.arange(30) / 30.0])       # 1 s, a 9 s gap, 1 s
     kept = select_frames([FrameDesc(float(x), None) for x in t], ImportOptions(max_fps=10))
     assert len(kept) == 20 and min(np.diff([f.t for f in kept])) > 0.09    # no burst after the gap
+
+
+def test_an_import_the_default_stereo_range_cannot_match_says_so(tmp_path, capsys):
+    """64 px wide pairs imported with the default 128 px search range: written without a word, then refused
+    by run and the app ("disparity range 128 px does not fit an image 64 px wide")."""
+    src = _lr_folder(tmp_path / "src", ["a0"])
+    rep = import_source(src, tmp_path / "rec", ["--quiet", "--static", "--camera-height", "0.5",
+                                                "--camera-pitch-deg", "20"])
+    (w,) = [x for x in rep.summary_warnings if "stereo.num_disparities" in x]
+    assert "does not fit an image 64 px wide" in w and "--set stereo.num_disparities=32" in w
+    assert "warning: with these stereo parameters, stereo.num_disparities" in capsys.readouterr().err
+    rep = import_source(src, tmp_path / "rec2", ["--quiet", "--static", "--camera-height", "0.5",
+                                                 "--camera-pitch-deg", "20", "--set", "stereo.num_disparities=32"])
+    assert not [x for x in rep.summary_warnings if "num_disparities" in x]

@@ -242,6 +242,22 @@ def _max_disparity(camera: CameraModel, params) -> int:
     return int(min(-(-n // 16) * 16, cap))
 
 
+def _search_range_summary(camera: CameraModel, params) -> list[str]:
+    """A warning when the stereo parameters of the import (the defaults, unless --config / --set) cannot
+    match the recording's images: the import's own check fits its range to the images, but ``run`` and the
+    app would refuse the recording until the range is lowered."""
+    from pipeline.stereo import check_search_range, check_windows
+    try:
+        check_search_range(params.stereo, camera.width)
+        check_windows(params.stereo, camera.width, camera.height)
+    except InputError as e:
+        hint = (f"; e.g. --set stereo.num_disparities={_max_disparity(camera, params)} (the range this import "
+                "checked its pairs with)") if "num_disparities" in str(e.source) else ""
+        return [f"with these stereo parameters, {e.source}: {e.problem}: run and the app refuse this recording "
+                f"until it is changed{hint}"]
+    return []
+
+
 def pair_disparity(left, right, camera: CameraModel, params):
     """``pipeline.stereo.compute_disparity`` with a search range fitted to the image width."""
     stereo = _stereo()
@@ -500,7 +516,7 @@ def convert(source: Source, out: str | Path, opts: ImportOptions, params=None,
     name = opts.name or Path(str(source.description)).name or "imported"
     out = write_recording(out, camera=camera, T_body_camera=T_bc, frames=rows(), name=name,
                           goal_xy=opts.goal_xy, extra=extra)
-    summary = validity_summary(valid)
+    summary = validity_summary(valid) + _search_range_summary(camera, params)
     for note in summary:
         log(f"warning: {note}")
     return ImportReport(Path(out), len(frames), len(source.frames), camera, T_bc, mount_src, est, valid, warnings,
