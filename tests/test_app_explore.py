@@ -307,7 +307,7 @@ def test_any_exception_in_a_cycle_ends_the_run_with_its_message(app):
     ex, c = run.explorer, run.state.cycle
     n_err = len(app.worker.errors)
 
-    def broken_capture():
+    def broken_capture(*args, **kwargs):     # (a look-around scan calls it with analyse=False)
         raise RuntimeError("renderer\nlost")
     ex._capture = broken_capture
     app.notes.clear()
