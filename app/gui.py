@@ -65,10 +65,10 @@ def _degrees(angle_rad) -> str:
     return f"{round(d)}" if math.isfinite(d) else f"{d}"
 
 
-
 def _count(n: int, noun: str) -> str:
     """"1 frame", "2 frames"."""
     return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
+
 
 class Panel:
     """Builds the GUI of one :class:`app.core.App` and keeps it in sync."""
