@@ -285,7 +285,7 @@ class App:
             except Exception:  # noqa: BLE001 - a closed tab must not break the others
                 pass
         self.panel.set_status(f"**{title}**: {body}")
-        return handles or []
+        return handles
 
     def _on_error(self, slot: str, e: BaseException) -> None:
         if isinstance(e, InputError):
@@ -503,6 +503,7 @@ class App:
         if not new:
             return
         body = new[0] if len(new) == 1 else f"{new[0]} (and {len(new) - 1} more: see the status line)"
+        # (``or []``: the tests' stand-in notify returns nothing)
         self._warning_notes += self.notify("Perception warning", body, color="yellow", seconds=12.0) or []
         if len(new) > 1:
             self.panel.set_status("**Perception warnings**: " + "; ".join(new))

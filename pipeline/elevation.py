@@ -449,15 +449,22 @@ def independent_viewpoints(T_world_cameras, params: ElevationParams) -> int:
     to the whole drive).  A cell's veridicity reaches at most ``min(n, agree_frames) / agree_frames``: a
     camera that never moves (or a single frame) gives 1, i.e. 1/3 by default.  (The same move/turn test
     as ``_fusion_kernels.fuse_cells``'s ``moved`` / ``turned``: change one, change both.)"""
+    counts = viewpoint_counts(T_world_cameras, params)
+    return int(counts[-1]) if counts.size else 0
+
+
+def viewpoint_counts(T_world_cameras, params: ElevationParams) -> np.ndarray:
+    """int (N,): :func:`independent_viewpoints` of the first k + 1 cameras, for every k (one pass)."""
     move2 = float(params.independent_move_m) ** 2
     cos_turn = float(np.cos(np.radians(params.independent_turn_deg)))
-    n, pos, axis = 0, None, None
+    n, pos, axis, out = 0, None, None, []
     for T in T_world_cameras:
         T = np.asarray(T, dtype=np.float64)
         p, a = T[:3, 3], T[:3, 2]
         if pos is None or float(np.sum((p - pos) ** 2)) >= move2 or float(a @ axis) <= cos_turn:
             n, pos, axis = n + 1, p, a
-    return n
+        out.append(n)
+    return np.asarray(out, dtype=np.int64)
 
 
 class ElevationMapper:

@@ -187,6 +187,7 @@ class Session:
         self._plans = _LRU(max(64, 2 * self.n_frames + 8))
         self.timings: dict[str, list[float]] = {}
         self.warnings: list[str] = []
+        self._viewpoints: dict = {}             # (move, turn rule) -> viewpoint_counts of the frames used
         self._warn_search_range()
         self._warn_viewpoints()
         self._reset_fusion()
@@ -290,10 +291,14 @@ class Session:
     def _viewpoint_bound(self, params: Params, upto: int | None = None) -> tuple[int, int, float, float]:
         """(independent viewpoints of the frames used (those fused by timeline frame ``upto``, if given),
         ``agree_frames``, the veridicity bound they allow, ``terrain.min_veridicity``) under ``params``."""
-        from pipeline.elevation import independent_viewpoints
+        from pipeline.elevation import viewpoint_counts
         rec, ep = self.recording, params.elevation
-        used = self.frame_indices if upto is None else self.frame_indices[:upto + 1]
-        n = independent_viewpoints([rec.frames[i].T_world_body @ rec.T_body_camera for i in used], ep)
+        key = (ep.independent_move_m, ep.independent_turn_deg)
+        counts = self._viewpoints.get(key)
+        if counts is None:      # (once per rule: a plan asks on every edit and click)
+            counts = self._viewpoints[key] = viewpoint_counts(
+                [rec.frames[i].T_world_body @ rec.T_body_camera for i in self.frame_indices], ep)
+        n = int(counts[-1 if upto is None else upto])
         a = int(ep.agree_frames)
         return n, a, min(n, a) / a, float(params.terrain.min_veridicity)
 

@@ -355,3 +355,15 @@ def test_a_frame_number_that_is_not_whole_is_refused(rec):
         s.elevation(1.7)
     with pytest.raises(IndexError, match="outside"):
         s.elevation(7)
+
+
+def test_viewpoint_counts_are_the_running_count_of_independent_viewpoints():
+    from pipeline.elevation import independent_viewpoints, viewpoint_counts
+    from pipeline.params import ElevationParams
+    ep = ElevationParams()
+    cams = [np.eye(4) for _ in range(11)]
+    for k, T in enumerate(cams):
+        T[0, 3] = 0.01 * k                                   # 1 cm steps: one view per 5 cm
+    counts = viewpoint_counts(cams, ep)
+    assert counts.tolist() == [1, 1, 1, 1, 1, 2, 2, 2, 2, 2, 3]
+    assert all(independent_viewpoints(cams[:k + 1], ep) == counts[k] for k in range(11))
