@@ -587,6 +587,7 @@ class ElevationMapper:
         p = self.params
         T = _check_pose(T_world_camera)
         xyz, dvar = _check_points(points)
+        frame_index = _check_frame_index(frame_index)
         if camera_position_world is None:
             cam_pos = T[:3, 3].copy()
         else:
@@ -840,6 +841,14 @@ def _check_pose(T) -> np.ndarray:
         raise InputError("T_world_camera", None, f"expected a rigid 4x4 transform, got shape {T.shape}"
                          if T.shape != (4, 4) else "expected a rigid 4x4 transform (rotation + translation)")
     return T
+
+
+def _check_frame_index(frame_index) -> int:
+    """``frame_index`` as an int, or an :class:`InputError` (a bool, a string, 2.5 are refused)."""
+    if isinstance(frame_index, (bool, np.bool_)) or not isinstance(frame_index, (int, np.integer)):
+        if not (isinstance(frame_index, (float, np.floating)) and float(frame_index).is_integer()):
+            raise InputError("frame_index", None, f"expected a whole number, got {frame_index!r}")
+    return int(frame_index)
 
 
 def _check_points(points):

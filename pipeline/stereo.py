@@ -129,6 +129,8 @@ __all__ = ["DisparityResult", "PointCloud", "compute_disparity", "disparity_to_p
            "ground_depth_range", "search_range_warnings",
            "raw_disparity", "to_grey"]
 
+#: how an error about ``compute_disparity(max_disparity=...)`` names it (the library's argument and the CLI's flag)
+MAX_DISPARITY_SOURCE = "max_disparity (--max-disparity)"
 #: confidence of a pixel the LR check could not test (the right view had no value there)
 UNCHECKED_LR_CONFIDENCE = 0.6
 #: texture scale of the confidence: term = 1 - exp(-mean |Sobel x| / this) (Sobel x of grey levels;
@@ -362,14 +364,15 @@ def _search_range(params: StereoParams, max_disparity: int | None, width: int) -
     lo = int(params.min_disparity)
     if max_disparity is not None:
         if int(max_disparity) != max_disparity or max_disparity <= lo:
-            raise InputError("--max-disparity", None,
+            raise InputError(MAX_DISPARITY_SOURCE, None,
                              f"must be a whole number above stereo.min_disparity = {lo}, got {max_disparity}")
         n = int(max_disparity) - lo + 1
     else:
         n = int(params.num_disparities)
     n = max(16, -(-n // 16) * 16)
     if n >= width:
-        raise InputError("--max-disparity" if max_disparity is not None else "stereo.num_disparities", None,
+        raise InputError(MAX_DISPARITY_SOURCE if max_disparity is not None
+                         else "stereo.num_disparities", None,
                          f"disparity range {n} px does not fit an image {width} px wide")
     return lo, n
 

@@ -384,8 +384,8 @@ def test_input_errors():
         compute_disparity(left, right[:, :-2], P)
     with pytest.raises(InputError, match="uint8"):
         compute_disparity(left.astype(np.float32), right, P)
-    with pytest.raises(InputError, match="max-disparity"):
-        compute_disparity(left, right, P, max_disparity=0)
+    with pytest.raises(InputError, match=r"^max_disparity \(--max-disparity\): must be a whole number"):
+        compute_disparity(left, right, P, max_disparity=0)   # (names the library's argument and the CLI's flag)
     with pytest.raises(InputError, match="does not fit"):
         compute_disparity(left, right, P, max_disparity=400)
 

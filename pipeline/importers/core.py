@@ -266,7 +266,7 @@ def pair_disparity(left, right, camera: CameraModel, params):
     try:
         return stereo.compute_disparity(left, right, params.stereo, max_disparity=_max_disparity(camera, params))
     except InputError as e:     # (the range is the import's own choice, not a --max-disparity of the user's)
-        if e.source != "--max-disparity":      # (a window's error names the user's own setting)
+        if e.source != stereo.MAX_DISPARITY_SOURCE:      # (a window's error names the user's own setting)
             raise
         raise InputError(f"{camera.width}x{camera.height} px images", None,
                          f"too narrow for a disparity search ({e.problem}): import them larger (--scale)") from None
