@@ -379,3 +379,15 @@ def test_a_start_in_unknown_space_is_said_to_be_there_not_in_an_obstacle():
     occ = SimpleOccupancy(geo, occupied, unknown=occupied.copy())
     p = plan_path(occ, decompose(~occupied, geo), (0.3, 1.0, 0.0), (1.5, 1.0), Params())
     assert "The start lies in unknown or poorly measured space; the path begins with a" in p.reason
+
+
+def test_planning_benchmark_keeps_its_densities_apart_from_its_target(capsys):
+    """The JSON had the densities' rows and "target" side by side, so a reader iterating the rows met the target."""
+    from pipeline.benchmarks.planning import run
+    out = run(quick=True)
+    capsys.readouterr()
+    assert set(out) == {"densities", "target"}
+    assert set(out["densities"]) == {"10%", "20%", "30%"}
+    for row in out["densities"].values():
+        assert row["methods"]["funnel"]["collisions"] == 0
+    assert set(out["target"]["parts"]) == {"ms", "length", "collisions", "no_path"}

@@ -140,7 +140,10 @@ def _queries(free, n, rng):
 
 
 def run(quick: bool = False) -> dict:
-    """Run the benchmark, print a table, return the figures."""
+    """Run the benchmark, print a table, return the figures.
+
+    Returns ``{"densities": {"10%": row, ...}, "target": {"what", "met", "parts"}}``.
+    """
     try:
         import skfmm
     except ImportError:  # pragma: no cover
@@ -248,11 +251,11 @@ def run(quick: bool = False) -> dict:
           f"{verdict[met['ms']]}; mean length / geodesic <= 1.05: "
           f"{'-' if worst_len is None else f'{worst_len:.3f}'} {verdict[met['length']]}; collisions 0: {coll} "
           f"{verdict[met['collisions']]}; queries without a path 0: {fails} {verdict[met['no_path']]}")
-    results["target"] = {"what": "funnel at every density: decomposition + query median < 20 ms, mean length / "
-                                 "geodesic <= 1.05, no collision, every query planned",
-                         "met": all(v is not False for v in met.values()) and met["length"] is not None,
-                         "parts": met}
-    return results
+    target = {"what": "funnel at every density: decomposition + query median < 20 ms, mean length / "
+                      "geodesic <= 1.05, no collision, every query planned",
+              "met": all(v is not False for v in met.values()) and met["length"] is not None,
+              "parts": met}
+    return {"densities": results, "target": target}    # (the densities apart, so a reader can iterate them)
 
 
 if __name__ == "__main__":  # pragma: no cover
