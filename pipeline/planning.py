@@ -639,12 +639,12 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params) -> "Plan":
         return Plan("no_path", start_t, goal_t, None, np.zeros((0, 2)), np.zeros((0, 3)), 0.0, reason,
                     list(cells), method=method)
 
-    s_px = decomp.to_pixel(start[:2])
-    g_px = decomp.to_pixel(goal)
+    # (a point on a pixel edge belongs to the pixel the collision check puts it in, or to the free one)
+    si, sj, s_px = _pixel_of(decomp.to_pixel(start[:2]), blocked)
+    gi, gj, g_px = _pixel_of(decomp.to_pixel(goal), blocked)
     notes = []
 
     # ---------------- start: the cell under the robot, or a short escape
-    si, sj = int(math.floor(s_px[1])), int(math.floor(s_px[0]))
     escape = None
     if 0 <= si < H and 0 <= sj < W and not blocked[si, sj]:
         s_cell = int(decomp.labels[si, sj])
@@ -684,7 +684,6 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params) -> "Plan":
         return decomp.to_world([rj[k] + 0.5, ri[k] + 0.5]), float(d[k]) * res
 
     # ---------------- goal: known free and reachable / unknown / obstacle / cut off
-    gi, gj = int(math.floor(g_px[1])), int(math.floor(g_px[0]))
     in_map = 0 <= gi < H and 0 <= gj < W
     status = "reached"
     radius_px = float(getattr(P, "robot_radius_m", 0.25)) / res
@@ -836,6 +835,34 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params) -> "Plan":
                 decomp.to_world(np.asarray(vias, dtype=np.float64).reshape(-1, 2)),
                 path, length, reason, cells, kap / res, decomp.to_world(poly),
                 target if status == "auxiliary" else None, method, corridor)
+
+
+def _pixel_of(px, blocked):
+    """The pixel ``(i, j)`` a point (pixel coords) lies in, and the point as the path will use it.
+
+    The point is snapped to 1e-9 px like :func:`pipeline.decomposition.segments_hit`, which
+    counts a point on a pixel edge in the pixel above / right of it; without the snap, a
+    goal typed on a cell edge (0.1 m at 0.05 m cells) could be 1e-14 px inside a free pixel
+    by round-off, pass as free, and then fail the path's collision check on the blocked
+    pixel beyond the edge.  A point on an edge or corner of a blocked (or outside) pixel that
+    also bounds a free one belongs to the free one, moved 1e-6 px into it.
+    """
+    p = np.round(np.asarray(px, dtype=np.float64).reshape(2), 9)
+    H, W = blocked.shape
+    i, j = int(math.floor(p[1])), int(math.floor(p[0]))
+
+    def free(a, b):
+        return 0 <= a < H and 0 <= b < W and not blocked[a, b]
+
+    if not free(i, j):
+        for a in ((i, i - 1) if p[1] == i else (i,)):
+            for b in ((j, j - 1) if p[0] == j else (j,)):
+                if free(a, b):
+                    q = p.copy()
+                    q[1] -= 1e-6 if a != i else 0.0
+                    q[0] -= 1e-6 if b != j else 0.0
+                    return a, b, q
+    return i, j, p
 
 
 def _why_goal_blocked(occ, gi, gj, unknown, radius_px):
