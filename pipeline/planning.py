@@ -911,8 +911,9 @@ def _lift_edge_legs(poly, blocked, h=0.25):
     (a U-turn), two consecutive path points lie on that pixel edge; the segment
     between them is inside the cell's safe trapezoid, but the exact rasterisation
     reports the pixels on the far side of the edge, which may be blocked.  Such
-    a leg gets a middle vertex ``h`` pixels off the line, on the side where both
-    halves are free (the cell's side, by convexity of its trapezoid).
+    a leg, when the pixels on either side of it hold a blocked one, gets a middle
+    vertex ``h`` pixels off the line, on the side where both halves are free (the
+    cell's side, by convexity of its trapezoid).
     """
     if len(poly) < 2:
         return poly
@@ -921,7 +922,12 @@ def _lift_edge_legs(poly, blocked, h=0.25):
     cand = np.nonzero((np.abs(d[:, 1]) < 1e-9) & (np.abs(y - np.round(y)) < 1e-9) & (np.abs(d[:, 0]) > 1e-9))[0]
     if cand.size == 0:
         return poly
-    hit = segments_hit(poly[cand], poly[cand + 1], blocked)
+    # either side of the line: the rasterisation counts a point on the edge in the pixel above it, so a
+    # blocked pixel below was never seen, yet a sample on the edge lands in it after a round trip through
+    # world metres (a UTM origin, or 4.3 / 0.1 = 42.999...)
+    up = np.array([0.0, 1e-6])
+    hit = (segments_hit(poly[cand] + up, poly[cand + 1] + up, blocked)
+           | segments_hit(poly[cand] - up, poly[cand + 1] - up, blocked))
     out = list(poly)
     for k in cand[hit][::-1]:
         a, b = poly[k], poly[k + 1]

@@ -414,3 +414,38 @@ def test_a_goal_typed_on_the_edge_of_a_free_cell_is_reached(blocked_row):
             assert np.hypot(*(plan.path[-1, :2] - (x, 0.1))) < 1e-6
             assert np.hypot(*(plan.path[0, :2] - start[:2])) < 1e-6
             assert not path_collides(plan.path, occ, geo)
+
+
+#: a random map of the QA's property test (seed 3, trial 67: 49 x 107 at 0.1 m, 50 % blocked), zlib + packbits
+_UTURN_MAP = (
+    "eNotkstxhDAQRIfiwFEhKBRCEy4H4BCcCjenQQja0+qA1X49mNqPPtP9eiQiIor6Jl2xX0xWzZDu2G4m0XRW6Qg+rtMq9Si99FhQNL7Lv"
+    "Spi143FpIh9Rl+yYVRWpJdsiPNJ3dyZMWrDdT/iZ+DsuqGLLZyvqJbUDHUj5PnMUOQAqt4yVHckzZKhbkfCOWNMR3oeUBlJ+jWqGmXHb1"
+    "CrUW7jZVQDdWM2YVIH6kOOeFDXIx2HB8192tHtFQAO73ZJMMJSotaeqAx/rDNRudejnSXrVkctY8lzc1/notht574G97HNWLKv6fvw+R1"
+    "O4fuonEb2RQd9ZSmPegQo+q0nJLoABZrVBOLEafCXQEcshDKxaUlUbMNwRwUVssQ27/5Y7IDKnBb4CHo6PgJ3sY9/QWV5UzyCVFKSL08q"
+    "qz01H6XDF9+TlX831ES8")
+
+
+@pytest.mark.parametrize("origin", [(0.0, 0.0), (-3.0, -7.1)])
+def test_a_u_turn_leg_along_a_blocked_edge_is_lifted_into_free_space(origin):
+    """A corridor leaving and re-entering a cell through borders on one line ran the leg between them on
+    that pixel edge, with blocked pixels just below it; the check counts the edge in the pixel above, but
+    in world metres 14 of the greedy path's samples fell into the blocked row (QA: 13 of ~4,300 random
+    plans, funnel and greedy)."""
+    import base64
+    import zlib
+    bits = np.frombuffer(zlib.decompress(base64.b64decode(_UTURN_MAP)), dtype=np.uint8)
+    occupied = np.unpackbits(bits)[:49 * 107].reshape(49, 107).astype(bool)
+    ox, oy = origin
+    geo = GridGeometry(origin, 0.1, occupied.shape)
+    occ = SimpleOccupancy(geo, occupied)
+    start = (ox + 4.1353947324017488, oy + 4.236485289907352, -5.138930611235708)
+    goal = (ox + 1.0484706619487962, oy + 3.265811303435616)
+    for method in ("greedy", "funnel"):
+        plan = plan_path(occ, decompose(~occupied, geo), start, goal, replace(P, via_points=method))
+        assert plan.status == "reached"
+        assert not path_collides(plan.path, occ, geo)
+        xy = plan.path[:, :2]
+        t = np.linspace(0.0, 1.0, 21)[:, None, None]
+        dense = (xy[:-1][None] + t * (xy[1:] - xy[:-1])[None]).reshape(-1, 2)
+        i, j = geo.world_to_index(dense)      # the mapping the explorer and the app use
+        assert not occupied[i, j].any(), method
