@@ -13,17 +13,16 @@ from pathlib import Path
 from pipeline.errors import ArgumentParser, InputError, coordinate, whole_number
 
 
-def _out_dir(path: str, flag: str = "--out", create: bool = True) -> Path:
-    """The output folder, created now (so a bad one fails before the work, not after it)."""
+def _out_dir(path: str, flag: str = "--out") -> Path:
+    """The output folder, checked now (so a bad one fails before the work, not after it); the writers
+    make it once the work is done, and remove a folder they made when writing fails.
+
+    An empty path (an unset shell variable) is refused: it would have meant the current folder."""
+    if not str(path).strip():
+        raise InputError(flag, None, "is empty (give a folder; '.' for the current one)")
     p = Path(path)
     if p.exists() and not p.is_dir():
         raise InputError(flag, None, f"{p} exists and is not a folder")
-    if not create:
-        return p
-    try:
-        p.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise InputError(flag, None, f"cannot create output folder {p}: {e.strerror or e}") from None
     return p
 
 
@@ -75,7 +74,7 @@ def cmd_run(args) -> int:
     from pipeline.session import run_recording
     params, frames = _params(args), _frames_slice(args.frames)
     # (run_recording creates the folder once the recording has passed its checks)
-    run_recording(args.recording, _out_dir(args.out, create=False), params=params, frames=frames,
+    run_recording(args.recording, _out_dir(args.out), params=params, frames=frames,
                   goal_xy=tuple(args.goal) if args.goal else None, progress=not args.quiet)
     return 0
 

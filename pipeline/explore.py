@@ -152,7 +152,7 @@ from scipy import ndimage, sparse
 from scipy.sparse import csgraph
 
 from pipeline.control import ClearanceMap, PurePursuit, turn_command, unicycle_step, wrap_angle
-from pipeline.errors import InputError, check_coordinates, check_outputs, writing
+from pipeline.errors import InputError, check_coordinates, check_outputs
 from pipeline.grid import GridGeometry
 from pipeline.occupancy import FOUR_CONNECTED, _up
 from pipeline.params import Params
@@ -1824,27 +1824,29 @@ class Explorer:
         return {k: round(float(np.median([p["ms"][k] for p in plans if k in p["ms"]])), 1) for k in keys}
 
     def write(self, out_dir) -> Path:
-        """Write recording/, trajectory.json, plans.json and summary.json into ``out_dir``."""
+        """Write recording/, trajectory.json, plans.json and summary.json into ``out_dir``, all or nothing
+        (a failure leaves what was there: never a new recording beside an earlier run's summary)."""
+        from pipeline.outputs import write_outputs
         from pipeline.recording import write_recording
         out = Path(out_dir)
         check_outputs(out, EXPLORE_FILES, ("recording",))
-        with writing(out, "create the folder"):
-            out.mkdir(parents=True, exist_ok=True)
         gt = self.world.ground_truth()
-        write_recording(out / "recording", camera=self.camera, T_body_camera=self.T_body_camera,
-                        frames=[(c.t, c.left, c.right, c.T_world_body) for c in self.captures],
-                        name=f"explore {getattr(self.world, 'scenario', 'world')} "
-                             f"seed {getattr(self.world, 'seed', 0)}",
-                        goal_xy=self.goal, ground_truth=gt)
         traj = np.asarray(self.traj, dtype=np.float64)
         docs = {"trajectory.json": json.dumps({
                     "columns": ["t", "x", "y", "yaw"], "poses": np.round(traj, 5).tolist(),
                     "collisions": [list(map(float, c)) for c in self.collision_steps]}),
                 "plans.json": json.dumps(self.plans),
                 "summary.json": json.dumps(self.summary(), indent=1)}
-        for name, text in docs.items():
-            with writing(out / name):
-                (out / name).write_text(text, encoding="utf-8")
+
+        def recording():        # (with the earlier run's files set aside; they come back if it fails)
+            write_recording(out / "recording", camera=self.camera, T_body_camera=self.T_body_camera,
+                            frames=[(c.t, c.left, c.right, c.T_world_body) for c in self.captures],
+                            name=f"explore {getattr(self.world, 'scenario', 'world')} "
+                                 f"seed {getattr(self.world, 'seed', 0)}",
+                            goal_xy=self.goal, ground_truth=gt)
+
+        write_outputs(out, {name: (lambda p, text=text: p.write_text(text, encoding="utf-8"))
+                            for name, text in docs.items()}, then=recording)
         return out
 
 

@@ -18,7 +18,6 @@ import struct
 import sys
 import tempfile
 import threading
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
@@ -27,6 +26,7 @@ import cv2
 import numpy as np
 
 from pipeline.errors import InputError, check_coordinates, check_outputs, writing
+from pipeline.outputs import STAGE_PREFIX, remove_abandoned_stages
 from pipeline.types import CameraModel, is_rigid
 
 FORMAT = "stereo-recording"
@@ -585,8 +585,8 @@ def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, 
     made_any = not out.exists()
     with writing(out, "create the folder"):
         out.mkdir(parents=True, exist_ok=True)
-        _remove_abandoned_stages(out)
-        stage = Path(tempfile.mkdtemp(prefix=".writing-", dir=out))
+        remove_abandoned_stages(out, ("left", "right"))
+        stage = Path(tempfile.mkdtemp(prefix=STAGE_PREFIX, dir=out))
     try:
         n_frames = _write_staged(stage, out, camera, T_body_camera, frames, name, goal_xy, ground_truth, extra)
     except BaseException:
@@ -608,24 +608,6 @@ def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, 
         shutil.rmtree(stage, ignore_errors=True)
     _remove_stale(out, n_frames, keep_truth=ground_truth is not None)
     return out
-
-
-#: a staging folder untouched for this long was left by a writer that was killed (SIGKILL, power loss):
-#: a live one adds a frame's images every few seconds at most
-ABANDONED_STAGE_S = 3600.0
-
-
-def _remove_abandoned_stages(out: Path) -> None:
-    """Remove the ``.writing-*`` folders in ``out`` that no writer has touched for :data:`ABANDONED_STAGE_S`
-    (an error or Ctrl-C removes its own; only a killed process leaves one)."""
-    now = time.time()
-    for st in out.glob(".writing-*"):
-        try:
-            newest = max(p.stat().st_mtime for p in (st, st / "left", st / "right") if p.exists())
-        except OSError:
-            continue
-        if st.is_dir() and now - newest > ABANDONED_STAGE_S:
-            shutil.rmtree(st, ignore_errors=True)
 
 
 def _commit(stage: Path, out: Path) -> None:

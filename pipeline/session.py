@@ -28,7 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import InputError, check_coordinates, check_outputs, writing
+from pipeline.errors import InputError, check_coordinates, check_outputs
+from pipeline.outputs import write_outputs
 from pipeline.params import Params
 from pipeline.recording import Recording, open_recording
 from pipeline.types import yaw_of
@@ -570,10 +571,6 @@ def run_recording(recording_path, out_dir: Path, *, params: Params | None = None
                                            f"no frame of the {len(rec)} in {rec.root}")
     sess = Session(rec, params, idx, keep_history=False)   # (only the last frame's map is written; its
     out_dir = Path(out_dir)                                # checks come before the folder is made)
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise InputError(out_dir, None, f"cannot create output folder: {e}") from None
     check_outputs(out_dir, RUN_FILES)
     bar = None
     if progress:
@@ -589,24 +586,18 @@ def run_recording(recording_path, out_dir: Path, *, params: Params | None = None
         print(f"warning: {w}", file=__import__("sys").stderr)
     last = sess.n_frames - 1
     emap = sess.elevation(last)
-    with writing(out_dir / "elevation.npz"):
-        emap.save_npz(out_dir / "elevation.npz")
     an = sess.analysis(last)
-    with writing(out_dir / "chessboard.npz"):
-        an.chessboard.save_npz(out_dir / "chessboard.npz")
-    with writing(out_dir / "occupancy.npz"):
-        an.occupancy.save_npz(out_dir / "occupancy.npz")
     goal = goal_xy if goal_xy is not None else rec.goal_xy
-    if goal is not None:
-        plan = sess.plan(last, goal)
-        with writing(out_dir / "plan.json"):
-            (out_dir / "plan.json").write_text(json.dumps(plan.to_json(), indent=1))
-    else:       # no goal, no plan: not an earlier run's plan left beside the new maps
-        with writing(out_dir / "plan.json", "remove an earlier run's plan"):
-            (out_dir / "plan.json").unlink(missing_ok=True)
+    plan = sess.plan(last, goal) if goal is not None else None
     per_stage = {k: [round(x, 3) for x in v] for k, v in sess.timings.items()}
     timings = {"unit": "ms", "frames": idx, "per_frame": per_stage,
                "summary": {k: round(v["median"], 3) for k, v in sess.timing_summary().items()}}
-    with writing(out_dir / "timings.json"):
-        (out_dir / "timings.json").write_text(json.dumps(timings, indent=1))
+    writers = {"elevation.npz": emap.save_npz, "chessboard.npz": an.chessboard.save_npz,
+               "occupancy.npz": an.occupancy.save_npz}
+    if plan is not None:
+        writers["plan.json"] = lambda p: p.write_text(json.dumps(plan.to_json(), indent=1))
+    writers["timings.json"] = lambda p: p.write_text(json.dumps(timings, indent=1))
+    # all or nothing (a full disk, Ctrl-C: the folder as it was); with no goal, no plan: not an earlier
+    # run's plan left beside the new maps
+    write_outputs(out_dir, writers, remove=("plan.json",))
     return timings

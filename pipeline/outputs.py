@@ -1,0 +1,136 @@
+"""Writing a command's output files all or nothing.
+
+``python -m pipeline run`` and ``explore`` write several files into one folder that other
+programs read together (CONTRACTS.md).  :func:`write_outputs` writes them into a hidden
+staging folder inside the output folder first, then sets the old ones aside and moves the
+new ones into place, so an error or Ctrl-C at any point leaves the folder as it was: never a
+part of the new files, never new maps beside an earlier run's plan.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+from typing import Callable
+
+from pipeline.errors import InputError, check_outputs, writing
+
+__all__ = ["ABANDONED_STAGE_S", "STAGE_PREFIX", "remove_abandoned_stages", "write_outputs"]
+
+#: the hidden folders the writers stage their files in (readers never look at them)
+STAGE_PREFIX = ".writing-"
+#: a staging folder untouched for this long was left by a writer that was killed (SIGKILL, power loss):
+#: a live one adds a file every few seconds at most
+ABANDONED_STAGE_S = 3600.0
+
+
+def remove_abandoned_stages(out: Path, subfolders=()) -> None:
+    """Remove the staging folders in ``out`` that no writer has touched for :data:`ABANDONED_STAGE_S`
+    (an error or Ctrl-C removes its own; only a killed process leaves one).  The newest of the folder's
+    and its ``subfolders``' times counts."""
+    now = time.time()
+    for st in Path(out).glob(STAGE_PREFIX + "*"):
+        try:
+            newest = max(p.stat().st_mtime for p in (st, *(st / s for s in subfolders)) if p.exists())
+        except OSError:
+            continue
+        if st.is_dir() and now - newest > ABANDONED_STAGE_S:
+            shutil.rmtree(st, ignore_errors=True)
+
+
+def write_outputs(out_dir, writers: dict[str, Callable[[Path], None]], *, remove=(),
+                  then: Callable[[], None] | None = None) -> Path:
+    """Write the files ``writers`` names into ``out_dir``, all of them or none.
+
+    Parameters
+    ----------
+    out_dir : path
+        The output folder (made, with its parents, when missing; removed again if this fails).
+    writers : dict
+        File name -> a function writing that file at the path it is given (a staging path).  The
+        files go into place in this order: put the one readers take as "complete" last.
+    remove : iterable of str
+        Files of an earlier run that must not stay beside the new ones (e.g. a plan when there
+        is no goal now).
+    then : callable, optional
+        Called after the new files are written and the old ones set aside, before the new ones
+        move into place (e.g. writing a sub-folder that must match them); if it raises, the old
+        files come back.  (Should a move into place fail after it, the old files do not come
+        back, as they would not match what it wrote: the last of ``writers`` is then missing.)
+
+    Raises
+    ------
+    InputError
+        A file cannot be written (naming it, as the file of ``out_dir`` it stands for); the folder is
+        left as it was.
+    """
+    out = Path(out_dir)
+    names = list(writers)
+    gone = [n for n in remove if n not in writers]
+    check_outputs(out, names + gone)
+    made = out              # the outermost folder this call makes (removed again if it fails)
+    while not made.parent.exists() and made.parent != made.parent.parent:
+        made = made.parent
+    made_any = not out.exists()
+    with writing(out, "create the folder"):
+        out.mkdir(parents=True, exist_ok=True)
+        remove_abandoned_stages(out)
+        stage = Path(tempfile.mkdtemp(prefix=STAGE_PREFIX, dir=out))
+    staged = (stage, out)
+    try:
+        for name, write in writers.items():
+            with writing(out / name, staged=staged):
+                write(stage / name)
+        old = stage / ".old"
+        aside = []
+        then_done = False
+        try:
+            with writing(out, "set the earlier files aside"):
+                old.mkdir()
+                for n in names + gone:
+                    if os.path.lexists(out / n):
+                        os.replace(out / n, old / n)
+                        aside.append(n)
+            if then is not None:
+                then()
+            then_done = True
+            placed = []
+            try:
+                for n in names:
+                    os.replace(stage / n, out / n)
+                    placed.append(n)
+            except BaseException:
+                if then is None:        # (the new files back out, so the old ones can come back)
+                    for n in placed:
+                        os.replace(out / n, stage / n)
+                raise
+        except BaseException as e:
+            # the old files come back unless ``then`` changed the folder already (they would not match it)
+            restore = then is None or not then_done
+            if restore:
+                for n in aside:
+                    os.replace(old / n, out / n)
+            if isinstance(e, OSError):
+                left = ("the folder is left as it was" if restore else
+                        f"the folder holds a part of them ({names[-1]} is missing): write them again")
+                raise InputError(e.filename or out, None,
+                                 f"cannot move the new files into place ({e.strerror or e}); {left}") from None
+            raise
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        if made_any:        # only folders left empty: nothing else can be in them
+            p = out
+            while True:
+                try:
+                    p.rmdir()
+                except OSError:
+                    break
+                if p == made:
+                    break
+                p = p.parent
+        raise
+    shutil.rmtree(stage, ignore_errors=True)
+    return out

@@ -1,0 +1,117 @@
+"""All-or-nothing output folders: ``write_outputs`` and the ``run`` / ``explore`` commands built on it."""
+
+from __future__ import annotations
+
+import errno
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pipeline.errors import InputError
+from pipeline.outputs import write_outputs
+
+
+def _tree(folder: Path) -> dict:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _text(s):
+    return lambda p: p.write_text(s)
+
+
+def _full_disk(p):
+    raise OSError(errno.ENOSPC, "No space left on device", str(p))
+
+
+def test_all_files_land_and_an_old_file_named_to_remove_goes(tmp_path):
+    out = tmp_path / "a" / "b"
+    write_outputs(out, {"x.json": _text("1"), "y.json": _text("2")})
+    assert _tree(out) == {"x.json": b"1", "y.json": b"2"}
+    write_outputs(out, {"x.json": _text("3")}, remove=("y.json",))
+    assert _tree(out) == {"x.json": b"3"}
+
+
+@pytest.mark.parametrize("fail", ["disk", "interrupt"])
+def test_a_failed_write_leaves_the_earlier_files_as_they_were(tmp_path, fail):
+    """run wrote its files one by one into the folder: a full disk or Ctrl-C after the first left new maps
+    beside an earlier run's plan and timings (QA)."""
+    out = tmp_path / "out"
+    write_outputs(out, {"a.npz": _text("old a"), "plan.json": _text("old plan"), "t.json": _text("old t")})
+    before = _tree(out)
+
+    def second(p):
+        if fail == "disk":
+            _full_disk(p)
+        raise KeyboardInterrupt
+
+    with pytest.raises(InputError if fail == "disk" else KeyboardInterrupt) as e:
+        write_outputs(out, {"a.npz": _text("new a"), "plan.json": second, "t.json": _text("new t")})
+    assert _tree(out) == before
+    assert not list(out.glob(".writing-*"))
+    if fail == "disk":       # named as the output folder's file, not the staging one
+        assert str(e.value).startswith(f"{out / 'plan.json'}: cannot write: No space left on device")
+
+
+def test_a_failed_write_into_a_new_folder_removes_the_folders_it_made(tmp_path):
+    out = tmp_path / "new" / "deeper"
+    with pytest.raises(InputError):
+        write_outputs(out, {"a.json": _text("1"), "b.json": _full_disk})
+    assert not (tmp_path / "new").exists()
+
+
+def test_a_failing_last_step_brings_the_earlier_files_back(tmp_path):
+    """explore writes recording/ between setting the old summary aside and moving the new one in."""
+    out = tmp_path / "out"
+    write_outputs(out, {"summary.json": _text("old")})
+
+    def then():
+        raise InputError(out / "recording", None, "cannot write: No space left on device")
+
+    with pytest.raises(InputError, match="recording"):
+        write_outputs(out, {"summary.json": _text("new")}, then=then)
+    assert _tree(out) == {"summary.json": b"old"}
+
+
+def test_a_folder_in_the_way_is_refused_before_anything_is_written(tmp_path):
+    out = tmp_path / "out"
+    (out / "plan.json").mkdir(parents=True)
+    calls = []
+    with pytest.raises(InputError, match="a folder of that name is in the way"):
+        write_outputs(out, {"a.json": lambda p: calls.append(p), "plan.json": _text("{}")})
+    assert not calls and (out / "plan.json").is_dir()
+
+
+def test_run_that_fails_writing_keeps_the_earlier_run_whole(tiny_recording, tmp_path, monkeypatch):
+    from conftest import edit_json
+    from pipeline.params import Params
+    from pipeline.session import run_recording
+    from pipeline.terrain import Chessboard
+    P = Params.load(None, ["stereo.num_disparities=16"])     # (the tiny images are 64 px wide)
+    edit_json(tiny_recording, lambda doc: doc.pop("goal_xy", None))
+    out = tmp_path / "out"
+    run_recording(tiny_recording, out, params=P, goal_xy=(0.5, 0.0), progress=False)
+    before = _tree(out)
+    assert set(before) == {"elevation.npz", "chessboard.npz", "occupancy.npz", "plan.json", "timings.json"}
+    monkeypatch.setattr(Chessboard, "save_npz", lambda self, p: _full_disk(p))
+    with pytest.raises(InputError, match="chessboard.npz: cannot write"):
+        run_recording(tiny_recording, out, params=P, progress=False)      # (no goal: the plan would be removed)
+    assert _tree(out) == before
+    monkeypatch.undo()
+    run_recording(tiny_recording, out, params=P, progress=False)
+    assert set(_tree(out)) == {"elevation.npz", "chessboard.npz", "occupancy.npz", "timings.json"}
+    assert json.loads((out / "timings.json").read_text())["frames"] == [0, 1, 2]
+
+
+def test_an_empty_out_is_refused_not_taken_for_the_current_folder(tiny_recording, tmp_path):
+    for args in (["run", str(tiny_recording)], ["make-recording", "field", "--frames", "1"],
+                 ["explore", "field", "--goal", "1", "0"]):
+        cwd = tmp_path / "cwd"
+        cwd.mkdir(exist_ok=True)
+        r = subprocess.run([sys.executable, "-m", "pipeline", *args, "--out", "", "--quiet"], cwd=cwd,
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 2 and r.stderr.strip() == "error: --out: is empty (give a folder; '.' for the " \
+                                                         "current one)", (args, r.stderr)
+        assert not list(cwd.iterdir()), args
