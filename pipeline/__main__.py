@@ -33,8 +33,8 @@ def _params(args):
 
 def _add_config(p):
     p.add_argument("--config", metavar="FILE.toml", help="parameters file (TOML)")
-    p.add_argument("--set", metavar="section.key=value", action="append", default=[],
-                   help="override one parameter (repeatable)")
+    p.add_argument("--set", metavar="section.key=value", action="extend", nargs="+", default=[],
+                   help="override parameters: --set a.b=1 c.d=2, or --set repeated")
 
 
 def _frames_slice(text: str | None) -> slice:

@@ -19,6 +19,17 @@ def test_bad_set_value_exits_2(tiny_recording, tmp_path):
     assert r.stderr.strip().count("\n") == 0
 
 
+def test_set_takes_several_pairs_or_repeats(tmp_path):
+    """CONTRACTS.md writes [--set section.key=value ...]: one --set with two pairs was refused."""
+    for args in (["--set", "terrain.h_max_m=0.15", "terrain.max_step_m=0.1"],
+                 ["--set", "terrain.h_max_m=0.15", "--set", "terrain.max_step_m=0.1"]):
+        r = _run("config", *args)
+        assert r.returncode == 0, r.stderr
+        assert "h_max_m = 0.15" in r.stdout and "max_step_m = 0.1" in r.stdout
+    r = _run("config", "--set", "terrain.h_max_m=0.15", "stray")
+    assert r.returncode == 2 and "stray: expected section.key=value" in r.stderr
+
+
 def test_bad_config_file_exits_2(tiny_recording, tmp_path):
     cfg = tmp_path / "c.toml"
     cfg.write_text("[terrain]\ncell_size_m = 0.33\n")
@@ -189,6 +200,18 @@ def test_run_into_a_read_only_folder_is_one_line(tiny_recording, tmp_path):
 def test_app_refuses_a_port_out_of_range():
     r = subprocess.run([sys.executable, "-m", "app", "--port", "99999"], capture_output=True, text=True, timeout=60)
     _one_line_2(r, "--port", "65535")
+
+
+def test_app_refuses_a_port_asked_for_that_is_taken(tiny_recording):
+    """It served on the next port instead, so a program that started it with --port N reached another server."""
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        r = subprocess.run([sys.executable, "-m", "app", str(tiny_recording), "--port", str(port),
+                            "--set", "stereo.num_disparities=16"], capture_output=True, text=True, timeout=120)
+    _one_line_2(r, "--port", f"{port} is taken")
 
 
 def test_app_names_the_demos_when_a_recording_is_not_found():
