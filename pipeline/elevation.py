@@ -230,13 +230,14 @@ class ElevationMap:
 
     def save_npz(self, path: str | Path) -> None:
         """Write ``elevation.npz`` (CONTRACTS.md): height, variance, veridicity float32 (H, W),
-        origin_xy float64 (2,), resolution_m; plus the optional ``n_frames`` layer."""
+        origin_xy float64 (2,), resolution_m; plus the optional ``n_frames`` layer (float32, NaN on
+        unknown cells like every float layer of the contract's grids; 0 in memory)."""
         out = {"height": self.height.astype(np.float32, copy=False),
                "variance": self.variance.astype(np.float32, copy=False),
                "veridicity": self.veridicity.astype(np.float32, copy=False),
                **self.geometry.to_npz_fields("resolution_m")}
         if self.n_frames is not None:
-            out["n_frames"] = self.n_frames.astype(np.float32, copy=False)
+            out["n_frames"] = np.where(np.isfinite(self.height), self.n_frames, np.nan).astype(np.float32)
         np.savez_compressed(path, **out)
 
     @classmethod
@@ -254,7 +255,7 @@ class ElevationMap:
         geom = GridGeometry(tuple(d["origin_xy"]), float(d["resolution_m"]), h.shape)
         try:
             return cls(geom, h, d["variance"].astype(np.float32), d["veridicity"].astype(np.float32),
-                       d["n_frames"].astype(np.float32) if "n_frames" in d else None)
+                       np.nan_to_num(d["n_frames"].astype(np.float32), nan=0.0) if "n_frames" in d else None)
         except ValueError as e:
             raise InputError(path, None, str(e)) from None
 

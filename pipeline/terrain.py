@@ -278,21 +278,22 @@ class Chessboard:
         res = float(self.residual_max_m[i, j])
         ver = float(self.veridicity[i, j])
         reasons = []
+        r_s, hmax_s = _told_apart(res, p.h_max_m, 3)
+        sl_s, lim_s = _told_apart(slope, p.max_slope_deg, 1)
         if self.obstacle[i, j]:
-            reasons.append(f"a height lies {res:.3f} m from the best-fit plane, reaching h_max "
-                           f"{p.h_max_m:.3f} m")
+            reasons.append(f"a height lies {r_s} m from the best-fit plane, reaching h_max {hmax_s} m")
         if self.too_steep[i, j]:
-            reasons.append(f"the plane slopes {slope:.1f} deg, steeper than the {p.max_slope_deg:.1f} deg limit")
+            reasons.append(f"the plane slopes {sl_s} deg, steeper than the {lim_s} deg limit")
         if not reasons:
-            tests = (f"it is traversable: every height is within {res:.3f} m of the plane "
-                     f"(h_max {p.h_max_m:.3f} m) and the plane slopes {slope:.1f} deg "
-                     f"(limit {p.max_slope_deg:.1f} deg)")
+            tests = (f"it is traversable: every height is within {r_s} m of the plane "
+                     f"(h_max {hmax_s} m) and the plane slopes {sl_s} deg (limit {lim_s} deg)")
         else:
             tests = "it is occupied: " + " and ".join(reasons)
+        v_s, mv_s = _told_apart(ver, p.min_veridicity, 2)
         if self.good[i, j]:
-            fid = f"its measures are good (veridicity {ver:.2f} >= {p.min_veridicity:.2f})"
+            fid = f"its measures are good (veridicity {v_s} >= {mv_s})"
         else:
-            fid = f"its measures are poor (veridicity {ver:.2f} < {p.min_veridicity:.2f})"
+            fid = f"its measures are poor (veridicity {v_s} < {mv_s})"
         names = {TerrainClass.FREE_GOOD: "free with good measures (green)",
                  TerrainClass.OBSTACLE_GOOD: "an obstacle with good measures (red)",
                  TerrainClass.FREE_POOR: "free with poor measures (blue)",
@@ -428,6 +429,16 @@ def _fit_cells(z, ver_in, oi, oj, k, U, V, tau, robust, iterations, det_eps, h_m
                     opts[ci * k + a, cj * k + b] = obstacle and abs(d) >= h_max
 
 
+def _told_apart(value: float, limit: float, digits: int) -> tuple[str, str]:
+    """``value`` and ``limit`` printed with ``digits`` decimals, or more (up to 6) when those would print
+    them alike although they differ (a veridicity of 0.4999 against 0.5 read "0.50 < 0.50")."""
+    for d in range(digits, 7):
+        a, b = f"{value:.{d}f}", f"{limit:.{d}f}"
+        if a != b or value == limit:
+            break
+    return a, b
+
+
 def build_chessboard(emap, params: TerrainParams) -> Chessboard:
     """Fit, test and classify every chessboard cell of an elevation map.
 
@@ -467,8 +478,12 @@ def build_chessboard(emap, params: TerrainParams) -> Chessboard:
         raise ValueError(f"height {height.shape} / veridicity {ver_in.shape} do not match geometry {geo.shape}")
 
     # ---- align to world multiples of the cell size (beyond the map: unknown)
-    nx = int(round(geo.origin_xy[0] / res))
-    ny = int(round(geo.origin_xy[1] / res))
+    fx, fy = geo.origin_xy[0] / res, geo.origin_xy[1] / res
+    nx, ny = int(round(fx)), int(round(fy))
+    if max(abs(fx - nx), abs(fy - ny)) > 1e-6:      # (rounding it moved the map by up to half a cell)
+        raise InputError("elevation map", "origin_xy",
+                         f"({geo.origin_xy[0]:.6g}, {geo.origin_xy[1]:.6g}) m is not a whole multiple of the map "
+                         f"resolution {res:g} m, which the chessboard's world-aligned cells need")
     cj0, ci0 = nx // k, ny // k
     oj, oi = nx - cj0 * k, ny - ci0 * k
     h = -(-(oi + H) // k) if H > 0 else 0

@@ -436,9 +436,14 @@ def test_save_npz_layout(tmp_path):
         assert z["origin_xy"].dtype == np.float64 and z["origin_xy"].shape == (2,)
         assert float(z["resolution_m"]) == pytest.approx(0.05)
         assert np.array_equal(np.isnan(z["height"]), np.isnan(z["veridicity"]))
+        # every float layer NaN on unknown cells (CONTRACTS.md), the optional n_frames too (it held 0)
+        assert z["n_frames"].dtype == np.float32
+        assert np.array_equal(np.isnan(z["height"]), np.isnan(z["n_frames"]))
+        assert (z["n_frames"][np.isfinite(z["height"])] >= 1).all()
     e2 = ElevationMap.load_npz(tmp_path / "elevation.npz")
     assert e2.geometry == e.geometry
     np.testing.assert_array_equal(e2.height, e.height)
+    np.testing.assert_array_equal(e2.n_frames, e.n_frames)      # (0 on unknown cells again in memory)
     with pytest.raises(InputError):
         ElevationMap.load_npz(tmp_path / "missing.npz")
 

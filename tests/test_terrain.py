@@ -250,6 +250,10 @@ def test_veridicity_poor_and_good_classes():
     # the NaN veridicity came from emap_from masking... only where height is NaN; here height known
     assert "poor (veridicity 0.30 < 0.50)" in cb.explain(1, 1)
     assert cb.good[0, 0] and not cb.good[1, 0]
+    # just below the threshold: printed so the two differ (it read "0.50 < 0.50")
+    ver2 = np.full(z.shape, 0.4999, np.float32)
+    cb2 = build_chessboard(emap_from(np.zeros((8, 8), np.float32), ver=ver2), P)
+    assert "poor (veridicity 0.4999 < 0.5000)" in cb2.explain(0, 0)
 
 
 def test_veridicity_mean_ignores_unknown_map_cells():
@@ -266,6 +270,15 @@ def test_veridicity_mean_ignores_unknown_map_cells():
 def test_cell_size_not_a_multiple_raises_input_error():
     with pytest.raises(InputError, match="terrain.cell_size_m"):
         build_chessboard(emap_from(np.zeros((8, 8))), replace(P, cell_size_m=0.17))
+
+
+def test_an_origin_off_the_resolution_grid_raises_input_error():
+    """It was rounded to the grid, moving the map by up to half a cell (-1.37 m at 0.02 m: a spike at
+    x = -1.160 m was reported at -1.150 m)."""
+    with pytest.raises(InputError, match="origin_xy.*not a whole multiple of the map resolution"):
+        build_chessboard(emap_from(np.zeros((8, 8)), origin=(-1.37, 0.0), res=0.02), replace(P, cell_size_m=0.2))
+    for origin in ((-1.36, 0.4), (500000.02, 4000000.04)):     # on the grid, far from zero too: accepted
+        build_chessboard(emap_from(np.zeros((8, 8)), origin=origin, res=0.02), replace(P, cell_size_m=0.2))
 
 
 def test_cell_size_equal_to_resolution_and_empty_map():
