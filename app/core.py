@@ -22,7 +22,7 @@ from app import colors, layers
 from app.scene import FrameView, SceneView
 from app.state import Timeline, Tuning
 from app.worker import LatestWorker
-from pipeline.errors import InputError
+from pipeline.errors import InputError, check_coordinates
 from pipeline.params import Params
 
 
@@ -382,9 +382,19 @@ class App:
         self.timeline.seek(k)
         self.request_render()
 
-    def set_goal(self, xy) -> None:
-        self.goal = (float(xy[0]), float(xy[1]))
+    def set_goal(self, xy, client=None) -> bool:
+        """Plan to ``xy`` (world x, y); a value that is no world coordinate (NaN, beyond 1e8 m) is refused
+        with a notification and the goal in force kept (it was kept as the goal, and every later render
+        failed on it)."""
+        try:
+            g = check_coordinates(tuple(xy)[:2], "goal", None)
+        except (InputError, TypeError, ValueError) as e:
+            why = str(e) if isinstance(e, InputError) else f"goal: expected two numbers, got {xy!r}"
+            self.notify("Goal refused", why, client, color="yellow")
+            return False
+        self.goal = g
         self.request_render()
+        return True
 
     def _check_fits(self, params, explore: bool | None = None) -> None:
         """InputError when ``params`` cannot run on the open recording's images or, in explore mode (or
@@ -425,10 +435,12 @@ class App:
         return True
 
     def reset_params(self) -> None:
-        """All parameters back to their defaults (the status line says so, replacing any refusal)."""
+        """All parameters back to their launch values: the defaults, or what --config / --set gave (the
+        status line says which, replacing any refusal)."""
         self.tuning.reset()
         self.panel.sync_params()
-        self.panel.set_status("parameters reset to their defaults")
+        self.panel.set_status("parameters reset to their defaults" if self.tuning.initial == Params() else
+                              "parameters reset to their launch values (--config / --set)")
         self.request_render()
 
     def _sync_perception(self, params) -> None:
@@ -864,7 +876,7 @@ class App:
         elif self.mode == "explore":
             self.explore_goal(p[:2], client=getattr(ev, "client", None))
         else:
-            self.set_goal(p[:2])
+            self.set_goal(p[:2], getattr(ev, "client", None))
 
     def _clear_inspect(self) -> None:
         """Forget the inspected point (another recording or world: its cell means nothing there)."""

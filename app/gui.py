@@ -18,6 +18,8 @@ import numpy as np
 from app import colors
 from app.scene import LAYERS
 from app.state import tunables
+from pipeline.errors import InputError
+from pipeline.params import Params
 
 LAYER_LABELS = {"terrain": "elevation mesh", "chessboard": "chessboard (cell planes)",
                 "occupancy": "occupancy grid", "cells": "convex cells", "graph": "connectivity graph",
@@ -497,20 +499,38 @@ class Panel:
         if ev.client is None:
             return
         ok = self.app.edit_param(t.section, t.key, ev.target.value, client=ev.client)
+        v = float(self.app.tuning.value(t.section, t.key))
         if not ok:      # put the slider back on the value in force
-            ev.target.value = min(max(self.app.tuning.value(t.section, t.key), t.min), t.max)
+            ev.target.value = min(max(v, t.min), t.max)
+        elif not t.min <= v <= t.max:
+            # a value typed beyond the slider that the parameter takes widens it (as a loaded one does):
+            # else the browser clamps the box to the slider's end when it loses focus and sends that,
+            # replacing the typed value without a word
+            t = replace(t, min=min(t.min, v), max=max(t.max, v))
+            for attr in ("min", "max"):
+                _set(ev.target, attr, getattr(t, attr))
+            _set(ev.target, "precision", _digits(t.min, t.max, t.step, v))
+            self.sliders[t.path] = (t, ev.target)
         self._refresh_param_md()
 
     def _on_reset(self, ev) -> None:
         self.app.reset_params()
 
     def _refresh_param_md(self) -> None:
+        """The values in force beside what "Reset parameters" restores: the defaults, or the launch values
+        when --config / --set gave any (the reset restores those)."""
         rows = []
+        tuning = self.app.tuning
+        launched = tuning.initial != Params()
         for path, (t, s) in self.sliders.items():
-            cur = self.app.tuning.value(t.section, t.key)
-            mark = "" if abs(cur - t.default) < 1e-12 else " ✎"
-            rows.append(f"| `{path}` | {cur:g}{mark} | {t.default:g} |")
-        self.param_values.content = "| parameter | value | default |\n|---|---|---|\n" + "\n".join(rows)
+            cur = tuning.value(t.section, t.key)
+            back = float(getattr(getattr(tuning.initial, t.section), t.key))
+            mark = "" if abs(cur - back) < 1e-12 else " ✎"
+            extra = f" | {t.default:g}" if launched else ""
+            rows.append(f"| `{path}` | {cur:g}{mark} | {back:g}{extra} |")
+        head = ("| parameter | value | at launch (reset) | default |\n|---|---|---|---|\n" if launched else
+                "| parameter | value | default |\n|---|---|---|\n")
+        self.param_values.content = head + "\n".join(rows)
 
     def _on_ex_open(self, ev) -> None:
         from app.explore import PERCEPTION
@@ -534,8 +554,13 @@ class Panel:
     def _on_export(self, ev, what: str) -> None:
         client = ev.client
 
-        def job():
-            for name, data in self.app.export_bytes(what):
+        def job():      # (a refusal goes to the tab that asked, not to every tab as the worker's errors do)
+            try:
+                files = self.app.export_bytes(what)
+            except InputError as e:
+                self.app.notify("Cannot export", str(e), client, color="yellow")
+                return
+            for name, data in files:
                 if client is not None:
                     client.send_file_download(name, data, save_immediately=True)
         self.app.worker.submit(f"export-{what}-{getattr(client, 'client_id', 0)}", job)

@@ -82,6 +82,15 @@ def test_goal_change_replans_without_reanalysing(app):
     assert app.view.analysis is an
     assert app.view.plan is not None and app.view.plan.status in ("reached", "auxiliary", "no_path")
     assert app.view.plan.goal == pytest.approx((x + 1.0, y))
+    # a goal that is no world coordinate is refused and the one in force kept (it was kept, and every
+    # later render failed on it while the Goal tab showed it)
+    for bad in ((float("nan"), 0.0), (2e8, 0.0), ("a", 0.0)):
+        app.notes.clear()
+        assert not app.set_goal(bad)
+        assert app.goal == pytest.approx((x + 1.0, y))
+        assert app.notes and app.notes[-1][0] == "Goal refused" and "goal" in app.notes[-1][1], app.notes
+    settle(app)
+    assert app.view.plan.goal == pytest.approx((x + 1.0, y))
 
 
 def test_burst_of_frame_requests_renders_the_latest(app):
@@ -732,3 +741,70 @@ def test_a_tab_that_connects_late_gets_the_warnings_and_they_close_with_their_re
         assert len(got) == 1
     finally:
         a.stop()
+
+
+def test_a_value_typed_beyond_a_slider_that_the_parameter_takes_widens_it(app):
+    """h_max typed as 0.8 (the parameter allows up to 2) was applied, then the browser clamped the box to the
+    slider's 0.5 when it lost focus and sent that: 0.5 in force without a word (QA)."""
+    from types import SimpleNamespace
+    settle(app)
+    t, s = app.panel.sliders["terrain.h_max_m"]
+    assert t.max < 0.8
+    s.value = 0.8
+    app.panel._on_param(SimpleNamespace(client=object(), target=s), t)
+    t2, s2 = app.panel.sliders["terrain.h_max_m"]
+    assert app.tuning.params.terrain.h_max_m == pytest.approx(0.8)
+    assert s2.max >= 0.8 and t2.max >= 0.8 and s2.value == pytest.approx(0.8)
+    # a refused one (beyond the parameter's own limit) puts the slider back on the value in force
+    s2.value = 7.0
+    app.panel._on_param(SimpleNamespace(client=object(), target=s2), t2)
+    assert app.tuning.params.terrain.h_max_m == pytest.approx(0.8) and s2.value == pytest.approx(0.8)
+    app.reset_params()
+    t3, s3 = app.panel.sliders["terrain.h_max_m"]
+    assert s3.max == pytest.approx(t.max) and s3.value == pytest.approx(t.default)   # the reset narrows it again
+    settle(app)
+
+
+def test_reset_after_a_config_says_it_restores_the_launch_values(tmp_path):
+    """With --config the reset restored the config's values but said "reset to their defaults", and the
+    table's "default" column showed the defaults, marking the restored values as edited (QA)."""
+    from app.core import App
+    from app_helpers import free_port, small_recording
+    from pipeline.params import Params
+    launch = Params.load(None, ["terrain.h_max_m=0.3"])
+    a = App(small_recording(tmp_path / "rec", n_frames=2), port=free_port(), light=True, verbose=False,
+            prefetch=False, params=launch)
+    try:
+        a.notify = lambda *args, **kw: None
+        assert a.worker.wait_idle(60)
+        a.edit_param("terrain", "h_max_m", 0.2)
+        a.reset_params()
+        assert a.tuning.params == launch
+        assert a.panel.status.content == "parameters reset to their launch values (--config / --set)"
+        md = a.panel.param_values.content
+        assert "| parameter | value | at launch (reset) | default |" in md
+        assert f"| `terrain.h_max_m` | 0.3 | 0.3 | {Params().terrain.h_max_m:g} |" in md     # not marked edited
+        assert a.worker.wait_idle(60) and not a.worker.errors
+    finally:
+        a.stop()
+
+
+def test_a_refused_export_is_told_to_the_tab_that_asked_only(app):
+    """The plan export with no goal raised into the worker, whose error went to every tab (client None)."""
+    from types import SimpleNamespace
+    settle(app)
+    goal, app.goal = app.goal, None
+    app.request_render()
+    settle(app)
+    told, quiet = [], app.notify
+    app.notify = lambda title, body, client=None, color="red", seconds=8.0: told.append((title, body, client))
+    try:
+        tab = SimpleNamespace(client_id=7, send_file_download=lambda *a, **k: told.append(("download",)))
+        app.panel._on_export(SimpleNamespace(client=tab), "plan")
+        settle(app)
+        assert told == [("Cannot export", "export: plan: no goal set, so there is no plan", tab)], told
+    finally:
+        app.notify = quiet
+        app.goal = goal
+        app.request_render()
+        settle(app)
