@@ -305,19 +305,27 @@ class Session:
 
     def _warn_viewpoints(self) -> None:
         """Warn when no cell can reach ``terrain.min_veridicity``: too few independent viewpoints (a camera
-        that never moves, a single frame), so every cell is poor and nothing can be planned."""
+        that never moves, a single frame), or a threshold of 1 or more, so every cell is poor and nothing
+        can be planned."""
         rec, ep = self.recording, self.params.elevation
         n, a, best, need = self._viewpoint_bound(self.params)
-        if best <= need:        # (the bound is never reached: the variance term is below 1)
+        if best > need:
+            return
+        if n >= a:      # enough viewpoints: the threshold itself is out of reach
             self.warnings.append(
-                f"{rec.root}: the camera gives {n} independent viewpoint(s) in the {self.n_frames} frame(s) used "
-                f"(it moves less than elevation.independent_move_m = {ep.independent_move_m:g} m and turns less "
-                f"than {ep.independent_turn_deg:g} deg between them): a cell's veridicity reaches at most "
-                f"{n}/{a} = {best:.2f}, not above terrain.min_veridicity = {need:g}, so every cell is poorly measured "
-                f"and no path can be planned on it. A terrain.min_veridicity below {best:.2f} lets the nearer, "
-                "better measured cells count (weak measurements all the same), but a robot that has not driven "
-                "stays cut off from them by its cameras' blind zone: the recording needs frames from a moving "
-                "camera")
+                f"{rec.root}: terrain.min_veridicity = {need:g} cannot be reached: a cell's veridicity stays below "
+                f"1 (it falls with the variance of its height), so every cell is poorly measured and the planner "
+                f"takes all the ground for unknown; set it below 1 (default {Params().terrain.min_veridicity:g})")
+            return
+        self.warnings.append(
+            f"{rec.root}: the camera gives {n} independent viewpoint(s) in the {self.n_frames} frame(s) used "
+            f"(it moves less than elevation.independent_move_m = {ep.independent_move_m:g} m and turns less "
+            f"than {ep.independent_turn_deg:g} deg between them): a cell's veridicity stays below "
+            f"{n}/{a} = {best:.2f}, which does not reach terrain.min_veridicity = {need:g}, so every cell is "
+            f"poorly measured and no path can be planned on it. A terrain.min_veridicity below {best:.2f} lets "
+            "the nearer, better measured cells count (weak measurements all the same), but a robot that has not "
+            "driven stays cut off from them by its cameras' blind zone: the recording needs frames from a "
+            "moving camera")
 
     def _reset_fusion(self):
         from pipeline.elevation import ElevationMapper, MapHistory
@@ -521,10 +529,11 @@ class Session:
                 if p.status != "reached":       # say so in the plan too (plan.json is read on its own)
                     n, a, best, need = self._viewpoint_bound(params, upto=k)
                     if best <= need:
-                        p = dataclasses.replace(p, reason=f"{p.reason} No cell can be well measured here: the "
-                                                f"camera gives {n} independent viewpoint(s), so veridicity stays "
-                                                f"at or below {best:.2f}, not above terrain.min_veridicity = "
-                                                f"{need:g}.")
+                        why = (f"terrain.min_veridicity = {need:g} is out of reach (a cell's veridicity stays "
+                               f"below 1)" if n >= a else
+                               f"the camera gives {n} independent viewpoint(s), so veridicity stays below "
+                               f"{best:.2f}, which does not reach terrain.min_veridicity = {need:g}")
+                        p = dataclasses.replace(p, reason=f"{p.reason} No cell can be well measured here: {why}.")
                 return p
             return self._plans.get_or(key, make)
 

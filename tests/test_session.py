@@ -266,15 +266,15 @@ def test_a_camera_that_never_moves_is_warned_of_every_cell_staying_poor(rec):
     s = Session(still, Params())
     (w,) = s.warnings
     assert w.startswith(f"{rec.root}: the camera gives 1 independent viewpoint(s) in the {len(rec)} frame(s) used")
-    assert "veridicity reaches at most 1/3 = 0.33, not above terrain.min_veridicity = 0.5" in w
+    assert "veridicity stays below 1/3 = 0.33, which does not reach terrain.min_veridicity = 0.5" in w
     for k in range(len(rec)):
         s.process(k)
     v = s.elevation(len(rec) - 1).veridicity
     assert np.nanmax(v) <= 1 / 3 + 1e-6                  # what the warning says
     plan = s.plan(len(rec) - 1, (3.0, 0.0))              # and the plan says it too (plan.json alone)
     assert plan.status != "reached" and plan.reason.endswith(
-        "No cell can be well measured here: the camera gives 1 independent viewpoint(s), so veridicity stays at "
-        "or below 0.33, not above terrain.min_veridicity = 0.5.")
+        "No cell can be well measured here: the camera gives 1 independent viewpoint(s), so veridicity stays "
+        "below 0.33, which does not reach terrain.min_veridicity = 0.5.")
     moving = Session(rec, Params())
     assert "No cell can be well measured" not in moving.plan(len(rec) - 1, (3.0, 0.0)).reason
     # at the first frame of a moving drive, nothing has been seen twice yet: said too
@@ -292,8 +292,22 @@ def test_a_camera_that_never_moves_is_warned_of_every_cell_staying_poor(rec):
     # a bound equal to the threshold is warned of too: the variance term keeps every cell below it
     two = dataclasses.replace(p, elevation=dataclasses.replace(p.elevation, agree_frames=2))
     (w,) = Session(rec, two, frame_indices=[2]).warnings
-    assert "at most 1/2 = 0.50, not above terrain.min_veridicity = 0.5" in w
+    assert "below 1/2 = 0.50, which does not reach terrain.min_veridicity = 0.5" in w
     assert Session(rec, Params()).warnings == []
+    # a moving camera with a threshold of 1: the threshold is blamed, not the camera (QA: it said "the
+    # camera gives 30 independent viewpoints ... needs frames from a moving camera")
+    one = dataclasses.replace(p, terrain=dataclasses.replace(p.terrain, min_veridicity=1.0))
+    s1 = Session(rec, one)
+    (w,) = s1.warnings
+    assert w == (f"{rec.root}: terrain.min_veridicity = 1 cannot be reached: a cell's veridicity stays below 1 (it "
+                 "falls with the variance of its height), so every cell is poorly measured and the planner takes "
+                 "all the ground for unknown; set it below 1 (default 0.5)")
+    for k in range(len(rec)):
+        s1.process(k)
+    assert np.nanmax(s1.elevation(len(rec) - 1).veridicity) < 1.0
+    r = s1.plan(len(rec) - 1, (3.0, 0.0)).reason
+    assert r.endswith("No cell can be well measured here: terrain.min_veridicity = 1 is out of reach (a cell's "
+                      "veridicity stays below 1).")
 
 
 def test_independent_viewpoints_follow_the_fusion_s_move_and_turn_rule():
