@@ -273,6 +273,11 @@ def _parse_camera(cam, jpath, prefix: str = "camera.") -> CameraModel:
                        float(vals["doffs_px"]))
 
 
+#: how far from orthonormal (max |R R^T - I|) a pose's rotation may be and still be read, made orthonormal:
+#: entries rounded to 3 decimals, as loggers write them, give up to ~1e-3 (refused before, "not rigid")
+MAX_ROTATION_ROUNDING = 2e-3
+
+
 def _parse_pose(v, jpath, fieldname) -> np.ndarray:
     if (not isinstance(v, list) or len(v) != 4
             or not all(isinstance(r, list) and len(r) == 4 for r in v)):
@@ -287,8 +292,20 @@ def _parse_pose(v, jpath, fieldname) -> np.ndarray:
     for i in range(3):      # (a translation of 1e300 m is rigid, but sizes the maps by it)
         check_coordinates(T[i:i + 1, 3], jpath, f"{fieldname}[{i}][3]")
     if not is_rigid(T):
-        raise InputError(jpath, fieldname, "not a rigid transform (rotation must be orthonormal with "
-                                           "determinant 1, last row 0 0 0 1)")
+        R = T[:3, :3]
+        off = float(np.abs(R @ R.T - np.eye(3)).max())
+        if not np.allclose(T[3], (0.0, 0.0, 0.0, 1.0), atol=1e-4, rtol=0.0):
+            raise InputError(jpath, fieldname, f"not a rigid transform: the last row is {T[3].tolist()}, "
+                                               "not 0 0 0 1")
+        if off > MAX_ROTATION_ROUNDING or np.linalg.det(R) <= 0:
+            raise InputError(jpath, fieldname, f"not a rigid transform: the rotation is off orthonormal by "
+                             f"{off:.1e} (up to {MAX_ROTATION_ROUNDING:g}, as entries rounded to 3 decimals give, "
+                             "is accepted)" + (f", and its determinant is {np.linalg.det(R):.3g}, not 1"
+                                                  if abs(np.linalg.det(R) - 1) > 1e-3 else ""))
+        u, _, vt = np.linalg.svd(R)      # rounded entries: the nearest rotation (moves it by about `off`)
+        T = T.copy()
+        T[:3, :3] = u @ vt
+        T[3] = (0.0, 0.0, 0.0, 1.0)
     return T
 
 

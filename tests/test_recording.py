@@ -67,6 +67,27 @@ BAD_CASES = {
 }
 
 
+def test_poses_rounded_to_three_decimals_are_read_as_the_nearest_rotation(tmp_path):
+    """A logger's 3-decimal rotation (max |R R^T - I| 5.6e-4 here) was refused as "not a rigid transform",
+    with neither the residual nor the tolerance named."""
+    rec = make_tiny_recording(tmp_path / "r")
+    a = np.radians(37.0)
+    R = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    T = np.eye(4)
+    T[:3, :3] = np.round(R, 3)
+    T[:3, 3] = (0.1, 0.0, 0.0)
+    edit_json(rec, lambda d: d["frames"][1].update(T_world_body=T.tolist()))
+    got = open_recording(rec).frames[1].T_world_body
+    assert np.abs(got[:3, :3] @ got[:3, :3].T - np.eye(3)).max() < 1e-12
+    assert np.abs(got[:3, :3] - R).max() < 1e-3 and np.array_equal(got[:3, 3], T[:3, 3])
+    # beyond what rounding gives: refused, naming the residual and the limit
+    T[0, 0] = 0.9
+    edit_json(rec, lambda d: d["frames"][1].update(T_world_body=T.tolist()))
+    with pytest.raises(InputError, match=r"frames\[1\]\.T_world_body: not a rigid transform: the rotation is "
+                                         r"off orthonormal by 1\.7e-01 \(up to 0\.002, as entries"):
+        open_recording(rec)
+
+
 @pytest.mark.parametrize("case", sorted(BAD_CASES))
 def test_bad_json_cases(tiny_recording, case):
     fn, fieldname = BAD_CASES[case]
