@@ -122,8 +122,11 @@ footprint would overlap a mapped (raw, un-inflated) obstacle.
 ``shortest_m`` is the length of the shortest path on the ground truth from the
 start to the goal for the centre of the disk: 16-connected Dijkstra on the GT
 grid cells whose clearance from every untraversable cell is at least the robot
-radius.  16-connected grid paths overestimate Euclidean lengths by at most
-1/cos(13.3 deg) - 1 = 2.7 %, and clearance is measured between cell centres.
+radius, then pulled taut (each vertex joined to the farthest later one in straight
+sight through those cells).  A 16-connected grid path alone overestimates
+Euclidean lengths by up to 1/cos(13.3 deg) - 1 = 2.7 %; pulled taut, what is left
+is the bends at cell centres instead of at the corners themselves (a few tenths of
+a percent); clearance is measured between cell centres.
 
 References
 ----------
@@ -332,7 +335,7 @@ _OFFSETS_16 = [(0, 1), (1, 0), (1, 1), (1, -1), (1, 2), (2, 1), (1, -2), (2, -1)
 
 
 def shortest_path_length(free, geometry: GridGeometry, start_xy, goal_xy) -> float:
-    """Length of the shortest 16-connected grid path through free cells, metres.
+    """Length of the shortest path through free cells, metres: a 16-connected grid path, pulled taut.
 
     Parameters
     ----------
@@ -346,8 +349,10 @@ def shortest_path_length(free, geometry: GridGeometry, start_xy, goal_xy) -> flo
     -------
     float
         ``inf`` when no path exists.  A step to one of the 16 neighbours (king
-        and knight moves) needs every cell its segment crosses to be free;
-        lengths exceed the Euclidean shortest path by at most 2.7 %.
+        and knight moves) needs every cell its segment crosses to be free; the
+        grid path is then pulled taut through the free cells (:func:`_taut_length`),
+        which takes off most of the grid's overestimate (up to 2.7 %: a few tenths of
+        a percent remain where the path bends at cell centres rather than corners).
     """
     free = np.asarray(free, dtype=bool)
     H, W = free.shape
@@ -369,8 +374,36 @@ def shortest_path_length(free, geometry: GridGeometry, start_xy, goal_xy) -> flo
     t = _snap(free, geometry, goal_xy)
     if s is None or t is None:
         return math.inf
-    d = csgraph.dijkstra(g, directed=False, indices=ids[s])
-    return float(d[ids[t]])
+    d, pred = csgraph.dijkstra(g, directed=False, indices=ids[s], return_predecessors=True)
+    if not math.isfinite(d[ids[t]]):
+        return math.inf
+    # the grid path, pulled taut: each vertex joined to the farthest later one in straight sight (exact
+    # segment rasterisation on the free cells), which takes off the grid's overestimate (up to 2.7 %)
+    node, nodes = int(ids[t]), []
+    while node >= 0:
+        nodes.append(node)
+        node = int(pred[node])
+    pts = np.array([[n % W + 0.5, n // W + 0.5] for n in nodes[::-1]])     # pixel coords (x, y)
+    return _taut_length(pts, ~free) * geometry.resolution_m
+
+
+def _taut_length(pts, blocked) -> float:
+    """Length (pixels) of the polyline ``pts`` (N, 2 pixel coords, a free path) with each vertex joined to
+    the farthest later vertex that a straight segment through free pixels reaches (greedy string pulling:
+    never longer than the polyline, and never through a blocked pixel).  The segments from one vertex are
+    tested in one batch; the number of batches is the number of pulled vertices."""
+    from pipeline.decomposition import segments_hit
+    n = len(pts)
+    i, total = 0, 0.0
+    while i < n - 1:
+        later = np.arange(i + 1, n)
+        hit = segments_hit(np.repeat(pts[i:i + 1], len(later), axis=0), pts[later], blocked)
+        # the farthest vertex before the first one out of sight (the next vertex is always in sight)
+        k = int(later[np.argmax(hit)] - 1) if hit.any() else n - 1
+        k = max(k, i + 1)
+        total += float(np.hypot(*(pts[k] - pts[i])))
+        i = k
+    return total
 
 
 def _shift(mask, di, dj):

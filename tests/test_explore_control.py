@@ -215,10 +215,11 @@ def test_ground_truth_judge_does_not_depend_on_the_chessboard_cell(cell_size_m):
 def test_shortest_path_open_and_around_a_wall():
     g = GridGeometry((0.0, 0.0), 0.05, (80, 120))  # 4 m x 6 m
     free = np.ones(g.shape, bool)
-    # open space: a diagonal of (5, 3) m -> within 2.7 % above Euclidean
+    # open space: a diagonal of (5, 3) m is Euclidean (the 16-connected grid path alone was up to 2.7 %
+    # longer, which made distance / shortest ratios look better than they were: QA)
     d = shortest_path_length(free, g, (0.5, 0.5), (5.5, 3.5))
     e = math.hypot(5.0, 3.0)
-    assert e - 1e-9 <= d <= e * 1.027
+    assert d == pytest.approx(e, rel=1e-9)
     # a straight line along a knight direction is exact
     d = shortest_path_length(free, g, (0.525, 0.525), (0.525 + 2 * 0.05 * 20, 0.525 + 0.05 * 20))
     assert d == pytest.approx(math.hypot(2.0, 1.0), rel=1e-9)
@@ -228,7 +229,7 @@ def test_shortest_path_open_and_around_a_wall():
     d = shortest_path_length(free, g, (1.0, 1.0), (5.0, 1.0))
     corner = (3.0, 3.55)
     expect = math.dist((1.0, 1.0), corner) + math.dist(corner, (5.0, 1.0))
-    assert expect * 0.98 <= d <= expect * 1.04
+    assert expect * 0.99 <= d <= expect * 1.002
     # enclosed goal: no path
     free2 = np.ones(g.shape, bool)
     free2 &= ~((np.abs(np.hypot(x - 4, y - 2) - 0.6)) < 0.06)
