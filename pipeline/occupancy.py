@@ -472,6 +472,10 @@ def _nearest(geo: GridGeometry, mask: np.ndarray, xy) -> tuple[int, int]:
     return int(fi[n]), int(fj[n])
 
 
+#: the longest run (metres) :func:`step_points` compares the ends of (a kerb's smoothed face is 0.1-0.15 m)
+STEP_RUN_MAX_M = 0.2
+
+
 def step_points(z: np.ndarray, resolution_m: float, max_step_m: float, max_slope_deg: float) -> np.ndarray:
     """Map cells where the known ground rises by more than ``max_step_m`` over a short run.
 
@@ -482,7 +486,8 @@ def step_points(z: np.ndarray, resolution_m: float, max_step_m: float, max_slope
     rows and columns, for runs of ``n = 1, 2, ...`` map cells as long as a
     climbable slope rises less than ``0.75 * max_step_m`` over the run
     (``n * res * tan(max_slope) <= 0.75 max_step``), a height difference of more
-    than ``max_step_m`` between the run's two ends is a step.  For ``n = 1`` both
+    than ``max_step_m`` between the run's two ends is a step (runs at most
+    :data:`STEP_RUN_MAX_M` long: 4 cells at 0.05 m, 10 at 0.02 m).  For ``n = 1`` both
     cells are marked, for longer runs the cells strictly inside the run (the
     step's smoothed face).  Every cell of a run must be known (NaN excludes it:
     callers set obstacle, unknown and already-occupied cells to NaN, so steps
@@ -502,7 +507,10 @@ def step_points(z: np.ndarray, resolution_m: float, max_step_m: float, max_slope
     out = np.zeros(z.shape, bool)
     rise = resolution_m * np.tan(np.radians(max_slope_deg))
     n_max = max(1, int(np.floor(0.75 * max_step_m / max(rise, 1e-12))))
-    _step_kernel(z, float(max_step_m), min(n_max, 4), out)
+    # runs at most STEP_RUN_MAX_M long, whatever the resolution (a cap of 4 cells made a kerb's 0.10 m
+    # face at 0.02 m cells, 5 cells, no step, though at 0.05 m it was one)
+    n_cap = max(1, int(np.floor(STEP_RUN_MAX_M / resolution_m + 1e-9)))
+    _step_kernel(z, float(max_step_m), min(n_max, n_cap), out)
     return out
 
 

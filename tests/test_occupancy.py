@@ -165,6 +165,21 @@ def test_climbable_slopes_and_small_steps_are_not_steps(deg):
     assert not occ.steps.any() and not occ.raw.any()
 
 
+@pytest.mark.parametrize("res", [0.05, 0.02])
+def test_a_kerb_is_a_step_at_fine_map_resolutions_too(res):
+    """A 0.09 m kerb whose face is 0.10 m wide: a step at 0.05 m cells, none at 0.02 m (runs were capped at
+    4 cells, shorter than its 5-cell face: QA); a climbable ramp stays no step at either."""
+    from pipeline.occupancy import step_points
+    from pipeline.params import TerrainParams
+    tp = TerrainParams()
+    x = (np.arange(int(round(3.0 / res))) + 0.5) * res
+    kerb = np.tile(np.clip((x - 0.5) / 0.10, 0, 1) * 0.09, (3, 1))
+    marked = step_points(kerb, res, tp.max_step_m, tp.max_slope_deg)[1]
+    assert marked.any() and (np.abs(x[marked] - 0.55) <= 0.15).all()      # at the face only
+    ramp = np.tile(np.tan(np.radians(tp.max_slope_deg - 1.0)) * x, (3, 1))
+    assert not step_points(ramp, res, tp.max_step_m, tp.max_slope_deg).any()
+
+
 def test_step_test_does_not_widen_an_obstacle():
     z = np.zeros((16, 16), np.float32)
     z[6:10, 6:10] = 0.3                       # a box: obstacle points only
