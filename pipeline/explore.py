@@ -682,7 +682,7 @@ def roomier_route(plan, occ, pose, *, robot_radius_m: float, margin_m: float, co
         return plan, None
     dec = decompose(free, g)
     alt = plan_path(SimpleNamespace(occupied=~free, unknown=getattr(occ, "unknown", None)), dec, pose,
-                    target if moved is None else moved, planning)
+                    target if moved is None else moved, planning, beyond_unknown=False)
     if alt.status != "reached" or len(alt.path) < 2 or alt.length_m > plan.length_m * (1.0 + max_detour) + 1e-9:
         return plan, None
     pts = np.asarray(alt.path, dtype=np.float64)[:, :2]
@@ -1043,7 +1043,8 @@ class Explorer:
         """The planner's plan to the goal, then the loop's choice of frontier (see :meth:`_steer`)."""
         from pipeline.planning import plan_path
         t0 = time.perf_counter()
-        plan = plan_path(prod.occupancy, prod.decomposition, self.pose, self.goal, self.plan_params.planning)
+        plan = plan_path(prod.occupancy, prod.decomposition, self.pose, self.goal, self.plan_params.planning,
+                         beyond_unknown=False)   # (the loop weighs those goals on its optimistic map: _steer)
         if plan.status == "no_path":
             plan = self._within_tolerance(plan, prod)
         prod.ms["planning"] = _ms(t0)
@@ -1070,7 +1071,8 @@ class Explorer:
         d = math.inf if near is None else math.hypot(near[0] - self.goal[0], near[1] - self.goal[1])
         if d > tol:
             return plan
-        p2 = plan_path(prod.occupancy, prod.decomposition, self.pose, near, self.plan_params.planning)
+        p2 = plan_path(prod.occupancy, prod.decomposition, self.pose, near, self.plan_params.planning,
+                       beyond_unknown=False)
         if p2.status != "reached" or len(p2.path) == 0:
             return plan
         return dataclasses.replace(
@@ -1314,7 +1316,8 @@ class Explorer:
                 path=np.array([self.pose], dtype=np.float64), length_m=0.0,
                 reason=f"At the frontier point ({fx:.2f}, {fy:.2f}), {cost:.2f} m from the goal on the optimistic "
                        f"map (instead of {was}: {plan.reason})")
-        p2 = plan_path(prod.occupancy, prod.decomposition, self.pose, (fx, fy), self.plan_params.planning)
+        p2 = plan_path(prod.occupancy, prod.decomposition, self.pose, (fx, fy), self.plan_params.planning,
+                       beyond_unknown=False)
         if p2.status == "no_path" or len(p2.path) == 0 or p2.target is None:
             return plan
         return dataclasses.replace(
@@ -1752,7 +1755,8 @@ class Explorer:
         if near is not None and math.hypot(near[0] - self.pose[0], near[1] - self.pose[1]) > 0.3 \
                 and not self._near(near, self._approached, 0.3):
             from pipeline.planning import plan_path
-            p2 = plan_path(prod.occupancy, prod.decomposition, self.pose, near, self.plan_params.planning)
+            p2 = plan_path(prod.occupancy, prod.decomposition, self.pose, near, self.plan_params.planning,
+                       beyond_unknown=False)
             if p2.status == "reached" and len(p2.path):
                 self._approached.append(near)
                 self._adopt(dataclasses.replace(p2, status="auxiliary", goal=tuple(self.goal),

@@ -590,7 +590,7 @@ def _fmt(p):
     return f"({p[0]:.2f}, {p[1]:.2f})"
 
 
-def plan_path(occ, decomp, start_xyyaw, goal_xy, params) -> "Plan":
+def plan_path(occ, decomp, start_xyyaw, goal_xy, params, *, beyond_unknown: bool = True) -> "Plan":
     """Plan from the robot's pose to a goal over the cell decomposition.
 
     Parameters
@@ -607,15 +607,23 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params) -> "Plan":
     params : PlanningParams or Params
         Uses ``via_points``, ``sight_distance_m``, ``robot_radius_m``,
         ``sample_spacing_m``, ``start_escape_m``.
+    beyond_unknown : bool
+        A goal on known free ground that the start cannot reach through known
+        free space, but could through unknown space (only unknown or poorly
+        measured ground, no known obstacle, between them), gets an auxiliary
+        point toward it, like a goal in unknown space (default); with False it is
+        ``no_path`` (the exploration loop weighs such goals on its own
+        optimistic map).
 
     Returns
     -------
     Plan
         ``reached``: a path to the goal.  ``auxiliary``: the goal is unknown,
-        poorly measured or outside the map; the path ends at an auxiliary point.
-        ``no_path``: the goal is in an obstacle (or its robot-radius margin) or
-        in known space not connected to the start, or the start is stuck; the
-        reason names the nearest reachable point.
+        poorly measured or outside the map, or beyond unknown space (above); the
+        path ends at an auxiliary point.  ``no_path``: the goal is in an obstacle
+        (or its robot-radius margin) or in known space cut off from the start by
+        known obstacles, or the start is stuck; the reason names the nearest
+        reachable point.
     """
     P = _as_planning(params)
     start = _finite(start_xyyaw, 3, "start").copy()            # (a view of the caller's array otherwise)
@@ -690,12 +698,18 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params) -> "Plan":
     why_blocked = None
     if in_map and not unknown[gi, gj] and blocked[gi, gj]:
         why_blocked = _why_goal_blocked(occ, gi, gj, unknown, radius_px)
-    if not in_map or unknown[gi, gj] or why_blocked == "unknown":
+    linked = False      # known free goal, cut off from the start only by unknown space
+    if beyond_unknown and in_map and not unknown[gi, gj] and (why_blocked == "cut_off" or
+                                           (not blocked[gi, gj] and not reach_cells[int(lab[gi, gj])])):
+        linked = _linked_through_unknown(occ, unknown, (si, sj), (gi, gj), radius_px)
+    if not in_map or unknown[gi, gj] or why_blocked == "unknown" or linked:
         sight_px = float(P.sight_distance_m) / res
         gap_px = radius_px + 1.5
         aux = auxiliary_point(decomp, reach_mask(), unknown, g_px, sight_px, gap_px)
         what = ("outside the map" if not in_map else
                 "in unknown or poorly measured space" if unknown[gi, gj] else
+                "on known free ground that only unknown or poorly measured space separates from the start"
+                if linked else
                 "within the robot radius of unknown or poorly measured space (no known obstacle is that close)")
         if aux is None:
             near, dist = nearest_reachable(g_px)
@@ -863,6 +877,26 @@ def _pixel_of(px, blocked):
                     q[0] -= 1e-6 if b != j else 0.0
                     return a, b, q
     return i, j, p
+
+
+def _linked_through_unknown(occ, unknown, s_ij, g_ij, radius_px) -> bool:
+    """Whether the start and goal pixels are joined when unknown space is taken as passable: only known
+    obstacles (``raw`` and not ``unknown``; steps and blocked borders are raw), widened by the robot
+    radius, stand between them.  Then the goal, on known ground the map cannot reach yet, is a goal
+    behind unseen ground, not behind a wall (the exploration's case: an auxiliary point toward it)."""
+    from scipy import ndimage
+    raw = getattr(occ, "raw", None)
+    if raw is None or not np.asarray(unknown).any():
+        return False
+    known_obstacle = np.asarray(raw, dtype=bool) & ~np.asarray(unknown, dtype=bool)
+    passable = ~within(distance_to(known_obstacle), radius_px) if known_obstacle.any() else \
+        np.ones(known_obstacle.shape, bool)
+    H, W = passable.shape
+    si, sj = s_ij
+    if not (0 <= si < H and 0 <= sj < W) or not passable[si, sj] or not passable[g_ij]:
+        return False
+    lab, _ = ndimage.label(passable)
+    return bool(lab[si, sj] == lab[g_ij])
 
 
 def _why_goal_blocked(occ, gi, gj, unknown, radius_px):

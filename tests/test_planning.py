@@ -361,10 +361,13 @@ def test_a_cold_start_s_cut_off_patch_is_explained():
     occ = SimpleOccupancy(geo, occupied, unknown=unknown)
     dec = decompose(~occupied, geo)
     start, goal = (1.5, 1.5, 0.0), (2.7, 1.5)
+    # (only unseen ground between the patch and the goal: an auxiliary point in the patch, toward it)
     plain = plan_path(occ, dec, start, goal, Params())
+    assert plain.status == "auxiliary" and "blind zone" not in plain.reason
+    plain = plan_path(occ, dec, start, goal, Params(), beyond_unknown=False)
     assert plain.status == "no_path" and "blind zone" not in plain.reason
     cold = SimpleNamespace(**vars(occ), island_ij=(30, 45))
-    p = plan_path(cold, dec, start, goal, Params())
+    p = plan_path(cold, dec, start, goal, Params(), beyond_unknown=False)
     assert p.status == "no_path" and p.reason.endswith(
         "The robot's own patch is cut off from the ground its cameras have seen, which begins beyond their blind "
         "zone around it (it has turned in place or not yet driven): the ground between has never been seen, so "
@@ -449,3 +452,42 @@ def test_a_u_turn_leg_along_a_blocked_edge_is_lifted_into_free_space(origin):
         dense = (xy[:-1][None] + t * (xy[1:] - xy[:-1])[None]).reshape(-1, 2)
         i, j = geo.world_to_index(dense)      # the mapping the explorer and the app use
         assert not occupied[i, j].any(), method
+
+
+def _planned_beyond(z, goal, robot=(0.5, 1.0, 0.0)):
+    from pipeline.elevation import ElevationMap
+    from pipeline.occupancy import build_occupancy
+    from pipeline.params import Params
+    from pipeline.terrain import build_chessboard
+    z = np.asarray(z, np.float32)
+    g = GridGeometry((0.0, 0.0), RES, z.shape)
+    known = np.isfinite(z)
+    emap = ElevationMap(g, z, np.where(known, 1e-4, np.nan).astype(np.float32),
+                        np.where(known, 1.0, np.nan).astype(np.float32))
+    p = Params()
+    occ = build_occupancy(build_chessboard(emap, p.terrain), p, robot_xy=robot[:2])
+    return plan_path(occ, decompose(~occ.occupied, occ.geometry), robot, goal, p.planning), occ
+
+
+def test_a_goal_on_known_ground_beyond_an_unseen_strip_gets_an_auxiliary_point():
+    """Flat ground known but for a 0.6 m strip between robot and goal: "no_path", blaming "a step, a wall
+    or an enclosed pocket" (QA); nothing but unseen ground is in between, so explore toward it."""
+    z = np.zeros((40, 80))
+    x, _ = GridGeometry((0.0, 0.0), RES, z.shape).cell_centers()
+    z[(x > 1.6) & (x < 2.2)] = np.nan
+    plan, occ = _planned_beyond(z, (3.2, 1.0))
+    assert plan.status == "auxiliary", plan.reason
+    assert plan.reason.startswith("The goal (3.20, 1.00) is on known free ground that only unknown or poorly "
+                                  "measured space separates from the start; planning to the auxiliary point")
+    tx, ty = plan.target
+    assert 0.9 < tx < 1.6 and not path_collides(plan.path, occ, occ.geometry)    # toward the strip
+    # ground behind a known wall across the whole map: still cut off, and said so
+    z2 = np.zeros((40, 100))
+    z2[:, 70] = 0.5
+    plan, _ = _planned_beyond(z2, (4.2, 1.0))
+    assert plan.status == "no_path" and "not connected to the start" in plan.reason, plan.reason
+    # a stretch of that wall unseen (1 m of it, and the ground around it): the goal may lie beyond a gap,
+    # so explore toward it
+    z2[10:30, 64:76] = np.nan
+    plan, _ = _planned_beyond(z2, (4.2, 1.0))
+    assert plan.status == "auxiliary" and "only unknown or poorly measured space separates" in plan.reason
