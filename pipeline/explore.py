@@ -334,7 +334,7 @@ class GroundTruthSafety:
 _OFFSETS_16 = [(0, 1), (1, 0), (1, 1), (1, -1), (1, 2), (2, 1), (1, -2), (2, -1)]
 
 
-def shortest_path_length(free, geometry: GridGeometry, start_xy, goal_xy) -> float:
+def shortest_path_length(free, geometry: GridGeometry, start_xy, goal_xy, *, taut: bool = True) -> float:
     """Length of the shortest path through free cells, metres: a 16-connected grid path, pulled taut.
 
     Parameters
@@ -344,6 +344,9 @@ def shortest_path_length(free, geometry: GridGeometry, start_xy, goal_xy) -> flo
     geometry : GridGeometry
     start_xy, goal_xy : (x, y)
         World metres; each snaps to the nearest free cell within 0.1 m.
+    taut : bool
+        False: the grid path's own length (what ``shortest_m`` was before 2026-12-24, for
+        comparisons: ``scripts/bench_explore.py --shortest-only``).
 
     Returns
     -------
@@ -384,6 +387,8 @@ def shortest_path_length(free, geometry: GridGeometry, start_xy, goal_xy) -> flo
         nodes.append(node)
         node = int(pred[node])
     pts = np.array([[n % W + 0.5, n // W + 0.5] for n in nodes[::-1]])     # pixel coords (x, y)
+    if not taut:
+        return float(d[ids[t]])
     return _taut_length(pts, ~free) * geometry.resolution_m
 
 

@@ -60,6 +60,32 @@ def run_one(scenario: str, seed: int, params: Params, perception: str, write: Pa
     return s
 
 
+def _compare_shortest(args, params: Params) -> int:
+    """``--shortest-only``: the taut and the grid shortest path of every world, and their ratio."""
+    from pipeline.explore import shortest_path_length
+    print(f"{'scenario':<12}{'seed':>5}{'yaw':>5}{'taut_m':>9}{'grid_m':>9}{'grid/taut':>11}")
+    ratios = []
+    for sc in args.scenarios:
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
+            for yaw in args.start_yaw:
+                world = make_world(sc, seed)
+                if yaw:
+                    x, y, h = world.start_pose
+                    world = dataclasses.replace(world, start_pose=(x, y, h + math.radians(yaw)))
+                ex = Explorer(world, None, params, seed=seed)
+                free, geo = ex.safety.free_for_centre(), ex.safety.geometry
+                taut = ex.shortest_m()
+                grid = shortest_path_length(free, geo, world.start_pose[:2], ex.goal, taut=False)
+                if math.isfinite(taut) and taut > 0:
+                    ratios.append(grid / taut)
+                print(f"{sc:<12}{seed:>5}{yaw:>5g}{taut:>9.3f}{grid:>9.3f}{grid / taut if taut else math.nan:>11.4f}",
+                      flush=True)
+    if ratios:
+        print(f"grid / taut: mean {np.mean(ratios):.4f}, min {np.min(ratios):.4f}, max {np.max(ratios):.4f} "
+              f"({len(ratios)} worlds)")
+    return 0
+
+
 def main(argv=None) -> int:
     from pipeline.errors import ArgumentParser, number_in, whole_number
     ap = ArgumentParser(description=__doc__.splitlines()[0])
@@ -76,8 +102,13 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="section.key=value")
     ap.add_argument("--out", metavar="FILE.json")
     ap.add_argument("--write", metavar="DIR", help="write each run's explore outputs under DIR")
+    ap.add_argument("--shortest-only", action="store_true",
+                    help="no runs: print each world's shortest_m beside the 16-connected grid path's length it "
+                         "was before 2026-12-24 (the ratios above 1 are how much the grid length overestimated)")
     args = ap.parse_args(argv)
     params = Params.load(None, args.set)
+    if args.shortest_only:
+        return _compare_shortest(args, params)
     write = Path(args.write) if args.write else None
 
     hdr = (f"{'scenario':<12}{'seed':>5}{'yaw':>5} {'status':<8}{'coll':>5}{'dist_m':>8}{'short_m':>8}{'ratio':>7}"

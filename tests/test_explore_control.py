@@ -234,3 +234,17 @@ def test_shortest_path_open_and_around_a_wall():
     free2 = np.ones(g.shape, bool)
     free2 &= ~((np.abs(np.hypot(x - 4, y - 2) - 0.6)) < 0.06)
     assert shortest_path_length(free2, g, (1.0, 1.0), (4.0, 2.0)) == math.inf
+
+
+def test_bench_explore_compares_the_taut_shortest_path_with_the_grid_one(capsys):
+    """`scripts/bench_explore.py --shortest-only`: no rover runs; the grid length is never below the taut one
+    (the taut path is the grid path pulled straight) and the straight-line distance bounds both from below."""
+    from script_helpers import load_script
+    bench = load_script("bench_explore")
+    assert bench.main(["--shortest-only", "--scenarios", "kerb", "--seeds", "1"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    row = next(line.split() for line in out if line.startswith("kerb"))
+    taut, grid = float(row[3]), float(row[4])
+    w = __import__("pipeline.sim.world", fromlist=["make_world"]).make_world("kerb", 0)
+    assert math.dist(w.start_pose[:2], w.goal_xy) - 0.15 <= taut <= grid <= taut * 1.027
+    assert out[-1].startswith("grid / taut: mean ")
