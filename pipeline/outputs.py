@@ -18,7 +18,7 @@ from typing import Callable
 
 from pipeline.errors import InputError, check_outputs, writing
 
-__all__ = ["ABANDONED_STAGE_S", "STAGE_PREFIX", "remove_abandoned_stages", "write_outputs"]
+__all__ = ["ABANDONED_STAGE_S", "STAGE_PREFIX", "make_stage", "remove_abandoned_stages", "write_outputs"]
 
 #: the hidden folders the writers stage their files in (readers never look at them)
 STAGE_PREFIX = ".writing-"
@@ -71,14 +71,7 @@ def write_outputs(out_dir, writers: dict[str, Callable[[Path], None]], *, remove
     names = list(writers)
     gone = [n for n in remove if n not in writers]
     check_outputs(out, names + gone)
-    made = out              # the outermost folder this call makes (removed again if it fails)
-    while not made.parent.exists() and made.parent != made.parent.parent:
-        made = made.parent
-    made_any = not out.exists()
-    with writing(out, "create the folder"):
-        out.mkdir(parents=True, exist_ok=True)
-        remove_abandoned_stages(out)
-        stage = Path(tempfile.mkdtemp(prefix=STAGE_PREFIX, dir=out))
+    stage, discard = make_stage(out)
     staged = (stage, out)
     try:
         for name, write in writers.items():
@@ -120,8 +113,32 @@ def write_outputs(out_dir, writers: dict[str, Callable[[Path], None]], *, remove
                                  f"cannot move the new files into place ({e.strerror or e}); {left}") from None
             raise
     except BaseException:
+        discard()
+        raise
+    shutil.rmtree(stage, ignore_errors=True)
+    return out
+
+
+def make_stage(out: Path, subfolders=()) -> tuple[Path, Callable[[], None]]:
+    """Make ``out`` (with its parents) and a staging folder in it, after removing abandoned ones.
+
+    Returns ``(stage, discard)``: ``discard()`` removes the stage and, when ``out`` was made here,
+    the folders made (only those left empty: nothing else can be in them).  ``subfolders`` of a stage
+    count for its age (:func:`remove_abandoned_stages`).
+    """
+    out = Path(out)
+    made = out              # the outermost folder this call makes
+    while not made.parent.exists() and made.parent != made.parent.parent:
+        made = made.parent
+    made_any = not out.exists()
+    with writing(out, "create the folder"):
+        out.mkdir(parents=True, exist_ok=True)
+        remove_abandoned_stages(out, subfolders)
+        stage = Path(tempfile.mkdtemp(prefix=STAGE_PREFIX, dir=out))
+
+    def discard() -> None:
         shutil.rmtree(stage, ignore_errors=True)
-        if made_any:        # only folders left empty: nothing else can be in them
+        if made_any:
             p = out
             while True:
                 try:
@@ -131,6 +148,4 @@ def write_outputs(out_dir, writers: dict[str, Callable[[Path], None]], *, remove
                 if p == made:
                     break
                 p = p.parent
-        raise
-    shutil.rmtree(stage, ignore_errors=True)
-    return out
+    return stage, discard

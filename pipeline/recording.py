@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 
 from pipeline.errors import InputError, check_coordinates, check_outputs, writing
-from pipeline.outputs import STAGE_PREFIX, remove_abandoned_stages
+from pipeline.outputs import make_stage
 from pipeline.types import CameraModel, is_rigid
 
 FORMAT = "stereo-recording"
@@ -596,28 +596,11 @@ def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, 
     if goal_xy is not None:     # (a NaN would be written as NaN, which is not JSON)
         goal_xy = check_coordinates(goal_xy, out / "recording.json", "goal_xy")
     check_outputs(out, ("recording.json", "ground_truth.npz"), ("left", "right"))
-    made = out              # the outermost folder this call makes (removed again if it fails)
-    while not made.parent.exists() and made.parent != made.parent.parent:
-        made = made.parent
-    made_any = not out.exists()
-    with writing(out, "create the folder"):
-        out.mkdir(parents=True, exist_ok=True)
-        remove_abandoned_stages(out, ("left", "right"))
-        stage = Path(tempfile.mkdtemp(prefix=STAGE_PREFIX, dir=out))
+    stage, discard = make_stage(out, ("left", "right"))     # (the folders made: removed again if it fails)
     try:
         n_frames = _write_staged(stage, out, camera, T_body_camera, frames, name, goal_xy, ground_truth, extra)
     except BaseException:
-        shutil.rmtree(stage, ignore_errors=True)
-        if made_any:        # only folders left empty: nothing else can be in them
-            p = out
-            while True:
-                try:
-                    p.rmdir()
-                except OSError:
-                    break
-                if p == made:
-                    break
-                p = p.parent
+        discard()
         raise
     try:
         _commit(stage, out)
