@@ -40,7 +40,8 @@ def main(argv=None) -> int:
     ap.add_argument("--port", type=whole_number(1, 65535), default=None,
                     help="port (default 8080, or the next free one if it is taken; a port given here must be free)")
     ap.add_argument("--config", metavar="FILE.toml", help="parameters file (TOML)")
-    ap.add_argument("--set", metavar="section.key=value", action="extend", nargs="+", default=[])
+    ap.add_argument("--set", metavar="section.key=value", action="append", default=[],
+                    help="override parameters: --set a.b=1 c.d=2, or --set repeated")
     ap.add_argument("--light", action="store_true", help="cheap rendering (no environment map), for software WebGL")
     ap.add_argument("--pixel-ratio", type=number_in(0.25, 4.0), metavar="R",
                     help="the printed URL asks the browser to draw R pixels per CSS pixel (viser's fixedDpr; "

@@ -33,7 +33,7 @@ def _params(args):
 
 def _add_config(p):
     p.add_argument("--config", metavar="FILE.toml", help="parameters file (TOML)")
-    p.add_argument("--set", metavar="section.key=value", action="extend", nargs="+", default=[],
+    p.add_argument("--set", metavar="section.key=value", action="append", default=[],
                    help="override parameters: --set a.b=1 c.d=2, or --set repeated")
 
 

@@ -120,6 +120,32 @@ class ArgumentParser(argparse.ArgumentParser):
         print(f"error: {self.prog}: {message} (see {self.prog} --help)", file=sys.stderr)
         sys.exit(2)
 
+    def parse_known_args(self, args=None, namespace=None):
+        return super().parse_known_args(expand_set_pairs(sys.argv[1:] if args is None else list(args)),
+                                        namespace)
+
+
+def expand_set_pairs(argv: list[str]) -> list[str]:
+    """``--set a.b=1 c.d=2`` as ``--set a.b=1 --set c.d=2`` (CONTRACTS.md's ``[--set section.key=value
+    ...]``): the words after a ``--set`` value that hold a ``=`` and start with no ``-`` are more pairs.
+    Any other word ends them, so a positional argument after ``--set a=1`` stays positional (argparse's
+    ``nargs="+"`` would take it for a pair)."""
+    out, i, n = [], 0, len(argv)
+    while i < n:
+        a = argv[i]
+        out.append(a)
+        i += 1
+        if a == "--":
+            out += argv[i:]
+            break
+        if a == "--set" and i < n:
+            out.append(argv[i])
+            i += 1
+            while i < n and "=" in argv[i] and not argv[i].startswith("-"):
+                out += ["--set", argv[i]]
+                i += 1
+    return out
+
 
 def whole_number(lo: int, hi: int | None = None):
     """An argparse ``type`` accepting whole numbers in ``lo .. hi`` (no upper bound when None)."""

@@ -324,9 +324,8 @@ class Params:
 
     def with_override(self, item: str, source: str = "--set") -> "Params":
         """Apply one ``section.key=value`` string (value parsed as TOML, else as text)."""
-        if "=" not in item:     # (--set takes several pairs: a positional argument after them is read as one)
-            raise InputError(source, item, "expected section.key=value (the pairs of --set come after "
-                                           "the command's other arguments)")
+        if "=" not in item:
+            raise InputError(source, item, "expected section.key=value")
         path, raw = item.split("=", 1)
         path = path.strip()
         if path.count(".") != 1:

@@ -26,8 +26,19 @@ def test_set_takes_several_pairs_or_repeats(tmp_path):
         r = _run("config", *args)
         assert r.returncode == 0, r.stderr
         assert "h_max_m = 0.15" in r.stdout and "max_step_m = 0.1" in r.stdout
-    r = _run("config", "--set", "terrain.h_max_m=0.15", "stray")
-    assert r.returncode == 2 and "stray: expected section.key=value" in r.stderr
+    r = _run("config", "--set", "terrain.h_max_m=0.15", "stray")      # a word without "=" ends the pairs
+    assert r.returncode == 2 and "unrecognized arguments: stray" in r.stderr
+
+
+def test_a_positional_argument_after_set_pairs_stays_positional(tiny_recording, tmp_path):
+    """With nargs="+" --set took the recording for a pair: "the following arguments are required: recording"
+    (review)."""
+    r = _run("run", "--set", "stereo.num_disparities=16", "terrain.h_max_m=0.15", str(tiny_recording),
+             "--out", str(tmp_path / "o"), "--quiet")
+    assert r.returncode == 0, r.stderr
+    from pipeline.errors import expand_set_pairs
+    assert expand_set_pairs(["run", "--set", "a.b=1", "c.d=2", "rec", "--", "--set", "x", "e.f=3"]) == \
+        ["run", "--set", "a.b=1", "--set", "c.d=2", "rec", "--", "--set", "x", "e.f=3"]
 
 
 def test_bad_config_file_exits_2(tiny_recording, tmp_path):

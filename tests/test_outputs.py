@@ -107,7 +107,7 @@ def test_run_that_fails_writing_keeps_the_earlier_run_whole(tiny_recording, tmp_
 
 def test_an_empty_out_is_refused_not_taken_for_the_current_folder(tiny_recording, tmp_path):
     for args in (["run", str(tiny_recording)], ["make-recording", "field", "--frames", "1"],
-                 ["explore", "field", "--goal", "1", "0"]):
+                 ["explore", "field", "--goal", "1", "0"], ["import", str(tiny_recording)]):
         cwd = tmp_path / "cwd"
         cwd.mkdir(exist_ok=True)
         r = subprocess.run([sys.executable, "-m", "pipeline", *args, "--out", "", "--quiet"], cwd=cwd,

@@ -88,7 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the recording's goal_xy, world metres")
     a.add_argument("--config", help="parameters TOML (for the mounting estimate and the disparity check)")
     a.add_argument("--set", action="append", default=[], metavar="section.key=value",
-                   help="override one parameter (repeatable)")
+                   help="override parameters: --set a.b=1 c.d=2, or --set repeated")
     a.add_argument("--quiet", action="store_true", help="no progress bar (warnings are still printed)")
     return ap
 
@@ -154,6 +154,8 @@ def import_source(source: str | Path, out: str | Path, argv: list[str] | None = 
                          scale=ns.scale, mount_frames=ns.mount_frames, check=not ns.no_check,
                          min_valid_fraction=ns.min_valid_fraction, name=ns.name,
                          goal_xy=tuple(ns.goal) if ns.goal else None, progress=progress and not ns.quiet)
+    if not str(out).strip():    # (an unset shell variable: it would have meant the current folder)
+        raise InputError("--out", None, "is empty (give a folder; '.' for the current one)")
     out = Path(out)
     if out.resolve() == Path(source).resolve():
         raise InputError("import", "--out", "the output must differ from the source")
