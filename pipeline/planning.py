@@ -647,13 +647,14 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params, *, beyond_unknown: bool
         return Plan("no_path", start_t, goal_t, None, np.zeros((0, 2)), np.zeros((0, 3)), 0.0, reason,
                     list(cells), method=method)
 
-    # (a point on a pixel edge belongs to the pixel the collision check puts it in, or to the free one)
-    si, sj, s_px = _pixel_of(decomp.to_pixel(start[:2]), blocked)
-    gi, gj, g_px = _pixel_of(decomp.to_pixel(goal), blocked)
+    # (a point on a pixel edge or corner: in a free pixel it touches, if any; see _pixels_of)
+    si, sj, s_px = _pixels_of(decomp.to_pixel(start[:2]), blocked)[0]
+    g_cands = _pixels_of(decomp.to_pixel(goal), blocked)
     notes = []
 
     # ---------------- start: the cell under the robot, or a short escape
     escape = None
+    s_ij = (si, sj)     # the start's free pixel (the escape's end when it has to escape)
     if 0 <= si < H and 0 <= sj < W and not blocked[si, sj]:
         s_cell = int(decomp.labels[si, sj])
         s_in = s_px.copy()
@@ -674,6 +675,7 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params, *, beyond_unknown: bool
             return fail(f"No path: the start {_fmt(start)} lies {where}, and the nearest free cell "
                         f"{_fmt(near)} is {esc_m:.2f} m away (more than start_escape_m = {limit:.2f} m).")
         s_cell = int(decomp.labels[fi[k], fj[k]])
+        s_ij = (int(fi[k]), int(fj[k]))
         s_in = np.array([cx[k], cy[k]])
         escape = s_in.copy()
         notes.append(f"The start lies {where}; the path begins with a {esc_m:.2f} m straight escape "
@@ -692,6 +694,9 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params, *, beyond_unknown: bool
         return decomp.to_world([rj[k] + 0.5, ri[k] + 0.5]), float(d[k]) * res
 
     # ---------------- goal: known free and reachable / unknown / obstacle / cut off
+    # (on an edge or corner of several free pixels: one the start reaches, if any)
+    gi, gj, g_px = next((c for c in g_cands if reach_cells[int(lab[c[0], c[1]])]), g_cands[0]) \
+        if len(g_cands) > 1 else g_cands[0]
     in_map = 0 <= gi < H and 0 <= gj < W
     status = "reached"
     radius_px = float(getattr(P, "robot_radius_m", 0.25)) / res
@@ -701,7 +706,7 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params, *, beyond_unknown: bool
     linked = False      # known free goal, cut off from the start only by unknown space
     if beyond_unknown and in_map and not unknown[gi, gj] and (why_blocked == "cut_off" or
                                            (not blocked[gi, gj] and not reach_cells[int(lab[gi, gj])])):
-        linked = _linked_through_unknown(occ, unknown, (si, sj), (gi, gj), radius_px)
+        linked = _linked_through_unknown(occ, unknown, s_ij, (gi, gj), radius_px)
     if not in_map or unknown[gi, gj] or why_blocked == "unknown" or linked:
         sight_px = float(P.sight_distance_m) / res
         gap_px = radius_px + 1.5
@@ -834,6 +839,15 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params, *, beyond_unknown: bool
         yaw = yaw.copy()
         yaw[0] = start[2]
     path = np.column_stack([decomp.to_world(xy), yaw])
+    # the samples at the robot (an in-place turn repeats the first) are the robot's own position, not its
+    # snapped or nudged pixel point (at most 1e-6 px off: _pixels_of), unless the grid puts that position
+    # in a blocked pixel (on the edge of one: then the nudged point, 1e-6 px inside the free one)
+    ri, rj = geo.world_to_index(np.asarray(start[:2]))
+    exact = decomp.to_pixel(start[:2]).reshape(1, 2)
+    if escape is None and 0 <= int(ri) < H and 0 <= int(rj) < W and not blocked[int(ri), int(rj)] \
+            and not segments_hit(exact, exact, blocked)[0]:     # (both mappings: the app's and the check's)
+        n_at = int(np.argmax(np.hypot(xy[:, 0] - xy[0, 0], xy[:, 1] - xy[0, 1]) > 1e-9)) or len(xy)
+        path[:n_at, :2] = start[:2]
     length = float(np.hypot(*np.diff(path[:, :2], axis=0).T).sum()) if len(path) > 1 else 0.0
     target = tuple(float(v) for v in decomp.to_world(t_px))
     n_turns = int(np.count_nonzero((np.hypot(*np.diff(xy, axis=0).T) < 1e-9)))
@@ -851,32 +865,31 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params, *, beyond_unknown: bool
                 target if status == "auxiliary" else None, method, corridor)
 
 
-def _pixel_of(px, blocked):
-    """The pixel ``(i, j)`` a point (pixel coords) lies in, and the point as the path will use it.
+def _pixels_of(px, blocked) -> list:
+    """The pixels ``(i, j, q)`` a point (pixel coords) may be taken to lie in, with ``q`` the point as the
+    path will use it there: the free pixels it touches, the one that owns it first (else the owner alone).
 
     The point is snapped to 1e-9 px like :func:`pipeline.decomposition.segments_hit`, which
     counts a point on a pixel edge in the pixel above / right of it; without the snap, a
     goal typed on a cell edge (0.1 m at 0.05 m cells) could be 1e-14 px inside a free pixel
     by round-off, pass as free, and then fail the path's collision check on the blocked
-    pixel beyond the edge.  A point on an edge or corner of a blocked (or outside) pixel that
-    also bounds a free one belongs to the free one, moved 1e-6 px into it.
+    pixel beyond the edge.  A point on an edge or corner touches the pixels on both sides;
+    ``q`` is the point moved at least 1e-6 px inside its pixel, so that no round trip through
+    world metres (``GridGeometry.world_to_index``) puts it in a neighbour.
     """
     p = np.round(np.asarray(px, dtype=np.float64).reshape(2), 9)
     H, W = blocked.shape
     i, j = int(math.floor(p[1])), int(math.floor(p[0]))
 
-    def free(a, b):
-        return 0 <= a < H and 0 <= b < W and not blocked[a, b]
+    def inside(a, b):
+        q = p.copy()
+        q[1] = min(max(q[1], a + 1e-6), a + 1 - 1e-6)
+        q[0] = min(max(q[0], b + 1e-6), b + 1 - 1e-6)
+        return a, b, q
 
-    if not free(i, j):
-        for a in ((i, i - 1) if p[1] == i else (i,)):
-            for b in ((j, j - 1) if p[0] == j else (j,)):
-                if free(a, b):
-                    q = p.copy()
-                    q[1] -= 1e-6 if a != i else 0.0
-                    q[0] -= 1e-6 if b != j else 0.0
-                    return a, b, q
-    return i, j, p
+    out = [inside(a, b) for a in ((i, i - 1) if p[1] == i else (i,)) for b in ((j, j - 1) if p[0] == j else (j,))
+           if 0 <= a < H and 0 <= b < W and not blocked[a, b]]
+    return out or [(i, j, p)]
 
 
 def _linked_through_unknown(occ, unknown, s_ij, g_ij, radius_px) -> bool:

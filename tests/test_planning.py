@@ -417,6 +417,23 @@ def test_a_goal_typed_on_the_edge_of_a_free_cell_is_reached(blocked_row):
             assert np.hypot(*(plan.path[-1, :2] - (x, 0.1))) < 1e-6
             assert np.hypot(*(plan.path[0, :2] - start[:2])) < 1e-6
             assert not path_collides(plan.path, occ, geo)
+            i, j = geo.world_to_index(plan.path[:, :2])     # the ends too, as the explorer and app map them
+            assert not occupied[i, j].any(), (x, start)
+
+
+def test_a_goal_on_a_corner_of_an_enclosed_pocket_and_reachable_ground_is_reached():
+    """A corner touching a free enclosed pocket and a reachable free pixel went to the pocket: "not connected"
+    although the goal touches reachable ground (review)."""
+    occupied = np.zeros((40, 40), bool)
+    occupied[19:24, 16:21] = True
+    occupied[20:23, 17:20] = False          # the pocket (rows 20-22, columns 17-19), walled in
+    occupied[19, 20] = False                # pixel (19, 20) free and reachable; (20, 20) wall
+    geo = GridGeometry((0.0, 0.0), RES, occupied.shape)
+    plan = plan_path(SimpleOccupancy(geo, occupied), decompose(~occupied, geo), (0.3, 0.3, 0.0),
+                     (20 * RES, 20 * RES), P)  # the corner of pixels (19, 19), (19, 20), (20, 19), (20, 20)
+    assert plan.status == "reached", plan.reason
+    i, j = geo.world_to_index(plan.path[-1:, :2])
+    assert (int(i[0]), int(j[0])) == (19, 20)
 
 
 #: a random map of the QA's property test (seed 3, trial 67: 49 x 107 at 0.1 m, 50 % blocked), zlib + packbits
@@ -481,6 +498,13 @@ def test_a_goal_on_known_ground_beyond_an_unseen_strip_gets_an_auxiliary_point()
                                   "measured space separates from the start; planning to the auxiliary point")
     tx, ty = plan.target
     assert 0.9 < tx < 1.6 and not path_collides(plan.path, occ, occ.geometry)    # toward the strip
+    # a robot in a known obstacle's margin escapes first: the goal beyond the strip is still explored toward
+    z_step = z.copy()
+    _, y = GridGeometry((0.0, 0.0), RES, z.shape).cell_centers()
+    z_step[(y < 0.3) & np.isfinite(z)] = 0.3
+    plan, _ = _planned_beyond(z_step, (3.2, 1.0), robot=(0.5, 0.45, 0.0))
+    assert plan.status == "auxiliary" and "only unknown or poorly measured space separates" in plan.reason, \
+        plan.reason
     # ground behind a known wall across the whole map: still cut off, and said so
     z2 = np.zeros((40, 100))
     z2[:, 70] = 0.5
