@@ -78,45 +78,68 @@ def write_outputs(out_dir, writers: dict[str, Callable[[Path], None]], *, remove
             with writing(out / name, staged=staged):
                 write(stage / name)
         old = stage / ".old"
-        aside = []
+        aside = []          # (noted before each move, so an interrupt between the two loses nothing)
+        placed = []
         then_done = False
         try:
             with writing(out, "set the earlier files aside"):
                 old.mkdir()
                 for n in names + gone:
                     if os.path.lexists(out / n):
-                        os.replace(out / n, old / n)
                         aside.append(n)
+                        os.replace(out / n, old / n)
             if then is not None:
                 then()
             then_done = True
-            placed = []
-            try:
-                for n in names:
-                    os.replace(stage / n, out / n)
-                    placed.append(n)
-            except BaseException:
-                if then is None:        # (the new files back out, so the old ones can come back)
-                    for n in placed:
-                        os.replace(out / n, stage / n)
-                raise
+            for n in names:
+                placed.append(n)
+                os.replace(stage / n, out / n)
         except BaseException as e:
             # the old files come back unless ``then`` changed the folder already (they would not match it)
             restore = then is None or not then_done
-            if restore:
-                for n in aside:
-                    os.replace(old / n, out / n)
+            kept = _put_back(placed, aside, stage, old, out) if restore else []
+            if kept:        # (could not put them all back: the stage keeps what is left, named)
+                stage = None
+                raise InputError(out, None, f"writing failed ({e}) and the earlier files could not all be put "
+                                 f"back: {', '.join(kept)} are in {old}") from None
             if isinstance(e, OSError):
+                missing = [n for n in names if not (out / n).exists()] if not restore else []
                 left = ("the folder is left as it was" if restore else
-                        f"the folder holds a part of them ({names[-1]} is missing): write them again")
-                raise InputError(e.filename or out, None,
+                        f"the folder holds a part of them ({', '.join(missing)} missing): write them again"
+                        if missing else "the new files are in place")
+                name = e.filename or out
+                try:        # (a staged file is named as the output file it stands for)
+                    name = out / Path(name).relative_to(stage)
+                except ValueError:
+                    pass
+                raise InputError(name, None,
                                  f"cannot move the new files into place ({e.strerror or e}); {left}") from None
             raise
     except BaseException:
-        discard()
+        if stage is not None:
+            discard()
         raise
     shutil.rmtree(stage, ignore_errors=True)
     return out
+
+
+def _put_back(placed, aside, stage: Path, old: Path, out: Path) -> list[str]:
+    """Undo a commit: the new files placed go back into the stage, the earlier ones set aside come back.
+    Returns the names of earlier files that could not come back (they stay in ``old``)."""
+    for n in placed:
+        if os.path.lexists(out / n) and not os.path.lexists(stage / n):
+            try:
+                os.replace(out / n, stage / n)
+            except OSError:
+                pass
+    kept = []
+    for n in aside:
+        if os.path.lexists(old / n):
+            try:
+                os.replace(old / n, out / n)
+            except OSError:
+                kept.append(n)
+    return kept
 
 
 def make_stage(out: Path, subfolders=()) -> tuple[Path, Callable[[], None]]:

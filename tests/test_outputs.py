@@ -115,3 +115,34 @@ def test_an_empty_out_is_refused_not_taken_for_the_current_folder(tiny_recording
         assert r.returncode == 2 and r.stderr.strip() == "error: --out: is empty (give a folder; '.' for the " \
                                                          "current one)", (args, r.stderr)
         assert not list(cwd.iterdir()), args
+
+
+@pytest.mark.parametrize("k", range(1, 7))
+@pytest.mark.parametrize("when", ["before", "after"])
+def test_an_interrupt_at_any_move_leaves_the_old_files_or_the_new_ones(tmp_path, monkeypatch, k, when):
+    """Ctrl-C right after a file was set aside, before it was noted, lost it: the stage holding it was
+    removed (review).  Every move of a commit is interrupted in turn, before and after it happens."""
+    import os
+
+    import pipeline.outputs as outputs
+    out = tmp_path / "out"
+    write_outputs(out, {"a": _text("old a"), "b": _text("old b"), "plan": _text("old plan")})
+    old = _tree(out)
+    real, calls = os.replace, [0]
+
+    def replace(src, dst):
+        calls[0] += 1
+        if calls[0] == k:
+            if when == "after":
+                real(src, dst)
+            raise KeyboardInterrupt
+        return real(src, dst)
+
+    monkeypatch.setattr(outputs.os, "replace", replace)
+    try:
+        write_outputs(out, {"a": _text("new a"), "b": _text("new b")}, remove=("plan",))
+    except KeyboardInterrupt:
+        pass
+    monkeypatch.undo()
+    assert _tree(out) in (old, {"a": b"new a", "b": b"new b"}), (k, when)
+    assert not list(out.glob(".writing-*"))
