@@ -387,7 +387,9 @@ class App:
         with a notification and the goal in force kept (it was kept as the goal, and every later render
         failed on it)."""
         try:
-            g = check_coordinates(tuple(xy)[:2], "goal", None)
+            if len(xy) != 2:
+                raise ValueError
+            g = check_coordinates(tuple(xy), "goal", None)
         except (InputError, TypeError, ValueError) as e:
             why = str(e) if isinstance(e, InputError) else f"goal: expected two numbers, got {xy!r}"
             self.notify("Goal refused", why, client, color="yellow")

@@ -845,10 +845,13 @@ def _check_pose(T) -> np.ndarray:
 
 
 def _check_frame_index(frame_index) -> int:
-    """``frame_index`` as an int, or an :class:`InputError` (a bool, a string, 2.5 are refused)."""
+    """``frame_index`` as an int, or an :class:`InputError` (a bool, a string, 2.5, 1e300 are refused)."""
     if isinstance(frame_index, (bool, np.bool_)) or not isinstance(frame_index, (int, np.integer)):
         if not (isinstance(frame_index, (float, np.floating)) and float(frame_index).is_integer()):
             raise InputError("frame_index", None, f"expected a whole number, got {frame_index!r}")
+    if not -2 ** 62 <= int(frame_index) < 2 ** 62:     # (the compiled fusion holds it in 64 bits)
+        raise InputError("frame_index", None, f"expected a whole number below 2**62 in magnitude, "
+                                              f"got {frame_index!r}")
     return int(frame_index)
 
 

@@ -122,8 +122,8 @@ footprint would overlap a mapped (raw, un-inflated) obstacle.
 ``shortest_m`` is the length of the shortest path on the ground truth from the
 start to the goal for the centre of the disk: 16-connected Dijkstra on the GT
 grid cells whose clearance from every untraversable cell is at least the robot
-radius, then pulled taut (each vertex joined to the farthest later one in straight
-sight through those cells).  A 16-connected grid path alone overestimates
+radius, then pulled taut (each vertex joined to the last later one before the first
+out of straight sight through those cells).  A 16-connected grid path alone overestimates
 Euclidean lengths by up to 1/cos(13.3 deg) - 1 = 2.7 %; pulled taut, what is left
 is the bends at cell centres instead of at the corners themselves (a few tenths of
 a percent); clearance is measured between cell centres.
@@ -380,7 +380,7 @@ def shortest_path_length(free, geometry: GridGeometry, start_xy, goal_xy, *, tau
     d, pred = csgraph.dijkstra(g, directed=False, indices=ids[s], return_predecessors=True)
     if not math.isfinite(d[ids[t]]):
         return math.inf
-    # the grid path, pulled taut: each vertex joined to the farthest later one in straight sight (exact
+    # the grid path, pulled taut: each vertex joined to the last later one before the first out of sight (exact
     # segment rasterisation on the free cells), which takes off the grid's overestimate (up to 2.7 %)
     node, nodes = int(ids[t]), []
     while node >= 0:
@@ -394,8 +394,8 @@ def shortest_path_length(free, geometry: GridGeometry, start_xy, goal_xy, *, tau
 
 def _taut_length(pts, blocked) -> float:
     """Length (pixels) of the polyline ``pts`` (N, 2 pixel coords, a free path) with each vertex joined to
-    the farthest later vertex that a straight segment through free pixels reaches (greedy string pulling:
-    never longer than the polyline, and never through a blocked pixel).  The segments from one vertex are
+    the last later vertex before the first that a straight segment through free pixels cannot reach
+    (greedy string pulling along the path: never longer than the polyline, never through a blocked pixel).  The segments from one vertex are
     tested in one batch; the number of batches is the number of pulled vertices."""
     from pipeline.decomposition import segments_hit
     n = len(pts)

@@ -297,11 +297,15 @@ def _parse_pose(v, jpath, fieldname) -> np.ndarray:
         if not np.allclose(T[3], (0.0, 0.0, 0.0, 1.0), atol=1e-4, rtol=0.0):
             raise InputError(jpath, fieldname, f"not a rigid transform: the last row is {T[3].tolist()}, "
                                                "not 0 0 0 1")
-        if off > MAX_ROTATION_ROUNDING or np.linalg.det(R) <= 0:
+        det = float(np.linalg.det(R))
+        if off > MAX_ROTATION_ROUNDING:
             raise InputError(jpath, fieldname, f"not a rigid transform: the rotation is off orthonormal by "
                              f"{off:.1e} (up to {MAX_ROTATION_ROUNDING:g}, as entries rounded to 3 decimals give, "
-                             "is accepted)" + (f", and its determinant is {np.linalg.det(R):.3g}, not 1"
-                                                  if abs(np.linalg.det(R) - 1) > 1e-3 else ""))
+                             "is accepted)" + (f", and its determinant is {det:.3g}, not 1"
+                                                  if abs(det - 1) > 1e-3 else ""))
+        if det <= 0:
+            raise InputError(jpath, fieldname, f"not a rigid transform: the rotation's determinant is {det:.3g}, "
+                                               "not 1 (a reflection: a left-handed frame)")
         u, _, vt = np.linalg.svd(R)      # rounded entries: the nearest rotation (moves it by about `off`)
         T = T.copy()
         T[:3, :3] = u @ vt

@@ -84,7 +84,7 @@ def test_goal_change_replans_without_reanalysing(app):
     assert app.view.plan.goal == pytest.approx((x + 1.0, y))
     # a goal that is no world coordinate is refused and the one in force kept (it was kept, and every
     # later render failed on it while the Goal tab showed it)
-    for bad in ((float("nan"), 0.0), (2e8, 0.0), ("a", 0.0)):
+    for bad in ((float("nan"), 0.0), (2e8, 0.0), ("a", 0.0), (1.0,), (1.0, 2.0, 3.0)):
         app.notes.clear()
         assert not app.set_goal(bad)
         assert app.goal == pytest.approx((x + 1.0, y))

@@ -353,7 +353,7 @@ def test_empty_and_bad_input():
         m.integrate(object(), np.eye(4), frame_index=0)
     one = Cloud(np.array([[0, 0, 2]], np.float32), np.full(1, 1e-4, np.float32), np.ones(1, np.float32),
                 np.zeros((1, 2), np.int32))
-    for bad in ("a", 2.5, True, None, float("nan")):    # a frame index that is not a whole number is refused
+    for bad in ("a", 2.5, True, None, float("nan"), 1e300, 2 ** 70):   # not a whole number the fusion holds
         with pytest.raises(InputError, match="frame_index"):
             m.integrate(one, np.eye(4), frame_index=bad)
     assert m.frames_integrated == 0 and m.snapshot().geometry.shape == (0, 0)   # nothing fused by them

@@ -86,6 +86,11 @@ def test_poses_rounded_to_three_decimals_are_read_as_the_nearest_rotation(tmp_pa
     with pytest.raises(InputError, match=r"frames\[1\]\.T_world_body: not a rigid transform: the rotation is "
                                          r"off orthonormal by 1\.7e-01 \(up to 0\.002, as entries"):
         open_recording(rec)
+    # a reflection: orthonormal, but left-handed (it was said to be "off orthonormal by 0.0e+00")
+    edit_json(rec, lambda d: d["frames"][1].update(T_world_body=np.diag([1.0, 1.0, -1.0, 1.0]).tolist()))
+    with pytest.raises(InputError, match=r"T_world_body: not a rigid transform: the rotation's determinant is -1, "
+                                         r"not 1 \(a reflection"):
+        open_recording(rec)
 
 
 @pytest.mark.parametrize("case", sorted(BAD_CASES))
