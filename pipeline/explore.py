@@ -1869,7 +1869,7 @@ class Explorer:
         """Write recording/, trajectory.json, plans.json and summary.json into ``out_dir``, all or nothing
         (a failure leaves what was there: never a new recording beside an earlier run's summary)."""
         from pipeline.outputs import write_outputs
-        from pipeline.recording import write_recording
+        from pipeline.recording import stage_recording
         out = Path(out_dir)
         check_outputs(out, EXPLORE_FILES, ("recording",))
         gt = self.world.ground_truth()
@@ -1880,15 +1880,18 @@ class Explorer:
                 "plans.json": json.dumps(self.plans),
                 "summary.json": json.dumps(self.summary(), indent=1)}
 
-        def recording():        # (with the earlier run's files set aside; they come back if it fails)
-            write_recording(out / "recording", camera=self.camera, T_body_camera=self.T_body_camera,
-                            frames=[(c.t, c.left, c.right, c.T_world_body) for c in self.captures],
-                            name=f"explore {getattr(self.world, 'scenario', 'world')} "
-                                 f"seed {getattr(self.world, 'seed', 0)}",
-                            goal_xy=self.goal, ground_truth=gt)
-
-        write_outputs(out, {name: (lambda p, text=text: p.write_text(text, encoding="utf-8"))
-                            for name, text in docs.items()}, then=recording)
+        # the recording is written (the long part) before anything of the earlier run is set aside; only
+        # its move into place happens with the earlier files aside (they come back if that fails)
+        commit, discard = stage_recording(
+            out / "recording", camera=self.camera, T_body_camera=self.T_body_camera,
+            frames=[(c.t, c.left, c.right, c.T_world_body) for c in self.captures],
+            name=f"explore {getattr(self.world, 'scenario', 'world')} seed {getattr(self.world, 'seed', 0)}",
+            goal_xy=self.goal, ground_truth=gt)
+        try:
+            write_outputs(out, {name: (lambda p, text=text: p.write_text(text, encoding="utf-8"))
+                                for name, text in docs.items()}, then=commit)
+        finally:
+            discard()
         return out
 
 

@@ -596,6 +596,24 @@ def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, 
         A file or folder cannot be written (naming it and why), a goal not finite or beyond 1e8 m, an
         image that is not uint8 or not the camera's size (the reader would refuse it).
     """
+    commit, discard = stage_recording(out_dir, camera=camera, T_body_camera=T_body_camera, frames=frames,
+                                      name=name, goal_xy=goal_xy, ground_truth=ground_truth, extra=extra)
+    try:
+        return commit()
+    finally:
+        discard()
+
+
+def stage_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, frames: Iterable,
+                    name: str = "recording", goal_xy=None, ground_truth: dict | None = None,
+                    extra: dict | None = None):
+    """The first half of :func:`write_recording` (same arguments): the whole recording written into a
+    hidden folder inside ``out_dir``, nothing of ``out_dir``'s own touched yet.
+
+    Returns ``(commit, discard)``: ``commit()`` moves it into place (quick: renames) and returns
+    ``out_dir``; ``discard()`` removes what is left of the hidden folder (and a folder made for it), and
+    is harmless after a commit.  A failure while writing discards by itself and raises.
+    """
     out = Path(out_dir)
     if goal_xy is not None:     # (a NaN would be written as NaN, which is not JSON)
         goal_xy = check_coordinates(goal_xy, out / "recording.json", "goal_xy")
@@ -606,12 +624,22 @@ def write_recording(out_dir: str | Path, *, camera: CameraModel, T_body_camera, 
     except BaseException:
         discard()
         raise
-    try:
-        _commit(stage, out)
-    finally:
-        shutil.rmtree(stage, ignore_errors=True)
-    _remove_stale(out, n_frames, keep_truth=ground_truth is not None)
-    return out
+    done = []
+
+    def commit() -> Path:
+        try:
+            _commit(stage, out)
+        finally:
+            shutil.rmtree(stage, ignore_errors=True)
+        done.append(True)
+        _remove_stale(out, n_frames, keep_truth=ground_truth is not None)
+        return out
+
+    def discard_unless_done() -> None:
+        if done:
+            return
+        discard()
+    return commit, discard_unless_done
 
 
 def _commit(stage: Path, out: Path) -> None:

@@ -146,3 +146,43 @@ def test_an_interrupt_at_any_move_leaves_the_old_files_or_the_new_ones(tmp_path,
     monkeypatch.undo()
     assert _tree(out) in (old, {"a": b"new a", "b": b"new b"}), (k, when)
     assert not list(out.glob(".writing-*"))
+
+
+def test_explore_output_stays_whole_when_its_recording_cannot_be_written(tmp_path, monkeypatch):
+    """Explorer.write: the recording is staged before the earlier run's files are set aside, and a failure
+    while staging it leaves the earlier run (recording and summary) as it was."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    import pipeline.recording as recording
+    from pipeline.explore import Explorer
+    from pipeline.types import CameraModel
+    cam = CameraModel(64, 48, 50.0, 50.0, 31.5, 23.5, 0.1)
+    img = np.zeros((48, 64), np.uint8)
+    world = SimpleNamespace(scenario="field", seed=0, ground_truth=lambda: {
+        "height": np.zeros((4, 4), np.float32), "origin_xy": np.zeros(2), "resolution_m": np.float64(0.05)})
+
+    def fake(summary):
+        return SimpleNamespace(
+            world=world, camera=cam, T_body_camera=np.eye(4), goal=(1.0, 0.0), traj=[[0.0, 0.0, 0.0, 0.0]],
+            collision_steps=[], plans=[], summary=lambda: summary,
+            captures=[SimpleNamespace(t=0.0, left=img, right=img, T_world_body=np.eye(4))])
+
+    out = tmp_path / "run"
+    Explorer.write(fake({"status": "reached"}), out)
+    before = _tree(out)
+    assert "summary.json" in before and "recording/recording.json" in before
+
+    seen = []
+
+    def broken(*a, **k):      # (while the recording is written, the earlier summary is still in place)
+        seen.append((out / "summary.json").exists())
+        raise OSError(errno.ENOSPC, "No space left on device", str(out / "recording" / "left" / "000000.png"))
+
+    monkeypatch.setattr(recording, "_write_staged", broken)     # (inside, writes raise OSError like this)
+    with pytest.raises((OSError, InputError), match="No space left"):
+        Explorer.write(fake({"status": "budget"}), out)
+    assert seen == [True]
+    assert _tree(out) == before
+    assert not list(out.rglob(".writing-*"))
