@@ -175,8 +175,15 @@ class ExploreRun:
         if st.path is not None and len(st.path):
             path = np.asarray(st.path, dtype=np.float64)
             if path.shape != np.asarray(p.path).shape or not np.allclose(path, p.path):
+                f = getattr(st, "followed", None)
+                if f is not None and np.asarray(f.path).shape == path.shape and np.allclose(f.path, path):
+                    # the plan being followed, whole: its start, length, via-points and reason go with its
+                    # path (the newest plan's start and reason with the kept path: plan.json's path did not
+                    # begin at its start)
+                    return f
                 seg = np.diff(path[:, :2], axis=0)
-                p = dataclasses.replace(p, path=path, length_m=float(np.hypot(seg[:, 0], seg[:, 1]).sum()))
+                p = dataclasses.replace(p, path=path, length_m=float(np.hypot(seg[:, 0], seg[:, 1]).sum()),
+                                        start=tuple(float(v) for v in path[0]))
         return p
 
     def T_world_camera(self) -> np.ndarray | None:

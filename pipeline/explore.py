@@ -507,6 +507,9 @@ class ExploreState:
         The decomposition of the narrower free space the cycle's plan was routed
         on (:func:`roomier_route`), when it was; the plan's ``cell_sequence`` and
         via-points refer to it.
+    followed : pipeline.planning.Plan or None
+        The plan whose path the rover is following (``path``): this cycle's plan when it was adopted, else
+        the earlier one kept.
     """
 
     cycle: int
@@ -527,6 +530,7 @@ class ExploreState:
     decomposition: object = None
     stage_ms: dict = field(default_factory=dict)
     route_decomposition: object = None
+    followed: object = None
 
 
 @dataclass
@@ -706,7 +710,16 @@ def roomier_route(plan, occ, pose, *, robot_radius_m: float, margin_m: float, co
         plan, via_points=alt.via_points, path=alt.path, length_m=alt.length_m, cell_sequence=alt.cell_sequence,
         curvature=alt.curvature, polyline=alt.polyline, corridor=alt.corridor, **extra,
         reason=f"{plan.reason} Route taken instead, keeping {c:.2f} m more clearance where the map has room "
-               f"({alt.length_m:.2f} m instead of {plan.length_m:.2f} m).{shift} {alt.reason}"), dec
+               f"({_lengths(alt.length_m, plan.length_m)}).{shift}"), dec
+
+
+def _lengths(new_m: float, old_m: float) -> str:
+    """ "1.23 m instead of 1.20 m", with a third decimal when two would print them alike, and "1.02 m, as
+    long as the planner's route" when three would too. """
+    for d in (2, 3):
+        if f"{new_m:.{d}f}" != f"{old_m:.{d}f}":
+            return f"{new_m:.{d}f} m instead of {old_m:.{d}f} m"
+    return f"{new_m:.2f} m, as long as the planner's route"
 
 
 def _roomier_point(ok: np.ndarray, g: GridGeometry, xy, max_m: float):
@@ -1509,7 +1522,8 @@ class Explorer:
                             prod.occupancy if prod else None, np.asarray(self.traj, dtype=np.float64),
                             len(self.captures), self.collisions, dict(self._steer_info or {}), self._look_xy,
                             prod.decomposition if prod else None, dict(prod.ms) if prod else {},
-                            prod.route_decomposition if prod else None)
+                            prod.route_decomposition if prod else None,
+                            None if self._path is None else self._plan)
 
     # ----------------------------------------------------------- loop
     def step(self) -> Iterator[ExploreState]:

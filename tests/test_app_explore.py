@@ -350,6 +350,12 @@ def test_after_arriving_the_plan_that_led_there_is_shown_and_exported(app):
     assert "path to the goal" in app.panel.plan_md.content
     doc = json.loads(dict(app.export_bytes("plan"))["plan.json"])
     assert doc["status"] == "reached" and doc["goal"][:2] == pytest.approx(list(goal))
+    # the exported plan is the one followed, whole: its path starts at its start and is as long as it says
+    # (the route followed was paired with the newest plan's start and reason: a start 2.9 m from path[0])
+    path = np.asarray(doc["path"])
+    assert path[0] == pytest.approx(doc["start"]) and np.hypot(*np.diff(path[:, :2], axis=0).T).sum() == \
+        pytest.approx(doc["length_m"], abs=1e-6)
+    assert f"{doc['length_m']:.2f} m" in doc["reason"]
     # a new goal on the paused run: no plan for it yet, and the export says so (not the old goal's plan)
     app.explore_pause(True)
     assert app.explore_goal((x0, y0 + 0.5))

@@ -248,3 +248,11 @@ def test_bench_explore_compares_the_taut_shortest_path_with_the_grid_one(capsys)
     w = __import__("pipeline.sim.world", fromlist=["make_world"]).make_world("kerb", 0)
     assert math.dist(w.start_pose[:2], w.goal_xy) - 0.15 <= taut <= grid <= taut * 1.027
     assert out[-1].startswith("grid / taut: mean ")
+
+
+def test_the_roomier_route_s_lengths_are_told_apart_or_said_equal():
+    """The reason read "(0.37 m instead of 0.37 m)" (QA)."""
+    from pipeline.explore import _lengths
+    assert _lengths(1.25, 1.20) == "1.25 m instead of 1.20 m"
+    assert _lengths(0.3712, 0.3689) == "0.371 m instead of 0.369 m"
+    assert _lengths(1.0152, 1.0151) == "1.02 m, as long as the planner's route"
