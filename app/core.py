@@ -831,8 +831,11 @@ class App:
                 shown = k
                 self.panel.sync_frame(k)
                 self.worker.submit("render", self._render)
-            if not self.timeline.playing:
+            if not self.timeline.playing:       # it stopped by itself (the last frame, loop off):
                 self.panel.sync_playing(False)
+                # the last frame drawn once more, not playing: its side-panel images (throttled while
+                # playing, so they stayed on an earlier frame), every mesh tile, the stats without playback
+                self.worker.submit("render", self._render)
 
     # ------------------------------------------------------------ clicks
     def pick(self, origin, direction):

@@ -5,6 +5,8 @@ from __future__ import annotations
 import io
 import json
 
+import time
+
 import numpy as np
 import pytest
 
@@ -808,3 +810,29 @@ def test_a_refused_export_is_told_to_the_tab_that_asked_only(app):
         app.goal = goal
         app.request_render()
         settle(app)
+
+
+def test_playback_stopping_at_the_last_frame_draws_it_whole(app):
+    """Loop off: the side panel's images (throttled while playing) stayed on an earlier frame and the stats
+    kept their playback line once playback stopped by itself at the end (QA)."""
+    settle(app)
+    n = app.session.n_frames
+    app.timeline.set_fps(4.0)       # (slow: each frame drawn while still playing, as in a long recording)
+    loop, app.timeline.loop = app.timeline.loop, False
+    try:
+        app.panel._seek(0)
+        settle(app)
+        app.panel._toggle()
+        t0 = time.monotonic()
+        while app.timeline.playing and time.monotonic() - t0 < 30:
+            time.sleep(0.05)
+        assert not app.timeline.playing and app.timeline.frame == n - 1
+        time.sleep(0.2)             # (the ticker submits the last render)
+        settle(app)
+        assert app.view.k == n - 1 and app.panel._img_k == n - 1
+        assert "playback" not in app.panel.stats_md.content
+        st = app.scene.last_stats
+        assert st.get("tiles_sent", 0) <= st.get("tiles_total", 0) and not app.view.budget_limited
+    finally:
+        app.timeline.loop = loop
+        app.timeline.set_fps(10.0)
