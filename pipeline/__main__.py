@@ -64,7 +64,13 @@ def cmd_validate(args) -> int:
         fr.load_pair(grey=False)
     print(rec.summary())
     from pipeline.params import Params
-    from pipeline.stereo import search_range_warnings
+    from pipeline.stereo import check_search_range, search_range_warnings
+    try:        # (run and the app refuse it with these parameters: say so here, as a warning)
+        check_search_range(Params().stereo, rec.camera.width, rec.camera.height)
+    except InputError as e:
+        print(f"warning: {rec.root}: with the default stereo parameters, {e.field or e.source}: {e.problem} "
+              f"(run and the app refuse it so: give them --set)", file=sys.stderr)
+        return 0
     for w in search_range_warnings(rec.camera, rec.T_body_camera, Params().stereo):
         print(f"warning: {rec.root}: with the default stereo parameters, {w}", file=sys.stderr)
     return 0

@@ -211,6 +211,11 @@ def test_validate_cli(tiny_recording):
                         capture_output=True, text=True)
     assert ok.returncode == 0
     assert "3 frames" in ok.stdout and "64x48" in ok.stdout and "path driven 0.40 m" in ok.stdout
+    # 64 px wide: the default search range does not fit, which run and the app refuse: said here too
+    # (validate passed it without a word: QA)
+    assert ok.stderr.strip() == (f"warning: {tiny_recording}: with the default stereo parameters, "
+                                 "stereo.num_disparities: disparity range 128 px does not fit an image 64 px wide "
+                                 "(run and the app refuse it so: give them --set)")
     edit_json(tiny_recording, lambda d: d.update(version=7))
     bad = subprocess.run([sys.executable, "-m", "pipeline", "validate", str(tiny_recording)],
                          capture_output=True, text=True)
