@@ -125,11 +125,16 @@ class ArgumentParser(argparse.ArgumentParser):
                                         namespace)
 
 
+#: a ``section.key=value`` word (what :meth:`Params.with_override` takes), for :func:`expand_set_pairs`
+_SET_PAIR = re.compile(r"^\s*[A-Za-z_]\w*\s*\.\s*[A-Za-z_]\w*\s*=")
+
+
 def expand_set_pairs(argv: list[str]) -> list[str]:
     """``--set a.b=1 c.d=2`` as ``--set a.b=1 --set c.d=2`` (CONTRACTS.md's ``[--set section.key=value
-    ...]``): the words after a ``--set`` value that hold a ``=`` and start with no ``-`` are more pairs.
-    Any other word ends them, so a positional argument after ``--set a=1`` stays positional (argparse's
-    ``nargs="+"`` would take it for a pair)."""
+    ...]``): the words after a ``--set`` value that look like ``section.key=value`` are more pairs.  Any
+    other word ends them, so a positional argument after the pairs stays positional (argparse's
+    ``nargs="+"`` would take it for one).  ``--set=a.b=1 c.d=2`` and argparse's abbreviation ``--se`` work
+    alike; nothing after ``--`` is touched."""
     out, i, n = [], 0, len(argv)
     while i < n:
         a = argv[i]
@@ -138,11 +143,15 @@ def expand_set_pairs(argv: list[str]) -> list[str]:
         if a == "--":
             out += argv[i:]
             break
-        if a == "--set" and i < n:
-            out.append(argv[i])
-            i += 1
-            while i < n and "=" in argv[i] and not argv[i].startswith("-"):
-                out += ["--set", argv[i]]
+        flag, _, inline = a.partition("=")
+        if flag in ("--set", "--se") and (inline or i < n):
+            if not inline:
+                if argv[i] == "--":
+                    continue
+                out.append(argv[i])
+                i += 1
+            while i < n and _SET_PAIR.match(argv[i]):
+                out += [flag, argv[i]]
                 i += 1
     return out
 

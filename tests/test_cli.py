@@ -39,6 +39,14 @@ def test_a_positional_argument_after_set_pairs_stays_positional(tiny_recording, 
     from pipeline.errors import expand_set_pairs
     assert expand_set_pairs(["run", "--set", "a.b=1", "c.d=2", "rec", "--", "--set", "x", "e.f=3"]) == \
         ["run", "--set", "a.b=1", "--set", "c.d=2", "rec", "--", "--set", "x", "e.f=3"]
+    # a positional word holding "=" that is no section.key=value pair ends them too
+    assert expand_set_pairs(["run", "--set", "a.b=1", "runs/speed=2"]) == ["run", "--set", "a.b=1", "runs/speed=2"]
+    # --set=a.b=1 c.d=2, and argparse's abbreviation --se, take more pairs alike (review)
+    assert expand_set_pairs(["run", "--set=a.b=1", "c.d=2", "rec"]) == ["run", "--set=a.b=1", "--set", "c.d=2", "rec"]
+    for args in (["--se", "terrain.h_max_m=0.15", "terrain.max_step_m=0.1"],
+                 ["--set=terrain.h_max_m=0.15", "terrain.max_step_m=0.1"]):
+        r = _run("config", *args)
+        assert r.returncode == 0 and "h_max_m = 0.15" in r.stdout and "max_step_m = 0.1" in r.stdout, r.stderr
 
 
 def test_bad_config_file_exits_2(tiny_recording, tmp_path):
