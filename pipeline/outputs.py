@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -30,13 +31,17 @@ ABANDONED_STAGE_S = 3600.0
 def remove_abandoned_stages(out: Path, subfolders=()) -> None:
     """Remove the staging folders in ``out`` that no writer has touched for :data:`ABANDONED_STAGE_S`
     (an error or Ctrl-C removes its own; only a killed process leaves one).  The newest of the folder's
-    and its ``subfolders``' times counts."""
+    and its ``subfolders``' times counts.  A stage holding earlier files set aside (``.old``) is never
+    removed: they are what the folder held before a writer was killed between setting them aside and
+    putting the new ones in place."""
     now = time.time()
     for st in Path(out).glob(STAGE_PREFIX + "*"):
         try:
             newest = max(p.stat().st_mtime for p in (st, *(st / s for s in subfolders)) if p.exists())
         except OSError:
             continue
+        if (st / ".old").is_dir() and any((st / ".old").iterdir()):
+            continue        # earlier files set aside by a writer that was killed: the user's, kept
         if st.is_dir() and now - newest > ABANDONED_STAGE_S:
             shutil.rmtree(st, ignore_errors=True)
 
@@ -98,10 +103,26 @@ def write_outputs(out_dir, writers: dict[str, Callable[[Path], None]], *, remove
             # the old files come back unless ``then`` changed the folder already (they would not match it)
             restore = then is None or not then_done
             kept = _put_back(placed, aside, stage, old, out) if restore else []
-            if kept:        # (could not put them all back: the stage keeps what is left, named)
-                stage = None
-                raise InputError(out, None, f"writing failed ({e}) and the earlier files could not all be put "
-                                 f"back: {', '.join(kept)} are in {old}") from None
+            if kept:        # (could not put them all back: kept beside, under a name no cleanup takes)
+                where, keep = old, None
+                try:
+                    keep = Path(tempfile.mkdtemp(prefix=".earlier-files-", dir=out))
+                    for n in kept:
+                        os.replace(old / n, keep / n)
+                    where = keep
+                except OSError:
+                    stage = None        # (then the stage is left, holding them: never removed, see below)
+                    if keep is not None:
+                        try:
+                            keep.rmdir()
+                        except OSError:
+                            pass
+                why = (f"the earlier files could not all be put back: {', '.join(kept)} are in {where} "
+                       f"(writing failed: {type(e).__name__}{f': {e}' if str(e) else ''})")
+                if not isinstance(e, Exception):       # an interrupt stays one, with the words beside
+                    print(f"error: {out}: {why}", file=sys.stderr)
+                    raise
+                raise InputError(out, None, why) from None
             if isinstance(e, OSError):
                 missing = [n for n in names if not (out / n).exists()] if not restore else []
                 left = ("the folder is left as it was" if restore else

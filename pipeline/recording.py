@@ -730,11 +730,17 @@ def _write_staged(stage: Path, out: Path, camera: CameraModel, T_body_camera, fr
 def _remove_stale(out: Path, n_frames: int, keep_truth: bool) -> None:
     """Remove what an earlier recording written to ``out`` left and this one does not describe: frame
     images ``left|right/NNNNNN.png`` from ``n_frames`` on, and a ``ground_truth.npz`` this one lacks
-    (benchmarks would score the new map against another world's truth).  Other files are left alone."""
+    (benchmarks would score the new map against another world's truth).  Other files are left alone.  A
+    frame image that cannot be removed is warned of, not an error (the new recording is in place already
+    and does not list it); a truth file that cannot be is one."""
     stale = [p for side in ("left", "right") for p in (out / side).glob("[0-9]" * 6 + ".png")
              if int(p.stem) >= n_frames]
-    if not keep_truth and (out / "ground_truth.npz").is_file():
-        stale.append(out / "ground_truth.npz")
-    for p in stale:
-        with writing(p, "remove (left by an earlier recording)"):
+    for p in stale:     # (after the move: a failure here must not undo a recording already in place)
+        try:
             p.unlink()
+        except OSError as e:
+            print(f"warning: {p}: cannot remove this image an earlier recording left ({e.strerror or e}); "
+                  "the new recording does not use it", file=sys.stderr)
+    if not keep_truth and (out / "ground_truth.npz").is_file():
+        with writing(out / "ground_truth.npz", "remove (left by an earlier recording)"):
+            (out / "ground_truth.npz").unlink()

@@ -186,3 +186,63 @@ def test_explore_output_stays_whole_when_its_recording_cannot_be_written(tmp_pat
     assert seen == [True]
     assert _tree(out) == before
     assert not list(out.rglob(".writing-*"))
+
+
+def test_earlier_files_that_cannot_be_put_back_are_kept_and_named(tmp_path, monkeypatch):
+    """Ctrl-C on the first move into place, then the earlier files cannot come back: the message showed
+    "writing failed ()", Ctrl-C became exit 2, and the next write an hour later deleted the stage holding
+    them (review).  Now the interrupt stays one, the words say where the files are, and no cleanup takes
+    them."""
+    import os
+    import time
+
+    import pipeline.outputs as outputs
+    out = tmp_path / "out"
+    write_outputs(out, {"a": _text("old a"), "b": _text("old b")})
+    real, calls = os.replace, [0]
+
+    def replace(src, dst):
+        calls[0] += 1
+        if calls[0] == 3:
+            raise KeyboardInterrupt
+        if calls[0] >= 4 and ".old" in str(src):
+            raise OSError(errno.EACCES, "Permission denied", str(src))
+        return real(src, dst)
+
+    monkeypatch.setattr(outputs.os, "replace", replace)
+    with pytest.raises(KeyboardInterrupt):
+        write_outputs(out, {"a": _text("new a"), "b": _text("new b")})
+    monkeypatch.undo()
+    (stage,) = out.glob(".writing-*")
+    assert sorted(p.name for p in (stage / ".old").iterdir()) == ["a", "b"]
+    for p in (stage, stage / ".old"):
+        os.utime(p, (time.time() - 7200, time.time() - 7200))
+    write_outputs(out, {"a": _text("newer a")})          # an hour later: the earlier files are still kept
+    assert (stage / ".old" / "a").read_text() == "old a"
+
+
+def test_a_stale_frame_image_that_cannot_be_removed_is_warned_of_not_undone(tmp_path, monkeypatch, capsys):
+    """A frame image an earlier, longer recording left that cannot be removed after the new recording is in
+    place raised, so Explorer.write put the earlier summary back beside the new recording (review)."""
+    import numpy as np
+
+    from pipeline.recording import open_recording, write_recording
+    from pipeline.types import CameraModel
+    cam = CameraModel(64, 48, 50.0, 50.0, 31.5, 23.5, 0.1)
+    img = np.zeros((48, 64), np.uint8)
+    out = tmp_path / "rec"
+    write_recording(out, camera=cam, T_body_camera=np.eye(4),
+                    frames=[(0.1 * k, img, img, np.eye(4)) for k in range(3)])
+    real = Path.unlink
+
+    def unlink(self, *a, **k):
+        if self.name in ("000001.png", "000002.png"):
+            raise OSError(errno.EACCES, "Permission denied", str(self))
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(Path, "unlink", unlink)
+    write_recording(out, camera=cam, T_body_camera=np.eye(4), frames=[(0.0, img, img, np.eye(4))])
+    monkeypatch.undo()
+    assert len(open_recording(out)) == 1
+    err = capsys.readouterr().err
+    assert "000001.png: cannot remove this image an earlier recording left (Permission denied)" in err
