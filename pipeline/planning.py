@@ -648,8 +648,14 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params, *, beyond_unknown: bool
                     list(cells), method=method)
 
     # (a point on a pixel edge or corner: in a free pixel it touches, if any; see _pixels_of)
-    si, sj, s_px = _pixels_of(decomp.to_pixel(start[:2]), blocked)[0]
+    s_cands = _pixels_of(decomp.to_pixel(start[:2]), blocked)
     g_cands = _pixels_of(decomp.to_pixel(goal), blocked)
+    if len(s_cands) > 1:    # (on a corner of free pixels that touch only there: one joined to the goal)
+        comp_of = decomp.components
+        g_comp = {int(comp_of[decomp.labels[a, b]]) for a, b, _ in g_cands
+                  if 0 <= a < H and 0 <= b < W and decomp.labels[a, b] >= 0}
+        s_cands = sorted(s_cands, key=lambda c: int(comp_of[decomp.labels[c[0], c[1]]]) not in g_comp)
+    si, sj, s_px = s_cands[0]
     notes = []
 
     # ---------------- start: the cell under the robot, or a short escape

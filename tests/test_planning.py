@@ -515,3 +515,18 @@ def test_a_goal_on_known_ground_beyond_an_unseen_strip_gets_an_auxiliary_point()
     z2[10:30, 64:76] = np.nan
     plan, _ = _planned_beyond(z2, (4.2, 1.0))
     assert plan.status == "auxiliary" and "only unknown or poorly measured space separates" in plan.reason
+
+
+def test_a_start_on_a_corner_of_two_free_blocks_takes_the_one_joined_to_the_goal():
+    """Two free blocks touching only at a pixel corner: a robot on that corner planning into the block it
+    did not happen to be counted in got "not connected to the start" (review)."""
+    occupied = np.ones((20, 20), bool)
+    occupied[0:10, 0:10] = False
+    occupied[10:20, 10:20] = False
+    geo = GridGeometry((0.0, 0.0), RES, occupied.shape)
+    occ, dec = SimpleOccupancy(geo, occupied), decompose(~occupied, geo)
+    corner = (10 * RES, 10 * RES)
+    for goal in ((5 * RES, 5 * RES), (15 * RES, 15 * RES)):
+        plan = plan_path(occ, dec, (*corner, 0.0), goal, P)
+        assert plan.status == "reached", (goal, plan.reason)
+        assert not path_collides(plan.path, occ, geo)
