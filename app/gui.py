@@ -270,13 +270,18 @@ class Panel:
         for path, (t, s) in list(self.sliders.items()):
             t = fresh.get(path, t)
             v = float(self.app.tuning.value(t.section, t.key))
-            t = replace(t, min=min(t.min, v), max=max(t.max, v))
-            for attr in ("min", "max", "step"):
-                _set(s, attr, getattr(t, attr))
-            _set(s, "precision", _digits(t.min, t.max, t.step, v))   # (viser sets it only at creation)
+            self._fit_slider(t, s, v)
             s.value = v
-            self.sliders[path] = (t, s)
         self._refresh_param_md()
+
+    def _fit_slider(self, t, s, v: float) -> None:
+        """Slider ``s`` on tunable ``t``'s bounds and step, widened to take ``v`` (a value beyond the
+        slider the parameter allows: else the browser clamps it away at the next nudge or blur)."""
+        t = replace(t, min=min(t.min, v), max=max(t.max, v))
+        for attr in ("min", "max", "step"):
+            _set(s, attr, getattr(t, attr))
+        _set(s, "precision", _digits(t.min, t.max, t.step, v))   # (viser sets it only at creation)
+        self.sliders[t.path] = (t, s)
 
     def on_frame(self, v, thumbs) -> None:
         """``thumbs``: (left RGB, disparity RGB, valid fraction) of the frame, or None (playing, not cached)."""
@@ -506,11 +511,7 @@ class Panel:
             # a value typed beyond the slider that the parameter takes widens it (as a loaded one does):
             # else the browser clamps the box to the slider's end when it loses focus and sends that,
             # replacing the typed value without a word
-            t = replace(t, min=min(t.min, v), max=max(t.max, v))
-            for attr in ("min", "max"):
-                _set(ev.target, attr, getattr(t, attr))
-            _set(ev.target, "precision", _digits(t.min, t.max, t.step, v))
-            self.sliders[t.path] = (t, ev.target)
+            self._fit_slider(t, ev.target, v)
         self._refresh_param_md()
 
     def _on_reset(self, ev) -> None:
