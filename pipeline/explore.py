@@ -378,32 +378,32 @@ def shortest_path_length(free, geometry: GridGeometry, start_xy, goal_xy, *, tau
     if s is None or t is None:
         return math.inf
     d, pred = csgraph.dijkstra(g, directed=False, indices=ids[s], return_predecessors=True)
-    if not math.isfinite(d[ids[t]]):
-        return math.inf
-    # the grid path, pulled taut: each vertex joined to the last later one before the first out of sight (exact
-    # segment rasterisation on the free cells), which takes off the grid's overestimate (up to 2.7 %)
+    if not taut or not math.isfinite(d[ids[t]]):
+        return float(d[ids[t]])
+    # the grid path, pulled taut: each vertex joined to the last later one before the first out of sight
+    # (exact segment rasterisation on the free cells), which takes off the grid's overestimate (up to 2.7 %)
     node, nodes = int(ids[t]), []
-    while node >= 0:
+    while node >= 0:        # (the predecessor chain: one step per path cell, hundreds)
         nodes.append(node)
         node = int(pred[node])
-    pts = np.array([[n % W + 0.5, n // W + 0.5] for n in nodes[::-1]])     # pixel coords (x, y)
-    if not taut:
-        return float(d[ids[t]])
+    nodes = np.asarray(nodes[::-1])
+    pts = np.column_stack([nodes % W + 0.5, nodes // W + 0.5]).astype(np.float64)     # pixel coords (x, y)
     return _taut_length(pts, ~free) * geometry.resolution_m
 
 
 def _taut_length(pts, blocked) -> float:
     """Length (pixels) of the polyline ``pts`` (N, 2 pixel coords, a free path) with each vertex joined to
     the last later vertex before the first that a straight segment through free pixels cannot reach
-    (greedy string pulling along the path: never longer than the polyline, never through a blocked pixel).  The segments from one vertex are
-    tested in one batch; the number of batches is the number of pulled vertices."""
+    (greedy string pulling along the path: never longer than the polyline, never through a blocked
+    pixel).  The segments from one vertex are tested in one batch; the number of batches is the number
+    of pulled vertices."""
     from pipeline.decomposition import segments_hit
     n = len(pts)
     i, total = 0, 0.0
     while i < n - 1:
         later = np.arange(i + 1, n)
         hit = segments_hit(np.repeat(pts[i:i + 1], len(later), axis=0), pts[later], blocked)
-        # the farthest vertex before the first one out of sight (the next vertex is always in sight)
+        # the last vertex before the first one out of sight (the next vertex is always in sight)
         k = int(later[np.argmax(hit)] - 1) if hit.any() else n - 1
         k = max(k, i + 1)
         total += float(np.hypot(*(pts[k] - pts[i])))
@@ -1775,7 +1775,7 @@ class Explorer:
                 and not self._near(near, self._approached, 0.3):
             from pipeline.planning import plan_path
             p2 = plan_path(prod.occupancy, prod.decomposition, self.pose, near, self.plan_params.planning,
-                       beyond_unknown=False)
+                           beyond_unknown=False)
             if p2.status == "reached" and len(p2.path):
                 self._approached.append(near)
                 self._adopt(dataclasses.replace(p2, status="auxiliary", goal=tuple(self.goal),
