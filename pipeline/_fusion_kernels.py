@@ -336,7 +336,13 @@ def fuse_cells(pool, flat, z, R, frame_index, cam_idx, cam_pos, cam_dir, odomete
 
     ``pool`` float32 (12, S) channels (h, P, n_agree, n_indep, n_disagree, alt h, alt P, alt n,
     last frame, last independent camera, odometer at update, n_frames), updated in place at the
-    distinct flat indices ``flat``.  Returns (n_new, n_consistent, n_inconsistent, n_switched).
+    distinct flat indices ``flat``.  ``frame_index`` is the mapper's sequence number of the frame
+    (below 2**24, exact in float32).  A cell this frame already updated (the same frame integrated
+    again) is left as it is: its data is not fused twice.  The camera a later frame must have moved
+    or turned from to count as independent is that of the last frame that counted for the cell
+    (a new cell, an independent consistent measurement, a switch), not of a rejected one; nor does a
+    rejected measurement take back the motion variance the estimate has aged by since its last update.
+    Returns (n_new, n_consistent, n_inconsistent, n_switched).
     """
     n_new = n_cons = n_incon = n_switch = 0
     fi = np.float64(frame_index)
@@ -356,17 +362,18 @@ def fuse_cells(pool, flat, z, R, frame_index, cam_idx, cam_pos, cam_dir, odomete
         lc = np.float64(pool[9, f])
         odo = np.float64(pool[10, f])
         nf = np.float64(pool[11, f])
+        if lf == fi:               # the same frame again: fused once only
+            continue
         zc = z[c]
         Rc = R[c]
         new = math.isnan(h)
-        distinct = 1.0 if lf != fi else 0.0
         li = int(lc) if lc >= 0 else cam_idx
         q = cam_pos[li]
         # (elevation.independent_viewpoints applies this move/turn test to a whole drive: keep them alike)
         moved = (q[0] - cp[0]) ** 2 + (q[1] - cp[1]) ** 2 + (q[2] - cp[2]) ** 2 >= move2
         e = cam_dir[li]
         turned = e[0] * cd[0] + e[1] * cd[1] + e[2] * cd[2] <= cos_turn
-        indep = distinct > 0 and (new or moved or turned)
+        indep = new or moved or turned
         if new:
             h = zc
             P = Rc
@@ -384,23 +391,25 @@ def fuse_cells(pool, flat, z, R, frame_index, cam_idx, cam_pos, cam_dir, odomete
                 K = Pp / (Pp + Rc)
                 h = h + K * d
                 P = (1.0 - K) * Pp
-                na += distinct
+                na += 1.0
                 ni += 1.0 if indep else 0.0
                 an = max(an - 1.0, 0.0)
                 n_cons += 1
             else:                                              # inconsistent: competing hypothesis
                 n_incon += 1
+                indep = False                                  # a rejected frame does not count
+                P = Pp              # the estimate keeps the motion variance it has aged by ("odometer at update")
                 da = zc - ah
                 if an > 0 and da * da <= gate2 * (aP + Rc + floor2):
                     Ka = aP / (aP + Rc)
                     ah = ah + Ka * da
                     aP = (1.0 - Ka) * aP
-                    an += distinct
+                    an += 1.0
                 else:
                     ah = zc
                     aP = Rc
                     an = 1.0
-                nd += distinct
+                nd += 1.0
                 if (ah > h and an >= switch_frames) or an >= 2 * switch_frames:
                     h = ah
                     P = aP
@@ -425,5 +434,5 @@ def fuse_cells(pool, flat, z, R, frame_index, cam_idx, cam_pos, cam_dir, odomete
         pool[8, f] = fi
         pool[9, f] = lc
         pool[10, f] = odometer
-        pool[11, f] = nf + distinct
+        pool[11, f] = nf + 1.0
     return n_new, n_cons, n_incon, n_switch

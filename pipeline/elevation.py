@@ -364,6 +364,19 @@ def reduce_cells(key: np.ndarray, z: np.ndarray, var: np.ndarray, n_bins: int, *
     return bins, z_m, var_m, mixed_b
 
 
+def _neighbour_step_sorted(bins: np.ndarray, z: np.ndarray, h: int, w: int) -> np.ndarray:
+    """:func:`pipeline._fusion_kernels.neighbour_step` for a few bins of a large box: ``bins`` sorted,
+    their 4-neighbours found by binary search (cost ~ M log M, not the box's h * w)."""
+    r, c = bins // w, bins % w
+    g = np.zeros(bins.shape[0])
+    for off, inside in ((-w, r > 0), (w, r < h - 1), (-1, c > 0), (1, c < w - 1)):
+        nb = bins + off
+        at = np.minimum(np.searchsorted(bins, nb), bins.shape[0] - 1)
+        hit = inside & (bins[at] == nb)
+        g[hit] = np.maximum(g[hit], np.abs(z[hit] - z[at[hit]]))
+    return g
+
+
 def _edge_variance(hvar_sum, cnt, bins, z_m, h, w, res, p) -> np.ndarray:
     """Extra variance of per-cell measurements on steep local relief (module docstring, step 4).
 
@@ -377,7 +390,7 @@ def _edge_variance(hvar_sum, cnt, bins, z_m, h, w, res, p) -> np.ndarray:
     hvar_sum, cnt : float64 (M,)
         Sum of the points' horizontal position variances (m^2) and number of points per occupied bin.
     bins : int64 (M,)
-        Occupied bins of the frame's dense (h, w) box; ``z_m`` float64 (M,) their measurement heights.
+        Occupied bins (sorted) of the frame's (h, w) box; ``z_m`` float64 (M,) their measurement heights.
     h, w : int
         Shape of the frame's box; ``res`` the cell size, metres; ``p`` the ElevationParams.
 
@@ -387,8 +400,12 @@ def _edge_variance(hvar_sum, cnt, bins, z_m, h, w, res, p) -> np.ndarray:
         Variance to add to each bin's measurement, m^2 (0 on gentle relief).
     """
     hv = hvar_sum / cnt
-    g = _k.neighbour_step(np.ascontiguousarray(bins, dtype=np.int64), np.ascontiguousarray(z_m, dtype=np.float64),
-                          int(h), int(w)) / res
+    bins = np.ascontiguousarray(bins, dtype=np.int64)
+    z_m = np.ascontiguousarray(z_m, dtype=np.float64)
+    if _use_dense_box(h * w, bins.shape[0]):
+        g = _k.neighbour_step(bins, z_m, int(h), int(w)) / res
+    else:
+        g = _neighbour_step_sorted(bins, z_m, int(h), int(w)) / res
     excess = np.maximum(g * g - p.horizontal_slope ** 2, 0.0)
     return hv * excess / np.minimum(cnt, p.independent_points)
 
@@ -440,6 +457,18 @@ _EMPTY_BOOL = np.zeros(0, bool)
 # channels of the tile pool (all float32; counters and indices are exact integers)
 _H, _P, _NA, _NI, _ND, _AH, _AP, _AN, _LF, _LC, _ODO, _NF = range(12)
 _NCH = 12
+#: integrations a map holds: the pool's float32 "last frame" and "last independent camera" channels
+#: count them exactly below 2**24 (6 days of frames at 30 Hz)
+MAX_INTEGRATIONS = 2 ** 24
+#: a frame's points are reduced over the dense box they span when it has at most this many cells (or 8 per
+#: point), else over their sorted cell keys, so that a frame's cost follows its points, not its extent
+#: (two points 100 m apart spanned 4e6 cells: 97 ms)
+DENSE_BOX_CELLS = 65_536
+
+
+def _use_dense_box(cells: int, n: int) -> bool:
+    """Whether ``n`` points (or bins) spanning a box of ``cells`` cells are reduced over the dense box."""
+    return cells <= max(DENSE_BOX_CELLS, 8 * n)
 _DEFAULTS = np.array([np.nan, np.nan, 0, 0, 0, np.nan, np.nan, 0, -1, -1, 0, 0], dtype=np.float32)
 
 
@@ -494,6 +523,9 @@ class ElevationMapper:
         self._cam_dir = np.zeros((0, 3))
         self._n_cams = 0
         self._odometer = 0.0
+        #: the mapper's sequence number of each frame index integrated (the pool's float32 "last frame"
+        #: channel holds these, exact below 2**24, not the caller's indices, which may be timestamps)
+        self._frame_seq: dict[int, int] = {}
         self._bbox = None  # (i0, i1, j0, j1) inclusive, global cell indices
         self.frames_integrated = 0
         #: blocks (see :class:`MapHistory`) the last :meth:`integrate` changed, int64 ids
@@ -573,7 +605,9 @@ class ElevationMapper:
         T_world_camera : array_like (4, 4)
             Rigid pose of the left camera, ``T_world_body @ T_body_camera``.
         frame_index : int
-            Index of the frame (a frame integrated twice counts once).
+            Index of the frame, any whole number below 2**62 in magnitude (e.g. a timestamp in ns).
+            A frame integrated again under the same index is not fused twice: the cells it
+            already updated are left as they are.  A map holds at most 2**24 integrations.
         camera_position_world : array_like (3,), optional
             Camera position used for independence and odometry; default the pose's translation.
 
@@ -589,6 +623,10 @@ class ElevationMapper:
         T = _check_pose(T_world_camera)
         xyz, dvar = _check_points(points)
         frame_index = _check_frame_index(frame_index)
+        if self._n_cams >= MAX_INTEGRATIONS:      # (each integration adds a camera, and at most one index)
+            raise InputError("frame_index", None, f"this map has fused {self._n_cams} frames, the most its "
+                                                  f"float32 frame and camera counters hold: start a new map")
+        seq = self._frame_seq.setdefault(frame_index, len(self._frame_seq))
         if camera_position_world is None:
             cam_pos = T[:3, 3].copy()
         else:
@@ -627,19 +665,21 @@ class ElevationMapper:
                                                         float(t[2]), 1.0 / self.res)
         rc = dict(independent_points=p.independent_points, mixed_spread_m=p.mixed_spread_m,
                   min_var=p.min_height_sigma_m ** 2)
-        if h * w <= max(4_000_000, 8 * n_ok):
+        if _use_dense_box(h * w, n_ok):
             bins, z_m, var_m, mixed, n_pts, hv_sum = reduce_cells(key, wz, var, h * w, hvar=hvar, **rc)
             var_m = var_m + _edge_variance(hv_sum, n_pts, bins, z_m, h, w, self.res, p)
             ci = bins // w + i0
             cj = bins % w + j0
-        else:  # very sparse frame spread over a huge area: compact the keys by sorting
+        else:  # sparse frame spread over a large area: compact the keys by sorting (cost ~ its points)
             ukey, key_c = np.unique(key, return_inverse=True)
-            bins, z_m, var_m, mixed = reduce_cells(key_c.ravel(), wz, var, ukey.shape[0], **rc)
+            bins, z_m, var_m, mixed, n_pts, hv_sum = reduce_cells(key_c.ravel(), wz, var, ukey.shape[0],
+                                                                  hvar=hvar, **rc)
+            var_m = var_m + _edge_variance(hv_sum, n_pts, ukey[bins], z_m, h, w, self.res, p)
             ci = ukey[bins] // w + i0
             cj = ukey[bins] % w + j0
         stats["n_points"] = n_ok
         stats["n_mixed"] = int(np.count_nonzero(mixed))
-        stats.update(self._fuse(ci, cj, z_m, var_m, int(frame_index), cam_idx))
+        stats.update(self._fuse(ci, cj, z_m, var_m, seq, cam_idx))
         bb = (int(ci.min()), int(ci.max()), int(cj.min()), int(cj.max()))
         if self._bbox is None:
             self._bbox = bb
@@ -650,7 +690,7 @@ class ElevationMapper:
         stats["ms"] = (time.perf_counter() - t0) * 1e3
         return stats
 
-    def _fuse(self, ci, cj, z, R, frame_index: int, cam_idx: int) -> dict:
+    def _fuse(self, ci, cj, z, R, frame_seq: int, cam_idx: int) -> dict:
         p = self.params
         Tc = self.T
         ti, tj = ci // Tc, cj // Tc
@@ -659,7 +699,7 @@ class ElevationMapper:
         pool = self._pool.reshape(_NCH, -1)
         new_n, cons_n, incon_n, switch_n = _k.fuse_cells(
             pool, np.ascontiguousarray(flat, dtype=np.int64), np.ascontiguousarray(z, dtype=np.float64),
-            np.ascontiguousarray(R, dtype=np.float64), int(frame_index), int(cam_idx), self._cam_pos,
+            np.ascontiguousarray(R, dtype=np.float64), int(frame_seq), int(cam_idx), self._cam_pos,
             self._cam_dir, float(self._odometer), float(p.motion_var_per_m), float(p.gate_sigma ** 2),
             float(p.min_height_sigma_m ** 2), float(p.switch_frames), float(p.independent_move_m ** 2),
             float(np.cos(np.radians(p.independent_turn_deg))))
@@ -849,7 +889,7 @@ def _check_frame_index(frame_index) -> int:
     if isinstance(frame_index, (bool, np.bool_)) or not isinstance(frame_index, (int, np.integer)):
         if not (isinstance(frame_index, (float, np.floating)) and float(frame_index).is_integer()):
             raise InputError("frame_index", None, f"expected a whole number, got {frame_index!r}")
-    if not -2 ** 62 <= int(frame_index) < 2 ** 62:     # (the compiled fusion holds it in 64 bits)
+    if not -2 ** 62 <= int(frame_index) < 2 ** 62:     # (a dict key; refused beyond, as a likely mistake)
         raise InputError("frame_index", None, f"expected a whole number below 2**62 in magnitude, "
                                               f"got {frame_index!r}")
     return int(frame_index)

@@ -261,6 +261,127 @@ def test_frames_from_the_same_viewpoint_are_not_independent():
     assert cell_value(e1, "veridicity", 1.525, 0.025) < 0.5 * cell_value(e2, "veridicity", 1.525, 0.025)
 
 
+
+# ------------------------------------------ one patch seen from straight above (known answers)
+_DOWN = np.diag([1.0, -1.0, -1.0])       # camera z (optical axis) pointing down -z of the world
+
+
+def _patch_pose(x: float) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = _DOWN
+    T[:3, 3] = (x, 0.0, 2.0)
+    return T
+
+
+def _patch(T: np.ndarray, z: float = 0.0, res: float = 0.1) -> Cloud:
+    """16 points at height ``z`` on a 4 x 4 lattice inside map cell [0, 0] (edge ``res``), in the camera
+    frame of pose ``T``, each with depth variance 1e-4 m^2."""
+    o = (np.arange(4) + 0.5) / 4 * res
+    X, Y = np.meshgrid(o, o)
+    pw = np.column_stack([X.ravel(), Y.ravel(), np.full(16, z)])
+    pc = (pw - T[:3, 3]) @ T[:3, :3]
+    return Cloud(pc.astype(np.float32), np.full(16, 1e-4, np.float32), np.ones(16, np.float32),
+                 np.zeros((16, 2), np.int32))
+
+
+def _patch_mapper(**kw) -> ElevationMapper:
+    return ElevationMapper(ElevationParams(resolution_m=0.1, free_space_carving=False, **kw))
+
+
+def test_a_frame_integrated_again_is_not_fused_twice():
+    """The same frame's data fused twice would halve the variance and raise the trust it earned once."""
+    T = _patch_pose(0.05)
+    once = _patch_mapper()
+    once.integrate(_patch(T), T, frame_index=7)
+    again = _patch_mapper()
+    for _ in range(3):
+        again.integrate(_patch(T), T, frame_index=7)
+    a, b = once.snapshot(), again.snapshot()
+    for layer in ("height", "variance", "veridicity", "n_frames"):
+        assert getattr(b, layer)[0, 0] == getattr(a, layer)[0, 0], layer
+
+
+@pytest.mark.parametrize("indices, n", [((2 ** 24 + 1, 2 ** 24 + 1), 1), ((1_700_000_000_123,) * 2, 1),
+                                        ((2 ** 24 + 1, 2 ** 24), 2), ((-5, 2 ** 61), 2)])
+def test_frame_indices_beyond_float32_precision_are_told_apart(indices, n):
+    """Timestamps as frame indices: the float32 pool held the index itself, exact only below 2**24."""
+    m = _patch_mapper()
+    for idx in indices:
+        T = _patch_pose(0.05)
+        m.integrate(_patch(T), T, frame_index=idx)
+    assert m.snapshot().n_frames[0, 0] == n
+
+
+def test_a_map_refuses_more_integrations_than_its_counters_hold(monkeypatch):
+    import pipeline.elevation as elevation
+    monkeypatch.setattr(elevation, "MAX_INTEGRATIONS", 3)
+    m = _patch_mapper()
+    T = _patch_pose(0.05)
+    for k in range(3):
+        m.integrate(_patch(T), T, frame_index=k)
+    with pytest.raises(InputError, match="start a new map"):
+        m.integrate(_patch(T), T, frame_index=3)
+
+
+def test_a_rejected_frame_is_not_the_viewpoint_a_later_one_must_move_from():
+    """A at x = 0 counts; an outlier frame B at 0.10 m is rejected by the gate; C at 0.12 m agrees with A
+    and is 0.12 m (> independent_move_m 0.05) from A, the last frame that counted: two independent
+    views.  B became the reference before (C only 0.02 m from it: one view, half the veridicity)."""
+    def run(with_outlier: bool) -> float:
+        m = _patch_mapper()
+        T = _patch_pose(0.0)
+        m.integrate(_patch(T), T, frame_index=0)
+        if with_outlier:
+            T = _patch_pose(0.10)
+            st = m.integrate(_patch(T, z=1.0), T, frame_index=1)
+            assert st["n_inconsistent"] == 1
+        T = _patch_pose(0.12)
+        m.integrate(_patch(T), T, frame_index=2)
+        return float(m.snapshot().veridicity[0, 0])
+    # veridicity = (n_indep / A) * g2 / (g2 + var) * n_agree / (n_agree + n_disagree): the rejected frame
+    # adds one disagreement (2 / 3), nothing else
+    assert run(True) / run(False) == pytest.approx(2.0 / 3.0, rel=1e-3)
+
+
+def test_a_rejected_measurement_keeps_the_variance_the_estimate_aged_by_moving():
+    """A cell's variance grows with the distance driven since its last update (motion_var_per_m);
+    a measurement the gate rejects must not reset that (it made the cell look 30 times surer)."""
+    def variance_after_1m(rejected: bool) -> float:
+        m = _patch_mapper(motion_var_per_m=1e-3)
+        T = _patch_pose(0.0)
+        m.integrate(_patch(T), T, frame_index=0)
+        T = _patch_pose(1.0)
+        if rejected:
+            m.integrate(_patch(T, z=1.0), T, frame_index=1)
+        else:                      # the same drive, the cell not measured
+            far = Cloud(np.array([[4.0, -4.0, 2.0]], np.float32), np.full(1, 1e-4, np.float32),
+                        np.ones(1, np.float32), np.zeros((1, 2), np.int32))
+            m.integrate(far, T, frame_index=1)
+        return float(m.snapshot().variance[0, 0])
+    assert variance_after_1m(False) > 1e-3
+    assert variance_after_1m(True) == pytest.approx(variance_after_1m(False), rel=1e-6)
+
+
+
+def test_a_frame_reduced_over_its_sorted_cells_gives_the_map_of_its_dense_box(monkeypatch):
+    """A frame spread over a large area is reduced over its sorted cell keys (its cost follows its points,
+    not its extent): the same map as the dense box, the steep-relief variance of a box's edges included."""
+    import pipeline.elevation as elevation
+    rng = np.random.default_rng(11)
+    frames = [(cam_pose(0.2 * k, 0.1 * k, 0.1 * k), k) for k in range(3)]
+    clouds = [cast(T, boxes=[(1.5, 1.9, -0.3, 0.2, 0.25)], stride=3, rng=rng) for T, _ in frames]
+    maps = []
+    for dense in (True, False):
+        monkeypatch.setattr(elevation, "_use_dense_box", lambda cells, n, dense=dense: dense)
+        m = ElevationMapper(ElevationParams())
+        for (T, k), c in zip(frames, clouds):
+            m.integrate(c, T, frame_index=k)
+        maps.append(m.snapshot())
+    assert maps[0].known.sum() > 1000
+    for layer in ("height", "variance", "veridicity", "n_frames"):
+        np.testing.assert_array_equal(getattr(maps[1], layer), getattr(maps[0], layer), err_msg=layer)
+
+
 # ---------------------------------------------------------------- growth
 def test_map_grows_beyond_initial_bounds_with_tiles():
     p = ElevationParams(tile_cells=16)
