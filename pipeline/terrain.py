@@ -32,6 +32,11 @@ Tests (all per cell):
   ``known_fraction`` and the UNKNOWN class) -- reaches
   ``terrain.min_veridicity``; else the measures are poor.
 
+At a threshold: a residual within the float32 rounding of the cell's heights
+(``2**-22 * max |z|``) of h_max reaches it, and the slope and veridicity are
+compared as ``chessboard.npz`` stores them (float32), so the saved layers give
+the same classes.
+
 Robust plane ("obstacle bands wider than the obstacle", PLANNING_NOTES.md)
 --------------------------------------------------------------------------
 A plain least-squares plane through a cell holding a box edge tilts toward
@@ -278,7 +283,9 @@ class Chessboard:
         res = float(self.residual_max_m[i, j])
         ver = float(self.veridicity[i, j])
         reasons = []
-        r_s, hmax_s = _told_apart(res, p.h_max_m, 3)
+        # (an obstacle's residual reaches h_max, if only within the rounding of its heights: not told apart)
+        r_s, hmax_s = ((f"{res:.3f}", f"{p.h_max_m:.3f}") if self.obstacle[i, j] else
+                       _told_apart(res, p.h_max_m, 3))
         sl_s, lim_s = _told_apart(slope, p.max_slope_deg, 1)
         if self.obstacle[i, j]:
             reasons.append(f"a height lies {r_s} m from the best-fit plane, reaching h_max {hmax_s} m")
@@ -334,7 +341,7 @@ def _plane(use, z, U, V, det_eps):  # pragma: no cover (compiled)
 
 @numba.njit(cache=True, nogil=True)
 def _fit_cells(z, ver_in, oi, oj, k, U, V, tau, robust, iterations, det_eps, h_max, min_known_fraction,
-               coef, fitted, rmax, n_known, ver, resid, opts):  # pragma: no cover (compiled)
+               coef, fitted, rmax, rtol, n_known, ver, resid, opts):  # pragma: no cover (compiled)
     """Plane, largest residual, known count and mean veridicity of every k x k cell.
 
     ``z``, ``ver_in`` (H, W), NaN unknown: the map, whose cell [0, 0] is map cell (oi, oj) of
@@ -343,7 +350,10 @@ def _fit_cells(z, ver_in, oi, oj, k, U, V, tau, robust, iterations, det_eps, h_m
     known), the signed residuals ``resid`` (h*k, w*k; NaN where unknown or the cell is not
     known: not fitted or under ``min_known_fraction``) and ``opts``, the known map cells of
     obstacle cells lying ``h_max`` or more from the plane.  With ``robust`` the plane is
-    refitted to the lower part (module docstring, "Robust plane").
+    refitted to the lower part (module docstring, "Robust plane").  A residual counts as reaching
+    ``h_max`` within ``rtol`` (written per cell): the float32 rounding of the cell's heights,
+    ``2**-22 * max |z|``, so a step of exactly h_max is an obstacle at any ground height (on ground
+    at z = 0.3 m a 0.10 m step measured 0.0999999 m).
     """
     h, w = fitted.shape
     H, W = z.shape
@@ -357,6 +367,7 @@ def _fit_cells(z, ver_in, oi, oj, k, U, V, tau, robust, iterations, det_eps, h_m
             cnt = 0
             vs = 0.0
             zmin = np.inf
+            zabs = 0.0
             for a in range(k):
                 for b in range(k):
                     p = a * k + b
@@ -371,6 +382,7 @@ def _fit_cells(z, ver_in, oi, oj, k, U, V, tau, robust, iterations, det_eps, h_m
                         if np.isfinite(vv):
                             vs += vv
                         zmin = min(zmin, val)
+                        zabs = max(zabs, abs(val))
             n_known[ci, cj] = cnt
             ver[ci, cj] = vs / cnt if cnt > 0 else np.nan
             ok, al, be, ga = _plane(kn, zz, U, V, det_eps)
@@ -419,22 +431,26 @@ def _fit_cells(z, ver_in, oi, oj, k, U, V, tau, robust, iterations, det_eps, h_m
                     if kn[p]:
                         m = max(m, abs(zz[p] - (al * U[p] + be * V[p] + ga)))
             rmax[ci, cj] = m if ok else np.nan
+            tol = zabs * 2.0 ** -22
+            rtol[ci, cj] = tol
             is_known = ok and cnt / float(nn) >= min_known_fraction
-            obstacle = is_known and m >= h_max
+            obstacle = is_known and m >= h_max - tol
             for a in range(k):
                 for b in range(k):
                     p = a * k + b
                     d = zz[p] - (al * U[p] + be * V[p] + ga) if is_known and kn[p] else np.nan
                     resid[ci * k + a, cj * k + b] = d
-                    opts[ci * k + a, cj * k + b] = obstacle and abs(d) >= h_max
+                    opts[ci * k + a, cj * k + b] = obstacle and abs(d) >= h_max - tol
 
 
 def _told_apart(value: float, limit: float, digits: int) -> tuple[str, str]:
     """``value`` and ``limit`` printed with ``digits`` decimals, or more (up to 6) when those would print
-    them alike although they differ (a veridicity of 0.4999 against 0.5 read "0.50 < 0.50")."""
+    them alike although they differ (a veridicity of 0.4999 against 0.5 read "0.50 < 0.50").  Values
+    equal in float32, as the chessboard stores and compares them, are alike."""
+    same = value == limit or np.float32(value) == np.float32(limit)
     for d in range(digits, 7):
         a, b = f"{value:.{d}f}", f"{limit:.{d}f}"
-        if a != b or value == limit:
+        if a != b or same:
             break
     return a, b
 
@@ -497,6 +513,7 @@ def build_chessboard(emap, params: TerrainParams) -> Chessboard:
     coef = np.empty((h, w, 3))
     fitted = np.zeros((h, w), bool)
     rmax = np.empty((h, w))
+    rtol = np.empty((h, w))
     n_known = np.zeros((h, w), np.int64)
     ver = np.empty((h, w))
     residual = np.empty((h * k, w * k), np.float32)
@@ -504,7 +521,7 @@ def build_chessboard(emap, params: TerrainParams) -> Chessboard:
     _fit_cells(np.ascontiguousarray(height), np.ascontiguousarray(ver_in), oi, oj, k, U, V,
                ROBUST_EXCLUDE_FRACTION * params.h_max_m, bool(params.robust_fit), ROBUST_ITERATIONS, _DET_EPS,
                float(params.h_max_m), float(params.min_known_fraction),
-               coef, fitted, rmax, n_known, ver, residual, obstacle_points)
+               coef, fitted, rmax, rtol, n_known, ver, residual, obstacle_points)
 
     # ---- per-cell measures
     kfrac = n_known / float(k * k)
@@ -515,12 +532,14 @@ def build_chessboard(emap, params: TerrainParams) -> Chessboard:
     c = coef[..., 2] - a * xc[None, :] - b * yc[:, None]
     slope = np.degrees(np.arctan(np.hypot(a, b)))
 
-    # ---- tests and classes
+    # ---- tests and classes (the slope and the veridicity as chessboard.npz stores them, float32, so the
+    # saved layers and the explanations give the same classes: a 20 deg ramp fitted at 20.0000001 deg was
+    # "steeper than the 20.0 deg limit", a veridicity of 0.7 in the map's float32 poor against 0.7)
     is_known = fitted & (kfrac >= params.min_known_fraction)
     with np.errstate(invalid="ignore"):
-        obstacle = is_known & (rmax >= params.h_max_m)
-        too_steep = is_known & (slope > params.max_slope_deg)
-        good = is_known & (ver >= params.min_veridicity)
+        obstacle = is_known & (rmax >= params.h_max_m - rtol)
+        too_steep = is_known & (slope.astype(np.float32) > np.float32(params.max_slope_deg))
+        good = is_known & (ver.astype(np.float32) >= np.float32(params.min_veridicity))
     occ = obstacle | too_steep
     cls = np.zeros((h, w), np.uint8)
     cls[is_known & ~occ & good] = TerrainClass.FREE_GOOD

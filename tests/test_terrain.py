@@ -256,6 +256,42 @@ def test_veridicity_poor_and_good_classes():
     assert "poor (veridicity 0.4999 < 0.5000)" in cb2.explain(0, 0)
 
 
+
+@pytest.mark.parametrize("ground", [0.0, 0.3, 1.0, 7.3, 123.4])
+def test_a_step_of_exactly_h_max_is_an_obstacle_at_any_ground_height(ground):
+    """'h_max or more': the float32 map heights put a 0.10 m step at 0.0999999 m on ground at z = 0.3 m
+    (and 0.0999985 m at 123.4 m), which was then free."""
+    z = np.full((4, 4), ground, np.float32)
+    z[1, 2] = np.float32(ground + P.h_max_m)
+    cb = build_chessboard(emap_from(z), P)
+    assert cb.cls[0, 0] == TerrainClass.OBSTACLE_GOOD
+    assert cb.obstacle_points[1, 2] and cb.obstacle_points.sum() == 1
+    assert "lies 0.100 m from the best-fit plane, reaching h_max 0.100 m" in cb.explain(0, 0)
+    z[1, 2] = np.float32(ground + 0.99 * P.h_max_m)           # 1 mm short stays free
+    assert build_chessboard(emap_from(z), P).cls[0, 0] == TerrainClass.FREE_GOOD
+
+
+def test_classes_at_the_slope_and_veridicity_limits_follow_the_saved_float32_layers():
+    """A ramp of exactly max_slope_deg fitted at 20.0000001 deg was occupied while chessboard.npz said
+    20.0 and the explanation 'slopes 20.0 deg, steeper than the 20.0 deg limit'; a map veridicity of
+    0.7 (float32) against min_veridicity 0.7 was poor, explained as 'veridicity 0.700000 < 0.700000'."""
+    t = np.tan(np.radians(P.max_slope_deg))
+    n = 40
+    z = np.tile((np.arange(n) + 0.5) * RES * t, (n, 1)).astype(np.float32)
+    cb = build_chessboard(emap_from(z), P)
+    known = cb.cls != TerrainClass.UNKNOWN
+    assert known.all()
+    np.testing.assert_array_equal(cb.too_steep, cb.slope_deg > np.float32(P.max_slope_deg))
+    for i, j in np.argwhere(cb.too_steep):
+        s = cb.explain(i, j)
+        a, b = s.split("slopes ")[1].split(" deg, steeper than the ")
+        assert float(a) > float(b.split(" deg")[0]), s
+    for v in (0.5, 0.6, 0.7, 0.9):
+        cb = build_chessboard(emap_from(np.zeros((4, 4)), ver=v), replace(P, min_veridicity=v))
+        assert cb.cls[0, 0] == TerrainClass.FREE_GOOD, v
+        assert f"good (veridicity {v:.2f} >= {v:.2f})" in cb.explain(0, 0)
+
+
 def test_veridicity_mean_ignores_unknown_map_cells():
     z = np.zeros((4, 4), np.float32)
     z[0, :] = np.nan                                 # 12 of 16 known
