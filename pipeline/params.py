@@ -41,7 +41,8 @@ class StereoParams:
                               min=16, max=512)
     min_disparity: int = _f(0, "smallest disparity searched, pixels", min=-256, max=256)
     block_size: int = _f(5, "correlation window edge in pixels (odd)", min=3, max=31)
-    uniqueness_ratio: int = _f(10, "percent margin by which the best match must win", min=0, max=100)
+    uniqueness_ratio: int = _f(10, "percent margin by which the best match must win (below 100: OpenCV's "
+                               "SGBM dies of a floating-point exception at 100)", min=0, max=99)
     texture_threshold: int = _f(10, "StereoBM texture threshold (sum of |dI/dx| in the window)", min=0, max=1000)
     speckle_window_px: int = _f(100, "largest blob of disparity removed as a speckle, pixels", min=0, max=10000)
     speckle_range_px: float = _f(1.0, "disparity spread inside one connected blob, pixels", min=0, max=64)

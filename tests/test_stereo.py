@@ -64,6 +64,18 @@ def test_constant_shift_is_recovered(algorithm, block):
     assert np.mean(np.abs(d[v] - 12.0) <= 0.5) > 0.99
 
 
+
+def test_the_largest_uniqueness_ratio_allowed_runs_and_100_is_refused():
+    """OpenCV's SGBM (3-way, these settings) dies of a floating-point exception at uniquenessRatio 100,
+    which the parameter range allowed: the process ended with exit 136 and no message."""
+    from pipeline.params import Params
+    left, right = shifted_pair(12)
+    res = compute_disparity(left, right, replace(P, uniqueness_ratio=99), max_disparity=31)
+    assert res.disparity.shape == left.shape
+    with pytest.raises(InputError, match="stereo.uniqueness_ratio: must be at most 99"):
+        Params.load(overrides=["stereo.uniqueness_ratio=100"])
+
+
 def test_max_disparity_is_the_largest_value_returned():
     # a true shift of 20 px with --max-disparity 17 (the matcher searches 0..31): nothing above 17 comes back
     left, right = shifted_pair(20)
