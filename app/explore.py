@@ -74,19 +74,17 @@ class ExploreRun:
         """The run's current leg has ended (reached, no_path, budget, error); a new goal runs it again."""
         return self.explorer is not None and self.explorer.status != "running"
 
-    def check_goal(self, xy) -> tuple[float, float]:
-        """The goal as floats; InputError when it is not finite or lies outside the world."""
+    def check_goal(self, xy, params: Params | None = None) -> tuple[float, float]:
+        """The goal as floats; InputError when it is not finite, lies outside the world or so near its edge
+        that the rover would overhang it (:func:`pipeline.explore.check_goal_in_world`)."""
         try:
             g = (float(xy[0]), float(xy[1]))
         except (TypeError, ValueError, IndexError):
             raise InputError("goal", None, f"expected two numbers, got {xy!r}") from None
         if not all(np.isfinite(g)):
             raise InputError("goal", None, f"expected finite numbers, got {g}")
-        if not bool(self.world.geometry.contains_xy(np.asarray(g))):
-            x0, x1, y0, y1 = self.extent
-            raise InputError("goal", None, f"({g[0]:.2f}, {g[1]:.2f}) is outside the simulated world "
-                                           f"[{x0:.1f}, {x1:.1f}] x [{y0:.1f}, {y1:.1f}] m")
-        return g
+        from pipeline.explore import check_goal_in_world
+        return check_goal_in_world(self.world, g, params if params is not None else self.params, "goal")
 
     def start(self, goal_xy=None, params: Params | None = None) -> None:
         """A new run from the world's start pose toward ``goal_xy`` (the world's goal when None).
@@ -96,7 +94,7 @@ class ExploreRun:
         paused (its first cycle waits for :meth:`resume`).
         """
         from pipeline.explore import Explorer
-        g = self.check_goal(goal_xy if goal_xy is not None else self.world.goal_xy)
+        g = self.check_goal(goal_xy if goal_xy is not None else self.world.goal_xy, params)
         if params is not None:
             self.params = params
         ex = Explorer(self.world, g, self.params, seed=self.seed, perception=self.perception)

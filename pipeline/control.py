@@ -185,6 +185,17 @@ def turn_command(yaw: float, target_yaw: float, *, max_w: float, dt: float,
 
 
 # ------------------------------------------------------------------ footprint
+def edge_distance(geometry: GridGeometry, i=None, j=None) -> np.ndarray:
+    """Distance (m) from the centre of cell (i, j) -- every cell when not given -- to the centre of the
+    nearest cell outside the grid (the first one beyond its nearest edge), float32."""
+    H, W = geometry.shape
+    if i is None:
+        i, j = np.arange(H)[:, None], np.arange(W)[None, :]
+    i, j = np.asarray(i), np.asarray(j)
+    cells = np.minimum(np.minimum(i + 1, H - i), np.minimum(j + 1, W - j))
+    return (cells * geometry.resolution_m).astype(np.float32)
+
+
 class ClearanceMap:
     """Distance from every cell to the nearest blocked cell, for disk footprints.
 
@@ -195,7 +206,9 @@ class ClearanceMap:
     geometry : GridGeometry
         Geometry of ``blocked``.
     outside_blocked : bool
-        Whether points outside the grid count as blocked (clearance 0).
+        Whether the cells outside the grid count as blocked: a point outside has clearance 0, and one
+        inside is no farther from them than from the first cell centre beyond the nearest edge (a
+        footprint overhanging the edge overlaps them).
 
     Notes
     -----
@@ -214,6 +227,8 @@ class ClearanceMap:
             self.dist_m = distance_to(blocked) * np.float32(geometry.resolution_m)
         else:
             self.dist_m = np.full(blocked.shape, np.inf, dtype=np.float32)
+        if outside_blocked:
+            np.minimum(self.dist_m, edge_distance(geometry), out=self.dist_m)
 
     def clearance(self, xy) -> np.ndarray:
         """Distance (m) from points (N, 2) to the nearest blocked cell centre, (N,)."""

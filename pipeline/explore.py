@@ -154,7 +154,7 @@ import numpy as np
 from scipy import ndimage, sparse
 from scipy.sparse import csgraph
 
-from pipeline.control import ClearanceMap, PurePursuit, turn_command, unicycle_step, wrap_angle
+from pipeline.control import ClearanceMap, PurePursuit, edge_distance, turn_command, unicycle_step, wrap_angle
 from pipeline.errors import InputError, check_coordinates, check_outputs
 from pipeline.grid import GridGeometry
 from pipeline.occupancy import FOUR_CONNECTED, _up
@@ -1924,6 +1924,24 @@ def explore(scenario: str, goal_xy=None, *, seed: int = 0, params: Params | None
     return ex
 
 
+def check_goal_in_world(world, goal_xy, params: Params, name: str) -> tuple[float, float]:
+    """``goal_xy`` as floats, or an :class:`InputError` naming ``name`` when it lies outside ``world`` or
+    so near its edge that the rover standing on it would overhang the edge (what
+    :class:`GroundTruthSafety` counts as a collision: nothing is known beyond)."""
+    g = world.geometry
+    x0, x1, y0, y1 = g.extent
+    xy = (float(goal_xy[0]), float(goal_xy[1]))
+    where = f"the simulated world [{x0:.2f}, {x1:.2f}] x [{y0:.2f}, {y1:.2f}] m"
+    if not bool(g.contains_xy(np.asarray(xy))):
+        raise InputError(name, None, f"({xy[0]:g}, {xy[1]:g}) is outside {where}")
+    margin = float(params.planning.robot_radius_m) + 0.5 * g.resolution_m     # GroundTruthSafety.collides
+    i, j = g.world_to_index(np.asarray(xy))
+    if float(edge_distance(g, i, j)) < margin:
+        raise InputError(name, None, f"({xy[0]:g}, {xy[1]:g}) is within {margin:.2f} m of the edge of {where}: "
+                                     f"the rover (radius {params.planning.robot_radius_m:g} m) cannot stand there")
+    return xy
+
+
 def explore_cli(scenario: str, goal_xy, out_dir, *, seed: int = 0, params: Params | None = None,
                 progress: bool = True) -> dict:
     """``python -m pipeline explore``: run and write the outputs into ``out_dir``."""
@@ -1932,11 +1950,8 @@ def explore_cli(scenario: str, goal_xy, out_dir, *, seed: int = 0, params: Param
         goal_xy = check_coordinates(goal_xy, "--goal", None)
     check_outputs(out_dir, EXPLORE_FILES, ("recording",))        # (before the run, not after it)
     world = make_world(scenario, seed)
-    g = world.geometry
-    if goal_xy is not None and not bool(g.contains_xy(np.asarray(goal_xy, dtype=float))):
-        x0, x1, y0, y1 = g.extent
-        raise InputError("--goal", None, f"({goal_xy[0]}, {goal_xy[1]}) is outside the world "
-                         f"[{x0:.2f}, {x1:.2f}] x [{y0:.2f}, {y1:.2f}] m")
+    if goal_xy is not None:
+        check_goal_in_world(world, goal_xy, params if params is not None else Params(), "--goal")
     ex = Explorer(world, goal_xy, params, seed=seed)
 
     def show(st: ExploreState):

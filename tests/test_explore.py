@@ -198,6 +198,10 @@ def test_explore_cli_writes_a_valid_recording_and_summary(tmp_path):
     # a goal outside the world is a user's mistake: exit 2, one line, no traceback
     bad = _run("explore", "field", "--goal", "50", "0", "--out", str(tmp_path / "bad"), "--quiet")
     assert bad.returncode == 2 and "--goal" in bad.stderr and "Traceback" not in bad.stderr
+    # so is one on the world's edge, where the rover would overhang it (it was 'reached' with 0 collisions)
+    edge = _run("explore", "field", "--goal", "0.5", "-5.0", "--out", str(tmp_path / "edge"), "--quiet")
+    assert edge.returncode == 2 and "cannot stand there" in edge.stderr and "Traceback" not in edge.stderr
+    assert not (tmp_path / "edge").exists()
 
 
 def test_lowered_cells_mark_a_drop_not_an_upstanding_obstacle():

@@ -105,6 +105,28 @@ def test_clearance_map_known_distances():
     # outside the grid counts as blocked
     assert cm.collides([[-1.0, 0.0]], 0.1).tolist() == [True]
     assert ClearanceMap(blocked, g, outside_blocked=False).collides([[-1.0, 0.0]], 0.1).tolist() == [False]
+    # and a footprint overhanging the edge overlaps it: the first cell centre beyond is (j + 1) cells away
+    near_edge = [[0.05, 2.55], [0.15, 2.55], [2.55, 4.95], [0.05, 0.05]]
+    assert cm.clearance(near_edge) == pytest.approx([0.1, 0.2, 0.1, 0.1])
+    assert cm.collides(near_edge, 0.15).tolist() == [True, False, True, True]
+    assert ClearanceMap(blocked, g, outside_blocked=False).collides(near_edge, 0.15).tolist() == [False] * 4
+    assert ClearanceMap(np.zeros(g.shape, bool), g).clearance([[2.55, 2.55]]) == pytest.approx([2.5])   # to 5.05
+
+
+def test_goals_the_rover_cannot_stand_on_at_the_world_s_edge_are_refused():
+    from pipeline.errors import InputError
+    from pipeline.explore import check_goal_in_world
+    from pipeline.params import Params
+    from pipeline.sim.world import make_world
+    w = make_world("field", 0)
+    x0, x1, y0, y1 = w.geometry.extent
+    p = Params()
+    assert check_goal_in_world(w, (x0 + 1.0, y0 + 1.0), p, "--goal") == (x0 + 1.0, y0 + 1.0)
+    for xy in ((x0 + 0.1, 0.0), (1.0, y1 - 0.01), (x1 - 0.2, y0 + 2.0)):
+        with pytest.raises(InputError, match="cannot stand there"):
+            check_goal_in_world(w, xy, p, "--goal")
+    with pytest.raises(InputError, match="outside the simulated world"):
+        check_goal_in_world(w, (x1 + 1.0, 0.0), p, "--goal")
 
 
 def test_ground_truth_untraversable_parts():
