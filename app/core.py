@@ -402,7 +402,7 @@ class App:
         """InputError when ``params`` cannot run on the open recording's images or, in explore mode (or
         with ``explore``), on the images of its simulated camera (``explore.camera_scale``) too: the
         stereo search range.  (A recording's wider images may take a range the explore camera cannot.)"""
-        from pipeline.explore import explore_camera
+        from pipeline.explore import check_explore_camera
         from pipeline.stereo import check_search_range
         if self.recording is not None:     # (also while exploring: the recording is shown again after)
             try:
@@ -411,13 +411,7 @@ class App:
                 raise InputError(e.source, e.field, f"{e.problem} (the images of {self.recording.root})") from None
         if not (self.mode == "explore" if explore is None else explore):
             return
-        cam = explore_camera(params)
-        try:
-            check_search_range(params.stereo, cam.width, cam.height)
-        except InputError as e:
-            raise InputError(e.source, e.field, f"{e.problem} (the explore camera's {cam.width}x{cam.height} "
-                                                f"images: explore.camera_scale = {params.explore.camera_scale:g})"
-                             ) from None
+        check_explore_camera(params)
 
     def edit_param(self, section: str, key: str, value, client=None) -> bool:
         self._last_edit_t = time.monotonic()

@@ -187,6 +187,19 @@ def explore_camera(params: Params):
     return scaled_camera(DEFAULT_CAMERA, params.explore.camera_scale)
 
 
+def check_explore_camera(params: Params) -> None:
+    """:func:`pipeline.stereo.check_search_range` on :func:`explore_camera`, its error naming
+    ``explore.camera_scale`` too (which made the images that small)."""
+    from pipeline.stereo import check_search_range
+    cam = explore_camera(params)
+    try:
+        check_search_range(params.stereo, cam.width, cam.height)
+    except InputError as e:
+        raise InputError(e.source, e.field, f"{e.problem} (the explore camera's {cam.width}x{cam.height} "
+                                            f"images: explore.camera_scale = {params.explore.camera_scale:g})"
+                         ) from None
+
+
 # =========================================================== ground truth
 def ground_truth_untraversable(height, geometry: GridGeometry, obstacle=None, *, h_max_m: float,
                                max_slope_deg: float, max_step_m: float, slope_window_m: float, ground=None):
@@ -794,6 +807,8 @@ class Explorer:
         self.goal = tuple(float(v) for v in (goal_xy if goal_xy is not None else world.goal_xy))
         if camera is None or T_body_camera is None:
             from pipeline.sim.recordings import DEFAULT_MOUNT
+            if camera is None and (perception or getattr(ep, "perception", "stereo")) == "stereo":
+                check_explore_camera(self.params)
             camera = camera or explore_camera(self.params)
             T_body_camera = DEFAULT_MOUNT if T_body_camera is None else T_body_camera
         self.camera = camera
