@@ -522,3 +522,23 @@ def test_an_import_the_default_stereo_range_cannot_match_says_so(tmp_path, capsy
     rep = import_source(src, tmp_path / "rec2", ["--quiet", "--static", "--camera-height", "0.5",
                                                  "--camera-pitch-deg", "20", "--set", "stereo.num_disparities=32"])
     assert not [x for x in rep.summary_warnings if "num_disparities" in x]
+
+
+def test_pose_file_errors_name_the_editor_s_line_or_json_element_and_extra_poses_are_noted(tmp_path):
+    from pipeline.importers.folder import read_poses
+    row = "1 0 0 {} 0 1 0 0 0 0 1 0 0 0 0 1"
+    p = tmp_path / "poses.txt"
+    # a comment and a blank line before the bad pose: the third line of the file, not 'pose 1'
+    p.write_text("# x y z\n" + row.format(0) + "\n\n" + "nan 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1\n")
+    with pytest.raises(InputError, match="line 4: not a rigid"):
+        read_poses(p, 2, None)
+    j = tmp_path / "poses.json"
+    j.write_text(json.dumps([np.eye(4).tolist(), (2 * np.eye(4)).tolist()]))
+    with pytest.raises(InputError, match=r"\[1\]: not a rigid"):
+        read_poses(j, 2, None)
+    # six poses for three images: the first three, and it is said (it was silent)
+    p.write_text("\n".join(row.format(k) for k in range(6)))
+    notes = []
+    mats, _ = read_poses(p, 3, None, notes)
+    assert [m[0, 3] for m in mats] == [0.0, 1.0, 2.0]
+    assert notes == [f"{p}: 6 poses for 3 left images: the first 3 are used, line 4 on are left out"]

@@ -95,40 +95,50 @@ def find_pairs(src: Path) -> tuple[list[tuple[Path, Path]], str, list[int], int]
                                 "or a rosbag2 folder with metadata.yaml)")
 
 
-def read_poses(path: Path, n: int, frame: str | None) -> tuple[list[np.ndarray], str]:
-    """Poses of ``n`` frames from a text or JSON file; returns (poses, 'camera' | 'body')."""
+def read_poses(path: Path, n: int, frame: str | None, notes: list[str] | None = None
+               ) -> tuple[list[np.ndarray], str]:
+    """Poses of ``n`` frames from a text or JSON file; returns (poses, 'camera' | 'body').  Errors name a
+    text file's line (as an editor numbers it) or a JSON list's element ``[i]``; more poses than frames
+    are cut to the first ``n``, which is said in ``notes``."""
     text = read_text(path, "poses")
-    mats = []
+    mats, where = [], []
     if text.lstrip().startswith("["):
         try:
             doc = json.loads(text)
             mats = [np.asarray(m, dtype=np.float64) for m in doc]
         except (json.JSONDecodeError, ValueError, TypeError) as e:
             raise InputError(path, None, f"expected a JSON list of 4x4 matrices: {e}") from None
+        where = [f"[{i}]" for i in range(len(mats))]
         kind = frame or "body"
     else:
         ncols = None
-        for i, line in enumerate(l for l in text.splitlines() if l.strip() and not l.startswith("#")):
+        for k, line in enumerate(text.splitlines(), 1):
+            if not line.strip() or line.startswith("#"):
+                continue
             try:
                 v = np.array([float(x) for x in line.replace(",", " ").split()])
             except ValueError:
-                raise InputError(path, f"line {i + 1}", "expected numbers") from None
+                raise InputError(path, f"line {k}", "expected numbers") from None
             if v.size not in (12, 16):
-                raise InputError(path, f"line {i + 1}", f"expected 12 (3x4) or 16 (4x4) numbers, got {v.size}")
+                raise InputError(path, f"line {k}", f"expected 12 (3x4) or 16 (4x4) numbers, got {v.size}")
             ncols = ncols or v.size
             M = np.eye(4)
             M[:v.size // 4] = v.reshape(-1, 4)
             mats.append(M)
+            where.append(f"line {k}")
         kind = frame or ("camera" if ncols == 12 else "body")
-    for i, M in enumerate(mats):
+    for M, at in zip(mats, where):
         from pipeline.types import is_rigid
         if M.shape != (4, 4) or not is_rigid(M, tol=1e-3):
-            raise InputError(path, f"pose {i}", "not a rigid 4x4 transform")
+            raise InputError(path, at, "not a rigid 4x4 transform")
         # re-orthonormalise small numeric drift of text files
         u, _, vt = np.linalg.svd(M[:3, :3])
         M[:3, :3] = u @ vt
     if len(mats) < n:
         raise InputError(path, None, f"{len(mats)} poses for {n} image pairs")
+    if len(mats) > n and notes is not None:
+        notes.append(f"{path}: {len(mats)} poses for {n} left images: the first {n} are used, "
+                     f"{where[n]} on are left out")
     return mats[:n], kind
 
 
@@ -170,10 +180,11 @@ def open_folder(src: str | Path, *, calib: str | Path | None = None, poses: str 
     ppath = Path(poses) if poses else next((src / n for n in ("poses.txt", "poses.json") if (src / n).is_file()),
                                            None)
     kind = "body"
+    pose_notes: list[str] = []
     # a poses or times file has one line per left image: where some left image has no right partner,
     # a pair takes the line of its left image, not the next line
     if ppath is not None:
-        mats, kind = read_poses(ppath, n_left, poses_frame)
+        mats, kind = read_poses(ppath, n_left, poses_frame, pose_notes)
         mats = [mats[i] for i in left_idx]
     else:
         mats = [None] * len(pairs)
@@ -186,7 +197,7 @@ def open_folder(src: str | Path, *, calib: str | Path | None = None, poses: str 
             yield read_image(f.key[0]), read_image(f.key[1])
 
     notes = [f"folder layout: {layout}; calibration: {cpath}"
-             + (f"; poses: {ppath} ({kind} frame)" if ppath else "")]
+             + (f"; poses: {ppath} ({kind} frame)" if ppath else "")] + pose_notes
     if len(pairs) < n_left:
         notes.append(f"{n_left - len(pairs)} of {n_left} left images have no right image of the same name and "
                      f"were left out (their lines of the poses/times files are skipped)")
