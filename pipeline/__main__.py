@@ -62,6 +62,7 @@ def cmd_validate(args) -> int:
     # here and not in the middle of a run (about 5 ms per 640x480 pair)
     for fr in rec.frames:
         fr.load_pair(grey=False)
+    rec.load_ground_truth()        # (optional, but a damaged one is the recording's problem too)
     print(rec.summary())
     from pipeline.params import Params
     from pipeline.stereo import check_search_range, search_range_warnings

@@ -100,6 +100,15 @@ class Recording:
                 raise InputError(p, key, "missing")
         if gt["height"].ndim != 2:
             raise InputError(p, "height", f"expected a 2-D array, got shape {gt['height'].shape}")
+        try:
+            o = np.asarray(gt["origin_xy"], dtype=np.float64)
+            r = float(np.asarray(gt["resolution_m"], dtype=np.float64))
+        except (TypeError, ValueError):
+            raise InputError(p, "origin_xy / resolution_m", "expected numbers") from None
+        if o.shape != (2,) or not np.all(np.isfinite(o)):
+            raise InputError(p, "origin_xy", f"expected two finite numbers, got {gt['origin_xy']!r}")
+        if not (np.isfinite(r) and r > 0):
+            raise InputError(p, "resolution_m", f"expected a positive cell size in metres, got {r!r}")
         return gt
 
     def positions_xy(self) -> np.ndarray:

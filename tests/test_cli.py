@@ -352,6 +352,22 @@ def test_validate_decodes_every_image(tiny_recording):
     _one_line_2(_run("disparity", str(bad), str(left), "--out", str(out)), str(bad), "damaged")
 
 
+
+@pytest.mark.parametrize("content, field", [(b"not an npz at all", "cannot read ground truth"),
+                                            (None, "resolution_m")])
+def test_validate_reads_the_ground_truth_too(tiny_recording, content, field):
+    """A damaged ground_truth.npz passed validate ('ground truth yes') and failed the benchmarks."""
+    import numpy as np
+    p = tiny_recording / "ground_truth.npz"
+    if content is None:
+        np.savez(p, height=np.zeros((4, 4), np.float32), origin_xy=np.zeros(2), resolution_m=-0.05)
+    else:
+        p.write_bytes(content)
+    r = subprocess.run([sys.executable, "-m", "pipeline", "validate", str(tiny_recording)],
+                       capture_output=True, text=True, timeout=120)
+    _one_line_2(r, "ground_truth.npz", field)
+
+
 def test_an_import_of_a_damaged_png_is_one_line(tiny_recording, tmp_path):
     import json
     import shutil
