@@ -314,6 +314,10 @@ def search_range_warnings(camera, T_body_camera, params: StereoParams) -> list[s
     fb = float(camera.fx) * float(camera.baseline_m)
     if not fb > 0:
         return []
+    if hi + float(camera.doffs_px) <= 0:      # d + doffs_px > 0 for a depth: none of the range gives one
+        return [f"camera doffs_px = {float(camera.doffs_px):g}: every disparity searched ({lo}..{hi} px, "
+                f"stereo.min_disparity + stereo.num_disparities - 1) gives disparity + doffs_px <= 0, no "
+                f"positive depth, so nothing is mapped: check the sign and units of camera.doffs_px"]
     near, far = ground_depth_range(camera, T_body_camera)
     z_near = max(near, float(params.min_range_m))
     z_far = min(far, float(params.max_range_m))

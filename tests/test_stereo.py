@@ -562,6 +562,9 @@ def test_search_range_warnings_name_the_setting_that_covers_the_ground():
     # a horizon out of view limits the farthest ground: pitched 60 deg down, doffs 20 is harmless
     # (the top row meets the ground at 0.5 / sin(60 - 28) * cos 28 = 0.83 m: 65 - 20 = 45 px)
     assert search_range_warnings(off, _mount(0.5, 60.0), p) == []
+    # doffs -500 px: no searched disparity (0..127) gives a positive depth (it read "nearer than -0.14 m")
+    (w,) = search_range_warnings(replace(base, doffs_px=-500.0), _mount(), p)
+    assert "every disparity searched (0..127 px" in w and "no positive depth" in w and "-0." not in w
 
 
 def test_a_correlation_window_larger_than_the_images_is_refused_naming_its_setting():
