@@ -567,8 +567,8 @@ def _cold_start_note(occ) -> str:
     if getattr(occ, "island_ij", None) is None:
         return ""
     return (" The robot's own patch is cut off from the ground its cameras have seen, which begins beyond "
-            "their blind zone around it (it has turned in place or not yet driven): the ground between has "
-            "never been seen, so no path leaves the patch.")
+            "their blind zone around it (it has turned in place, not yet driven, or no earlier frame saw "
+            "the ground it stands on): the ground between has never been seen, so no path leaves the patch.")
 
 
 def _as_planning(params):

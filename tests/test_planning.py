@@ -370,8 +370,8 @@ def test_a_cold_start_s_cut_off_patch_is_explained():
     p = plan_path(cold, dec, start, goal, Params(), beyond_unknown=False)
     assert p.status == "no_path" and p.reason.endswith(
         "The robot's own patch is cut off from the ground its cameras have seen, which begins beyond their blind "
-        "zone around it (it has turned in place or not yet driven): the ground between has never been seen, so "
-        "no path leaves the patch.")
+        "zone around it (it has turned in place, not yet driven, or no earlier frame saw the ground it stands on): "
+        "the ground between has never been seen, so no path leaves the patch.")
 
 
 def test_a_start_in_unknown_space_is_said_to_be_there_not_in_an_obstacle():

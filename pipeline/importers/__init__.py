@@ -3,7 +3,8 @@
 ``python -m pipeline import SOURCE --out RECORDING [options]``
 
 SOURCE is a ROS 1 bag (``.bag``), a ROS 2 bag (a folder with
-``metadata.yaml``, or a single ``.db3`` / ``.mcap`` file), or a folder of
+``metadata.yaml``, or one ``.db3`` / ``.mcap`` file of such a folder: it needs
+the ``metadata.yaml`` beside it, which ``ros2 bag reindex`` can recreate), or a folder of
 rectified image pairs with a calibration file (:mod:`.folder`, :mod:`.calib`).
 Bags are read with ``rosbags`` (pure Python, no ROS installation): see
 :mod:`.rosbag`.  Shared steps (subsampling, the camera mounting, estimated from
