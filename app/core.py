@@ -623,7 +623,8 @@ class App:
             self.scene.draw_robot_pose(run.world.start_pose)     # where the rover will start
             self._set_camera_over(run.world.start_pose[:2], run.world.goal_xy)
             self.panel.progress.visible = False
-            self.panel.set_status(f"world **{scenario}** (seed {seed}): click a goal anywhere on the grid")
+            self.panel.set_status(f"world **{scenario}** (seed {seed}): click a goal anywhere on the grid "
+                                  f"(where the rover fits: not at its very edge)")
             self.panel.on_explore(None, run)
         self.worker.submit("load", job)
 
@@ -639,12 +640,13 @@ class App:
         if run is None or self.mode != "explore":
             return False
         try:
-            g = run.check_goal(xy)
+            fresh = restart or run.explorer is None     # a new run, with the current parameters' radius
+            g = run.check_goal(xy, self.tuning.params if fresh else None)
         except InputError as e:
             self.notify("Goal refused", str(e), client, color="yellow")
             return False
         with self._lock:
-            self._goal_request = (run, g, restart or run.explorer is None)
+            self._goal_request = (run, g, fresh)
         self.worker.submit("explore", self._explore_cycle)
         return True
 

@@ -337,8 +337,7 @@ def fuse_cells(pool, flat, z, R, frame_index, cam_idx, cam_pos, cam_dir, odomete
     ``pool`` float32 (12, S) channels (h, P, n_agree, n_indep, n_disagree, alt h, alt P, alt n,
     last frame, last independent camera, odometer at update, n_frames), updated in place at the
     distinct flat indices ``flat``.  ``frame_index`` is the mapper's sequence number of the frame
-    (below 2**24, exact in float32).  A cell this frame already updated (the same frame integrated
-    again) is left as it is: its data is not fused twice.  The camera a later frame must have moved
+    (below 2**24, exact in float32; the mapper fuses each frame once).  The camera a later frame must have moved
     or turned from to count as independent is that of the last frame that counted for the cell
     (a new cell, an independent consistent measurement, a switch), not of a rejected one; nor does a
     rejected measurement take back the motion variance the estimate has aged by since its last update.
@@ -358,12 +357,9 @@ def fuse_cells(pool, flat, z, R, frame_index, cam_idx, cam_pos, cam_dir, odomete
         ah = np.float64(pool[5, f])
         aP = np.float64(pool[6, f])
         an = np.float64(pool[7, f])
-        lf = np.float64(pool[8, f])
         lc = np.float64(pool[9, f])
         odo = np.float64(pool[10, f])
         nf = np.float64(pool[11, f])
-        if lf == fi:               # the same frame again: fused once only
-            continue
         zc = z[c]
         Rc = R[c]
         new = math.isnan(h)

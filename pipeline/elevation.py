@@ -136,7 +136,8 @@ Method
    * consistent: Kalman update ``K = P-/(P- + R)``, ``h += K (z - h)``,
      ``P = (1 - K) P-``; the agreement counters grow and the competing
      hypothesis loses one vote;
-   * inconsistent: the estimate is left untouched (so **one outlier frame
+   * inconsistent: the estimate is left untouched, its variance still aged by the motion since its
+     last update (so **one outlier frame
      cannot corrupt a good cell**); the measurement goes to a competing
      hypothesis ``(h_alt, P_alt, n_alt)`` (Kalman-fused into it when
      consistent with it, else restarting it) and the disagreement counter
@@ -606,8 +607,8 @@ class ElevationMapper:
             Rigid pose of the left camera, ``T_world_body @ T_body_camera``.
         frame_index : int
             Index of the frame, any whole number below 2**62 in magnitude (e.g. a timestamp in ns).
-            A frame integrated again under the same index is not fused twice: the cells it
-            already updated are left as they are.  A map holds at most 2**24 integrations.
+            An index integrated before is ignored (nothing is fused, the counts are 0): a frame's
+            data is fused once.  A map holds at most 2**24 frames.
         camera_position_world : array_like (3,), optional
             Camera position used for independence and odometry; default the pose's translation.
 
@@ -623,14 +624,19 @@ class ElevationMapper:
         T = _check_pose(T_world_camera)
         xyz, dvar = _check_points(points)
         frame_index = _check_frame_index(frame_index)
-        if self._n_cams >= MAX_INTEGRATIONS:      # (each integration adds a camera, and at most one index)
-            raise InputError("frame_index", None, f"this map has fused {self._n_cams} frames, the most its "
-                                                  f"float32 frame and camera counters hold: start a new map")
-        seq = self._frame_seq.setdefault(frame_index, len(self._frame_seq))
         if camera_position_world is None:
             cam_pos = T[:3, 3].copy()
         else:
             cam_pos = np.asarray(camera_position_world, dtype=np.float64).reshape(3)
+        if frame_index in self._frame_seq:        # fused already (also after other frames): not again
+            self.last_touched_blocks = np.zeros(0, dtype=np.int64)
+            return {"n_points": 0, "n_cells": 0, "n_new": 0, "n_fused": 0, "n_inconsistent": 0,
+                    "n_switched": 0, "n_mixed": 0, "n_carved": 0, "n_tiles": self._n_slots,
+                    "ms": (time.perf_counter() - t0) * 1e3}
+        if self._n_cams >= MAX_INTEGRATIONS:      # (each frame adds a camera and a sequence number)
+            raise InputError("frame_index", None, f"this map has fused {self._n_cams} frames, the most its "
+                                                  f"float32 frame and camera counters hold: start a new map")
+        seq = self._frame_seq[frame_index] = len(self._frame_seq)
         cam_idx = self._camera_index(cam_pos, T[:3, 2])
         self.frames_integrated += 1
         self.last_touched_blocks = np.zeros(0, dtype=np.int64)

@@ -1952,8 +1952,9 @@ def check_goal_in_world(world, goal_xy, params: Params, name: str) -> tuple[floa
     margin = float(params.planning.robot_radius_m) + 0.5 * g.resolution_m     # GroundTruthSafety.collides
     i, j = g.world_to_index(np.asarray(xy))
     if float(edge_distance(g, i, j)) < margin:
-        raise InputError(name, None, f"({xy[0]:g}, {xy[1]:g}) is within {margin:.2f} m of the edge of {where}: "
-                                     f"the rover (radius {params.planning.robot_radius_m:g} m) cannot stand there")
+        raise InputError(name, None, f"({xy[0]:g}, {xy[1]:g}) is too near the edge of {where}: the rover "
+                                     f"(radius {params.planning.robot_radius_m:g} m) cannot stand there without "
+                                     f"overhanging it")
     return xy
 
 

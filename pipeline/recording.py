@@ -98,8 +98,12 @@ class Recording:
         for key in ("height", "origin_xy", "resolution_m"):
             if key not in gt:
                 raise InputError(p, key, "missing")
-        if gt["height"].ndim != 2:
-            raise InputError(p, "height", f"expected a 2-D array, got shape {gt['height'].shape}")
+        if gt["height"].ndim != 2 or not np.issubdtype(gt["height"].dtype, np.number):
+            raise InputError(p, "height", f"expected a 2-D array of numbers, got {gt['height'].dtype} "
+                                          f"{gt['height'].shape}")
+        if "obstacle" in gt and np.shape(gt["obstacle"]) != gt["height"].shape:
+            raise InputError(p, "obstacle", f"shape {np.shape(gt['obstacle'])} differs from height's "
+                                            f"{gt['height'].shape}")
         try:
             o = np.asarray(gt["origin_xy"], dtype=np.float64)
             r = float(np.asarray(gt["resolution_m"], dtype=np.float64))

@@ -283,10 +283,13 @@ class Chessboard:
         res = float(self.residual_max_m[i, j])
         ver = float(self.veridicity[i, j])
         reasons = []
-        # (an obstacle's residual reaches h_max, if only within the rounding of its heights: not told apart)
+        # only a strict claim ("within" h_max, "steeper than", "<") needs more digits when the two print
+        # alike; "reaching", ">=" and "limit" are true of equal values (an obstacle's residual reaches h_max
+        # within the rounding of its heights, and would read 0.099998 against 0.100000)
         r_s, hmax_s = ((f"{res:.3f}", f"{p.h_max_m:.3f}") if self.obstacle[i, j] else
                        _told_apart(res, p.h_max_m, 3))
-        sl_s, lim_s = _told_apart(slope, p.max_slope_deg, 1)
+        sl_s, lim_s = (_told_apart(slope, p.max_slope_deg, 1) if self.too_steep[i, j] else
+                       (f"{slope:.1f}", f"{p.max_slope_deg:.1f}"))
         if self.obstacle[i, j]:
             reasons.append(f"a height lies {r_s} m from the best-fit plane, reaching h_max {hmax_s} m")
         if self.too_steep[i, j]:
@@ -296,7 +299,8 @@ class Chessboard:
                      f"(h_max {hmax_s} m) and the plane slopes {sl_s} deg (limit {lim_s} deg)")
         else:
             tests = "it is occupied: " + " and ".join(reasons)
-        v_s, mv_s = _told_apart(ver, p.min_veridicity, 2)
+        v_s, mv_s = ((f"{ver:.2f}", f"{p.min_veridicity:.2f}") if self.good[i, j] else
+                     _told_apart(ver, p.min_veridicity, 2))
         if self.good[i, j]:
             fid = f"its measures are good (veridicity {v_s} >= {mv_s})"
         else:

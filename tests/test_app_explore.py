@@ -62,6 +62,12 @@ def test_scenario_goal_click_cycles_pause_resume_replay(app, tmp_path):
     app.notes.clear()
     assert not app.explore_goal((x1 + 3.0, 0.0))                 # outside the world: refused, said why
     assert app.notes and "outside" in app.notes[-1][1]
+    # a first goal is checked with the radius the new run will have: raised to 0.6 m after the world was
+    # loaded, a goal 0.4 m from the edge was accepted and then failed in the worker
+    assert app.edit_param("planning", "robot_radius_m", 0.6)
+    assert not app.explore_goal((0.5 * (x0 + x1), y0 + 0.4))
+    assert "cannot stand there" in app.notes[-1][1] and run.explorer is None
+    assert app.edit_param("planning", "robot_radius_m", 0.25)
 
     goal = run.world.goal_xy                                       # far outside what is known at the start
     assert app.explore_goal(goal)

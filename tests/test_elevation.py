@@ -299,6 +299,17 @@ def test_a_frame_integrated_again_is_not_fused_twice():
     a, b = once.snapshot(), again.snapshot()
     for layer in ("height", "variance", "veridicity", "n_frames"):
         assert getattr(b, layer)[0, 0] == getattr(a, layer)[0, 0], layer
+    # also with another frame in between (A, B, A fused A twice: veridicity 0.64 -> 0.97)
+    T2 = _patch_pose(0.15)
+    ab, aba = _patch_mapper(), _patch_mapper()
+    for m, order in ((ab, (7, 8)), (aba, (7, 8, 7, 8))):
+        for k in order:
+            st = m.integrate(_patch(T if k == 7 else T2), T if k == 7 else T2, frame_index=k)
+    assert st["n_cells"] == 0 and st["n_fused"] == 0           # the repeat fused nothing
+    a, b = ab.snapshot(), aba.snapshot()
+    for layer in ("height", "variance", "veridicity", "n_frames"):
+        assert getattr(b, layer)[0, 0] == getattr(a, layer)[0, 0], layer
+    assert a.n_frames[0, 0] == 2
 
 
 @pytest.mark.parametrize("indices, n", [((2 ** 24 + 1, 2 ** 24 + 1), 1), ((1_700_000_000_123,) * 2, 1),
@@ -361,6 +372,23 @@ def test_a_rejected_measurement_keeps_the_variance_the_estimate_aged_by_moving()
     assert variance_after_1m(False) > 1e-3
     assert variance_after_1m(True) == pytest.approx(variance_after_1m(False), rel=1e-6)
 
+
+
+
+def test_the_sorted_neighbour_search_equals_the_dense_kernel():
+    """Including bins in the first and last columns and rows (a neighbour across a row's end is none)."""
+    from pipeline import _fusion_kernels as k
+    from pipeline.elevation import _neighbour_step_sorted
+    rng = np.random.default_rng(4)
+    for trial in range(300):
+        h, w = int(rng.integers(1, 12)), int(rng.integers(1, 12))
+        m = int(rng.integers(1, h * w + 1))
+        bins = np.sort(rng.choice(h * w, m, replace=False)).astype(np.int64)
+        if trial % 3 == 0:      # whole first and last columns: a wrap-around would pair them
+            edge = np.concatenate([np.arange(h) * w, np.arange(h) * w + w - 1])
+            bins = np.unique(np.concatenate([bins, edge])).astype(np.int64)
+        z = rng.normal(size=bins.shape[0])
+        np.testing.assert_array_equal(_neighbour_step_sorted(bins, z, h, w), k.neighbour_step(bins, z, h, w))
 
 
 def test_a_frame_reduced_over_its_sorted_cells_gives_the_map_of_its_dense_box(monkeypatch):

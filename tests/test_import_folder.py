@@ -528,7 +528,7 @@ def test_pose_file_errors_name_the_editor_s_line_or_json_element_and_extra_poses
     from pipeline.importers.folder import read_poses
     row = "1 0 0 {} 0 1 0 0 0 0 1 0 0 0 0 1"
     p = tmp_path / "poses.txt"
-    # a comment and a blank line before the bad pose: the third line of the file, not 'pose 1'
+    # a comment and a blank line before the bad pose: the fourth line of the file, not 'pose 1'
     p.write_text("# x y z\n" + row.format(0) + "\n\n" + "nan 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1\n")
     with pytest.raises(InputError, match="line 4: not a rigid"):
         read_poses(p, 2, None)
@@ -541,4 +541,8 @@ def test_pose_file_errors_name_the_editor_s_line_or_json_element_and_extra_poses
     notes = []
     mats, _ = read_poses(p, 3, None, notes)
     assert [m[0, 3] for m in mats] == [0.0, 1.0, 2.0]
-    assert notes == [f"{p}: 6 poses for 3 left images: the first 3 are used, line 4 on are left out"]
+    assert notes == [f"{p}: 6 poses for 3 left images: the first 3 are used (line 4 and after are left out)"]
+    from pipeline.importers.folder import _times
+    (tmp_path / "times.txt").write_text("0.0\n0.1\n0.2\n0.3\n")
+    assert _times(tmp_path, 3, 10.0, notes) == [0.0, 0.1, 0.2]
+    assert notes[-1].endswith("times.txt: 4 times for 3 left images: the first 3 are used")

@@ -137,12 +137,12 @@ def read_poses(path: Path, n: int, frame: str | None, notes: list[str] | None = 
     if len(mats) < n:
         raise InputError(path, None, f"{len(mats)} poses for {n} image pairs")
     if len(mats) > n and notes is not None:
-        notes.append(f"{path}: {len(mats)} poses for {n} left images: the first {n} are used, "
-                     f"{where[n]} on are left out")
+        notes.append(f"{path}: {len(mats)} poses for {n} left images: the first {n} are used "
+                     f"({where[n]} and after are left out)")
     return mats[:n], kind
 
 
-def _times(src: Path, n: int, fps: float) -> list[float]:
+def _times(src: Path, n: int, fps: float, notes: list[str] | None = None) -> list[float]:
     tp = src / "times.txt"
     if tp.is_file():
         try:
@@ -150,6 +150,8 @@ def _times(src: Path, n: int, fps: float) -> list[float]:
         except ValueError:
             raise InputError(tp, None, "expected one time (seconds) per line") from None
         if len(t) >= n and np.all(np.isfinite(t[:n])) and np.all(np.diff(t[:n]) > 0):
+            if len(t) > n and notes is not None:
+                notes.append(f"{tp}: {len(t)} times for {n} left images: the first {n} are used")
             return t[:n]
         raise InputError(tp, None, f"need {n} finite increasing times, got {len(t)}"
                          + ("" if np.all(np.isfinite(t)) else " (not all finite)"))
@@ -188,7 +190,7 @@ def open_folder(src: str | Path, *, calib: str | Path | None = None, poses: str 
         mats = [mats[i] for i in left_idx]
     else:
         mats = [None] * len(pairs)
-    times = _times(src, n_left, fps)
+    times = _times(src, n_left, fps, pose_notes)
     times = [times[i] for i in left_idx]
     frames = [FrameDesc(t, M, key) for t, M, key in zip(times, mats, pairs)]
 
