@@ -807,8 +807,6 @@ class Explorer:
         self.goal = tuple(float(v) for v in (goal_xy if goal_xy is not None else world.goal_xy))
         if camera is None or T_body_camera is None:
             from pipeline.sim.recordings import DEFAULT_MOUNT
-            if camera is None and (perception or getattr(ep, "perception", "stereo")) == "stereo":
-                check_explore_camera(self.params)
             camera = camera or explore_camera(self.params)
             T_body_camera = DEFAULT_MOUNT if T_body_camera is None else T_body_camera
         self.camera = camera
@@ -1965,9 +1963,12 @@ def explore_cli(scenario: str, goal_xy, out_dir, *, seed: int = 0, params: Param
     if goal_xy is not None:
         goal_xy = check_coordinates(goal_xy, "--goal", None)
     check_outputs(out_dir, EXPLORE_FILES, ("recording",))        # (before the run, not after it)
+    p = params if params is not None else Params()
+    if getattr(p.explore, "perception", "stereo") == "stereo":
+        check_explore_camera(p)         # (else every cycle fails, naming only the search range)
     world = make_world(scenario, seed)
     if goal_xy is not None:
-        check_goal_in_world(world, goal_xy, params if params is not None else Params(), "--goal")
+        check_goal_in_world(world, goal_xy, p, "--goal")
     ex = Explorer(world, goal_xy, params, seed=seed)
 
     def show(st: ExploreState):

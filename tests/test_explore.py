@@ -494,14 +494,10 @@ def test_a_goal_cut_off_by_a_sliver_of_margin_is_reached_within_the_arrival_tole
         assert "within the arrival tolerance" in got.reason
 
 
-def test_an_explore_camera_too_small_for_the_search_range_names_explore_camera_scale():
+def test_an_explore_camera_too_small_for_the_search_range_names_explore_camera_scale(tmp_path):
     """The error named only stereo.num_disparities, not the explore.camera_scale that made 64 px images."""
-    from dataclasses import replace
-    from pipeline.errors import InputError
-    from pipeline.explore import Explorer
-    from pipeline.params import Params
-    from pipeline.sim.world import make_world
-    p = Params()
-    p = replace(p, explore=replace(p.explore, camera_scale=0.1))
-    with pytest.raises(InputError, match=r"128 px does not fit an image 64 px wide .*explore.camera_scale = 0.1"):
-        Explorer(make_world("field", 0), (2.0, 0.0), p)
+    r = _run("explore", "field", "--goal", "2", "0", "--out", str(tmp_path / "o"), "--quiet",
+             "--set", "explore.camera_scale=0.1")
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert "128 px does not fit an image 64 px wide" in r.stderr and "explore.camera_scale = 0.1" in r.stderr
+    assert not (tmp_path / "o").exists()
