@@ -467,10 +467,12 @@ MAX_INTEGRATIONS = 2 ** 24
 DENSE_BOX_CELLS = 65_536
 
 
+_DEFAULTS = np.array([np.nan, np.nan, 0, 0, 0, np.nan, np.nan, 0, -1, -1, 0, 0], dtype=np.float32)
+
+
 def _use_dense_box(cells: int, n: int) -> bool:
     """Whether ``n`` points (or bins) spanning a box of ``cells`` cells are reduced over the dense box."""
     return cells <= max(DENSE_BOX_CELLS, 8 * n)
-_DEFAULTS = np.array([np.nan, np.nan, 0, 0, 0, np.nan, np.nan, 0, -1, -1, 0, 0], dtype=np.float32)
 
 
 def independent_viewpoints(T_world_cameras, params: ElevationParams) -> int:
