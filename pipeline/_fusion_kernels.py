@@ -330,21 +330,19 @@ def upper_cluster(key, z, var, slot, mu, n_mixed):
 
 
 @njit(**_KW)
-def fuse_cells(pool, flat, z, R, frame_index, cam_idx, cam_pos, cam_dir, odometer, motion_var_per_m,
+def fuse_cells(pool, flat, z, R, cam_idx, cam_pos, cam_dir, odometer, motion_var_per_m,
                gate2, floor2, switch_frames, move2, cos_turn):
     """Gated Kalman update of the cells a frame measured (step 5 of :mod:`pipeline.elevation`).
 
-    ``pool`` float32 (12, S) channels (h, P, n_agree, n_indep, n_disagree, alt h, alt P, alt n,
-    last frame, last independent camera, odometer at update, n_frames), updated in place at the
-    distinct flat indices ``flat``.  ``frame_index`` is the mapper's sequence number of the frame
-    (below 2**24, exact in float32; the mapper fuses each frame once).  The camera a later frame must have moved
+    ``pool`` float32 (11, S) channels (h, P, n_agree, n_indep, n_disagree, alt h, alt P, alt n,
+    last independent camera, odometer at update, n_frames), updated in place at the distinct flat
+    indices ``flat`` (the mapper fuses each frame once).  The camera a later frame must have moved
     or turned from to count as independent is that of the last frame that counted for the cell
     (a new cell, an independent consistent measurement, a switch), not of a rejected one; nor does a
     rejected measurement take back the motion variance the estimate has aged by since its last update.
     Returns (n_new, n_consistent, n_inconsistent, n_switched).
     """
     n_new = n_cons = n_incon = n_switch = 0
-    fi = np.float64(frame_index)
     cp = cam_pos[cam_idx]
     cd = cam_dir[cam_idx]
     for c in range(flat.shape[0]):
@@ -357,9 +355,9 @@ def fuse_cells(pool, flat, z, R, frame_index, cam_idx, cam_pos, cam_dir, odomete
         ah = np.float64(pool[5, f])
         aP = np.float64(pool[6, f])
         an = np.float64(pool[7, f])
-        lc = np.float64(pool[9, f])
-        odo = np.float64(pool[10, f])
-        nf = np.float64(pool[11, f])
+        lc = np.float64(pool[8, f])
+        odo = np.float64(pool[9, f])
+        nf = np.float64(pool[10, f])
         zc = z[c]
         Rc = R[c]
         new = math.isnan(h)
@@ -427,8 +425,7 @@ def fuse_cells(pool, flat, z, R, frame_index, cam_idx, cam_pos, cam_dir, odomete
         pool[5, f] = ah
         pool[6, f] = aP
         pool[7, f] = an
-        pool[8, f] = fi
-        pool[9, f] = lc
-        pool[10, f] = odometer
-        pool[11, f] = nf + 1.0
+        pool[8, f] = lc
+        pool[9, f] = odometer
+        pool[10, f] = nf + 1.0
     return n_new, n_cons, n_incon, n_switch

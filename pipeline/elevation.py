@@ -456,10 +456,10 @@ _EMPTY_BOOL = np.zeros(0, bool)
 
 # ---------------------------------------------------------------- mapper
 # channels of the tile pool (all float32; counters and indices are exact integers)
-_H, _P, _NA, _NI, _ND, _AH, _AP, _AN, _LF, _LC, _ODO, _NF = range(12)
-_NCH = 12
-#: integrations a map holds: the pool's float32 "last frame" and "last independent camera" channels
-#: count them exactly below 2**24 (6 days of frames at 30 Hz)
+_H, _P, _NA, _NI, _ND, _AH, _AP, _AN, _LC, _ODO, _NF = range(11)
+_NCH = 11
+#: frames a map holds: the pool's float32 "last independent camera" channel counts the cameras (one per
+#: frame) exactly below 2**24 (6 days of frames at 30 Hz)
 MAX_INTEGRATIONS = 2 ** 24
 #: a frame's points are reduced over the dense box they span when it has at most this many cells (or 8 per
 #: point), else over their sorted cell keys, so that a frame's cost follows its points, not its extent
@@ -467,7 +467,7 @@ MAX_INTEGRATIONS = 2 ** 24
 DENSE_BOX_CELLS = 65_536
 
 
-_DEFAULTS = np.array([np.nan, np.nan, 0, 0, 0, np.nan, np.nan, 0, -1, -1, 0, 0], dtype=np.float32)
+_DEFAULTS = np.array([np.nan, np.nan, 0, 0, 0, np.nan, np.nan, 0, -1, 0, 0], dtype=np.float32)
 
 
 def _use_dense_box(cells: int, n: int) -> bool:
@@ -526,9 +526,8 @@ class ElevationMapper:
         self._cam_dir = np.zeros((0, 3))
         self._n_cams = 0
         self._odometer = 0.0
-        #: the mapper's sequence number of each frame index integrated (the pool's float32 "last frame"
-        #: channel holds these, exact below 2**24, not the caller's indices, which may be timestamps)
-        self._frame_seq: dict[int, int] = {}
+        #: the frame indices integrated (each frame is fused once; indices may be timestamps)
+        self._frames_seen: set[int] = set()
         self._bbox = None  # (i0, i1, j0, j1) inclusive, global cell indices
         self.frames_integrated = 0
         #: blocks (see :class:`MapHistory`) the last :meth:`integrate` changed, int64 ids
@@ -630,15 +629,15 @@ class ElevationMapper:
             cam_pos = T[:3, 3].copy()
         else:
             cam_pos = np.asarray(camera_position_world, dtype=np.float64).reshape(3)
-        if frame_index in self._frame_seq:        # fused already (also after other frames): not again
+        if frame_index in self._frames_seen:      # fused already (also after other frames): not again
             self.last_touched_blocks = np.zeros(0, dtype=np.int64)
             return {"n_points": 0, "n_cells": 0, "n_new": 0, "n_fused": 0, "n_inconsistent": 0,
                     "n_switched": 0, "n_mixed": 0, "n_carved": 0, "n_tiles": self._n_slots,
                     "ms": (time.perf_counter() - t0) * 1e3}
-        if self._n_cams >= MAX_INTEGRATIONS:      # (each frame adds a camera and a sequence number)
+        if self._n_cams >= MAX_INTEGRATIONS:      # (each frame adds a camera)
             raise InputError("frame_index", None, f"this map has fused {self._n_cams} frames, the most its "
-                                                  f"float32 frame and camera counters hold: start a new map")
-        seq = self._frame_seq[frame_index] = len(self._frame_seq)
+                                                  f"float32 camera counter holds: start a new map")
+        self._frames_seen.add(frame_index)
         cam_idx = self._camera_index(cam_pos, T[:3, 2])
         self.frames_integrated += 1
         self.last_touched_blocks = np.zeros(0, dtype=np.int64)
@@ -687,7 +686,7 @@ class ElevationMapper:
             cj = ukey[bins] % w + j0
         stats["n_points"] = n_ok
         stats["n_mixed"] = int(np.count_nonzero(mixed))
-        stats.update(self._fuse(ci, cj, z_m, var_m, seq, cam_idx))
+        stats.update(self._fuse(ci, cj, z_m, var_m, cam_idx))
         bb = (int(ci.min()), int(ci.max()), int(cj.min()), int(cj.max()))
         if self._bbox is None:
             self._bbox = bb
@@ -698,7 +697,7 @@ class ElevationMapper:
         stats["ms"] = (time.perf_counter() - t0) * 1e3
         return stats
 
-    def _fuse(self, ci, cj, z, R, frame_seq: int, cam_idx: int) -> dict:
+    def _fuse(self, ci, cj, z, R, cam_idx: int) -> dict:
         p = self.params
         Tc = self.T
         ti, tj = ci // Tc, cj // Tc
@@ -707,7 +706,7 @@ class ElevationMapper:
         pool = self._pool.reshape(_NCH, -1)
         new_n, cons_n, incon_n, switch_n = _k.fuse_cells(
             pool, np.ascontiguousarray(flat, dtype=np.int64), np.ascontiguousarray(z, dtype=np.float64),
-            np.ascontiguousarray(R, dtype=np.float64), int(frame_seq), int(cam_idx), self._cam_pos,
+            np.ascontiguousarray(R, dtype=np.float64), int(cam_idx), self._cam_pos,
             self._cam_dir, float(self._odometer), float(p.motion_var_per_m), float(p.gate_sigma ** 2),
             float(p.min_height_sigma_m ** 2), float(p.switch_frames), float(p.independent_move_m ** 2),
             float(np.cos(np.radians(p.independent_turn_deg))))
