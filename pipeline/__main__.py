@@ -64,6 +64,8 @@ def cmd_validate(args) -> int:
         fr.load_pair(grey=False)
     rec.load_ground_truth()        # (optional, but a damaged one is the recording's problem too)
     print(rec.summary())
+    for w in rec.geometry_warnings():
+        print(f"warning: {w}", file=sys.stderr)
     from pipeline.params import Params
     from pipeline.stereo import check_search_range, search_range_warnings
     try:        # (run and the app refuse it with these parameters: say so here, as a warning)

@@ -36,6 +36,10 @@ _CAMERA_KEYS = ("width", "height", "fx", "fy", "cx", "cy", "baseline_m")
 #: would drive at 1 km/s); more is a pose in other units or a gap in the data, and would stretch the
 #: maps over the space between
 MAX_FRAME_STEP_M = 100.0
+#: degrees: a body's z axis tilted farther than this from the world's up is warned of here and refused by
+#: ``import`` (a ground robot tips over long before; poses of the camera's optical frame given as the
+#: body's tilt it ~90 deg)
+MAX_BODY_TILT_DEG = 60.0
 
 
 @dataclass(frozen=True)
@@ -122,6 +126,47 @@ class Recording:
     def path_length_m(self) -> float:
         xy = self.positions_xy()
         return float(np.sum(np.linalg.norm(np.diff(xy, axis=0), axis=1))) if len(xy) > 1 else 0.0
+
+    def geometry_warnings(self) -> list[str]:
+        """What in the recording's camera mount and poses no ground robot can have (empty when all is
+        plausible).  Each is a mistake of frames that gives a silently wrong map, not a refusal:
+
+        * ``T_body_camera`` puts the camera at or below the body's ground plane (body z = 0 is the
+          ground under the robot), or no pixel's ray reaches that plane: e.g. the identity, which
+          takes the optical frame's z (forward) for the body's up, so the ground seen is mapped
+          metres up in the air;
+        * a frame's ``T_world_body`` tilts the body's z axis more than :data:`MAX_BODY_TILT_DEG` from the
+          world's up: poses of another frame (the camera's optical frame) given as the body's.
+        """
+        from pipeline.stereo import ground_depth_range
+        out = []
+        T = self.T_body_camera
+        h = float(T[2, 3])
+        axis = T[:3, :3] @ np.array([0.0, 0.0, 1.0])
+        look = float(np.degrees(np.arcsin(np.clip(axis[2], -1.0, 1.0))))
+        frames = ("check that it maps the camera's optical frame (x right, y down, z forward) to the body "
+                  "(x forward, y left, z up)")
+        if not h > 0:
+            out.append(f"{self.root / 'recording.json'}: T_body_camera puts the camera at body z = {h:g} m, "
+                       f"not above the ground under the robot (body z = 0): map heights will be off by that "
+                       f"much; {frames}, in metres")
+        elif np.isinf(ground_depth_range(self.camera, T)[0]):
+            out.append(f"{self.root / 'recording.json'}: T_body_camera points the camera's optical axis "
+                       f"{abs(look):.0f} deg {'above' if look > 0 else 'below'} the horizontal, and no "
+                       f"pixel's ray reaches the ground under the robot, so whatever the images show is "
+                       f"mapped off the ground; {frames}")
+        if self.frames:
+            up = np.array([f.T_world_body[2, 2] for f in self.frames], dtype=np.float64)
+            tilt = np.degrees(np.arccos(np.clip(up, -1.0, 1.0)))
+            bad = np.flatnonzero(tilt > MAX_BODY_TILT_DEG)
+            if bad.size:
+                worst = int(bad[np.argmax(tilt[bad])])
+                out.append(f"{self.root / 'recording.json'}: frames[{worst}].T_world_body tilts the body's z "
+                           f"axis {tilt[worst]:.0f} deg from the world's up ({bad.size} of {len(self.frames)} "
+                           f"frames beyond {MAX_BODY_TILT_DEG:g} deg, which no ground robot drives at): are these "
+                           f"the poses of another frame, e.g. the camera's optical frame (import "
+                           f"--poses-frame camera)?")
+        return out
 
     def summary(self) -> str:
         ts = [f.t for f in self.frames]

@@ -189,6 +189,7 @@ class Session:
         self.timings: dict[str, list[float]] = {}
         self.warnings: list[str] = []
         self._viewpoints: dict = {}             # (move, turn rule) -> viewpoint_counts of the frames used
+        self.warnings += self.recording.geometry_warnings()
         self._warn_search_range()
         self._warn_viewpoints()
         self._reset_fusion()

@@ -301,6 +301,20 @@ def test_numbered_names_sort_as_numbers_and_an_unpaired_image_keeps_the_poses_in
     np.testing.assert_array_equal(rec.frames[0].load_pair()[0], _texture(1)[0])
 
 
+def test_a_mount_that_sees_no_ground_is_warned_of_by_the_import(tmp_path):
+    """The images' camera sees 25.2 deg below its axis: pitched 30 deg up it sees no ground, and the import
+    says so (the recording is still written: a camera may be mounted so on purpose)."""
+    src = _lr_folder(tmp_path / "up", ["0", "1"])
+    (src / "times.txt").write_text("0.0\n0.1\n")
+    rep = import_source(src, tmp_path / "r", FAST + ["--static", "--camera-height", "0.5",
+                                                     "--camera-pitch-deg", "-30"])
+    (w,) = [w for w in rep.summary_warnings if "T_body_camera" in w]
+    assert "optical axis 30 deg above the horizontal, and no pixel's ray reaches the ground" in w
+    rep = import_source(src, tmp_path / "r2", FAST + ["--static", "--camera-height", "0.5",
+                                                      "--camera-pitch-deg", "-20"])
+    assert not [w for w in rep.summary_warnings if "T_body_camera" in w]
+
+
 def test_non_finite_calibration_values_and_times_are_refused(tmp_path):
     p = tmp_path / "calib.txt"
     for bad, field in (("baseline=inf", "baseline"), ("doffs=nan", "doffs")):

@@ -540,3 +540,81 @@ def test_a_staging_folder_a_killed_writer_left_is_removed_by_the_next_write(tmp_
         os.utime(p, (two_hours_ago, two_hours_ago))
     write_recording(out, camera=cam, T_body_camera=np.eye(4), frames=[(0.0, img, img, np.eye(4))])
     assert not old.exists() and live.exists()
+
+
+# ----------------------------------------------------------- a mount or poses no ground robot has
+def _mount(doc, T):
+    doc["T_body_camera"] = np.asarray(T, dtype=float).tolist()
+
+
+def _tilt_about_x(deg, x=0.0):
+    T = np.eye(4)
+    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+    T[1:3, 1:3] = [[c, -s], [s, c]]
+    T[0, 3] = x
+    return T
+
+
+def test_the_default_kind_of_mount_and_level_poses_give_no_geometry_warning(tiny_recording):
+    assert open_recording(tiny_recording).geometry_warnings() == []
+
+
+def test_an_identity_camera_mount_is_warned_of_as_a_camera_looking_up(tiny_recording):
+    """The identity takes the optical z (forward) for the body's up: the ground in the images would be
+    mapped in the air (a field demo run so put its map 1.1-6.5 m above the flat ground)."""
+    up = np.eye(4)
+    up[2, 3] = 0.5
+    edit_json(tiny_recording, lambda d: _mount(d, up))
+    (w,) = open_recording(tiny_recording).geometry_warnings()
+    assert w.startswith(f"{tiny_recording / 'recording.json'}: T_body_camera points the camera's optical axis "
+                        "90 deg above the horizontal, and no pixel's ray reaches the ground")
+    assert "(x right, y down, z forward)" in w
+
+
+@pytest.mark.parametrize("pitch_up_deg, warned", [(20.0, False), (30.0, True)])
+def test_a_camera_pitched_up_is_warned_of_only_when_its_lowest_rays_miss_the_ground(tiny_recording, pitch_up_deg,
+                                                                                      warned):
+    """The tiny recording's camera sees 25.2 deg below its axis (atan(23.5 / 50)): pitched 20 deg up its
+    lowest rays still descend 5.2 deg and meet the ground; pitched 30 deg up none does."""
+    from pipeline.types import camera_mount
+    edit_json(tiny_recording, lambda d: _mount(d, camera_mount(0.5, -pitch_up_deg)))
+    ws = open_recording(tiny_recording).geometry_warnings()
+    assert len(ws) == int(warned)
+    if warned:
+        assert "optical axis 30 deg above the horizontal" in ws[0]
+
+
+def test_a_camera_on_or_below_the_ground_plane_is_warned_of(tiny_recording):
+    from pipeline.types import camera_mount
+    T = camera_mount(0.5, 20.0)
+    T[2, 3] = 0.0
+    edit_json(tiny_recording, lambda d: _mount(d, T))
+    (w,) = open_recording(tiny_recording).geometry_warnings()
+    assert "T_body_camera puts the camera at body z = 0 m, not above the ground under the robot" in w
+
+
+@pytest.mark.parametrize("tilt_deg, warned", [(45.0, False), (59.0, False), (61.0, True), (90.0, True),
+                                              (180.0, True)])
+def test_poses_tilting_the_body_beyond_60_deg_are_warned_of(tiny_recording, tilt_deg, warned):
+    """An optical frame's pose given as the body's tilts it 90 deg (its z is the view direction)."""
+    def tilt(d):
+        d["frames"][1]["T_world_body"] = _tilt_about_x(tilt_deg, 0.2).tolist()
+    edit_json(tiny_recording, tilt)
+    ws = open_recording(tiny_recording).geometry_warnings()
+    assert len(ws) == int(warned)
+    if warned:
+        assert ws[0].startswith(f"{tiny_recording / 'recording.json'}: frames[1].T_world_body tilts the body's "
+                                f"z axis {tilt_deg:.0f} deg from the world's up (1 of 3 frames beyond 60 deg")
+
+
+def test_validate_and_run_print_the_geometry_warning_and_succeed(tiny_recording, tmp_path):
+    up = np.eye(4)
+    up[2, 3] = 0.5
+    edit_json(tiny_recording, lambda d: _mount(d, up))
+    for cmd in (["validate", str(tiny_recording)],
+                ["run", str(tiny_recording), "--out", str(tmp_path / "out"), "--quiet",
+                 "--set", "stereo.num_disparities=16", "--set", "stereo.block_size=5"]):
+        r = subprocess.run([sys.executable, "-m", "pipeline", *cmd], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        assert (f"warning: {tiny_recording / 'recording.json'}: T_body_camera points the camera's optical axis "
+                "90 deg above the horizontal") in r.stderr, (cmd, r.stderr)

@@ -29,7 +29,7 @@ import numpy as np
 
 from pipeline.errors import InputError
 from pipeline.importers.ground_plane import MountEstimate, estimate_mount, mount_matrix
-from pipeline.recording import check_camera
+from pipeline.recording import MAX_BODY_TILT_DEG, check_camera, open_recording
 from pipeline.types import CameraModel, invert
 
 MIN_VALID_FRACTION = 0.05
@@ -382,11 +382,6 @@ def mount_disagreement(pairs, camera: CameraModel, params, T_bc: np.ndarray, *, 
 
 
 # ----------------------------------------------------------- conversion
-#: the most the body's z axis may lean from the world's up (CONTRACTS.md: both are z up; no rover drives
-#: a slope of 60 degrees, while a camera's optical frame, z forward, leans 90 degrees)
-MAX_BODY_TILT_DEG = 60.0
-
-
 def check_body_up(poses, source) -> None:
     """Refuse poses whose body z axis leans more than :data:`MAX_BODY_TILT_DEG` from the world's up: they
     are of another frame than the rover's body (a camera's optical frame, z forward), or in a world that is
@@ -517,6 +512,7 @@ def convert(source: Source, out: str | Path, opts: ImportOptions, params=None,
     out = write_recording(out, camera=camera, T_body_camera=T_bc, frames=rows(), name=name,
                           goal_xy=opts.goal_xy, extra=extra)
     summary = validity_summary(valid) + _search_range_summary(camera, params)
+    summary += open_recording(out).geometry_warnings()      # (a mount or poses no ground robot has)
     for note in summary:
         log(f"warning: {note}")
     return ImportReport(Path(out), len(frames), len(source.frames), camera, T_bc, mount_src, est, valid, warnings,
