@@ -381,3 +381,16 @@ def test_viewpoint_counts_are_the_running_count_of_independent_viewpoints():
     counts = viewpoint_counts(cams, ep)
     assert counts.tolist() == [1, 1, 1, 1, 1, 2, 2, 2, 2, 2, 3]
     assert all(independent_viewpoints(cams[:k + 1], ep) == counts[k] for k in range(11))
+
+
+def test_a_session_on_a_recording_with_a_camera_looking_up_carries_the_warning(tmp_path):
+    """The app notifies the session's warnings: the identity mount (optical z taken for up) is one."""
+    import json
+    folder = small_recording(tmp_path / "f2", n_frames=2)
+    doc = json.loads((folder / "recording.json").read_text())
+    doc["T_body_camera"] = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.5], [0, 0, 0, 1]]
+    (folder / "recording.json").write_text(json.dumps(doc))
+    s = Session(open_recording(folder), Params())
+    assert [w for w in s.warnings if "optical axis 90 deg above the horizontal" in w]
+    assert not [w for w in Session(open_recording(small_recording(tmp_path / "f3", n_frames=2)), Params()).warnings
+                if "T_body_camera" in w or "T_world_body" in w]
