@@ -848,14 +848,22 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params, *, beyond_unknown: bool
     # the samples at the robot (an in-place turn repeats the first) are the robot's own position, not its
     # snapped or nudged pixel point (at most 1e-6 px off: _pixels_of), unless the grid puts that position
     # in a blocked pixel (on the edge of one: then the nudged point, 1e-6 px inside the free one)
-    ri, rj = geo.world_to_index(np.asarray(start[:2]))
-    exact = decomp.to_pixel(start[:2]).reshape(1, 2)
-    if escape is None and 0 <= int(ri) < H and 0 <= int(rj) < W and not blocked[int(ri), int(rj)] \
-            and not segments_hit(exact, exact, blocked)[0]:     # (both mappings: the app's and the check's)
+    # Likewise the samples at a goal reached are the goal itself, so that ``target`` is the goal as given
+    # (a goal on a cell edge was 5e-8 m off: QA)
+    def free_exactly(pt) -> bool:       # (both mappings: the app's and the check's)
+        pi, pj = (int(v) for v in geo.world_to_index(np.asarray(pt, dtype=np.float64)))
+        exact = decomp.to_pixel(pt).reshape(1, 2)
+        return 0 <= pi < H and 0 <= pj < W and not blocked[pi, pj] and not segments_hit(exact, exact, blocked)[0]
+
+    if escape is None and free_exactly(start[:2]):
         n_at = int(np.argmax(np.hypot(xy[:, 0] - xy[0, 0], xy[:, 1] - xy[0, 1]) > 1e-9)) or len(xy)
         path[:n_at, :2] = start[:2]
-    length = float(np.hypot(*np.diff(path[:, :2], axis=0).T).sum()) if len(path) > 1 else 0.0
     target = tuple(float(v) for v in decomp.to_world(t_px))
+    if status == "reached" and free_exactly(goal):
+        n_at = int(np.argmax(np.hypot(xy[::-1, 0] - xy[-1, 0], xy[::-1, 1] - xy[-1, 1]) > 1e-9)) or len(xy)
+        path[len(path) - n_at:, :2] = goal
+        target = tuple(float(v) for v in goal)
+    length = float(np.hypot(*np.diff(path[:, :2], axis=0).T).sum()) if len(path) > 1 else 0.0
     n_turns = int(np.count_nonzero((np.hypot(*np.diff(xy, axis=0).T) < 1e-9)))
     head = (f"Path of {length:.2f} m to the goal {_fmt(goal)}" if status == "reached"
             else f"Path of {length:.2f} m to the auxiliary point {_fmt(target)}")

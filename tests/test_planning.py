@@ -421,6 +421,27 @@ def test_a_goal_typed_on_the_edge_of_a_free_cell_is_reached(blocked_row):
             assert not occupied[i, j].any(), (x, start)
 
 
+@pytest.mark.parametrize("origin", [(0.0, 0.0), (-3.0, -7.1), (500000.0, 4100000.0)])
+def test_a_goal_reached_is_the_plan_s_target_and_last_point_exactly(origin):
+    """A goal on a cell edge (any goal typed with two decimals at 0.05 m cells) came back 5e-8 m off in
+    ``target`` and the path's end, which CONTRACTS.md says are the goal (QA); off an edge by round-off."""
+    occupied = np.zeros((80, 80), dtype=bool)
+    occupied[30:50, 40:44] = True                   # a wall to go round
+    geo = GridGeometry(origin, RES, occupied.shape)
+    occ = SimpleOccupancy(geo, occupied)
+    dec = decompose(~occupied, geo)
+    ox, oy = origin
+    start = (ox + 1.0, oy + 2.0, 0.0)
+    for dx, dy in ((3.0, 2.0), (3.0, 0.5), (2.5, 3.55), (3.52, 2.53), (3.0 + 1e-9, 2.0), (0.3, 0.3)):
+        goal = (ox + dx, oy + dy)
+        plan = plan_path(occ, dec, start, goal, P)
+        assert plan.status == "reached", (goal, plan.reason)
+        assert plan.target == goal and tuple(plan.path[-1, :2]) == goal, (goal, plan.target, plan.path[-1])
+        assert plan.to_json()["target"] == list(goal)
+        assert not path_collides(plan.path, occ, geo)
+        assert plan.length_m == pytest.approx(np.hypot(*np.diff(plan.path[:, :2], axis=0).T).sum(), abs=1e-9)
+
+
 def test_a_goal_on_a_corner_of_an_enclosed_pocket_and_reachable_ground_is_reached():
     """A corner touching a free enclosed pocket and a reachable free pixel went to the pocket: "not connected"
     although the goal touches reachable ground (review)."""
