@@ -334,9 +334,14 @@ def fuse_cells(pool, flat, z, R, cam_idx, cam_pos, cam_dir, odometer, motion_var
                gate2, floor2, switch_frames, move2, cos_turn):
     """Gated Kalman update of the cells a frame measured (step 5 of :mod:`pipeline.elevation`).
 
-    ``pool`` float32 (11, S) channels (h, P, n_agree, n_indep, n_disagree, alt h, alt P, alt n,
-    last independent camera, odometer at update, n_frames), updated in place at the distinct flat
-    indices ``flat`` (the mapper fuses each frame once).  The camera a later frame must have moved
+    ``pool`` float32 (12, S) channels (h, P, n_agree, n_indep, n_disagree, alt h, alt P, alt n,
+    last independent camera, odometer at update, n_frames, stated P), updated in place at the distinct
+    flat indices ``flat`` (the mapper fuses each frame once).  ``P`` weighs and gates the measurements;
+    the *stated* variance (the map's ``variance`` layer) follows the same update but shrinks only with
+    independent frames: one that does not count as independent (its camera neither moved nor turned
+    enough since the last that counted) shares that frame's errors, so it can make the cell no surer
+    than the better of the two measurements (``min(P-, R)``); the same pair fused ten times cut the
+    stated sigma 3.1x with the error unchanged (QA).  The camera a later frame must have moved
     or turned from to count as independent is that of the last frame that counted for the cell
     (a new cell, an independent consistent measurement, a switch), not of a rejected one; nor does a
     rejected measurement take back the motion variance the estimate has aged by since its last update.
@@ -358,6 +363,7 @@ def fuse_cells(pool, flat, z, R, cam_idx, cam_pos, cam_dir, odometer, motion_var
         lc = np.float64(pool[8, f])
         odo = np.float64(pool[9, f])
         nf = np.float64(pool[10, f])
+        Ps = np.float64(pool[11, f])
         zc = z[c]
         Rc = R[c]
         new = math.isnan(h)
@@ -371,6 +377,7 @@ def fuse_cells(pool, flat, z, R, cam_idx, cam_pos, cam_dir, odometer, motion_var
         if new:
             h = zc
             P = Rc
+            Ps = Rc
             na = 1.0
             ni = 1.0
             nd = 0.0
@@ -379,12 +386,18 @@ def fuse_cells(pool, flat, z, R, cam_idx, cam_pos, cam_dir, odometer, motion_var
             aP = np.nan
             n_new += 1
         else:
-            Pp = P + motion_var_per_m * max(odometer - odo, 0.0)
+            aging = motion_var_per_m * max(odometer - odo, 0.0)
+            Pp = P + aging
+            Psp = Ps + aging
             d = zc - h
             if d * d <= gate2 * (Pp + Rc + floor2):            # consistent: Kalman update
                 K = Pp / (Pp + Rc)
                 h = h + K * d
                 P = (1.0 - K) * Pp
+                if indep:           # (the same arithmetic as P's: equal while every frame is independent)
+                    Ps = (1.0 - Psp / (Psp + Rc)) * Psp
+                else:
+                    Ps = min(Psp, Rc)
                 na += 1.0
                 ni += 1.0 if indep else 0.0
                 an = max(an - 1.0, 0.0)
@@ -393,6 +406,7 @@ def fuse_cells(pool, flat, z, R, cam_idx, cam_pos, cam_dir, odometer, motion_var
                 n_incon += 1
                 indep = False                                  # a rejected frame does not count
                 P = Pp              # the estimate keeps the motion variance it has aged by ("odometer at update")
+                Ps = Psp
                 da = zc - ah
                 if an > 0 and da * da <= gate2 * (aP + Rc + floor2):
                     Ka = aP / (aP + Rc)
@@ -407,6 +421,7 @@ def fuse_cells(pool, flat, z, R, cam_idx, cam_pos, cam_dir, odometer, motion_var
                 if (ah > h and an >= switch_frames) or an >= 2 * switch_frames:
                     h = ah
                     P = aP
+                    Ps = max(aP, Rc)   # (the competitor's frames' independence is not kept: this one's)
                     na = an
                     ni = 1.0
                     nd = 0.0
@@ -428,4 +443,5 @@ def fuse_cells(pool, flat, z, R, cam_idx, cam_pos, cam_dir, odometer, motion_var
         pool[8, f] = lc
         pool[9, f] = odometer
         pool[10, f] = nf + 1.0
+        pool[11, f] = Ps
     return n_new, n_cons, n_incon, n_switch

@@ -135,7 +135,13 @@ Method
 
    * consistent: Kalman update ``K = P-/(P- + R)``, ``h += K (z - h)``,
      ``P = (1 - K) P-``; the agreement counters grow and the competing
-     hypothesis loses one vote;
+     hypothesis loses one vote.  ``P`` weighs the measurements; the map's
+     ``variance`` layer is the *stated* variance, which takes the same update
+     from frames that count as independent (step 6) but only
+     ``min(P-, R)`` from one that does not: a frame from the viewpoint of the
+     last that counted shares its errors (the same pair fused ten times, or
+     a rover standing still, made the cell ~3x surer in sigma with its error
+     unchanged), so it makes the cell no surer than the better of the two;
    * inconsistent: the estimate is left untouched, its variance still aged by the motion since its
      last update (so **one outlier frame
      cannot corrupt a good cell**); the measurement goes to a competing
@@ -153,7 +159,7 @@ Method
    (a frame counts as independent only if the camera moved at least
    ``independent_move_m`` or turned ``independent_turn_deg`` since the frame
    that last counted for this cell), ``n_a`` agreeing frames, ``n_d``
-   disagreeing frames and variance ``P``::
+   disagreeing frames and (stated) variance ``P``::
 
        veridicity = min(n_i, A) / A                       # A = agree_frames
                     * g^2 / (g^2 + P)                     # g = good_sigma_m
@@ -456,8 +462,8 @@ _EMPTY_BOOL = np.zeros(0, bool)
 
 # ---------------------------------------------------------------- mapper
 # channels of the tile pool (all float32; counters and indices are exact integers)
-_H, _P, _NA, _NI, _ND, _AH, _AP, _AN, _LC, _ODO, _NF = range(11)
-_NCH = 11
+_H, _P, _NA, _NI, _ND, _AH, _AP, _AN, _LC, _ODO, _NF, _PS = range(12)
+_NCH = 12
 #: frames a map holds: the pool's float32 "last independent camera" channel counts the cameras (one per
 #: frame) exactly below 2**24 (6 days of frames at 30 Hz)
 MAX_INTEGRATIONS = 2 ** 24
@@ -467,7 +473,7 @@ MAX_INTEGRATIONS = 2 ** 24
 DENSE_BOX_CELLS = 65_536
 
 
-_DEFAULTS = np.array([np.nan, np.nan, 0, 0, 0, np.nan, np.nan, 0, -1, 0, 0], dtype=np.float32)
+_DEFAULTS = np.array([np.nan, np.nan, 0, 0, 0, np.nan, np.nan, 0, -1, 0, 0, np.nan], dtype=np.float32)
 
 
 def _use_dense_box(cells: int, n: int) -> bool:
@@ -748,7 +754,7 @@ class ElevationMapper:
 
 
 #: pool channels a snapshot reads
-_SNAP_CHANNELS = (_H, _P, _NA, _NI, _ND, _ODO, _NF)
+_SNAP_CHANNELS = (_H, _PS, _NA, _NI, _ND, _ODO, _NF)     # (the stated variance, not the fusion's weight)
 
 
 def _block_edge(tile_cells: int) -> int:

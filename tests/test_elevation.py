@@ -375,6 +375,47 @@ def test_a_rejected_measurement_keeps_the_variance_the_estimate_aged_by_moving()
 
 
 
+def _stated_after(xs_zs) -> tuple[float, float]:
+    """(height, stated variance) of cell [0, 0] after patches at camera x positions / heights ``xs_zs``."""
+    m = _patch_mapper(motion_var_per_m=0.0)
+    for k, (x, z) in enumerate(xs_zs):
+        T = _patch_pose(x)
+        m.integrate(_patch(T, z=z), T, frame_index=k)
+    e = m.snapshot()
+    return float(e.height[0, 0]), float(e.variance[0, 0])
+
+
+def test_the_stated_variance_shrinks_only_with_independent_viewpoints():
+    """Frames whose camera neither moved ``independent_move_m`` (0.05 m) nor turned since the last that
+    counted share its errors: they can make the cell no surer than one such frame.  The same pair fused
+    ten times under new indices cut the stated sigma 3.1x with the error unchanged (QA)."""
+    _, R = _stated_after([(0.05, 0.0)])                          # one measurement's variance
+    # the same viewpoint five times (fresh noise): the stated variance stays R; the height is still the mean
+    zs = (0.0, 0.004, -0.002, 0.006, -0.003)
+    h, v = _stated_after([(0.05, z) for z in zs])
+    assert v == pytest.approx(R, rel=1e-6)
+    assert h == pytest.approx(np.mean(np.float32(zs)), abs=1e-6)
+    # three independent viewpoints 0.1 m apart: the Kalman variance of their measurements (each R_k
+    # slightly different: the rays slant), 1 / sum(1 / R_k)
+    xs = (0.05, 0.15, 0.25)
+    Rk = [_stated_after([(x, 0.0)])[1] for x in xs]
+    h, v = _stated_after(list(zip(xs, zs)))
+    assert v == pytest.approx(1.0 / sum(1.0 / r for r in Rk), rel=1e-5)
+    assert h == pytest.approx(np.mean(np.float32(zs[:3])), abs=1e-5)
+    # two independent, then three from the second's viewpoint (within 0.05 m of it): theirs stays, the
+    # later ones no surer (their own R, ~R, is larger)
+    h, v = _stated_after([(0.05, zs[0]), (0.15, zs[1]), (0.16, zs[2]), (0.17, zs[3]), (0.18, zs[4])])
+    assert v == pytest.approx(1.0 / (1.0 / Rk[0] + 1.0 / Rk[1]), rel=1e-5)
+    assert h == pytest.approx(np.mean(np.float32(zs)), abs=1e-5)
+    # veridicity follows the stated variance: standing still earns none of the moving drive's trust
+    m1, m5 = _patch_mapper(), _patch_mapper()
+    T = _patch_pose(0.05)
+    m1.integrate(_patch(T), T, frame_index=0)
+    for k in range(5):
+        m5.integrate(_patch(T), T, frame_index=k)
+    assert m5.snapshot().veridicity[0, 0] == pytest.approx(m1.snapshot().veridicity[0, 0], rel=1e-6)
+
+
 def test_the_sorted_neighbour_search_equals_the_dense_kernel():
     """Including bins in the first and last columns and rows (a neighbour across a row's end is none)."""
     from pipeline import _fusion_kernels as k
