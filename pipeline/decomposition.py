@@ -176,10 +176,9 @@ class CellDecomposition:
         return np.asarray(g.origin_xy) + g.resolution_m * xy
 
     def to_pixel(self, xy_world) -> np.ndarray:
-        """World metres (..., 2) -> pixel coordinates (..., 2), float64."""
-        xy = np.asarray(xy_world, dtype=np.float64)
-        g = self.geometry
-        return (xy - np.asarray(g.origin_xy)) / g.resolution_m
+        """World metres (..., 2) -> pixel coordinates (..., 2), float64 (:meth:`GridGeometry.to_pixel`: a point
+        on a pixel edge up to its coordinates' round-off is put on it)."""
+        return self.geometry.to_pixel(xy_world)
 
     def sides_at(self, cell, y_px):
         """Safe x-interval ``(L(y), R(y))`` of cells at pixel rows ``y`` (broadcasting)."""

@@ -13,6 +13,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+#: units in the last place of a world coordinate's magnitude within which :meth:`GridGeometry.to_pixel`
+#: puts a point on a pixel edge (a typed coordinate is within half a unit of what was meant; the
+#: subtraction and division add a few more)
+EDGE_ULPS = 4.0
+
 
 @dataclass(frozen=True)
 class GridGeometry:
@@ -75,6 +80,22 @@ class GridGeometry:
         j = np.floor((xy[..., 0] - self.origin_xy[0]) / self.resolution_m).astype(np.int64)
         i = np.floor((xy[..., 1] - self.origin_xy[1]) / self.resolution_m).astype(np.int64)
         return i, j
+
+    def to_pixel(self, xy) -> np.ndarray:
+        """World metres (..., 2) -> continuous pixel coordinates (x = column, y = row) (..., 2), float64.
+
+        A point within the round-off of its world coordinates of a pixel edge is put on the edge:
+        :data:`EDGE_ULPS` units in the last place of ``|xy| + |origin|``, in pixels.  That is ~1e-13 px
+        near the origin but 1.4e-7 px at a 4e6 m UTM northing (0.05 m cells), where a goal typed on an
+        edge (``4000005.3``) came out 4e-9 px short of it, beyond the planner's 1e-9 px edge snap, and
+        fell into the pixel on the other side (QA).  ``world_to_index`` floors the unsnapped value.
+        """
+        xy = np.asarray(xy, dtype=np.float64)
+        o = np.asarray(self.origin_xy, dtype=np.float64)
+        p = (xy - o) / self.resolution_m
+        tol = EDGE_ULPS * np.finfo(np.float64).eps * (np.abs(xy) + np.abs(o)) / self.resolution_m
+        r = np.round(p)
+        return np.where(np.abs(p - r) <= tol, r, p)
 
     def index_to_world(self, i, j) -> np.ndarray:
         """World (x, y) of cell centres; returns shape (..., 2) float64."""

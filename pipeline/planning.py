@@ -500,7 +500,7 @@ def _wrap(a):
 def path_collides(path_xy, occ_or_blocked, geometry) -> bool:
     """True when a world-metre polyline (M, 2) touches a blocked cell or leaves the grid."""
     blocked = getattr(occ_or_blocked, "occupied", occ_or_blocked)
-    px = (np.asarray(path_xy, dtype=np.float64)[:, :2] - np.asarray(geometry.origin_xy)) / geometry.resolution_m
+    px = geometry.to_pixel(np.asarray(path_xy, dtype=np.float64)[:, :2])
     if len(px) == 1:
         return bool(segments_hit(px, px, blocked)[0])
     return bool(segments_hit(px[:-1], px[1:], blocked).any())

@@ -77,3 +77,17 @@ def test_within_at_exact_radii():
     assert within(d, 5.0)[13, 14] and not within(d, 4.9999)[13, 14]            # the (3, 4) diagonal is 5 too
     assert within(d, 2 ** 0.5)[11, 11] and not within(d, 1.4142)[11, 11]
     assert within(d, 7.0).sum() == ((np.add.outer((np.arange(21) - 10) ** 2, (np.arange(21) - 10) ** 2)) <= 49).sum()
+
+
+def test_to_pixel_puts_a_point_on_an_edge_up_to_its_coordinates_round_off_only():
+    """4000005.3 m typed at a 4000000 m origin is 4e-9 px short of row edge 106 by float64 round-off,
+    beyond the planner's 1e-9 px edge snap (QA); near the origin the tolerance is ~1e-13 px."""
+    utm = GridGeometry((500000.0, 4000000.0), 0.05, (200, 200))
+    raw = (4000005.3 - 4000000.0) / 0.05
+    assert raw != 106.0 and abs(raw - 106.0) > 1e-9                  # what the plain division gives
+    np.testing.assert_array_equal(utm.to_pixel(np.array([500001.0, 4000005.3])), [20.0, 106.0])
+    off = utm.to_pixel(np.array([500001.0 + 1e-6, 4000005.31]))      # a micrometre / a centimetre off
+    assert off[0] != 20.0 and abs(off[0] - 20.00002) < 1e-7 and abs(off[1] - 106.2) < 1e-6
+    near = GridGeometry((0.0, 0.0), 0.05, (10, 10))
+    p = near.to_pixel(np.array([[0.1 + 1e-12, 0.3], [0.1, 0.3]]))
+    assert p[0, 0] != 2.0 and p[1, 0] == 2.0

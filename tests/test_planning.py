@@ -396,25 +396,31 @@ def test_planning_benchmark_keeps_its_densities_apart_from_its_target(capsys):
     assert set(out["target"]["parts"]) == {"ms", "length", "collisions", "no_path"}
 
 
+@pytest.mark.parametrize("offset", [(0.0, 0.0), (500000.0, 4000000.0), (500000.0, 4000045.8)])
 @pytest.mark.parametrize("blocked_row", [106, 105])
-def test_a_goal_typed_on_the_edge_of_a_free_cell_is_reached(blocked_row):
+def test_a_goal_typed_on_the_edge_of_a_free_cell_is_reached(blocked_row, offset):
     """(x, 0.1) at 0.05 m cells from origin y = -5.2 is pixel row 105.99999999999999 by round-off: the goal
     passed as free (floor: row 105) while the collision check (snapped to 1e-9 px: row 106, blocked) failed
     the path, "No path ... (internal error)"; with row 105 blocked instead, the goal was called "inside a
-    known obstacle" although it lies on the edge of free row 106."""
+    known obstacle" although it lies on the edge of free row 106.  At UTM-sized coordinates the round-off
+    is 4e-9 px, beyond that snap: "no_path" again, until world -> pixel put such points on the edge (QA)."""
     H, W = 140, 60
     occupied = np.zeros((H, W), dtype=bool)
     occupied[blocked_row, :] = True
     occupied[blocked_row, 25:35] = False          # a gap, so both sides are reachable
-    geo = GridGeometry((-1.5, -5.2), RES, occupied.shape)
+    ox, oy = offset
+    geo = GridGeometry((ox - 1.5, oy - 5.2), RES, occupied.shape)
     occ = SimpleOccupancy(geo, occupied)
     dec = decompose(~occupied, geo)
     side = -1.0 if blocked_row == 106 else 1.0     # the robot on the goal's free side of the row
+    gy = round(oy + 0.1, 2)                        # as typed
     for x in (-1.0, -0.75, -0.5, 0.25, 0.5, 0.75):
-        for start in ((x + 0.1, 0.1 + side * 1.0, 0.3), (x, 0.1, 0.0)):   # the second starts on the edge too
-            plan = plan_path(occ, dec, start, (x, 0.1), P)
+        gx = round(ox + x, 2)
+        for start in ((gx + 0.1, gy + side * 1.0, 0.3), (gx, gy, 0.0)):   # the second starts on the edge too
+            plan = plan_path(occ, dec, start, (gx, gy), P)
             assert plan.status == "reached", (x, start, plan.reason)
-            assert np.hypot(*(plan.path[-1, :2] - (x, 0.1))) < 1e-6
+            assert "escape" not in plan.reason, plan.reason
+            assert np.hypot(*(plan.path[-1, :2] - (gx, gy))) < 1e-6
             assert np.hypot(*(plan.path[0, :2] - start[:2])) < 1e-6
             assert not path_collides(plan.path, occ, geo)
             i, j = geo.world_to_index(plan.path[:, :2])     # the ends too, as the explorer and app map them
