@@ -355,7 +355,10 @@ def decompose(free, geometry: GridGeometry, *, tol_px: float = 1.0, max_slope_px
     -------
     CellDecomposition
     """
-    free = np.asarray(free, dtype=bool)
+    free = np.asarray(free)
+    if free.dtype != bool and np.issubdtype(free.dtype, np.floating) and np.isnan(free).any():
+        raise ValueError("free holds NaN, which would count as free (give a bool mask)")
+    free = free.astype(bool, copy=False)
     if free.ndim != 2:
         raise ValueError(f"free must be 2-D, got shape {free.shape}")
     if tuple(free.shape) != tuple(geometry.shape):

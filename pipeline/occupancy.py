@@ -565,6 +565,12 @@ def inflate(raw: np.ndarray, resolution_m: float, radius_m: float, *, outside_oc
         Distance to the nearest occupied centre, metres (inf when there is none).
     """
     raw = np.asarray(raw, bool)
+    if raw.ndim != 2:
+        raise ValueError(f"raw must be 2-D, got shape {raw.shape}")
+    if not (np.isfinite(resolution_m) and resolution_m > 0):
+        raise ValueError(f"resolution_m must be a positive number of metres, got {resolution_m!r}")
+    if not (np.isfinite(radius_m) and radius_m >= 0):     # (NaN or < 0 inflated nothing, silently)
+        raise ValueError(f"radius_m must be a finite number of metres >= 0, got {radius_m!r}")
     if raw.size == 0:
         return raw.copy(), np.zeros(raw.shape, np.float32)
     src = np.pad(raw, 1, constant_values=True) if outside_occupied else raw
@@ -605,6 +611,8 @@ def build_occupancy(cb: Chessboard, params: Params, *, robot_xy=None, visited_xy
     """
     radius = float(params.planning.robot_radius_m)
     k = cb.cell_factor
+    if robot_xy is not None and np.size(robot_xy) and not np.all(np.isfinite(np.asarray(robot_xy, np.float64))):
+        raise ValueError(f"robot_xy must be finite, got {robot_xy!r}")     # (was taken for "no robot")
     robot = _as_xy(robot_xy, 2, "robot_xy")[:1]
     visited = _as_xy(visited_xy, 2, "visited_xy")
     cs = cb.geometry.resolution_m

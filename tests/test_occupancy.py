@@ -529,3 +529,30 @@ def test_a_trail_of_the_wrong_shape_is_named():
     from pipeline.occupancy import _as_xy
     with pytest.raises(ValueError, match=r"trail_xy: expected rows of 3 numbers \(x, y, yaw\), got shape \(4, 2\)"):
         _as_xy(np.zeros((4, 2)), 3, "trail_xy")
+
+
+def test_numbers_that_would_inflate_or_block_nothing_are_refused():
+    """A NaN or negative radius inflated nothing, a NaN in a float free mask counted as free, a NaN robot
+    position was taken for no robot (pockets unfilled): all in the unsafe direction, silently (QA)."""
+    from pipeline.decomposition import decompose
+    from pipeline.occupancy import inflate
+    raw = np.zeros((5, 5), bool)
+    raw[2, 2] = True
+    for r in (float("nan"), -0.1, float("inf")):
+        with pytest.raises(ValueError, match="radius_m"):
+            inflate(raw, 0.05, r)
+    for res in (0.0, float("nan"), -0.05):
+        with pytest.raises(ValueError, match="resolution_m"):
+            inflate(raw, res, 0.1)
+    with pytest.raises(ValueError, match="2-D"):
+        inflate(raw[0], 0.05, 0.1)
+    assert inflate(raw, 0.05, 0.0, outside_occupied=False)[0].sum() == 1
+    assert inflate(raw, 0.05, 0.05, outside_occupied=False)[0].sum() == 5
+    free = np.ones((5, 5))
+    free[1, 1] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        decompose(free, GridGeometry((0.0, 0.0), 0.05, (5, 5)))
+    assert decompose(np.ones((5, 5)), GridGeometry((0.0, 0.0), 0.05, (5, 5))).labels.min() == 0
+    with pytest.raises(ValueError, match="robot_xy must be finite"):
+        occ_of(np.zeros((20, 20)), params(0.1), robot_xy=(float("nan"), 0.3))
+    assert occ_of(np.zeros((20, 20)), params(0.1), robot_xy=(0.5, 0.5))[1].robot_free
