@@ -10,7 +10,6 @@ this module computes nothing itself.
 
 from __future__ import annotations
 
-import io
 import tempfile
 import threading
 import time
@@ -45,8 +44,6 @@ def demo_names() -> list[str]:
 
 #: the folder of recordings/ where the app's "save run" writes (one explore output folder per run)
 RUNS_FOLDER = "explore-runs"
-#: world (z up) -> glTF axes (+Y up, +Z towards the viewer): a -90 deg rotation about x
-GLTF_FROM_WORLD = np.array([[1.0, 0, 0, 0], [0, 0, 1.0, 0], [0, -1.0, 0, 0], [0, 0, 0, 1.0]])
 
 #: float32 step (metres) of the poses' coordinates beyond which the scene is drawn relative to a display
 #: origin (5 mm: poses beyond 65.5 km from the world origin; three.js draws in float32)
@@ -946,16 +943,12 @@ class App:
                 import json
                 out.append(("plan.json", json.dumps(v.plan.to_json(), indent=1).encode()))
             elif what in ("glb", "ply"):
-                from pipeline.elevation import elevation_mesh
+                from pipeline.elevation import elevation_mesh, mesh_file_bytes
                 mesh = elevation_mesh(v.emap)
                 if len(mesh.faces) == 0:
                     raise InputError("export", what, "the map has no known surface yet (no mesh to write)")
                 mesh.visual.vertex_colors = layers.vertex_colors_by_height(mesh.vertices, *v.zrange)
-                if what == "glb":   # glTF 2.0 is +Y up: world (x, y, z) -> (x, z, -y); PLY stays z-up
-                    mesh.apply_transform(GLTF_FROM_WORLD)
-                buf = io.BytesIO()
-                mesh.export(buf, file_type=what)
-                out.append((f"elevation_mesh.{what}", buf.getvalue()))
+                out.append((f"elevation_mesh.{what}", mesh_file_bytes(mesh, what)))   # (world, float64 exact)
             elif what in ("pgm", "pgm_planner"):
                 stem = "occupancy" if what == "pgm" else "occupancy_inflated"
                 pgm, yaml = map_server_files(v.analysis.occupancy, f"{stem}.pgm", planner=what != "pgm")

@@ -193,7 +193,7 @@ from pipeline.errors import InputError
 from pipeline.grid import GridGeometry
 from pipeline.params import ElevationParams
 
-__all__ = ["ElevationMap", "ElevationMapper", "MapHistory", "elevation_mesh", "reduce_cells", "point_height_variance",
+__all__ = ["ElevationMap", "ElevationMapper", "MapHistory", "elevation_mesh", "mesh_file_bytes", "reduce_cells", "point_height_variance",
            "free_space_keep"]
 
 
@@ -1050,3 +1050,59 @@ def elevation_mesh(emap: ElevationMap, vertex_colors=None, *, max_error_m: float
         verts = verts[used]
         colors = None if colors is None else colors[used]
     return trimesh.Trimesh(vertices=verts, faces=faces, vertex_colors=colors, process=False)
+
+
+#: world (z up) -> glTF axes (+Y up, +Z towards the viewer): a -90 deg rotation about x, (x, y, z) -> (x, z, -y)
+GLTF_FROM_WORLD = np.array([[1.0, 0, 0, 0], [0, 0, 1.0, 0], [0, -1.0, 0, 0], [0, 0, 0, 1.0]])
+
+
+def mesh_file_bytes(mesh, file_type: str) -> bytes:
+    """A world-frame mesh (e.g. :func:`elevation_mesh`'s, vertex colours optional) as a ``"ply"`` or ``"glb"`` file.
+
+    Both keep world coordinates to float64 precision, which matters far from the origin (at UTM
+    coordinates float32 vertices are 0.25 m apart, and 81 % of a map's faces came out upside down):
+
+    * PLY (z up): binary, ``double`` x, y, z (trimesh writes ``float``), RGBA per vertex when the
+      mesh has colours, triangles as ``int`` indices;
+    * GLB (glTF is +Y up: (x, z, -y)): the float32 vertices are relative to a local origin (the
+      vertices' bounding-box centre rounded to 1 m), which the mesh's node carries as its
+      translation, a JSON (double) number, so a viewer places it exactly.
+    """
+    import trimesh
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    f = np.asarray(mesh.faces, dtype=np.int64)
+    colors = None
+    if getattr(mesh.visual, "kind", None) == "vertex":
+        colors = np.asarray(mesh.visual.vertex_colors, dtype=np.uint8).reshape(len(v), -1)
+    if file_type == "ply":
+        vt = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
+        props = ["double x", "double y", "double z"]
+        if colors is not None:
+            vt += [(c, "u1") for c in ("red", "green", "blue", "alpha")]
+            props += [f"uchar {c}" for c in ("red", "green", "blue", "alpha")]
+        verts = np.empty(len(v), dtype=vt)
+        verts["x"], verts["y"], verts["z"] = v[:, 0], v[:, 1], v[:, 2]
+        if colors is not None:
+            rgba = np.concatenate([colors[:, :3], colors[:, 3:4] if colors.shape[1] > 3
+                                   else np.full((len(v), 1), 255, np.uint8)], axis=1)
+            for k, c in enumerate(("red", "green", "blue", "alpha")):
+                verts[c] = rgba[:, k]
+        faces = np.empty(len(f), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+        faces["n"], faces["i"] = 3, f
+        header = "\n".join(["ply", "format binary_little_endian 1.0", f"element vertex {len(v)}",
+                            *(f"property {p}" for p in props), f"element face {len(f)}",
+                            "property list uchar int vertex_indices", "end_header"]) + "\n"
+        return header.encode("ascii") + verts.tobytes() + faces.tobytes()
+    if file_type == "glb":
+        origin = np.zeros(3)
+        if len(v):
+            origin[:2] = np.round((v[:, :2].min(axis=0) + v[:, :2].max(axis=0)) / 2.0)
+        local = trimesh.Trimesh(v - origin, f, process=False,
+                                vertex_colors=colors if colors is not None else None)
+        local.apply_transform(GLTF_FROM_WORLD)
+        T = np.eye(4)
+        T[:3, 3] = GLTF_FROM_WORLD[:3, :3] @ origin
+        scene = trimesh.Scene()
+        scene.add_geometry(local, node_name="elevation_mesh", geom_name="elevation_mesh", transform=T)
+        return scene.export(file_type="glb")
+    raise ValueError(f"file_type must be 'ply' or 'glb', got {file_type!r}")

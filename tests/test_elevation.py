@@ -7,7 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from pipeline.elevation import ElevationMap, ElevationMapper, MapHistory, elevation_mesh, reduce_cells
+from pipeline.elevation import (ElevationMap, ElevationMapper, MapHistory, elevation_mesh, mesh_file_bytes,
+                                reduce_cells)
 from pipeline.errors import InputError
 from pipeline.grid import GridGeometry
 from pipeline.params import ElevationParams
@@ -815,3 +816,34 @@ def test_points_pushed_behind_a_face_are_dropped_ground_seen_over_a_rock_is_kept
     assert np.isfinite(shadow).mean() < 0.1
     ground = region(e1, "height", 1.0, 1.9, -0.5, 0.5)
     assert np.isfinite(ground).mean() > 0.99 and np.nanmax(np.abs(ground)) < 0.05
+
+
+@pytest.mark.parametrize("origin", [(0.0, 0.0), (452000.05, 5411000.0)])
+def test_mesh_files_keep_world_coordinates_to_float64_far_from_the_origin(origin):
+    """trimesh writes float32 vertices: at UTM coordinates they were 0.25 m apart and 81 % of a map's faces
+    came out upside down (QA).  The PLY holds doubles; the GLB local float32 vertices plus an exact node
+    translation."""
+    import io
+
+    import trimesh
+    g = GridGeometry(origin, 0.05, (30, 40))
+    X, Y = g.cell_centers()
+    h = (0.2 * np.sin(X - origin[0]) + 0.1 * (Y - origin[1])).astype(np.float32)
+    h[10:14, 5:9] = np.nan                                        # a hole: no face may span it
+    known = np.isfinite(h)
+    em = ElevationMap(g, h, np.where(known, 1e-4, np.nan).astype(np.float32),
+                      np.where(known, 1.0, np.nan).astype(np.float32))
+    mesh = elevation_mesh(em)
+    mesh.visual.vertex_colors = np.tile(np.array([[10, 200, 30, 255]], np.uint8), (len(mesh.vertices), 1))
+    ply = trimesh.load(io.BytesIO(mesh_file_bytes(mesh, "ply")), file_type="ply", process=False)
+    np.testing.assert_array_equal(ply.vertices, mesh.vertices)       # exact, doubles
+    np.testing.assert_array_equal(ply.faces, mesh.faces)
+    np.testing.assert_array_equal(ply.visual.vertex_colors[:, :3], [[10, 200, 30]] * len(mesh.vertices))
+    assert (ply.face_normals[:, 2] > 0).all()
+    glb = trimesh.load(io.BytesIO(mesh_file_bytes(mesh, "glb")), file_type="glb", force="mesh", process=False)
+    w = np.column_stack([glb.vertices[:, 0], -glb.vertices[:, 2], glb.vertices[:, 1]])   # glTF (x, z, -y) -> world
+    order = np.lexsort(mesh.vertices.T)
+    np.testing.assert_allclose(w[np.lexsort(w.T)], mesh.vertices[order], atol=1e-5, rtol=0)
+    assert len(glb.faces) == len(mesh.faces)
+    with pytest.raises(ValueError, match="ply' or 'glb"):
+        mesh_file_bytes(mesh, "stl")
