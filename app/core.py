@@ -967,7 +967,10 @@ class App:
                 params = Params.load(p)
             except InputError as e:
                 raise InputError(name, e.field, e.problem) from None
-        self._check_fits(params)
+        try:
+            self._check_fits(params)
+        except InputError as e:     # (named the setting and the images, not the file that asked for it: QA)
+            raise InputError(name, e.field or e.source, e.problem) from None
         self.tuning.replace(params)
         self.panel.sync_params()
         self.request_render()

@@ -248,8 +248,9 @@ def test_parameters_the_explore_camera_cannot_match_with_are_refused_and_the_edi
     assert app.tuning.params == before
     assert app.notes and app.notes[-1][0] == "Parameter refused"
     assert "stereo.num_disparities" in app.notes[-1][1] and "explore.camera_scale = 0.2" in app.notes[-1][1]
-    with pytest.raises(InputError, match="explore camera"):
+    with pytest.raises(InputError, match=r"^small_cam.toml: stereo.num_disparities: .*explore camera") as ei:
         app.load_params_bytes("small_cam.toml", b"[explore]\ncamera_scale = 0.2\n")
+    assert str(ei.value).count("\n") == 0
     assert app.tuning.params == before
     try:
         assert app.edit_param("explore", "camera_scale", 0.5) is True          # 320 px: fits
