@@ -17,6 +17,9 @@ import numpy as np
 #: puts a point on a pixel edge (a typed coordinate is within half a unit of what was meant; the
 #: subtraction and division add a few more)
 EDGE_ULPS = 4.0
+#: pixels: the least distance from a pixel edge within which a point is on it (5e-11 m at 0.05 m cells;
+#: :func:`pipeline.decomposition.segment_pixels` rounds pixel coordinates to this)
+EDGE_SNAP_PX = 1e-9
 
 
 @dataclass(frozen=True)
@@ -76,24 +79,25 @@ class GridGeometry:
         i, j : ndarray of int64, shape (...)
             Row and column; may lie outside the grid (check with ``contains``).
         """
-        xy = np.asarray(xy, dtype=np.float64)
-        j = np.floor((xy[..., 0] - self.origin_xy[0]) / self.resolution_m).astype(np.int64)
-        i = np.floor((xy[..., 1] - self.origin_xy[1]) / self.resolution_m).astype(np.int64)
-        return i, j
+        p = np.floor(self.to_pixel(xy)).astype(np.int64)     # (a point on an edge: the cell above / right)
+        return p[..., 1], p[..., 0]
 
     def to_pixel(self, xy) -> np.ndarray:
         """World metres (..., 2) -> continuous pixel coordinates (x = column, y = row) (..., 2), float64.
 
         A point within the round-off of its world coordinates of a pixel edge is put on the edge:
-        :data:`EDGE_ULPS` units in the last place of ``|xy| + |origin|``, in pixels.  That is ~1e-13 px
-        near the origin but 1.4e-7 px at a 4e6 m UTM northing (0.05 m cells), where a goal typed on an
-        edge (``4000005.3``) came out 4e-9 px short of it, beyond the planner's 1e-9 px edge snap, and
-        fell into the pixel on the other side (QA).  ``world_to_index`` floors the unsnapped value.
+        :data:`EDGE_ULPS` units in the last place of ``|xy| + |origin|``, in pixels, and at least
+        :data:`EDGE_SNAP_PX` (the planner's collision check snaps pixel coordinates so too).  The
+        round-off is ~1e-13 px near the origin but 1.4e-7 px at a 4e6 m UTM northing (0.05 m cells),
+        where a goal typed on an edge (``4000005.3``) came out 4e-9 px short of it and fell into the
+        pixel on the other side (QA).  :meth:`world_to_index` floors this, so every part of the
+        project puts a point on an edge in the same cell (the one above / right of it).
         """
         xy = np.asarray(xy, dtype=np.float64)
         o = np.asarray(self.origin_xy, dtype=np.float64)
         p = (xy - o) / self.resolution_m
-        tol = EDGE_ULPS * np.finfo(np.float64).eps * (np.abs(xy) + np.abs(o)) / self.resolution_m
+        tol = np.maximum(EDGE_ULPS * np.finfo(np.float64).eps * (np.abs(xy) + np.abs(o)) / self.resolution_m,
+                         EDGE_SNAP_PX)
         r = np.round(p)
         return np.where(np.abs(p - r) <= tol, r, p)
 

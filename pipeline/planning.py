@@ -101,7 +101,9 @@ class Plan:
     goal : tuple of float
         Requested goal ``(x, y)``, metres.
     target : tuple of float or None
-        Where the path ends: the goal, or the auxiliary point; None for no_path.
+        Where the path ends: the goal exactly, or the auxiliary point; None for no_path.  (A goal on
+        the edge of a blocked cell, which :meth:`GridGeometry.world_to_index` puts in that cell, is
+        reached at the point 1e-6 px inside the free cell it touches.)
     via_points : ndarray of float64, shape (K, 2)
         One point on each cell border crossed, in order, metres.
     path : ndarray of float64, shape (M, 3)
@@ -850,7 +852,7 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params, *, beyond_unknown: bool
     # in a blocked pixel (on the edge of one: then the nudged point, 1e-6 px inside the free one)
     # Likewise the samples at a goal reached are the goal itself, so that ``target`` is the goal as given
     # (a goal on a cell edge was 5e-8 m off: QA)
-    def free_exactly(pt) -> bool:       # (both mappings: the app's and the check's)
+    def free_exactly(pt) -> bool:       # (both the cell and the collision check's pixels, which agree)
         pi, pj = (int(v) for v in geo.world_to_index(np.asarray(pt, dtype=np.float64)))
         exact = decomp.to_pixel(pt).reshape(1, 2)
         return 0 <= pi < H and 0 <= pj < W and not blocked[pi, pj] and not segments_hit(exact, exact, blocked)[0]

@@ -88,6 +88,13 @@ def test_to_pixel_puts_a_point_on_an_edge_up_to_its_coordinates_round_off_only()
     np.testing.assert_array_equal(utm.to_pixel(np.array([500001.0, 4000005.3])), [20.0, 106.0])
     off = utm.to_pixel(np.array([500001.0 + 1e-6, 4000005.31]))      # a micrometre / a centimetre off
     assert off[0] != 20.0 and abs(off[0] - 20.00002) < 1e-7 and abs(off[1] - 106.2) < 1e-6
-    near = GridGeometry((0.0, 0.0), 0.05, (10, 10))
-    p = near.to_pixel(np.array([[0.1 + 1e-12, 0.3], [0.1, 0.3]]))
-    assert p[0, 0] != 2.0 and p[1, 0] == 2.0
+    near = GridGeometry((0.0, 0.0), 0.05, (40, 40))
+    p = near.to_pixel(np.array([[0.1 + 1e-9, 0.3], [0.1, 0.3], [0.1 + 1e-12, 0.3]]))
+    assert p[0, 0] != 2.0 and p[1, 0] == 2.0 and p[2, 0] == 2.0      # 2e-8 px off stays; 2e-11 px is on it
+    # cells follow the same snap: 1.65 / 0.05 = 32.99999999999999 is the edge of column 33, and a point on an
+    # edge is in the cell right of / above it (the planner's collision check counts it there too: review)
+    assert 1.65 / 0.05 < 33
+    i, j = near.world_to_index(np.array([[1.65, 0.3], [1.65 - 1e-6, 0.3]]))
+    assert j.tolist() == [33, 32] and i.tolist() == [6, 6]
+    i, j = utm.world_to_index(np.array([500001.0, 4000005.3]))
+    assert (int(i), int(j)) == (106, 20)
