@@ -1065,8 +1065,10 @@ def mesh_file_bytes(mesh, file_type: str) -> bytes:
     * PLY (z up): binary, ``double`` x, y, z (trimesh writes ``float``), RGBA per vertex when the
       mesh has colours, triangles as ``int`` indices;
     * GLB (glTF is +Y up: (x, z, -y)): the float32 vertices are relative to a local origin (the
-      vertices' bounding-box centre rounded to 1 m), which the mesh's node carries as its
-      translation, a JSON (double) number, so a viewer places it exactly.
+      centre of the vertices' x, y box rounded to 1 m, z = 0), which the mesh's node carries in its
+      ``matrix`` (JSON, double) numbers, so a viewer places it exactly.
+
+    Only vertex colours are written (face colours are dropped).
     """
     import trimesh
     v = np.asarray(mesh.vertices, dtype=np.float64)

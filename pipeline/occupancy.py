@@ -611,8 +611,10 @@ def build_occupancy(cb: Chessboard, params: Params, *, robot_xy=None, visited_xy
     """
     radius = float(params.planning.robot_radius_m)
     k = cb.cell_factor
-    if robot_xy is not None and np.size(robot_xy) and not np.all(np.isfinite(np.asarray(robot_xy, np.float64))):
-        raise ValueError(f"robot_xy must be finite, got {robot_xy!r}")     # (was taken for "no robot")
+    if robot_xy is not None and np.size(robot_xy):
+        r = np.atleast_2d(np.asarray(robot_xy, np.float64))
+        if not np.all(np.isfinite(r[0, :2])):      # (the x, y used: was taken for "no robot")
+            raise ValueError(f"robot_xy must be finite, got {robot_xy!r}")
     robot = _as_xy(robot_xy, 2, "robot_xy")[:1]
     visited = _as_xy(visited_xy, 2, "visited_xy")
     cs = cb.geometry.resolution_m

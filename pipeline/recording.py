@@ -148,9 +148,11 @@ class Recording:
                   "(x forward, y left, z up)")
         if not h > 0:
             out.append(f"{self.root / 'recording.json'}: T_body_camera puts the camera at body z = {h:g} m, "
-                       f"not above the ground under the robot (body z = 0): map heights will be off by that "
-                       f"much; {frames}, in metres")
-        elif np.isinf(ground_depth_range(self.camera, T)[0]):
+                       f"not above the ground under the robot (body z = 0, the body's origin); {frames}, "
+                       f"in metres")
+        lifted = T.copy()
+        lifted[2, 3] = 1.0          # (whether a ray descends does not depend on the height)
+        if np.isinf(ground_depth_range(self.camera, lifted)[0]):
             out.append(f"{self.root / 'recording.json'}: T_body_camera points the camera's optical axis "
                        f"{abs(look):.0f} deg {'above' if look > 0 else 'below'} the horizontal, and no "
                        f"pixel's ray reaches the ground under the robot, so whatever the images show is "

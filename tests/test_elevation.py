@@ -417,6 +417,30 @@ def test_the_stated_variance_shrinks_only_with_independent_viewpoints():
     assert m5.snapshot().veridicity[0, 0] == pytest.approx(m1.snapshot().veridicity[0, 0], rel=1e-6)
 
 
+def test_the_stated_variance_is_never_below_the_fusion_s_own_through_rejections_and_switches():
+    """Random drives over one patch: standing still, moving, outliers the gate rejects, a taller surface that
+    wins (a switch), motion aging.  The stated variance is finite and at least the fusion's P (review)."""
+    from pipeline.elevation import _P, _PS
+    rng = np.random.default_rng(11)
+    switched = rejected = 0
+    for trial in range(40):
+        m = _patch_mapper(motion_var_per_m=float(rng.choice([0.0, 1e-3])), switch_frames=2)
+        x, z = 0.05, 0.0
+        for k in range(12):
+            x += float(rng.choice([0.0, 0.0, 0.01, 0.1]))
+            if rng.random() < 0.15:
+                z = float(rng.choice([0.3, -0.3]))             # a new surface (or an outlier, if alone)
+            T = _patch_pose(x)
+            st = m.integrate(_patch(T, z=z + float(rng.normal(0, 0.002))), T, frame_index=k)
+            switched += st["n_switched"]
+            rejected += st["n_inconsistent"]
+            pool = m._pool.reshape(m._pool.shape[0], -1)
+            known = np.isfinite(pool[_P])
+            assert np.isfinite(pool[_PS][known]).all()
+            assert (pool[_PS][known] >= pool[_P][known] * (1 - 1e-6)).all(), (trial, k)
+    assert switched > 0 and rejected > 0                       # both branches ran
+
+
 def test_the_sorted_neighbour_search_equals_the_dense_kernel():
     """Including bins in the first and last columns and rows (a neighbour across a row's end is none)."""
     from pipeline import _fusion_kernels as k

@@ -591,6 +591,10 @@ def test_a_camera_on_or_below_the_ground_plane_is_warned_of(tiny_recording):
     edit_json(tiny_recording, lambda d: _mount(d, T))
     (w,) = open_recording(tiny_recording).geometry_warnings()
     assert "T_body_camera puts the camera at body z = 0 m, not above the ground under the robot" in w
+    # the literal identity: on the ground and looking up, both said (only the height was: review)
+    edit_json(tiny_recording, lambda d: _mount(d, np.eye(4)))
+    ws = open_recording(tiny_recording).geometry_warnings()
+    assert len(ws) == 2 and "body z = 0 m" in ws[0] and "optical axis 90 deg above the horizontal" in ws[1]
 
 
 @pytest.mark.parametrize("tilt_deg, warned", [(45.0, False), (59.0, False), (61.0, True), (90.0, True),
