@@ -281,6 +281,8 @@ def ground_truth_untraversable(height, geometry: GridGeometry, obstacle=None, *,
 #: the judge let the rover climb it, and its shortest path took it).  0.2 m is the default
 #: chessboard cell, so runs with the default cell size are judged as before.
 GT_SLOPE_WINDOW_M = 0.2
+#: retries of one look widen its scan up to this many more ``explore.look_scan_deg`` (to +-20 deg at 5)
+_MAX_SCAN_WIDEN = 3
 
 
 def _world_untraversable(world, params: Params):
@@ -841,6 +843,7 @@ class Explorer:
         self._apron = self._apron_points() if ep.start_apron_m > 0 else np.zeros((0, 2))
         self._since_capture = 0.0
         self._last_scan = None    # (x, y, centre heading) of the last scan
+        self._scan_widen = 0      # retries of that scan's look so far (each scans one look_scan_deg wider)
         self.legs: list[dict] = []   # summaries of the legs before the current one (see retarget)
         self._reset_goal_state()
         self._leg = self._leg_marks()
@@ -1406,15 +1409,18 @@ class Explorer:
             self._move(0.0, w)
 
     def _look(self, yaw_target: float) -> None:
-        """Turn in place to look along ``yaw_target``; the next cycle captures a look scan there, unless
-        the last scan was taken from here (0.05 m) along a heading within ``explore.look_scan_deg`` of this
-        one (a retry looking the same way again: the same three views would add frames, not views)."""
+        """Turn in place to look along ``yaw_target``; the next cycle captures a look scan there.  When the
+        last scan was taken from here (0.05 m) along a heading within ``explore.look_scan_deg`` of this one
+        (a retry looking the same way again), the scan's side views go one ``look_scan_deg`` wider per
+        retry: the same three views would add frames, not views (a frame from a viewpoint a cell has
+        been seen from makes it no surer, :mod:`pipeline.elevation`), while new headings do."""
         self._turn_to(yaw_target)
         last = self._last_scan
         deg = self.params.explore.look_scan_deg
         same = (last is not None and math.hypot(self.pose[0] - last[0], self.pose[1] - last[1]) <= 0.05
                 and abs(wrap_angle(self.pose[2] - last[2])) <= math.radians(deg))
-        self._scan_next = not same
+        self._scan_widen = min(self._scan_widen + 1, _MAX_SCAN_WIDEN) if same else 0
+        self._scan_next = True
 
     def _scan(self, deg: float) -> None:
         """Capture at the current heading and at ``deg`` to one side, then turn ``deg`` to the other side,
@@ -1422,7 +1428,8 @@ class Explorer:
         (independent views: agreeing cells become well measured).  The first two captures are fused
         only; the cycle's own capture is analysed."""
         yaw0 = self.pose[2]
-        self._last_scan = (self.pose[0], self.pose[1], yaw0)
+        if not self._scan_widen:        # (a wider retry keeps the first scan's centre as the reference)
+            self._last_scan = (self.pose[0], self.pose[1], yaw0)
         for dy in (deg, -deg):
             self._capture(analyse=False)
             self._turn_to(yaw0 + math.radians(dy))
@@ -1551,7 +1558,8 @@ class Explorer:
                 return
             # three views a few degrees apart, so that what they show is seen in independent agreeing
             # frames (veridicity): at the cold start, and after an in-place look
-            scan = ep.start_scan_deg if self.cycle == 0 else (ep.look_scan_deg if self._scan_next else 0.0)
+            scan = ep.start_scan_deg if self.cycle == 0 else \
+                (ep.look_scan_deg * (1 + self._scan_widen) if self._scan_next else 0.0)
             if scan > 0 and len(self.captures) + 3 > ep.max_run_frames:
                 scan = 0.0                # no room left for a scan's three frames: one capture
             if len(self.captures) >= ep.max_run_frames:
@@ -1777,8 +1785,12 @@ class Explorer:
         ep = self.params.explore
         if self._tracker is not None and self._path_still_free(prod.occupancy) and self._no_path_run < 2:
             self._no_path_run += 1
+            before = tuple(self.pose)
             what = self._drive()
-            return f"planner found no path; kept the current path ({what})", False
+            if not (what == "end" and tuple(self.pose) == before):
+                return f"planner found no path; kept the current path ({what})", False
+            # (the kept path had ended where the rover stands: keeping it would capture the same view
+            # again, which adds a frame, not a view; go on to what can see more)
         self._no_path_run += 1
         self._tracker = None
         self._path = None

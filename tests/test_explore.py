@@ -433,7 +433,8 @@ def test_a_goal_behind_the_start_is_reached_after_looking_toward_it():
 def test_a_look_scans_three_views_and_without_it_captures_one():
     """After ``_look`` the next cycle captures at the look heading and ``look_scan_deg`` to either side
     (like the cold start's scan); a plain turn, or ``look_scan_deg = 0``, gives one capture; a look the
-    same way from the same place again (a retry) does not scan again."""
+    same way from the same place again (a retry) scans one ``look_scan_deg`` wider, so that it adds new
+    views, not the same frames again (which make no cell surer)."""
     for deg, n_new in ((5.0, 3), (0.0, 1)):
         p = Params.load(None, [f"explore.look_scan_deg={deg}"])
         ex = Explorer(_enclosed_world(), (3.0, 0.0), p, camera=HALF, perception="truth")
@@ -458,10 +459,17 @@ def test_a_look_scans_three_views_and_without_it_captures_one():
             sx, sy, syaw = ex._last_scan       # where and along what the scan looked
             assert abs(syaw - 1.0) < math.radians(1.0)
             ex.pose = (sx, sy, ex.pose[2])     # (the cycle's action may have driven on) back there
-            ex._look(1.0)                      # the same look again, from the same place: no second scan
-            assert not ex._scan_next
+            ex._tracker = None
+            ex._look(1.0)                      # the same look again, from the same place: a wider scan
+            assert ex._scan_next and ex._scan_widen == 1
+            n0 = len(ex.captures)
+            next(it)
+            new = _capture_yaws(ex)[n0:]
+            want = [1.0, 1.0 + math.radians(2 * deg), 1.0 - math.radians(2 * deg)]
+            assert np.allclose(new, want, atol=math.radians(1.0)), np.degrees(new)
+            assert abs(ex._last_scan[2] - 1.0) < math.radians(1.0)   # (still the first scan's centre)
             ex._look(1.0 + math.radians(3 * deg))
-            assert ex._scan_next               # another heading: a scan
+            assert ex._scan_next and ex._scan_widen == 0   # another heading: a plain scan
         it.close()
 
 
