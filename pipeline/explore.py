@@ -17,7 +17,11 @@ cycle after an in-place look captures three views, at the look heading and
 ``explore.look_scan_deg`` to either side (like the start scan below): what the
 look shows is then seen in independent agreeing frames, so it is well measured
 (a single frame leaves it poorly measured: occupied in the occupancy grid).
-A retry looking the same way from the same place does not scan again.  With
+A retry looking the same way from the same place scans one ``look_scan_deg``
+wider per retry (new views; the same ones would add frames from viewpoints the
+cells were seen from, which make no cell surer), and a kept path that has
+already ended where the rover stands is not kept (it would capture the same
+view again).  With
 one capture per look a rover started facing away from its goal (field, seed 0,
 start heading turned by pi) looked around, saw every cell once and ended
 ``no_path`` 0.96 m from the start.
