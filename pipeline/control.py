@@ -187,13 +187,13 @@ def turn_command(yaw: float, target_yaw: float, *, max_w: float, dt: float,
 # ------------------------------------------------------------------ footprint
 def edge_distance(geometry: GridGeometry, i=None, j=None) -> np.ndarray:
     """Distance (m) from the centre of cell (i, j) -- every cell when not given -- to the centre of the
-    nearest cell outside the grid (the first one beyond its nearest edge), float32."""
+    nearest cell outside the grid (the first one beyond its nearest edge), float64."""
     H, W = geometry.shape
     if i is None:
         i, j = np.arange(H)[:, None], np.arange(W)[None, :]
     i, j = np.asarray(i), np.asarray(j)
     cells = np.minimum(np.minimum(i + 1, H - i), np.minimum(j + 1, W - j))
-    return (cells * geometry.resolution_m).astype(np.float32)
+    return cells * float(geometry.resolution_m)
 
 
 class ClearanceMap:
@@ -214,7 +214,10 @@ class ClearanceMap:
     -----
     Distances are between cell centres (exact Euclidean distance transform), so
     a disk of radius r at a point overlaps a blocked cell when
-    ``clearance(point) < r``; the error is at most half a cell diagonal.
+    ``clearance(point) < r``; the error is at most half a cell diagonal.  They are
+    float64, so that a distance equal to ``r`` is not an overlap: in float32, 13 cells
+    of 0.02 m came out 0.2599999905 m, under the 0.26 m of a 0.25 m radius plus half a
+    cell, and the judge counted a footprint at exactly its limit as a collision.
     """
 
     def __init__(self, blocked, geometry: GridGeometry, *, outside_blocked: bool = True):
@@ -224,9 +227,9 @@ class ClearanceMap:
         self.geometry = geometry
         self.outside_blocked = outside_blocked
         if blocked.any():
-            self.dist_m = distance_to(blocked) * np.float32(geometry.resolution_m)
+            self.dist_m = distance_to(blocked).astype(np.float64) * float(geometry.resolution_m)
         else:
-            self.dist_m = np.full(blocked.shape, np.inf, dtype=np.float32)
+            self.dist_m = np.full(blocked.shape, np.inf, dtype=np.float64)
         if outside_blocked:
             np.minimum(self.dist_m, edge_distance(geometry), out=self.dist_m)
 

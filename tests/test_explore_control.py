@@ -113,6 +113,23 @@ def test_clearance_map_known_distances():
     assert ClearanceMap(np.zeros(g.shape, bool), g).clearance([[2.55, 2.55]]) == pytest.approx([2.5])   # to 5.05
 
 
+def test_a_footprint_at_exactly_the_clearance_limit_does_not_collide():
+    """13 cells of 0.02 m are 0.26 m, a 0.25 m radius plus half a cell: not an overlap.  In float32 the
+    distance was 0.2599999905 and the judge counted such runs as colliding (kerb seed 3 started turned
+    by -90 deg at 320x240; field seed 0 with truth perception at a ditch's end)."""
+    g = GridGeometry((0.0, 0.0), 0.02, (60, 60))
+    blocked = np.zeros(g.shape, bool)
+    blocked[30, 10] = True
+    cm = ClearanceMap(blocked, g)
+    at = [[(10 + 13 + 0.5) * 0.02, 30.5 * 0.02], [(10 + 5 + 0.5) * 0.02, (30 + 12 + 0.5) * 0.02]]   # 13 = |(5, 12)|
+    nearer = [[(10 + 12 + 0.5) * 0.02, 30.5 * 0.02]]
+    assert cm.clearance(at).tolist() == [0.26, 0.26]
+    assert cm.collides(at, 0.25 + 0.5 * 0.02).tolist() == [False, False]
+    assert cm.collides(nearer, 0.25 + 0.5 * 0.02).tolist() == [True]
+    edge = [[12.5 * 0.02, 30.5 * 0.02]]            # 13 cells from the first centre beyond the left edge
+    assert ClearanceMap(np.zeros(g.shape, bool), g).collides(edge, 0.25 + 0.5 * 0.02).tolist() == [False]
+
+
 def test_goals_the_rover_cannot_stand_on_at_the_world_s_edge_are_refused():
     from pipeline.errors import InputError
     from pipeline.explore import check_goal_in_world
