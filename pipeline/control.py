@@ -196,6 +196,11 @@ def edge_distance(geometry: GridGeometry, i=None, j=None) -> np.ndarray:
     return cells * float(geometry.resolution_m)
 
 
+#: metres: a clearance this close to a limit counts as equal to it (the round-off of a sum like
+#: 0.23 + 0.01, far below any cell)
+TIE_M = 1e-9
+
+
 class ClearanceMap:
     """Distance from every cell to the nearest blocked cell, for disk footprints.
 
@@ -214,10 +219,11 @@ class ClearanceMap:
     -----
     Distances are between cell centres (exact Euclidean distance transform), so
     a disk of radius r at a point overlaps a blocked cell when
-    ``clearance(point) < r``; the error is at most half a cell diagonal.  They are
-    float64, so that a distance equal to ``r`` is not an overlap: in float32, 13 cells
-    of 0.02 m came out 0.2599999905 m, under the 0.26 m of a 0.25 m radius plus half a
-    cell, and the judge counted a footprint at exactly its limit as a collision.
+    ``clearance(point) < r``; the error is at most half a cell diagonal.  A distance
+    equal to ``r`` is no overlap: distances are float64 and compared with a tolerance
+    of :data:`TIE_M` (in float32, 13 cells of 0.02 m came out 0.2599999905 m, under the
+    0.26 m of a 0.25 m radius plus half a cell, and the judge counted a footprint at
+    exactly its limit as a collision; 0.23 m + 0.01 m is 0.24000000000000002 in float64).
     """
 
     def __init__(self, blocked, geometry: GridGeometry, *, outside_blocked: bool = True):
@@ -243,5 +249,6 @@ class ClearanceMap:
         return out
 
     def collides(self, xy, radius_m: float) -> np.ndarray:
-        """True where a disk of ``radius_m`` at the points (N, 2) overlaps a blocked cell."""
-        return self.clearance(xy) < radius_m
+        """True where a disk of ``radius_m`` at the points (N, 2) overlaps a blocked cell (a clearance
+        within :data:`TIE_M` of ``radius_m`` is a tie, no overlap)."""
+        return self.clearance(xy) < radius_m - TIE_M

@@ -18,8 +18,9 @@ cycle after an in-place look captures three views, at the look heading and
 look shows is then seen in independent agreeing frames, so it is well measured
 (a single frame leaves it poorly measured: occupied in the occupancy grid).
 A retry looking the same way from the same place scans one ``look_scan_deg``
-wider per retry (new views; the same ones would add frames from viewpoints the
-cells were seen from, which make no cell surer), and a kept path that has
+wider per retry, up to three times (new side views; the same ones would add
+frames from viewpoints the cells were seen from, which make no cell surer;
+later retries capture once), and a kept path that has
 already ended where the rover stands is not kept (it would capture the same
 view again).  With
 one capture per look a rover started facing away from its goal (field, seed 0,
@@ -158,7 +159,8 @@ import numpy as np
 from scipy import ndimage, sparse
 from scipy.sparse import csgraph
 
-from pipeline.control import ClearanceMap, PurePursuit, edge_distance, turn_command, unicycle_step, wrap_angle
+from pipeline.control import (TIE_M, ClearanceMap, PurePursuit, edge_distance, turn_command, unicycle_step,
+                              wrap_angle)
 from pipeline.errors import InputError, check_coordinates, check_outputs
 from pipeline.grid import GridGeometry
 from pipeline.occupancy import FOUR_CONNECTED, _up
@@ -285,8 +287,10 @@ def ground_truth_untraversable(height, geometry: GridGeometry, obstacle=None, *,
 #: the judge let the rover climb it, and its shortest path took it).  0.2 m is the default
 #: chessboard cell, so runs with the default cell size are judged as before.
 GT_SLOPE_WINDOW_M = 0.2
-#: retries of one look widen its scan up to this many more ``explore.look_scan_deg`` (to +-20 deg at 5)
+#: retries of one look widen its scan up to this many more ``explore.look_scan_deg`` (to +-20 deg at 5),
+#: its side views staying within ``_MAX_SCAN_HALF_DEG`` of the look; later retries capture once
 _MAX_SCAN_WIDEN = 3
+_MAX_SCAN_HALF_DEG = 60.0
 
 
 def _world_untraversable(world, params: Params):
@@ -333,7 +337,7 @@ class GroundTruthSafety:
 
     def free_for_centre(self) -> np.ndarray:
         """bool (H, W): cells where the footprint's centre may be (same test as :meth:`collides`)."""
-        return self.clearance.dist_m >= self.radius_m + 0.5 * self.geometry.resolution_m
+        return self.clearance.dist_m >= self.radius_m + 0.5 * self.geometry.resolution_m - TIE_M
 
     def ground_z(self, world, xy) -> float:
         return float(world.height_at(np.asarray(xy, dtype=np.float64).reshape(1, 2))[0])
@@ -1416,15 +1420,26 @@ class Explorer:
         """Turn in place to look along ``yaw_target``; the next cycle captures a look scan there.  When the
         last scan was taken from here (0.05 m) along a heading within ``explore.look_scan_deg`` of this one
         (a retry looking the same way again), the scan's side views go one ``look_scan_deg`` wider per
-        retry: the same three views would add frames, not views (a frame from a viewpoint a cell has
-        been seen from makes it no surer, :mod:`pipeline.elevation`), while new headings do."""
+        retry, up to :data:`_MAX_SCAN_WIDEN` times and within :data:`_MAX_SCAN_HALF_DEG` of the look; later
+        retries capture once.  The same side views again would add frames, not views (a frame from a
+        viewpoint a cell has been seen from makes it no surer, :mod:`pipeline.elevation`), while new
+        headings do; the centre view is captured again each time.  Only the last scan is compared: a look
+        elsewhere in between starts afresh."""
         self._turn_to(yaw_target)
         last = self._last_scan
         deg = self.params.explore.look_scan_deg
         same = (last is not None and math.hypot(self.pose[0] - last[0], self.pose[1] - last[1]) <= 0.05
                 and abs(wrap_angle(self.pose[2] - last[2])) <= math.radians(deg))
-        self._scan_widen = min(self._scan_widen + 1, _MAX_SCAN_WIDEN) if same else 0
-        self._scan_next = True
+        if not same:
+            self._scan_widen = 0
+            self._scan_next = True
+            return
+        # side views within _MAX_SCAN_HALF_DEG of the centre, so that each wider pair is new (at 90 deg
+        # they wrapped round onto each other: review); past that, one capture, as a plain retry
+        most = min(_MAX_SCAN_WIDEN, int(_MAX_SCAN_HALF_DEG // deg) - 1) if deg > 0 else 0
+        self._scan_next = self._scan_widen < most
+        if self._scan_next:
+            self._scan_widen += 1
 
     def _scan(self, deg: float) -> None:
         """Capture at the current heading and at ``deg`` to one side, then turn ``deg`` to the other side,
@@ -1780,7 +1795,8 @@ class Explorer:
     def _on_no_path(self, plan, prod) -> tuple[str, bool]:
         """``no_path`` is not final at once (cold start, a goal in a false obstacle band, ...).
 
-        In order: keep a still-free current path (twice at most); drive to the
+        In order: keep a still-free current path (twice at most; not one that has already ended where
+        the rover stands, which would capture the same view again); drive to the
         reachable point nearest to the goal and look at the goal from there
         (once per such point); look around (in-place turns, a look scan each);
         only then ``explore.max_no_path_cycles`` more ``no_path`` plans end the
@@ -1965,7 +1981,7 @@ def check_goal_in_world(world, goal_xy, params: Params, name: str) -> tuple[floa
         raise InputError(name, None, f"({xy[0]:g}, {xy[1]:g}) is outside {where}")
     margin = float(params.planning.robot_radius_m) + 0.5 * g.resolution_m     # GroundTruthSafety.collides
     i, j = g.world_to_index(np.asarray(xy))
-    if float(edge_distance(g, i, j)) < margin:
+    if float(edge_distance(g, i, j)) < margin - TIE_M:
         raise InputError(name, None, f"({xy[0]:g}, {xy[1]:g}) is too near the edge of {where}: the rover "
                                      f"(radius {params.planning.robot_radius_m:g} m) cannot stand there without "
                                      f"overhanging it")

@@ -460,17 +460,40 @@ def test_a_look_scans_three_views_and_without_it_captures_one():
             assert abs(syaw - 1.0) < math.radians(1.0)
             ex.pose = (sx, sy, ex.pose[2])     # (the cycle's action may have driven on) back there
             ex._tracker = None
-            ex._look(1.0)                      # the same look again, from the same place: a wider scan
+            y1 = 1.0 + math.radians(0.6 * deg)   # the same look again (within look_scan_deg), from the same place
+            ex._look(y1)                       # a wider scan
             assert ex._scan_next and ex._scan_widen == 1
             n0 = len(ex.captures)
             next(it)
             new = _capture_yaws(ex)[n0:]
-            want = [1.0, 1.0 + math.radians(2 * deg), 1.0 - math.radians(2 * deg)]
+            c = new[0]                         # (the turn stops within its tolerance of y1)
+            assert abs(c - y1) < math.radians(2.0)
+            want = [c, c + math.radians(2 * deg), c - math.radians(2 * deg)]
             assert np.allclose(new, want, atol=math.radians(1.0)), np.degrees(new)
-            assert abs(ex._last_scan[2] - 1.0) < math.radians(1.0)   # (still the first scan's centre)
+            assert abs(ex._last_scan[2] - 1.0) < math.radians(0.2 * deg)   # (still the first scan's centre)
+            for k in (2, 3):                   # two more retries, each wider
+                ex.pose = (sx, sy, ex.pose[2])
+                ex._look(1.0)
+                assert ex._scan_next and ex._scan_widen == k
+            ex._look(1.0)                      # then no scan: its side views would repeat
+            assert not ex._scan_next
             ex._look(1.0 + math.radians(3 * deg))
             assert ex._scan_next and ex._scan_widen == 0   # another heading: a plain scan
         it.close()
+
+
+def test_a_wide_look_scan_is_not_widened_past_its_side_limit():
+    """At look_scan_deg = 90 the widened side views wrapped round onto each other and onto the first scan's
+    (review): a retry then captures once.  At 20 deg one wider retry fits within 60 deg."""
+    for deg, widen in ((90.0, 0), (30.0, 1), (20.0, 2), (5.0, 3)):
+        p = Params.load(None, [f"explore.look_scan_deg={deg}"])
+        ex = Explorer(_enclosed_world(), (3.0, 0.0), p, camera=HALF, perception="truth")
+        ex._last_scan = (ex.pose[0], ex.pose[1], 1.0)
+        n = 0
+        for _ in range(5):
+            ex._look(1.0)
+            n += ex._scan_next
+        assert n == widen and ex._scan_widen == widen, deg
 
 
 def test_a_goal_cut_off_by_a_sliver_of_margin_is_reached_within_the_arrival_tolerance():

@@ -128,6 +128,12 @@ def test_a_footprint_at_exactly_the_clearance_limit_does_not_collide():
     assert cm.collides(nearer, 0.25 + 0.5 * 0.02).tolist() == [True]
     edge = [[12.5 * 0.02, 30.5 * 0.02]]            # 13 cells from the first centre beyond the left edge
     assert ClearanceMap(np.zeros(g.shape, bool), g).collides(edge, 0.25 + 0.5 * 0.02).tolist() == [False]
+    # whatever the radius: 0.23 + 0.01 is 0.24000000000000002 in float64, 12 cells 0.24 (review)
+    for cells in range(1, 25):
+        r = (cells - 0.5) * 0.02
+        at = [[(10 + cells + 0.5) * 0.02, 30.5 * 0.02]]
+        assert cm.collides(at, r + 0.5 * 0.02).tolist() == [False], cells
+        assert cm.collides(at, r + 0.5 * 0.02 + 1e-6).tolist() == [True], cells
 
 
 def test_goals_the_rover_cannot_stand_on_at_the_world_s_edge_are_refused():
