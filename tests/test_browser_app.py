@@ -318,8 +318,11 @@ def test_explore_tab_click_a_goal_and_watch(app, page):
         c.camera.look_at = (float(x) + 1.0, float(y), 0.0)
     time.sleep(0.5)
     page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
-    wait_for(lambda: len(ex.legs) == 1, what="the second click to retarget the run")
-    assert run.explorer is ex and np.hypot(run.goal[0] - (x + 1.0), run.goal[1] - y) < 0.5
+    # (the explorer appends its leg before the run takes the new goal: wait for both, not the first alone,
+    # which a loaded CI run caught in between)
+    wait_for(lambda: len(ex.legs) == 1 and np.hypot(run.goal[0] - (x + 1.0), run.goal[1] - y) < 0.5,
+             what="the second click to retarget the run")
+    assert run.explorer is ex
     assert ex.legs[0]["status"] == "retargeted"
     page.get_by_role("button", name="Pause", exact=True).click()
     wait_for(lambda: run.paused, what="pause")
