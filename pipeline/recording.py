@@ -130,40 +130,18 @@ class Recording:
     def geometry_warnings(self) -> list[str]:
         """What in the recording's camera mount and poses no ground robot can have (empty when all is
         plausible).  Each is a mistake of frames that gives a silently wrong map, not a refusal:
-
-        * ``T_body_camera`` puts the camera at or below the body's ground plane (body z = 0 is the
-          ground under the robot), or no pixel's ray reaches that plane: e.g. the identity, which
-          takes the optical frame's z (forward) for the body's up, so the ground seen is mapped
-          metres up in the air;
-        * a frame's ``T_world_body`` tilts the body's z axis more than :data:`MAX_BODY_TILT_DEG` from the
-          world's up: poses of another frame (the camera's optical frame) given as the body's.
+        :func:`mount_warnings` of ``T_body_camera``, and a frame's ``T_world_body`` tilting the body's z
+        axis more than :data:`MAX_BODY_TILT_DEG` from the world's up (:func:`body_tilt_deg`: poses of
+        another frame, e.g. the camera's optical frame, given as the body's).
         """
-        from pipeline.stereo import ground_depth_range
-        out = []
-        T = self.T_body_camera
-        h = float(T[2, 3])
-        axis = T[:3, :3] @ np.array([0.0, 0.0, 1.0])
-        look = float(np.degrees(np.arcsin(np.clip(axis[2], -1.0, 1.0))))
-        frames = ("check that it maps the camera's optical frame (x right, y down, z forward) to the body "
-                  "(x forward, y left, z up)")
-        if not h > 0:
-            out.append(f"{self.root / 'recording.json'}: T_body_camera puts the camera at body z = {h:g} m, "
-                       f"not above the ground under the robot (body z = 0, the body's origin); {frames}, "
-                       f"in metres")
-        lifted = T.copy()
-        lifted[2, 3] = 1.0          # (whether a ray descends does not depend on the height)
-        if np.isinf(ground_depth_range(self.camera, lifted)[0]):
-            out.append(f"{self.root / 'recording.json'}: T_body_camera points the camera's optical axis "
-                       f"{abs(look):.0f} deg {'above' if look > 0 else 'below'} the horizontal, and no "
-                       f"pixel's ray reaches the ground under the robot, so whatever the images show is "
-                       f"mapped off the ground; {frames}")
+        where = self.root / "recording.json"
+        out = mount_warnings(self.camera, self.T_body_camera, where)
         if self.frames:
-            up = np.array([f.T_world_body[2, 2] for f in self.frames], dtype=np.float64)
-            tilt = np.degrees(np.arccos(np.clip(up, -1.0, 1.0)))
+            tilt = body_tilt_deg([f.T_world_body for f in self.frames])
             bad = np.flatnonzero(tilt > MAX_BODY_TILT_DEG)
             if bad.size:
                 worst = int(bad[np.argmax(tilt[bad])])
-                out.append(f"{self.root / 'recording.json'}: frames[{worst}].T_world_body tilts the body's z "
+                out.append(f"{where}: frames[{worst}].T_world_body tilts the body's z "
                            f"axis {tilt[worst]:.0f} deg from the world's up ({bad.size} of {len(self.frames)} "
                            f"frames beyond {MAX_BODY_TILT_DEG:g} deg, which no ground robot drives at): are these "
                            f"the poses of another frame, e.g. the camera's optical frame (import "
@@ -179,6 +157,36 @@ class Recording:
         return (f"{self.root}: '{self.name}', {n} frame{'' if n == 1 else 's'}, {dur:.2f} s, "
                 f"{self.camera.width}x{self.camera.height} px, path driven {self.path_length_m():.2f} m, "
                 f"goal {goal}, ground truth {gt}")
+
+
+def body_tilt_deg(poses) -> np.ndarray:
+    """Degrees between each pose's body z axis and the world's up (``T_world_body`` 4x4 each), (N,)."""
+    up = np.array([np.asarray(P, dtype=np.float64)[2, 2] for P in poses], dtype=np.float64).reshape(-1)
+    return np.degrees(np.arccos(np.clip(up, -1.0, 1.0)))
+
+
+def mount_warnings(camera: CameraModel, T_body_camera, where) -> list[str]:
+    """What in a camera mount no ground robot has (empty when plausible), each naming ``where``:
+    ``T_body_camera`` puts the camera at or below the body's ground plane (body z = 0 is the ground
+    under the robot), or no pixel's ray reaches that plane: e.g. the identity, which takes the optical
+    frame's z (forward) for the body's up, so the ground seen is mapped metres up in the air."""
+    from pipeline.stereo import ground_depth_range
+    T = np.asarray(T_body_camera, dtype=np.float64)
+    out = []
+    frames = ("check that it maps the camera's optical frame (x right, y down, z forward) to the body "
+              "(x forward, y left, z up)")
+    h = float(T[2, 3])
+    if not h > 0:
+        out.append(f"{where}: T_body_camera puts the camera at body z = {h:g} m, not above the ground under "
+                   f"the robot (body z = 0, the body's origin); {frames}, in metres")
+    lifted = T.copy()
+    lifted[2, 3] = 1.0          # (whether a ray descends does not depend on the height)
+    if np.isinf(ground_depth_range(camera, lifted)[0]):
+        look = float(np.degrees(np.arcsin(np.clip(T[2, 2], -1.0, 1.0))))   # the optical axis's elevation
+        out.append(f"{where}: T_body_camera points the camera's optical axis {abs(look):.0f} deg "
+                   f"{'above' if look > 0 else 'below'} the horizontal, and no pixel's ray reaches the ground "
+                   f"under the robot, so whatever the images show is mapped off the ground; {frames}")
+    return out
 
 
 # -------------------------------------------------------------------- reading

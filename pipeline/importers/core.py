@@ -29,7 +29,7 @@ import numpy as np
 
 from pipeline.errors import InputError
 from pipeline.importers.ground_plane import MountEstimate, estimate_mount, mount_matrix
-from pipeline.recording import MAX_BODY_TILT_DEG, check_camera, open_recording
+from pipeline.recording import MAX_BODY_TILT_DEG, body_tilt_deg, check_camera, mount_warnings
 from pipeline.types import CameraModel, invert
 
 MIN_VALID_FRACTION = 0.05
@@ -391,12 +391,12 @@ def check_body_up(poses, source) -> None:
     for k, P in enumerate(poses):
         if not np.isfinite(np.asarray(P, dtype=np.float64)).all():
             raise InputError(source, f"frame {k} pose", "not finite")
-    cz = np.array([np.asarray(P, dtype=np.float64)[2, 2] for P in poses])
-    k = int(np.argmin(cz))
-    if cz[k] < np.cos(np.radians(MAX_BODY_TILT_DEG)):
+    tilt = body_tilt_deg(poses)
+    k = int(np.argmax(tilt))
+    if tilt[k] > MAX_BODY_TILT_DEG:
         z = np.asarray(poses[k], dtype=np.float64)[:3, 2]
         raise InputError(source, f"frame {k} pose", f"the body's z axis points ({z[0]:.2f}, {z[1]:.2f}, {z[2]:.2f}) "
-                         f"in the world, {np.degrees(np.arccos(np.clip(cz[k], -1, 1))):.0f} deg from up (at most "
+                         f"in the world, {tilt[k]:.0f} deg from up (at most "
                          f"{MAX_BODY_TILT_DEG:g}): the poses are not of the rover's body (x forward, z up; a camera's "
                          "optical frame has z forward) or the world is not z up; check --body-frame, --odom-topic "
                          "or the poses file (a PoseStamped, with no child frame, is taken for the body's pose; "
@@ -512,7 +512,7 @@ def convert(source: Source, out: str | Path, opts: ImportOptions, params=None,
     out = write_recording(out, camera=camera, T_body_camera=T_bc, frames=rows(), name=name,
                           goal_xy=opts.goal_xy, extra=extra)
     summary = validity_summary(valid) + _search_range_summary(camera, params)
-    summary += open_recording(out).geometry_warnings()      # (a mount or poses no ground robot has)
+    summary += mount_warnings(camera, T_bc, Path(out) / "recording.json")   # (tilted poses: refused above)
     for note in summary:
         log(f"warning: {note}")
     return ImportReport(Path(out), len(frames), len(source.frames), camera, T_bc, mount_src, est, valid, warnings,
