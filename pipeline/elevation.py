@@ -637,9 +637,7 @@ class ElevationMapper:
             cam_pos = np.asarray(camera_position_world, dtype=np.float64).reshape(3)
         if frame_index in self._frames_seen:      # fused already (also after other frames): not again
             self.last_touched_blocks = np.zeros(0, dtype=np.int64)
-            return {"n_points": 0, "n_cells": 0, "n_new": 0, "n_fused": 0, "n_inconsistent": 0,
-                    "n_switched": 0, "n_mixed": 0, "n_carved": 0, "n_tiles": self._n_slots,
-                    "ms": (time.perf_counter() - t0) * 1e3}
+            return {**self._no_stats(), "ms": (time.perf_counter() - t0) * 1e3}
         if self._n_cams >= MAX_INTEGRATIONS:      # (each frame adds a camera)
             raise InputError("frame_index", None, f"this map has fused {self._n_cams} frames, the most its "
                                                   f"float32 camera counter holds: start a new map")
@@ -647,8 +645,7 @@ class ElevationMapper:
         cam_idx = self._camera_index(cam_pos, T[:3, 2])
         self.frames_integrated += 1
         self.last_touched_blocks = np.zeros(0, dtype=np.int64)
-        stats = {"n_points": 0, "n_cells": 0, "n_new": 0, "n_fused": 0, "n_inconsistent": 0,
-                 "n_switched": 0, "n_mixed": 0, "n_carved": 0, "n_tiles": self._n_slots, "ms": 0.0}
+        stats = self._no_stats()
 
         # world offsets from the camera and the point variances (module docstring, steps 1-2)
         R = np.ascontiguousarray(T[:3, :3], dtype=np.float32)
@@ -702,6 +699,11 @@ class ElevationMapper:
         stats["n_tiles"] = self._n_slots
         stats["ms"] = (time.perf_counter() - t0) * 1e3
         return stats
+
+    def _no_stats(self) -> dict:
+        """The counts of :meth:`integrate` for a frame that fused nothing."""
+        return {"n_points": 0, "n_cells": 0, "n_new": 0, "n_fused": 0, "n_inconsistent": 0,
+                "n_switched": 0, "n_mixed": 0, "n_carved": 0, "n_tiles": self._n_slots, "ms": 0.0}
 
     def _fuse(self, ci, cj, z, R, cam_idx: int) -> dict:
         p = self.params
