@@ -33,8 +33,23 @@ def _f(default, help, **kw):
 
 
 # ----------------------------------------------------------------- sections
+class _Section:
+    """Each section checks its own values when built, so one made in code (``PlanningParams(via_points=
+    "bogus")``, ``sample_spacing_m=0``) is refused at once, naming the key, like a TOML file's; numbers
+    of numpy's types are stored as Python's.  The checks of two keys together stay in
+    :meth:`Params.validate` (``--set`` may change one key of such a pair at a time)."""
+
+    def __post_init__(self):
+        sec = _SECTION_NAMES.get(type(self).__name__, type(self).__name__)
+        for f in fields(self):
+            name = f"{sec}.{f.name}"
+            val = _coerce(getattr(self, f.name), f, name, type(self).__name__)
+            _check_range(val, f, name, type(self).__name__)
+            object.__setattr__(self, f.name, val)
+
+
 @dataclass(frozen=True)
-class StereoParams:
+class StereoParams(_Section):
     algorithm: str = _f("sgbm", "correlation method: 'sgbm' (semi-global) or 'bm' (block matching)",
                         choices=("sgbm", "bm"))
     num_disparities: int = _f(128, "disparity search range in pixels (rounded up to a multiple of 16)",
@@ -106,7 +121,7 @@ class StereoParams:
 
 
 @dataclass(frozen=True)
-class ElevationParams:
+class ElevationParams(_Section):
     resolution_m: float = _f(0.05, "elevation-map cell size, metres", min=0.005, max=2.0)
     tile_cells: int = _f(64, "edge of one storage tile of the growing map, cells", min=8, max=1024)
     min_height_sigma_m: float = _f(0.005, "floor on one measurement's height standard deviation, metres",
@@ -154,7 +169,7 @@ class ElevationParams:
 
 
 @dataclass(frozen=True)
-class TerrainParams:
+class TerrainParams(_Section):
     cell_size_m: float = _f(0.20, "chessboard cell size, metres (a multiple of elevation.resolution_m)",
                             min=0, max=5.0, min_exclusive=True)
     h_max_m: float = _f(0.10, "tallest obstacle the rover can pass: a height this far from the cell plane "
@@ -174,7 +189,7 @@ class TerrainParams:
 
 
 @dataclass(frozen=True)
-class PlanningParams:
+class PlanningParams(_Section):
     robot_radius_m: float = _f(0.25, "obstacle inflation radius, metres", min=0, max=5.0)
     sight_distance_m: float = _f(0.5, "distance kept from the unknown frontier for an auxiliary point, metres",
                                  min=0, max=20.0)
@@ -188,7 +203,7 @@ class PlanningParams:
 
 
 @dataclass(frozen=True)
-class ExploreParams:
+class ExploreParams(_Section):
     max_linear_speed_mps: float = _f(0.4, "rover top speed, m/s", min=0, max=5, min_exclusive=True)
     max_angular_speed_radps: float = _f(1.0, "rover top turn rate, rad/s", min=0, max=10, min_exclusive=True)
     capture_every_m: float = _f(0.3, "capture a new stereo frame after driving this far, metres",
@@ -320,7 +335,10 @@ class Params:
                     raise InputError(source, f"{sec_name}.{key}",
                                      f"unknown key; known in [{sec_name}]: {', '.join(kfields)}")
                 changes[key] = _coerce(val, kfields[key], f"{sec_name}.{key}", source)
-            new[sec_name] = replace(section, **changes)
+            try:
+                new[sec_name] = replace(section, **changes)
+            except InputError as e:          # (the section's own check: the error is the file's)
+                raise InputError(source, e.field, e.problem) from None
         return replace(self, **new)
 
     def with_override(self, item: str, source: str = "--set") -> "Params":
@@ -408,6 +426,8 @@ def read_toml(path: str | Path) -> dict:
 # ------------------------------------------------------------ helpers
 def _coerce(val, f: dataclasses.Field, name: str, source: str):
     typ = f.type if isinstance(f.type, type) else {"float": float, "int": int, "bool": bool, "str": str}[f.type]
+    if type(val).__module__ == "numpy" and hasattr(val, "item") and getattr(val, "ndim", 1) == 0:
+        val = val.item()                # (numpy's scalars, e.g. from arithmetic on arrays, as Python's)
     if typ is bool:
         if isinstance(val, bool):
             return val
@@ -430,6 +450,10 @@ def _coerce(val, f: dataclasses.Field, name: str, source: str):
         return val
     raise TypeError(f"unsupported parameter type {typ}")  # pragma: no cover
 
+
+#: the section each dataclass is in :class:`Params`
+_SECTION_NAMES = {"StereoParams": "stereo", "ElevationParams": "elevation", "TerrainParams": "terrain",
+                  "PlanningParams": "planning", "ExploreParams": "explore"}
 
 #: the keys each check of :meth:`Params.validate` on two keys involves (by the key it names)
 _CHECKED_TOGETHER = {"terrain.cell_size_m": {"terrain.cell_size_m", "elevation.resolution_m"},

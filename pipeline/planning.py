@@ -638,6 +638,8 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params, *, beyond_unknown: bool
         raise ValueError(f"occupancy shape {occupied.shape} differs from decomposition {decomp.labels.shape}")
     unknown = getattr(occ, "unknown", None)
     unknown = np.zeros_like(occupied) if unknown is None else np.asarray(unknown, dtype=bool)
+    if unknown.shape != occupied.shape:
+        raise ValueError(f"unknown mask shape {unknown.shape} differs from occupancy {occupied.shape}")
     blocked = occupied | (decomp.labels < 0)
     H, W = occupied.shape
     start_t = (float(start[0]), float(start[1]), float(start[2]))

@@ -109,3 +109,32 @@ def test_checks_of_two_keys_blame_who_set_them(tmp_path):
     cfg.write_text("[stereo]\nmax_range_m = 10.0\n")
     with pytest.raises(InputError, match=r"^--set: stereo\.max_range_m"):
         Params.load(cfg, ["stereo.min_range_m=20"])
+
+
+@pytest.mark.parametrize("section, kw, key", [
+    ("PlanningParams", {"via_points": "bogus"}, "planning.via_points"),
+    ("PlanningParams", {"sample_spacing_m": 0}, "planning.sample_spacing_m"),
+    ("PlanningParams", {"robot_radius_m": float("nan")}, "planning.robot_radius_m"),
+    ("PlanningParams", {"robot_radius_m": "0.3"}, "planning.robot_radius_m"),
+    ("StereoParams", {"num_disparities": 8}, "stereo.num_disparities"),
+    ("TerrainParams", {"h_max_m": -0.1}, "terrain.h_max_m"),
+    ("ExploreParams", {"max_linear_speed_mps": 0}, "explore.max_linear_speed_mps"),
+    ("ElevationParams", {"resolution_m": True}, "elevation.resolution_m"),
+])
+def test_a_section_built_in_code_refuses_what_a_file_would(section, kw, key):
+    import pipeline.params as P
+    with pytest.raises(InputError, match=key.replace(".", r"\.")):
+        getattr(P, section)(**kw)
+
+
+def test_a_section_stores_numpy_numbers_as_python_s_and_a_file_s_bad_value_names_the_file(tmp_path):
+    import numpy as np
+
+    from pipeline.params import ExploreParams, PlanningParams
+    p = PlanningParams(robot_radius_m=np.float32(0.5), footprint_known=np.bool_(False))
+    assert type(p.robot_radius_m) is float and p.robot_radius_m == 0.5 and p.footprint_known is False
+    assert type(ExploreParams(max_cycles=np.int64(7)).max_cycles) is int
+    f = tmp_path / "bad.toml"
+    f.write_text('[planning]\nvia_points = "bogus"\n')
+    with pytest.raises(InputError, match=r"^\S*bad\.toml: planning\.via_points: must be one of"):
+        Params.load(f)

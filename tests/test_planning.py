@@ -557,3 +557,10 @@ def test_a_start_on_a_corner_of_two_free_blocks_takes_the_one_joined_to_the_goal
         plan = plan_path(occ, dec, (*corner, 0.0), goal, P)
         assert plan.status == "reached", (goal, plan.reason)
         assert not path_collides(plan.path, occ, geo)
+
+
+def test_an_occupancy_whose_masks_differ_in_shape_is_refused():
+    occ, decomp = _world(np.zeros((20, 30), bool))
+    occ.unknown = np.zeros((30, 20), bool)      # transposed: would index past its rows
+    with pytest.raises(ValueError, match=r"unknown mask shape \(30, 20\) differs from occupancy \(20, 30\)"):
+        plan_path(occ, decomp, (_c(10, 5)[0], _c(10, 5)[1], 0.0), _c(10, 25), PlanningParams())
