@@ -331,7 +331,7 @@ def upper_cluster(key, z, var, slot, mu, n_mixed):
 
 @njit(**_KW)
 def fuse_cells(pool, flat, z, R, cam_idx, cam_pos, cam_dir, odometer, motion_var_per_m,
-               gate2, floor2, switch_frames, move2, cos_turn):
+               gate2, floor2, switch_frames, move2, cos_turn, new_view):
     """Gated Kalman update of the cells a frame measured (step 5 of :mod:`pipeline.elevation`).
 
     ``pool`` float32 (12, S) channels (h, P, n_agree, n_indep, n_disagree, alt h, alt P, alt n,
@@ -345,6 +345,8 @@ def fuse_cells(pool, flat, z, R, cam_idx, cam_pos, cam_dir, odometer, motion_var
     or turned from to count as independent is that of the last frame that counted for the cell
     (a new cell, an independent consistent measurement, a switch), not of a rejected one; nor does a
     rejected measurement take back the motion variance the estimate has aged by since its last update.
+    ``new_view``: the frame is a new viewpoint of the drive (:class:`pipeline.elevation.Viewpoints`), not
+    a repeat of an earlier one, without which it counts as independent for no cell.
     Returns (n_new, n_consistent, n_inconsistent, n_switched).
     """
     n_new = n_cons = n_incon = n_switch = 0
@@ -369,11 +371,10 @@ def fuse_cells(pool, flat, z, R, cam_idx, cam_pos, cam_dir, odometer, motion_var
         new = math.isnan(h)
         li = int(lc) if lc >= 0 else cam_idx
         q = cam_pos[li]
-        # (elevation.independent_viewpoints applies this move/turn test to a whole drive: keep them alike)
         moved = (q[0] - cp[0]) ** 2 + (q[1] - cp[1]) ** 2 + (q[2] - cp[2]) ** 2 >= move2
         e = cam_dir[li]
         turned = e[0] * cd[0] + e[1] * cd[1] + e[2] * cd[2] <= cos_turn
-        indep = new or moved or turned
+        indep = new or (new_view and (moved or turned))
         if new:
             h = zc
             P = Rc

@@ -158,7 +158,8 @@ Method
 6. **Veridicity** in [0, 1] of a cell with ``n_i`` independent agreeing frames
    (a frame counts as independent only if the camera moved at least
    ``independent_move_m`` or turned ``independent_turn_deg`` since the frame
-   that last counted for this cell), ``n_a`` agreeing frames, ``n_d``
+   that last counted for this cell, and is no repeat of an earlier viewpoint of
+   the drive: :class:`Viewpoints`), ``n_a`` agreeing frames, ``n_d``
    disagreeing frames and (stated) variance ``P``::
 
        veridicity = min(n_i, A) / A                       # A = agree_frames
@@ -483,27 +484,63 @@ def _use_dense_box(cells: int, n: int) -> bool:
 
 def independent_viewpoints(T_world_cameras, params: ElevationParams) -> int:
     """The most independent views any one cell of a drive can get: the cameras (4x4 world poses, in time
-    order) that moved at least ``independent_move_m`` or turned their optical axis by
-    ``independent_turn_deg`` since the last one counted (the per-cell rule of the fusion, step 6, applied
-    to the whole drive).  A cell's veridicity reaches at most ``min(n, agree_frames) / agree_frames``: a
-    camera that never moves (or a single frame) gives 1, i.e. 1/3 by default.  (The same move/turn test
-    as ``_fusion_kernels.fuse_cells``'s ``moved`` / ``turned``: change one, change both.)"""
+    order) that :class:`Viewpoints` counts as new (the rule of the fusion, step 6, applied to the whole
+    drive).  A cell's veridicity reaches at most ``min(n, agree_frames) / agree_frames``: a camera that
+    never moves (or a single frame) gives 1, i.e. 1/3 by default."""
     counts = viewpoint_counts(T_world_cameras, params)
     return int(counts[-1]) if counts.size else 0
 
 
 def viewpoint_counts(T_world_cameras, params: ElevationParams) -> np.ndarray:
     """int (N,): :func:`independent_viewpoints` of the first k + 1 cameras, for every k (one pass)."""
-    move2 = float(params.independent_move_m) ** 2
-    cos_turn = float(np.cos(np.radians(params.independent_turn_deg)))
-    n, pos, axis, out = 0, None, None, []
-    for T in T_world_cameras:
+    views = Viewpoints(params)
+    out = np.zeros(len(T_world_cameras), dtype=np.int64)
+    for k, T in enumerate(T_world_cameras):
         T = np.asarray(T, dtype=np.float64)
-        p, a = T[:3, 3], T[:3, 2]
-        if pos is None or float(np.sum((p - pos) ** 2)) >= move2 or float(a @ axis) <= cos_turn:
-            n, pos, axis = n + 1, p, a
-        out.append(n)
-    return np.asarray(out, dtype=np.int64)
+        views.add(T[:3, 3], T[:3, 2])
+        out[k] = views.n
+    return out
+
+
+class Viewpoints:
+    """The distinct viewpoints of a drive.  A camera is a *new* viewpoint unless it lies within
+    ``independent_move_m`` of, and its optical axis within ``independent_turn_deg`` of, one that was new
+    before it: such a frame repeats that view (the same pixels see the same ground through the same
+    correlation windows) and its stereo errors with it, so it cannot make a cell surer, however long
+    the rover was away in between (shuttling between two places, a look repeated from the same spot).
+    The fusion counts a frame as independent for a cell only when it is a new viewpoint *and* moved or
+    turned that much from the cell's last counted camera (``_fusion_kernels.fuse_cells``).  A repeat does
+    not count even for a cell whose measurement from the earlier viewpoint the gate rejected (it shares
+    that frame's errors, not the cell's): conservative, and rare (an outlier, then a frame within 0.05 m).
+
+    The cameras are hashed by cubes of ``independent_move_m``, so a test costs O(1), not O(frames).
+    """
+
+    def __init__(self, params: ElevationParams):
+        self.move_m = float(params.independent_move_m)
+        self.cos_turn = float(np.cos(np.radians(params.independent_turn_deg)))
+        self._cubes: dict[tuple[int, int, int], list[tuple[np.ndarray, np.ndarray]]] = {}
+        self.n = 0
+
+    def add(self, position, axis) -> bool:
+        """Whether the camera at ``position`` looking along ``axis`` (unit, world) is a new viewpoint;
+        a new one is kept for later tests."""
+        p = np.asarray(position, dtype=np.float64).reshape(3)
+        a = np.asarray(axis, dtype=np.float64).reshape(3)
+        key = None
+        if self.move_m > 0:         # (a move of 0 makes every frame new: nothing lies closer than 0)
+            c = np.floor(p / self.move_m).astype(np.int64)
+            key = (int(c[0]), int(c[1]), int(c[2]))
+            move2 = self.move_m ** 2
+            for di in (-1, 0, 1):
+                for dj in (-1, 0, 1):
+                    for dk in (-1, 0, 1):
+                        for q, e in self._cubes.get((key[0] + di, key[1] + dj, key[2] + dk), ()):
+                            if float(np.sum((p - q) ** 2)) < move2 and float(a @ e) > self.cos_turn:
+                                return False
+            self._cubes.setdefault(key, []).append((p, a))
+        self.n += 1
+        return True
 
 
 class ElevationMapper:
@@ -530,6 +567,7 @@ class ElevationMapper:
         self._n_slots = 0
         self._cam_pos = np.zeros((0, 3))
         self._cam_dir = np.zeros((0, 3))
+        self._views = Viewpoints(self.params)
         self._n_cams = 0
         self._odometer = 0.0
         #: the frame indices integrated (each frame is fused once; indices may be timestamps)
@@ -643,6 +681,7 @@ class ElevationMapper:
                                                   f"float32 camera counter holds: start a new map")
         self._frames_seen.add(frame_index)
         cam_idx = self._camera_index(cam_pos, T[:3, 2])
+        self._new_view = self._views.add(cam_pos, T[:3, 2])
         self.frames_integrated += 1
         self.last_touched_blocks = np.zeros(0, dtype=np.int64)
         stats = self._no_stats()
@@ -717,7 +756,7 @@ class ElevationMapper:
             np.ascontiguousarray(R, dtype=np.float64), int(cam_idx), self._cam_pos,
             self._cam_dir, float(self._odometer), float(p.motion_var_per_m), float(p.gate_sigma ** 2),
             float(p.min_height_sigma_m ** 2), float(p.switch_frames), float(p.independent_move_m ** 2),
-            float(np.cos(np.radians(p.independent_turn_deg))))
+            float(np.cos(np.radians(p.independent_turn_deg))), bool(self._new_view))
         self.last_touched_blocks = self._blocks_of(slots, flat)
         return {"n_cells": int(flat.shape[0]), "n_new": new_n, "n_fused": cons_n,
                 "n_inconsistent": incon_n, "n_switched": switch_n}

@@ -336,20 +336,31 @@ def test_a_map_refuses_more_integrations_than_its_counters_hold(monkeypatch):
 
 
 def test_a_rejected_frame_is_not_the_viewpoint_a_later_one_must_move_from():
-    """A at x = 0 counts; an outlier frame B at 0.10 m is rejected by the gate; C at 0.12 m agrees with A
-    and is 0.12 m (> independent_move_m 0.05) from A, the last frame that counted: two independent
-    views.  B became the reference before (C only 0.02 m from it: one view, half the veridicity)."""
+    """A at x = 0 counts; X at 0.10 m sees only another cell; an outlier frame B at 0.13 m (a repeat of X's
+    viewpoint, 0.03 m from it) is rejected by the gate; C at 0.16 m agrees with A, is a new viewpoint of
+    the drive (0.06 m from X) and 0.16 m (> independent_move_m 0.05) from A, the last frame that counted
+    for the cell: two independent views, the rejected frame adding one disagreement and nothing else.
+    (Before the drive's viewpoints were kept, B at 0.10 m and C at 0.12 m tested that B did not become the
+    cell's reference; now C repeats B's viewpoint whatever the cell made of B, and counts for no cell.)"""
     def run(with_outlier: bool) -> float:
         m = _patch_mapper()
         T = _patch_pose(0.0)
         m.integrate(_patch(T), T, frame_index=0)
+        T = _patch_pose(0.10)
+        other = _patch(T)
+        other = Cloud((other.xyz + (T[:3, :3].T @ (0.0, 0.5, 0.0))).astype(np.float32), other.depth_var,
+                      other.confidence, other.uv)
+        m.integrate(other, T, frame_index=1)            # (cell [5, 0]: 0.5 m along world y)
         if with_outlier:
-            T = _patch_pose(0.10)
-            st = m.integrate(_patch(T, z=1.0), T, frame_index=1)
+            T = _patch_pose(0.13)
+            st = m.integrate(_patch(T, z=1.0), T, frame_index=2)
             assert st["n_inconsistent"] == 1
-        T = _patch_pose(0.12)
-        m.integrate(_patch(T), T, frame_index=2)
-        return float(m.snapshot().veridicity[0, 0])
+        T = _patch_pose(0.16)
+        m.integrate(_patch(T), T, frame_index=3)
+        e = m.snapshot()
+        assert np.count_nonzero(np.isfinite(e.height)) == 2
+        i, j = e.geometry.world_to_index((0.05, 0.05))
+        return float(e.veridicity[int(i), int(j)])
     # veridicity = (n_indep / A) * g2 / (g2 + var) * n_agree / (n_agree + n_disagree): the rejected frame
     # adds one disagreement (2 / 3), nothing else
     assert run(True) / run(False) == pytest.approx(2.0 / 3.0, rel=1e-3)
@@ -415,6 +426,42 @@ def test_the_stated_variance_shrinks_only_with_independent_viewpoints():
     for k in range(5):
         m5.integrate(_patch(T), T, frame_index=k)
     assert m5.snapshot().veridicity[0, 0] == pytest.approx(m1.snapshot().veridicity[0, 0], rel=1e-6)
+
+
+def test_shuttling_between_two_viewpoints_counts_them_twice_not_every_visit():
+    """A camera back where an earlier frame was new (within 0.05 m, 3 deg) repeats that view and its
+    errors however long it was away; shuttling between two viewpoints 0.1 m apart cut the stated variance
+    with every visit (review).  Known answers: two viewpoints' Kalman variance, and a veridicity of 2/3 of
+    the most (agree_frames = 3); a third place counts again."""
+    xs = (0.05, 0.15)
+    Rk = [_stated_after([(x, 0.0)])[1] for x in xs]
+    zs = (0.0, 0.004, -0.002, 0.006, -0.003, 0.001, 0.002, -0.001)
+    h, v = _stated_after([(xs[k % 2], z) for k, z in enumerate(zs)])
+    assert v == pytest.approx(1.0 / (1.0 / Rk[0] + 1.0 / Rk[1]), rel=1e-5)
+    assert h == pytest.approx(np.mean(np.float32(zs)), abs=1e-5)        # the height is still the mean
+    m = _patch_mapper(motion_var_per_m=0.0)
+    for k, z in enumerate(zs):
+        T = _patch_pose(xs[k % 2] + 0.002 * (k // 2))                   # (not quite the same spot)
+        m.integrate(_patch(T, z=z), T, frame_index=k)
+    assert int(m._pool[3].reshape(-1)[0]) == 2                          # independent frames
+    T = _patch_pose(0.30)
+    m.integrate(_patch(T), T, frame_index=100)
+    assert int(m._pool[3].reshape(-1)[0]) == 3
+    # the drive's count (the app's veridicity bound) follows the same rule
+    from pipeline.elevation import viewpoint_counts
+    cams = [_patch_pose(xs[k % 2]) for k in range(8)] + [_patch_pose(0.30)]
+    assert viewpoint_counts(cams, ElevationParams()).tolist() == [1, 2, 2, 2, 2, 2, 2, 2, 3]
+    # a look repeated from the same spot (turning 0, 5, 10 deg twice) counts its three headings once
+    from pipeline.elevation import Viewpoints
+
+    def yawed(deg):
+        c, s_ = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+        return np.array([c, s_, 0.0])
+    views = Viewpoints(ElevationParams())
+    assert [views.add((1.0, 2.0, 0.5), yawed(d)) for d in (0, 5, 10, 0, 5, 10, 15)] == [True] * 3 + [False] * 3 + [True]
+    # far from the origin (UTM) the cube hash finds the neighbour across a cube's face
+    views = Viewpoints(ElevationParams())
+    assert views.add((452000.0499, 5411000.0, 0.5), yawed(0)) and not views.add((452000.0501, 5411000.0, 0.5), yawed(1))
 
 
 def test_the_stated_variance_is_never_below_the_fusion_s_own_through_rejections_and_switches():
