@@ -185,6 +185,7 @@ class Session:
         # analyses and plans of every frame fit (playback and scrubbing revisit them all; the fused
         # maps themselves are kept per frame anyway)
         self._analysis = _LRU(max(24, self.n_frames + 8), self.ANALYSIS_CACHE_BYTES)
+        self._boards = _LRU(16)     # chessboards by (frame, what they read): an occupancy-only edit reuses one
         self._plans = _LRU(max(64, 2 * self.n_frames + 8))
         self.timings: dict[str, list[float]] = {}
         self.warnings: list[str] = []
@@ -336,6 +337,7 @@ class Session:
         self._maps = _LRU(self.MAP_CACHE_FRAMES)
         self._products.clear()
         self._analysis.clear()
+        self._boards.clear()
         self._plans.clear()
 
     # ------------------------------------------------------------ perception
@@ -475,7 +477,9 @@ class Session:
 
     @staticmethod
     def _analysis_key(k: int, params: Params) -> tuple:
-        return (k, params.terrain, params.planning)
+        """What an analysis depends on: the terrain parameters and the two planning ones the occupancy grid
+        reads (an edit of the sight distance, the via-point rule or the sample spacing replans only)."""
+        return (k, params.terrain, params.planning.robot_radius_m, params.planning.footprint_known)
 
     @staticmethod
     def _plan_key(k: int, goal: tuple, params: Params) -> tuple:
@@ -497,11 +501,17 @@ class Session:
     def _analyse(self, k: int, emap, params: Params) -> Analysis:
         from pipeline.decomposition import decompose
         from pipeline.occupancy import build_occupancy
-        from pipeline.terrain import build_chessboard
+        from pipeline.terrain import build_chessboard, chessboard_key
         t = {}
-        t0 = time.perf_counter()
-        cb = build_chessboard(emap, params.terrain)
-        t["terrain_ms"] = _ms(t0)
+
+        def board():
+            t0 = time.perf_counter()
+            b = build_chessboard(emap, params.terrain)
+            t["terrain_ms"] = _ms(t0)
+            return b
+        # (an edit of the robot radius or the step only rebuilds the occupancy and what follows; no
+        # terrain time then: the stage did not run)
+        cb = self._boards.get_or((k, chessboard_key(params.terrain)), board)
         t0 = time.perf_counter()
         poses = self.trajectory_poses(k)    # (x, y, yaw): the visited disks read x, y, the trail all three
         occ = build_occupancy(cb, params, robot_xy=poses[-1, :2], visited_xy=poses, trail_xy=poses)

@@ -459,6 +459,18 @@ def _told_apart(value: float, limit: float, digits: int) -> tuple[str, str]:
     return a, b
 
 
+#: the ``terrain`` parameters :func:`build_chessboard` reads (the others, ``max_step_m`` and
+#: ``obstacle_footprint``, are the occupancy grid's): a cache of chessboards keys on these alone
+CHESSBOARD_FIELDS = ("cell_size_m", "h_max_m", "max_slope_deg", "min_veridicity", "min_known_fraction",
+                     "robust_fit")
+
+
+def chessboard_key(params: TerrainParams) -> tuple:
+    """The values of :data:`CHESSBOARD_FIELDS`: two parameter sets with equal keys build the same
+    chessboard of a map."""
+    return tuple(getattr(params, f) for f in CHESSBOARD_FIELDS)
+
+
 def build_chessboard(emap, params: TerrainParams) -> Chessboard:
     """Fit, test and classify every chessboard cell of an elevation map.
 

@@ -42,6 +42,59 @@ def test_analysis_and_plan_are_cached_by_their_inputs(rec):
     assert s.has_analysis(1, p3) and not s.has_analysis(1, p) and not s.has_plan(1, goal, p)
 
 
+def test_an_edit_recomputes_only_the_stages_that_read_it(rec, monkeypatch):
+    """The robot radius or the step is read first by the occupancy grid: the chessboard is reused; the
+    sight distance or the via-point rule only by the planner: the analysis is reused.  Each result equals
+    the one a fresh session computes (QA: one key held every terrain and planning parameter)."""
+    import pipeline.terrain as terrain
+    calls = []
+    real = terrain.build_chessboard
+    monkeypatch.setattr(terrain, "build_chessboard", lambda *a, **kw: calls.append(1) or real(*a, **kw))
+    p = Params()
+    s = Session(rec, p)
+    a = s.analysis(1, p)
+    assert len(calls) == 1
+    goal = (3.0, 2.5)
+    for sec, key, val, board, analysis in (("planning", "robot_radius_m", 0.35, "same", "new"),
+                                           ("terrain", "max_step_m", 0.02, "same", "new"),
+                                           ("terrain", "obstacle_footprint", "cell", "same", "new"),
+                                           ("planning", "sight_distance_m", 1.5, "same", "same"),
+                                           ("planning", "via_points", "greedy", "same", "same"),
+                                           ("terrain", "h_max_m", 0.05, "new", "new")):
+        q = p.set(sec, key, val)
+        n = len(calls)
+        b = s.analysis(1, q)
+        assert (len(calls) == n) == (board == "same"), key
+        assert (b is a) == (analysis == "same"), key
+        fresh = Session(rec, q)
+        f = fresh.analysis(1, q)
+        for layer in ("cls", "plane", "slope_deg"):
+            assert np.array_equal(getattr(b.chessboard, layer), getattr(f.chessboard, layer), equal_nan=True), key
+        assert np.array_equal(b.occupancy.occupied, f.occupancy.occupied), key
+        assert np.array_equal(b.decomposition.labels, f.decomposition.labels), key
+        pb, pf = s.plan(1, goal, q), fresh.plan(1, goal, q)
+        assert (pb.status, pb.reason, pb.length_m) == (pf.status, pf.reason, pf.length_m), key
+        assert np.array_equal(pb.path, pf.path) and pb.target == pf.target, key
+
+
+def test_the_chessboard_reads_only_its_own_terrain_parameters(rec):
+    """Every terrain parameter outside CHESSBOARD_FIELDS changed at once gives the same chessboard (the
+    cache above keys on those fields alone: a field build_chessboard starts to read must join them)."""
+    from pipeline.params import TerrainParams
+    from pipeline.terrain import CHESSBOARD_FIELDS, build_chessboard
+    s = Session(rec)
+    s.analysis(2)
+    emap = s.elevation(2)
+    base = TerrainParams()
+    assert {f.name for f in dataclasses.fields(TerrainParams)} - set(CHESSBOARD_FIELDS) == \
+        {"max_step_m", "obstacle_footprint"}
+    changed = dataclasses.replace(base, max_step_m=0.01, obstacle_footprint="cell")
+    a, b = build_chessboard(emap, base), build_chessboard(emap, changed)
+    assert np.count_nonzero(a.cls) > 20
+    for layer in ("cls", "plane", "slope_deg", "residual_max_m", "known_fraction", "veridicity"):
+        assert np.array_equal(getattr(a, layer), getattr(b, layer), equal_nan=True), layer
+
+
 def test_every_frame_stays_cached_through_a_long_playback(rec):
     # 40 frames (the recording's 3, repeated): after analysing them all, the first is still served
     # from the cache (playback and scrubbing revisit every frame)

@@ -100,7 +100,7 @@ def test_plane_of_noisy_points_is_their_least_squares_plane():
     z[rng.random(z.shape) < 0.3] = np.nan
     x, y = grid_xy(z.shape, origin=(1.0, -2.0))
     cb = build_chessboard(emap_from(z, origin=(1.0, -2.0)),
-                          replace(P, h_max_m=10.0, max_slope_deg=89.0, robust_fit=False, min_known_fraction=0.0))
+                          replace(P, h_max_m=2.0, max_slope_deg=89.0, robust_fit=False, min_known_fraction=0.05))
     checked = 0
     for ci in range(h):
         for cj in range(w):
