@@ -275,6 +275,24 @@ def test_pixel_ratio_url_draws_fewer_pixels(app, page):
     wait_for(lambda: len(app.server.get_clients()) == 1, what="the second tab to leave")
 
 
+def test_an_export_button_downloads_its_file_at_once(app, page, tmp_path):
+    """Each click on an export button downloads its own file, in the contract's format, with the app idle
+    (nothing else going out to carry it).  (A QA pass saw each file arrive one click late: its script
+    slept with time.sleep, and Playwright's sync API delivers a page's events only inside its own calls.)"""
+    app.worker.wait_idle(60)
+    click_tab(page, "Files")
+    for label, key in (("chessboard.npz", "cls"), ("occupancy.npz", "occupied")):
+        time.sleep(1.0)                         # (idle: no other update to carry the file out)
+        with page.expect_download(timeout=10000) as dl:
+            page.get_by_role("button", name=label, exact=True).click()
+        d = dl.value
+        assert d.suggested_filename == label
+        d.save_as(tmp_path / label)
+        with np.load(tmp_path / label) as z:
+            assert key in z.files, (label, z.files)
+    click_tab(page, "View")
+
+
 def test_screenshot_is_not_blank(app, page):
     app._set_initial_camera(app.recording)
     time.sleep(1.0)
