@@ -522,25 +522,38 @@ class Viewpoints:
         self._cubes: dict[tuple[int, int, int], list[tuple[np.ndarray, np.ndarray]]] = {}
         self.n = 0
 
+    def is_new(self, position, axis) -> bool:
+        """Whether the camera at ``position`` looking along ``axis`` (unit, world) is a new viewpoint
+        (nothing is kept: :meth:`add` does)."""
+        p, a, key = self._where(position, axis)
+        if key is None:             # (a move of 0 makes every frame new: nothing lies closer than 0)
+            return True
+        move2 = self.move_m ** 2
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                for dk in (-1, 0, 1):
+                    for q, e in self._cubes.get((key[0] + di, key[1] + dj, key[2] + dk), ()):
+                        if float(np.sum((p - q) ** 2)) < move2 and float(a @ e) > self.cos_turn:
+                            return False
+        return True
+
     def add(self, position, axis) -> bool:
-        """Whether the camera at ``position`` looking along ``axis`` (unit, world) is a new viewpoint;
-        a new one is kept for later tests."""
-        p = np.asarray(position, dtype=np.float64).reshape(3)
-        a = np.asarray(axis, dtype=np.float64).reshape(3)
-        key = None
-        if self.move_m > 0:         # (a move of 0 makes every frame new: nothing lies closer than 0)
-            c = np.floor(p / self.move_m).astype(np.int64)
-            key = (int(c[0]), int(c[1]), int(c[2]))
-            move2 = self.move_m ** 2
-            for di in (-1, 0, 1):
-                for dj in (-1, 0, 1):
-                    for dk in (-1, 0, 1):
-                        for q, e in self._cubes.get((key[0] + di, key[1] + dj, key[2] + dk), ()):
-                            if float(np.sum((p - q) ** 2)) < move2 and float(a @ e) > self.cos_turn:
-                                return False
+        """:meth:`is_new`, and a new viewpoint is kept for later tests."""
+        if not self.is_new(position, axis):
+            return False
+        p, a, key = self._where(position, axis)
+        if key is not None:
             self._cubes.setdefault(key, []).append((p, a))
         self.n += 1
         return True
+
+    def _where(self, position, axis):
+        p = np.asarray(position, dtype=np.float64).reshape(3)
+        a = np.asarray(axis, dtype=np.float64).reshape(3)
+        if not self.move_m > 0:
+            return p, a, None
+        c = np.floor(p / self.move_m).astype(np.int64)
+        return p, a, (int(c[0]), int(c[1]), int(c[2]))
 
 
 class ElevationMapper:
@@ -681,7 +694,9 @@ class ElevationMapper:
                                                   f"float32 camera counter holds: start a new map")
         self._frames_seen.add(frame_index)
         cam_idx = self._camera_index(cam_pos, T[:3, 2])
-        self._new_view = self._views.add(cam_pos, T[:3, 2])
+        # (a repeat of an earlier viewpoint counts for no cell; the view is kept once it measured a cell:
+        # an unreadable pair fused as no points must not make the next frame from there a repeat)
+        self._new_view = self._views.is_new(cam_pos, T[:3, 2])
         self.frames_integrated += 1
         self.last_touched_blocks = np.zeros(0, dtype=np.int64)
         stats = self._no_stats()
@@ -729,6 +744,8 @@ class ElevationMapper:
         stats["n_points"] = n_ok
         stats["n_mixed"] = int(np.count_nonzero(mixed))
         stats.update(self._fuse(ci, cj, z_m, var_m, cam_idx))
+        if self._new_view:
+            self._views.add(cam_pos, T[:3, 2])
         bb = (int(ci.min()), int(ci.max()), int(cj.min()), int(cj.max()))
         if self._bbox is None:
             self._bbox = bb
