@@ -828,8 +828,12 @@ class Explorer:
         # the loop maps and plans with the radius plus a safety margin (grazing
         # plans, PLANNING_NOTES.md); the ground-truth check uses the true radius
         pl = self.params.planning
-        self.plan_params = dataclasses.replace(self.params, planning=dataclasses.replace(
-            pl, robot_radius_m=pl.robot_radius_m + ep.safety_margin_m))
+        try:
+            self.plan_params = dataclasses.replace(self.params, planning=dataclasses.replace(
+                pl, robot_radius_m=pl.robot_radius_m + ep.safety_margin_m))
+        except InputError as e:     # (the sum is no key of the user's: name the two they set)
+            raise InputError("explore", "planning.robot_radius_m + explore.safety_margin_m",
+                             f"{pl.robot_radius_m:g} + {ep.safety_margin_m:g} m: {e.problem}") from None
         self.safety = GroundTruthSafety(world, self.params)
         self.pose = tuple(float(v) for v in world.start_pose)
         self.start_pose = self.pose

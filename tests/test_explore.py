@@ -532,3 +532,12 @@ def test_an_explore_camera_too_small_for_the_search_range_names_explore_camera_s
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert "128 px does not fit an image 64 px wide" in r.stderr and "explore.camera_scale = 0.1" in r.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_a_radius_whose_safety_margin_passes_the_planner_s_limit_names_both_keys():
+    """The loop plans with robot_radius_m + safety_margin_m: beyond planning.robot_radius_m's largest value
+    (5 m) the refusal names the two keys the user set, not a value of its own (review)."""
+    p = Params().set("planning", "robot_radius_m", 4.95)
+    with pytest.raises(InputError, match=r"^explore: planning\.robot_radius_m \+ explore\.safety_margin_m: "
+                                         r"4\.95 \+ 0\.08 m: must be at most 5\.0"):
+        Explorer(_enclosed_world(), None, p, camera=HALF, seed=0, perception="truth")
