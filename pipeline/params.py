@@ -142,9 +142,12 @@ class ElevationParams(_Section):
     switch_frames: int = _f(2, "agreeing frames a competing taller hypothesis needs to replace a cell's estimate "
                             "(a lower one needs twice as many)", min=1, max=100)
     independent_move_m: float = _f(0.05, "camera displacement since the cell's last independent frame that makes a "
-                                   "frame independent, metres", min=0)
+                                   "frame independent, metres (a frame this close to, and turned less than "
+                                   "independent_turn_deg from, an earlier viewpoint of the drive repeats it and "
+                                   "counts for no cell)", min=0)
     independent_turn_deg: float = _f(3.0, "camera rotation since the cell's last independent frame that makes a "
-                                     "frame independent, degrees", min=0, max=180)
+                                     "frame independent, degrees (see independent_move_m for a repeated "
+                                     "viewpoint)", min=0, max=180)
     motion_var_per_m: float = _f(1e-5, "height variance added to a cell per metre the camera travelled since its "
                                  "last update (pose drift), m^2/m", min=0, max=1)
     free_space_carving: bool = _f(True, "drop the points of a frame that lie above the same frame's rays to a "

@@ -512,6 +512,8 @@ class Session:
         # (an edit of the robot radius or the step only rebuilds the occupancy and what follows; no
         # terrain time then: the stage did not run)
         cb = self._boards.get_or((k, chessboard_key(params.terrain)), board)
+        if cb.params != params.terrain:     # (reused: the arrays are the same, the parameters it states these)
+            cb = dataclasses.replace(cb, params=params.terrain)
         t0 = time.perf_counter()
         poses = self.trajectory_poses(k)    # (x, y, yaw): the visited disks read x, y, the trail all three
         occ = build_occupancy(cb, params, robot_xy=poses[-1, :2], visited_xy=poses, trail_xy=poses)

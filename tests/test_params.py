@@ -138,3 +138,13 @@ def test_a_section_stores_numpy_numbers_as_python_s_and_a_file_s_bad_value_names
     f.write_text('[planning]\nvia_points = "bogus"\n')
     with pytest.raises(InputError, match=r"^\S*bad\.toml: planning\.via_points: must be one of"):
         Params.load(f)
+
+
+def test_a_file_s_value_out_of_range_is_the_file_s_error_even_when_set_overrides_it(tmp_path):
+    """Each value is checked where it is read: a file's impossible value is refused naming the file,
+    whatever ``--set`` would have made of it (only the checks of two keys together wait for the final
+    values)."""
+    f = tmp_path / "p.toml"
+    f.write_text("[terrain]\nh_max_m = 50\n")
+    with pytest.raises(InputError, match=r"p\.toml: terrain\.h_max_m: must be at most 2\.0; got 50\.0"):
+        Params.load(f, ["terrain.h_max_m=0.2"])

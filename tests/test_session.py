@@ -66,6 +66,7 @@ def test_an_edit_recomputes_only_the_stages_that_read_it(rec, monkeypatch):
         b = s.analysis(1, q)
         assert (len(calls) == n) == (board == "same"), key
         assert (b is a) == (analysis == "same"), key
+        assert b.chessboard.params == q.terrain, key          # (a reused chessboard states these parameters)
         fresh = Session(rec, q)
         f = fresh.analysis(1, q)
         for layer in ("cls", "plane", "slope_deg"):
