@@ -451,11 +451,11 @@ def test_shuttling_between_two_viewpoints_counts_them_twice_not_every_visit():
     # frame from there still counts (review)
     m = _patch_mapper(motion_var_per_m=0.0)
     T = _patch_pose(0.05)
+    m.integrate(_patch(T), T, frame_index=0)
+    T = _patch_pose(0.15)
     empty = Cloud(np.zeros((0, 3), np.float32), np.zeros(0, np.float32), np.zeros(0, np.float32),
                   np.zeros((0, 2), np.int32))
-    m.integrate(empty, T, frame_index=0)
-    m.integrate(_patch(T), T, frame_index=1)
-    T = _patch_pose(0.15)
+    m.integrate(empty, T, frame_index=1)
     m.integrate(_patch(T), T, frame_index=2)
     assert int(m._pool[3].reshape(-1)[0]) == 2
     # the drive's count (the app's veridicity bound) follows the same rule
