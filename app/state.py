@@ -157,8 +157,8 @@ def tunables(params: Params | None = None) -> list[Tunable]:
     out = []
     for sec, key, label, lo, hi, step in _SLIDERS:
         default, m = meta[(sec, key)]
-        if key == "cell_size_m":            # multiples of the map cell only
-            lo, step = res, res
+        if key == "cell_size_m":            # multiples of the map cell only, two at least (a plane)
+            lo, step = 2 * res, res
         lo = max(lo, m["min"]) if m.get("min") is not None else lo
         if m.get("min_exclusive") and lo <= m["min"]:
             lo = m["min"] + step

@@ -377,6 +377,10 @@ class Params:
             raise InputError(source, "terrain.cell_size_m",
                              f"{self.terrain.cell_size_m} m is not a whole multiple of "
                              f"elevation.resolution_m = {self.elevation.resolution_m} m")
+        if round(ratio) < 2:        # (one height per cell: no plane, every cell unknown and nothing planned)
+            raise InputError(source, "terrain.cell_size_m",
+                             f"{self.terrain.cell_size_m} m holds one map cell of elevation.resolution_m = "
+                             f"{self.elevation.resolution_m} m, too few for a plane: at least 2 a side")
         if self.stereo.block_size % 2 == 0:
             raise InputError(source, "stereo.block_size", f"must be odd, got {self.stereo.block_size}")
         if self.stereo.max_range_m <= self.stereo.min_range_m:

@@ -503,6 +503,10 @@ def build_chessboard(emap, params: TerrainParams) -> Chessboard:
     if k < 1 or abs(ratio - k) > 1e-6:
         raise InputError("parameters", "terrain.cell_size_m",
                          f"{cs} m is not a whole multiple of the elevation map resolution {res} m")
+    if k < 2:
+        raise InputError("parameters", "terrain.cell_size_m",
+                         f"{cs} m holds one cell of the elevation map ({res} m), too few for a plane: at least "
+                         f"2 a side")
     height = np.asarray(emap.height)
     ver_in = np.asarray(emap.veridicity)
     H, W = geo.shape

@@ -539,7 +539,7 @@ def test_sliders_follow_loaded_parameters(app):
     app.load_params_bytes("p.toml", b"[elevation]\nresolution_m = 0.1\n[terrain]\ncell_size_m = 0.3\n"
                                     b"max_slope_deg = 75.0\n")
     t, s = app.panel.sliders["terrain.cell_size_m"]
-    assert (s.min, s.step, s.value) == pytest.approx((0.1, 0.1, 0.3))
+    assert (s.min, s.step, s.value) == pytest.approx((0.2, 0.1, 0.3))
     t, s = app.panel.sliders["terrain.max_slope_deg"]
     assert s.value == 75.0 and s.max >= 75.0 and t.max >= 75.0
     # a finer map: the cell size steps by 0.025, shown with 3 decimals
@@ -549,7 +549,7 @@ def test_sliders_follow_loaded_parameters(app):
     app.tuning.reset()
     app.panel.sync_params()
     t, s = app.panel.sliders["terrain.cell_size_m"]
-    assert s.min == pytest.approx(app.tuning.params.elevation.resolution_m)
+    assert s.min == pytest.approx(2 * app.tuning.params.elevation.resolution_m)     # (a plane needs 2 a side)
     app.request_render()
     settle(app)
 

@@ -148,3 +148,11 @@ def test_a_file_s_value_out_of_range_is_the_file_s_error_even_when_set_overrides
     f.write_text("[terrain]\nh_max_m = 50\n")
     with pytest.raises(InputError, match=r"p\.toml: terrain\.h_max_m: must be at most 2\.0; got 50\.0"):
         Params.load(f, ["terrain.h_max_m=0.2"])
+
+
+def test_a_chessboard_cell_of_one_map_cell_is_refused():
+    """One height per chessboard cell fits no plane: every cell came out unknown and nothing could be
+    planned, without a word (QA)."""
+    with pytest.raises(InputError, match=r"--set: terrain\.cell_size_m: 0\.05 m holds one map cell .* at least 2"):
+        Params.load(None, ["terrain.cell_size_m=0.05"])
+    assert Params.load(None, ["terrain.cell_size_m=0.1"]).cell_factor == 2

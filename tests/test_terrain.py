@@ -317,11 +317,12 @@ def test_an_origin_off_the_resolution_grid_raises_input_error():
         build_chessboard(emap_from(np.zeros((8, 8)), origin=origin, res=0.02), replace(P, cell_size_m=0.2))
 
 
-def test_cell_size_equal_to_resolution_and_empty_map():
+def test_cell_size_equal_to_resolution_is_refused_and_an_empty_map_is_empty():
     z = np.zeros((5, 6), np.float32)
-    cb = build_chessboard(emap_from(z), replace(P, cell_size_m=RES))
-    assert cb.geometry.shape == (5, 6)
-    assert np.all(cb.cls == TerrainClass.UNKNOWN)    # one point per cell never determines a plane
+    # one point per cell never determines a plane: every cell was unknown, without a word
+    with pytest.raises(InputError, match=r"terrain\.cell_size_m: 0\.05 m holds one cell .* at least 2 a side"):
+        build_chessboard(emap_from(z), replace(P, cell_size_m=RES))
+    assert build_chessboard(emap_from(z), replace(P, cell_size_m=2 * RES)).geometry.shape == (3, 3)
     empty = build_chessboard(emap_from(np.zeros((0, 0), np.float32)), P)
     assert empty.cls.shape == (0, 0) and empty.plane.shape == (0, 0, 3)
 
