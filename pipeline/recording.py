@@ -206,6 +206,8 @@ def open_recording(path: str | Path) -> Recording:
     jpath = root / "recording.json"
     if not root.exists():
         raise InputError(root, None, "recording folder not found")
+    if not root.is_dir():
+        raise InputError(root, None, "is a file, not a recording folder (a folder holding recording.json)")
     if not jpath.is_file():
         raise InputError(jpath, None, "not found (a recording folder must hold recording.json)")
     try:

@@ -143,6 +143,9 @@ def test_missing_folder_and_json(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(InputError, match="recording.json: not found"):
         open_recording(tmp_path / "empty")
+    (tmp_path / "notes.txt").write_text("x")     # a file typed for the folder (read as notes.txt/recording.json)
+    with pytest.raises(InputError, match=r"notes\.txt: is a file, not a recording folder"):
+        open_recording(tmp_path / "notes.txt")
 
 
 def test_wrong_image_size(tiny_recording):
