@@ -185,7 +185,9 @@ class Session:
         # analyses and plans of every frame fit (playback and scrubbing revisit them all; the fused
         # maps themselves are kept per frame anyway)
         self._analysis = _LRU(max(24, self.n_frames + 8), self.ANALYSIS_CACHE_BYTES)
-        self._boards = _LRU(16)     # chessboards by (frame, what they read): an occupancy-only edit reuses one
+        # chessboards by (frame, what they read): an occupancy-only edit reuses one (also in the analyses'
+        # budget: they are shared with them)
+        self._boards = _LRU(16, self.ANALYSIS_CACHE_BYTES // 8)
         self._plans = _LRU(max(64, 2 * self.n_frames + 8))
         self.timings: dict[str, list[float]] = {}
         self.warnings: list[str] = []
