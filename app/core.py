@@ -239,6 +239,7 @@ class App:
         from app.gui import Panel
         self.panel = Panel(self)
         self.server.on_client_connect(self._greet)
+        self.server.on_client_disconnect(self._on_leave)
         self.server.scene.on_click()(self._on_click)
         self.server.scene.on_click(modifier="shift")(lambda ev: self._on_click(ev, force_inspect=True))
         self._stop = threading.Event()
@@ -525,6 +526,14 @@ class App:
                                                                auto_close_seconds=12.0))
         except Exception:  # noqa: BLE001 - a tab closed meanwhile
             pass
+
+    def _on_leave(self, client=None) -> None:
+        """The last tab closed: a playing recording pauses (it played on for nobody, a quarter of a core,
+        and the next tab found it somewhere else).  A live exploration run goes on: it is a simulation the
+        user may come back to."""
+        if self.mode == "recording" and not self.server.get_clients() and self.timeline.playing:
+            self.timeline.pause()
+            self.panel.set_status("Paused: no tab open")
 
     def _close_warnings(self) -> None:
         """Close the notified warnings of a recording that is no longer shown."""

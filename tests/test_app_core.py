@@ -836,3 +836,22 @@ def test_playback_stopping_at_the_last_frame_draws_it_whole(app):
     finally:
         app.timeline.loop = loop
         app.timeline.set_fps(10.0)
+
+
+def test_playback_pauses_when_the_last_tab_closes(app):
+    """It played on for nobody (a quarter of a core) and the next tab found it elsewhere; with a tab still
+    open it plays on."""
+    settle(app)
+    assert not app.server.get_clients()          # (no browser in these tests: as after the last tab left)
+    app.timeline.play()
+    try:
+        app._on_leave(None)
+        assert not app.timeline.playing and "no tab open" in app.panel.status.content
+        app.timeline.play()
+        app.server.get_clients = lambda: {1: object()}          # another tab still open
+        app._on_leave(None)
+        assert app.timeline.playing
+    finally:
+        del app.server.get_clients
+        app.timeline.pause()
+    settle(app)
