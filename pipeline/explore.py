@@ -1427,8 +1427,8 @@ class Explorer:
         retry, up to :data:`_MAX_SCAN_WIDEN` times and within :data:`_MAX_SCAN_HALF_DEG` of the look; later
         retries capture once.  The same side views again would add frames, not views (a frame from a
         viewpoint a cell has been seen from makes it no surer, :mod:`pipeline.elevation`), while new
-        headings do; the centre view is captured again each time (a repeated viewpoint: it adds no view).  Only the last scan is compared: a look
-        elsewhere in between starts afresh."""
+        headings do; the centre view is captured again each time (a repeated viewpoint: it adds no
+        view).  Only the last scan is compared: a look elsewhere in between starts afresh."""
         self._turn_to(yaw_target)
         last = self._last_scan
         deg = self.params.explore.look_scan_deg
