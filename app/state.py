@@ -163,6 +163,7 @@ def tunables(params: Params | None = None) -> list[Tunable]:
         if m.get("min_exclusive") and lo <= m["min"]:
             lo = m["min"] + step
         hi = min(hi, m["max"]) if m.get("max") is not None else hi
+        hi = max(hi, lo)                    # (two cells of a map coarser than 0.5 m pass the 1 m default top)
         out.append(Tunable(sec, key, label, float(default), float(lo), float(hi), float(step), m["help"]))
     return out
 

@@ -232,3 +232,11 @@ def test_reset_returns_to_the_initial_parameters():
     tu.edit("planning", "robot_radius_m", 0.5)
     tu.reset()
     assert tu.params == Params()
+
+
+def test_the_cell_size_slider_holds_two_cells_of_a_coarse_map():
+    """Its minimum is two map cells: at a 0.6 m map that passed the 1 m top of its range and the app did
+    not start (review)."""
+    p = Params.load(None, ["elevation.resolution_m=0.6", "terrain.cell_size_m=1.2"])
+    t = {x.path: x for x in tunables(p)}["terrain.cell_size_m"]
+    assert t.min == pytest.approx(1.2) and t.max >= t.min and t.step == pytest.approx(0.6)
