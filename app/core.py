@@ -533,7 +533,10 @@ class App:
         user may come back to."""
         if self.mode == "recording" and not self.server.get_clients() and self.timeline.playing:
             self.timeline.pause()
-            self.panel.set_status("Paused: no tab open")
+            self.panel.sync_playing(False)
+            # drawn once more, not playing (as when playback stops by itself): the next tab finds every
+            # mesh tile, the frame's own side-panel images and the stats without playback
+            self.worker.submit("render", self._render)
 
     def _close_warnings(self) -> None:
         """Close the notified warnings of a recording that is no longer shown."""

@@ -843,10 +843,19 @@ def test_playback_pauses_when_the_last_tab_closes(app):
     open it plays on."""
     settle(app)
     assert not app.server.get_clients()          # (no browser in these tests: as after the last tab left)
+    app.panel._seek(0)
+    settle(app)
+    app.timeline.set_fps(0.2)                    # (slow: frame 0 drawn while playing, the next 5 s away)
     app.timeline.play()
     try:
+        time.sleep(0.3)
+        assert app.worker.wait_idle(30) and app.timeline.playing
+        assert app.view.budget_limited           # drawn as playback draws (tiles within a budget)
         app._on_leave(None)
-        assert not app.timeline.playing and "no tab open" in app.panel.status.content
+        assert not app.timeline.playing
+        settle(app)
+        assert app.view.k == app.timeline.frame == 0 and not app.view.budget_limited
+        assert "playback" not in app.panel.stats_md.content
         app.timeline.play()
         app.server.get_clients = lambda: {1: object()}          # another tab still open
         app._on_leave(None)
@@ -854,4 +863,5 @@ def test_playback_pauses_when_the_last_tab_closes(app):
     finally:
         del app.server.get_clients
         app.timeline.pause()
+        app.timeline.set_fps(10.0)
     settle(app)
