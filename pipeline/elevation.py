@@ -652,6 +652,12 @@ class ElevationMapper:
         self._n_cams += 1
         return self._n_cams - 1
 
+    @property
+    def n_viewpoints(self) -> int:
+        """The drive's new viewpoints so far (:class:`Viewpoints`; frames that fused no cell left out): the
+        most independent frames any cell of this map can have had."""
+        return self._views.n
+
     # ------------------------------------------------------------ update
     def integrate(self, points, T_world_camera, frame_index: int, camera_position_world=None) -> dict:
         """Fuse one frame's points into the map.

@@ -192,6 +192,7 @@ class Session:
         self.timings: dict[str, list[float]] = {}
         self.warnings: list[str] = []
         self._viewpoints: dict = {}             # (move, turn rule) -> viewpoint_counts of the frames used
+        self._fused_views: list[int] = []       # the mapper's viewpoints after each fused frame
         self.warnings += self.recording.geometry_warnings()
         self._warn_search_range()
         self._warn_viewpoints()
@@ -298,6 +299,11 @@ class Session:
         ``agree_frames``, the veridicity bound they allow, ``terrain.min_veridicity``) under ``params``."""
         from pipeline.elevation import viewpoint_counts
         rec, ep = self.recording, params.elevation
+        if upto is not None and upto < len(self._fused_views) and ep == self.params.elevation:
+            # fused: the mapper's own count (a frame that fused no cell keeps no viewpoint, which the
+            # poses alone cannot tell)
+            n, a = self._fused_views[upto], int(ep.agree_frames)
+            return n, a, min(n, a) / a, float(params.terrain.min_veridicity)
         key = (ep.independent_move_m, ep.independent_turn_deg)
         counts = self._viewpoints.get(key)
         if counts is None:      # (once per rule: a plan asks on every edit and click)
@@ -336,6 +342,7 @@ class Session:
         self._mapper = ElevationMapper(self.params.elevation)
         self._history = MapHistory(self._mapper) if self.keep_history else None
         self._n_fused = 0
+        self._fused_views = []
         self._maps = _LRU(self.MAP_CACHE_FRAMES)
         self._products.clear()
         self._analysis.clear()
@@ -424,6 +431,7 @@ class Session:
                 self._mapper.integrate(pts, prod.T_world_camera, frame_index=k,
                                        camera_position_world=prod.T_world_camera[:3, 3])
                 self._time("fusion_ms", _ms(t0))
+                self._fused_views.append(self._mapper.n_viewpoints)
                 t0 = time.perf_counter()
                 if self._history is not None:
                     self._history.record(self._mapper)

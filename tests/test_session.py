@@ -448,3 +448,25 @@ def test_a_session_on_a_recording_with_a_camera_looking_up_carries_the_warning(t
     assert [w for w in s.warnings if "optical axis 90 deg above the horizontal" in w]
     assert not [w for w in Session(open_recording(small_recording(tmp_path / "f3", n_frames=2)), Params()).warnings
                 if "T_body_camera" in w or "T_world_body" in w]
+
+
+def test_the_viewpoint_bound_of_fused_frames_is_the_mapper_s_own(rec, monkeypatch):
+    """A frame that fused no cell keeps no viewpoint in the map; the bound the warnings and the no-path
+    reason quote came from the poses alone, and disagreed with the map (review)."""
+    from pipeline.elevation import viewpoint_counts
+    from pipeline.stereo import PointCloud
+    real = Session._perceive
+
+    def perceive(self, k):
+        prod, pts = real(self, k)
+        if k == 1:          # (an unreadable or dark frame: no point)
+            pts = PointCloud(np.zeros((0, 3), np.float32), np.zeros(0, np.float32), np.zeros(0, np.float32),
+                             np.zeros((0, 2), np.int32))
+        return prod, pts
+    monkeypatch.setattr(Session, "_perceive", perceive)
+    s = Session(rec)
+    s.process(2)
+    poses = [rec.frames[i].T_world_body @ rec.T_body_camera for i in s.frame_indices]
+    assert viewpoint_counts(poses, s.params.elevation).tolist() == [1, 2, 3]
+    assert [s._viewpoint_bound(s.params, upto=k)[0] for k in range(3)] == [1, 1, 2] == \
+        [1, 1, s._mapper.n_viewpoints]
