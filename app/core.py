@@ -527,10 +527,20 @@ class App:
         except Exception:  # noqa: BLE001 - a tab closed meanwhile
             pass
 
+    #: seconds the app waits after the last tab closed before pausing playback (a reload reconnects within)
+    LEAVE_GRACE_S = 3.0
+
     def _on_leave(self, client=None) -> None:
-        """The last tab closed: a playing recording pauses (it played on for nobody, a quarter of a core,
-        and the next tab found it somewhere else).  A live exploration run goes on: it is a simulation the
-        user may come back to."""
+        """The last tab closed: a playing recording pauses unless a tab connects within
+        :attr:`LEAVE_GRACE_S` (a reload): it played on for nobody, a quarter of a core, and the next tab
+        found it somewhere else.  A live exploration run goes on: it is a simulation the user may come
+        back to."""
+        if self.mode == "recording" and not self.server.get_clients() and self.timeline.playing:
+            t = threading.Timer(self.LEAVE_GRACE_S, self._pause_if_alone)
+            t.daemon = True
+            t.start()
+
+    def _pause_if_alone(self) -> None:
         if self.mode == "recording" and not self.server.get_clients() and self.timeline.playing:
             self.timeline.pause()
             self.panel.sync_playing(False)

@@ -840,7 +840,7 @@ def test_playback_stopping_at_the_last_frame_draws_it_whole(app):
 
 def test_playback_pauses_when_the_last_tab_closes(app):
     """It played on for nobody (a quarter of a core) and the next tab found it elsewhere; with a tab still
-    open it plays on."""
+    open, or one back within the grace (a reload), it plays on."""
     settle(app)
     assert not app.server.get_clients()          # (no browser in these tests: as after the last tab left)
     app.panel._seek(0)
@@ -851,7 +851,10 @@ def test_playback_pauses_when_the_last_tab_closes(app):
         time.sleep(0.3)
         assert app.worker.wait_idle(30) and app.timeline.playing
         assert app.view.budget_limited           # drawn as playback draws (tiles within a budget)
+        app.LEAVE_GRACE_S = 0.2
         app._on_leave(None)
+        assert app.timeline.playing              # (a reload reconnects within the grace)
+        time.sleep(0.5)
         assert not app.timeline.playing
         settle(app)
         assert app.view.k == app.timeline.frame == 0 and not app.view.budget_limited
@@ -860,8 +863,14 @@ def test_playback_pauses_when_the_last_tab_closes(app):
         app.server.get_clients = lambda: {1: object()}          # another tab still open
         app._on_leave(None)
         assert app.timeline.playing
-    finally:
         del app.server.get_clients
+        app._on_leave(None)                                      # the last tab reloads: it is back in time
+        app.server.get_clients = lambda: {2: object()}
+        time.sleep(0.5)
+        assert app.timeline.playing
+    finally:
+        app.__dict__.pop("LEAVE_GRACE_S", None)
+        app.server.__dict__.pop("get_clients", None)
         app.timeline.pause()
         app.timeline.set_fps(10.0)
     settle(app)
