@@ -525,27 +525,29 @@ class Viewpoints:
     def is_new(self, position, axis) -> bool:
         """Whether the camera at ``position`` looking along ``axis`` (unit, world) is a new viewpoint
         (nothing is kept: :meth:`add` does)."""
+        return not self._repeats(*self._where(position, axis))
+
+    def add(self, position, axis) -> bool:
+        """:meth:`is_new`, and a new viewpoint is kept for later tests."""
         p, a, key = self._where(position, axis)
+        if self._repeats(p, a, key):
+            return False
+        if key is not None:
+            self._cubes.setdefault(key, []).append((p, a))
+        self.n += 1
+        return True
+
+    def _repeats(self, p, a, key) -> bool:
         if key is None:             # (a move of 0 makes every frame new: nothing lies closer than 0)
-            return True
+            return False
         move2 = self.move_m ** 2
         for di in (-1, 0, 1):
             for dj in (-1, 0, 1):
                 for dk in (-1, 0, 1):
                     for q, e in self._cubes.get((key[0] + di, key[1] + dj, key[2] + dk), ()):
                         if float(np.sum((p - q) ** 2)) < move2 and float(a @ e) > self.cos_turn:
-                            return False
-        return True
-
-    def add(self, position, axis) -> bool:
-        """:meth:`is_new`, and a new viewpoint is kept for later tests."""
-        if not self.is_new(position, axis):
-            return False
-        p, a, key = self._where(position, axis)
-        if key is not None:
-            self._cubes.setdefault(key, []).append((p, a))
-        self.n += 1
-        return True
+                            return True
+        return False
 
     def _where(self, position, axis):
         p = np.asarray(position, dtype=np.float64).reshape(3)
@@ -702,7 +704,7 @@ class ElevationMapper:
         cam_idx = self._camera_index(cam_pos, T[:3, 2])
         # (a repeat of an earlier viewpoint counts for no cell; the view is kept once it measured a cell:
         # an unreadable pair fused as no points must not make the next frame from there a repeat)
-        self._new_view = self._views.is_new(cam_pos, T[:3, 2])
+        new_view = self._views.is_new(cam_pos, T[:3, 2])
         self.frames_integrated += 1
         self.last_touched_blocks = np.zeros(0, dtype=np.int64)
         stats = self._no_stats()
@@ -749,8 +751,8 @@ class ElevationMapper:
             cj = ukey[bins] % w + j0
         stats["n_points"] = n_ok
         stats["n_mixed"] = int(np.count_nonzero(mixed))
-        stats.update(self._fuse(ci, cj, z_m, var_m, cam_idx))
-        if self._new_view:
+        stats.update(self._fuse(ci, cj, z_m, var_m, cam_idx, new_view))
+        if new_view:
             self._views.add(cam_pos, T[:3, 2])
         bb = (int(ci.min()), int(ci.max()), int(cj.min()), int(cj.max()))
         if self._bbox is None:
@@ -767,7 +769,7 @@ class ElevationMapper:
         return {"n_points": 0, "n_cells": 0, "n_new": 0, "n_fused": 0, "n_inconsistent": 0,
                 "n_switched": 0, "n_mixed": 0, "n_carved": 0, "n_tiles": self._n_slots, "ms": 0.0}
 
-    def _fuse(self, ci, cj, z, R, cam_idx: int) -> dict:
+    def _fuse(self, ci, cj, z, R, cam_idx: int, new_view: bool) -> dict:
         p = self.params
         Tc = self.T
         ti, tj = ci // Tc, cj // Tc
@@ -779,7 +781,7 @@ class ElevationMapper:
             np.ascontiguousarray(R, dtype=np.float64), int(cam_idx), self._cam_pos,
             self._cam_dir, float(self._odometer), float(p.motion_var_per_m), float(p.gate_sigma ** 2),
             float(p.min_height_sigma_m ** 2), float(p.switch_frames), float(p.independent_move_m ** 2),
-            float(np.cos(np.radians(p.independent_turn_deg))), bool(self._new_view))
+            float(np.cos(np.radians(p.independent_turn_deg))), bool(new_view))
         self.last_touched_blocks = self._blocks_of(slots, flat)
         return {"n_cells": int(flat.shape[0]), "n_new": new_n, "n_fused": cons_n,
                 "n_inconsistent": incon_n, "n_switched": switch_n}
