@@ -165,11 +165,18 @@ def body_tilt_deg(poses) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(up, -1.0, 1.0)))
 
 
+#: the share of the image's width (height) within which a rectified camera's cx (cy) lies: outside,
+#: :func:`mount_warnings` asks whether the calibration is another image size's (a full-resolution one
+#: on half-size images puts it in the corner)
+PRINCIPAL_POINT_SPAN = (0.1, 0.9)
+
+
 def mount_warnings(camera: CameraModel, T_body_camera, where) -> list[str]:
     """What in a camera mount no ground robot has (empty when plausible), each naming ``where``:
     ``T_body_camera`` puts the camera at or below the body's ground plane (body z = 0 is the ground
     under the robot), or no pixel's ray reaches that plane: e.g. the identity, which takes the optical
-    frame's z (forward) for the body's up, so the ground seen is mapped metres up in the air."""
+    frame's z (forward) for the body's up, so the ground seen is mapped metres up in the air; or the
+    camera's principal point lies outside the middle of the image (:data:`PRINCIPAL_POINT_SPAN`)."""
     from pipeline.stereo import ground_depth_range
     T = np.asarray(T_body_camera, dtype=np.float64)
     out = []
@@ -179,6 +186,15 @@ def mount_warnings(camera: CameraModel, T_body_camera, where) -> list[str]:
     if not h > 0:
         out.append(f"{where}: T_body_camera puts the camera at body z = {h:g} m, not above the ground under "
                    f"the robot (body z = 0, the body's origin); {frames}, in metres")
+    c = camera
+    off = [f"camera.{k} = {v:g} px" for k, v, n in (("cx", float(c.cx), c.width), ("cy", float(c.cy), c.height))
+           if not PRINCIPAL_POINT_SPAN[0] * n <= v <= PRINCIPAL_POINT_SPAN[1] * n]
+    if off:
+        lo, hi = PRINCIPAL_POINT_SPAN
+        verb = "puts" if len(off) == 1 else "put"
+        out.append(f"{where}: {' and '.join(off)} {verb} the principal point outside the middle "
+                   f"{(hi - lo) * 100:.0f} % of the {c.width}x{c.height} px image, where rectified cameras "
+                   f"have it: is this the calibration of another image size (fx, fy, cx, cy scale with it)?")
     lifted = T.copy()
     lifted[2, 3] = 1.0          # (whether a ray descends does not depend on the height)
     if np.isinf(ground_depth_range(camera, lifted)[0]):

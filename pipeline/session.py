@@ -193,6 +193,8 @@ class Session:
         self.warnings: list[str] = []
         self._viewpoints: dict = {}             # (move, turn rule) -> viewpoint_counts of the frames used
         self._fused_views: list[int] = []       # the mapper's viewpoints after each fused frame
+        self._ground_planes: list = []          # the mount check's planes of the first frames (done once)
+        self._mount_checked = False
         self.warnings += self.recording.geometry_warnings()
         self._warn_search_range()
         self._warn_viewpoints()
@@ -419,6 +421,21 @@ class Session:
             f"stereo.min_range_m..max_range_m ({sp.min_range_m:g}..{sp.max_range_m:g} m); check "
             f"camera.baseline_m (metres) and camera.fx, or {hint}")
 
+    def _check_mount(self, k: int, pts) -> None:
+        """Once per session: whether the ground the first frames see lies where ``T_body_camera`` puts it
+        (:func:`pipeline.importers.ground_plane.mount_check_warnings`; a wrong baseline or a calibration of
+        another image size maps every height wrong with no other sign)."""
+        from pipeline.importers import ground_plane as gp
+        if self._mount_checked:
+            return
+        if len(pts) >= 200:
+            self._ground_planes.append(gp.seen_ground(pts.xyz))
+        if len([p for p in self._ground_planes if p is not None]) >= gp.MOUNT_CHECK_FRAMES or \
+                k == self.n_frames - 1 or len(self._ground_planes) >= 4 * gp.MOUNT_CHECK_FRAMES:
+            self._mount_checked = True
+            self.warnings += gp.mount_check_warnings(self._ground_planes, self.recording.T_body_camera,
+                                                     self.recording.root / "recording.json")
+
     def process(self, upto: int) -> None:
         """Fuse frames 0..upto (those already fused are skipped)."""
         upto = self._check_k(upto)
@@ -427,6 +444,7 @@ class Session:
                 k = self._n_fused
                 t_frame = time.perf_counter()
                 prod, pts = self._perceive(k)
+                self._check_mount(k, pts)
                 t0 = time.perf_counter()
                 self._mapper.integrate(pts, prod.T_world_camera, frame_index=k,
                                        camera_position_world=prod.T_world_camera[:3, 3])

@@ -562,6 +562,21 @@ def test_the_default_kind_of_mount_and_level_poses_give_no_geometry_warning(tiny
     assert open_recording(tiny_recording).geometry_warnings() == []
 
 
+def test_a_principal_point_off_the_middle_of_the_image_is_warned_of(tiny_recording):
+    """A calibration of another image size (a full-resolution one on half-size images puts cx, cy in the
+    corner) or a mistyped cx maps every point along wrong rays with no other sign (QA: cx = 700 on a
+    640 px image let a plan pass 0.12 m from a rock).  The middle 80 % of the image passes."""
+    edit_json(tiny_recording, lambda d: d["camera"].update(cx=70.0))            # a 64 px wide image
+    (w,) = open_recording(tiny_recording).geometry_warnings()
+    assert w.startswith(f"{tiny_recording / 'recording.json'}: camera.cx = 70 px puts the principal point "
+                        "outside the middle 80 % of the 64x48 px image")
+    edit_json(tiny_recording, lambda d: d["camera"].update(cx=63.5, cy=47.5))
+    (w,) = open_recording(tiny_recording).geometry_warnings()
+    assert "camera.cx = 63.5 px and camera.cy = 47.5 px put the principal point" in w
+    edit_json(tiny_recording, lambda d: d["camera"].update(cx=0.1 * 64, cy=0.9 * 48))   # the span's edges
+    assert open_recording(tiny_recording).geometry_warnings() == []
+
+
 def test_an_identity_camera_mount_is_warned_of_as_a_camera_looking_up(tiny_recording):
     """The identity takes the optical z (forward) for the body's up: the ground in the images would be
     mapped in the air (a field demo run so put its map 1.1-6.5 m above the flat ground)."""

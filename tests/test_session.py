@@ -470,3 +470,33 @@ def test_the_viewpoint_bound_of_fused_frames_is_the_mapper_s_own(rec, monkeypatc
     assert viewpoint_counts(poses, s.params.elevation).tolist() == [1, 2, 3]
     assert [s._viewpoint_bound(s.params, upto=k)[0] for k in range(3)] == [1, 1, 2] == \
         [1, 1, s._mapper.n_viewpoints]
+
+
+def test_a_calibration_that_puts_the_ground_elsewhere_is_warned_of(tmp_path):
+    """A baseline off by a factor scales every depth by it, and a focal length of another image size tilts
+    every ray: the map is wrong with no other sign (QA), but the ground the first frames see no longer lies
+    where T_body_camera puts it.  Known answers: the baseline doubled shows the camera twice as high above
+    its ground (x2.00, within the fit's 5 %); fx and fy halved tilt that ground (16 deg on this drive);
+    the true calibration warns of neither."""
+    import json
+    import re
+    from pipeline.sim.recordings import make_recording
+    src = make_recording("kerb", tmp_path / "ok", seed=5, n_frames=3, progress=False)
+
+    def mount_warnings_of(edit=None):
+        if edit is not None:
+            doc = json.loads((src / "recording.json").read_text())
+            edit(doc["camera"])
+            (src / "recording.json").write_text(json.dumps(doc))
+        s = Session(open_recording(src))
+        s.process(2)
+        return [w for w in s.warnings if "the ground the first" in w]
+
+    assert mount_warnings_of() == []
+    base = json.loads((src / "recording.json").read_text())["camera"]
+    (w,) = mount_warnings_of(lambda c: c.update(baseline_m=2 * base["baseline_m"]))
+    assert w.startswith(f"{src / 'recording.json'}: the ground the first 3 frames with ground in view see lies")
+    assert 1.9 <= float(re.search(r"\(x([0-9.]+)\)", w).group(1)) <= 2.1 and "camera.baseline_m" in w
+    (w,) = mount_warnings_of(lambda c: c.update(baseline_m=base["baseline_m"], fx=base["fx"] / 2,
+                                                 fy=base["fy"] / 2))
+    assert "is tilted" in w and float(re.search(r"tilted ([0-9.]+) deg", w).group(1)) > 10 and "camera.fx" in w
