@@ -622,6 +622,10 @@ def run_recording(recording_path, out_dir: Path, *, params: Params | None = None
     sess = Session(rec, params, idx, keep_history=False)   # (only the last frame's map is written; its
     out_dir = Path(out_dir)                                # checks come before the folder is made)
     check_outputs(out_dir, RUN_FILES)
+    # opening a recording reads its images' headers only: decode the frames used too, so that a damaged
+    # image is refused before any work starts (CONTRACTS.md), not after the frames before it (~5 ms a pair)
+    for k in idx:
+        rec.frames[k].load_pair(grey=True)
     bar = None
     if progress:
         from tqdm import tqdm

@@ -350,6 +350,28 @@ def test_validate_decodes_every_image(tiny_recording):
     out = tiny_recording.parent / "d.npy"
     left = sorted((tiny_recording / "left").iterdir())[1]
     _one_line_2(_run("disparity", str(bad), str(left), "--out", str(out)), str(bad), "damaged")
+    # run refuses it before any work starts (CONTRACTS.md), not after the frames before it (QA)
+    r = _run("run", str(tiny_recording), "--out", str(tiny_recording.parent / "out"), "--quiet", "--set",
+             "stereo.num_disparities=16")            # (the tiny images are 64 px wide)
+    _one_line_2(r, str(bad), "frames[1].right")
+    assert not (tiny_recording.parent / "out").exists()
+
+
+def test_run_decodes_every_frame_used_before_it_processes_one(tiny_recording, tmp_path, monkeypatch):
+    from pipeline.errors import InputError
+    from pipeline.session import Session, run_recording
+    bad = sorted((tiny_recording / "left").iterdir())[-1]          # the last frame's
+    _damage_png_pixels(bad)
+    from pipeline.params import Params
+    small = Params.load(overrides=["stereo.num_disparities=16"])       # (the tiny images are 64 px wide)
+    fused = []
+    real = Session.process
+    monkeypatch.setattr(Session, "process", lambda self, k: (fused.append(k), real(self, k)))
+    with pytest.raises(InputError, match=r"frames\[2\]\.left"):
+        run_recording(tiny_recording, tmp_path / "out", params=small, progress=False)
+    assert fused == [] and not (tmp_path / "out").exists()
+    run_recording(tiny_recording, tmp_path / "out", params=small, frames=slice(0, 2), progress=False)
+    assert fused and (tmp_path / "out" / "elevation.npz").is_file()       # (the frames used are sound)
 
 
 
