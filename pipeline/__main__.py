@@ -185,7 +185,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config(p)
     p.set_defaults(func=cmd_config)
 
-    p = sub.add_parser("import", help="convert a ROS bag / MCAP / image folder into a recording")
+    p = sub.add_parser("import", help="convert a ROS 1 bag, a ROS 2 bag folder (.db3 / "
+                                            ".mcap) or an image folder into a recording")
     p.add_argument("source")
     p.add_argument("--out", required=True, metavar="RECORDING")
     p.set_defaults(func=cmd_import, _import_parser=p)

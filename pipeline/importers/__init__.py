@@ -45,7 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
     """The import command's own options (parsed from ``args.extra``)."""
     ap = _Parser(prog="python -m pipeline import", usage="%(prog)s SOURCE --out RECORDING [options]",
                  add_help=False,
-                 description="Convert a ROS bag / MCAP / image folder into a recording.")
+                 description="Convert a ROS 1 bag, a ROS 2 bag folder (metadata.yaml with .db3 or .mcap "
+                             "files) or an image folder into a recording.")
     b = ap.add_argument_group("ROS bags")
     b.add_argument("--left-topic", help="left image topic (Image or CompressedImage; default: the one image "
                                         "topic with 'left' in its name)")
