@@ -35,7 +35,7 @@ def _floor(v):
 
 
 @njit(**_KW)
-def world_offsets(xyz, dvar, R, hs2, floor2):
+def world_offsets(xyz, dvar, R, hs2, floor2, top, margin):
     """Camera points -> world offsets from the camera, with height and horizontal variances.
 
     Step 1 and 2 of :mod:`pipeline.elevation`.  Points with z <= 0, a non-finite or
@@ -44,12 +44,19 @@ def world_offsets(xyz, dvar, R, hs2, floor2):
     Parameters
     ----------
     xyz : float32 (N, 3) camera frame; dvar : float32 (N,) depth variance, m^2;
-    R : float32 (3, 3) rotation world <- camera; hs2 : horizontal_slope^2; floor2 : min_height_sigma^2.
+    R : float32 (3, 3) rotation world <- camera; hs2 : horizontal_slope^2; floor2 : min_height_sigma^2;
+    top : ``y / z`` of the rays of the image's top edge (NaN: unknown, no point is capped);
+    margin : the height above a point the view must reach (``view_margin_m``), metres.
 
     Returns
     -------
     dx, dy, dz, hvar, var : float32 (M,)
         Offsets (metres), horizontal (along-ray) variance and height variance (m^2) of the M kept points.
+    capped : uint8 (M,)
+        1 where the view did not reach ``margin`` above the point (step 6 of :mod:`pipeline.elevation`):
+        moving the point up by ``t`` changes ``y - top * z`` by ``t * (R[2,1] - top * R[2,2])``, so the
+        top edge's plane lies ``(y - top * z) / (top * R[2,2] - R[2,1])`` above it (never, for a
+        denominator <= 0: a camera looking up).
     """
     n = xyz.shape[0]
     dx = np.empty(n, np.float32)
@@ -57,10 +64,15 @@ def world_offsets(xyz, dvar, R, hs2, floor2):
     dz = np.empty(n, np.float32)
     hvar = np.empty(n, np.float32)
     var = np.empty(n, np.float32)
+    capped = np.zeros(n, np.uint8)
     hs2f = np.float32(hs2)
     fl = np.float32(floor2)
     one = np.float32(1.0)
     lim = np.float32(1e4)
+    use_top = np.isfinite(top) and margin > 0
+    need = np.float64(margin) * max(np.float64(top) * np.float64(R[2, 2]) - np.float64(R[2, 1]), 0.0) \
+        if use_top else 0.0
+    topf = np.float64(top) if use_top else 0.0
     m = 0
     for i in range(n):
         cx = xyz[i, 0]
@@ -81,8 +93,10 @@ def world_offsets(xyz, dvar, R, hs2, floor2):
         dz[m] = z
         hvar[m] = hv
         var[m] = v * z * z * iz2 + hs2f * hv + fl
+        if use_top and np.float64(cy) - topf * np.float64(cz) < need:
+            capped[m] = 1
         m += 1
-    return dx[:m], dy[:m], dz[:m], hvar[:m], var[:m]
+    return dx[:m], dy[:m], dz[:m], hvar[:m], var[:m], capped[:m]
 
 
 @njit(**_KW)
@@ -207,19 +221,22 @@ def carve_keep(dx, dy, dz, var, res, hx, hy, reach, low_sigma, density_ratio, to
 
 
 @njit(**_KW)
-def cell_keys(dx, dy, dz, hvar, var, keep, tx, ty, tz, inv_res):
+def cell_keys(dx, dy, dz, hvar, var, capped, keep, tx, ty, tz, inv_res):
     """Kept points -> world heights and dense keys of their cells in the frame's bounding box.
 
-    Returns ``(key int64 (M,), wz, hvar, var float32 (M,), i0, j0, h, w)``: the cell of point k
-    is global (row i0 + key // w, column j0 + key % w); ``keep`` may be empty (keep all).
+    Returns ``(key int64 (M,), wz, hvar, var float32 (M,), capped uint8 (M,), i0, j0, h, w)``: the
+    cell of point k is global (row i0 + key // w, column j0 + key % w); ``keep`` may be empty (keep
+    all), and so may ``capped`` (then so is the returned one).
     """
     n = dx.shape[0]
     use_keep = keep.shape[0] == n
+    use_cap = capped.shape[0] == n
     gi = np.empty(n, np.int64)
     gj = np.empty(n, np.int64)
     wz = np.empty(n, np.float32)
     hv = np.empty(n, np.float32)
     vv = np.empty(n, np.float32)
+    cc = np.empty(n if use_cap else 0, np.uint8)
     # the camera position and the cell index in float64: world coordinates may be large (UTM-style
     # poses, 5e6 m), where float32 steps (0.5 m) exceed a cell; the offsets themselves are small
     txf, tyf, tzf = np.float64(tx), np.float64(ty), np.float64(tz)
@@ -241,25 +258,29 @@ def cell_keys(dx, dy, dz, hvar, var, keep, tx, ty, tz, inv_res):
         wz[m] = np.float32(np.float64(dz[i]) + tzf)
         hv[m] = hvar[i]
         vv[m] = var[i]
+        if use_cap:
+            cc[m] = capped[i]
         m += 1
     if m == 0:
-        return np.empty(0, np.int64), wz[:0], hv[:0], vv[:0], 0, 0, 0, 0
+        return np.empty(0, np.int64), wz[:0], hv[:0], vv[:0], cc[:0], 0, 0, 0, 0
     w = j1 - j0 + 1
     key = np.empty(m, np.int64)
     for k in range(m):
         key[k] = (gi[k] - i0) * w + (gj[k] - j0)
-    return key, wz[:m], hv[:m], vv[:m], i0, j0, i1 - i0 + 1, w
+    return key, wz[:m], hv[:m], vv[:m], cc[:m if use_cap else 0], i0, j0, i1 - i0 + 1, w
 
 
 @njit(**_KW)
-def cell_sums(key, z, var, hvar, n_bins):
+def cell_sums(key, z, var, hvar, capped, n_bins):
     """Per-bin count and inverse-variance sums of the reduction (step 4 of :mod:`pipeline.elevation`).
 
-    Returns ``cnt, sw, swz, swzz, shv`` float64 (n_bins,) (strided views of one array): point
-    count, sum of 1/var, of z/var, of z^2/var, and of ``hvar`` (all zeros if ``hvar`` is empty).
+    Returns ``cnt, sw, swz, swzz, shv, ncap`` float64 (n_bins,) (strided views of one array): point
+    count, sum of 1/var, of z/var, of z^2/var, of ``hvar`` (all zeros if ``hvar`` is empty) and the
+    count of ``capped`` points (zeros if ``capped`` is empty).
     """
-    acc = np.zeros((n_bins, 5), np.float64)      # a bin's five sums side by side: one cache line per point
+    acc = np.zeros((n_bins, 6), np.float64)      # a bin's six sums side by side: one cache line per point
     use_h = hvar.shape[0] == key.shape[0]
+    use_c = capped.shape[0] == key.shape[0]
     for i in range(key.shape[0]):
         k = key[i]
         w = 1.0 / np.float64(var[i])
@@ -271,7 +292,9 @@ def cell_sums(key, z, var, hvar, n_bins):
         acc[k, 3] += wz * zz
         if use_h:
             acc[k, 4] += hvar[i]
-    return acc[:, 0], acc[:, 1], acc[:, 2], acc[:, 3], acc[:, 4]
+        if use_c:
+            acc[k, 5] += capped[i]
+    return acc[:, 0], acc[:, 1], acc[:, 2], acc[:, 3], acc[:, 4], acc[:, 5]
 
 
 @njit(**_KW)
@@ -331,7 +354,7 @@ def upper_cluster(key, z, var, slot, mu, n_mixed):
 
 @njit(**_KW)
 def fuse_cells(pool, flat, z, R, cam_idx, cam_pos, cam_dir, odometer, motion_var_per_m,
-               gate2, floor2, switch_frames, move2, cos_turn, new_view):
+               gate2, floor2, switch_frames, move2, cos_turn, new_view, seen_above):
     """Gated Kalman update of the cells a frame measured (step 5 of :mod:`pipeline.elevation`).
 
     ``pool`` float32 (12, S) channels (h, P, n_agree, n_indep, n_disagree, alt h, alt P, alt n,
@@ -347,9 +370,13 @@ def fuse_cells(pool, flat, z, R, cam_idx, cam_pos, cam_dir, odometer, motion_var
     rejected measurement take back the motion variance the estimate has aged by since its last update.
     ``new_view``: the frame is a new viewpoint of the drive (:class:`pipeline.elevation.Viewpoints`), not
     a repeat of an earlier one, without which it counts as independent for no cell.
+    ``seen_above`` uint8 (C,) or empty (all 1): 0 where the camera's view did not reach
+    ``view_margin_m`` above the cell's points (step 6): there the measurement is fused (a new
+    cell is known from it) but counts as independent for no view.
     Returns (n_new, n_consistent, n_inconsistent, n_switched).
     """
     n_new = n_cons = n_incon = n_switch = 0
+    use_seen = seen_above.shape[0] == flat.shape[0]
     cp = cam_pos[cam_idx]
     cd = cam_dir[cam_idx]
     for c in range(flat.shape[0]):
@@ -374,13 +401,15 @@ def fuse_cells(pool, flat, z, R, cam_idx, cam_pos, cam_dir, odometer, motion_var
         moved = (q[0] - cp[0]) ** 2 + (q[1] - cp[1]) ** 2 + (q[2] - cp[2]) ** 2 >= move2
         e = cam_dir[li]
         turned = e[0] * cd[0] + e[1] * cd[1] + e[2] * cd[2] <= cos_turn
-        indep = new or (new_view and (moved or turned))
+        above = (not use_seen) or seen_above[c] != 0
+        # (a cell no frame has counted for yet, lc < 0, is counted by the first that saw above it)
+        indep = above and (new or lc < 0 or (new_view and (moved or turned)))
         if new:
             h = zc
             P = Rc
             Ps = Rc
             na = 1.0
-            ni = 1.0
+            ni = 1.0 if indep else 0.0
             nd = 0.0
             an = 0.0
             ah = np.nan
@@ -424,13 +453,14 @@ def fuse_cells(pool, flat, z, R, cam_idx, cam_pos, cam_dir, odometer, motion_var
                     P = aP
                     Ps = max(aP, Rc)   # (the competitor's frames' independence is not kept: this one's)
                     na = an
-                    ni = 1.0
+                    ni = 1.0 if above else 0.0
                     nd = 0.0
                     an = 0.0
                     ah = np.nan
                     aP = np.nan
                     n_switch += 1
-                    indep = True                               # the switched cell's camera is this one
+                    lc = -1.0                                  # the old hypothesis's camera counts no more:
+                    indep = above                              # the switched cell's is this one, if it saw above
         if indep:
             lc = np.float64(cam_idx)
         pool[0, f] = h

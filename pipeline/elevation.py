@@ -170,6 +170,20 @@ Method
    ``P``), is therefore poor (< 1/A and lower still), while a cell seen by
    ``A`` near frames that agree approaches 1.
 
+   **The view's upper edge.**  A frame counts toward ``n_i`` only for the cells
+   where the camera's view reached ``view_margin_m`` above (most of) the
+   cell's points: the plane of the rays through the image's top edge
+   (``PointCloud.top_edge_y_per_z``) passes at least that high over them.
+   Nearer that edge, a surface rising just beyond a point is out of view: a
+   long lens that sees only the bottom few centimetres of a rock's face at
+   the top of its image lands those points, with their depth error, on the
+   rock's flank at ground height, and frame after frame of the approach
+   agreed on it (QA: a 0.44 m rock's flank mapped as flat, well-measured
+   ground).  Such a measurement still sets the height (a cell is known from
+   it) and is gated and fused as any other; it only confirms nothing, so the
+   cell stays poor until a frame sees it with room above it.  Points that do
+   not come from a camera image (``top_edge_y_per_z`` None) are not tested.
+
 Storage
 -------
 The map grows without bounds: cells live in square tiles of
@@ -294,14 +308,15 @@ def point_height_variance(xyz_cam: np.ndarray, depth_var: np.ndarray, R_world_ca
     xyz = np.ascontiguousarray(xyz_cam, dtype=np.float32)
     dv = np.ascontiguousarray(depth_var, dtype=np.float32)
     R = np.ascontiguousarray(R_world_camera, dtype=np.float32)
-    var = _k.world_offsets(xyz, dv, R, float(horizontal_slope) ** 2, float(min_sigma_m) ** 2)[4]
+    var = _k.world_offsets(xyz, dv, R, float(horizontal_slope) ** 2, float(min_sigma_m) ** 2, np.nan, 0.0)[4]
     if var.shape[0] != xyz.shape[0]:
         raise ValueError("points need z > 0 and finite coordinates and depth variances")
     return var
 
 
 def reduce_cells(key: np.ndarray, z: np.ndarray, var: np.ndarray, n_bins: int, *,
-                 independent_points: int, mixed_spread_m: float, min_var: float, hvar: np.ndarray | None = None):
+                 independent_points: int, mixed_spread_m: float, min_var: float, hvar: np.ndarray | None = None,
+                 capped: np.ndarray | None = None):
     """One measurement per cell from many points (module docstring, step 4).
 
     Parameters
@@ -323,6 +338,9 @@ def reduce_cells(key: np.ndarray, z: np.ndarray, var: np.ndarray, n_bins: int, *
     hvar : ndarray, float32 (N,), optional
         Horizontal (along-ray) variance of each point, m^2; when given, the points per occupied
         bin and the sum of their ``hvar`` are returned too (for :func:`_edge_variance`).
+    capped : ndarray, uint8 (N,), optional
+        Only with ``hvar``: 1 for the points the view did not reach ``view_margin_m`` above (step 6);
+        their count per occupied bin is returned last.
 
     Returns
     -------
@@ -334,12 +352,15 @@ def reduce_cells(key: np.ndarray, z: np.ndarray, var: np.ndarray, n_bins: int, *
         Bins reduced to their upper cluster.
     counts, hvar_sums : ndarray, float64 (M,)
         Only with ``hvar``: points per occupied bin and the sum of their ``hvar``.
+    n_capped : ndarray, float64 (M,)
+        Only with ``hvar``: the ``capped`` points per occupied bin (zeros without ``capped``).
     """
     n_bins = int(n_bins)
     key = np.ascontiguousarray(key, dtype=np.int64)
     z = np.ascontiguousarray(z, dtype=np.float32)
     var = np.ascontiguousarray(var, dtype=np.float32)
-    cnt, sw, swz, swzz, shv = _k.cell_sums(key, z, var, hvar if hvar is not None else _EMPTY_F32, n_bins)
+    cnt, sw, swz, swzz, shv, ncap = _k.cell_sums(key, z, var, hvar if hvar is not None else _EMPTY_F32,
+                                                 capped if capped is not None else _EMPTY_U8, n_bins)
     bins = np.flatnonzero(cnt)
     cnt_b = cnt[bins]
     sw, swz, swzz = sw[bins], swz[bins], swzz[bins]
@@ -368,7 +389,7 @@ def reduce_cells(key: np.ndarray, z: np.ndarray, var: np.ndarray, n_bins: int, *
         var_m[mixed_b] = vu
     var_m = np.maximum(var_m, min_var)
     if hvar is not None:
-        return bins, z_m, var_m, mixed_b, cnt_b, shv[bins]
+        return bins, z_m, var_m, mixed_b, cnt_b, shv[bins], ncap[bins]
     return bins, z_m, var_m, mixed_b
 
 
@@ -460,6 +481,7 @@ def free_space_keep(dx, dy, dz, var, res: float, heading_xy, p: ElevationParams)
 
 _EMPTY_F32 = np.zeros(0, np.float32)
 _EMPTY_BOOL = np.zeros(0, bool)
+_EMPTY_U8 = np.zeros(0, np.uint8)
 
 # ---------------------------------------------------------------- mapper
 # channels of the tile pool (all float32; counters and indices are exact integers)
@@ -683,12 +705,13 @@ class ElevationMapper:
         dict
             ``n_points`` (used), ``n_cells`` (updated), ``n_new``, ``n_fused``, ``n_inconsistent``,
             ``n_switched``, ``n_mixed``, ``n_carved`` (points dropped as lying in free space, step 3),
+            ``n_capped`` (cells measured where the view did not reach ``view_margin_m`` above, step 6),
             ``n_tiles``, ``ms``.
         """
         t0 = time.perf_counter()
         p = self.params
         T = _check_pose(T_world_camera)
-        xyz, dvar = _check_points(points)
+        xyz, dvar, top = _check_points(points)
         frame_index = _check_frame_index(frame_index)
         if camera_position_world is None:
             cam_pos = T[:3, 3].copy()
@@ -712,13 +735,18 @@ class ElevationMapper:
         # world offsets from the camera and the point variances (module docstring, steps 1-2)
         R = np.ascontiguousarray(T[:3, :3], dtype=np.float32)
         t = T[:3, 3]
-        dx, dy, dz, hvar, var = _k.world_offsets(np.ascontiguousarray(xyz), np.ascontiguousarray(dvar), R,
-                                                 p.horizontal_slope ** 2, p.min_height_sigma_m ** 2)
+        dx, dy, dz, hvar, var, capped = _k.world_offsets(
+            np.ascontiguousarray(xyz), np.ascontiguousarray(dvar), R, p.horizontal_slope ** 2,
+            p.min_height_sigma_m ** 2, top, float(p.view_margin_m))
+        if not (np.isfinite(top) and p.view_margin_m > 0):
+            capped = _EMPTY_U8
         n_ok = int(dx.shape[0])
         if n_ok > p.max_points_per_frame:
             rng = np.random.default_rng(int(frame_index) & 0xFFFFFFFF)
             sub = rng.random(n_ok) < (p.max_points_per_frame / n_ok)
             dx, dy, dz, hvar, var = dx[sub], dy[sub], dz[sub], hvar[sub], var[sub]
+            if capped.shape[0]:
+                capped = capped[sub]
             n_ok = int(dx.shape[0])
         if n_ok == 0:
             stats["ms"] = (time.perf_counter() - t0) * 1e3
@@ -733,25 +761,29 @@ class ElevationMapper:
             if n_ok == 0:
                 stats["ms"] = (time.perf_counter() - t0) * 1e3
                 return stats
-        key, wz, hvar, var, i0, j0, h, w = _k.cell_keys(dx, dy, dz, hvar, var, keep, float(t[0]), float(t[1]),
-                                                        float(t[2]), 1.0 / self.res)
+        key, wz, hvar, var, capped, i0, j0, h, w = _k.cell_keys(dx, dy, dz, hvar, var, capped, keep, float(t[0]),
+                                                                float(t[1]), float(t[2]), 1.0 / self.res)
         rc = dict(independent_points=p.independent_points, mixed_spread_m=p.mixed_spread_m,
                   min_var=p.min_height_sigma_m ** 2)
         if _use_dense_box(h * w, n_ok):
-            bins, z_m, var_m, mixed, n_pts, hv_sum = reduce_cells(key, wz, var, h * w, hvar=hvar, **rc)
+            bins, z_m, var_m, mixed, n_pts, hv_sum, n_cap = reduce_cells(key, wz, var, h * w, hvar=hvar,
+                                                                         capped=capped, **rc)
             var_m = var_m + _edge_variance(hv_sum, n_pts, bins, z_m, h, w, self.res, p)
             ci = bins // w + i0
             cj = bins % w + j0
         else:  # sparse frame spread over a large area: compact the keys by sorting (cost ~ its points)
             ukey, key_c = np.unique(key, return_inverse=True)
-            bins, z_m, var_m, mixed, n_pts, hv_sum = reduce_cells(key_c.ravel(), wz, var, ukey.shape[0],
-                                                                  hvar=hvar, **rc)
+            bins, z_m, var_m, mixed, n_pts, hv_sum, n_cap = reduce_cells(key_c.ravel(), wz, var, ukey.shape[0],
+                                                                         hvar=hvar, capped=capped, **rc)
             var_m = var_m + _edge_variance(hv_sum, n_pts, ukey[bins], z_m, h, w, self.res, p)
             ci = ukey[bins] // w + i0
             cj = ukey[bins] % w + j0
         stats["n_points"] = n_ok
         stats["n_mixed"] = int(np.count_nonzero(mixed))
-        stats.update(self._fuse(ci, cj, z_m, var_m, cam_idx, new_view))
+        # a cell counts a view only where the view reached view_margin_m above most of its points (step 6)
+        seen_above = (2.0 * n_cap <= n_pts).view(np.uint8) if capped.shape[0] else _EMPTY_U8
+        stats["n_capped"] = int(seen_above.shape[0] - np.count_nonzero(seen_above)) if capped.shape[0] else 0
+        stats.update(self._fuse(ci, cj, z_m, var_m, cam_idx, new_view, seen_above))
         if new_view:
             self._views.add(cam_pos, T[:3, 2])
         bb = (int(ci.min()), int(ci.max()), int(cj.min()), int(cj.max()))
@@ -767,9 +799,10 @@ class ElevationMapper:
     def _no_stats(self) -> dict:
         """The counts of :meth:`integrate` for a frame that fused nothing."""
         return {"n_points": 0, "n_cells": 0, "n_new": 0, "n_fused": 0, "n_inconsistent": 0,
-                "n_switched": 0, "n_mixed": 0, "n_carved": 0, "n_tiles": self._n_slots, "ms": 0.0}
+                "n_switched": 0, "n_mixed": 0, "n_carved": 0, "n_capped": 0, "n_tiles": self._n_slots,
+                "ms": 0.0}
 
-    def _fuse(self, ci, cj, z, R, cam_idx: int, new_view: bool) -> dict:
+    def _fuse(self, ci, cj, z, R, cam_idx: int, new_view: bool, seen_above: np.ndarray) -> dict:
         p = self.params
         Tc = self.T
         ti, tj = ci // Tc, cj // Tc
@@ -781,7 +814,7 @@ class ElevationMapper:
             np.ascontiguousarray(R, dtype=np.float64), int(cam_idx), self._cam_pos,
             self._cam_dir, float(self._odometer), float(p.motion_var_per_m), float(p.gate_sigma ** 2),
             float(p.min_height_sigma_m ** 2), float(p.switch_frames), float(p.independent_move_m ** 2),
-            float(np.cos(np.radians(p.independent_turn_deg))), bool(new_view))
+            float(np.cos(np.radians(p.independent_turn_deg))), bool(new_view), seen_above)
         self.last_touched_blocks = self._blocks_of(slots, flat)
         return {"n_cells": int(flat.shape[0]), "n_new": new_n, "n_fused": cons_n,
                 "n_inconsistent": incon_n, "n_switched": switch_n}
@@ -984,7 +1017,11 @@ def _check_points(points):
         raise InputError("points", "xyz", f"expected shape (N, 3), got {xyz.shape}")
     if dvar.shape != (xyz.shape[0],):
         raise InputError("points", "depth_var", f"expected shape ({xyz.shape[0]},), got {dvar.shape}")
-    return xyz, dvar
+    top = getattr(points, "top_edge_y_per_z", None)
+    top = float(top) if top is not None else float("nan")
+    if np.isinf(top):
+        raise InputError("points", "top_edge_y_per_z", f"expected a finite number or None, got {top}")
+    return xyz, dvar, top
 
 
 # ------------------------------------------------------------------ mesh

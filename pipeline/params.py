@@ -148,6 +148,11 @@ class ElevationParams(_Section):
     independent_turn_deg: float = _f(3.0, "camera rotation since the cell's last independent frame that makes a "
                                      "frame independent, degrees (see independent_move_m for a repeated "
                                      "viewpoint)", min=0, max=180)
+    view_margin_m: float = _f(0.10, "a frame counts toward a cell's veridicity only where the camera's view "
+                              "reached at least this far above the cell's points (their clearance below the "
+                              "rays of the image's top edge): nearer that edge a surface rising just beyond "
+                              "a point is out of view, so such a measurement sets the height but confirms "
+                              "nothing; 0 = off", min=0, max=5)
     motion_var_per_m: float = _f(1e-5, "height variance added to a cell per metre the camera travelled since its "
                                  "last update (pose drift), m^2/m", min=0, max=1)
     free_space_carving: bool = _f(True, "drop the points of a frame that lie above the same frame's rays to a "

@@ -181,12 +181,17 @@ class PointCloud:
         The disparity confidence of the pixel, in (0, 1].
     uv : int32 (N, 2)
         The pixel each point came from, (column, row).
+    top_edge_y_per_z : float or None
+        ``y / z`` of the rays through the image's top edge (row -0.5), ``(-0.5 - cy) / fy``: the
+        view's upper limit, which tells the fusion how far above a point the camera could see
+        (``elevation.view_margin_m``).  None: unknown (points not from a camera image).
     """
 
     xyz: np.ndarray
     depth_var: np.ndarray
     confidence: np.ndarray
     uv: np.ndarray
+    top_edge_y_per_z: float | None = None
 
     def __len__(self) -> int:
         return int(self.xyz.shape[0])
@@ -1151,7 +1156,8 @@ def disparity_to_points(disp: DisparityResult, camera: CameraModel, params: Ster
         f32(params.min_range_m), f32(params.max_range_m), fb, float(camera.cx), float(camera.cy),
         float(camera.fx), float(camera.fy), float(params.sigma_disparity_px), f32(MIN_VARIANCE_CONFIDENCE),
         f32(params.min_point_confidence))
-    return PointCloud(xyz=xyz, depth_var=var, confidence=conf, uv=uv)
+    return PointCloud(xyz=xyz, depth_var=var, confidence=conf, uv=uv,
+                      top_edge_y_per_z=(-0.5 - float(camera.cy)) / float(camera.fy))
 
 
 # ------------------------------------------------------------------ files

@@ -475,6 +475,71 @@ def test_shuttling_between_two_viewpoints_counts_them_twice_not_every_visit():
     assert views.add((452000.0499, 5411000.0, 0.5), yawed(0)) and not views.add((452000.0501, 5411000.0, 0.5), yawed(1))
 
 
+@dataclass(frozen=True)
+class ViewCloud(Cloud):
+    top_edge_y_per_z: float | None = None
+
+
+#: a camera looking along world +x, level: x_c = -y_w, y_c = -z_w (down), z_c = x_w
+_LEVEL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+def _ground_strip(T, x0, x1, top, step=0.01):
+    """Ground points z = 0 over x in [x0, x1), |y| < 0.1, in the camera frame of ``T`` (depth variance 1e-6)."""
+    X, Y = np.meshgrid(np.arange(x0, x1, step) + step / 2, np.arange(-0.1, 0.1, step) + step / 2)
+    pw = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
+    pc = ((pw - T[:3, 3]) @ T[:3, :3]).astype(np.float32)
+    n = pc.shape[0]
+    return ViewCloud(pc, np.full(n, 1e-6, np.float32), np.ones(n, np.float32), np.zeros((n, 2), np.int32), top)
+
+
+def test_ground_seen_only_at_the_top_edge_of_the_view_confirms_nothing():
+    """A point whose view ends less than view_margin_m above it (the rays of the image's top edge pass that
+    close over it) cannot rule out a surface rising just beyond it: a long lens saw only the bottom of a
+    rock's face at the top of its image and mapped its flank as flat, well-measured ground (QA).  Known
+    answers, a level camera 1 m up whose top edge looks down at y/z = 0.2 (the plane of those rays passes
+    1 - 0.2 D above the ground at range D): ground at 4.75-4.85 m (clearance 0.03-0.07 m from three
+    viewpoints) is known, at its true height, with veridicity 0; ground at 3.0-3.1 m (clearance >= 0.38 m)
+    from the same frames is good; a fourth frame from nearer counts the far strip once; 0 = off."""
+    def run(margin, top=0.2, near=False):
+        m = ElevationMapper(ElevationParams(resolution_m=0.05, free_space_carving=False,
+                                            view_margin_m=margin, motion_var_per_m=0.0))
+        xs = [0.0, 0.06, 0.12] + ([1.5] if near else [])
+        for k, x in enumerate(xs):
+            T = np.eye(4)
+            T[:3, :3] = _LEVEL
+            T[:3, 3] = (x, 0.0, 1.0)
+            c = _ground_strip(T, 4.75, 4.85, top)
+            c2 = _ground_strip(T, 3.0, 3.1, top)
+            both = ViewCloud(np.concatenate([c.xyz, c2.xyz]), np.concatenate([c.depth_var, c2.depth_var]),
+                             np.concatenate([c.confidence, c2.confidence]), np.concatenate([c.uv, c2.uv]), top)
+            st = m.integrate(both, T, frame_index=k)
+        e = m.snapshot()
+        g = e.geometry
+
+        def cells(x0, x1):
+            j = np.floor((np.array([x0, x1 - 1e-6]) - g.origin_xy[0]) / g.resolution_m).astype(int)
+            i = np.floor((np.array([-0.1, 0.1 - 1e-6]) - g.origin_xy[1]) / g.resolution_m).astype(int)
+            return (slice(i[0], i[1] + 1), slice(j[0], j[1] + 1))
+        return e, cells(4.75, 4.85), cells(3.0, 3.1), st
+
+    e, far, near_, st = run(0.10)
+    assert np.all(np.isfinite(e.height[far])) and np.allclose(e.height[far], 0.0, atol=1e-3)
+    assert np.all(e.veridicity[far] == 0.0)
+    assert np.all(e.veridicity[near_] > 0.5)
+    assert st["n_capped"] == e.height[far].size                  # the far cells, each frame
+    e_off, far_off, near_off, st_off = run(0.0)
+    assert np.allclose(e_off.veridicity[far_off], e_off.veridicity[near_off], atol=0.02)   # off: both good
+    assert np.all(e_off.veridicity[far_off] > 0.5) and st_off["n_capped"] == 0
+    assert np.array_equal(run(0.10, top=None)[0].veridicity, e_off.veridicity, equal_nan=True)  # no image
+    # from 1.5 m the far strip is 3.3 m away, with 0.33 m of view above it: it counts once (of 3)
+    e4, far4, near4, _ = run(0.10, near=True)
+    assert np.allclose(e4.veridicity[far4], e_off.veridicity[far_off] / 3, rtol=0.05)
+    assert np.all(e4.veridicity[near4] > e.veridicity[near_])
+    # a camera tilted up (the top edge's plane never comes down to the points): nothing is capped
+    assert run(0.10, top=-0.5)[0].veridicity[far].min() > 0.5
+
+
 def test_the_stated_variance_is_never_below_the_fusion_s_own_through_rejections_and_switches():
     """Random drives over one patch: standing still, moving, outliers the gate rejects, a taller surface that
     wins (a switch), motion aging.  The stated variance is finite and at least the fusion's P (review)."""
@@ -668,22 +733,27 @@ def test_compiled_cell_keys_and_sums_equal_numpy():
     hv = rng.uniform(1e-6, 1e-3, n).astype(np.float32)
     var = rng.uniform(1e-6, 1e-3, n).astype(np.float32)
     keep = rng.random(n) > 0.2
+    capped = (rng.random(n) > 0.7).astype(np.uint8)
     f64 = np.float64
     # cells in float64 (world coordinates may be large: UTM-style poses, where float32 steps by 0.5 m)
     for tx, ty in ((450_000.3, 5_400_000.7), (-3.2, 1.7)):
         tz = 0.5
-        key, wz, hv_k, var_k, i0, j0, h, w = k.cell_keys(dx, dy, dz, hv, var, keep, tx, ty, tz, 20.0)
+        key, wz, hv_k, var_k, cap_k, i0, j0, h, w = k.cell_keys(dx, dy, dz, hv, var, capped, keep, tx, ty, tz,
+                                                                20.0)
         gi = np.floor((dy[keep].astype(f64) + ty) * 20.0).astype(np.int64)
         gj = np.floor((dx[keep].astype(f64) + tx) * 20.0).astype(np.int64)
         assert (i0, j0, h, w) == (gi.min(), gj.min(), gi.max() - gi.min() + 1, gj.max() - gj.min() + 1)
         assert np.array_equal(key, (gi - i0) * w + (gj - j0))
         assert np.array_equal(wz, (dz[keep].astype(f64) + tz).astype(np.float32))
         assert np.array_equal(var_k, var[keep])
-    cnt, sw, swz, swzz, shv = k.cell_sums(key, wz, var_k, hv_k, h * w)
+        assert np.array_equal(cap_k, capped[keep])
+        assert k.cell_keys(dx, dy, dz, hv, var, capped[:0], keep, tx, ty, tz, 20.0)[4].shape == (0,)
+    cnt, sw, swz, swzz, shv, ncap = k.cell_sums(key, wz, var_k, hv_k, cap_k, h * w)
     wgt = 1.0 / var_k.astype(np.float64)
     z64 = wz.astype(np.float64)
     assert np.array_equal(cnt, np.bincount(key, minlength=h * w))
-    for got, want in ((sw, wgt), (swz, wgt * z64), (swzz, wgt * z64 * z64), (shv, hv_k.astype(np.float64))):
+    for got, want in ((sw, wgt), (swz, wgt * z64), (swzz, wgt * z64 * z64), (shv, hv_k.astype(np.float64)),
+                      (ncap, cap_k.astype(np.float64))):
         assert np.allclose(got, np.bincount(key, weights=want, minlength=h * w), rtol=1e-12, atol=0)
     # steep-relief gradient: largest step to an occupied 4-neighbour, box edges included (0 if none)
     bins = np.flatnonzero(cnt)

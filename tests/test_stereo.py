@@ -422,6 +422,11 @@ def test_fronto_parallel_plane_reprojects_to_its_depth():
     np.testing.assert_allclose(pts.xyz[:, 1], (v - CAM.cy) * z_true / CAM.fy, atol=1e-5)
     sigma_z = z_true ** 2 / (CAM.fx * CAM.baseline_m) * P.sigma_disparity_px
     np.testing.assert_allclose(pts.depth_var, sigma_z ** 2, rtol=1e-5)
+    # the view's upper limit: the top row's points (v = 0) lie 0.5 px below the top edge's rays
+    top = pts.top_edge_y_per_z
+    assert top == pytest.approx((-0.5 - CAM.cy) / CAM.fy)
+    row0 = v == 0
+    np.testing.assert_allclose(pts.xyz[row0, 1] / pts.xyz[row0, 2] - top, 0.5 / CAM.fy, rtol=1e-4)
 
 
 def test_stride_nan_and_range_limits():

@@ -34,6 +34,7 @@ class _Cloud:
         self.depth_var = depth_var
         self.confidence = np.ones(len(xyz), np.float32)
         self.uv = np.zeros((len(xyz), 2), np.int32)
+        self.top_edge_y_per_z = (-0.5 - 239.5) / 450.0     # a 640x480 camera's (fx 450): the view-margin test runs
 
 
 def synthetic_frames(n_frames: int, n_points: int = 300_000, seed: int = 0):
