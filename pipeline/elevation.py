@@ -181,8 +181,10 @@ Method
    agreed on it (QA: a 0.44 m rock's flank mapped as flat, well-measured
    ground).  Such a measurement still sets the height (a cell is known from
    it) and is gated and fused as any other; it only confirms nothing, so the
-   cell stays poor until a frame sees it with room above it.  Points that do
-   not come from a camera image (``top_edge_y_per_z`` None) are not tested.
+   cell stays poor until a frame sees it with room above it; the first such
+   frame that disagrees with it replaces it at once (it confirmed nothing).
+   Points that do not come from a camera image (``top_edge_y_per_z`` None)
+   are not tested.
 
 Storage
 -------
@@ -761,6 +763,8 @@ class ElevationMapper:
             if n_ok == 0:
                 stats["ms"] = (time.perf_counter() - t0) * 1e3
                 return stats
+        if capped.shape[0] not in (0, dx.shape[0]):
+            raise RuntimeError(f"{capped.shape[0]} view-margin flags for {dx.shape[0]} points")  # (a bug)
         key, wz, hvar, var, capped, i0, j0, h, w = _k.cell_keys(dx, dy, dz, hvar, var, capped, keep, float(t[0]),
                                                                 float(t[1]), float(t[2]), 1.0 / self.res)
         rc = dict(independent_points=p.independent_points, mixed_spread_m=p.mixed_spread_m,
@@ -781,6 +785,8 @@ class ElevationMapper:
         stats["n_points"] = n_ok
         stats["n_mixed"] = int(np.count_nonzero(mixed))
         # a cell counts a view only where the view reached view_margin_m above most of its points (step 6)
+        if capped.shape[0] not in (0, key.shape[0]):
+            raise RuntimeError(f"{capped.shape[0]} view-margin flags for {key.shape[0]} points")   # (a bug)
         seen_above = (2.0 * n_cap <= n_pts).view(np.uint8) if capped.shape[0] else _EMPTY_U8
         stats["n_capped"] = int(seen_above.shape[0] - np.count_nonzero(seen_above)) if capped.shape[0] else 0
         stats.update(self._fuse(ci, cj, z_m, var_m, cam_idx, new_view, seen_above))
@@ -1017,10 +1023,15 @@ def _check_points(points):
         raise InputError("points", "xyz", f"expected shape (N, 3), got {xyz.shape}")
     if dvar.shape != (xyz.shape[0],):
         raise InputError("points", "depth_var", f"expected shape ({xyz.shape[0]},), got {dvar.shape}")
-    top = getattr(points, "top_edge_y_per_z", None)
-    top = float(top) if top is not None else float("nan")
-    if np.isinf(top):
-        raise InputError("points", "top_edge_y_per_z", f"expected a finite number or None, got {top}")
+    raw = getattr(points, "top_edge_y_per_z", None)
+    try:
+        if isinstance(raw, bool):
+            raise TypeError
+        top = float(raw) if raw is not None else float("nan")
+    except (TypeError, ValueError):
+        raise InputError("points", "top_edge_y_per_z", f"expected a finite number or None, got {raw!r}") from None
+    if raw is not None and not np.isfinite(top):
+        raise InputError("points", "top_edge_y_per_z", f"expected a finite number or None, got {raw!r}")
     return xyz, dvar, top
 
 

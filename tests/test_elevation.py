@@ -536,8 +536,44 @@ def test_ground_seen_only_at_the_top_edge_of_the_view_confirms_nothing():
     e4, far4, near4, _ = run(0.10, near=True)
     assert np.allclose(e4.veridicity[far4], e_off.veridicity[far_off] / 3, rtol=0.05)
     assert np.all(e4.veridicity[near4] > e.veridicity[near_])
-    # a camera tilted up (the top edge's plane never comes down to the points): nothing is capped
+    # a top edge looking up (y/z = -0.5): its plane passes far above the points, nothing is capped
     assert run(0.10, top=-0.5)[0].veridicity[far].min() > 0.5
+
+
+def test_the_view_margin_holds_on_every_fusion_path():
+    """The flags follow the points through the subsample of a frame beyond max_points_per_frame and the
+    sparse reduction of a frame spread over many cells (review: either path losing them silently turned
+    the rule off); and an estimate that confirmed nothing yields at once to a measurement that saw above
+    it (a rock's flank seen first only at its foot, then whole: no competing-hypothesis delay)."""
+    T = np.eye(4)
+    T[:3, :3] = _LEVEL
+    T[:3, 3] = (0.0, 0.0, 1.0)
+    far = _ground_strip(T, 4.75, 4.85, 0.2, step=0.002)                 # 5000 points, all capped
+    # subsample: 1000 of them fused, still every cell capped
+    m = ElevationMapper(ElevationParams(resolution_m=0.05, free_space_carving=False, max_points_per_frame=1000))
+    st = m.integrate(far, T, frame_index=0)
+    assert st["n_points"] < far.xyz.shape[0] and st["n_capped"] == st["n_cells"] > 0
+    assert np.nanmax(m.snapshot().veridicity) == 0.0
+    # sparse: the same strip and a point 200 m away (a box of 4000 x 20 cells: keys sorted, not a dense box)
+    lone = ViewCloud(np.array([[0.0, 1.0 - 0.2 * 200.0 + 1e-3, 200.0]], np.float32), np.full(1, 1e-6, np.float32),
+                     np.ones(1, np.float32), np.zeros((1, 2), np.int32), 0.2)
+    both = ViewCloud(np.concatenate([far.xyz, lone.xyz]), np.concatenate([far.depth_var, lone.depth_var]),
+                     np.concatenate([far.confidence, lone.confidence]), np.concatenate([far.uv, lone.uv]), 0.2)
+    m = ElevationMapper(ElevationParams(resolution_m=0.05, free_space_carving=False))
+    st = m.integrate(both, T, frame_index=0)
+    assert st["n_cells"] == 9 and st["n_capped"] == 9                   # 8 strip cells + the lone point's
+    # the switch: the far strip first seen capped at z = 0, then from 3 m (0.34 m of view above) at z = 0.3
+    m = ElevationMapper(ElevationParams(resolution_m=0.05, free_space_carving=False, motion_var_per_m=0.0))
+    m.integrate(far, T, frame_index=0)
+    T2 = T.copy()
+    T2[0, 3] = 3.0
+    up = _ground_strip(T2, 4.75, 4.85, 0.2, step=0.01)
+    up = ViewCloud(up.xyz - np.float32([0.0, 0.3, 0.0]), up.depth_var, up.confidence, up.uv, 0.2)  # 0.3 m higher
+    st = m.integrate(up, T2, frame_index=1)
+    e = m.snapshot()
+    k = np.isfinite(e.height)
+    assert st["n_capped"] == 0 and st["n_switched"] == k.sum()
+    assert np.allclose(e.height[k], 0.3, atol=1e-3) and np.all(e.veridicity[k] > 0.3)
 
 
 def test_the_stated_variance_is_never_below_the_fusion_s_own_through_rejections_and_switches():
