@@ -345,6 +345,8 @@ class Session:
         self._history = MapHistory(self._mapper) if self.keep_history else None
         self._n_fused = 0
         self._fused_views = []
+        if not self._mount_checked:
+            self._ground_planes = []            # (the frames are fused again: each counts once)
         self._maps = _LRU(self.MAP_CACHE_FRAMES)
         self._products.clear()
         self._analysis.clear()
@@ -429,7 +431,7 @@ class Session:
         if self._mount_checked:
             return
         if len(pts) >= 200:
-            self._ground_planes.append(gp.seen_ground(pts.xyz))
+            self._ground_planes.append(gp.seen_ground(pts.xyz, self.recording.T_body_camera))
         if len([p for p in self._ground_planes if p is not None]) >= gp.MOUNT_CHECK_FRAMES or \
                 k == self.n_frames - 1 or len(self._ground_planes) >= 4 * gp.MOUNT_CHECK_FRAMES:
             self._mount_checked = True

@@ -490,13 +490,53 @@ def test_a_calibration_that_puts_the_ground_elsewhere_is_warned_of(tmp_path):
             (src / "recording.json").write_text(json.dumps(doc))
         s = Session(open_recording(src))
         s.process(2)
-        return [w for w in s.warnings if "the ground the first" in w]
+        return [w for w in s.warnings if "the ground nearest the rover" in w]
 
     assert mount_warnings_of() == []
     base = json.loads((src / "recording.json").read_text())["camera"]
     (w,) = mount_warnings_of(lambda c: c.update(baseline_m=2 * base["baseline_m"]))
-    assert w.startswith(f"{src / 'recording.json'}: the ground the first 3 frames with ground in view see lies")
+    assert w.startswith(f"{src / 'recording.json'}: the ground nearest the rover in its first 3 frames lies")
     assert 1.9 <= float(re.search(r"\(x([0-9.]+)\)", w).group(1)) <= 2.1 and "camera.baseline_m" in w
     (w,) = mount_warnings_of(lambda c: c.update(baseline_m=base["baseline_m"], fx=base["fx"] / 2,
                                                  fy=base["fy"] / 2))
     assert "is tilted" in w and float(re.search(r"tilted ([0-9.]+) deg", w).group(1)) > 10 and "camera.fx" in w
+
+
+def _sloped_recording(folder, phi_deg: float, x0: float = 1.2, n_frames: int = 3):
+    """The demo camera and mount over flat ground rising phi_deg from x0 ahead of the rover (no objects)."""
+    from pipeline.recording import write_recording
+    from pipeline.sim.recordings import DEFAULT_CAMERA, DEFAULT_MOUNT
+    from pipeline.sim.render import render_stereo
+    from pipeline.sim.world import World, make_world
+    w = make_world("field", 0)
+    X, Y = w.geometry.cell_centers()
+    h = np.where(X > x0, (X - x0) * np.tan(np.radians(phi_deg)), 0.0) + 0.003 * np.sin(X * 37) * np.cos(Y * 29)
+    world = World(geometry=w.geometry, height=h.astype(np.float32), obstacle=np.zeros_like(w.obstacle),
+                  texture_seed=w.texture_seed)
+
+    def frames():
+        for k in range(n_frames):
+            T = np.eye(4)
+            T[0, 3] = 0.05 * k
+            r = render_stereo(world, DEFAULT_CAMERA, T @ DEFAULT_MOUNT, rng=np.random.default_rng(k))
+            yield 0.1 * k, r.left, r.right, T
+    return write_recording(folder, camera=DEFAULT_CAMERA, T_body_camera=DEFAULT_MOUNT, frames=frames())
+
+
+def test_the_mount_check_takes_a_slope_ahead_for_no_calibration_mistake_and_runs_once(tmp_path):
+    """The check compares the ground the rover stands on (the 30 % of points nearest the body, planes sought
+    about the mount's up), not the dominant plane of the view: a rover at the foot of a 12 deg slope 1.2 m ahead
+    was told its calibration was wrong (x1.40, tilted 11.9 deg; review).  And an edit while the first
+    frames are fused fuses them again: each still counts once (frames 0, 0 again and 1 were taken)."""
+    sess = Session(open_recording(_sloped_recording(tmp_path / "slope", 12.0)))
+    sess.process(2)
+    assert [w for w in sess.warnings if "the ground nearest" in w] == []
+    assert len(sess._ground_planes) == 3 and all(p is not None for p in sess._ground_planes)
+    again = Session(open_recording(tmp_path / "slope"))
+    again.process(0)
+    again.set_params(dataclasses.replace(again.params, stereo=dataclasses.replace(
+        again.params.stereo, sigma_disparity_px=0.6)))
+    again.process(2)
+    assert again._mount_checked and len(again._ground_planes) == 3
+    offs = [round(p.offset, 6) for p in again._ground_planes]
+    assert len(set(offs)) == 3            # three frames' planes, not one frame's twice

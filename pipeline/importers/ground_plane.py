@@ -225,35 +225,57 @@ def estimate_mount(points, *, distance_threshold_m: float = 0.03, iterations: in
 
 
 #: the mount check of :func:`mount_check_warnings`: the camera height above the ground the first frames see
-#: may differ from the mount's by this factor either way, and that ground's normal from the body's up by
-#: this angle, before the recording's calibration is doubted (correct recordings, simulated or imported:
-#: within 4 % and 1.7 deg; a baseline off by 2 or a focal length of another image size: 2x, 9-16 deg)
+#: may differ from the mount's by this factor either way (and by MOUNT_HEIGHT_MIN_M at least), and that
+#: ground's normal from the body's up by this angle, before the recording's calibration is doubted (correct
+#: recordings, simulated or imported: within 4 % and 1.7 deg; a baseline off by 2 or a focal length of
+#: another image size: 2x, 9-16 deg)
 MOUNT_HEIGHT_RATIO = 1.25
+MOUNT_HEIGHT_MIN_M = 0.05
 MOUNT_TILT_DEG = 6.0
-#: frames whose ground planes the check takes the median of, and the share of a frame's points the plane
-#: must hold for the frame to count (a wall ahead is no ground)
+#: frames whose ground planes the check takes the median of, the share of a frame's near points the plane
+#: must hold for the frame to count (a wall ahead is no ground), and which points are near: the share of a
+#: frame's points nearest the body's origin (horizontally), so that the ground the rover stands on is
+#: compared, not a slope ahead of it; a share, not a distance, because a wrong baseline scales every
+#: distance
 MOUNT_CHECK_FRAMES = 3
 MOUNT_CHECK_MIN_INLIERS = 0.3
+MOUNT_CHECK_NEAR_SHARE = 0.3
 
 
-def seen_ground(points) -> GroundPlane | None:
-    """The ground plane one frame's camera-frame points show, for :func:`mount_check_warnings` (None when
-    no plane holds :data:`MOUNT_CHECK_MIN_INLIERS` of them).  Seeded: the same points give the same plane."""
-    plane = fit_ground_plane(points, rng=0)
+def seen_ground(points, T_body_camera) -> GroundPlane | None:
+    """The ground plane one frame's camera-frame points show near the rover, for
+    :func:`mount_check_warnings` (None when the :data:`MOUNT_CHECK_NEAR_SHARE` of the points nearest
+    the body's origin are fewer than 200, or no plane holds :data:`MOUNT_CHECK_MIN_INLIERS` of them).
+    The points are taken near the body and the planes sought about the mount's up, so the ground the
+    rover stands on is compared, not a slope or a wall ahead.  Seeded: the same points give the same
+    plane."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    T = np.asarray(T_body_camera, dtype=np.float64)
+    if len(pts) < 200 / MOUNT_CHECK_NEAR_SHARE:
+        return None
+    pb = pts @ T[:3, :3].T + T[:3, 3]
+    rho = np.hypot(pb[:, 0], pb[:, 1])
+    near = pts[rho <= np.quantile(rho, MOUNT_CHECK_NEAR_SHARE)]
+    plane = fit_ground_plane(near, rng=0, up_prior=T[:3, :3].T @ np.array([0.0, 0.0, 1.0]))
     if plane is None or plane.inlier_fraction < MOUNT_CHECK_MIN_INLIERS:
         return None
     return plane
 
 
 def mount_check_warnings(planes, T_body_camera, where) -> list[str]:
-    """Whether the ground the cameras see agrees with where ``T_body_camera`` puts it (empty if so).
+    """Whether the ground the cameras see near the rover agrees with where ``T_body_camera`` puts it
+    (empty if so).
 
     The mount puts the optical centre ``T_body_camera[2, 3]`` above the body's ground plane with the
     body's up ``R^T e_z`` in the camera frame; ``planes`` (:func:`seen_ground` of the first frames) give
     the camera's height above the ground it sees and that ground's normal.  Their medians disagreeing
-    by more than :data:`MOUNT_HEIGHT_RATIO` or :data:`MOUNT_TILT_DEG` is a calibration mistake that maps
-    every height wrong without any other sign: a baseline off by a factor scales all depths (and the
-    height) by it; a calibration of another image size (fx, fy, cx, cy) tilts the rays.
+    by more than :data:`MOUNT_HEIGHT_RATIO` (and :data:`MOUNT_HEIGHT_MIN_M`) or :data:`MOUNT_TILT_DEG`
+    is a calibration mistake that maps every height wrong without any other sign: a baseline off by a
+    factor scales all depths (and the height) by it; a calibration of another image size (fx, fy, cx,
+    cy) tilts the rays; or the mount itself is wrong.  (A mount estimated from the same frames, as
+    ``import`` does without one given, agrees with them by construction: the check cannot see a wrong
+    baseline there.)
     """
     planes = [p for p in planes if p is not None]
     if not planes:
@@ -264,14 +286,17 @@ def mount_check_warnings(planes, T_body_camera, where) -> list[str]:
     h_seen = float(np.median([p.offset for p in planes]))
     tilt = float(np.median([np.degrees(np.arccos(np.clip(float(p.normal @ up), -1.0, 1.0))) for p in planes]))
     out = []
-    n = f"the ground the first {len(planes)} frame{'s' if len(planes) > 1 else ''} with ground in view see"
-    if h_mount > 0 and not 1 / MOUNT_HEIGHT_RATIO <= h_seen / h_mount <= MOUNT_HEIGHT_RATIO:
-        out.append(f"{where}: {n} lies {h_seen:.2f} m below the camera, but T_body_camera puts the camera "
-                   f"{h_mount:.2f} m above the body's ground (x{h_seen / h_mount:.2f}): every depth is off by "
-                   f"that factor if camera.baseline_m or camera.fx is (metres; this image size's focal "
-                   f"length), or else the mount's height is wrong; the map's heights are wrong either way")
+    n = len(planes)
+    seen = f"the ground nearest the rover in its first {n} frame{'s' if n > 1 else ''}"
+    slope = "unless the rover stood on a slope its poses do not show"
+    if h_mount > 0 and not 1 / MOUNT_HEIGHT_RATIO <= h_seen / h_mount <= MOUNT_HEIGHT_RATIO \
+            and abs(h_seen - h_mount) > MOUNT_HEIGHT_MIN_M:
+        out.append(f"{where}: {seen} lies {h_seen:.2f} m below the camera, but T_body_camera puts the camera "
+                   f"{h_mount:.2f} m above the body's ground (x{h_seen / h_mount:.2f}): a camera.baseline_m "
+                   f"(metres) or camera.fx (of this image size) off by that factor scales every depth by it, "
+                   f"and a wrong mount height shifts every height; check them, or the map's heights are wrong")
     if tilt > MOUNT_TILT_DEG:
-        out.append(f"{where}: {n} is tilted {tilt:.1f} deg from the body's ground plane under T_body_camera: "
-                   f"check camera.fx, fy, cx and cy (a calibration of another image size tilts every ray) "
-                   f"and the mount's pitch and roll; the map's heights are wrong either way")
+        out.append(f"{where}: {seen} is tilted {tilt:.1f} deg from the body's ground plane under T_body_camera "
+                   f"({slope}): a calibration of another image size (camera.fx, fy, cx, cy) tilts every ray, "
+                   f"and a wrong mount pitch or roll every plane; check them, or the map's heights are wrong")
     return out
