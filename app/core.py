@@ -915,7 +915,8 @@ class App:
         i, j = em.geometry.world_to_index(np.array([x, y]))
         if em.geometry.contains(i, j):
             h, var, ver = em.height[i, j], em.variance[i, j], em.veridicity[i, j]
-            nf = f", measured in {int(em.n_frames[i, j])} frames" if em.n_frames is not None else ""
+            n = int(em.n_frames[i, j]) if em.n_frames is not None else None
+            nf = f", measured in {n} frame{'' if n == 1 else 's'}" if n is not None else ""
             lines.append(f"map cell [{int(i)}, {int(j)}]: height {h:.3f} m, variance {var:.2e} m² "
                          f"(σ {np.sqrt(var):.3f} m), veridicity {ver:.2f}{nf}" if np.isfinite(h)
                          else f"map cell [{int(i)}, {int(j)}]: unknown")

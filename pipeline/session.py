@@ -626,11 +626,14 @@ def run_recording(recording_path, out_dir: Path, *, params: Params | None = None
     check_outputs(out_dir, RUN_FILES)
     # opening a recording reads its images' headers only: decode the frames used too, so that a damaged
     # image is refused before any work starts (CONTRACTS.md), not after the frames before it (~5 ms a pair)
-    for k in idx:
+    check = sess.frame_indices
+    if progress:
+        from tqdm import tqdm
+        check = tqdm(check, desc="checking images", unit="pair", leave=False)
+    for k in check:
         rec.frames[k].load_pair(grey=True)
     bar = None
     if progress:
-        from tqdm import tqdm
         bar = tqdm(total=sess.n_frames, desc="frames", unit="frame", leave=False)
     for k in range(sess.n_frames):
         sess.process(k)

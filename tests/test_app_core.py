@@ -169,7 +169,8 @@ def test_inspect_names_the_class_and_reason(app):
     # the cell's own figures, as the map holds them (the issue: height, variance, veridicity)
     assert f"height {em.height[ii, jj]:.3f} m" in text and f"variance {em.variance[ii, jj]:.2e} m²" in text
     assert f"veridicity {em.veridicity[ii, jj]:.2f}" in text
-    assert f"measured in {int(em.n_frames[ii, jj])} frames" in text
+    n = int(em.n_frames[ii, jj])
+    assert f"measured in {n} frame{'' if n == 1 else 's'}" in text
     from pipeline.terrain import TerrainClass
     assert any(c.name in text for c in TerrainClass)
 

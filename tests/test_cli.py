@@ -350,7 +350,7 @@ def test_validate_decodes_every_image(tiny_recording):
     out = tiny_recording.parent / "d.npy"
     left = sorted((tiny_recording / "left").iterdir())[1]
     _one_line_2(_run("disparity", str(bad), str(left), "--out", str(out)), str(bad), "damaged")
-    # run refuses it before any work starts (CONTRACTS.md), not after the frames before it (QA)
+    # run refuses it too, in one line, writing nothing (that it does so before any work is the next test's)
     r = _run("run", str(tiny_recording), "--out", str(tiny_recording.parent / "out"), "--quiet", "--set",
              "stereo.num_disparities=16")            # (the tiny images are 64 px wide)
     _one_line_2(r, str(bad), "frames[1].right")
