@@ -81,8 +81,9 @@ def list_recordings() -> list[str]:
     return names
 
 
-def resolve_recording(name_or_path: str, progress: bool = False) -> Path:
-    """A demo name (generated on first use), a name in recordings/, or a path."""
+def resolve_recording(name_or_path: str, progress=False) -> Path:
+    """A demo name (generated on first use; ``progress`` as :func:`pipeline.sim.recordings.ensure_demo`'s),
+    a name in recordings/, or a path."""
     text = str(name_or_path).strip()
     if not text:
         raise InputError("recording", None, "no recording given")
@@ -308,7 +309,11 @@ class App:
         def job():
             try:
                 self.panel.set_status(f"opening {name_or_path} …")
-                path = resolve_recording(str(name_or_path))
+
+                def rendering(k, n):        # a demo's first use renders it (20-30 s): say so, and how far
+                    self.panel.set_status(f"rendering the {name_or_path} demo from its simulated world (first "
+                                          f"use, offline): frame {k} of {n} …")
+                path = resolve_recording(str(name_or_path), progress=rendering)
                 from pipeline.recording import open_recording
                 rec = open_recording(path)
                 sess = self._make_session(rec)

@@ -879,3 +879,30 @@ def test_playback_pauses_when_the_last_tab_closes(app):
         app.timeline.pause()
         app.timeline.set_fps(10.0)
     settle(app)
+
+
+def test_a_demo_rendered_on_first_use_says_so_with_its_progress(app, monkeypatch):
+    """Picking a demo not rendered yet showed only "opening kerb …" for 20-30 s (QA): a first-time user
+    took it for a hang.  The status line now says it is rendering, and how far."""
+    import app.core as core
+    import pipeline.sim.recordings as sr
+    settle(app)
+    real = app.recording.root
+    said = []
+    monkeypatch.setattr(app.panel, "set_status", lambda text: said.append(text))
+
+    def fake(name, progress=True):
+        for k in (1, 2):
+            progress(k, 2)
+        return real
+    monkeypatch.setattr(sr, "ensure_demo", fake)
+    monkeypatch.setattr(core, "demo_names", lambda: ["fakedemo"])
+    try:
+        app.load_recording("fakedemo", block=True)
+        assert said[:3] == ["opening fakedemo …",
+                            "rendering the fakedemo demo from its simulated world (first use, offline): frame 1 of 2 …",
+                            "rendering the fakedemo demo from its simulated world (first use, offline): frame 2 of 2 …"]
+    finally:
+        monkeypatch.undo()
+        app.load_recording(str(real), block=True)
+        settle(app)

@@ -247,3 +247,11 @@ def test_ground_beyond_the_world_edge_continues_at_the_edge_height():
         dirs = np.column_stack([np.cos(dep), np.zeros_like(dep), -np.sin(dep)])
         t = cast_rays(w, o, dirs)
         assert np.allclose(t, 0.5 / np.sin(dep), rtol=1e-4, atol=1e-4), (z0, t, 0.5 / np.sin(dep))
+
+
+def test_make_recording_reports_its_progress_to_a_callable(tmp_path):
+    """The app's status line follows a demo's first render through this callback (QA: 20-30 s of silence)."""
+    from pipeline.sim.recordings import make_recording
+    calls = []
+    make_recording("kerb", tmp_path / "k", seed=1, n_frames=2, progress=lambda k, n: calls.append((k, n)))
+    assert calls == [(1, 2), (2, 2)]

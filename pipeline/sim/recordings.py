@@ -96,7 +96,7 @@ def check_frames(n_frames) -> int:
 
 
 def make_recording(scenario: str, out_dir, seed: int = 0, n_frames: int | None = None,
-                   progress: bool = True) -> Path:
+                   progress=True) -> Path:
     """Render a scenario as a contract recording folder.
 
     Parameters
@@ -109,8 +109,9 @@ def make_recording(scenario: str, out_dir, seed: int = 0, n_frames: int | None =
         World layout and sensor noise seed.
     n_frames : int, optional
         Frames along the demo drive (default 30).
-    progress : bool
-        Show a tqdm progress bar on stderr.
+    progress : bool or callable
+        Show a tqdm progress bar on stderr; a callable ``progress(done, total)`` is called after each
+        rendered frame instead (the app's status line).
 
     Returns
     -------
@@ -139,14 +140,16 @@ def make_recording(scenario: str, out_dir, seed: int = 0, n_frames: int | None =
 
     def frames():
         bar = None
-        if progress:
+        if progress and not callable(progress):
             from tqdm import tqdm
             bar = tqdm(total=n, desc=f"rendering {scenario}", unit="frame", leave=False)
         try:
             with ThreadPoolExecutor(max_workers=workers) as ex:
-                for fr in ex.map(render, range(n)):
+                for k, fr in enumerate(ex.map(render, range(n))):
                     if bar is not None:
                         bar.update(1)
+                    elif callable(progress):
+                        progress(k + 1, n)
                     yield fr
         finally:
             if bar is not None:
@@ -201,15 +204,15 @@ def _is_current(path: Path, scenario: str, seed: int, n: int) -> bool:
         return False
 
 
-def ensure_demo(name: str = DEFAULT_DEMO, progress: bool = True) -> Path:
+def ensure_demo(name: str = DEFAULT_DEMO, progress=True) -> Path:
     """Path of a demo recording, generating it deterministically on first use.
 
     Parameters
     ----------
     name : str
         A key of :data:`DEMOS`.
-    progress : bool
-        Show a progress bar while generating.
+    progress : bool or callable
+        Show a progress bar while generating (or call ``progress(done, total)``: :func:`make_recording`).
 
     Raises
     ------
