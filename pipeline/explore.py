@@ -1896,6 +1896,10 @@ class Explorer:
             # an evaluation note, like shortest_m: the rover never used the ground truth
             reason = (f"{reason.rstrip('.')}. Ground truth (not known to the rover): the goal lies on {gt_why}"
                       + (" (shortest_m is null)." if not math.isfinite(sp) else "."))
+        elif not math.isfinite(sp) and self.status != "reached":
+            # (a goal on traversable ground that no collision-free path reaches: a ditch's floor, say)
+            reason = (f"{reason.rstrip('.')}. Ground truth (not known to the rover): no collision-free path "
+                      f"leads from the leg's start to the goal (shortest_m is null).")
         return {"status": self.status if self.status in ("reached", "no_path", "budget") else "budget",
                 "reason": reason,
                 "goal_untraversable": bool(gt_why),

@@ -116,6 +116,13 @@ def test_a_goal_in_a_wall_too_tall_to_measure_ends_budget_with_the_ground_truth_
     # a free goal's budget says nothing of the kind
     s = Explorer(world, (1.0, 1.0), p, camera=HALF, seed=0, perception="truth").run()
     assert s["status"] == "budget" and s["goal_untraversable"] is False and "Ground truth" not in s["reason"]
+    # a goal on free ground that a closed wall encloses: no collision-free path, so shortest_m is null, and
+    # the reason says why (QA: it was null without a word, the goal's own cell being traversable)
+    ring = _enclosed_world(goal=(2.5, 0.0), half=0.6)
+    s = Explorer(ring, None, p, camera=HALF, seed=0, perception="truth").run()
+    assert s["goal_untraversable"] is False and s["shortest_m"] is None
+    assert s["reason"].endswith("Ground truth (not known to the rover): no collision-free path leads from the "
+                                "leg's start to the goal (shortest_m is null).")
 
 
 def test_retarget_keeps_the_map_and_drives_on_from_where_the_rover_stands():
