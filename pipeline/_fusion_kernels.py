@@ -372,9 +372,8 @@ def fuse_cells(pool, flat, z, R, cam_idx, cam_pos, cam_dir, odometer, motion_var
     a repeat of an earlier one, without which it counts as independent for no cell.
     ``seen_above`` uint8 (C,) or empty (all 1): 0 where the camera's view did not reach
     ``view_margin_m`` above the cell's points (step 6): there the measurement is fused (a new
-    cell is known from it) but counts as independent for no view; and an estimate no frame has
-    counted for yet (``n_indep`` 0) is replaced at once by an inconsistent measurement that saw
-    above it, not held apart as a competing hypothesis.
+    cell is known from it) but counts as independent for no view (a switch to a competing
+    hypothesis by such a frame too: the switched cell starts with ``n_indep`` 0).
     Returns (n_new, n_consistent, n_inconsistent, n_switched).
     """
     n_new = n_cons = n_incon = n_switch = 0
@@ -434,22 +433,6 @@ def fuse_cells(pool, flat, z, R, cam_idx, cam_pos, cam_dir, odometer, motion_var
                 ni += 1.0 if indep else 0.0
                 an = max(an - 1.0, 0.0)
                 n_cons += 1
-            elif ni == 0.0 and above:
-                # inconsistent with an estimate that confirmed nothing (set only where the view did not
-                # reach above it): a measurement that saw above the cell replaces it at once, as a new
-                # one would (a rock's flank first seen only at its foot must not be held off by that)
-                n_incon += 1
-                n_switch += 1
-                h = zc
-                P = Rc
-                Ps = Rc
-                na = 1.0
-                ni = 1.0
-                nd = 0.0
-                an = 0.0
-                ah = np.nan
-                aP = np.nan
-                indep = True
             else:                                              # inconsistent: competing hypothesis
                 n_incon += 1
                 indep = False                                  # a rejected frame does not count

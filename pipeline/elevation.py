@@ -181,10 +181,11 @@ Method
    agreed on it (QA: a 0.44 m rock's flank mapped as flat, well-measured
    ground).  Such a measurement still sets the height (a cell is known from
    it) and is gated and fused as any other; it only confirms nothing, so the
-   cell stays poor until a frame sees it with room above it; the first such
-   frame that disagrees with it replaces it at once (it confirmed nothing).
-   Points that do not come from a camera image (``top_edge_y_per_z`` None)
-   are not tested.
+   cell stays poor until a frame sees it with room above it.  (Letting the
+   first such frame that disagrees replace it at once, as it confirmed
+   nothing, left QA's long-lens case as it was and raised hidden_goal's RMSE
+   0.0462 -> 0.0468 m: not kept.)  Points that do not come from a camera
+   image (``top_edge_y_per_z`` None) are not tested.
 
 Storage
 -------

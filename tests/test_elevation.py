@@ -543,8 +543,7 @@ def test_ground_seen_only_at_the_top_edge_of_the_view_confirms_nothing():
 def test_the_view_margin_holds_on_every_fusion_path():
     """The flags follow the points through the subsample of a frame beyond max_points_per_frame and the
     sparse reduction of a frame spread over many cells (review: either path losing them silently turned
-    the rule off); and an estimate that confirmed nothing yields at once to a measurement that saw above
-    it (a rock's flank seen first only at its foot, then whole: no competing-hypothesis delay)."""
+    the rule off), and a competing hypothesis that wins by capped frames starts with no counted view."""
     T = np.eye(4)
     T[:3, :3] = _LEVEL
     T[:3, 3] = (0.0, 0.0, 1.0)
@@ -562,18 +561,26 @@ def test_the_view_margin_holds_on_every_fusion_path():
     m = ElevationMapper(ElevationParams(resolution_m=0.05, free_space_carving=False))
     st = m.integrate(both, T, frame_index=0)
     assert st["n_cells"] == 9 and st["n_capped"] == 9                   # 8 strip cells + the lone point's
-    # the switch: the far strip first seen capped at z = 0, then from 3 m (0.34 m of view above) at z = 0.3
+    # a switch by frames that did not see above the cell: the strip first seen from 3 m (0.34 m of view
+    # above it) at z = 0, then twice 0.3 m higher from the far, capped places: the taller hypothesis wins
+    # (switch_frames = 2) but confirms nothing, so the cell's veridicity is 0, not that of one view
     m = ElevationMapper(ElevationParams(resolution_m=0.05, free_space_carving=False, motion_var_per_m=0.0))
-    m.integrate(far, T, frame_index=0)
     T2 = T.copy()
     T2[0, 3] = 3.0
-    up = _ground_strip(T2, 4.75, 4.85, 0.2, step=0.01)
-    up = ViewCloud(up.xyz - np.float32([0.0, 0.3, 0.0]), up.depth_var, up.confidence, up.uv, 0.2)  # 0.3 m higher
-    st = m.integrate(up, T2, frame_index=1)
+    m.integrate(_ground_strip(T2, 4.75, 4.85, 0.2, step=0.01), T2, frame_index=0)
     e = m.snapshot()
     k = np.isfinite(e.height)
-    assert st["n_capped"] == 0 and st["n_switched"] == k.sum()
-    assert np.allclose(e.height[k], 0.3, atol=1e-3) and np.all(e.veridicity[k] > 0.3)
+    assert np.all(e.veridicity[k] > 0.3)                               # one counted view
+    for n, x in enumerate((0.0, 0.06)):
+        Tf = T.copy()
+        Tf[0, 3] = x
+        c = _ground_strip(Tf, 4.75, 4.85, 0.2, step=0.01)
+        st = m.integrate(ViewCloud(c.xyz - np.float32([0.0, 0.3, 0.0]), c.depth_var, c.confidence, c.uv, 0.2),
+                         Tf, frame_index=1 + n)
+        assert st["n_capped"] == k.sum()
+    e = m.snapshot()
+    assert st["n_switched"] == k.sum() and np.allclose(e.height[k], 0.3, atol=1e-3)
+    assert np.all(e.veridicity[k] == 0.0)
 
 
 def test_the_stated_variance_is_never_below_the_fusion_s_own_through_rejections_and_switches():
