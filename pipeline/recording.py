@@ -193,7 +193,7 @@ def mount_warnings(camera: CameraModel, T_body_camera, where) -> list[str]:
         lo, hi = PRINCIPAL_POINT_SPAN
         verb = "puts" if len(off) == 1 else "put"
         out.append(f"{where}: {' and '.join(off)} {verb} the principal point outside the middle "
-                   f"{(hi - lo) * 100:.0f} % of the {c.width}x{c.height} px image, where rectified cameras "
+                   f"{(hi - lo) * 100:.0f} % of the {c.width}x{c.height} px image, where rectified cameras usually "
                    f"have it: is this the calibration of another image size (fx, fy, cx, cy scale with it)?")
     lifted = T.copy()
     lifted[2, 3] = 1.0          # (whether a ray descends does not depend on the height)
