@@ -104,6 +104,18 @@ class PurePursuit:
         turns in place.
     goal_tolerance_m : float
         Distance to the last sample that ends tracking.
+
+    A path with yaws whose consecutive samples share a position with different
+    yaws holds a *planned* in-place turn (:mod:`pipeline.planning`: the first
+    leg points elsewhere than the heading, or a sharp corner).  Where the rover
+    stands at one (within ``2 * goal_tolerance_m``), it turns in place to the
+    leg's heading (within :data:`PLANNED_TURN_TOL_RAD`) before it drives on,
+    whatever ``turn_in_place_rad`` says: pure pursuit would arc from the old
+    heading instead and leave the path the planner checked (QA: a planned turn
+    of 46 deg, under the 50 deg threshold, took the rover 0.08 m off its path
+    and into an obstacle's margin).  A planned turn ahead is driven to like the
+    path's end (the look-ahead point stops at it, and the rover slows onto it),
+    so a corner the planner turns in place is not cut.
     """
 
     def __init__(self, path, *, lookahead_m: float, max_v: float, max_w: float,
@@ -122,6 +134,16 @@ class PurePursuit:
         self.tol = float(goal_tolerance_m)
         self.dt = float(dt)
         self.k = 0
+        # planned in-place turns: sample t and t + 1 at one position, the yaw changing
+        if p.shape[1] >= 3 and p.shape[0] >= 2:
+            same = np.linalg.norm(np.diff(self.xy, axis=0), axis=1) < 1e-9
+            dyaw = np.abs(wrap_angle(np.diff(p[:, 2])))
+            self._turns = np.flatnonzero(same & (dyaw > 1e-3))
+            self._yaw = p[:, 2].copy()
+        else:
+            self._turns = np.zeros(0, dtype=np.int64)
+            self._yaw = None
+        self._turn_ptr = 0
 
     @property
     def length_m(self) -> float:
@@ -144,20 +166,27 @@ class PurePursuit:
         x, y, yaw = (float(v) for v in pose)
         xy = np.array([x, y])
         self._advance(xy)
-        end = self.xy[-1]
+        turn = self._planned_turn(xy, yaw)
+        if turn is not None:
+            return turn
+        # a planned in-place turn ahead is a stop: the rover drives to it (the look-ahead point does
+        # not pass it, so the corner is not cut) and slows down onto it, as onto the end
+        pending = self._turns[self._turn_ptr] if self._turn_ptr < self._turns.size else None
+        stop = int(pending) if pending is not None else len(self.xy) - 1
+        end = self.xy[stop]
         d_end = float(np.linalg.norm(end - xy))
-        s_left = self.s[-1] - self.s[self.k]
-        if d_end <= self.tol and s_left <= self.L:
+        s_left = self.s[stop] - self.s[self.k]
+        if pending is None and d_end <= self.tol and s_left <= self.L:
             return TrackCommand(0.0, 0.0, True, False, self.k)
         # look-ahead point: first sample at least L ahead of the closest one
-        # (along the path) and at least L away, else the end.
+        # (along the path) and at least L away, else the end (or the planned turn).
         j = int(np.searchsorted(self.s, self.s[self.k] + self.L, side="left"))
-        j = min(j, len(self.xy) - 1)
+        j = min(j, stop)
         target = self.xy[j]
         dx, dy = target - xy
         dist = math.hypot(dx, dy)
         if dist < 1e-9:
-            return TrackCommand(0.0, 0.0, True, False, self.k)
+            return TrackCommand(0.0, 0.0, pending is None, False, self.k)
         alpha = float(wrap_angle(math.atan2(dy, dx) - yaw))
         if abs(alpha) > self.turn_rad:
             # in-place turn, slowing so as not to overshoot within one step
@@ -173,6 +202,28 @@ class PurePursuit:
             v *= self.max_w / abs(w)
             w = math.copysign(self.max_w, w)
         return TrackCommand(v, w, False, False, self.k)
+
+    def _planned_turn(self, xy, yaw: float):
+        """The in-place turn command of a planned turn the rover stands at, or None (class docstring)."""
+        turns = self._turns
+        while self._turn_ptr < turns.size and turns[self._turn_ptr] < self.k:
+            self._turn_ptr += 1                        # passed (the rover never stood at it)
+        if self._turn_ptr >= turns.size:
+            return None
+        t = int(turns[self._turn_ptr])
+        if t != self.k or float(np.linalg.norm(self.xy[t] - xy)) > 2.0 * self.tol:
+            return None
+        w, done = turn_command(yaw, float(self._yaw[t + 1]), max_w=self.max_w, dt=self.dt,
+                               tol_rad=PLANNED_TURN_TOL_RAD)
+        if not done:
+            return TrackCommand(0.0, w, False, True, self.k)
+        self._turn_ptr += 1
+        self.k = t + 1                                 # (the turn's second sample: drive on from there)
+        return None
+
+
+#: radians: a planned in-place turn ends this close to its leg's heading
+PLANNED_TURN_TOL_RAD = math.radians(2.0)
 
 
 def turn_command(yaw: float, target_yaw: float, *, max_w: float, dt: float,

@@ -1820,6 +1820,8 @@ class Explorer:
         self._path = None
         self._plan = None
         near = self._nearest_reachable(prod.occupancy)
+        if near is not None:
+            near = self._stand_off(prod.occupancy, near)
         if near is not None and math.hypot(near[0] - self.pose[0], near[1] - self.pose[1]) > 0.3 \
                 and not self._near(near, self._approached, 0.3):
             from pipeline.planning import plan_path
@@ -1827,8 +1829,10 @@ class Explorer:
                            beyond_unknown=False)
             if p2.status == "reached" and len(p2.path):
                 self._approached.append(near)
-                self._adopt(dataclasses.replace(p2, status="auxiliary", goal=tuple(self.goal),
-                                                reason=f"approach: {p2.reason}"))
+                # (the planner's own target, an auxiliary point: its route keeps explore.comfort_m where the
+                # map has room, as the plans' routes do)
+                self._adopt(self._roomier(dataclasses.replace(p2, status="auxiliary", goal=tuple(self.goal),
+                                                              reason=f"approach: {p2.reason}"), prod))
                 what = self._drive()
                 if what == "end":
                     self._look(self._goal_yaw())
@@ -1847,6 +1851,28 @@ class Explorer:
             return "no_path", False
         self._look(self._goal_yaw())
         return "planner found no path; retrying", False
+
+    def _stand_off(self, occ, xy):
+        """Where the rover approaches the reachable point ``xy`` nearest to an unreachable goal from.
+
+        That point lies, by construction, at the plan's margin from what the map could not resolve
+        toward the goal: the rim of a ditch whose floor it never saw, which can lie anywhere in the
+        neighbouring chessboard cell (the reason of ``explore.unknown_margin_m``; QA: field seed 3, a goal
+        on a ditch's floor: the rover stood there 0.06 m over a rim the map placed 0.15 m off, and turned
+        in place, 161 collision steps).  The rover only has to look from it, so it keeps that margin
+        (or ``comfort_m``, if larger) beyond the plan's where the map has room within
+        ``planning.sight_distance_m`` of the point: the nearest reachable cell that far from any raw
+        occupied one; ``xy`` itself where none is.
+        """
+        clr = getattr(occ, "clearance_m", None)
+        reach = getattr(occ, "reachable", None)
+        if clr is None or reach is None:
+            return xy
+        ep = self.params.explore
+        band = self.params.planning.robot_radius_m + ep.safety_margin_m + max(ep.unknown_margin_m, ep.comfort_m)
+        room = np.asarray(reach, dtype=bool) & (np.asarray(clr) > band)
+        moved = _roomier_point(room, occ.geometry, xy, float(self.params.planning.sight_distance_m))
+        return moved if moved is not None else xy
 
     def _nearest_reachable(self, occ):
         """The reachable free map cell nearest to the goal, (x, y), or None."""

@@ -548,3 +548,29 @@ def test_a_radius_whose_safety_margin_passes_the_planner_s_limit_names_both_keys
     with pytest.raises(InputError, match=r"^explore: planning\.robot_radius_m \+ explore\.safety_margin_m: "
                                          r"4\.95 \+ 0\.08 m: must be at most 5\.0"):
         Explorer(_enclosed_world(), None, p, camera=HALF, seed=0, perception="truth")
+
+
+def test_the_approach_to_an_unreachable_goal_stands_off_the_margin_where_there_is_room():
+    """With no path, the rover approaches the reachable point nearest the goal and looks from there; that
+    point lies at the plan's margin from what the map could not resolve toward the goal (a ditch's rim:
+    QA, field seed 3, a goal on the floor: the rover stood 6 cm over the true rim and turned in place,
+    161 collision steps).  Known answers on a wall of raw-occupied cells at x >= 2 m (5 cm cells): the
+    nearest reachable point (clearance > 0.33 m) is the cell centred at x = 1.675 m; the stand-off keeps
+    unknown_margin_m (0.2 m) more, the nearest cell with clearance > 0.53 m: x = 1.475 m; with no such
+    cell within sight_distance_m it stays where it was."""
+    from types import SimpleNamespace
+    from pipeline.grid import distance_to
+    g = GridGeometry((0.0, -1.0), 0.05, (40, 60))                     # x 0..3, y -1..1
+    raw = np.zeros(g.shape, bool)
+    raw[:, 40:] = True                                                 # x >= 2.0
+    clr = distance_to(raw) * g.resolution_m
+    p = Params()
+    r = p.planning.robot_radius_m + p.explore.safety_margin_m
+    occ = SimpleNamespace(geometry=g, reachable=clr > r, clearance_m=clr, occupied=~(clr > r))
+    ex = SimpleNamespace(params=p, goal=(2.5, 0.025))
+    near = Explorer._nearest_reachable(ex, occ)
+    assert near == pytest.approx((1.675, 0.025))
+    assert Explorer._stand_off(ex, occ, near) == pytest.approx((1.475, 0.025))
+    narrow = SimpleNamespace(geometry=g, reachable=occ.reachable, clearance_m=np.minimum(clr, 0.5),
+                             occupied=occ.occupied)                    # nowhere 0.53 m of room
+    assert Explorer._stand_off(ex, narrow, near) == near

@@ -83,6 +83,43 @@ def test_pure_pursuit_turns_in_place_when_facing_away():
     assert traj[:, 0].min() > -0.1
 
 
+def test_a_planned_in_place_turn_is_turned_in_place_before_the_rover_drives_on():
+    """The planner turns the path in place where the first leg points 45 deg or more from the heading; the
+    tracker's own threshold is 50 deg, so a 46 deg turn was arced instead, 0.08 m off the checked path and
+    into an obstacle's margin (QA, field seed 3).  Known answers: a path north from the origin after a
+    planned turn from 0.8 rad, and a sharp corner turned in place: the rover turns without moving (v = 0
+    until within 2 deg) and stays within 1 cm of the path; a path without yaws is tracked as before."""
+    ys = np.arange(0, 1.5001, 0.03)
+    north = np.column_stack([np.zeros_like(ys), ys, np.full_like(ys, math.pi / 2)])
+    path = np.vstack([[0.0, 0.0, 0.8], north])                        # (the planner's in-place turn)
+    tr = PurePursuit(path, lookahead_m=0.3, max_v=0.4, max_w=1.0, turn_in_place_rad=math.radians(50))
+    pose, cmds = (0.0, 0.0, 0.8), []
+    for _ in range(400):
+        c = tr.command(pose)
+        if c.done:
+            break
+        cmds.append(c)
+        pose = unicycle_step(pose, c.v, c.w, 0.1, max_v=0.4, max_w=1.0)
+        if c.v == 0.0:
+            assert pose[:2] == (0.0, 0.0)
+    assert c.done and abs(pose[1] - 1.5) <= 0.05
+    first_move = next(k for k, c in enumerate(cmds) if c.v > 0)
+    assert first_move >= 1 and all(c.turning_in_place for c in cmds[:first_move])
+    traj, _ = _drive(path, (0.0, 0.0, 0.8))
+    assert np.abs(traj[:, 0]).max() < 0.01                           # was 0.08 m, arcing from 0.8 rad
+    # a corner of 120 deg the planner turns in place: arrive, turn, leave along the next leg
+    a = np.linspace(0.0, 1.0, 34)                                    # (both legs hold the corner)
+    leg2 = np.column_stack([1.0 + a * math.cos(2.1), a * math.sin(2.1), np.full_like(a, 2.1)])
+    corner = np.vstack([np.column_stack([a, 0 * a, 0 * a]), leg2])
+    traj, c = _drive(corner, (0.0, 0.0, 0.0))
+    assert c.done
+    d = np.min(np.linalg.norm(traj[:, None, :2] - corner[None, :, :2], axis=2), axis=1)
+    assert d.max() < 0.06
+    # no yaws: no planned turn, pure pursuit arcs from the heading as before
+    traj, _ = _drive(path[:, :2], (0.0, 0.0, 0.8))
+    assert np.abs(traj[:, 0]).max() > 0.03
+
+
 def test_pure_pursuit_l_path_stays_close():
     a = np.arange(0, 2.0001, 0.05)
     path = np.concatenate([np.column_stack([a, 0 * a]), np.column_stack([2 + 0 * a[1:], a[1:]])])
@@ -301,3 +338,20 @@ def test_the_roomier_route_s_lengths_are_told_apart_or_said_equal():
     assert _lengths(1.25, 1.20) == "1.25 m instead of 1.20 m"
     assert _lengths(0.3712, 0.3689) == "0.371 m instead of 0.369 m"
     assert _lengths(1.0152, 1.0151) == "1.02 m, as long as the planner's route"
+
+
+def test_bench_explore_sends_the_rover_on_to_random_goals_leg_by_leg(tmp_path):
+    """`--goals random --legs 2`: goals a user might click (seeded, inside the stated ranges), one row per
+    leg, the second leg starting where the first ended (the app's click after a run)."""
+    from script_helpers import load_script
+    bench = load_script("bench_explore")
+    g = [bench.random_goal(3, k) for k in range(50)]
+    assert g[0] == bench.random_goal(3, 0) and len(set(g)) == 50
+    assert all(bench.RANDOM_GOAL_X[0] <= x <= bench.RANDOM_GOAL_X[1] and
+               bench.RANDOM_GOAL_Y[0] <= y <= bench.RANDOM_GOAL_Y[1] for x, y in g)
+    from pipeline.params import Params
+    p = Params.load(None, ["explore.max_cycles=2"])
+    legs = bench.run_one("kerb", 3, p, "truth", None, camera_scale=0.25, goals="random", legs=2)
+    assert [s["leg"] for s in legs] == [1, 2]
+    assert legs[0]["goal"] == list(bench.random_goal(3, 0)) and legs[1]["goal"] == list(bench.random_goal(3, 1))
+    assert legs[1]["start"][:2] == legs[0]["final_pose"][:2]
