@@ -24,6 +24,14 @@ Usage::
     python scripts/bench_explore.py --perception truth    # renderer's true disparity
     python scripts/bench_explore.py --start-yaw 180 90 -90   # each world with the start turned away from its goal
     python scripts/bench_explore.py --out bench.json --write runs/   # figures + each run's files
+    python scripts/bench_explore.py --goals random --legs 2   # goals a user might click, then a second one
+
+``--goals random`` draws each leg's goal (seeded by the world's seed and the leg) anywhere in
+x 1.5..8 m, |y| <= 3 m of the world, as a user clicking the terrain would: on free ground, on an
+obstacle, in a ditch.  ``--legs N`` sends the rover on to N - 1 more goals from where each leg ended
+(the app's click during or after a run).  Every leg is a row; a leg whose goal no collision-free path
+reaches (``shortest_m`` null) counts as handled when it ends ``no_path`` or ``budget`` without a
+collision, a reachable one when it arrives without one; collisions are counted over all legs.
 """
 
 from __future__ import annotations
@@ -43,21 +51,42 @@ from pipeline.params import Params
 from pipeline.sim.world import SCENARIOS, make_world
 
 
+#: where ``--goals random`` draws goals: x and y ranges of the world, metres
+RANDOM_GOAL_X = (1.5, 8.0)
+RANDOM_GOAL_Y = (-3.0, 3.0)
+
+
+def random_goal(seed: int, leg: int) -> tuple[float, float]:
+    """A goal a user might click: uniform over :data:`RANDOM_GOAL_X` x :data:`RANDOM_GOAL_Y`, seeded."""
+    rng = np.random.default_rng([int(seed), int(leg), 7])
+    return (float(rng.uniform(*RANDOM_GOAL_X)), float(rng.uniform(*RANDOM_GOAL_Y)))
+
+
 def run_one(scenario: str, seed: int, params: Params, perception: str, write: Path | None,
-            camera_scale: float = 1.0, start_yaw_deg: float = 0.0) -> dict:
+            camera_scale: float = 1.0, start_yaw_deg: float = 0.0, goals: str = "world",
+            legs: int = 1) -> list[dict]:
+    """The summaries of a run's legs (one per goal), each with ``wall_s``, ``scenario``, ``seed``,
+    ``start_yaw_deg`` and ``leg`` added."""
     world = make_world(scenario, seed)
     if start_yaw_deg:
         x, y, yaw = world.start_pose
         world = dataclasses.replace(world, start_pose=(x, y, yaw + math.radians(start_yaw_deg)))
-    t0 = time.perf_counter()
-    ex = Explorer(world, None, params, seed=seed, perception=perception,
+    first = random_goal(seed, 0) if goals == "random" else None
+    ex = Explorer(world, first, params, seed=seed, perception=perception,
                   camera=scaled_camera(DEFAULT_CAMERA, camera_scale))  # same as explore.camera_scale
-    s = ex.run()
-    s["wall_s"] = round(time.perf_counter() - t0, 2)
+    out = []
+    for leg in range(legs):
+        t0 = time.perf_counter()
+        if leg:
+            ex.retarget(random_goal(seed, leg))
+        s = ex.run()
+        s.pop("legs", None)
+        s["wall_s"] = round(time.perf_counter() - t0, 2)
+        s["scenario"], s["seed"], s["start_yaw_deg"], s["leg"] = scenario, seed, start_yaw_deg, leg + 1
+        out.append(s)
     if write is not None:
         ex.write(write / (f"{scenario}_{seed}" + (f"_yaw{start_yaw_deg:g}" if start_yaw_deg else "")))
-    s["scenario"], s["seed"], s["start_yaw_deg"] = scenario, seed, start_yaw_deg
-    return s
+    return out
 
 
 def _compare_shortest(args, params: Params) -> int:
@@ -99,6 +128,10 @@ def main(argv=None) -> int:
     ap.add_argument("--start-yaw", type=float, nargs="+", default=[0.0], metavar="DEG",
                     help="turn each world's start heading by these angles, degrees (one run per angle; the "
                          "worlds' goals lie ahead of their start: 180 puts the goal behind the rover)")
+    ap.add_argument("--goals", choices=("world", "random"), default="world",
+                    help="each world's own goal, or goals drawn as a user's clicks (see the module docstring)")
+    ap.add_argument("--legs", type=whole_number(1), default=1,
+                    help="goals per run: after each leg the rover is sent on to a new random goal")
     ap.add_argument("--set", action="append", default=[], metavar="section.key=value")
     ap.add_argument("--out", metavar="FILE.json")
     ap.add_argument("--write", metavar="DIR", help="write each run's explore outputs under DIR")
@@ -111,8 +144,8 @@ def main(argv=None) -> int:
         return _compare_shortest(args, params)
     write = Path(args.write) if args.write else None
 
-    hdr = (f"{'scenario':<12}{'seed':>5}{'yaw':>5} {'status':<8}{'coll':>5}{'dist_m':>8}{'short_m':>8}{'ratio':>7}"
-           f"{'replan':>7}{'aux':>4}{'cyc':>5}{'ms/cyc':>8}{'wall_s':>8}  reason")
+    hdr = (f"{'scenario':<12}{'seed':>5}{'yaw':>5}{'leg':>4} {'status':<8}{'coll':>5}{'dist_m':>8}{'short_m':>8}"
+           f"{'ratio':>7}{'replan':>7}{'aux':>4}{'cyc':>5}{'ms/cyc':>8}{'wall_s':>8}  reason")
     print(hdr)
     print("-" * len(hdr))
     rows = []
@@ -120,20 +153,27 @@ def main(argv=None) -> int:
             for yaw in args.start_yaw]
     for sc, seed, yaw in runs:
         try:
-            s = run_one(sc, seed, params, args.perception, write, args.camera_scale, yaw)
+            legs = run_one(sc, seed, params, args.perception, write, args.camera_scale, yaw, args.goals,
+                           args.legs)
         except Exception as e:  # a crash is a failed run, reported, never hidden
-            s = {"status": "error", "reason": f"{type(e).__name__}: {e}", "collisions": 0, "distance_m": 0.0,
-                 "shortest_m": None, "distance_ratio": None, "replans": 0, "auxiliary_points": 0, "cycles": 0,
-                 "cycle_ms_median": 0.0, "wall_s": 0.0, "scenario": sc, "seed": seed, "start_yaw_deg": yaw}
-        rows.append(s)
-        ratio = s.get("distance_ratio")
-        print(f"{sc:<12}{seed:>5}{yaw:>5g} {s['status']:<8}{s['collisions']:>5}{s['distance_m']:>8.2f}"
-              f"{(s['shortest_m'] or float('nan')):>8.2f}{(ratio or float('nan')):>7.2f}{s['replans']:>7}"
-              f"{s['auxiliary_points']:>4}{s['cycles']:>5}{s['cycle_ms_median']:>8.0f}{s['wall_s']:>8.1f}  "
-              f"{s['reason'][:70]}", flush=True)
+            legs = [{"status": "error", "reason": f"{type(e).__name__}: {e}", "collisions": 0, "distance_m": 0.0,
+                     "shortest_m": None, "distance_ratio": None, "replans": 0, "auxiliary_points": 0, "cycles": 0,
+                     "cycle_ms_median": 0.0, "wall_s": 0.0, "scenario": sc, "seed": seed, "start_yaw_deg": yaw,
+                     "leg": 1, "error": True}]
+        for s in legs:
+            rows.append(s)
+            ratio = s.get("distance_ratio")
+            print(f"{sc:<12}{seed:>5}{yaw:>5g}{s['leg']:>4} {s['status']:<8}{s['collisions']:>5}"
+                  f"{s['distance_m']:>8.2f}{(s['shortest_m'] or float('nan')):>8.2f}{(ratio or float('nan')):>7.2f}"
+                  f"{s['replans']:>7}{s['auxiliary_points']:>4}{s['cycles']:>5}{s['cycle_ms_median']:>8.0f}"
+                  f"{s['wall_s']:>8.1f}  {s['reason'][:70]}", flush=True)
     n = len(rows)
-    # success: arrived with no ground-truth collision (a collision is a failure, never ignored)
-    ok = [r for r in rows if r["status"] == "reached" and r["collisions"] == 0]
+    # success: arrived with no ground-truth collision (a collision is a failure, never ignored); a goal no
+    # collision-free path reaches is handled when its leg ends short of it without one
+    unreachable = [r for r in rows if r.get("shortest_m") is None and not r.get("error")]
+    handled = [r for r in unreachable if r["status"] in ("no_path", "budget") and r["collisions"] == 0]
+    rows_r = [r for r in rows if r not in unreachable]
+    ok = [r for r in rows_r if r["status"] == "reached" and r["collisions"] == 0]
     ratios = [r["distance_ratio"] for r in ok if r.get("distance_ratio")]
     totals = {
         "runs": n,
@@ -141,7 +181,12 @@ def main(argv=None) -> int:
         "perception": args.perception,
         "camera": f"{scaled_camera(DEFAULT_CAMERA, args.camera_scale).width}x"
                   f"{scaled_camera(DEFAULT_CAMERA, args.camera_scale).height}",
-        "success_rate": len(ok) / n if n else 0.0,
+        "goals": args.goals,
+        "legs": args.legs,
+        "success_rate": len(ok) / len(rows_r) if rows_r else 0.0,
+        "reachable_legs": len(rows_r),
+        "unreachable_legs": len(unreachable),
+        "unreachable_handled": len(handled),
         "collisions": int(sum(r["collisions"] for r in rows)),
         "runs_with_collisions": int(sum(r["collisions"] > 0 for r in rows)),
         "distance_ratio_mean": float(np.mean(ratios)) if ratios else math.nan,
@@ -155,7 +200,10 @@ def main(argv=None) -> int:
         "wall_s_total": float(sum(r["wall_s"] for r in rows)),
     }
     print("-" * len(hdr))
-    print(f"success {len(ok)}/{n} = {100 * totals['success_rate']:.0f} % (target >= 90 %)   "
+    if unreachable:
+        print(f"goals no collision-free path reaches: {len(unreachable)} legs, {len(handled)} ended short of "
+              f"them without a collision")
+    print(f"success {len(ok)}/{len(rows_r)} = {100 * totals['success_rate']:.0f} % (target >= 90 %)   "
           f"collisions {totals['collisions']} in {totals['runs_with_collisions']} runs (target 0)   "
           f"distance/shortest mean {totals['distance_ratio_mean']:.3f} max {totals['distance_ratio_max']:.3f} "
           f"(target <= 1.3)")
@@ -166,9 +214,10 @@ def main(argv=None) -> int:
     for r in rows:
         by.setdefault(r["scenario"], []).append(r)
     for sc, rs in by.items():
-        okk = [r for r in rs if r["status"] == "reached" and r["collisions"] == 0]
+        rs_r = [r for r in rs if r not in unreachable]
+        okk = [r for r in rs_r if r["status"] == "reached" and r["collisions"] == 0]
         rr = [r["distance_ratio"] for r in okk if r.get("distance_ratio")]
-        print(f"  {sc:<12} success {len(okk)}/{len(rs)}  collisions {sum(r['collisions'] for r in rs)}  "
+        print(f"  {sc:<12} success {len(okk)}/{len(rs_r)}  collisions {sum(r['collisions'] for r in rs)}  "
               f"ratio {np.mean(rr) if rr else float('nan'):.3f}")
     if args.out:
         Path(args.out).write_text(json.dumps({"totals": totals, "runs": rows}, indent=1))
