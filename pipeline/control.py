@@ -138,7 +138,7 @@ class PurePursuit:
         if p.shape[1] >= 3 and p.shape[0] >= 2:
             same = np.linalg.norm(np.diff(self.xy, axis=0), axis=1) < 1e-9
             dyaw = np.abs(wrap_angle(np.diff(p[:, 2])))
-            self._turns = np.flatnonzero(same & (dyaw > 1e-3))
+            self._turns = np.flatnonzero(same & (dyaw > PLANNED_TURN_TOL_RAD))   # (smaller: no stop)
             self._yaw = p[:, 2].copy()
         else:
             self._turns = np.zeros(0, dtype=np.int64)
@@ -157,6 +157,8 @@ class PurePursuit:
         # progress never goes backwards; look in a window ahead so a path that
         # passes close to itself does not make the index jump.
         hi = int(np.searchsorted(self.s, self.s[self.k] + 2.0 * self.L + 0.5, side="right"))
+        if self._turn_ptr < self._turns.size:       # never past a planned turn not yet turned (review)
+            hi = min(hi, int(self._turns[self._turn_ptr]) + 1)
         win = self.xy[self.k:max(hi, self.k + 1)]
         d = np.linalg.norm(win - xy, axis=1)
         self.k += int(np.argmin(d))

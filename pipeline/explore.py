@@ -1820,13 +1820,15 @@ class Explorer:
         self._path = None
         self._plan = None
         near = self._nearest_reachable(prod.occupancy)
-        if near is not None:
-            near = self._stand_off(prod.occupancy, near)
         if near is not None and math.hypot(near[0] - self.pose[0], near[1] - self.pose[1]) > 0.3 \
                 and not self._near(near, self._approached, 0.3):
             from pipeline.planning import plan_path
-            p2 = plan_path(prod.occupancy, prod.decomposition, self.pose, near, self.plan_params.planning,
-                           beyond_unknown=False)
+            p2 = None
+            for target in dict.fromkeys((self._stand_off(prod.occupancy, near), near)):   # (the point itself
+                p2 = plan_path(prod.occupancy, prod.decomposition, self.pose, target,      # if the other fails)
+                               self.plan_params.planning, beyond_unknown=False)
+                if p2.status == "reached" and len(p2.path):
+                    break
             if p2.status == "reached" and len(p2.path):
                 self._approached.append(near)
                 # (the planner's own target, an auxiliary point: its route keeps explore.comfort_m where the
@@ -1860,18 +1862,19 @@ class Explorer:
         neighbouring chessboard cell (the reason of ``explore.unknown_margin_m``; QA: field seed 3, a goal
         on a ditch's floor: the rover stood there 0.06 m over a rim the map placed 0.15 m off, and turned
         in place, 161 collision steps).  The rover only has to look from it, so it keeps that margin
-        (or ``comfort_m``, if larger) beyond the plan's where the map has room within
-        ``planning.sight_distance_m`` of the point: the nearest reachable cell that far from any raw
-        occupied one; ``xy`` itself where none is.
+        (or ``comfort_m``, if larger) beyond the plan's where the map has room nearby: the nearest
+        reachable cell that far from any raw occupied one within that margin plus two map cells of
+        ``xy`` (so it cannot hop a thin obstacle); ``xy`` itself where none is.
         """
         clr = getattr(occ, "clearance_m", None)
         reach = getattr(occ, "reachable", None)
         if clr is None or reach is None:
             return xy
         ep = self.params.explore
-        band = self.params.planning.robot_radius_m + ep.safety_margin_m + max(ep.unknown_margin_m, ep.comfort_m)
+        extra = max(ep.unknown_margin_m, ep.comfort_m)
+        band = self.params.planning.robot_radius_m + ep.safety_margin_m + extra
         room = np.asarray(reach, dtype=bool) & (np.asarray(clr) > band)
-        moved = _roomier_point(room, occ.geometry, xy, float(self.params.planning.sight_distance_m))
+        moved = _roomier_point(room, occ.geometry, xy, extra + 2.0 * occ.geometry.resolution_m)
         return moved if moved is not None else xy
 
     def _nearest_reachable(self, occ):

@@ -30,8 +30,9 @@ Usage::
 x 1.5..8 m, |y| <= 3 m of the world, as a user clicking the terrain would: on free ground, on an
 obstacle, in a ditch.  ``--legs N`` sends the rover on to N - 1 more goals from where each leg ended
 (the app's click during or after a run).  Every leg is a row; a leg whose goal no collision-free path
-reaches (``shortest_m`` null) counts as handled when it ends ``no_path`` or ``budget`` without a
-collision, a reachable one when it arrives without one; collisions are counted over all legs.
+reaches (``shortest_m`` null) counts as handled when it ends without a collision, a reachable one when
+it arrives without one; collisions are counted over all legs.  The goals depend on the seed and the
+leg, not the scenario.
 """
 
 from __future__ import annotations
@@ -62,6 +63,13 @@ def random_goal(seed: int, leg: int) -> tuple[float, float]:
     return (float(rng.uniform(*RANDOM_GOAL_X)), float(rng.uniform(*RANDOM_GOAL_Y)))
 
 
+def error_row(e: Exception) -> dict:
+    """A failed run's or leg's row."""
+    return {"status": "error", "reason": f"{type(e).__name__}: {e}", "collisions": 0, "distance_m": 0.0,
+            "shortest_m": None, "distance_ratio": None, "replans": 0, "auxiliary_points": 0, "cycles": 0,
+            "cycle_ms_median": 0.0, "wall_s": 0.0, "error": True}
+
+
 def run_one(scenario: str, seed: int, params: Params, perception: str, write: Path | None,
             camera_scale: float = 1.0, start_yaw_deg: float = 0.0, goals: str = "world",
             legs: int = 1) -> list[dict]:
@@ -77,13 +85,18 @@ def run_one(scenario: str, seed: int, params: Params, perception: str, write: Pa
     out = []
     for leg in range(legs):
         t0 = time.perf_counter()
-        if leg:
-            ex.retarget(random_goal(seed, leg))
-        s = ex.run()
-        s.pop("legs", None)
+        try:
+            if leg:
+                ex.retarget(random_goal(seed, leg))
+            s = ex.run()
+            s.pop("legs", None)
+        except Exception as e:  # a crash is a failed leg, reported, never hidden; the legs before it stay
+            s = error_row(e)
         s["wall_s"] = round(time.perf_counter() - t0, 2)
         s["scenario"], s["seed"], s["start_yaw_deg"], s["leg"] = scenario, seed, start_yaw_deg, leg + 1
         out.append(s)
+        if s.get("error"):
+            break
     if write is not None:
         ex.write(write / (f"{scenario}_{seed}" + (f"_yaw{start_yaw_deg:g}" if start_yaw_deg else "")))
     return out
@@ -156,10 +169,7 @@ def main(argv=None) -> int:
             legs = run_one(sc, seed, params, args.perception, write, args.camera_scale, yaw, args.goals,
                            args.legs)
         except Exception as e:  # a crash is a failed run, reported, never hidden
-            legs = [{"status": "error", "reason": f"{type(e).__name__}: {e}", "collisions": 0, "distance_m": 0.0,
-                     "shortest_m": None, "distance_ratio": None, "replans": 0, "auxiliary_points": 0, "cycles": 0,
-                     "cycle_ms_median": 0.0, "wall_s": 0.0, "scenario": sc, "seed": seed, "start_yaw_deg": yaw,
-                     "leg": 1, "error": True}]
+            legs = [{**error_row(e), "scenario": sc, "seed": seed, "start_yaw_deg": yaw, "leg": 1}]
         for s in legs:
             rows.append(s)
             ratio = s.get("distance_ratio")
@@ -168,11 +178,14 @@ def main(argv=None) -> int:
                   f"{s['replans']:>7}{s['auxiliary_points']:>4}{s['cycles']:>5}{s['cycle_ms_median']:>8.0f}"
                   f"{s['wall_s']:>8.1f}  {s['reason'][:70]}", flush=True)
     n = len(rows)
-    # success: arrived with no ground-truth collision (a collision is a failure, never ignored); a goal no
-    # collision-free path reaches is handled when its leg ends short of it without one
-    unreachable = [r for r in rows if r.get("shortest_m") is None and not r.get("error")]
-    handled = [r for r in unreachable if r["status"] in ("no_path", "budget") and r["collisions"] == 0]
-    rows_r = [r for r in rows if r not in unreachable]
+    # success: arrived with no ground-truth collision (a collision is a failure, never ignored); with random
+    # goals, one no collision-free path reaches is handled when its leg ends without one, short of it (or
+    # within the arrival tolerance: the shortest path snaps the goal to a free cell within 0.1 m only)
+    unreachable = [r for r in rows if args.goals == "random" and r.get("shortest_m") is None
+                   and not r.get("error")]
+    handled = [r for r in unreachable if r["status"] in ("no_path", "budget", "reached") and r["collisions"] == 0]
+    skip = {id(r) for r in unreachable}
+    rows_r = [r for r in rows if id(r) not in skip]
     ok = [r for r in rows_r if r["status"] == "reached" and r["collisions"] == 0]
     ratios = [r["distance_ratio"] for r in ok if r.get("distance_ratio")]
     totals = {
@@ -214,7 +227,7 @@ def main(argv=None) -> int:
     for r in rows:
         by.setdefault(r["scenario"], []).append(r)
     for sc, rs in by.items():
-        rs_r = [r for r in rs if r not in unreachable]
+        rs_r = [r for r in rs if id(r) not in skip]
         okk = [r for r in rs_r if r["status"] == "reached" and r["collisions"] == 0]
         rr = [r["distance_ratio"] for r in okk if r.get("distance_ratio")]
         print(f"  {sc:<12} success {len(okk)}/{len(rs_r)}  collisions {sum(r['collisions'] for r in rs)}  "

@@ -115,6 +115,13 @@ def test_a_planned_in_place_turn_is_turned_in_place_before_the_rover_drives_on()
     assert c.done
     d = np.min(np.linalg.norm(traj[:, None, :2] - corner[None, :, :2], axis=2), axis=1)
     assert d.max() < 0.06
+    # a U-turn the planner turns in place, the rover starting 4 cm off the path: the nearest sample must
+    # not jump past the turn (review: it did, and the rover turned back 0.52 m before the corner)
+    a = np.linspace(0.0, 1.0, 34)
+    back = np.column_stack([1.0 - a, 0.02 * a, np.full_like(a, math.pi)])
+    uturn = np.vstack([np.column_stack([a, 0 * a, 0 * a]), back])
+    traj, c = _drive(uturn, (0.0, 0.04, 0.0))
+    assert c.done and traj[:, 0].max() > 0.95                          # it went to the corner
     # no yaws: no planned turn, pure pursuit arcs from the heading as before
     traj, _ = _drive(path[:, :2], (0.0, 0.0, 0.8))
     assert np.abs(traj[:, 0]).max() > 0.03
@@ -355,3 +362,34 @@ def test_bench_explore_sends_the_rover_on_to_random_goals_leg_by_leg(tmp_path):
     assert [s["leg"] for s in legs] == [1, 2]
     assert legs[0]["goal"] == list(bench.random_goal(3, 0)) and legs[1]["goal"] == list(bench.random_goal(3, 1))
     assert legs[1]["start"][:2] == legs[0]["final_pose"][:2]
+
+
+def test_bench_explore_keeps_the_legs_before_a_crash_and_scores_an_arrival_at_an_unsnapped_goal(monkeypatch,
+                                                                                                 capsys):
+    """Review: a crash in leg 2 dropped leg 1's row; a leg that arrives at a goal the shortest path could
+    not snap to (within 0.1 m) was neither a success nor handled."""
+    from script_helpers import load_script
+    bench = load_script("bench_explore")
+
+    class FakeExplorer:
+        def __init__(self, *a, **k):
+            self.n = 0
+
+        def run(self):
+            self.n += 1
+            if self.n == 2:
+                raise RuntimeError("boom")
+            return {"status": "reached", "reason": "arrived", "collisions": 0, "distance_m": 1.0,
+                    "shortest_m": None, "distance_ratio": None, "replans": 0, "auxiliary_points": 0,
+                    "cycles": 3, "cycle_ms_median": 1.0, "stage_ms_median": {}}
+
+        def retarget(self, goal):
+            pass
+    monkeypatch.setattr(bench, "Explorer", FakeExplorer)
+    legs = bench.run_one("kerb", 0, None, "truth", None, goals="random", legs=3)
+    assert [(s["leg"], s["status"]) for s in legs] == [(1, "reached"), (2, "error")]
+    assert "RuntimeError: boom" in legs[1]["reason"]
+    assert bench.main(["--goals", "random", "--legs", "3", "--scenarios", "kerb", "--seeds", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "goals no collision-free path reaches: 1 legs, 1 ended short of them without a collision" in out
+    assert "success 0/1 = 0 %" in out                                  # the crashed leg fails
