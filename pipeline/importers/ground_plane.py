@@ -288,7 +288,7 @@ def mount_check_warnings(planes, T_body_camera, where) -> list[str]:
     out = []
     n = len(planes)
     seen = f"the ground nearest the rover in its first {n} frame{'s' if n > 1 else ''}"
-    slope = "unless the rover stood on a slope its poses do not show"
+    slope = "unless the ground just ahead tilts away from the ground under the wheels"
     if h_mount > 0 and not 1 / MOUNT_HEIGHT_RATIO <= h_seen / h_mount <= MOUNT_HEIGHT_RATIO \
             and abs(h_seen - h_mount) > MOUNT_HEIGHT_MIN_M:
         out.append(f"{where}: {seen} lies {h_seen:.2f} m below the camera, but T_body_camera puts the camera "
