@@ -52,7 +52,7 @@ def world_offsets(xyz, dvar, R, hs2, floor2, top, margin):
     -------
     dx, dy, dz, hvar, var : float32 (M,)
         Offsets (metres), horizontal (along-ray) variance and height variance (m^2) of the M kept points.
-    capped : uint8 (M,)
+    capped : uint8 (M,), or (0,) when ``top`` is NaN or ``margin`` 0
         1 where the view did not reach ``margin`` above the point (step 6 of :mod:`pipeline.elevation`):
         moving the point up by ``t`` changes ``y - top * z`` by ``t * (R[2,1] - top * R[2,2])``, so the
         top edge's plane lies ``(y - top * z) / (top * R[2,2] - R[2,1])`` above it (never, for a
@@ -64,12 +64,12 @@ def world_offsets(xyz, dvar, R, hs2, floor2, top, margin):
     dz = np.empty(n, np.float32)
     hvar = np.empty(n, np.float32)
     var = np.empty(n, np.float32)
-    capped = np.zeros(n, np.uint8)
+    use_top = np.isfinite(top) and margin > 0
+    capped = np.zeros(n if use_top else 0, np.uint8)
     hs2f = np.float32(hs2)
     fl = np.float32(floor2)
     one = np.float32(1.0)
     lim = np.float32(1e4)
-    use_top = np.isfinite(top) and margin > 0
     need = np.float64(margin) * max(np.float64(top) * np.float64(R[2, 2]) - np.float64(R[2, 1]), 0.0) \
         if use_top else 0.0
     topf = np.float64(top) if use_top else 0.0
@@ -96,7 +96,7 @@ def world_offsets(xyz, dvar, R, hs2, floor2, top, margin):
         if use_top and np.float64(cy) - topf * np.float64(cz) < need:
             capped[m] = 1
         m += 1
-    return dx[:m], dy[:m], dz[:m], hvar[:m], var[:m], capped[:m]
+    return dx[:m], dy[:m], dz[:m], hvar[:m], var[:m], capped[:m if use_top else 0]
 
 
 @njit(**_KW)

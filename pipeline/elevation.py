@@ -740,9 +740,7 @@ class ElevationMapper:
         t = T[:3, 3]
         dx, dy, dz, hvar, var, capped = _k.world_offsets(
             np.ascontiguousarray(xyz), np.ascontiguousarray(dvar), R, p.horizontal_slope ** 2,
-            p.min_height_sigma_m ** 2, top, float(p.view_margin_m))
-        if not (np.isfinite(top) and p.view_margin_m > 0):
-            capped = _EMPTY_U8
+            p.min_height_sigma_m ** 2, top, float(p.view_margin_m))      # (capped is empty when off)
         n_ok = int(dx.shape[0])
         if n_ok > p.max_points_per_frame:
             rng = np.random.default_rng(int(frame_index) & 0xFFFFFFFF)
