@@ -40,6 +40,16 @@ Decisions after each plan
   cells (nearer ones would put the unknown cell in the camera's blind zone),
   ranked by ``d_rover + d_goal``.
   - ``reached``: the plan is followed.
+  - planner ``no_path`` because the goal lies on a well-measured obstacle or
+    within the rover's margin of one: no route through unknown space ends
+    there, so no frontier is explored; the ``no_path`` steps below follow
+    (approach the nearest reachable point, look, look around, end).  So do
+    the planner's ``auxiliary`` and ``no_path`` plans when the goal is not free
+    on the optimistic map (mapped obstacles, poorly measured ones included, lie
+    within the true radius of it) and the rover has looked toward it from
+    within ``planning.sight_distance_m`` plus the radius: a wall taller than
+    the camera stays poorly measured, and a goal beside it stays blocked
+    wherever the rover explores.
   - the rover's cell is cut off from the goal on the optimistic map (mapped
     obstacles enclose the goal): the plan becomes ``no_path`` with that reason
     at once when the planner has no path either, else after
@@ -877,6 +887,7 @@ class Explorer:
         self._stuck = 0
         self._look_queue: list[float] = []
         self._approached: list[tuple] = []
+        self._approach = None  # the no-path approach being driven: the nearest reachable point it heads for
         self._last_guard = None
         self._look_started = False
         self._no_path_after_look = 0
@@ -1218,6 +1229,34 @@ class Explorer:
         out["U"] = U
         return out
 
+    def _goal_hemmed(self, fields) -> str | None:
+        """Why no route through unknown space can end at the goal although the planner still explores, or None.
+
+        The goal's own cell is not free on the optimistic map (mapped obstacles, poorly measured
+        ones included, lie within the robot radius of it), and the rover has already looked toward
+        it from within ``planning.sight_distance_m`` plus the radius: a look from nearer did not clear
+        them, and a frontier elsewhere cannot move them.  (QA: a random goal 0.2 m from a wall
+        taller than the camera, whose cells stay poorly measured, hidden_goal seed 11: the rover
+        looked from 0.4 m, then toured frontiers for 125 cycles, 34 m.)
+        """
+        geo = fields["geo"]
+        i, j = (int(v) for v in geo.world_to_index(np.asarray(self.goal, dtype=np.float64)))
+        if not (0 <= i < geo.shape[0] and 0 <= j < geo.shape[1]) or bool(fields["opt_free"][i, j]):
+            return None
+        r = self.params.planning.robot_radius_m
+        near = self.params.planning.sight_distance_m + r
+        d = [math.hypot(p[0] - self.goal[0], p[1] - self.goal[1]) for p in self._looked_from]
+        if not d or min(d) > near:
+            return None
+        x0, x1, y0, y1 = self.world.geometry.extent
+        gx, gy = self.goal
+        edge = min(gx - x0, x1 - gx, gy - y0, y1 - gy) < r
+        what = ("the operating area's edge or mapped obstacles (poorly measured ones included) lie" if edge else
+                "mapped obstacles (poorly measured ones included) lie")
+        return (f"No path: {what} within the robot radius ({r:.2f} m) of the goal ({gx:.2f}, {gy:.2f}), and "
+                f"looking toward it from {min(d):.2f} m away did not clear them: no route, even through unknown "
+                f"space, ends at the goal.")
+
     def _look_point(self, fields, xy):
         """The unknown optimistic-free cell within sight distance (+0.3 m) of ``xy`` nearest the goal."""
         geo = fields["geo"]
@@ -1274,6 +1313,11 @@ class Explorer:
         and the geodesic distance to the goal on it (:meth:`_optimistic`):
 
         * ``reached``: kept.
+        * ``no_path`` because the goal lies on a known (well-measured) obstacle or within the
+          robot's margin of one (``plan.goal_blocked == "obstacle"``): kept; no route through
+          unknown space ends at such a goal (see :meth:`_on_no_path` for what follows).
+        * the goal hemmed in on the optimistic map after a close look (:meth:`_goal_hemmed`):
+          ``no_path`` with that reason, for the same steps.
         * the rover is cut off from the goal even through unknown space (the
           goal is enclosed by well-measured mapped obstacles): ``no_path`` with
           that reason when the planner has no path either, or after
@@ -1291,6 +1335,14 @@ class Explorer:
         self._steer_info = {}
         if plan.status == "reached":
             return plan
+        if plan.status == "no_path" and getattr(plan, "goal_blocked", None) == "obstacle":
+            # the goal is on a well-measured obstacle or within the rover's margin of one: no route
+            # through unknown space can end there, so no frontier helps (QA: a goal 0.3 m beside a
+            # rock that the map placed 0.15 m too near, hidden_goal seed 11: 37 m of frontiers in
+            # 150 cycles); _on_no_path approaches the reachable point nearest to it and looks, and a
+            # closer view is what can measure that obstacle again
+            self._steer_info = {"goal_blocked": "obstacle"}
+            return plan
         occ = prod.occupancy
         if getattr(occ, "raw", None) is None:
             return plan
@@ -1301,10 +1353,17 @@ class Explorer:
             # poorly measured obstacle cells help rank frontiers (a wall seen from afar) but are
             # never what declares the goal enclosed: without them only well-measured obstacles count
             f = self._optimistic(occ, poor_obstacles=poor)
+            if poor:
+                blocked_by = self._goal_hemmed(f)
             ri = _snap(f["opt_free"], f["geo"], self.pose[:2], max_m=snap_m)
             if ri is not None and np.isfinite(f["d_goal"][ri]):
                 break
         self._fields = f
+        if blocked_by is not None:
+            self._steer_info = {"goal_blocked": "hemmed"}
+            return dataclasses.replace(plan, status="no_path", path=np.zeros((0, 3)), target=None,
+                                       goal_blocked="obstacle",
+                                       reason=f"{blocked_by} (planner: {plan.reason})" if plan.reason else blocked_by)
         if ri is None or not np.isfinite(f["d_goal"][ri]):
             self._enclosed_run += 1
             if plan.status != "no_path" and self._enclosed_run < ep.enclosed_cycles:
@@ -1626,6 +1685,7 @@ class Explorer:
         self._no_path_run = 0
         self._look_started = False
         self._no_path_after_look = 0
+        self._approach = None
         same_target = (self._plan is not None and self._plan.status == plan.status
                        and self._plan.target is not None and plan.target is not None
                        and math.hypot(plan.target[0] - self._plan.target[0],
@@ -1807,6 +1867,20 @@ class Explorer:
         run with the planner's reason.
         """
         ep = self.params.explore
+        approaching = "planner found no path; approaching the reachable point nearest to the goal"
+        if self._approach is not None:
+            # an approach is driven to its end while it stays free (a capture every capture_every_m
+            # ends a cycle: cut after the first, the rover looked around 1.3 m short of a point 0.46 m
+            # from the goal), then the rover looks at the goal from there
+            if self._tracker is not None and self._path_still_free(prod.occupancy):
+                what = self._drive()
+                if what != "capture":
+                    self._approach = None   # (at its end; or the guard stopped it: the usual steps follow)
+                if what == "end":
+                    self._look(self._goal_yaw())
+                    self._looked_from.append(self.pose[:2])
+                return approaching, False
+            self._approach = None
         if self._tracker is not None and self._path_still_free(prod.occupancy) and self._no_path_run < 2:
             self._no_path_run += 1
             before = tuple(self.pose)
@@ -1835,11 +1909,14 @@ class Explorer:
                 # map has room, as the plans' routes do)
                 self._adopt(self._roomier(dataclasses.replace(p2, status="auxiliary", goal=tuple(self.goal),
                                                               reason=f"approach: {p2.reason}"), prod))
+                self._approach = near
                 what = self._drive()
+                if what != "capture":
+                    self._approach = None
                 if what == "end":
                     self._look(self._goal_yaw())
                     self._looked_from.append(self.pose[:2])
-                return "planner found no path; approaching the reachable point nearest to the goal", True
+                return approaching, True
         if not self._look_started:
             self._look_started = True
             self._look_queue = self._look_around_headings()

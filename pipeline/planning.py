@@ -129,6 +129,12 @@ class Plan:
     corridor : list of int
         Cells of the corridor the graph search chose (the greedy rule's via-points
         lie on its borders; the funnel path may leave it where it shortcuts).
+    goal_blocked : str or None
+        For ``no_path`` only, why the goal itself cannot end a path whatever the route:
+        ``"obstacle"`` (on a known obstacle, or a known obstacle lies within the robot
+        radius of it: looking elsewhere cannot change that, only measuring that obstacle
+        again) or None (the goal is unknown, cut off, or the start is blocked).  Not in
+        ``plan.json``.
     """
 
     status: str
@@ -145,6 +151,7 @@ class Plan:
     auxiliary_point: tuple | None = None
     method: str = "funnel"
     corridor: list = field(default_factory=list)
+    goal_blocked: str | None = None
 
     def to_json(self) -> dict:
         """The ``plan.json`` document of CONTRACTS.md (plain Python types)."""
@@ -647,9 +654,9 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params, *, beyond_unknown: bool
     method = getattr(P, "via_points", "funnel")
     spacing_px = float(getattr(P, "sample_spacing_m", 0.05)) / res * 0.999
 
-    def fail(reason, cells=()):
+    def fail(reason, cells=(), goal_blocked=None):
         return Plan("no_path", start_t, goal_t, None, np.zeros((0, 2)), np.zeros((0, 3)), 0.0, reason,
-                    list(cells), method=method)
+                    list(cells), method=method, goal_blocked=goal_blocked)
 
     # (a point on a pixel edge or corner: in a free pixel it touches, if any; see _pixels_of)
     s_cands = _pixels_of(decomp.to_pixel(start[:2]), blocked)
@@ -754,7 +761,7 @@ def plan_path(occ, decomp, start_xyyaw, goal_xy, params, *, beyond_unknown: bool
     elif blocked[gi, gj]:
         near, dist = nearest_reachable(g_px)
         return fail(f"No path: the goal {_fmt(goal)} is inside a known obstacle or its robot-radius margin; "
-                    f"the nearest reachable point is {_fmt(near)}, {dist:.2f} m away.")
+                    f"the nearest reachable point is {_fmt(near)}, {dist:.2f} m away.", goal_blocked="obstacle")
     else:
         t_cell = int(lab[gi, gj])
         t_px = g_px.copy()

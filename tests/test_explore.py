@@ -102,6 +102,24 @@ def test_a_goal_on_an_obstacle_the_map_sees_ends_no_path_early_and_says_so():
     assert "Ground truth (not known to the rover): the goal lies on a placed obstacle taller than h_max" in s["reason"]
 
 
+def test_a_goal_within_the_margin_of_a_measured_obstacle_is_approached_and_ends_no_path_without_a_tour():
+    # the goal lies 0.22 m beside the box (its side at x = 2.12 m): within the plan's margin (robot radius +
+    # safety margin, 0.33 m) of a well-measured obstacle, so no route ends there and no frontier can change
+    # that.  Before, the loop toured the frontiers (random goals beside rocks and walls: 37 m and 150 cycles;
+    # here 79 cycles and 16.4 m), and an approach was cut after its first capture (the rover then looked
+    # around 1.29 m from the goal); now it drives the approach to its end (the stand-off, 0.2 m back from the
+    # nearest reachable point), looks, and ends with the planner's reason
+    world = dataclasses.replace(_box_world(), goal_xy=(2.34, 0.0))
+    p = Params()
+    ex = Explorer(world, None, p, camera=HALF, seed=0, perception="truth")
+    s = ex.run()
+    assert s["status"] == "no_path", s["reason"]
+    assert "is inside a known obstacle or its robot-radius margin" in s["reason"]
+    assert s["cycles"] <= 30 and s["distance_m"] <= 5.0 and s["collisions"] == 0
+    assert math.hypot(ex.pose[0] - 2.34, ex.pose[1]) <= 0.5
+    assert any(pl["frontier"] == {"goal_blocked": "obstacle"} for pl in ex.plans)
+
+
 def test_a_goal_in_a_wall_too_tall_to_measure_ends_budget_with_the_ground_truth_reason():
     # a 0.6 m wall (above the camera) is measured poorly: the map never shows the goal's cell as a
     # well-measured obstacle, so the loop runs to its budget; the summary says why it could not arrive
@@ -245,21 +263,64 @@ def test_no_collision_beside_the_end_of_a_ditch_whose_floor_is_hidden():
     assert s["collisions"] == 0, ex.collision_steps[:3]
 
 
-def test_a_goal_beside_a_drop_whose_floor_stays_unseen_ends_no_path_with_the_reason():
+def test_a_goal_beside_a_drop_whose_floor_stays_unseen_ends_no_path_without_a_tour():
     """field, seed 0: the goal lies 0.16 m from a ditch whose floor no camera pose reaches (the ground
-    truth has no collision-free path to it).  With explore.goal_looks = 2 (off by default), looked at
-    from two places near it, the run ends no_path, naming them, instead of touring ever farther
-    frontiers until the cycle budget (150).  The case was built without the roomier route
-    (explore.comfort_m = 0); with it the places looked from differ and this run reaches its budget:
-    the option's rule is not robust yet (it is off by default)."""
+    truth has no collision-free path to it).  The mapped rim puts the goal within the plan's margin of a
+    measured obstacle, so the run approaches, looks and ends no_path (27 cycles) instead of touring ever
+    farther frontiers until the cycle budget (150) -- which it did with the default parameters before, and
+    with explore.goal_looks = 2 ended no_path in 40 cycles only without the roomier route."""
     world = make_world("field", 0)
-    p = Params().with_override("explore.goal_looks=2").with_override("explore.comfort_m=0")
-    ex = Explorer(world, (5.26, 0.62), p, seed=0)
+    ex = Explorer(world, (5.26, 0.62), Params(), seed=0)
     ex.run()
     s = ex.summary()
     assert s["shortest_m"] is None                          # truly unreachable
-    assert s["status"] == "no_path" and "stays unseen or poorly measured" in s["reason"], s["reason"]
+    assert s["status"] == "no_path" and "inside a known obstacle or its robot-radius margin" in s["reason"]
     assert s["cycles"] <= 40 and s["collisions"] == 0
+
+
+def test_a_goal_hemmed_in_by_a_wall_the_map_cannot_measure_ends_no_path_after_a_close_look():
+    """hidden_goal, seed 11, stereo at 320x240: a goal clicked 0.2 m from the wall, which is taller than
+    the camera, so its cells stay poorly measured (unknown to the planner, an obstacle on the optimistic
+    map).  The planner keeps an auxiliary point beside the goal; once the rover has looked toward the goal
+    from there (0.48 m away) and the wall still lies within the robot radius of it, no frontier can help:
+    the run ends no_path, saying so (before: it toured the frontiers to the cycle budget, 150 cycles, 36 m)."""
+    ex = Explorer(make_world("hidden_goal", 11), (3.66, -0.19), Params(), camera=HALF, seed=11)
+    s = ex.run()
+    assert s["status"] == "no_path", s["reason"]
+    assert "lie within the robot radius (0.25 m) of the goal (3.66, -0.19)" in s["reason"]
+    assert "poorly measured ones included" in s["reason"] and "operating area" not in s["reason"]
+    assert s["cycles"] <= 40 and s["collisions"] == 0
+    assert math.hypot(ex.pose[0] - 3.66, ex.pose[1] + 0.19) <= 0.6
+    assert any(pl["frontier"] == {"goal_blocked": "hemmed"} for pl in ex.plans)
+
+
+def test_goal_looks_takes_unseen_ground_beside_the_goal_as_unmeasurable_after_enough_clear_looks():
+    """explore.goal_looks (off by default): known answers on a 4 x 3 m map of 5 cm cells, the goal at
+    (2.0, 1.5) with unknown cells within the robot radius of it (a drop's floor), looked at from places
+    declared out of sight."""
+    from types import SimpleNamespace
+    g = GridGeometry((0.0, 0.0), 0.05, (60, 80))
+    unknown = np.zeros(g.shape, bool)
+    unknown[30:34, 44:48] = True                            # x 2.2-2.4, y 1.5-1.7: 0.2-0.4 m from the goal
+    raw = unknown.copy()
+    occ = SimpleNamespace(geometry=g, unknown=unknown, raw=raw, cell_cls=None)
+    p = Params().with_override("explore.goal_looks=2")
+    ex = SimpleNamespace(params=p, goal=(2.0, 1.5), _exhausted=[(1.5, 1.5), (1.6, 1.0)])
+    why = Explorer._goal_unseeable(ex, occ)
+    assert why is not None and "from 2 places" in why and "(1.50, 1.50), (1.60, 1.00)" in why
+    # one place is not enough; two places closer than 0.3 m count once; a place beyond reach does not count
+    for places in ([(1.5, 1.5)], [(1.5, 1.5), (1.6, 1.6)], [(1.5, 1.5), (0.5, 1.5)]):
+        assert Explorer._goal_unseeable(SimpleNamespace(params=p, goal=ex.goal, _exhausted=places), occ) is None
+    # a measured obstacle on the line from a place to the goal: that look shows nothing of the goal
+    wall = raw.copy()
+    wall[18:22, 30:34] = True                               # x 1.5-1.7, y 0.9-1.1, on the line from (1.6, 1.0)
+    assert Explorer._goal_unseeable(ex, SimpleNamespace(geometry=g, unknown=unknown, raw=wall, cell_cls=None)) is None
+    # nothing unseen within the robot radius (plus a cell) of the goal, or the option off: no verdict
+    far = np.zeros(g.shape, bool)
+    far[30:34, 50:54] = True                                # 0.5 m and more from the goal
+    assert Explorer._goal_unseeable(ex, SimpleNamespace(geometry=g, unknown=far, raw=far, cell_cls=None)) is None
+    off = SimpleNamespace(params=Params(), goal=ex.goal, _exhausted=ex._exhausted)
+    assert Explorer._goal_unseeable(off, occ) is None
 
 
 @pytest.mark.parametrize("step", [-0.15, 0.15], ids=["drop", "box"])
