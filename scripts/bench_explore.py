@@ -32,7 +32,10 @@ obstacle, in a ditch.  ``--legs N`` sends the rover on to N - 1 more goals from 
 (the app's click during or after a run).  Every leg is a row; a leg whose goal no collision-free path
 reaches (``shortest_m`` null) counts as handled when it ends without a collision, a reachable one when
 it arrives without one; collisions are counted over all legs.  The goals depend on the seed and the
-leg, not the scenario.
+leg, not the scenario.  A reachable goal with less ground-truth room within the arrival tolerance than
+the loop's margin (``planning.robot_radius_m + explore.safety_margin_m``; ``goal_room_m`` in each row)
+cannot be arrived at by a plan that keeps that margin: the totals count such legs apart (still as
+misses).
 """
 
 from __future__ import annotations
@@ -63,6 +66,17 @@ def random_goal(seed: int, leg: int) -> tuple[float, float]:
     return (float(rng.uniform(*RANDOM_GOAL_X)), float(rng.uniform(*RANDOM_GOAL_Y)))
 
 
+def goal_room_m(ex: Explorer) -> float:
+    """The most ground-truth clearance (m, centre to the nearest untraversable cell) any point within the
+    arrival tolerance of the leg's goal has: below the loop's margin (robot radius + safety margin) no plan
+    of the loop can end within the tolerance of that goal, though a collision-free pose may exist there."""
+    geo, dist = ex.safety.geometry, ex.safety.clearance.dist_m
+    tol = ex.params.explore.goal_tolerance_m
+    x, y = geo.cell_centers()
+    near = np.hypot(x - ex.goal[0], y - ex.goal[1]) <= tol
+    return float(dist[near].max()) if near.any() else 0.0
+
+
 def error_row(e: Exception) -> dict:
     """A failed run's or leg's row."""
     return {"status": "error", "reason": f"{type(e).__name__}: {e}", "collisions": 0, "distance_m": 0.0,
@@ -90,6 +104,7 @@ def run_one(scenario: str, seed: int, params: Params, perception: str, write: Pa
                 ex.retarget(random_goal(seed, leg))
             s = ex.run()
             s.pop("legs", None)
+            s["goal_room_m"] = round(goal_room_m(ex), 3)
         except Exception as e:  # a crash is a failed leg, reported, never hidden; the legs before it stay
             s = error_row(e)
         s["wall_s"] = round(time.perf_counter() - t0, 2)
@@ -216,6 +231,15 @@ def main(argv=None) -> int:
     if unreachable:
         print(f"goals no collision-free path reaches: {len(unreachable)} legs, {len(handled)} ended short of "
               f"them without a collision")
+    margin = params.planning.robot_radius_m + params.explore.safety_margin_m
+    tight = [r for r in rows_r if r.get("goal_room_m") is not None and r["goal_room_m"] < margin]
+    ok_ids = {id(r) for r in ok}
+    totals["tight_legs"] = len(tight)
+    totals["tight_ended_short_clean"] = sum(r["status"] != "reached" and r["collisions"] == 0 for r in tight)
+    if tight:
+        print(f"reachable goals with less ground-truth room than the loop's margin ({margin:.2f} m) within the "
+              f"arrival tolerance: {len(tight)} legs; arrived {sum(id(r) in ok_ids for r in tight)}, ended short without "
+              f"a collision {totals['tight_ended_short_clean']} (they count as misses above)")
     print(f"success {len(ok)}/{len(rows_r)} = {100 * totals['success_rate']:.0f} % (target >= 90 %)   "
           f"collisions {totals['collisions']} in {totals['runs_with_collisions']} runs (target 0)   "
           f"distance/shortest mean {totals['distance_ratio_mean']:.3f} max {totals['distance_ratio_max']:.3f} "

@@ -385,6 +385,11 @@ def test_bench_explore_keeps_the_legs_before_a_crash_and_scores_an_arrival_at_an
 
         def retarget(self, goal):
             pass
+        from types import SimpleNamespace
+        from pipeline.params import Params
+        goal, params = (0.5, 0.5), Params()
+        safety = SimpleNamespace(geometry=GridGeometry((0.0, 0.0), 0.1, (10, 10)),
+                                 clearance=SimpleNamespace(dist_m=np.full((10, 10), 0.5)))
     monkeypatch.setattr(bench, "Explorer", FakeExplorer)
     legs = bench.run_one("kerb", 0, None, "truth", None, goals="random", legs=3)
     assert [(s["leg"], s["status"]) for s in legs] == [(1, "reached"), (2, "error")]
@@ -393,3 +398,24 @@ def test_bench_explore_keeps_the_legs_before_a_crash_and_scores_an_arrival_at_an
     out = capsys.readouterr().out
     assert "goals no collision-free path reaches: 1 legs, 1 ended short of them without a collision" in out
     assert "success 0/1 = 0 %" in out                                  # the crashed leg fails
+
+
+def test_bench_explore_measures_the_room_a_goal_leaves_within_the_arrival_tolerance(capsys):
+    """`goal_room_m`: the most ground-truth clearance within explore.goal_tolerance_m (0.15 m) of the goal.
+    Known answers beside a wall of untraversable cells at x >= 2 m (2 cm cells): a goal at x = 1.8 m leaves
+    at most 0.35 m (from x = 1.65 m), one at x = 1.5 m 0.65 m; the loop's margin is 0.33 m."""
+    from types import SimpleNamespace
+    from script_helpers import load_script
+    from pipeline.control import ClearanceMap
+    from pipeline.params import Params
+    bench = load_script("bench_explore")
+    g = GridGeometry((0.0, 0.0), 0.02, (100, 150))              # x 0..3, y 0..2
+    wall = np.zeros(g.shape, bool)
+    wall[:, 100:] = True                                        # x >= 2.0
+    safety = SimpleNamespace(geometry=g, clearance=ClearanceMap(wall, g, outside_blocked=False))
+    ex = SimpleNamespace(safety=safety, params=Params(), goal=(1.8, 1.0))
+    assert bench.goal_room_m(ex) == pytest.approx(0.35, abs=0.011)
+    ex.goal = (1.5, 1.0)
+    assert bench.goal_room_m(ex) == pytest.approx(0.65, abs=0.011)
+    ex.goal = (2.5, 1.0)                                        # on the wall: the nearest free point 0.35 m off
+    assert bench.goal_room_m(ex) == 0.0
