@@ -41,15 +41,17 @@ Decisions after each plan
   ranked by ``d_rover + d_goal``.
   - ``reached``: the plan is followed.
   - planner ``no_path`` because the goal lies on a well-measured obstacle or
-    within the rover's margin of one: no route through unknown space ends
-    there, so no frontier is explored; the ``no_path`` steps below follow
+    within the plan's margin of one, when well-measured obstacles leave no
+    point within the arrival tolerance (less the tracker's 0.05 m) of the goal
+    that margin even with every unknown cell free: no route keeping the margin
+    ends there, so no frontier is explored; the ``no_path`` steps below follow
     (approach the nearest reachable point, look, look around, end).  So do
-    the planner's ``auxiliary`` and ``no_path`` plans when the goal is not free
-    on the optimistic map (mapped obstacles, poorly measured ones included, lie
-    within the true radius of it) and the rover has looked toward it from
-    within ``planning.sight_distance_m`` plus the radius: a wall taller than
-    the camera stays poorly measured, and a goal beside it stays blocked
-    wherever the rover explores.
+    the planner's ``auxiliary`` and ``no_path`` plans when mapped obstacles,
+    poorly measured ones included, leave no such point (a wall taller than the
+    camera stays poorly measured), once a look toward the goal made since then
+    from within ``planning.sight_distance_m`` plus the radius had most of them
+    in its field of view, beyond its blind zone, with no measured obstacle on
+    the line (:meth:`Explorer._goal_hemmed`).
   - the rover's cell is cut off from the goal on the optimistic map (mapped
     obstacles enclose the goal): the plan becomes ``no_path`` with that reason
     at once when the planner has no path either, else after
@@ -778,6 +780,55 @@ def _roomier_point(ok: np.ndarray, g: GridGeometry, xy, max_m: float):
 EXPLORE_FILES = ("trajectory.json", "plans.json", "summary.json")
 
 
+def _ground_view(camera, T_body_camera) -> tuple[float, float, float]:
+    """(blind_m, heading, half_fov) of a body-mounted camera: the nearest horizontal distance from the
+    body's origin at which its bottom image row meets the ground plane (0 when it never does), the
+    heading of its optical axis in the body frame and its horizontal half field of view, radians."""
+    T = np.asarray(T_body_camera, dtype=np.float64)
+    R, o = T[:3, :3], T[:3, 3]
+    u = np.linspace(0.0, camera.width - 1.0, 9)
+    rays = np.stack([(u - camera.cx) / camera.fx, np.full_like(u, (camera.height - 1.0 - camera.cy) / camera.fy),
+                     np.ones_like(u)], axis=1) @ R.T
+    down = rays[:, 2] < 0
+    blind = 0.0
+    if o[2] > 0 and down.any():
+        t = -o[2] / rays[down, 2]
+        hit = o[None, :2] + t[:, None] * rays[down, :2]
+        blind = float(np.hypot(hit[:, 0], hit[:, 1]).min())
+    axis = R[:, 2]
+    half = math.atan2(0.5 * camera.width, camera.fx)
+    return blind, math.atan2(axis[1], axis[0]), half
+
+
+def _as_no_path(plan, reason: str, **kw):
+    """``plan`` as a ``no_path`` plan with ``reason``: no path, target, via-points or length left over."""
+    return dataclasses.replace(plan, status="no_path", path=np.zeros((0, 3)), target=None,
+                               via_points=np.zeros((0, 2)), length_m=0.0, polyline=np.zeros((0, 2)),
+                               curvature=np.zeros(0), auxiliary_point=None, reason=reason, **kw)
+
+
+def _room_near(g: GridGeometry, obstacles: np.ndarray, xy, within_m: float, need_m: float) -> float:
+    """The most clearance (m, cell centre to the nearest ``obstacles`` cell centre) of a map cell whose
+    centre lies within ``within_m`` of ``xy`` or that holds it; cells beyond the map count free.  Exact up to ``need_m``
+    (farther obstacles are not looked at: the result is then ``need_m`` or more)."""
+    res = g.resolution_m
+    n = int(math.ceil((within_m + need_m) / res)) + 2
+    i, j = (int(v) for v in g.world_to_index(np.asarray(xy, dtype=np.float64)))
+    H, W = g.shape
+    sub = np.zeros((2 * n + 1, 2 * n + 1), bool)
+    a0, a1, b0, b1 = max(0, i - n), min(H, i + n + 1), max(0, j - n), min(W, j + n + 1)
+    if a0 < a1 and b0 < b1:
+        sub[a0 - (i - n):a1 - (i - n), b0 - (j - n):b1 - (j - n)] = obstacles[a0:a1, b0:b1]
+    if not sub.any():
+        return math.inf
+    clr = ndimage.distance_transform_edt(~sub) * res
+    di, dj = np.mgrid[-n:n + 1, -n:n + 1]
+    cx = g.origin_xy[0] + (j + dj + 0.5) * res
+    cy = g.origin_xy[1] + (i + di + 0.5) * res
+    near = (np.hypot(cx - xy[0], cy - xy[1]) <= within_m) | ((di == 0) & (dj == 0))   # (its own cell always)
+    return float(clr[near].max())
+
+
 class Explorer:
     """Closed-loop exploration of one simulated world.
 
@@ -831,6 +882,7 @@ class Explorer:
             T_body_camera = DEFAULT_MOUNT if T_body_camera is None else T_body_camera
         self.camera = camera
         self.T_body_camera = np.asarray(T_body_camera, dtype=np.float64)
+        self._view = _ground_view(camera, self.T_body_camera)
         self.perception = perception or getattr(ep, "perception", "stereo")
         if self.perception not in ("stereo", "truth"):
             raise InputError("explore", "perception", f"must be 'stereo' or 'truth', got {self.perception!r}")
@@ -884,6 +936,9 @@ class Explorer:
         self._tracker: PurePursuit | None = None
         self._no_path_run = 0
         self._looked_from: list[tuple] = []  # aux points where the rover looked toward the goal
+        self._look_log: list[tuple] = []     # (x, y, heading, cycle) of those looks
+        self._hemmed_since = None  # first cycle of the current run of cycles with the goal hemmed in
+        self._approach_cycles = 0  # cycles the current approach may still take
         self._stuck = 0
         self._look_queue: list[float] = []
         self._approached: list[tuple] = []
@@ -1229,33 +1284,99 @@ class Explorer:
         out["U"] = U
         return out
 
-    def _goal_hemmed(self, fields) -> str | None:
-        """Why no route through unknown space can end at the goal although the planner still explores, or None.
+    def _goal_room(self, occ, poor: bool) -> float:
+        """The most clearance from mapped obstacles that a map cell within the arrival tolerance of the goal
+        has (the tolerance less the 0.05 m within which the tracker stops: where :meth:`_within_tolerance`
+        can end a path), unknown cells counted free: at most the plan's margin
+        (``planning.robot_radius_m + explore.safety_margin_m``) means no plan can arrive, whatever the
+        unknown space holds.  ``poor``: poorly measured obstacle cells (yellow) count as obstacles too."""
+        obst = self._mapped_obstacles(occ, poor)
+        tol = max(self.params.explore.goal_tolerance_m - 0.05, 0.0)
+        return _room_near(occ.geometry, obst, self.goal, tol, self.plan_params.planning.robot_radius_m + 0.05)
 
-        The goal's own cell is not free on the optimistic map (mapped obstacles, poorly measured
-        ones included, lie within the robot radius of it), and the rover has already looked toward
-        it from within ``planning.sight_distance_m`` plus the radius: a look from nearer did not clear
-        them, and a frontier elsewhere cannot move them.  (QA: a random goal 0.2 m from a wall
-        taller than the camera, whose cells stay poorly measured, hidden_goal seed 11: the rover
-        looked from 0.4 m, then toured frontiers for 125 cycles, 34 m.)
+    def _mapped_obstacles(self, occ, poor: bool) -> np.ndarray:
+        """Raw-occupied map cells that are not unknown (well-measured), with the yellow cells when ``poor``
+        (but not the rover's own footprint)."""
+        obst = np.asarray(occ.raw, dtype=bool) & ~np.asarray(occ.unknown, dtype=bool)
+        cc = getattr(occ, "cell_cls", None)
+        if poor and cc is not None:
+            yellow = _cells_on_map(occ, cc == TerrainClass.OCCUPIED_POOR)
+            if yellow is not None:
+                fp = getattr(occ, "footprint", None)
+                obst = obst | (yellow & ~np.asarray(fp, dtype=bool) if fp is not None else yellow)
+        return obst
+
+    def _goal_hemmed(self, occ, fields) -> str | None:
+        """Why no route, even through unknown space, can end at the goal although the planner still explores,
+        or None.
+
+        Mapped obstacles, poorly measured ones included, leave no cell within the arrival tolerance of
+        the goal the plan's margin (:meth:`_goal_room`), and they have stayed so since before a look of
+        the rover's that had most of them in view: within ``planning.sight_distance_m`` plus the radius
+        of the goal, inside the camera's field of view and beyond its blind zone, with no well-measured
+        obstacle on the line to the goal.  A closer view did not clear them, and a frontier elsewhere
+        cannot move them.  (QA: a random goal 0.2 m from a wall taller than the camera, whose cells stay
+        poorly measured, hidden_goal seed 11: the rover looked from 0.46 m, then toured frontiers for
+        125 cycles, 34 m.)
         """
-        geo = fields["geo"]
-        i, j = (int(v) for v in geo.world_to_index(np.asarray(self.goal, dtype=np.float64)))
-        if not (0 <= i < geo.shape[0] and 0 <= j < geo.shape[1]) or bool(fields["opt_free"][i, j]):
+        if getattr(occ, "unknown", None) is None:
             return None
+        plan_r = self.plan_params.planning.robot_radius_m
+        if self._goal_room(occ, poor=True) > plan_r:
+            self._hemmed_since = None
+            return None
+        if self._hemmed_since is None:
+            self._hemmed_since = self.cycle
+        g = occ.geometry
+        res = g.resolution_m
+        tol = max(self.params.explore.goal_tolerance_m - 0.05, 0.0)
+        obst = self._mapped_obstacles(occ, poor=True)
+        n = int(math.ceil((plan_r + tol) / res)) + 1
+        gi, gj = (int(v) for v in g.world_to_index(np.asarray(self.goal, dtype=np.float64)))
+        i0, i1, j0, j1 = max(0, gi - n), min(g.shape[0], gi + n + 1), max(0, gj - n), min(g.shape[1], gj + n + 1)
+        ii, jj = np.nonzero(obst[i0:i1, j0:j1])
+        cxy = g.index_to_world(ii + i0, jj + j0).reshape(-1, 2)
+        cxy = cxy[np.hypot(cxy[:, 0] - self.goal[0], cxy[:, 1] - self.goal[1]) <= plan_r + tol]
+        if len(cxy) == 0:
+            return None
+        known = np.asarray(occ.raw, dtype=bool) & ~np.asarray(occ.unknown, dtype=bool)
+        blind, axis, half = self._view
         r = self.params.planning.robot_radius_m
-        near = self.params.planning.sight_distance_m + r
-        d = [math.hypot(p[0] - self.goal[0], p[1] - self.goal[1]) for p in self._looked_from]
-        if not d or min(d) > near:
+        reach = self.params.planning.sight_distance_m + r
+        goal = np.asarray(self.goal, dtype=np.float64)
+        best = None
+        for x, y, yaw, cyc in self._look_log:
+            d = math.hypot(goal[0] - x, goal[1] - y)
+            if cyc < self._hemmed_since or cyc >= self.cycle or d > reach:
+                continue
+            rel = cxy - np.array([x, y])
+            ang = np.abs(np.arctan2(np.sin(np.arctan2(rel[:, 1], rel[:, 0]) - yaw - axis),
+                                    np.cos(np.arctan2(rel[:, 1], rel[:, 0]) - yaw - axis)))
+            seen = (ang <= half) & (np.hypot(rel[:, 0], rel[:, 1]) >= blind)
+            if seen.mean() < 0.5:
+                continue
+            # the line to the goal, up to the robot radius before it, crosses no well-measured obstacle
+            t = np.linspace(0.0, max(d - r, 0.0) / max(d, 1e-9), max(2, int(d / (0.5 * res)) + 1))
+            pi, pj = g.world_to_index(np.array([x, y])[None, :] + t[:, None] * (goal - np.array([x, y]))[None, :])
+            inside = (pi >= 0) & (pi < g.shape[0]) & (pj >= 0) & (pj < g.shape[1])
+            if known[pi[inside], pj[inside]].any():
+                continue
+            best = d if best is None else min(best, d)
+        if best is None:
             return None
         x0, x1, y0, y1 = self.world.geometry.extent
         gx, gy = self.goal
-        edge = min(gx - x0, x1 - gx, gy - y0, y1 - gy) < r
-        what = ("the operating area's edge or mapped obstacles (poorly measured ones included) lie" if edge else
-                "mapped obstacles (poorly measured ones included) lie")
-        return (f"No path: {what} within the robot radius ({r:.2f} m) of the goal ({gx:.2f}, {gy:.2f}), and "
-                f"looking toward it from {min(d):.2f} m away did not clear them: no route, even through unknown "
-                f"space, ends at the goal.")
+        edge = min(gx - x0, x1 - gx, gy - y0, y1 - gy) < plan_r + tol
+        what = ("the operating area's edge or mapped obstacles (poorly measured ones included) leave" if edge else
+                "mapped obstacles (poorly measured ones included) leave")
+        return (f"No path: {what} no point within {tol:.2f} m of the goal ({gx:.2f}, {gy:.2f}) the {plan_r:.2f} m "
+                f"of room a plan keeps from them, and a look toward it from {best:.2f} m away, with them in view, "
+                f"did not clear them: no route, even through unknown space, ends there.")
+
+    def _record_look(self) -> None:
+        """The rover looks toward the goal (or its frontier's look point) from here, this cycle."""
+        self._looked_from.append(self.pose[:2])
+        self._look_log.append((float(self.pose[0]), float(self.pose[1]), float(self.pose[2]), self.cycle))
 
     def _look_point(self, fields, xy):
         """The unknown optimistic-free cell within sight distance (+0.3 m) of ``xy`` nearest the goal."""
@@ -1314,8 +1435,9 @@ class Explorer:
 
         * ``reached``: kept.
         * ``no_path`` because the goal lies on a known (well-measured) obstacle or within the
-          robot's margin of one (``plan.goal_blocked == "obstacle"``): kept; no route through
-          unknown space ends at such a goal (see :meth:`_on_no_path` for what follows).
+          plan's margin of one (``plan.goal_blocked == "obstacle"``), and such obstacles leave no
+          point within the arrival tolerance that margin (:meth:`_goal_room`): kept; no route
+          through unknown space ends there (see :meth:`_on_no_path` for what follows).
         * the goal hemmed in on the optimistic map after a close look (:meth:`_goal_hemmed`):
           ``no_path`` with that reason, for the same steps.
         * the rover is cut off from the goal even through unknown space (the
@@ -1335,16 +1457,18 @@ class Explorer:
         self._steer_info = {}
         if plan.status == "reached":
             return plan
-        if plan.status == "no_path" and getattr(plan, "goal_blocked", None) == "obstacle":
-            # the goal is on a well-measured obstacle or within the rover's margin of one: no route
-            # through unknown space can end there, so no frontier helps (QA: a goal 0.3 m beside a
-            # rock that the map placed 0.15 m too near, hidden_goal seed 11: 37 m of frontiers in
-            # 150 cycles); _on_no_path approaches the reachable point nearest to it and looks, and a
-            # closer view is what can measure that obstacle again
-            self._steer_info = {"goal_blocked": "obstacle"}
-            return plan
         occ = prod.occupancy
         if getattr(occ, "raw", None) is None:
+            return plan
+        if plan.status == "no_path" and getattr(plan, "goal_blocked", None) == "obstacle" \
+                and self._goal_room(occ, poor=False) <= self.plan_params.planning.robot_radius_m:
+            # well-measured obstacles leave no cell within the arrival tolerance of the goal the plan's
+            # margin, even with every unknown cell free: no route ends there, so no frontier helps (QA: a
+            # goal 0.3 m beside a rock that the map placed 0.15 m too near, hidden_goal seed 11: 37 m of
+            # frontiers in 150 cycles); _on_no_path approaches the reachable point nearest to it and
+            # looks, and a closer view is what can measure that obstacle again
+            self._steer_info = {"goal_blocked": "obstacle"}
+            self._enclosed_run = 0
             return plan
         ep = self.params.explore
         snap_m = 2 * self.params.planning.robot_radius_m
@@ -1354,16 +1478,16 @@ class Explorer:
             # never what declares the goal enclosed: without them only well-measured obstacles count
             f = self._optimistic(occ, poor_obstacles=poor)
             if poor:
-                blocked_by = self._goal_hemmed(f)
+                blocked_by = self._goal_hemmed(occ, f)
             ri = _snap(f["opt_free"], f["geo"], self.pose[:2], max_m=snap_m)
             if ri is not None and np.isfinite(f["d_goal"][ri]):
                 break
         self._fields = f
         if blocked_by is not None:
             self._steer_info = {"goal_blocked": "hemmed"}
-            return dataclasses.replace(plan, status="no_path", path=np.zeros((0, 3)), target=None,
-                                       goal_blocked="obstacle",
-                                       reason=f"{blocked_by} (planner: {plan.reason})" if plan.reason else blocked_by)
+            self._enclosed_run = 0
+            return _as_no_path(plan, f"{blocked_by} (planner: {plan.reason})" if plan.reason else blocked_by,
+                               goal_blocked="obstacle")
         if ri is None or not np.isfinite(f["d_goal"][ri]):
             self._enclosed_run += 1
             if plan.status != "no_path" and self._enclosed_run < ep.enclosed_cycles:
@@ -1373,7 +1497,7 @@ class Explorer:
                    + (f" ({self._enclosed_run} cycles running)." if plan.status != "no_path" else "."))
             if plan.reason:
                 why = f"{why} (planner: {plan.reason})"
-            return dataclasses.replace(plan, status="no_path", path=np.zeros((0, 3)), target=None, reason=why)
+            return _as_no_path(plan, why)
         self._enclosed_run = 0
         best = self._best_frontier(f)
         prev = self._frontier_target
@@ -1399,10 +1523,9 @@ class Explorer:
         if best is None:
             if plan.status == "no_path":
                 return plan
-            return dataclasses.replace(plan, status="no_path", path=np.zeros((0, 3)), target=None,
-                                       reason="No path: every part of the unknown frontier reachable from the "
-                                              "explored free space has been looked at from nearby, and the goal "
-                                              "is still not reachable (it is enclosed or out of sight).")
+            return _as_no_path(plan, "No path: every part of the unknown frontier reachable from the explored free "
+                                     "space has been looked at from nearby, and the goal is still not reachable (it "
+                                     "is enclosed or out of sight).")
         return self._toward_frontier(plan, prod, best)
 
     def _toward_frontier(self, plan, prod, best):
@@ -1708,7 +1831,7 @@ class Explorer:
         what = self._drive()
         if what == "end" and self._plan.status == "auxiliary" and not self._at_goal():
             self._look(self._look_yaw())
-            self._looked_from.append(self.pose[:2])
+            self._record_look()
             return "auxiliary point reached; turned toward the goal", adopted
         if what == "guard":
             self._tracker = None  # force adoption of the next plan
@@ -1731,7 +1854,7 @@ class Explorer:
         ep = self.params.explore
         if not self._near(self.pose[:2], self._looked_from, 0.3):
             self._look(self._look_yaw())
-            self._looked_from.append(self.pose[:2])
+            self._record_look()
             return "at the auxiliary point; turned toward the goal", adopted
         if self._look_xy is not None:
             # a frontier target looked at and proposed again: its unknown space is out of sight from here
@@ -1871,15 +1994,11 @@ class Explorer:
         if self._approach is not None:
             # an approach is driven to its end while it stays free (a capture every capture_every_m
             # ends a cycle: cut after the first, the rover looked around 1.3 m short of a point 0.46 m
-            # from the goal), then the rover looks at the goal from there
-            if self._tracker is not None and self._path_still_free(prod.occupancy):
-                what = self._drive()
-                if what != "capture":
-                    self._approach = None   # (at its end; or the guard stopped it: the usual steps follow)
-                if what == "end":
-                    self._look(self._goal_yaw())
-                    self._looked_from.append(self.pose[:2])
-                return approaching, False
+            # from the goal), for at most the cycles its length needs and two more, then the rover
+            # looks at the goal from there
+            self._approach_cycles -= 1
+            if self._tracker is not None and self._approach_cycles >= 0 and self._path_still_free(prod.occupancy):
+                return self._drive_approach(approaching), False
             self._approach = None
         if self._tracker is not None and self._path_still_free(prod.occupancy) and self._no_path_run < 2:
             self._no_path_run += 1
@@ -1910,13 +2029,8 @@ class Explorer:
                 self._adopt(self._roomier(dataclasses.replace(p2, status="auxiliary", goal=tuple(self.goal),
                                                               reason=f"approach: {p2.reason}"), prod))
                 self._approach = near
-                what = self._drive()
-                if what != "capture":
-                    self._approach = None
-                if what == "end":
-                    self._look(self._goal_yaw())
-                    self._looked_from.append(self.pose[:2])
-                return approaching, True
+                self._approach_cycles = int(math.ceil(self._tracker.length_m / ep.capture_every_m)) + 2
+                return self._drive_approach(approaching), True
         if not self._look_started:
             self._look_started = True
             self._look_queue = self._look_around_headings()
@@ -1930,6 +2044,19 @@ class Explorer:
             return "no_path", False
         self._look(self._goal_yaw())
         return "planner found no path; retrying", False
+
+    def _drive_approach(self, approaching: str) -> str:
+        """Drive the approach until the next capture; at its end, look at the goal; the event."""
+        what = self._drive()
+        if what != "capture":
+            self._approach = None
+        if what == "end":
+            self._look(self._goal_yaw())
+            self._record_look()
+        if what == "guard":
+            self._tracker = None    # (as _decide does: the next plan starts afresh, no kept path)
+            return "stopped: a mapped obstacle ahead"
+        return approaching
 
     def _stand_off(self, occ, xy):
         """Where the rover approaches the reachable point ``xy`` nearest to an unreachable goal from.

@@ -130,11 +130,12 @@ class Plan:
         Cells of the corridor the graph search chose (the greedy rule's via-points
         lie on its borders; the funnel path may leave it where it shortcuts).
     goal_blocked : str or None
-        For ``no_path`` only, why the goal itself cannot end a path whatever the route:
-        ``"obstacle"`` (on a known obstacle, or a known obstacle lies within the robot
-        radius of it: looking elsewhere cannot change that, only measuring that obstacle
-        again) or None (the goal is unknown, cut off, or the start is blocked).  Not in
-        ``plan.json``.
+        For ``no_path`` only, why the goal point itself cannot end a path whatever the
+        route: ``"obstacle"`` (on a known obstacle, or a known obstacle lies within the
+        robot radius of it, unknown cells counting only when such an obstacle does) or
+        None (the goal is unknown, cut off, or the start is blocked).  Ground near the
+        goal may still be reachable (the exploration loop checks the ground within its
+        arrival tolerance).  Not in ``plan.json``.
     """
 
     status: str

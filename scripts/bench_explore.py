@@ -68,10 +68,11 @@ def random_goal(seed: int, leg: int) -> tuple[float, float]:
 
 def goal_room_m(ex: Explorer) -> float:
     """The most ground-truth clearance (m, centre to the nearest untraversable cell) any point within the
-    arrival tolerance of the leg's goal has: below the loop's margin (robot radius + safety margin) no plan
-    of the loop can end within the tolerance of that goal, though a collision-free pose may exist there."""
+    arrival tolerance of the leg's goal has, less the 0.05 m within which the loop's tracker stops (the
+    reach of ``Explorer._within_tolerance``): below the loop's margin (robot radius + safety margin) no
+    plan of the loop can end there, though a collision-free pose may exist within the tolerance."""
     geo, dist = ex.safety.geometry, ex.safety.clearance.dist_m
-    tol = ex.params.explore.goal_tolerance_m
+    tol = max(ex.params.explore.goal_tolerance_m - 0.05, 0.0)
     x, y = geo.cell_centers()
     near = np.hypot(x - ex.goal[0], y - ex.goal[1]) <= tol
     return float(dist[near].max()) if near.any() else 0.0

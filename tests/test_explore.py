@@ -104,8 +104,9 @@ def test_a_goal_on_an_obstacle_the_map_sees_ends_no_path_early_and_says_so():
 
 def test_a_goal_within_the_margin_of_a_measured_obstacle_is_approached_and_ends_no_path_without_a_tour():
     # the goal lies 0.22 m beside the box (its side at x = 2.12 m): within the plan's margin (robot radius +
-    # safety margin, 0.33 m) of a well-measured obstacle, so no route ends there and no frontier can change
-    # that.  Before, the loop toured the frontiers (random goals beside rocks and walls: 37 m and 150 cycles;
+    # safety margin, 0.33 m) of a well-measured obstacle, and so is every point within 0.10 m of it (where a
+    # path may end for an arrival within the 0.15 m tolerance), so no route keeping that margin ends there
+    # and no frontier can change that.  Before, the loop toured the frontiers (random goals beside rocks and walls: 37 m and 150 cycles;
     # here 79 cycles and 16.4 m), and an approach was cut after its first capture (the rover then looked
     # around 1.29 m from the goal); now it drives the approach to its end (the stand-off, 0.2 m back from the
     # nearest reachable point), looks, and ends with the planner's reason
@@ -282,16 +283,80 @@ def test_a_goal_hemmed_in_by_a_wall_the_map_cannot_measure_ends_no_path_after_a_
     """hidden_goal, seed 11, stereo at 320x240: a goal clicked 0.2 m from the wall, which is taller than
     the camera, so its cells stay poorly measured (unknown to the planner, an obstacle on the optimistic
     map).  The planner keeps an auxiliary point beside the goal; once the rover has looked toward the goal
-    from there (0.48 m away) and the wall still lies within the robot radius of it, no frontier can help:
+    from there (0.48 m away, the wall in view) and the wall still leaves no point within 0.10 m of the goal
+    the plan's margin, no frontier can help:
     the run ends no_path, saying so (before: it toured the frontiers to the cycle budget, 150 cycles, 36 m)."""
     ex = Explorer(make_world("hidden_goal", 11), (3.66, -0.19), Params(), camera=HALF, seed=11)
     s = ex.run()
     assert s["status"] == "no_path", s["reason"]
-    assert "lie within the robot radius (0.25 m) of the goal (3.66, -0.19)" in s["reason"]
+    assert "leave no point within 0.10 m of the goal (3.66, -0.19) the 0.33 m of room a plan keeps" in s["reason"]
     assert "poorly measured ones included" in s["reason"] and "operating area" not in s["reason"]
     assert s["cycles"] <= 40 and s["collisions"] == 0
     assert math.hypot(ex.pose[0] - 3.66, ex.pose[1] + 0.19) <= 0.6
     assert any(pl["frontier"] == {"goal_blocked": "hemmed"} for pl in ex.plans)
+
+
+def test_the_room_near_a_goal_and_the_camera_s_blind_zone_have_known_answers():
+    from pipeline.explore import _ground_view, _room_near
+    g = GridGeometry((0.0, 0.0), 0.05, (60, 80))                      # 4 x 3 m
+    wall = np.zeros(g.shape, bool)
+    wall[:, 40:] = True                                                # x >= 2.0
+    # cell centres within 0.10 m of (1.8, 1.0) reach x = 1.725 m at most: 0.30 m from the wall's first centre
+    assert _room_near(g, wall, (1.8, 1.0), 0.10, 0.4) == pytest.approx(0.30)
+    assert _room_near(g, wall, (1.8, 1.0), 0.0, 0.4) == pytest.approx(0.20)   # the point's own cell, centred at 1.825 m
+    assert _room_near(g, np.zeros(g.shape, bool), (1.8, 1.0), 0.1, 0.4) == math.inf
+    # the demo camera: 0.5 m up, pitched 20 deg down, 0.1 m ahead of the body's origin, fx 450 at 640x480
+    blind, axis, half = _ground_view(DEFAULT_CAMERA, __import__("pipeline.sim.recordings",
+                                                                fromlist=["DEFAULT_MOUNT"]).DEFAULT_MOUNT)
+    assert blind == pytest.approx(0.1 + 0.5 / math.tan(math.radians(20) + math.atan(239.5 / 450)), abs=1e-3)
+    assert axis == pytest.approx(0.0, abs=1e-9) and half == pytest.approx(math.atan(320 / 450))
+
+
+def _hemmed_explorer(occ_wall_x0: float, looks, cycle: int):
+    """An Explorer's state for _goal_hemmed: goal (2.0, 1.5) on a 4 x 3 m map, a well-measured wall of
+    raw cells from x = occ_wall_x0 to 2.3 m, the demo camera's view."""
+    from types import SimpleNamespace
+    from pipeline.explore import _ground_view
+    from pipeline.sim.recordings import DEFAULT_MOUNT
+    g = GridGeometry((0.0, 0.0), 0.05, (60, 80))
+    raw = np.zeros(g.shape, bool)
+    raw[10:50, int(round(occ_wall_x0 / 0.05)):46] = True
+    occ = SimpleNamespace(geometry=g, raw=raw, unknown=np.zeros(g.shape, bool), cell_cls=None)
+    p = Params()
+    ex = SimpleNamespace(params=p, plan_params=dataclasses.replace(p, planning=dataclasses.replace(
+        p.planning, robot_radius_m=p.planning.robot_radius_m + p.explore.safety_margin_m)),
+        goal=(2.0, 1.5), world=SimpleNamespace(geometry=g), _view=_ground_view(DEFAULT_CAMERA, DEFAULT_MOUNT),
+        _look_log=list(looks), cycle=cycle, _hemmed_since=None)
+    ex._mapped_obstacles = lambda o, poor: Explorer._mapped_obstacles(ex, o, poor)
+    ex._goal_room = lambda o, poor: Explorer._goal_room(ex, o, poor)
+    return ex, occ
+
+
+def test_a_goal_is_hemmed_in_only_after_a_look_that_had_the_hemming_cells_in_view():
+    """Known answers for _goal_hemmed: a wall 0.2 m beyond the goal leaves no cell within 0.10 m of it the
+    plan's 0.33 m; a look from (1.6, 1.5) toward it, made once the wall was mapped, counts; one made before,
+    one looking aside, one from inside the blind zone (the wall 0.43-0.5 m off, the camera's ground starts
+    at 0.55 m) or one across a measured obstacle does not; a wall 0.45 m beyond leaves room."""
+    ex, occ = _hemmed_explorer(2.2, [(1.6, 1.5, 0.0, 5)], cycle=5)
+    assert Explorer._goal_hemmed(ex, occ, None) is None and ex._hemmed_since == 5   # its frame comes next cycle
+    ex.cycle = 6
+    why = Explorer._goal_hemmed(ex, occ, None)
+    assert why is not None and "from 0.40 m away" in why and "0.33 m of room" in why and "edge" not in why
+    early, _ = _hemmed_explorer(2.2, [(1.6, 1.5, 0.0, 3)], cycle=6)
+    early._hemmed_since = 5                                            # the wall appeared after that look
+    assert Explorer._goal_hemmed(early, occ, None) is None
+    for look in ((1.6, 1.5, math.pi / 2, 5), (1.8, 1.5, 0.0, 5)):    # aside; from the blind zone
+        e, o = _hemmed_explorer(2.2, [look], cycle=6)
+        e._hemmed_since = 5
+        assert Explorer._goal_hemmed(e, o, None) is None, look
+    e, o = _hemmed_explorer(2.2, [(1.3, 1.5, 0.0, 5)], cycle=6)       # 0.7 m away: within sight + radius
+    e._hemmed_since = 5
+    assert Explorer._goal_hemmed(e, o, None) is not None
+    o.raw[28:32, 30:32] = True                                         # a measured block at x 1.5-1.6 on the line
+    assert Explorer._goal_hemmed(e, o, None) is None
+    roomy, o2 = _hemmed_explorer(2.45, [(1.6, 1.5, 0.0, 5)], cycle=6)
+    roomy._hemmed_since = 5
+    assert Explorer._goal_hemmed(roomy, o2, None) is None and roomy._hemmed_since is None
 
 
 def test_goal_looks_takes_unseen_ground_beside_the_goal_as_unmeasurable_after_enough_clear_looks():

@@ -401,9 +401,9 @@ def test_bench_explore_keeps_the_legs_before_a_crash_and_scores_an_arrival_at_an
 
 
 def test_bench_explore_measures_the_room_a_goal_leaves_within_the_arrival_tolerance(capsys):
-    """`goal_room_m`: the most ground-truth clearance within explore.goal_tolerance_m (0.15 m) of the goal.
-    Known answers beside a wall of untraversable cells at x >= 2 m (2 cm cells): a goal at x = 1.8 m leaves
-    at most 0.35 m (from x = 1.65 m), one at x = 1.5 m 0.65 m; the loop's margin is 0.33 m."""
+    """`goal_room_m`: the most ground-truth clearance within explore.goal_tolerance_m less 0.05 m (0.10 m) of
+    the goal.  Known answers beside a wall of untraversable cells at x >= 2 m (2 cm cells): a goal at x = 1.8 m
+    leaves at most 0.30 m (from x = 1.70 m), one at x = 1.5 m 0.60 m; the loop's margin is 0.33 m."""
     from types import SimpleNamespace
     from script_helpers import load_script
     from pipeline.control import ClearanceMap
@@ -414,8 +414,8 @@ def test_bench_explore_measures_the_room_a_goal_leaves_within_the_arrival_tolera
     wall[:, 100:] = True                                        # x >= 2.0
     safety = SimpleNamespace(geometry=g, clearance=ClearanceMap(wall, g, outside_blocked=False))
     ex = SimpleNamespace(safety=safety, params=Params(), goal=(1.8, 1.0))
-    assert bench.goal_room_m(ex) == pytest.approx(0.35, abs=0.011)
+    assert bench.goal_room_m(ex) == pytest.approx(0.30, abs=0.011)
     ex.goal = (1.5, 1.0)
-    assert bench.goal_room_m(ex) == pytest.approx(0.65, abs=0.011)
-    ex.goal = (2.5, 1.0)                                        # on the wall: the nearest free point 0.35 m off
+    assert bench.goal_room_m(ex) == pytest.approx(0.60, abs=0.011)
+    ex.goal = (2.5, 1.0)                                        # on the wall: the nearest free point 0.5 m off
     assert bench.goal_room_m(ex) == 0.0
