@@ -780,24 +780,22 @@ def _roomier_point(ok: np.ndarray, g: GridGeometry, xy, max_m: float):
 EXPLORE_FILES = ("trajectory.json", "plans.json", "summary.json")
 
 
-def _ground_view(camera, T_body_camera) -> tuple[float, float, float]:
-    """(blind_m, heading, half_fov) of a body-mounted camera: the nearest horizontal distance from the
-    body's origin at which its bottom image row meets the ground plane (0 when it never does), the
-    heading of its optical axis in the body frame and its horizontal half field of view, radians."""
+def _in_view(camera, T_body_camera, pose, xy) -> np.ndarray:
+    """bool (N,): which ground points ``xy`` (N, 2) (world, on the plane of the rover's wheels) project
+    into the image of a camera mounted at ``T_body_camera`` on a rover at ``pose`` (x, y, yaw): in front
+    of it and within the image's bounds, so beyond its blind zone and inside its field of view."""
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    x, y, yaw = (float(v) for v in pose[:3])
+    c, s_ = math.cos(yaw), math.sin(yaw)
+    rx, ry = xy[:, 0] - x, xy[:, 1] - y
+    body = np.stack([c * rx + s_ * ry, -s_ * rx + c * ry, np.zeros(len(xy))], axis=1)
     T = np.asarray(T_body_camera, dtype=np.float64)
-    R, o = T[:3, :3], T[:3, 3]
-    u = np.linspace(0.0, camera.width - 1.0, 9)
-    rays = np.stack([(u - camera.cx) / camera.fx, np.full_like(u, (camera.height - 1.0 - camera.cy) / camera.fy),
-                     np.ones_like(u)], axis=1) @ R.T
-    down = rays[:, 2] < 0
-    blind = 0.0
-    if o[2] > 0 and down.any():
-        t = -o[2] / rays[down, 2]
-        hit = o[None, :2] + t[:, None] * rays[down, :2]
-        blind = float(np.hypot(hit[:, 0], hit[:, 1]).min())
-    axis = R[:, 2]
-    half = math.atan2(0.5 * camera.width, camera.fx)
-    return blind, math.atan2(axis[1], axis[0]), half
+    cam = (body - T[:3, 3]) @ T[:3, :3]             # R^T (p - t): body -> camera
+    Z = cam[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = camera.fx * cam[:, 0] / Z + camera.cx
+        v = camera.fy * cam[:, 1] / Z + camera.cy
+    return (Z > 1e-6) & (u >= 0) & (u <= camera.width - 1) & (v >= 0) & (v <= camera.height - 1)
 
 
 def _as_no_path(plan, reason: str, **kw):
@@ -882,7 +880,6 @@ class Explorer:
             T_body_camera = DEFAULT_MOUNT if T_body_camera is None else T_body_camera
         self.camera = camera
         self.T_body_camera = np.asarray(T_body_camera, dtype=np.float64)
-        self._view = _ground_view(camera, self.T_body_camera)
         self.perception = perception or getattr(ep, "perception", "stereo")
         if self.perception not in ("stereo", "truth"):
             raise InputError("explore", "perception", f"must be 'stereo' or 'truth', got {self.perception!r}")
@@ -939,6 +936,7 @@ class Explorer:
         self._look_log: list[tuple] = []     # (x, y, heading, cycle) of those looks
         self._hemmed_since = None  # first cycle of the current run of cycles with the goal hemmed in
         self._approach_cycles = 0  # cycles the current approach may still take
+        self._approach_guarded = False  # an approach the guard stopped was offered again
         self._stuck = 0
         self._look_queue: list[float] = []
         self._approached: list[tuple] = []
@@ -1313,8 +1311,8 @@ class Explorer:
         Mapped obstacles, poorly measured ones included, leave no cell within the arrival tolerance of
         the goal the plan's margin (:meth:`_goal_room`), and they have stayed so since before a look of
         the rover's that had most of them in view: within ``planning.sight_distance_m`` plus the radius
-        of the goal, inside the camera's field of view and beyond its blind zone, with no well-measured
-        obstacle on the line to the goal.  A closer view did not clear them, and a frontier elsewhere
+        of the goal, their ground inside the camera's image (:func:`_in_view`: beyond its blind zone,
+        inside its field of view), with no well-measured obstacle on the line to the goal.  A closer view did not clear them, and a frontier elsewhere
         cannot move them.  (QA: a random goal 0.2 m from a wall taller than the camera, whose cells stay
         poorly measured, hidden_goal seed 11: the rover looked from 0.46 m, then toured frontiers for
         125 cycles, 34 m.)
@@ -1340,7 +1338,6 @@ class Explorer:
         if len(cxy) == 0:
             return None
         known = np.asarray(occ.raw, dtype=bool) & ~np.asarray(occ.unknown, dtype=bool)
-        blind, axis, half = self._view
         r = self.params.planning.robot_radius_m
         reach = self.params.planning.sight_distance_m + r
         goal = np.asarray(self.goal, dtype=np.float64)
@@ -1349,11 +1346,7 @@ class Explorer:
             d = math.hypot(goal[0] - x, goal[1] - y)
             if cyc < self._hemmed_since or cyc >= self.cycle or d > reach:
                 continue
-            rel = cxy - np.array([x, y])
-            ang = np.abs(np.arctan2(np.sin(np.arctan2(rel[:, 1], rel[:, 0]) - yaw - axis),
-                                    np.cos(np.arctan2(rel[:, 1], rel[:, 0]) - yaw - axis)))
-            seen = (ang <= half) & (np.hypot(rel[:, 0], rel[:, 1]) >= blind)
-            if seen.mean() < 0.5:
+            if _in_view(self.camera, self.T_body_camera, (x, y, yaw), cxy).mean() < 0.5:
                 continue
             # the line to the goal, up to the robot radius before it, crosses no well-measured obstacle
             t = np.linspace(0.0, max(d - r, 0.0) / max(d, 1e-9), max(2, int(d / (0.5 * res)) + 1))
@@ -1364,12 +1357,8 @@ class Explorer:
             best = d if best is None else min(best, d)
         if best is None:
             return None
-        x0, x1, y0, y1 = self.world.geometry.extent
         gx, gy = self.goal
-        edge = min(gx - x0, x1 - gx, gy - y0, y1 - gy) < plan_r + tol
-        what = ("the operating area's edge or mapped obstacles (poorly measured ones included) leave" if edge else
-                "mapped obstacles (poorly measured ones included) leave")
-        return (f"No path: {what} no point within {tol:.2f} m of the goal ({gx:.2f}, {gy:.2f}) the {plan_r:.2f} m "
+        return (f"No path: mapped obstacles (poorly measured ones included) leave no point within {tol:.2f} m of the goal ({gx:.2f}, {gy:.2f}) the {plan_r:.2f} m "
                 f"of room a plan keeps from them, and a look toward it from {best:.2f} m away, with them in view, "
                 f"did not clear them: no route, even through unknown space, ends there.")
 
@@ -1456,6 +1445,7 @@ class Explorer:
         """
         self._steer_info = {}
         if plan.status == "reached":
+            self._hemmed_since = None     # (the goal has room: a later hemming starts afresh)
             return plan
         occ = prod.occupancy
         if getattr(occ, "raw", None) is None:
@@ -1999,7 +1989,10 @@ class Explorer:
             self._approach_cycles -= 1
             if self._tracker is not None and self._approach_cycles >= 0 and self._path_still_free(prod.occupancy):
                 return self._drive_approach(approaching), False
+            # (cut: its cycles used up or its path no longer free; nor is it kept as a current path)
             self._approach = None
+            self._tracker = None
+            self._no_path_run = max(self._no_path_run, 2)
         if self._tracker is not None and self._path_still_free(prod.occupancy) and self._no_path_run < 2:
             self._no_path_run += 1
             before = tuple(self.pose)
@@ -2055,6 +2048,9 @@ class Explorer:
             self._record_look()
         if what == "guard":
             self._tracker = None    # (as _decide does: the next plan starts afresh, no kept path)
+            if not self._approach_guarded and self._approached:
+                self._approach_guarded = True   # the point may be approached once more, from where it stopped
+                self._approached.pop()
             return "stopped: a mapped obstacle ahead"
         return approaching
 

@@ -297,7 +297,7 @@ def test_a_goal_hemmed_in_by_a_wall_the_map_cannot_measure_ends_no_path_after_a_
 
 
 def test_the_room_near_a_goal_and_the_camera_s_blind_zone_have_known_answers():
-    from pipeline.explore import _ground_view, _room_near
+    from pipeline.explore import _in_view, _room_near
     g = GridGeometry((0.0, 0.0), 0.05, (60, 80))                      # 4 x 3 m
     wall = np.zeros(g.shape, bool)
     wall[:, 40:] = True                                                # x >= 2.0
@@ -305,18 +305,29 @@ def test_the_room_near_a_goal_and_the_camera_s_blind_zone_have_known_answers():
     assert _room_near(g, wall, (1.8, 1.0), 0.10, 0.4) == pytest.approx(0.30)
     assert _room_near(g, wall, (1.8, 1.0), 0.0, 0.4) == pytest.approx(0.20)   # the point's own cell, centred at 1.825 m
     assert _room_near(g, np.zeros(g.shape, bool), (1.8, 1.0), 0.1, 0.4) == math.inf
-    # the demo camera: 0.5 m up, pitched 20 deg down, 0.1 m ahead of the body's origin, fx 450 at 640x480
-    blind, axis, half = _ground_view(DEFAULT_CAMERA, __import__("pipeline.sim.recordings",
-                                                                fromlist=["DEFAULT_MOUNT"]).DEFAULT_MOUNT)
-    assert blind == pytest.approx(0.1 + 0.5 / math.tan(math.radians(20) + math.atan(239.5 / 450)), abs=1e-3)
-    assert axis == pytest.approx(0.0, abs=1e-9) and half == pytest.approx(math.atan(320 / 450))
+    # the demo camera: 0.5 m up, pitched 20 deg down, 0.1 m ahead of the body's origin, fx 450 at 640x480:
+    # its bottom row meets the ground 0.1 + 0.5 / tan(20 deg + atan(239.5 / 450)) = 0.5497 m ahead
+    from pipeline.sim.recordings import DEFAULT_MOUNT
+    blind = 0.1 + 0.5 / math.tan(math.radians(20) + math.atan(239.5 / 450))
+    ahead = np.array([[blind + 0.005, 0.0], [blind - 0.005, 0.0], [3.0, 0.0], [0.0, 1.0], [-1.0, 0.0]])
+    assert _in_view(DEFAULT_CAMERA, DEFAULT_MOUNT, (0.0, 0.0, 0.0), ahead).tolist() == [True, False, True, False,
+                                                                                         False]
+    # a point 1 m ahead of the camera on the ground: depth Z = 1 * cos 20 + 0.5 * sin 20; the image's edge
+    # column sees y = 319.5 / 450 * Z to either side
+    Z = math.cos(math.radians(20)) + 0.5 * math.sin(math.radians(20))
+    edge_y = 319.5 / 450 * Z
+    side = np.array([[1.1, edge_y - 0.01], [1.1, edge_y + 0.01], [1.1, -edge_y + 0.01], [1.1, -edge_y - 0.01]])
+    assert _in_view(DEFAULT_CAMERA, DEFAULT_MOUNT, (0.0, 0.0, 0.0), side).tolist() == [True, False, True, False]
+    # the rover turned to face +y, standing at (2, 1): the same points, turned, are seen the same way
+    turned = np.stack([2.0 - side[:, 1], 1.0 + side[:, 0]], axis=1)
+    assert _in_view(DEFAULT_CAMERA, DEFAULT_MOUNT, (2.0, 1.0, math.pi / 2), turned).tolist() == [True, False, True,
+                                                                                                  False]
 
 
 def _hemmed_explorer(occ_wall_x0: float, looks, cycle: int):
     """An Explorer's state for _goal_hemmed: goal (2.0, 1.5) on a 4 x 3 m map, a well-measured wall of
     raw cells from x = occ_wall_x0 to 2.3 m, the demo camera's view."""
     from types import SimpleNamespace
-    from pipeline.explore import _ground_view
     from pipeline.sim.recordings import DEFAULT_MOUNT
     g = GridGeometry((0.0, 0.0), 0.05, (60, 80))
     raw = np.zeros(g.shape, bool)
@@ -325,7 +336,7 @@ def _hemmed_explorer(occ_wall_x0: float, looks, cycle: int):
     p = Params()
     ex = SimpleNamespace(params=p, plan_params=dataclasses.replace(p, planning=dataclasses.replace(
         p.planning, robot_radius_m=p.planning.robot_radius_m + p.explore.safety_margin_m)),
-        goal=(2.0, 1.5), world=SimpleNamespace(geometry=g), _view=_ground_view(DEFAULT_CAMERA, DEFAULT_MOUNT),
+        goal=(2.0, 1.5), world=SimpleNamespace(geometry=g), camera=DEFAULT_CAMERA, T_body_camera=DEFAULT_MOUNT,
         _look_log=list(looks), cycle=cycle, _hemmed_since=None)
     ex._mapped_obstacles = lambda o, poor: Explorer._mapped_obstacles(ex, o, poor)
     ex._goal_room = lambda o, poor: Explorer._goal_room(ex, o, poor)
@@ -333,6 +344,7 @@ def _hemmed_explorer(occ_wall_x0: float, looks, cycle: int):
 
 
 def test_a_goal_is_hemmed_in_only_after_a_look_that_had_the_hemming_cells_in_view():
+    from types import SimpleNamespace
     """Known answers for _goal_hemmed: a wall 0.2 m beyond the goal leaves no cell within 0.10 m of it the
     plan's 0.33 m; a look from (1.6, 1.5) toward it, made once the wall was mapped, counts; one made before,
     one looking aside, one from inside the blind zone (the wall 0.43-0.5 m off, the camera's ground starts
@@ -341,7 +353,7 @@ def test_a_goal_is_hemmed_in_only_after_a_look_that_had_the_hemming_cells_in_vie
     assert Explorer._goal_hemmed(ex, occ, None) is None and ex._hemmed_since == 5   # its frame comes next cycle
     ex.cycle = 6
     why = Explorer._goal_hemmed(ex, occ, None)
-    assert why is not None and "from 0.40 m away" in why and "0.33 m of room" in why and "edge" not in why
+    assert why is not None and "from 0.40 m away" in why and "0.33 m of room" in why
     early, _ = _hemmed_explorer(2.2, [(1.6, 1.5, 0.0, 3)], cycle=6)
     early._hemmed_since = 5                                            # the wall appeared after that look
     assert Explorer._goal_hemmed(early, occ, None) is None
@@ -357,6 +369,11 @@ def test_a_goal_is_hemmed_in_only_after_a_look_that_had_the_hemming_cells_in_vie
     roomy, o2 = _hemmed_explorer(2.45, [(1.6, 1.5, 0.0, 5)], cycle=6)
     roomy._hemmed_since = 5
     assert Explorer._goal_hemmed(roomy, o2, None) is None and roomy._hemmed_since is None
+    # a plan that reaches the goal ends a hemming too: a later one starts afresh (review: a look made while
+    # the goal had room counted for a wall that came back later)
+    ex._hemmed_since, ex._steer_info = 5, None
+    assert Explorer._steer(ex, SimpleNamespace(status="reached"), None).status == "reached"
+    assert ex._hemmed_since is None
 
 
 def test_goal_looks_takes_unseen_ground_beside_the_goal_as_unmeasurable_after_enough_clear_looks():
