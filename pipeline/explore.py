@@ -807,8 +807,8 @@ def _as_no_path(plan, reason: str, **kw):
 
 def _room_near(g: GridGeometry, obstacles: np.ndarray, xy, within_m: float, need_m: float) -> float:
     """The most clearance (m, cell centre to the nearest ``obstacles`` cell centre) of a map cell whose
-    centre lies within ``within_m`` of ``xy`` or that holds it; cells beyond the map count free.  Exact up to ``need_m``
-    (farther obstacles are not looked at: the result is then ``need_m`` or more)."""
+    centre lies within ``within_m`` of ``xy`` or that holds it; cells beyond the map count free.  Exact up
+    to ``need_m`` (farther obstacles are not looked at: the result is then ``need_m`` or more)."""
     res = g.resolution_m
     n = int(math.ceil((within_m + need_m) / res)) + 2
     i, j = (int(v) for v in g.world_to_index(np.asarray(xy, dtype=np.float64)))
@@ -1312,10 +1312,10 @@ class Explorer:
         the goal the plan's margin (:meth:`_goal_room`), and they have stayed so since before a look of
         the rover's that had most of them in view: within ``planning.sight_distance_m`` plus the radius
         of the goal, their ground inside the camera's image (:func:`_in_view`: beyond its blind zone,
-        inside its field of view), with no well-measured obstacle on the line to the goal.  A closer view did not clear them, and a frontier elsewhere
-        cannot move them.  (QA: a random goal 0.2 m from a wall taller than the camera, whose cells stay
-        poorly measured, hidden_goal seed 11: the rover looked from 0.46 m, then toured frontiers for
-        125 cycles, 34 m.)
+        inside its field of view), with no well-measured obstacle on the line to the goal.  A closer
+        view did not clear them, and a frontier elsewhere cannot move them.  (QA: a random goal 0.2 m
+        from a wall taller than the camera, whose cells stay poorly measured, hidden_goal seed 11: the
+        rover looked from 0.46 m, then toured frontiers for 125 cycles, 34 m.)
         """
         if getattr(occ, "unknown", None) is None:
             return None
@@ -1358,9 +1358,10 @@ class Explorer:
         if best is None:
             return None
         gx, gy = self.goal
-        return (f"No path: mapped obstacles (poorly measured ones included) leave no point within {tol:.2f} m of the goal ({gx:.2f}, {gy:.2f}) the {plan_r:.2f} m "
-                f"of room a plan keeps from them, and a look toward it from {best:.2f} m away, with them in view, "
-                f"did not clear them: no route, even through unknown space, ends there.")
+        return (f"No path: mapped obstacles (poorly measured ones included) leave no point within {tol:.2f} m of "
+                f"the goal ({gx:.2f}, {gy:.2f}) the {plan_r:.2f} m of room a plan keeps from them, and a look toward "
+                f"it from {best:.2f} m away, with them in view, did not clear them: no route, even through unknown "
+                f"space, ends there.")
 
     def _record_look(self) -> None:
         """The rover looks toward the goal (or its frontier's look point) from here, this cycle."""
