@@ -1983,14 +1983,18 @@ class Explorer:
         ep = self.params.explore
         approaching = "planner found no path; approaching the reachable point nearest to the goal"
         if self._approach is not None:
-            # an approach is driven to its end while it stays free (a capture every capture_every_m
-            # ends a cycle: cut after the first, the rover looked around 1.3 m short of a point 0.46 m
-            # from the goal), for at most the cycles its length needs and two more, then the rover
-            # looks at the goal from there
+            # an approach is driven to its end while it stays free and its point stays the nearest
+            # reachable one (within 0.3 m; a capture every capture_every_m ends a cycle: cut after the
+            # first, the rover looked around 1.3 m short of a point 0.46 m from the goal), for at most
+            # the cycles its length needs and two more, then the rover looks at the goal from there
             self._approach_cycles -= 1
-            if self._tracker is not None and self._approach_cycles >= 0 and self._path_still_free(prod.occupancy):
+            now = self._nearest_reachable(prod.occupancy)
+            if self._tracker is not None and self._approach_cycles >= 0 and now is not None \
+                    and math.hypot(now[0] - self._approach[0], now[1] - self._approach[1]) <= 0.3 \
+                    and self._path_still_free(prod.occupancy):
                 return self._drive_approach(approaching), False
-            # (cut: its cycles used up or its path no longer free; nor is it kept as a current path)
+            # (cut: its cycles used up, its path no longer free, or the new map's nearest reachable point
+            # elsewhere, which the steps below approach instead; nor is it kept as a current path)
             self._approach = None
             self._tracker = None
             self._no_path_run = max(self._no_path_run, 2)

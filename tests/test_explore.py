@@ -296,6 +296,20 @@ def test_a_goal_hemmed_in_by_a_wall_the_map_cannot_measure_ends_no_path_after_a_
     assert any(pl["frontier"] == {"goal_blocked": "hemmed"} for pl in ex.plans)
 
 
+def test_an_approach_gives_way_when_the_nearest_reachable_point_moves():
+    """kerb, seed 2, the start turned by 180 deg (the 36 turned starts of scripts/bench_explore.py): at the
+    cold start the planner has no path and the rover approaches the reachable point nearest to the goal; the
+    next map puts that point 0.31 m elsewhere.  Driving the stale approach on (as the first version of the
+    approach's continuation did) sent the run round the world, 83 cycles and 20.7 m for a 5.47 m route; the
+    approach gives way to the new point, as each cycle's plan did before: 28 cycles, 6.77 m."""
+    w = make_world("kerb", 2)
+    x, y, h = w.start_pose
+    w = dataclasses.replace(w, start_pose=(x, y, h + math.pi))
+    s = Explorer(w, None, Params(), seed=2, camera=HALF).run()
+    assert s["status"] == "reached" and s["collisions"] == 0, s["reason"]
+    assert s["cycles"] <= 40 and s["distance_m"] <= 1.4 * s["shortest_m"]
+
+
 def test_the_room_near_a_goal_and_the_camera_s_blind_zone_have_known_answers():
     from pipeline.explore import _in_view, _room_near
     g = GridGeometry((0.0, 0.0), 0.05, (60, 80))                      # 4 x 3 m
