@@ -32,10 +32,10 @@ obstacle, in a ditch.  ``--legs N`` sends the rover on to N - 1 more goals from 
 (the app's click during or after a run).  Every leg is a row; a leg whose goal no collision-free path
 reaches (``shortest_m`` null) counts as handled when it ends without a collision, a reachable one when
 it arrives without one; collisions are counted over all legs.  The goals depend on the seed and the
-leg, not the scenario.  A reachable goal with less ground-truth room within the arrival tolerance than
-the loop's margin (``planning.robot_radius_m + explore.safety_margin_m``; ``goal_room_m`` in each row)
-cannot be arrived at by a plan that keeps that margin: the totals count such legs apart (still as
-misses).
+leg, not the scenario.  A reachable goal with less ground-truth room within the arrival tolerance
+(less the 0.05 m within which the tracker stops) than the loop's margin (``planning.robot_radius_m +
+explore.safety_margin_m``; ``goal_room_m`` in each row) cannot be arrived at by a plan that keeps that
+margin: the totals count such legs apart (still as misses).
 """
 
 from __future__ import annotations
@@ -238,9 +238,10 @@ def main(argv=None) -> int:
     totals["tight_legs"] = len(tight)
     totals["tight_ended_short_clean"] = sum(r["status"] != "reached" and r["collisions"] == 0 for r in tight)
     if tight:
-        print(f"reachable goals with less ground-truth room than the loop's margin ({margin:.2f} m) within the "
-              f"arrival tolerance: {len(tight)} legs; arrived {sum(id(r) in ok_ids for r in tight)}, ended short without "
-              f"a collision {totals['tight_ended_short_clean']} (they count as misses above)")
+        tol = max(params.explore.goal_tolerance_m - 0.05, 0.0)
+        print(f"reachable goals with less ground-truth room than the loop's margin ({margin:.2f} m) within {tol:.2f} m "
+              f"of them: {len(tight)} legs; arrived {sum(id(r) in ok_ids for r in tight)}, ended short without a "
+              f"collision {totals['tight_ended_short_clean']} (they count as misses above)")
     print(f"success {len(ok)}/{len(rows_r)} = {100 * totals['success_rate']:.0f} % (target >= 90 %)   "
           f"collisions {totals['collisions']} in {totals['runs_with_collisions']} runs (target 0)   "
           f"distance/shortest mean {totals['distance_ratio_mean']:.3f} max {totals['distance_ratio_max']:.3f} "
