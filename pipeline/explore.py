@@ -805,6 +805,33 @@ def _as_no_path(plan, reason: str, **kw):
                                curvature=np.zeros(0), auxiliary_point=None, reason=reason, **kw)
 
 
+def _mapped_obstacles(occ, poor: bool) -> np.ndarray:
+    """Raw-occupied map cells that are not unknown (well-measured), with the yellow cells when ``poor``
+    (but not the rover's own footprint)."""
+    obst = np.asarray(occ.raw, dtype=bool)
+    if getattr(occ, "unknown", None) is not None:
+        obst = obst & ~np.asarray(occ.unknown, dtype=bool)
+    cc = getattr(occ, "cell_cls", None)
+    if poor and cc is not None:
+        yellow = _cells_on_map(occ, cc == TerrainClass.OCCUPIED_POOR)
+        if yellow is not None:
+            fp = getattr(occ, "footprint", None)
+            obst = obst | (yellow & ~np.asarray(fp, dtype=bool) if fp is not None else yellow)
+    return obst
+
+
+def _line_clear(g: GridGeometry, obstacles: np.ndarray, p, goal, stop_m: float) -> bool:
+    """True when the straight line from ``p`` toward ``goal``, up to ``stop_m`` before it, crosses no
+    ``obstacles`` cell of the map (samples every half cell; off the map counts clear)."""
+    p = np.asarray(p, dtype=np.float64)
+    goal = np.asarray(goal, dtype=np.float64)
+    d = float(np.hypot(*(goal - p)))
+    t = np.linspace(0.0, max(d - stop_m, 0.0) / max(d, 1e-9), max(2, int(d / (0.5 * g.resolution_m)) + 1))
+    pi, pj = g.world_to_index(p[None, :] + t[:, None] * (goal - p)[None, :])
+    inside = (pi >= 0) & (pi < g.shape[0]) & (pj >= 0) & (pj < g.shape[1])
+    return not obstacles[pi[inside], pj[inside]].any()
+
+
 def _room_near(g: GridGeometry, obstacles: np.ndarray, xy, within_m: float, need_m: float) -> float:
     """The most clearance (m, cell centre to the nearest ``obstacles`` cell centre) of a map cell whose
     centre lies within ``within_m`` of ``xy`` or that holds it; cells beyond the map count free.  Exact up
@@ -932,8 +959,7 @@ class Explorer:
         self._plan = None
         self._tracker: PurePursuit | None = None
         self._no_path_run = 0
-        self._looked_from: list[tuple] = []  # aux points where the rover looked toward the goal
-        self._look_log: list[tuple] = []     # (x, y, heading, cycle) of those looks
+        self._look_log: list[tuple] = []     # (x, y, heading, cycle) of the looks toward the goal
         self._hemmed_since = None  # first cycle of the current run of cycles with the goal hemmed in
         self._approach_cycles = 0  # cycles the current approach may still take
         self._approach_guarded = False  # an approach the guard stopped was offered again
@@ -1213,7 +1239,8 @@ class Explorer:
         Returns a dict with the world-covering grid ``geo`` (the occupancy grid's
         cells, extended to the world's extent: the operating area, outside it
         is blocked), ``off`` (row, col of occupancy cell [0, 0] in ``geo``),
-        ``d_goal`` (geodesic distance of every cell centre to the goal through
+        ``obstacles`` (:func:`_mapped_obstacles` on the occupancy grid), ``d_goal`` (geodesic
+        distance of every cell centre to the goal through
         optimistic free space, metres; inf where cut off), ``d_rover`` (geodesic
         distance from the rover through the planner's reachable free space, on
         the occupancy grid), and the frontier: ``f_xy`` (unknown cells next to
@@ -1231,21 +1258,12 @@ class Explorer:
         oj = int(round((g.origin_xy[0] - geo.origin_xy[0]) / res))
         H, W = g.shape
         sl = (slice(oi, oi + H), slice(oj, oj + W))
-        raw = np.asarray(occ.raw, dtype=bool)
         unk = np.asarray(occ.unknown, dtype=bool) if getattr(occ, "unknown", None) is not None \
             else np.zeros(g.shape, bool)
         known_obst = np.zeros(geo.shape, bool)
-        kobst = raw & ~unk
-        cc = getattr(occ, "cell_cls", None)
-        if cc is not None and poor_obstacles:
-            # poorly measured obstacle cells (yellow) are unknown to the planner but most likely
-            # obstacles: the optimistic map keeps them (a wall seen only from afar is yellow)
-            poor_obst = _cells_on_map(occ, cc == TerrainClass.OCCUPIED_POOR)
-            if poor_obst is not None:
-                fp = getattr(occ, "footprint", None)
-                if fp is not None:
-                    poor_obst &= ~np.asarray(fp, dtype=bool)
-                kobst |= poor_obst
+        # poorly measured obstacle cells (yellow) are unknown to the planner but most likely
+        # obstacles: the optimistic map keeps them (a wall seen only from afar is yellow)
+        kobst = _mapped_obstacles(occ, poor_obstacles)
         known_obst[sl] = kobst
         unknown = np.ones(geo.shape, bool)
         unknown[sl] = unk
@@ -1261,7 +1279,7 @@ class Explorer:
         ri = _snap(reach, g, self.pose[:2], max_m=2 * r)
         d_rover = _geodesic(reach, [ri] if ri is not None else [], res)
         out = {"geo": geo, "off": (oi, oj), "d_goal": d_goal, "d_rover": d_rover, "opt_free": opt_free,
-               "f_xy": np.zeros((0, 2)), "f_cost": np.zeros(0)}
+               "obstacles": kobst, "f_xy": np.zeros((0, 2)), "f_cost": np.zeros(0)}
         # frontier: unknown optimistic-free cells; candidates are the reachable cells about the sight
         # distance from them (closer ones are in the camera's blind zone), ranked by the cost to go
         R = np.zeros(geo.shape, bool)
@@ -1282,27 +1300,14 @@ class Explorer:
         out["U"] = U
         return out
 
-    def _goal_room(self, occ, poor: bool) -> float:
+    def _goal_room(self, occ, obstacles: np.ndarray) -> float:
         """The most clearance from mapped obstacles that a map cell within the arrival tolerance of the goal
         has (the tolerance less the 0.05 m within which the tracker stops: where :meth:`_within_tolerance`
         can end a path), unknown cells counted free: at most the plan's margin
         (``planning.robot_radius_m + explore.safety_margin_m``) means no plan can arrive, whatever the
-        unknown space holds.  ``poor``: poorly measured obstacle cells (yellow) count as obstacles too."""
-        obst = self._mapped_obstacles(occ, poor)
+        unknown space holds.  ``obstacles``: a mask of the occupancy grid (:func:`_mapped_obstacles`)."""
         tol = max(self.params.explore.goal_tolerance_m - 0.05, 0.0)
-        return _room_near(occ.geometry, obst, self.goal, tol, self.plan_params.planning.robot_radius_m + 0.05)
-
-    def _mapped_obstacles(self, occ, poor: bool) -> np.ndarray:
-        """Raw-occupied map cells that are not unknown (well-measured), with the yellow cells when ``poor``
-        (but not the rover's own footprint)."""
-        obst = np.asarray(occ.raw, dtype=bool) & ~np.asarray(occ.unknown, dtype=bool)
-        cc = getattr(occ, "cell_cls", None)
-        if poor and cc is not None:
-            yellow = _cells_on_map(occ, cc == TerrainClass.OCCUPIED_POOR)
-            if yellow is not None:
-                fp = getattr(occ, "footprint", None)
-                obst = obst | (yellow & ~np.asarray(fp, dtype=bool) if fp is not None else yellow)
-        return obst
+        return _room_near(occ.geometry, obstacles, self.goal, tol, self.plan_params.planning.robot_radius_m + 0.05)
 
     def _goal_hemmed(self, occ, fields) -> str | None:
         """Why no route, even through unknown space, can end at the goal although the planner still explores,
@@ -1320,7 +1325,8 @@ class Explorer:
         if getattr(occ, "unknown", None) is None:
             return None
         plan_r = self.plan_params.planning.robot_radius_m
-        if self._goal_room(occ, poor=True) > plan_r:
+        obst = fields["obstacles"]          # (the optimistic map's, with the poorly measured ones)
+        if self._goal_room(occ, obst) > plan_r:
             self._hemmed_since = None
             return None
         if self._hemmed_since is None:
@@ -1328,7 +1334,6 @@ class Explorer:
         g = occ.geometry
         res = g.resolution_m
         tol = max(self.params.explore.goal_tolerance_m - 0.05, 0.0)
-        obst = self._mapped_obstacles(occ, poor=True)
         n = int(math.ceil((plan_r + tol) / res)) + 1
         gi, gj = (int(v) for v in g.world_to_index(np.asarray(self.goal, dtype=np.float64)))
         i0, i1, j0, j1 = max(0, gi - n), min(g.shape[0], gi + n + 1), max(0, gj - n), min(g.shape[1], gj + n + 1)
@@ -1337,7 +1342,7 @@ class Explorer:
         cxy = cxy[np.hypot(cxy[:, 0] - self.goal[0], cxy[:, 1] - self.goal[1]) <= plan_r + tol]
         if len(cxy) == 0:
             return None
-        known = np.asarray(occ.raw, dtype=bool) & ~np.asarray(occ.unknown, dtype=bool)
+        known = _mapped_obstacles(occ, poor=False)
         r = self.params.planning.robot_radius_m
         reach = self.params.planning.sight_distance_m + r
         goal = np.asarray(self.goal, dtype=np.float64)
@@ -1348,11 +1353,7 @@ class Explorer:
                 continue
             if _in_view(self.camera, self.T_body_camera, (x, y, yaw), cxy).mean() < 0.5:
                 continue
-            # the line to the goal, up to the robot radius before it, crosses no well-measured obstacle
-            t = np.linspace(0.0, max(d - r, 0.0) / max(d, 1e-9), max(2, int(d / (0.5 * res)) + 1))
-            pi, pj = g.world_to_index(np.array([x, y])[None, :] + t[:, None] * (goal - np.array([x, y]))[None, :])
-            inside = (pi >= 0) & (pi < g.shape[0]) & (pj >= 0) & (pj < g.shape[1])
-            if known[pi[inside], pj[inside]].any():
+            if not _line_clear(g, known, (x, y), goal, r):   # (a well-measured obstacle in between)
                 continue
             best = d if best is None else min(best, d)
         if best is None:
@@ -1363,9 +1364,13 @@ class Explorer:
                 f"it from {best:.2f} m away, with them in view, did not clear them: no route, even through unknown "
                 f"space, ends there.")
 
+    @property
+    def _looked_from(self) -> list[tuple]:
+        """Where the rover looked toward the goal (or a frontier's look point) from, (x, y) each."""
+        return [(x, y) for x, y, _, _ in self._look_log]
+
     def _record_look(self) -> None:
         """The rover looks toward the goal (or its frontier's look point) from here, this cycle."""
-        self._looked_from.append(self.pose[:2])
         self._look_log.append((float(self.pose[0]), float(self.pose[1]), float(self.pose[2]), self.cycle))
 
     def _look_point(self, fields, xy):
@@ -1452,7 +1457,8 @@ class Explorer:
         if getattr(occ, "raw", None) is None:
             return plan
         if plan.status == "no_path" and getattr(plan, "goal_blocked", None) == "obstacle" \
-                and self._goal_room(occ, poor=False) <= self.plan_params.planning.robot_radius_m:
+                and self._goal_room(occ, _mapped_obstacles(occ, poor=False)) \
+                <= self.plan_params.planning.robot_radius_m:
             # well-measured obstacles leave no cell within the arrival tolerance of the goal the plan's
             # margin, even with every unknown cell free: no route ends there, so no frontier helps (QA: a
             # goal 0.3 m beside a rock that the map placed 0.15 m too near, hidden_goal seed 11: 37 m of
@@ -1941,12 +1947,7 @@ class Explorer:
         near = np.hypot(cxy[:, 0] - self.goal[0], cxy[:, 1] - self.goal[1]) <= r
         if not np.asarray(occ.unknown, dtype=bool)[ii.ravel()[near], jj.ravel()[near]].any():
             return None
-        obst = np.asarray(occ.raw, dtype=bool) & ~np.asarray(occ.unknown, dtype=bool)
-        cc = getattr(occ, "cell_cls", None)
-        if cc is not None:
-            yellow = _cells_on_map(occ, cc == TerrainClass.OCCUPIED_POOR)
-            if yellow is not None:
-                obst |= yellow
+        obst = _mapped_obstacles(occ, poor=True)
         reach = self.params.planning.sight_distance_m + self.params.explore.exhausted_radius_m
         goal = np.asarray(self.goal, dtype=np.float64)
         places: list[np.ndarray] = []
@@ -1955,11 +1956,7 @@ class Explorer:
             d = float(np.hypot(*(goal - p)))
             if d > reach or any(np.hypot(*(p - q)) < 0.3 for q in places):
                 continue
-            # the line to the goal, up to the robot radius before it, crosses no mapped obstacle
-            s = np.linspace(0.0, max(d - r, 0.0) / max(d, 1e-9), max(2, int(d / (0.5 * res)) + 1))
-            pi, pj = g.world_to_index(p[None, :] + s[:, None] * (goal - p)[None, :])
-            inside = (pi >= 0) & (pi < g.shape[0]) & (pj >= 0) & (pj < g.shape[1])
-            if obst[pi[inside], pj[inside]].any():
+            if not _line_clear(g, obst, p, goal, r):   # (a mapped obstacle before the goal's radius)
                 continue
             places.append(p)
         if len(places) < need:

@@ -352,9 +352,14 @@ def _hemmed_explorer(occ_wall_x0: float, looks, cycle: int):
         p.planning, robot_radius_m=p.planning.robot_radius_m + p.explore.safety_margin_m)),
         goal=(2.0, 1.5), world=SimpleNamespace(geometry=g), camera=DEFAULT_CAMERA, T_body_camera=DEFAULT_MOUNT,
         _look_log=list(looks), cycle=cycle, _hemmed_since=None)
-    ex._mapped_obstacles = lambda o, poor: Explorer._mapped_obstacles(ex, o, poor)
-    ex._goal_room = lambda o, poor: Explorer._goal_room(ex, o, poor)
+    ex._goal_room = lambda o, obst: Explorer._goal_room(ex, o, obst)
     return ex, occ
+
+
+def _hemmed(ex, occ):
+    """Explorer._goal_hemmed with the optimistic map's obstacle mask of ``occ``."""
+    from pipeline.explore import _mapped_obstacles
+    return Explorer._goal_hemmed(ex, occ, {"obstacles": _mapped_obstacles(occ, True)})
 
 
 def test_a_goal_is_hemmed_in_only_after_a_look_that_had_the_hemming_cells_in_view():
@@ -364,25 +369,25 @@ def test_a_goal_is_hemmed_in_only_after_a_look_that_had_the_hemming_cells_in_vie
     one looking aside, one from inside the blind zone (the wall 0.43-0.5 m off, the camera's ground starts
     at 0.55 m) or one across a measured obstacle does not; a wall 0.45 m beyond leaves room."""
     ex, occ = _hemmed_explorer(2.2, [(1.6, 1.5, 0.0, 5)], cycle=5)
-    assert Explorer._goal_hemmed(ex, occ, None) is None and ex._hemmed_since == 5   # its frame comes next cycle
+    assert _hemmed(ex, occ) is None and ex._hemmed_since == 5   # its frame comes next cycle
     ex.cycle = 6
-    why = Explorer._goal_hemmed(ex, occ, None)
+    why = _hemmed(ex, occ)
     assert why is not None and "from 0.40 m away" in why and "0.33 m of room" in why
     early, _ = _hemmed_explorer(2.2, [(1.6, 1.5, 0.0, 3)], cycle=6)
     early._hemmed_since = 5                                            # the wall appeared after that look
-    assert Explorer._goal_hemmed(early, occ, None) is None
+    assert _hemmed(early, occ) is None
     for look in ((1.6, 1.5, math.pi / 2, 5), (1.8, 1.5, 0.0, 5)):    # aside; from the blind zone
         e, o = _hemmed_explorer(2.2, [look], cycle=6)
         e._hemmed_since = 5
-        assert Explorer._goal_hemmed(e, o, None) is None, look
+        assert _hemmed(e, o) is None, look
     e, o = _hemmed_explorer(2.2, [(1.3, 1.5, 0.0, 5)], cycle=6)       # 0.7 m away: within sight + radius
     e._hemmed_since = 5
-    assert Explorer._goal_hemmed(e, o, None) is not None
+    assert _hemmed(e, o) is not None
     o.raw[28:32, 30:32] = True                                         # a measured block at x 1.5-1.6 on the line
-    assert Explorer._goal_hemmed(e, o, None) is None
+    assert _hemmed(e, o) is None
     roomy, o2 = _hemmed_explorer(2.45, [(1.6, 1.5, 0.0, 5)], cycle=6)
     roomy._hemmed_since = 5
-    assert Explorer._goal_hemmed(roomy, o2, None) is None and roomy._hemmed_since is None
+    assert _hemmed(roomy, o2) is None and roomy._hemmed_since is None
     # a plan that reaches the goal ends a hemming too: a later one starts afresh (review: a look made while
     # the goal had room counted for a wall that came back later)
     ex._hemmed_since, ex._steer_info = 5, None
