@@ -45,6 +45,33 @@ class InputError(ValueError):
         super().__init__(" ".join(msg.split()))  # always one line
 
 
+def is_finite(x) -> bool:
+    """``math.isfinite(x)``, but False (not OverflowError) for a whole number too large for a float (a JSON or
+    TOML integer literal of 400 digits)."""
+    try:
+        return math.isfinite(x)
+    except OverflowError:
+        return False
+
+
+def short_repr(x, limit: int = 40) -> str:
+    """``repr(x)`` cut to ``limit`` characters (a 400-digit number in a message stays readable)."""
+    r = repr(x)
+    return r if len(r) <= limit else f"{r[:limit - 12]}... ({len(r)} characters)"
+
+
+def parse_json(text: str, source: str | Path, what: str = "JSON") -> object:
+    """``json.loads(text)``, or an :class:`InputError` naming ``source``: invalid JSON (with its line and
+    column), or nested too deeply for Python's parser (``[[[[...]]]]`` 100,000 levels deep)."""
+    import json
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise InputError(source, None, f"not valid {what} (line {e.lineno}, column {e.colno}: {e.msg})") from None
+    except RecursionError:
+        raise InputError(source, None, f"not valid {what}: nested too deeply") from None
+
+
 def read_text(path: str | Path, what: str) -> str:
     """The UTF-8 text of a user's file, or an :class:`InputError` naming it.
 
@@ -185,8 +212,8 @@ def number_in(lo: float, hi: float):
 
 def coordinate_problem(v: float) -> str | None:
     """Why ``v`` is no world coordinate in metres (not finite, or beyond :data:`MAX_COORDINATE_M`), or None."""
-    if not math.isfinite(v):
-        return f"expected a finite number, got {v}"
+    if not is_finite(v):
+        return f"expected a finite number, got {short_repr(v)}"
     if abs(v) > MAX_COORDINATE_M:
         return f"{v:g} m is beyond {MAX_COORDINATE_M:g} m in magnitude (larger than the Earth): expected metres"
     return None
@@ -195,12 +222,11 @@ def coordinate_problem(v: float) -> str | None:
 def check_coordinates(xy, source: str | Path | None, field: str | None) -> tuple[float, ...]:
     """``xy`` as floats, or an :class:`InputError` naming ``source`` and ``field`` when a value is no world
     coordinate (see :func:`coordinate_problem`)."""
-    vals = tuple(float(v) for v in xy)
-    for v in vals:
+    for v in xy:
         why = coordinate_problem(v)
         if why:
             raise InputError(source, field, why)
-    return vals
+    return tuple(float(v) for v in xy)
 
 
 def coordinate(text: str) -> float:

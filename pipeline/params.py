@@ -13,13 +13,12 @@ section it belongs to.  Nothing else needs to change.
 from __future__ import annotations
 
 import dataclasses
-import math
 import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from pipeline.errors import InputError, read_text
+from pipeline.errors import InputError, is_finite, read_text, short_repr
 
 
 def _meta(help: str, min: float | None = None, max: float | None = None,
@@ -453,8 +452,8 @@ def _coerce(val, f: dataclasses.Field, name: str, source: str):
     if typ is float:
         if isinstance(val, bool) or not isinstance(val, (int, float)):
             raise InputError(source, name, f"expected a number, got {val!r}")
-        if not math.isfinite(val):
-            raise InputError(source, name, f"expected a finite number, got {val!r}")
+        if not is_finite(val):
+            raise InputError(source, name, f"expected a finite number, got {short_repr(val)}")
         return float(val)
     if typ is str:
         if not isinstance(val, str):

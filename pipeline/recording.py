@@ -25,7 +25,7 @@ from typing import Iterable
 import cv2
 import numpy as np
 
-from pipeline.errors import InputError, check_coordinates, check_outputs, writing
+from pipeline.errors import InputError, check_coordinates, check_outputs, is_finite, parse_json, short_repr, writing
 from pipeline.outputs import make_stage
 from pipeline.types import CameraModel, is_rigid
 
@@ -95,8 +95,20 @@ class Recording:
         if p is None:
             return None
         try:
+            with open(p, "rb") as f:
+                magic = f.read(4)
+        except OSError as e:
+            raise InputError(p, None, f"cannot read ground truth: {e}") from None
+        if magic != b"PK\x03\x04":     # (np.load would take any other file for a pickle and advise loading it unsafely)
+            raise InputError(p, None, "damaged or not an .npz file (a NumPy zip archive of arrays)")
+        try:
             with np.load(p) as z:
                 gt = {k: z[k] for k in z.files}
+        except ValueError as e:
+            if "pickle" in str(e):
+                raise InputError(p, None, "holds Python objects (pickled arrays), which are not read: "
+                                          "expected arrays of numbers") from None
+            raise InputError(p, None, f"cannot read ground truth: {e}") from None
         except Exception as e:  # noqa: BLE001 - any unreadable npz is a user's file problem
             raise InputError(p, None, f"cannot read ground truth: {e}") from None
         for key in ("height", "origin_xy", "resolution_m"):
@@ -227,11 +239,10 @@ def open_recording(path: str | Path) -> Recording:
     if not jpath.is_file():
         raise InputError(jpath, None, "not found (a recording folder must hold recording.json)")
     try:
-        doc = json.loads(jpath.read_text(encoding="utf-8-sig"))   # (a BOM, as Windows editors write, is skipped)
+        text = jpath.read_text(encoding="utf-8-sig")   # (a BOM, as Windows editors write, is skipped)
     except (OSError, UnicodeDecodeError) as e:
         raise InputError(jpath, None, f"cannot read: {e}") from None
-    except json.JSONDecodeError as e:
-        raise InputError(jpath, None, f"not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})") from None
+    doc = parse_json(text, jpath)
     if not isinstance(doc, dict):
         raise InputError(jpath, None, "expected a JSON object")
 
@@ -268,8 +279,8 @@ def open_recording(path: str | Path) -> Recording:
         t = fr.get("t")
         if isinstance(t, bool) or not isinstance(t, (int, float)):
             raise InputError(jpath, f"{where}.t", f"expected a number, got {t!r}")
-        if not math.isfinite(t):
-            raise InputError(jpath, f"{where}.t", f"not finite: {t}")
+        if not is_finite(t):
+            raise InputError(jpath, f"{where}.t", f"not finite: {short_repr(t)}")
         if not t > prev_t:
             raise InputError(jpath, f"{where}.t", f"time {t} does not increase (previous frame: {prev_t})")
         prev_t = float(t)
@@ -303,8 +314,8 @@ def _parse_numbers(v, n, jpath, fieldname):
     for x in v:
         if isinstance(x, bool) or not isinstance(x, (int, float)):
             raise InputError(jpath, fieldname, f"expected numbers, got {x!r}")
-        if not math.isfinite(x):
-            raise InputError(jpath, fieldname, f"not finite: {x}")
+        if not is_finite(x):
+            raise InputError(jpath, fieldname, f"not finite: {short_repr(x)}")
     return v
 
 
@@ -333,8 +344,8 @@ def _parse_camera(cam, jpath, prefix: str = "camera.") -> CameraModel:
         v = cam[key]
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise InputError(jpath, f"{prefix}{key}", f"expected a number, got {v!r}")
-        if not math.isfinite(v):
-            raise InputError(jpath, f"{prefix}{key}", f"not finite: {v}")
+        if not is_finite(v):
+            raise InputError(jpath, f"{prefix}{key}", f"not finite: {short_repr(v)}")
         vals[key] = v
     for key in ("width", "height"):
         if not float(vals[key]).is_integer() or vals[key] < 1:
@@ -372,8 +383,8 @@ def _parse_pose(v, jpath, fieldname) -> np.ndarray:
         for x in r:
             if isinstance(x, bool) or not isinstance(x, (int, float)):
                 raise InputError(jpath, fieldname, f"expected numbers, got {x!r}")
-            if not math.isfinite(x):
-                raise InputError(jpath, fieldname, f"not finite: {x}")
+            if not is_finite(x):
+                raise InputError(jpath, fieldname, f"not finite: {short_repr(x)}")
     T = np.array(v, dtype=np.float64)
     for i in range(3):      # (a translation of 1e300 m is rigid, but sizes the maps by it)
         check_coordinates(T[i:i + 1, 3], jpath, f"{fieldname}[{i}][3]")

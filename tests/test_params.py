@@ -156,3 +156,14 @@ def test_a_chessboard_cell_of_one_map_cell_is_refused():
     with pytest.raises(InputError, match=r"--set: terrain\.cell_size_m: 0\.05 m holds one map cell .* at least 2"):
         Params.load(None, ["terrain.cell_size_m=0.05"])
     assert Params.load(None, ["terrain.cell_size_m=0.1"]).cell_factor == 2
+
+
+def test_an_integer_too_large_for_a_float_is_refused_in_toml_and_set(tmp_path):
+    """A 401-digit h_max_m in a TOML file or --set was a traceback (OverflowError) and exit 1."""
+    big = "1" + "0" * 400
+    f = tmp_path / "big.toml"
+    f.write_text(f"[terrain]\nh_max_m = {big}\n")
+    with pytest.raises(InputError, match=r"big.toml: terrain.h_max_m: expected a finite number, got 1000.*401 char"):
+        Params.load(f)
+    with pytest.raises(InputError, match=r"--set: terrain.h_max_m: expected a finite number"):
+        Params.load(None, [f"terrain.h_max_m={big}"])

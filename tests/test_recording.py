@@ -131,6 +131,48 @@ def test_not_json(tiny_recording):
         open_recording(tiny_recording)
 
 
+@pytest.mark.parametrize("where", ["frames[1].t", "camera.fx", "frames[0].T_world_body", "goal_xy"])
+def test_an_integer_too_large_for_a_float_is_refused_naming_its_field(tiny_recording, where):
+    """``10**400`` in recording.json was a traceback (OverflowError in math.isfinite) and exit 1."""
+    big = 10 ** 400
+
+    def put(d):
+        if where == "frames[1].t":
+            d["frames"][1]["t"] = big
+        elif where == "camera.fx":
+            d["camera"]["fx"] = big
+        elif where == "goal_xy":
+            d["goal_xy"] = [big, 0.0]
+        else:
+            d["frames"][0]["T_world_body"][0][3] = big
+    edit_json(tiny_recording, put)
+    with pytest.raises(InputError) as e:
+        open_recording(tiny_recording)
+    msg = str(e.value)
+    assert f"recording.json: {where}: not finite: 1000" in msg and "(401 characters)" in msg, msg
+    assert len(msg) < 200
+
+
+def test_json_nested_too_deeply_is_refused(tiny_recording):
+    """100,000 nested lists were a RecursionError traceback."""
+    (tiny_recording / "recording.json").write_text("[" * 100000 + "]" * 100000)
+    with pytest.raises(InputError, match=r"recording.json: not valid JSON: nested too deeply"):
+        open_recording(tiny_recording)
+
+
+def test_a_damaged_ground_truth_file_is_named_without_numpy_s_pickle_advice(tiny_recording):
+    """A ground_truth.npz that is no zip was reported as 'pickled (object) data ... load it unsafely'."""
+    p = tiny_recording / "ground_truth.npz"
+    p.write_text("garbage")
+    rec = open_recording(tiny_recording)
+    with pytest.raises(InputError, match=r"ground_truth.npz: damaged or not an .npz file"):
+        rec.load_ground_truth()
+    np.savez(p, height=np.array([object()]), origin_xy=np.zeros(2), resolution_m=0.1)
+    with pytest.raises(InputError, match=r"ground_truth.npz: holds Python objects") as e:
+        rec.load_ground_truth()
+    assert "unsafely" not in str(e.value) and "allow_pickle" not in str(e.value)
+
+
 def test_a_json_with_a_byte_order_mark_opens(tiny_recording):
     p = tiny_recording / "recording.json"
     p.write_bytes(b"\xef\xbb\xbf" + p.read_bytes())     # what Windows editors write

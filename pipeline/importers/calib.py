@@ -25,14 +25,13 @@ Formats (chosen by content, not by name):
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import InputError, read_text
+from pipeline.errors import InputError, is_finite, parse_json, read_text, short_repr
 from pipeline.recording import check_camera
 from pipeline.types import CameraModel
 
@@ -87,8 +86,8 @@ def read_calib(path: str | Path, *, image_size: tuple[int, int] | None = None,
 
 
 def _num(path, field, v, positive=False) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise InputError(path, field, f"expected a finite number, got {v!r}")
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not is_finite(v):
+        raise InputError(path, field, f"expected a finite number, got {short_repr(v)}")
     if positive and not v > 0:
         raise InputError(path, field, f"must be positive, got {v}")
     return float(v)
@@ -103,10 +102,7 @@ def _size(path, w, h, image_size):
 
 
 def _json_calib(path, text, image_size) -> CameraModel:
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise InputError(path, None, f"not valid JSON (line {e.lineno}: {e.msg})") from None
+    doc = parse_json(text, path)
     if not isinstance(doc, dict):
         raise InputError(path, None, "expected a JSON object")
     if "camera" in doc and isinstance(doc["camera"], dict):  # a recording.json-style camera block

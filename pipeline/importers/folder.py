@@ -106,7 +106,7 @@ def read_poses(path: Path, n: int, frame: str | None, notes: list[str] | None = 
         try:
             doc = json.loads(text)
             mats = [np.asarray(m, dtype=np.float64) for m in doc]
-        except (json.JSONDecodeError, ValueError, TypeError) as e:
+        except (json.JSONDecodeError, ValueError, TypeError, OverflowError, RecursionError) as e:
             raise InputError(path, None, f"expected a JSON list of 4x4 matrices: {e}") from None
         where = [f"[{i}]" for i in range(len(mats))]
         kind = frame or "body"
