@@ -1224,9 +1224,11 @@ def disparity_files(left_path, right_path, out_path, *, params: Params, max_disp
     ------
     InputError
         Missing/unreadable image (naming the file), different image sizes, a bad
-        search range (naming the left image), an output folder that does not exist,
+        search range (naming the left image), an output inside a file or that is a folder,
         an output that is one of the input images.
     """
+    if not str(out_path).strip():    # (an unset shell variable: Path("") would be the current folder)
+        raise InputError("--out", None, "is empty (give a file name, e.g. disp.npy)")
     left_path, right_path, out_path = Path(left_path), Path(right_path), Path(out_path)
     left, right = _read_image(left_path), _read_image(right_path)     # each names its own file
     try:
@@ -1236,8 +1238,13 @@ def disparity_files(left_path, right_path, out_path, *, params: Params, max_disp
     if left.shape[:2] != right.shape[:2]:
         raise InputError(right_path, None, f"size {right.shape[1]}x{right.shape[0]} differs from "
                          f"{left_path} ({left.shape[1]}x{left.shape[0]})")
-    if not out_path.parent.is_dir():
-        raise InputError(out_path, None, "output folder does not exist")
+    for folder in (out_path.parent, *out_path.parent.parents):   # (missing folders are made, as run makes them)
+        if folder.exists():
+            if not folder.is_dir():
+                raise InputError(out_path, "--out", f"{folder} is a file, not a folder")
+            break
+    if out_path.is_dir():
+        raise InputError(out_path, "--out", "is a folder: give a file name, e.g. disp.npy")
     for side, p in (("left", left_path), ("right", right_path)):
         if out_path.exists() and os.path.samefile(out_path, p):
             raise InputError(out_path, "--out", f"is the {side} input image: it would be overwritten with the "
@@ -1250,6 +1257,7 @@ def disparity_files(left_path, right_path, out_path, *, params: Params, max_disp
         raise InputError(left_path, e.source, e.problem) from None
     res = compute_disparity(left, right, params.stereo, max_disparity=max_disparity)
     try:
+        out_path.parent.mkdir(parents=True, exist_ok=True)
         with open(out_path, "wb") as f:
             np.save(f, res.disparity.astype(np.float32))
     except OSError as e:

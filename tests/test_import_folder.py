@@ -186,6 +186,10 @@ def test_left_right_folders_json_calib_static_and_errors(tmp_path):
     (src / "poses.json").write_text(json.dumps(poses))
     import_source(src, tmp_path / "r2", FAST + ["--camera-height", "0.5", "--camera-pitch-deg", "20"])
     assert open_recording(tmp_path / "r2").frames[2].T_world_body[0, 3] == 1.5
+    # --static beside a poses file: refused (the file's moving poses were written, with no word of --static)
+    with pytest.raises(InputError, match=r"--static: .*poses.json gives poses.*leave out --static"):
+        import_source(src, tmp_path / "r2s", FAST + ["--static", "--camera-height", "0.5", "--camera-pitch-deg", "20"])
+    assert not (tmp_path / "r2s").exists()
     # --max-frames 1 of a posed folder, and --max-fps on the default 10 fps timeline
     import_source(src, tmp_path / "r3", FAST + ["--camera-height", "0.5", "--camera-pitch-deg", "20",
                                                 "--max-fps", "5"])
@@ -549,6 +553,14 @@ def test_pose_file_errors_name_the_editor_s_line_or_json_element_and_extra_poses
     j = tmp_path / "poses.json"
     j.write_text(json.dumps([np.eye(4).tolist(), (2 * np.eye(4)).tolist()]))
     with pytest.raises(InputError, match=r"\[1\]: not a rigid"):
+        read_poses(j, 2, None)
+    # an integer too large for a float, and nesting too deep for Python's parser: refused (were tracebacks)
+    big = np.eye(4).tolist()
+    j.write_text(json.dumps([big, big]).replace("0.0", "1" + "0" * 400, 1))
+    with pytest.raises(InputError, match=r"poses.json: expected a JSON list of 4x4 matrices"):
+        read_poses(j, 2, None)
+    j.write_text("[" * 100000 + "]" * 100000)
+    with pytest.raises(InputError, match=r"poses.json: expected a JSON list of 4x4 matrices"):
         read_poses(j, 2, None)
     # six poses for three images: the first three, and it is said (it was silent)
     p.write_text("\n".join(row.format(k) for k in range(6)))

@@ -74,8 +74,16 @@ def test_files_errors_name_the_file(tmp_path):
     cv2.imwrite(str(small), np.zeros((50, 80), np.uint8))
     with pytest.raises(InputError, match="small.png.*differs"):
         disparity_files(lp, small, tmp_path / "d.npy", params=p)
-    with pytest.raises(InputError, match="output folder"):
-        disparity_files(lp, rp, tmp_path / "no" / "d.npy", params=p)
+    # missing folders are made (as run makes its --out); a file in the way or a folder as --out is refused
+    out = disparity_files(lp, rp, tmp_path / "no" / "such" / "d.npy", params=p)
+    assert np.load(out).shape == cv2.imread(str(lp), cv2.IMREAD_GRAYSCALE).shape
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(InputError, match=r"afile is a file, not a folder"):
+        disparity_files(lp, rp, tmp_path / "afile" / "d.npy", params=p)
+    with pytest.raises(InputError, match=r"is a folder"):
+        disparity_files(lp, rp, tmp_path / "no", params=p)
+    with pytest.raises(InputError, match=r"--out: is empty"):
+        disparity_files(lp, rp, "", params=p)
 
 
 @pytest.mark.parametrize("side", ["left", "right"])

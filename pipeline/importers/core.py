@@ -416,6 +416,10 @@ def convert(source: Source, out: str | Path, opts: ImportOptions, params=None,
     frames = select_frames(source.frames, opts)
     if not frames:
         raise InputError(source.description, None, "no frames left to import after subsampling")
+    if opts.static and any(f.pose is not None for f in frames):
+        where = (source.extra or {}).get("poses") or "the source"
+        raise InputError("--static", None, f"{where} gives poses, and --static says the camera stood still: "
+                         f"leave out --static to use those poses (or move the poses file away)")
     if any(f.pose is None for f in frames):
         if len(frames) == 1 or opts.static:
             for f in frames:
