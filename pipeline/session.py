@@ -407,7 +407,9 @@ class Session:
             return
         cam = self.recording.camera
         with np.errstate(divide="ignore", invalid="ignore"):
-            z = float(cam.fx) * float(cam.baseline_m) / (d[np.isfinite(d)] + float(cam.doffs_px))
+            # (in float64: with float32 disparities a focal length of 1e-300 underflowed to depths of 0 and
+            # the warning blamed the signs)
+            z = float(cam.fx) * float(cam.baseline_m) / (d[np.isfinite(d)].astype(np.float64) + float(cam.doffs_px))
         where = f"{fr.left_path}: only {len(pts.xyz)} of {n_valid} pixels with a disparity make a 3-D point"
         if not np.any(z > 0):
             self.warnings.append(f"{where}: fx * baseline_m / (disparity + doffs_px) is never positive; "

@@ -190,6 +190,12 @@ def test_a_baseline_in_millimetres_is_reported_not_silently_an_empty_map(rec):
     s = Session(rec, p, frame_indices=[0, 1, 2])
     s.process(0)
     assert len(s.warnings) == 1 and "lower stereo.min_range_m" in s.warnings[0]
+    # a focal length of 1e-300: tiny depths, not a sign error (float32 disparities made them 0: "never positive")
+    tiny = dataclasses.replace(rec, camera=dataclasses.replace(rec.camera, fx=1e-300, fy=1e-300))
+    s = Session(tiny, Params(), frame_indices=[0, 1, 2])
+    s.process(0)
+    assert len(s.warnings) == 1 and "median depth" in s.warnings[0] and "camera.fx" in s.warnings[0]
+    assert "never positive" not in s.warnings[0]
 
 
 def test_an_unreadable_frame_is_skipped_with_a_warning_or_refused(tmp_path):
