@@ -373,7 +373,8 @@ def fuse_cells(pool, flat, z, R, cam_idx, cam_pos, cam_dir, odometer, motion_var
     ``seen_above`` uint8 (C,) or empty (all 1): 0 where the camera's view did not reach
     ``view_margin_m`` above the cell's points (step 6): there the measurement is fused (a new
     cell is known from it) but counts as independent for no view (a switch to a competing
-    hypothesis by such a frame too: the switched cell starts with ``n_indep`` 0).
+    hypothesis by such a frame too: the switched cell starts with ``n_indep`` 0), and it is consistent
+    only when the estimate also lies within its own gate (it refines, it does not overwrite a wide prior).
     Returns (n_new, n_consistent, n_inconsistent, n_switched).
     """
     n_new = n_cons = n_incon = n_switch = 0
@@ -421,7 +422,9 @@ def fuse_cells(pool, flat, z, R, cam_idx, cam_pos, cam_dir, odometer, motion_var
             Pp = P + aging
             Psp = Ps + aging
             d = zc - h
-            if d * d <= gate2 * (Pp + Rc + floor2):            # consistent: Kalman update
+            # consistent: Kalman update (a frame whose view did not reach above the cell confirms nothing, so it
+            # may refine the estimate but not overwrite an uncertain one: the estimate must lie within its own gate)
+            if d * d <= gate2 * (Pp + Rc + floor2) and (above or d * d <= gate2 * (Rc + floor2)):
                 K = Pp / (Pp + Rc)
                 h = h + K * d
                 P = (1.0 - K) * Pp

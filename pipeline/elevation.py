@@ -142,6 +142,16 @@ Method
      last that counted shares its errors (the same pair fused ten times, or
      a rover standing still, made the cell ~3x surer in sigma with its error
      unchanged), so it makes the cell no surer than the better of the two;
+   * a frame whose view did not reach above the cell (step 6: it confirms
+     nothing) is consistent only if the estimate also lies within the
+     measurement's own gate, ``d^2 <= gate_sigma^2 (R + min_height_sigma_m^2)``:
+     it may refine an estimate but not overwrite an uncertain one.  (passage,
+     seed 21: a corridor cell measured from 3.9 m, sigma 0.3 m, took 0.81 m
+     from sky pixels beside a wall's edge at the top of one image, with a gain
+     of 0.96; the ground later frames saw there was then rejected and the
+     corridor stayed blocked.)  Such a measurement goes to the competing
+     hypothesis instead, where ``switch_frames`` of them still make a taller
+     surface win;
    * inconsistent: the estimate is left untouched, its variance still aged by the motion since its
      last update (so **one outlier frame
      cannot corrupt a good cell**); the measurement goes to a competing
@@ -180,8 +190,9 @@ Method
    rock's flank at ground height, and frame after frame of the approach
    agreed on it (QA: a 0.44 m rock's flank mapped as flat, well-measured
    ground).  Such a measurement still sets the height (a cell is known from
-   it) and is gated and fused as any other; it only confirms nothing, so the
-   cell stays poor until a frame sees it with room above it.  (Letting the
+   it) and is fused as any other, with the stricter gate of step 5 (it may
+   refine an estimate, not overwrite an uncertain one); it confirms nothing,
+   so the cell stays poor until a frame sees it with room above it.  (Letting the
    first such frame that disagrees replace it at once, as it confirmed
    nothing, left QA's long-lens case as it was and raised hidden_goal's RMSE
    0.0462 -> 0.0468 m: not kept.)  Points that do not come from a camera

@@ -1042,3 +1042,66 @@ def test_mesh_files_keep_world_coordinates_to_float64_far_from_the_origin(origin
     assert len(glb.faces) == len(mesh.faces)
     with pytest.raises(ValueError, match="ply' or 'glb"):
         mesh_file_bytes(mesh, "stl")
+
+
+def test_a_frame_that_did_not_see_above_a_cell_cannot_overwrite_its_uncertain_estimate():
+    """passage seed 21 (random goals): a cell of the corridor's entrance measured twice from 3.9 m away
+    (sigma 0.3 m) took 0.81 m from the sky beside a wall's edge at the top of a third frame's image (the
+    matcher's window carried the wall's disparity into the sky): the wide prior let it in as "consistent"
+    and the Kalman gain of 0.96 made it the estimate, sure to 0.06 m.  Later independent frames that saw the
+    ground there were rejected (a lower hypothesis needs 2 * switch_frames), the corridor stayed blocked and
+    the rover toured 31.8 m.  Known answers: ground at 4.75-4.85 m, seen from afar with a wide variance by
+    two frames that saw above it; a third frame whose view's top edge passes 0.09 m over its points (below
+    view_margin_m = 0.1) measures it 0.7 m higher: the estimate stays the ground's, and two nearer frames
+    of the ground then make the cells good.  A taller surface such frames keep seeing still wins after
+    switch_frames = 2 of them, and one that agrees with the estimate refines it."""
+    def mapper():
+        return ElevationMapper(ElevationParams(resolution_m=0.05, free_space_carving=False, view_margin_m=0.1,
+                                               motion_var_per_m=0.0, switch_frames=2))
+
+    def frame(m, k, x, z=0.0, depth_var=1e-6, top=-0.5):
+        T = np.eye(4)
+        T[:3, :3] = _LEVEL
+        T[:3, 3] = (x, 0.0, 1.0)
+        c = _ground_strip(T, 4.75, 4.85, top)
+        xyz = c.xyz - np.float32([0.0, z, 0.0])           # (camera y is down: z metres higher)
+        return m.integrate(ViewCloud(xyz, np.full(len(xyz), depth_var, np.float32), c.confidence, c.uv, top),
+                           T, frame_index=k)
+
+    def cells(m):
+        e = m.snapshot()
+        k = np.isfinite(e.height)
+        return e.height[k], e.variance[k], e.veridicity[k]
+
+    m = mapper()
+    for k, x in enumerate((0.0, 0.3)):
+        frame(m, k, x, depth_var=4.0)                       # from afar: sigma of the heights ~0.2-0.3 m
+    h, var, _ = cells(m)
+    assert np.allclose(h, 0.0, atol=0.05) and var.min() > 0.02
+    st = frame(m, 2, 0.6, z=0.7, top=0.05)                 # the top edge's rays pass 0.09 m over z = 0.7
+    assert st["n_capped"] == len(h) and st["n_inconsistent"] == len(h)
+    h, _, _ = cells(m)
+    assert np.allclose(h, 0.0, atol=0.05)                  # (was 0.7 m, sure to a few centimetres)
+    for k, x in enumerate((2.0, 2.3)):
+        frame(m, 3 + k, x)                                  # nearer, the ground, with room above it
+    h, var, ver = cells(m)
+    assert np.allclose(h, 0.0, atol=0.005) and ver.min() > 0.5
+
+    # a taller surface seen by two such frames wins (switch_frames = 2): an obstacle is not lost
+    m = mapper()
+    for k, x in enumerate((0.0, 0.3)):
+        frame(m, k, x, depth_var=4.0)
+    for k, x in enumerate((0.6, 0.7)):
+        st = frame(m, 2 + k, x, z=0.7, top=0.05)
+    h, _, ver = cells(m)
+    assert st["n_switched"] == len(h) and np.allclose(h, 0.7, atol=0.005) and np.all(ver == 0.0)
+
+    # a capped frame that agrees with the estimate within its own gate is fused: it refines the height
+    m = mapper()
+    for k, x in enumerate((0.0, 0.3)):
+        frame(m, k, x, z=0.015, depth_var=4.0)
+    before, _, _ = cells(m)
+    st = frame(m, 2, 0.6, z=0.0, top=0.22)                 # the top edge's rays pass 0.08 m over the ground
+    after, _, _ = cells(m)
+    assert st["n_capped"] == len(after) and st["n_inconsistent"] == 0
+    assert np.abs(after).max() < 0.005 < 0.01 < np.abs(before).min()
