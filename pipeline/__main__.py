@@ -91,7 +91,8 @@ def cmd_run(args) -> int:
 def cmd_disparity(args) -> int:
     from pipeline.stereo import disparity_files
     params = _params(args)
-    disparity_files(Path(args.left), Path(args.right), Path(args.out), params=params,
+    # (--out as typed: Path("") is ".", and Path("new/") drops the slash that says it is a folder)
+    disparity_files(Path(args.left), Path(args.right), args.out, params=params,
                     max_disparity=args.max_disparity)
     return 0
 

@@ -60,16 +60,39 @@ def short_repr(x, limit: int = 40) -> str:
     return r if len(r) <= limit else f"{r[:limit - 12]}... ({len(r)} characters)"
 
 
+def unreadable_value(e: BaseException) -> str | None:
+    """Why a JSON or TOML parser gave up on a text it could read as such, or None for another error: values
+    nested too deeply for Python's parser (``[[[[...]]]]`` 100,000 levels deep: RecursionError), or a whole
+    number of more than Python's 4300 digits (the parsers' plain ValueError, which is no decode error)."""
+    if isinstance(e, RecursionError):
+        return "nested too deeply"
+    if isinstance(e, ValueError) and "digits" in str(e):
+        return f"a whole number of more than {sys.get_int_max_str_digits()} digits"
+    return None
+
+
 def parse_json(text: str, source: str | Path, what: str = "JSON") -> object:
     """``json.loads(text)``, or an :class:`InputError` naming ``source``: invalid JSON (with its line and
-    column), or nested too deeply for Python's parser (``[[[[...]]]]`` 100,000 levels deep)."""
+    column), or a value Python's parser cannot take (:func:`unreadable_value`)."""
     import json
     try:
         return json.loads(text)
     except json.JSONDecodeError as e:
         raise InputError(source, None, f"not valid {what} (line {e.lineno}, column {e.colno}: {e.msg})") from None
-    except RecursionError:
-        raise InputError(source, None, f"not valid {what}: nested too deeply") from None
+    except (RecursionError, ValueError) as e:
+        raise InputError(source, None, f"not valid {what}: {unreadable_value(e) or e}") from None
+
+
+def parse_toml(text: str, source: str | Path) -> dict:
+    """``tomllib.loads(text)``, or an :class:`InputError` naming ``source``: invalid TOML, or a value
+    Python's parser cannot take (:func:`unreadable_value`)."""
+    import tomllib
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(source, None, f"not valid TOML: {e}") from None
+    except (RecursionError, ValueError) as e:
+        raise InputError(source, None, f"not valid TOML: {unreadable_value(e) or e}") from None
 
 
 def read_text(path: str | Path, what: str) -> str:

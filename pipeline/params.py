@@ -18,7 +18,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from pipeline.errors import InputError, is_finite, read_text, short_repr
+from pipeline.errors import InputError, is_finite, parse_toml, read_text, short_repr, unreadable_value
 
 
 def _meta(help: str, min: float | None = None, max: float | None = None,
@@ -361,6 +361,8 @@ class Params:
             val = tomllib.loads(f"v = {raw.strip()}")["v"]
         except tomllib.TOMLDecodeError:
             val = raw.strip()
+        except (RecursionError, ValueError) as e:
+            raise InputError(source, path, f"cannot read the value: {unreadable_value(e) or e}") from None
         return self.merged({sec: {key: val}}, source=source)
 
     def set(self, section: str, key: str, value) -> "Params":
@@ -427,11 +429,7 @@ def describe() -> list[tuple[str, str, Any, dict]]:
 
 def read_toml(path: str | Path) -> dict:
     path = Path(path)
-    text = read_text(path, "configuration")
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(path, None, f"not valid TOML: {e}") from None
+    return parse_toml(read_text(path, "configuration"), path)
 
 
 # ------------------------------------------------------------ helpers
@@ -474,17 +472,17 @@ _CHECKED_TOGETHER = {"terrain.cell_size_m": {"terrain.cell_size_m", "elevation.r
 def _check_range(val, f: dataclasses.Field, name: str, source: str):
     m = f.metadata
     if m.get("choices") is not None and val not in m["choices"]:
-        raise InputError(source, name, f"must be one of {', '.join(map(str, m['choices']))}; got {val!r}")
+        raise InputError(source, name, f"must be one of {', '.join(map(str, m['choices']))}; got {short_repr(val)}")
     if isinstance(val, bool) or isinstance(val, str):
         return
     lo, hi = m.get("min"), m.get("max")
     if lo is not None:
         if m.get("min_exclusive") and not val > lo:
-            raise InputError(source, name, f"must be greater than {lo}; got {val}")
+            raise InputError(source, name, f"must be greater than {lo}; got {short_repr(val)}")
         if not val >= lo:
-            raise InputError(source, name, f"must be at least {lo}; got {val}")
+            raise InputError(source, name, f"must be at least {lo}; got {short_repr(val)}")
     if hi is not None and not val <= hi:
-        raise InputError(source, name, f"must be at most {hi}; got {val}")
+        raise InputError(source, name, f"must be at most {hi}; got {short_repr(val)}")
 
 
 def _toml_value(v) -> str:

@@ -111,6 +111,9 @@ class Recording:
             raise InputError(p, None, f"cannot read ground truth: {e}") from None
         except Exception as e:  # noqa: BLE001 - any unreadable npz is a user's file problem
             raise InputError(p, None, f"cannot read ground truth: {e}") from None
+        for key, v in gt.items():     # (np.load hands a member that is no .npy file over as its raw bytes)
+            if not isinstance(v, np.ndarray):
+                raise InputError(p, key, "damaged: not a NumPy array")
         for key in ("height", "origin_xy", "resolution_m"):
             if key not in gt:
                 raise InputError(p, key, "missing")
@@ -248,12 +251,12 @@ def open_recording(path: str | Path) -> Recording:
 
     fmt = doc.get("format")
     if fmt != FORMAT:
-        raise InputError(jpath, "format", f"expected \"{FORMAT}\", got {fmt!r}")
+        raise InputError(jpath, "format", f"expected \"{FORMAT}\", got {short_repr(fmt)}")
     ver = doc.get("version")
     if isinstance(ver, bool) or not isinstance(ver, int):
-        raise InputError(jpath, "version", f"expected a whole number, got {ver!r}")
+        raise InputError(jpath, "version", f"expected a whole number, got {short_repr(ver)}")
     if ver > VERSION:
-        raise InputError(jpath, "version", f"version {ver} is newer than this program reads ({VERSION}); "
+        raise InputError(jpath, "version", f"version {short_repr(ver)} is newer than this program reads ({VERSION}); "
                                            "update the program")
     if ver < 1:
         raise InputError(jpath, "version", f"expected 1, got {ver}")

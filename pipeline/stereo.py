@@ -1229,6 +1229,9 @@ def disparity_files(left_path, right_path, out_path, *, params: Params, max_disp
     """
     if not str(out_path).strip():    # (an unset shell variable: Path("") would be the current folder)
         raise InputError("--out", None, "is empty (give a file name, e.g. disp.npy)")
+    if str(out_path).endswith(("/", os.sep)):   # (Path() drops the slash: "new/" would be written as a file)
+        raise InputError(out_path, "--out", "names a folder (it ends with a slash): give a file name, "
+                                            f"e.g. {Path(out_path) / 'disp.npy'}")
     left_path, right_path, out_path = Path(left_path), Path(right_path), Path(out_path)
     left, right = _read_image(left_path), _read_image(right_path)     # each names its own file
     try:

@@ -143,6 +143,9 @@ def test_kitti_calib_values(tmp_path):
     assert (c.width, c.height) == (1242, 375)
     with pytest.raises(InputError, match=r"calibration is for 1242x375 px but the images are 64x48"):
         read_calib(raw, image_size=(64, 48))
+    raw.write_text(f"S_rect_02: 1e400 375\nP_rect_02: {KITTI_P['P2']}\nP_rect_03: {KITTI_P['P3']}\n")
+    with pytest.raises(InputError, match=r"calib_cam_to_cam.txt: S_rect_02: expected width height"):
+        read_calib(raw)          # (was an OverflowError traceback)
 
 
 def test_kitti_folder_with_camera_poses_and_times(tmp_path):
@@ -187,9 +190,12 @@ def test_left_right_folders_json_calib_static_and_errors(tmp_path):
     import_source(src, tmp_path / "r2", FAST + ["--camera-height", "0.5", "--camera-pitch-deg", "20"])
     assert open_recording(tmp_path / "r2").frames[2].T_world_body[0, 3] == 1.5
     # --static beside a poses file: refused (the file's moving poses were written, with no word of --static)
-    with pytest.raises(InputError, match=r"--static: .*poses.json gives poses.*leave out --static"):
+    with pytest.raises(InputError, match=r"--static: .*poses.json gives poses.*leave out --static.*move the poses"):
         import_source(src, tmp_path / "r2s", FAST + ["--static", "--camera-height", "0.5", "--camera-pitch-deg", "20"])
     assert not (tmp_path / "r2s").exists()
+    with pytest.raises(InputError, match=r"--static: .*poses.json gives poses.*leave out --static.*\(or leave out --poses\)"):
+        import_source(src, tmp_path / "r2s", FAST + ["--static", "--poses", str(src / "poses.json"),
+                                                     "--camera-height", "0.5", "--camera-pitch-deg", "20"])
     # --max-frames 1 of a posed folder, and --max-fps on the default 10 fps timeline
     import_source(src, tmp_path / "r3", FAST + ["--camera-height", "0.5", "--camera-pitch-deg", "20",
                                                 "--max-fps", "5"])
@@ -557,10 +563,13 @@ def test_pose_file_errors_name_the_editor_s_line_or_json_element_and_extra_poses
     # an integer too large for a float, and nesting too deep for Python's parser: refused (were tracebacks)
     big = np.eye(4).tolist()
     j.write_text(json.dumps([big, big]).replace("0.0", "1" + "0" * 400, 1))
-    with pytest.raises(InputError, match=r"poses.json: expected a JSON list of 4x4 matrices"):
+    with pytest.raises(InputError, match=r"poses.json: \[0\]: expected a 4x4 matrix of numbers.*characters\)$"):
+        read_poses(j, 2, None)
+    j.write_text(json.dumps([big, big]).replace("0.0", "1" * 5000, 1))
+    with pytest.raises(InputError, match=r"poses.json: not valid JSON: a whole number of more than 4300 digits$"):
         read_poses(j, 2, None)
     j.write_text("[" * 100000 + "]" * 100000)
-    with pytest.raises(InputError, match=r"poses.json: expected a JSON list of 4x4 matrices"):
+    with pytest.raises(InputError, match=r"poses.json: not valid JSON: nested too deeply"):
         read_poses(j, 2, None)
     # six poses for three images: the first three, and it is said (it was silent)
     p.write_text("\n".join(row.format(k) for k in range(6)))

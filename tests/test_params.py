@@ -167,3 +167,22 @@ def test_an_integer_too_large_for_a_float_is_refused_in_toml_and_set(tmp_path):
         Params.load(f)
     with pytest.raises(InputError, match=r"--set: terrain.h_max_m: expected a finite number"):
         Params.load(None, [f"terrain.h_max_m={big}"])
+
+
+def test_numbers_of_more_digits_than_python_reads_and_deep_nesting_are_refused_in_toml_and_set(tmp_path):
+    """5000 digits (Python's int-from-text limit is 4300) and 100,000 nested arrays were ValueError and
+    RecursionError tracebacks, which the app showed with no file name."""
+    f = tmp_path / "p.toml"
+    f.write_text("[terrain]\nh_max_m = " + "1" * 5000 + "\n")
+    with pytest.raises(InputError, match=r"p.toml: not valid TOML: a whole number of more than 4300 digits"):
+        Params.load(f)
+    f.write_text("[terrain]\nh_max_m = " + "[" * 100000 + "]" * 100000 + "\n")
+    with pytest.raises(InputError, match=r"p.toml: not valid TOML: nested too deeply"):
+        Params.load(f)
+    with pytest.raises(InputError, match=r"--set: terrain.h_max_m: cannot read the value: a whole number of more"):
+        Params.load(None, ["terrain.h_max_m=" + "1" * 5000])
+    with pytest.raises(InputError, match=r"--set: terrain.h_max_m: cannot read the value: nested too deeply"):
+        Params.load(None, ["terrain.h_max_m=" + "[" * 3000 + "]" * 3000])
+    # an out-of-range whole number is shown cut, not in its 401 digits
+    with pytest.raises(InputError, match=r"stereo.block_size: must be at most 31; got 1000.*\(401 characters\)$"):
+        Params.load(None, ["stereo.block_size=1" + "0" * 400])

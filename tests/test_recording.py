@@ -160,6 +160,14 @@ def test_json_nested_too_deeply_is_refused(tiny_recording):
         open_recording(tiny_recording)
 
 
+def test_a_number_of_more_digits_than_python_reads_is_refused(tiny_recording):
+    """5000 digits (Python's limit is 4300) in recording.json were a ValueError traceback."""
+    p = tiny_recording / "recording.json"
+    p.write_text(p.read_text().replace('"version": 1', '"version": ' + "1" * 5000, 1))
+    with pytest.raises(InputError, match=r"recording.json: not valid JSON: a whole number of more than 4300 digits"):
+        open_recording(tiny_recording)
+
+
 def test_a_damaged_ground_truth_file_is_named_without_numpy_s_pickle_advice(tiny_recording):
     """A ground_truth.npz that is no zip was reported as 'pickled (object) data ... load it unsafely'."""
     p = tiny_recording / "ground_truth.npz"
@@ -171,6 +179,13 @@ def test_a_damaged_ground_truth_file_is_named_without_numpy_s_pickle_advice(tiny
     with pytest.raises(InputError, match=r"ground_truth.npz: holds Python objects") as e:
         rec.load_ground_truth()
     assert "unsafely" not in str(e.value) and "allow_pickle" not in str(e.value)
+    # a zip whose members are no .npy files (np.load hands them over as bytes): named, not an AttributeError
+    import zipfile
+    with zipfile.ZipFile(p, "w") as z:
+        for k in ("height", "origin_xy", "resolution_m"):
+            z.writestr(k, b"hello")
+    with pytest.raises(InputError, match=r"ground_truth.npz: height: damaged: not a NumPy array"):
+        rec.load_ground_truth()
 
 
 def test_a_json_with_a_byte_order_mark_opens(tiny_recording):

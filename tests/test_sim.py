@@ -255,3 +255,12 @@ def test_make_recording_reports_its_progress_to_a_callable(tmp_path):
     calls = []
     make_recording("kerb", tmp_path / "k", seed=1, n_frames=2, progress=lambda k, n: calls.append((k, n)))
     assert calls == [(1, 2), (2, 2)]
+
+
+def test_a_cached_demo_whose_recording_json_cannot_be_parsed_is_not_current(tmp_path):
+    """A damaged demo is made again; JSON nested too deeply was a RecursionError traceback (QA review)."""
+    from pipeline.sim.recordings import _is_current
+    (tmp_path / "recording.json").write_text("[" * 100000 + "]" * 100000)
+    assert _is_current(tmp_path, "field", 0, 3) is False
+    (tmp_path / "recording.json").write_text('{"version": ' + "1" * 5000 + "}")
+    assert _is_current(tmp_path, "field", 0, 3) is False

@@ -86,6 +86,19 @@ def test_files_errors_name_the_file(tmp_path):
         disparity_files(lp, rp, "", params=p)
 
 
+def test_cli_refuses_an_empty_out_and_an_out_ending_with_a_slash(tmp_path, capsys):
+    """The command line made --out a Path, so "" arrived as "." ("is a folder") and "new/" was written as a
+    file named new (QA)."""
+    from pipeline.__main__ import main
+    lp, rp = _pair(tmp_path)
+    assert main(["disparity", str(lp), str(rp), "--out", ""]) == 2
+    assert "--out: is empty" in capsys.readouterr().err
+    assert main(["disparity", str(lp), str(rp), "--out", f"{tmp_path / 'new'}/"]) == 2
+    err = capsys.readouterr().err
+    assert "--out: names a folder (it ends with a slash)" in err and "new/disp.npy" in err, err
+    assert not (tmp_path / "new").exists()
+
+
 @pytest.mark.parametrize("side", ["left", "right"])
 def test_an_unreadable_image_is_named_once_and_alone(tmp_path, side):
     """A bad left image was reported as "RIGHT: LEFT: not a readable image", a bad right one twice."""

@@ -211,7 +211,7 @@ def _kitti_calib(path, text, image_size, kitti_pair) -> CameraModel:
     if s_key in kv:
         try:
             w, h = (int(round(float(x))) for x in kv[s_key].split())
-        except ValueError:
+        except (ValueError, OverflowError):       # (OverflowError: 1e400, inf)
             raise InputError(path, s_key, "expected width height") from None
     w, h = _size(path, w, h, image_size)
     return CameraModel(w, h, float(fx), float(Pl[1, 1]), float(Pl[0, 2]), float(Pl[1, 2]), float(baseline),

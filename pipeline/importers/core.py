@@ -417,9 +417,12 @@ def convert(source: Source, out: str | Path, opts: ImportOptions, params=None,
     if not frames:
         raise InputError(source.description, None, "no frames left to import after subsampling")
     if opts.static and any(f.pose is not None for f in frames):
-        where = (source.extra or {}).get("poses") or "the source"
+        extra = source.extra or {}
+        where = extra.get("poses") or "the source"
+        other = ("" if not extra.get("poses") else " (or leave out --poses)" if extra.get("poses_given")
+                 else " (or move the poses file away)")
         raise InputError("--static", None, f"{where} gives poses, and --static says the camera stood still: "
-                         f"leave out --static to use those poses (or move the poses file away)")
+                         f"leave out --static to use those poses{other}")
     if any(f.pose is None for f in frames):
         if len(frames) == 1 or opts.static:
             for f in frames:

@@ -27,13 +27,12 @@ frame gets the identity).
 
 from __future__ import annotations
 
-import json
 import re
 from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import InputError, read_text
+from pipeline.errors import InputError, parse_json, read_text, short_repr
 from pipeline.importers.calib import find_calib, read_calib
 from pipeline.importers.core import FrameDesc, Source
 from pipeline.recording import read_image_file
@@ -103,11 +102,12 @@ def read_poses(path: Path, n: int, frame: str | None, notes: list[str] | None = 
     text = read_text(path, "poses")
     mats, where = [], []
     if text.lstrip().startswith("["):
-        try:
-            doc = json.loads(text)
-            mats = [np.asarray(m, dtype=np.float64) for m in doc]
-        except (json.JSONDecodeError, ValueError, TypeError, OverflowError, RecursionError) as e:
-            raise InputError(path, None, f"expected a JSON list of 4x4 matrices: {e}") from None
+        for i, m in enumerate(parse_json(text, path)):      # (a list: the text starts with "[")
+            try:
+                mats.append(np.asarray(m, dtype=np.float64))
+            except (ValueError, TypeError, OverflowError):
+                raise InputError(path, f"[{i}]", "expected a 4x4 matrix of numbers (a list of 4 rows of 4), "
+                                                 f"got {short_repr(m)}") from None
         where = [f"[{i}]" for i in range(len(mats))]
         kind = frame or "body"
     else:
@@ -204,4 +204,5 @@ def open_folder(src: str | Path, *, calib: str | Path | None = None, poses: str 
         notes.append(f"{n_left - len(pairs)} of {n_left} left images have no right image of the same name and "
                      f"were left out (their lines of the poses/times files are skipped)")
     return Source(description=str(src), camera=camera, frames=frames, load=load, pose_kind=kind, notes=notes,
-                  extra={"layout": layout, "calibration": str(cpath), "poses": str(ppath) if ppath else None})
+                  extra={"layout": layout, "calibration": str(cpath), "poses": str(ppath) if ppath else None,
+                         "poses_given": bool(poses)})

@@ -16,7 +16,6 @@ images.
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import tempfile
@@ -25,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import InputError
+from pipeline.errors import InputError, parse_json
 from pipeline.recording import write_recording
 from pipeline.sim.render import _scene, render_stereo
 from pipeline.sim.world import CLEAR_X_M, SCENARIOS, World, make_world
@@ -195,7 +194,7 @@ def recordings_dir() -> Path:
 
 def _is_current(path: Path, scenario: str, seed: int, n: int) -> bool:
     try:
-        doc = json.loads((path / "recording.json").read_text(encoding="utf-8"))
+        doc = parse_json((path / "recording.json").read_text(encoding="utf-8"), path / "recording.json")
         sim = doc.get("simulator", {})
         ok = (sim.get("version") == SIM_VERSION and sim.get("scenario") == scenario and sim.get("seed") == seed
               and len(doc.get("frames", [])) == n and (path / "ground_truth.npz").is_file())
