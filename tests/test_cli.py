@@ -375,7 +375,7 @@ def test_run_decodes_every_frame_used_before_it_processes_one(tiny_recording, tm
 
 
 
-@pytest.mark.parametrize("content, field", [(b"not an npz at all", "cannot read ground truth"),
+@pytest.mark.parametrize("content, field", [(b"not an npz at all", "damaged or not an .npz file"),
                                             (None, "resolution_m")])
 def test_validate_reads_the_ground_truth_too(tiny_recording, content, field):
     """A damaged ground_truth.npz passed validate ('ground truth yes') and failed the benchmarks."""
