@@ -71,28 +71,30 @@ def unreadable_value(e: BaseException) -> str | None:
     return None
 
 
+def _parsed(loads, decode_error: type, decode_problem, text: str, source: str | Path, what: str) -> object:
+    """``loads(text)``; its ``decode_error`` as an :class:`InputError` naming ``source`` with
+    ``decode_problem(e)``, and a value the parser cannot take as one with :func:`unreadable_value`."""
+    try:
+        return loads(text)
+    except decode_error as e:
+        raise InputError(source, None, decode_problem(e)) from None
+    except (RecursionError, ValueError) as e:
+        raise InputError(source, None, f"not valid {what}: {unreadable_value(e) or e}") from None
+
+
 def parse_json(text: str, source: str | Path, what: str = "JSON") -> object:
     """``json.loads(text)``, or an :class:`InputError` naming ``source``: invalid JSON (with its line and
     column), or a value Python's parser cannot take (:func:`unreadable_value`)."""
     import json
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as e:
-        raise InputError(source, None, f"not valid {what} (line {e.lineno}, column {e.colno}: {e.msg})") from None
-    except (RecursionError, ValueError) as e:
-        raise InputError(source, None, f"not valid {what}: {unreadable_value(e) or e}") from None
+    return _parsed(json.loads, json.JSONDecodeError,
+                   lambda e: f"not valid {what} (line {e.lineno}, column {e.colno}: {e.msg})", text, source, what)
 
 
 def parse_toml(text: str, source: str | Path) -> dict:
     """``tomllib.loads(text)``, or an :class:`InputError` naming ``source``: invalid TOML, or a value
     Python's parser cannot take (:func:`unreadable_value`)."""
     import tomllib
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(source, None, f"not valid TOML: {e}") from None
-    except (RecursionError, ValueError) as e:
-        raise InputError(source, None, f"not valid TOML: {unreadable_value(e) or e}") from None
+    return _parsed(tomllib.loads, tomllib.TOMLDecodeError, lambda e: f"not valid TOML: {e}", text, source, "TOML")
 
 
 def read_text(path: str | Path, what: str) -> str:
