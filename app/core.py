@@ -283,7 +283,7 @@ class App:
                 handles.append(c.add_notification(title, body, color=color, auto_close_seconds=seconds))
             except Exception:  # noqa: BLE001 - a closed tab must not break the others
                 pass
-        self.panel.set_status(f"**{title}**: {body}")
+        self.panel.set_status(f"**{title}**: {body}", seconds)
         return handles
 
     def _on_error(self, slot: str, e: BaseException) -> None:
@@ -452,6 +452,8 @@ class App:
         if (params.stereo, params.elevation) != (sess.params.stereo, sess.params.elevation):
             self._thumbs.clear()
             sess.set_params(params)
+        elif params.terrain.min_veridicity != sess.params.terrain.min_veridicity:
+            sess.set_params(params)     # (the maps stay; the viewpoint warning follows the threshold)
 
     def _idle(self) -> bool:
         """Fuse one more frame ahead while nothing else waits (scrubbing becomes instant)."""
@@ -522,7 +524,10 @@ class App:
     def _greet(self, client) -> None:
         """A tab that connects after the session's warnings were notified gets them too (a recording given
         on the command line warns before any tab is open)."""
-        ws = list(getattr(self.session, "warnings", []) or [])[:self._warned]
+        sess = self.session
+        shown = set((getattr(sess, "warnings", []) or [])[:self._warned])
+        # (those the parameters in force have not undone: a search range warned of, then widened)
+        ws = [w for w in getattr(sess, "warnings_in_force", getattr(sess, "warnings", [])) or [] if w in shown]
         if not ws:
             return
         body = ws[0] if len(ws) == 1 else f"{ws[0]} (and {len(ws) - 1} more)"
@@ -843,6 +848,7 @@ class App:
     def _tick_loop(self) -> None:
         shown = None
         while not self._stop.wait(0.02):
+            self.panel.expire_status()
             if not self.timeline.playing or self.mode != "recording":
                 shown = None
                 continue

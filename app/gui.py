@@ -32,6 +32,8 @@ SERIES_COLORS = ("#888", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf", "#d62728", 
 
 START_WORLD_GOAL = "Start with the world's goal"
 START_OVER = "Start over with the world's goal"
+#: what a plan's status says in the panel (plan.json's words are the contract's)
+PLAN_WORDS = {"reached": "path to the goal", "auxiliary": "path to an auxiliary point", "no_path": "no path"}
 INSPECT_HINT = "*Shift+click (or 'click sets: inspect') a cell to see its measures and why it got its class.*"
 
 
@@ -81,6 +83,7 @@ class Panel:
         self.gui = gui
         gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
         self.status = gui.add_markdown("starting …")
+        self._status_base, self._status_until = "", None     # (see set_status)
         self.progress = gui.add_progress_bar(0.0, visible=False)
 
         # ---------------------------------------------------- timeline
@@ -225,8 +228,22 @@ class Panel:
         self._progress_n = None     # frames fused when the progress bar was last set
 
     # ------------------------------------------------------------ from the app
-    def set_status(self, text: str) -> None:
+    def set_status(self, text: str, seconds: float | None = None) -> None:
+        """The status line.  A notification's text (``seconds`` its time on screen) gives way to the status
+        it replaced once that time has passed (:meth:`expire_status`): "Cannot export: no goal set" stayed
+        at the top of the panel through every later action that succeeded (QA)."""
+        if seconds is None:
+            self._status_base, self._status_until = text, None
+        else:
+            self._status_until = time.monotonic() + seconds
         _set(self.status, "content", text)
+
+    def expire_status(self) -> None:
+        """Put the status back from a notification's text whose time has passed (called by the app's tick)."""
+        until = self._status_until
+        if until is not None and time.monotonic() >= until:
+            self._status_until = None
+            _set(self.status, "content", self._status_base)
 
     def set_progress(self, n: int, total: int) -> None:
         self._progress_n = n
@@ -314,10 +331,11 @@ class Panel:
         if p is None:
             _set(self.plan_md, "content", "")
         else:
-            icon = {"reached": "path to the goal", "auxiliary": "path to an auxiliary point", "no_path": "no path"}
             tgt = f" → target ({p.target[0]:.2f}, {p.target[1]:.2f})" if p.target is not None else ""
-            _set(self.plan_md, "content", f"**{icon.get(p.status, p.status)}**{tgt} · length **{p.length_m:.2f} m** · "
-                                          f"{len(p.via_points)} via-points\n\n{p.reason}")
+            # (a no_path plan has no length or via-points to speak of: its reason says why)
+            size = "" if p.status == "no_path" else (f" · length **{p.length_m:.2f} m** · "
+                                                     f"{len(p.via_points)} via-points")
+            _set(self.plan_md, "content", f"**{PLAN_WORDS.get(p.status, p.status)}**{tgt}{size}\n\n{p.reason}")
 
     def on_explore(self, v, run) -> None:
         """Show where the live run is (``run`` None: back in recording mode)."""
@@ -334,10 +352,10 @@ class Panel:
         _set(self.ex_pause, "disabled", not (exploring and (run.paused or (run.explorer is not None
                                                                             and not run.finished))))
         _set(self.ex_replay, "disabled", not (exploring and run.explorer is not None and bool(run.explorer.captures)))
+        _set(self.ex_pause, "label", "Resume" if exploring and run.paused else "Pause")
         if not exploring:
             _set(self.ex_md, "content", "")
             return
-        _set(self.ex_pause, "label", "Resume" if run.paused else "Pause")
         md = run.summary_md()
         if run.explorer is not None and self.app.tuning.params != run.explorer.params:
             md += "\n\n*Parameter edits apply when the run starts over (Start over).*"
@@ -381,8 +399,9 @@ class Panel:
             ncells = int(getattr(an.decomposition, "n_cells", 0))
             nedges = int(getattr(an.decomposition, "n_edges", 0))
             lines.append(f"**decomposition** {ncells} convex cells, {nedges} borders")
-        if v.plan is not None:
-            lines.append(f"**path** {v.plan.status}, {v.plan.length_m:.2f} m")
+        if v.plan is not None:      # (the plan's status, not the rover's: "reached" read as arrived in a run)
+            lines.append(f"**plan** {PLAN_WORDS.get(v.plan.status, v.plan.status)}"
+                         + ("" if v.plan.status == "no_path" else f", {v.plan.length_m:.2f} m"))
         st = self.app.scene.last_stats
         lines.append(f"**last update** {row['total']:.0f} ms (draw {row['draw']:.0f} ms, "
                      f"{st.get('tiles_sent', 0)}/{st.get('tiles_total', 0)} mesh tiles sent)")

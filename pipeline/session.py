@@ -190,7 +190,9 @@ class Session:
         self._boards = _LRU(16, self.ANALYSIS_CACHE_BYTES // 8)
         self._plans = _LRU(max(64, 2 * self.n_frames + 8))
         self.timings: dict[str, list[float]] = {}
-        self.warnings: list[str] = []
+        self.warnings: list[str] = []           # every warning given, in order (``run`` prints them all)
+        self._param_warnings: dict[str, list[str]] = {}     # the latest of each kind that follows the parameters
+        self._superseded: set[str] = set()      # warnings of those kinds that the parameters now in force undo
         self._viewpoints: dict = {}             # (move, turn rule) -> viewpoint_counts of the frames used
         self._fused_views: list[int] = []       # the mapper's viewpoints after each fused frame
         self._ground_planes: list = []          # the mount check's planes of the first frames (done once)
@@ -293,8 +295,26 @@ class Session:
         """Warn when the stereo search range cannot hold the ground the recording's camera sees."""
         from pipeline.stereo import search_range_warnings
         rec = self.recording
-        self.warnings += [f"{rec.root}: {w}" for w in
-                          search_range_warnings(rec.camera, rec.T_body_camera, self.params.stereo)]
+        self._warn_for_params("search range", [f"{rec.root}: {w}" for w in
+                                               search_range_warnings(rec.camera, rec.T_body_camera,
+                                                                     self.params.stereo)])
+
+    def _warn_for_params(self, kind: str, ws: list[str]) -> None:
+        """Give the warnings of one ``kind`` that follows the parameters (the stereo search range, the
+        viewpoints): ``ws`` are those of the parameters now in force, and the kind's earlier ones that
+        ``ws`` does not repeat are no longer :attr:`warnings_in_force`."""
+        old = self._param_warnings.get(kind, [])
+        self._superseded |= set(old) - set(ws)
+        self._superseded -= set(ws)
+        self._param_warnings[kind] = ws
+        self.warnings += [w for w in ws if w not in old]
+
+    @property
+    def warnings_in_force(self) -> list[str]:
+        """:attr:`warnings` less those the parameters in force undo (a search range warned of, then
+        widened): what a viewer that opens now is told (a new tab was shown a warning of parameters
+        reset since, QA)."""
+        return list(dict.fromkeys(w for w in self.warnings if w not in self._superseded))   # (once each)
 
     def _viewpoint_bound(self, params: Params, upto: int | None = None) -> tuple[int, int, float, float]:
         """(independent viewpoints of the frames used (those fused by timeline frame ``upto``, if given),
@@ -319,17 +339,20 @@ class Session:
         """Warn when no cell can reach ``terrain.min_veridicity``: too few independent viewpoints (a camera
         that never moves, a single frame), or a threshold of 1 or more, so every cell is poor and nothing
         can be planned."""
+        self._warn_for_params("viewpoints", self._viewpoint_warnings())
+
+    def _viewpoint_warnings(self) -> list[str]:
+        """The warning of :meth:`_warn_viewpoints` under the parameters in force, if any."""
         rec, ep = self.recording, self.params.elevation
         n, a, best, need = self._viewpoint_bound(self.params)
         if best > need:
-            return
+            return []
         if n >= a:      # enough viewpoints: the threshold itself is out of reach
-            self.warnings.append(
+            return [
                 f"{rec.root}: terrain.min_veridicity = {need:g} cannot be reached: a cell's veridicity stays below "
                 f"1 (it falls with the variance of its height), so every cell is poorly measured and the planner "
-                f"takes all the ground for unknown; set it below 1 (default {Params().terrain.min_veridicity:g})")
-            return
-        self.warnings.append(
+                f"takes all the ground for unknown; set it below 1 (default {Params().terrain.min_veridicity:g})"]
+        return [
             f"{rec.root}: the camera gives {n} independent viewpoint(s) in the {self.n_frames} frame(s) used "
             f"(it moves less than elevation.independent_move_m = {ep.independent_move_m:g} m and turns less "
             f"than {ep.independent_turn_deg:g} deg between them): a cell's veridicity stays below "
@@ -337,7 +360,7 @@ class Session:
             f"poorly measured and no path can be planned on it. A terrain.min_veridicity below {best:.2f} lets "
             "the nearer, better measured cells count (weak measurements all the same), but a robot that has not "
             "driven stays cut off from them by its cameras' blind zone: the recording needs frames from a "
-            "moving camera")
+            "moving camera"]
 
     def _reset_fusion(self):
         from pipeline.elevation import ElevationMapper, MapHistory

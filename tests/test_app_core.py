@@ -741,6 +741,11 @@ def test_a_tab_that_connects_late_gets_the_warnings_and_they_close_with_their_re
         a._greet(late)
         assert len(got) == 1 and got[0][0] == "Perception warning" and got[0][2] == "yellow"
         assert "1 independent viewpoint(s)" in got[0][1] and "needs frames from a moving camera" in got[0][1]
+        # a threshold the one viewpoint reaches undoes the warning: a tab that connects now is not told it
+        assert a.edit_param("terrain", "min_veridicity", 0.3)
+        settle(a)
+        a._greet(late)
+        assert len(got) == 1
         a.load_recording(small_recording(tmp_path / "field3", n_frames=3))
         settle(a)
         assert closed == [True]
@@ -889,7 +894,7 @@ def test_a_demo_rendered_on_first_use_says_so_with_its_progress(app, monkeypatch
     settle(app)
     real = app.recording.root
     said = []
-    monkeypatch.setattr(app.panel, "set_status", lambda text: said.append(text))
+    monkeypatch.setattr(app.panel, "set_status", lambda text, seconds=None: said.append(text))
 
     def fake(name, progress=True):
         for k in (1, 2):
@@ -906,3 +911,40 @@ def test_a_demo_rendered_on_first_use_says_so_with_its_progress(app, monkeypatch
         monkeypatch.undo()
         app.load_recording(str(real), block=True)
         settle(app)
+
+
+def test_a_notification_on_the_status_line_gives_way_to_the_status_it_replaced(app):
+    """'Cannot export: no goal set' stayed at the top of the panel through every later action that
+    succeeded (QA)."""
+    settle(app)
+    app.panel.set_status("all 6 frames fused")
+    notify = type(app).notify.__get__(app)   # (the real one: quiet_app's stand-in only records)
+    notify("Cannot export", "export: plan: no goal set", seconds=0.1)
+    assert app.panel.status.content == "**Cannot export**: export: plan: no goal set"
+    deadline = time.monotonic() + 5
+    while app.panel.status.content != "all 6 frames fused" and time.monotonic() < deadline:
+        time.sleep(0.02)                  # (the app's tick puts it back)
+    assert app.panel.status.content == "all 6 frames fused"
+    notify("Perception warning", "stays until closed", seconds=None)   # a note that stays: its line too
+    time.sleep(0.2)
+    assert app.panel.status.content == "**Perception warning**: stays until closed"
+    app.panel.set_status("all 6 frames fused")
+
+
+def test_the_panel_s_plan_words_are_the_plan_s_not_the_rover_s(app):
+    """Stats said 'path reached, 3.44 m' while a run was 3.44 m from its goal, and a goal on an obstacle
+    read 'no path · length 0.00 m · 0 via-points' (QA)."""
+    from types import SimpleNamespace
+    settle(app)
+    none = SimpleNamespace(status="no_path", target=None, length_m=0.0, via_points=[], reason="the goal is inside")
+    app.panel._plan_md(SimpleNamespace(plan=none, goal=(1.0, 2.0)))
+    assert app.panel.plan_md.content == "**no path**\n\nthe goal is inside"
+    ok = SimpleNamespace(status="reached", target=(1.0, 2.0), length_m=3.44, via_points=[(0, 0), (1, 2)], reason="")
+    app.panel._plan_md(SimpleNamespace(plan=ok, goal=(1.0, 2.0)))
+    assert "**path to the goal** → target (1.00, 2.00) · length **3.44 m** · 2 via-points" in app.panel.plan_md.content
+    # leaving a paused exploration: the disabled button does not keep reading "Resume"
+    app.panel.ex_pause.label = "Resume"
+    app.panel.on_explore(None, None)
+    assert app.panel.ex_pause.label == "Pause" and app.panel.ex_pause.disabled
+    app.request_render()
+    settle(app)

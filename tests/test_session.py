@@ -299,6 +299,14 @@ def test_a_search_range_that_cannot_hold_the_ground_is_reported(rec):
     assert s.warnings == []
     s.set_params(Params())
     assert len(s.warnings) == 1 and "stereo.num_disparities >= " in s.warnings[0]
+    assert s.warnings_in_force == s.warnings
+    # widened again: the warning stays in the log (run prints it) but is no longer in force (a tab opened
+    # after the app's reset was shown a warning of parameters no longer in force, QA); narrowed once
+    # more, it is given again
+    s.set_params(p)
+    assert len(s.warnings) == 1 and s.warnings_in_force == []
+    s.set_params(Params())
+    assert len(s.warnings) == 2 and s.warnings_in_force == s.warnings[:1]
 
 
 def test_a_search_range_wider_than_the_images_is_refused_naming_the_recording(tmp_path):
