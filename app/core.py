@@ -953,7 +953,9 @@ class App:
         """The files of one export button as (filename, bytes)."""
         v = self.view
         if v is None:
-            raise InputError("export", what, "nothing to export yet")
+            raise InputError("export", what, "nothing to export yet: " + (
+                "click a goal in the world to start a run (its map is exported)" if self.mode == "explore"
+                else "no frame has been drawn yet"))
         out = []
         with tempfile.TemporaryDirectory() as td:
             td = Path(td)

@@ -139,6 +139,10 @@ def test_before_any_run_the_world_goal_button_starts_the_first_run_and_says_so(a
     assert not app.panel.ex_start.disabled
     assert app.panel.ex_start.label == "Start with the world's goal"
     assert "*Start with the world's goal*" in run.summary_md()
+    # an export before the first run says how to get something to export (it said only "nothing yet")
+    from pipeline.errors import InputError
+    with pytest.raises(InputError, match=r"export: elevation: nothing to export yet: click a goal in the world"):
+        app.export_bytes("elevation")
     app.panel._on_ex_start(SimpleNamespace(client=None))
     wait_for(lambda: run.state is not None, what="the first run's first cycle")
     assert run.explorer.goal == pytest.approx(tuple(run.world.goal_xy)) and run.explorer.legs == []
