@@ -9,6 +9,7 @@ ignored so that syncing a control never triggers work.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from dataclasses import replace
 
@@ -84,6 +85,7 @@ class Panel:
         gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
         self.status = gui.add_markdown("starting …")
         self._status_base, self._status_until = "", None     # (see set_status)
+        self._status_lock = threading.Lock()
         self.progress = gui.add_progress_bar(0.0, visible=False)
 
         # ---------------------------------------------------- timeline
@@ -232,18 +234,20 @@ class Panel:
         """The status line.  A notification's text (``seconds`` its time on screen) gives way to the status
         it replaced once that time has passed (:meth:`expire_status`): "Cannot export: no goal set" stayed
         at the top of the panel through every later action that succeeded (QA)."""
-        if seconds is None:
-            self._status_base, self._status_until = text, None
-        else:
-            self._status_until = time.monotonic() + seconds
-        _set(self.status, "content", text)
+        with self._status_lock:
+            if seconds is None:
+                self._status_base, self._status_until = text, None
+            else:
+                self._status_until = time.monotonic() + seconds
+            _set(self.status, "content", text)
 
     def expire_status(self) -> None:
         """Put the status back from a notification's text whose time has passed (called by the app's tick)."""
-        until = self._status_until
-        if until is not None and time.monotonic() >= until:
-            self._status_until = None
-            _set(self.status, "content", self._status_base)
+        with self._status_lock:     # (a notification set meanwhile by a worker is not put back at once)
+            until = self._status_until
+            if until is not None and time.monotonic() >= until:
+                self._status_until = None
+                _set(self.status, "content", self._status_base)
 
     def set_progress(self, n: int, total: int) -> None:
         self._progress_n = n
