@@ -779,6 +779,16 @@ def _roomier_point(ok: np.ndarray, g: GridGeometry, xy, max_m: float):
 #: the files :meth:`Explorer.write` puts beside ``recording/`` (CONTRACTS.md: ``summary.json``)
 EXPLORE_FILES = ("trajectory.json", "plans.json", "summary.json")
 
+#: metres: the tracker stops within this of a path's end (or within ``explore.goal_tolerance_m``, if less)
+TRACKER_STOP_M = 0.05
+
+
+def arrival_reach_m(ep) -> float:
+    """How far from the goal the end of a path may lie for the rover to arrive: ``ep.goal_tolerance_m``
+    (``ep`` the ``explore`` parameters) less the :data:`TRACKER_STOP_M` within which the tracker stops short
+    of a path's end."""
+    return ep.goal_tolerance_m - min(TRACKER_STOP_M, ep.goal_tolerance_m)
+
 
 def _in_view(camera, T_body_camera, pose, xy) -> np.ndarray:
     """bool (N,): which ground points ``xy`` (N, 2) (world, on the plane of the rover's wheels) project
@@ -1202,7 +1212,7 @@ class Explorer:
         0.05 m of a path's end, so the cell must lie that much inside ``explore.goal_tolerance_m``.
         """
         from pipeline.planning import plan_path
-        tol = self.params.explore.goal_tolerance_m - 0.05
+        tol = arrival_reach_m(self.params.explore)
         near = self._nearest_reachable(prod.occupancy)
         d = math.inf if near is None else math.hypot(near[0] - self.goal[0], near[1] - self.goal[1])
         if d > tol:
@@ -1306,8 +1316,8 @@ class Explorer:
         can end a path), unknown cells counted free: at most the plan's margin
         (``planning.robot_radius_m + explore.safety_margin_m``) means no plan can arrive, whatever the
         unknown space holds.  ``obstacles``: a mask of the occupancy grid (:func:`_mapped_obstacles`)."""
-        tol = max(self.params.explore.goal_tolerance_m - 0.05, 0.0)
-        return _room_near(occ.geometry, obstacles, self.goal, tol, self.plan_params.planning.robot_radius_m + 0.05)
+        return _room_near(occ.geometry, obstacles, self.goal, arrival_reach_m(self.params.explore),
+                          self.plan_params.planning.robot_radius_m + 0.05)
 
     def _goal_hemmed(self, occ, fields) -> str | None:
         """Why no route, even through unknown space, can end at the goal although the planner still explores,
@@ -1333,7 +1343,7 @@ class Explorer:
             self._hemmed_since = self.cycle
         g = occ.geometry
         res = g.resolution_m
-        tol = max(self.params.explore.goal_tolerance_m - 0.05, 0.0)
+        tol = arrival_reach_m(self.params.explore)
         n = int(math.ceil((plan_r + tol) / res)) + 1
         gi, gj = (int(v) for v in g.world_to_index(np.asarray(self.goal, dtype=np.float64)))
         i0, i1, j0, j1 = max(0, gi - n), min(g.shape[0], gi + n + 1), max(0, gj - n), min(g.shape[1], gj + n + 1)
@@ -1702,7 +1712,7 @@ class Explorer:
         self._tracker = PurePursuit(self._path, lookahead_m=ep.lookahead_m, max_v=ep.max_linear_speed_mps,
                                     max_w=ep.max_angular_speed_radps,
                                     turn_in_place_rad=math.radians(ep.turn_in_place_deg),
-                                    goal_tolerance_m=min(0.05, ep.goal_tolerance_m), dt=ep.control_dt_s)
+                                    goal_tolerance_m=min(TRACKER_STOP_M, ep.goal_tolerance_m), dt=ep.control_dt_s)
         ft = self._frontier_target
         self._look_xy = None
         if ft is not None and plan.target is not None and math.hypot(plan.target[0] - ft[0],

@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 
 
-from pipeline.explore import Explorer, scaled_camera
+from pipeline.explore import Explorer, arrival_reach_m, scaled_camera
 from pipeline.sim.recordings import DEFAULT_CAMERA
 from pipeline.params import Params
 from pipeline.sim.world import SCENARIOS, make_world
@@ -72,7 +72,7 @@ def goal_room_m(ex: Explorer) -> float:
     reach of ``Explorer._within_tolerance``): below the loop's margin (robot radius + safety margin) no
     plan of the loop can end there, though a collision-free pose may exist within the tolerance."""
     geo, dist = ex.safety.geometry, ex.safety.clearance.dist_m
-    tol = max(ex.params.explore.goal_tolerance_m - 0.05, 0.0)
+    tol = arrival_reach_m(ex.params.explore)
     x, y = geo.cell_centers()
     near = np.hypot(x - ex.goal[0], y - ex.goal[1]) <= tol
     return float(dist[near].max()) if near.any() else 0.0
@@ -238,7 +238,7 @@ def main(argv=None) -> int:
     totals["tight_legs"] = len(tight)
     totals["tight_ended_short_clean"] = sum(r["status"] != "reached" and r["collisions"] == 0 for r in tight)
     if tight:
-        tol = max(params.explore.goal_tolerance_m - 0.05, 0.0)
+        tol = arrival_reach_m(params.explore)
         print(f"reachable goals with less ground-truth room than the loop's margin ({margin:.2f} m) within {tol:.2f} m "
               f"of them: {len(tight)} legs; arrived {sum(id(r) in ok_ids for r in tight)}, ended short without a "
               f"collision {totals['tight_ended_short_clean']} (they count as misses above)")
