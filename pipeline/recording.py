@@ -280,10 +280,7 @@ def open_recording(path: str | Path) -> Recording:
         if not isinstance(fr, dict):
             raise InputError(jpath, where, "expected an object")
         t = fr.get("t")
-        if isinstance(t, bool) or not isinstance(t, (int, float)):
-            raise InputError(jpath, f"{where}.t", f"expected a number, got {t!r}")
-        if not is_finite(t):
-            raise InputError(jpath, f"{where}.t", f"not finite: {short_repr(t)}")
+        _check_number(t, jpath, f"{where}.t")
         if not t > prev_t:
             raise InputError(jpath, f"{where}.t", f"time {t} does not increase (previous frame: {prev_t})")
         prev_t = float(t)
@@ -311,14 +308,19 @@ def open_recording(path: str | Path) -> Recording:
     return Recording(root, name, camera, T_bc, frames, goal)
 
 
+def _check_number(x, jpath, fieldname, what: str = "a number") -> None:
+    """Refuse ``x`` unless it is a finite JSON number (not a boolean), naming ``fieldname`` of ``jpath``."""
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        raise InputError(jpath, fieldname, f"expected {what}, got {short_repr(x)}")
+    if not is_finite(x):
+        raise InputError(jpath, fieldname, f"not finite: {short_repr(x)}")
+
+
 def _parse_numbers(v, n, jpath, fieldname):
     if not isinstance(v, (list, tuple)) or len(v) != n:
         raise InputError(jpath, fieldname, f"expected a list of {n} numbers, got {v!r}")
     for x in v:
-        if isinstance(x, bool) or not isinstance(x, (int, float)):
-            raise InputError(jpath, fieldname, f"expected numbers, got {x!r}")
-        if not is_finite(x):
-            raise InputError(jpath, fieldname, f"not finite: {short_repr(x)}")
+        _check_number(x, jpath, fieldname, "numbers")
     return v
 
 
@@ -345,10 +347,7 @@ def _parse_camera(cam, jpath, prefix: str = "camera.") -> CameraModel:
                 continue
             raise InputError(jpath, f"{prefix}{key}", "missing")
         v = cam[key]
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise InputError(jpath, f"{prefix}{key}", f"expected a number, got {v!r}")
-        if not is_finite(v):
-            raise InputError(jpath, f"{prefix}{key}", f"not finite: {short_repr(v)}")
+        _check_number(v, jpath, f"{prefix}{key}")
         vals[key] = v
     for key in ("width", "height"):
         if not float(vals[key]).is_integer() or vals[key] < 1:
@@ -384,10 +383,7 @@ def _parse_pose(v, jpath, fieldname) -> np.ndarray:
         raise InputError(jpath, fieldname, "expected a 4x4 matrix (a list of 4 rows of 4 numbers)")
     for r in v:
         for x in r:
-            if isinstance(x, bool) or not isinstance(x, (int, float)):
-                raise InputError(jpath, fieldname, f"expected numbers, got {x!r}")
-            if not is_finite(x):
-                raise InputError(jpath, fieldname, f"not finite: {short_repr(x)}")
+            _check_number(x, jpath, fieldname, "numbers")
     T = np.array(v, dtype=np.float64)
     for i in range(3):      # (a translation of 1e300 m is rigid, but sizes the maps by it)
         check_coordinates(T[i:i + 1, 3], jpath, f"{fieldname}[{i}][3]")
