@@ -120,7 +120,7 @@ import cv2
 import numba
 import numpy as np
 
-from pipeline.errors import InputError
+from pipeline.errors import InputError, check_outputs
 from pipeline.params import Params, StereoParams
 from pipeline.recording import read_image_file
 from pipeline.types import CameraModel
@@ -1241,11 +1241,7 @@ def disparity_files(left_path, right_path, out_path, *, params: Params, max_disp
     if left.shape[:2] != right.shape[:2]:
         raise InputError(right_path, None, f"size {right.shape[1]}x{right.shape[0]} differs from "
                          f"{left_path} ({left.shape[1]}x{left.shape[0]})")
-    for folder in (out_path.parent, *out_path.parent.parents):   # (missing folders are made, as run makes them)
-        if folder.exists():
-            if not folder.is_dir():
-                raise InputError(out_path, "--out", f"{folder} is a file, not a folder")
-            break
+    check_outputs(out_path.parent)   # (a file in the way of its folder, no permission; missing folders are made)
     if out_path.is_dir():
         raise InputError(out_path, "--out", "is a folder: give a file name, e.g. disp.npy")
     for side, p in (("left", left_path), ("right", right_path)):

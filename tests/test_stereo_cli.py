@@ -78,7 +78,7 @@ def test_files_errors_name_the_file(tmp_path):
     out = disparity_files(lp, rp, tmp_path / "no" / "such" / "d.npy", params=p)
     assert np.load(out).shape == cv2.imread(str(lp), cv2.IMREAD_GRAYSCALE).shape
     (tmp_path / "afile").write_text("x")
-    with pytest.raises(InputError, match=r"afile is a file, not a folder"):
+    with pytest.raises(InputError, match=r"afile: cannot write: a file of that name is in the way"):
         disparity_files(lp, rp, tmp_path / "afile" / "d.npy", params=p)
     with pytest.raises(InputError, match=r"is a folder"):
         disparity_files(lp, rp, tmp_path / "no", params=p)
