@@ -231,7 +231,8 @@ def test_tabs_share_the_session_and_a_closed_tab_stalls_nothing(app, page):
     second.goto(app.url)
     second.wait_for_function("() => window.__viserSceneTree && "
                              "Object.keys(window.__viserSceneTree.getState()).includes('/goal/marker')", timeout=60000)
-    assert len(app.server.get_clients()) == 2
+    # (viser counts a tab once its first camera message arrives, which can follow the scene it was sent)
+    wait_for(lambda: len(app.server.get_clients()) == 2, what="the second tab to be counted")
     g0 = app.goal
     app.set_goal((g0[0] - 0.3, g0[1] + 0.2))                 # one session: both tabs get the new plan
     wait_for(lambda: not app.worker.pending() and app.view.goal == app.goal, what="the new goal drawn")
