@@ -363,6 +363,10 @@ class Params:
             val = raw.strip()
         except (RecursionError, ValueError) as e:
             raise InputError(source, path, f"cannot read the value: {unreadable_value(e) or e}") from None
+        if isinstance(val, float) and val in (float("inf"), float("-inf")) and "inf" not in raw.lower():
+            # (TOML reads 1e999 as inf: name what was typed, not what it became)
+            raise InputError(source, path, f"expected a finite number, got {short_repr(raw.strip())}, beyond the "
+                                           f"range of a float (about 1.8e308)")
         return self.merged({sec: {key: val}}, source=source)
 
     def set(self, section: str, key: str, value) -> "Params":

@@ -169,6 +169,17 @@ def test_an_integer_too_large_for_a_float_is_refused_in_toml_and_set(tmp_path):
         Params.load(None, [f"terrain.h_max_m={big}"])
 
 
+def test_a_set_value_beyond_a_float_s_range_is_named_as_typed():
+    """--set terrain.h_max_m=1e999 said "got inf", a value nobody typed; an explicit inf still says inf."""
+    with pytest.raises(InputError, match=r"--set: terrain.h_max_m: expected a finite number, got '?-?1e999'?, "
+                                         r"beyond the range of a float"):
+        Params.load(None, ["terrain.h_max_m=1e999"])
+    with pytest.raises(InputError, match=r"beyond the range of a float"):
+        Params.load(None, ["terrain.h_max_m=-1e999"])
+    with pytest.raises(InputError, match=r"--set: terrain.h_max_m: expected a finite number, got inf$"):
+        Params.load(None, ["terrain.h_max_m=inf"])
+
+
 def test_numbers_of_more_digits_than_python_reads_and_deep_nesting_are_refused_in_toml_and_set(tmp_path):
     """5000 digits (Python's int-from-text limit is 4300) and 100,000 nested arrays were ValueError and
     RecursionError tracebacks, which the app showed with no file name."""
