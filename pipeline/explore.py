@@ -33,7 +33,10 @@ Decisions after each plan
   loop keeps an *optimistic map*: every unknown cell counted free, mapped
   obstacles (raw occupied cells that are not unknown, blocked borders, and
   poorly measured obstacle cells) inflated by the true robot radius, the
-  world's extent as the operating area.  On it, the geodesic distance to the
+  world's extent as the operating area (the loop's occupancy grid keeps the
+  rover's centre the radius plus ``explore.safety_margin_m`` inside it too:
+  the renderer continues the ground beyond it, so the map has free cells
+  there).  On it, the geodesic distance to the
   goal ``d_goal``; on the planner's reachable free space, the geodesic
   distance from the rover ``d_rover``.  Frontier candidates are reachable
   cells about ``planning.sight_distance_m`` from unknown optimistic-free
@@ -51,7 +54,13 @@ Decisions after each plan
     camera stays poorly measured), once a look toward the goal made since then
     from within ``planning.sight_distance_m`` plus the radius had most of them
     in its field of view, beyond its blind zone, with no measured obstacle on
-    the line (:meth:`Explorer._goal_hemmed`).
+    the line (:meth:`Explorer._goal_hemmed`).  So do they when the free ground
+    within the arrival tolerance of the goal is cut off from the rover's at the
+    plan's margin and only cells beside it could join them (unknown or poorly
+    measured ones), once looks toward the goal made since then from that near
+    had at least half of those cells in view with no measured obstacle on the
+    line, and the cut-off ground lies inside the map: a frontier elsewhere only
+    adds ground that does not touch it (:meth:`Explorer._goal_sealed`).
   - the rover's cell is cut off from the goal on the optimistic map (mapped
     obstacles enclose the goal): the plan becomes ``no_path`` with that reason
     at once when the planner has no path either, else after
@@ -971,6 +980,7 @@ class Explorer:
         self._no_path_run = 0
         self._look_log: list[tuple] = []     # (x, y, heading, cycle) of the looks toward the goal
         self._hemmed_since = None  # first cycle of the current run of cycles with the goal hemmed in
+        self._sealed_since = None  # first cycle of the current run with the goal's pocket cut off
         self._approach_cycles = 0  # cycles the current approach may still take
         self._approach_guarded = False  # an approach the guard stopped was offered again
         self._stuck = 0
@@ -1138,21 +1148,39 @@ class Explorer:
         rc = ClearanceMap(raw, occ.geometry, outside_blocked=False) if raw is not None else None
         return _Products(emap, cb, occ, dec, rc, ms)
 
+    def _in_operating_area(self, g: GridGeometry, margin: float) -> np.ndarray:
+        """bool, ``g.shape``: cells where the rover's footprint, with ``margin`` to spare, lies inside the
+        operating area (the simulated world's extent, outside which the optimistic map is blocked too).
+
+        The renderer continues the ground beyond the world's edge, so the map holds free cells there;
+        without this the planner drove the rover along the edge with its footprint 0.11 m over it (field,
+        seed 31, a random goal it could not reach: 33 collision steps while touring frontiers)."""
+        x0, x1, y0, y1 = self.world.geometry.extent
+        res = g.resolution_m
+        cx = g.origin_xy[0] + (np.arange(g.cols) + 0.5) * res
+        cy = g.origin_xy[1] + (np.arange(g.rows) + 0.5) * res
+        need = float(self.params.planning.robot_radius_m) + max(float(margin), 0.0) - TIE_M
+        return (np.minimum(cy - y0, y1 - cy) >= need)[:, None] & (np.minimum(cx - x0, x1 - cx) >= need)[None, :]
+
     def _with_margin(self, occ):
         """Occupancy with ``explore.safety_margin_m`` more inflation, holes filled again.
 
         ``build_occupancy`` inflates by the true radius (and clears visited
         footprints of the true radius); this adds the margin on top, from the
-        grid's ``clearance_m`` (distance to the nearest raw-occupied cell), and
-        keeps only the free component of the rover (or of its nearest free cell).
+        grid's ``clearance_m`` (distance to the nearest raw-occupied cell), keeps
+        the footprint and the margin inside the operating area
+        (:meth:`_in_operating_area`), and keeps only the free component of the
+        rover (or of its nearest free cell).
         """
         margin = self.params.explore.safety_margin_m
         um = self.params.explore.unknown_margin_m
         clr = getattr(occ, "clearance_m", None)
-        if (margin <= 0 and um <= margin) or clr is None:
+        if clr is None:
             return occ
         r = self.params.planning.robot_radius_m
-        free = ~occ.occupied & (clr > r + margin)
+        room = self._in_operating_area(occ.geometry, margin)     # (what the margins leave, holes not filled)
+        if margin > 0:
+            room &= clr > r + margin
         unk = getattr(occ, "unknown", None)
         if um > margin and unk is not None:
             # unseen ground next to a free cell may hold an edge inside that cell (a ditch rim
@@ -1167,7 +1195,11 @@ class Explorer:
                 if upstanding is not None:
                     unk &= ~upstanding
             if unk.any():
-                free &= ndimage.distance_transform_edt(~unk) * occ.geometry.resolution_m > r + um
+                room &= ndimage.distance_transform_edt(~unk) * occ.geometry.resolution_m > r + um
+        inflated = getattr(occ, "inflated", None)
+        # (before any hole filling: _goal_sealed finds the goal's pocket in it)
+        self._margin_free = (occ.geometry, room & ~(occ.occupied if inflated is None else inflated))
+        free = ~occ.occupied & room
         if not free.any():
             free = ~occ.occupied
         g = occ.geometry
@@ -1374,6 +1406,94 @@ class Explorer:
                 f"it from {best:.2f} m away, with them in view, did not clear them: no route, even through unknown "
                 f"space, ends there.")
 
+    def _goal_sealed(self, occ) -> str | None:
+        """Why no frontier can open a way to the goal although the optimistic map still connects them,
+        or None.
+
+        The *pocket*: the map cells within the arrival reach of the goal and the free components (at
+        the plan's margins, before hole filling) that hold them.  No reachable cell is among them.
+        The pocket can join the rover's free space only when a blocked cell around it turns free,
+        which needs a raw-occupied cell within the plan's widest margin (``planning.robot_radius_m``
+        plus the larger of ``explore.safety_margin_m`` and ``explore.unknown_margin_m``, plus a map
+        cell) of the pocket to be measured free: a well-measured obstacle or step stays, and so does
+        the operating area's edge, so only the unknown and poorly measured ones can.  The pocket is
+        *sealed* when it has been cut off since before a look of the rover's toward the goal, from
+        within ``planning.sight_distance_m`` plus the radius of it, and those looks together had at
+        least half of those cells in the camera's image, no farther than twice that from where it
+        looked, with no well-measured obstacle on the line to them (a closer view did not measure
+        them), and the pocket lies wholly inside the map.  A
+        frontier elsewhere then cannot open it: it only adds ground that does not touch the pocket.
+        (QA: a random goal 0.26 m from a rock beside a patch of ground hidden from every place the
+        rover could look from, field seed 31: the optimistic map kept the goal 0.7-5 m away, and the
+        rover toured frontiers for 37 m until the cycle budget ran out.)
+        """
+        g = occ.geometry
+        fg, free = getattr(self, "_margin_free", None) or (None, None)
+        reach = getattr(occ, "reachable", None)
+        unk = getattr(occ, "unknown", None)
+        if fg != g or reach is None or unk is None:
+            return None       # (no free mask of this grid: _with_margin had no clearances)
+        res = g.resolution_m
+        ep = self.params.explore
+        tol = arrival_reach_m(ep)
+        r = self.params.planning.robot_radius_m
+        R = r + max(ep.safety_margin_m, ep.unknown_margin_m) + res
+        n = int(math.ceil(R / res)) + 1
+        gi, gj = (int(v) for v in g.world_to_index(np.asarray(self.goal, dtype=np.float64)))
+        t = int(math.ceil(tol / res)) + 1
+        H, W = g.shape
+        if not (t + n <= gi < H - t - n and t + n <= gj < W - t - n):
+            return self._unseal()          # (the pocket's surroundings reach beyond the map)
+        box = (slice(gi - t, gi + t + 1), slice(gj - t, gj + t + 1))
+        bi, bj = np.mgrid[box]
+        bxy = g.index_to_world(bi, bj)
+        T = np.zeros(g.shape, bool)
+        T[box] = np.hypot(bxy[..., 0] - self.goal[0], bxy[..., 1] - self.goal[1]) <= tol
+        if not T.any():
+            T[gi, gj] = True
+        if (np.asarray(reach, dtype=bool) & T).any():
+            return self._unseal()
+        lab, _ = ndimage.label(free, structure=FOUR_CONNECTED)
+        ids = np.unique(lab[T & free])
+        Q = T | np.isin(lab, ids[ids > 0])
+        qi, qj = np.nonzero(Q)
+        i0, i1, j0, j1 = qi.min() - n, qi.max() + n + 1, qj.min() - n, qj.max() + n + 1
+        if i0 < 0 or j0 < 0 or i1 > H or j1 > W:
+            return self._unseal()          # (a pocket reaching the map's edge borders unmapped ground)
+        win = (slice(i0, i1), slice(j0, j1))
+        near = ndimage.distance_transform_edt(~Q[win]) * res <= R
+        ci, cj = np.nonzero(near & np.asarray(occ.raw, dtype=bool)[win] & np.asarray(unk, dtype=bool)[win])
+        if self._sealed_since is None:
+            self._sealed_since = self.cycle
+        cxy = g.index_to_world(ci + i0, cj + j0).reshape(-1, 2)
+        known = _mapped_obstacles(occ, poor=False)
+        reach_m = self.params.planning.sight_distance_m + r
+        seen = np.zeros(len(cxy), bool)
+        looks = 0
+        for x, y, yaw, cyc in self._look_log:
+            if cyc < self._sealed_since or cyc >= self.cycle \
+                    or math.hypot(self.goal[0] - x, self.goal[1] - y) > reach_m:
+                continue
+            looks += 1
+            view = _in_view(self.camera, self.T_body_camera, (x, y, yaw), cxy) \
+                & (np.hypot(cxy[:, 0] - x, cxy[:, 1] - y) <= 2 * reach_m)
+            for k in np.flatnonzero(view & ~seen):
+                seen[k] = _line_clear(g, known, (x, y), cxy[k], 1.5 * res)
+        if looks == 0 or (len(cxy) and seen.mean() < 0.5):
+            return None
+        gx, gy = self.goal
+        looked = f"{looks} look{'s' if looks > 1 else ''} toward the goal from within {reach_m:.2f} m of it"
+        what = (f"{len(cxy)} unknown or poorly measured map cells beside it, {seen.mean():.0%} of them in view "
+                f"of {looked}, stayed unmeasured" if len(cxy) else
+                f"only well-measured obstacles and steps bound it, and {looked} did not clear them")
+        return (f"No path: the free ground within {tol:.2f} m of the goal ({gx:.2f}, {gy:.2f}) is cut off from the "
+                f"rover's at the plan's {r + ep.safety_margin_m:.2f} m of room, and only what lies beside it "
+                f"could join them: {what}. A frontier elsewhere cannot help.")
+
+    def _unseal(self) -> None:
+        self._sealed_since = None
+        return None
+
     @property
     def _looked_from(self) -> list[tuple]:
         """Where the rover looked toward the goal (or a frontier's look point) from, (x, y) each."""
@@ -1443,7 +1563,8 @@ class Explorer:
           plan's margin of one (``plan.goal_blocked == "obstacle"``), and such obstacles leave no
           point within the arrival tolerance that margin (:meth:`_goal_room`): kept; no route
           through unknown space ends there (see :meth:`_on_no_path` for what follows).
-        * the goal hemmed in on the optimistic map after a close look (:meth:`_goal_hemmed`):
+        * the goal hemmed in on the optimistic map after a close look (:meth:`_goal_hemmed`),
+          or its free pocket cut off by what a close look did not measure (:meth:`_goal_sealed`):
           ``no_path`` with that reason, for the same steps.
         * the rover is cut off from the goal even through unknown space (the
           goal is enclosed by well-measured mapped obstacles): ``no_path`` with
@@ -1462,6 +1583,7 @@ class Explorer:
         self._steer_info = {}
         if plan.status == "reached":
             self._hemmed_since = None     # (the goal has room: a later hemming starts afresh)
+            self._sealed_since = None
             return plan
         occ = prod.occupancy
         if getattr(occ, "raw", None) is None:
@@ -1490,8 +1612,11 @@ class Explorer:
             if ri is not None and np.isfinite(f["d_goal"][ri]):
                 break
         self._fields = f
+        kind = "hemmed"
+        if blocked_by is None:
+            blocked_by, kind = self._goal_sealed(occ), "sealed"
         if blocked_by is not None:
-            self._steer_info = {"goal_blocked": "hemmed"}
+            self._steer_info = {"goal_blocked": kind}
             self._enclosed_run = 0
             return _as_no_path(plan, f"{blocked_by} (planner: {plan.reason})" if plan.reason else blocked_by,
                                goal_blocked="obstacle")

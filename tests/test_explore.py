@@ -456,6 +456,115 @@ def test_margin_from_a_poorly_measured_drop_is_the_unknown_margin_on_an_extended
     assert bool(m.occupied[i, j]) == (step < 0)
 
 
+def test_the_loop_keeps_the_footprint_and_its_margin_inside_the_operating_area():
+    """The renderer continues the ground beyond the world's edge, so the map holds free cells there: the
+    loop's occupancy keeps the rover's centre the radius plus the safety margin (0.25 + 0.08 m) inside the
+    world (field seed 31 drove along its edge 0.11 m over it, 33 ground-truth collision steps)."""
+    occ, p = _box_occupancy([])                                        # free ground over [0, 6] x [0, 4] m
+    ex = Explorer(_enclosed_world(), (3.5, 1.0), p)                    # the world: [-1, 6] x [-2.5, 2.5] m
+    ex.pose = (0.5, 1.0, 0.0)
+    m = ex._with_margin(occ)
+    g = occ.geometry
+    for y, free in ((2.125, True), (2.175, False), (3.5, False)):      # 0.375 / 0.325 m / beyond the edge
+        i, j = (int(v) for v in g.world_to_index(np.array([3.0, y])))
+        assert bool(m.reachable[i, j]) == free, y
+    assert not m.reachable[g.cell_centers()[1] > 2.5 - 0.33].any()
+    wide = dataclasses.replace(_enclosed_world(size=(9.0, 9.0)), geometry=GridGeometry((-1.0, -2.0), 0.02,
+                                                                                       (450, 450)))
+    ex2 = Explorer(_enclosed_world(size=(9.0, 9.0)), (3.5, 1.0), p)
+    ex2.world = wide                                                   # [-1, 8] x [-2, 7] m: holds the grid
+    ex2.pose = ex.pose
+    m2 = ex2._with_margin(occ)
+    i, j = (int(v) for v in g.world_to_index(np.array([3.0, 3.5])))
+    assert m2.reachable[i, j]
+
+
+def _sealed_explorer(looks, cycle: int, patch: bool = True, east_wall: bool = True, cols: int = 80,
+                     east_x: float = 2.65, east_unknown: bool = False):
+    """An Explorer's state for _goal_sealed on a 4 x 3 m map of 5 cm cells: the goal (2.0, 1.5) in a box of
+    well-measured walls (x 1.5-2.75, y 0.85-2.15) whose west side is a 0.5 m gap (y 1.25-1.75), too
+    narrow for the plan's 0.33 m of room; an unknown patch at x 2.4-2.5, y 1.4-1.6 inside it; the rover
+    at (0.5, 1.5).  ``_margin_free``: the cells 0.33 m from every raw cell.  ``cols``: the map's width in
+    cells (56: it ends at x = 2.8 m); ``east_x``: where the east wall (0.1 m thick) starts, unknown ground
+    instead of a wall with ``east_unknown``."""
+    from types import SimpleNamespace
+    from pipeline.occupancy import FOUR_CONNECTED
+    from pipeline.sim.recordings import DEFAULT_MOUNT
+    g = GridGeometry((0.0, 0.0), 0.05, (60, cols))
+    raw = np.zeros(g.shape, bool)
+
+    def box(x0, x1, y0, y1):
+        return slice(int(round(y0 / 0.05)), int(round(y1 / 0.05))), slice(int(round(x0 / 0.05)),
+                                                                          int(round(x1 / 0.05)))
+    for b in ((1.3, east_x + 0.1, 2.05, 2.15), (1.3, east_x + 0.1, 0.85, 0.95), (1.5, 1.6, 0.95, 1.25),
+              (1.5, 1.6, 1.75, 2.05)):
+        raw[box(*b)] = True
+    unknown = np.zeros(g.shape, bool)
+    if east_wall:
+        raw[box(east_x, east_x + 0.1, 0.85, 2.15)] = True
+        unknown[box(east_x, east_x + 0.1, 0.95, 2.05)] = east_unknown
+    if patch:
+        unknown[box(2.4, 2.5, 1.4, 1.6)] = True
+    raw |= unknown
+    free = ndimage.distance_transform_edt(~raw) * 0.05 > 0.33
+    lab, _ = ndimage.label(free, structure=FOUR_CONNECTED)
+    reach = lab == lab[30, 10]
+    occ = SimpleNamespace(geometry=g, raw=raw, unknown=unknown, reachable=reach, cell_cls=None)
+    ex = SimpleNamespace(params=Params(), goal=(2.0, 1.5), camera=DEFAULT_CAMERA, T_body_camera=DEFAULT_MOUNT,
+                         _look_log=list(looks), cycle=cycle, _sealed_since=None, _margin_free=(g, free))
+    ex._unseal = lambda: Explorer._unseal(ex)
+    return ex, occ
+
+
+def test_a_goal_pocket_is_sealed_only_after_a_close_look_had_what_could_open_it_in_view():
+    """Known answers for _goal_sealed: the goal's pocket is cut off from the rover by a gap narrower than
+    the plan's room; what could open it is the unknown patch beside the goal.  A look from (1.35, 1.5)
+    toward the goal (0.65 m from it, the patch 1.05 m ahead through the gap) once the pocket was cut off
+    seals it; a look made before, one looking aside, one from 1.0 m (beyond the sight distance plus the
+    radius) or one across a measured obstacle does not; nor does a pocket open to the map's edge or one
+    the rover's free space reaches."""
+    look = (1.35, 1.5, 0.0, 5)
+    ex, occ = _sealed_explorer([look], cycle=5)
+    assert not occ.reachable[30, 40] and ex._margin_free[1][30, 40]   # the goal's cell: free, cut off
+    assert Explorer._goal_sealed(ex, occ) is None and ex._sealed_since == 5   # its frame comes next cycle
+    ex.cycle = 6
+    why = Explorer._goal_sealed(ex, occ)
+    assert why is not None and "8 unknown or poorly measured map cells beside it, 100% of them in view of 1 look " in why
+    early, o = _sealed_explorer([(1.35, 1.5, 0.0, 3)], cycle=6)
+    early._sealed_since = 5                                            # cut off after that look
+    assert Explorer._goal_sealed(early, o) is None
+    for other in ((1.35, 1.5, math.pi / 2, 5), (1.0, 1.5, 0.0, 5)):   # aside; from 1.0 m
+        e, o = _sealed_explorer([other], cycle=6)
+        e._sealed_since = 5
+        assert Explorer._goal_sealed(e, o) is None, other
+    e, o = _sealed_explorer([look], cycle=6)
+    e._sealed_since = 5
+    o.raw[29:31, 35:37] = True                                         # a measured block at x 1.75-1.85 on the lines
+    assert Explorer._goal_sealed(e, o) is None
+    # only well-measured obstacles bound it: one close look seals it
+    e, o = _sealed_explorer([look], cycle=6, patch=False)
+    e._sealed_since = 5
+    assert "only well-measured obstacles and steps bound it" in (Explorer._goal_sealed(e, o) or "")
+    # a long pocket (a kerb's top seen from its foot) whose only unknown ground is at its far end, in view
+    # but 2.3 m from the look: too far for the look to count
+    e, o = _sealed_explorer([look], cycle=6, patch=False, east_x=3.65, east_unknown=True)
+    e._sealed_since = 5
+    assert Explorer._goal_sealed(e, o) is None
+    e, o = _sealed_explorer([(2.6, 1.5, 0.0, 5)], cycle=6, patch=False, east_x=3.65, east_unknown=True)
+    e._sealed_since = 5                                                # (a look from 0.6 m past the goal sees it)
+    assert "44 unknown or poorly measured map cells beside it, 100% of them in view" in (Explorer._goal_sealed(e, o) or "")
+    # a pocket running to the map's edge borders ground not mapped yet
+    e, o = _sealed_explorer([look], cycle=6, patch=False, east_wall=False, cols=56)
+    assert not o.reachable[30, 40]
+    e._sealed_since = 5
+    assert Explorer._goal_sealed(e, o) is None and e._sealed_since is None
+    # the rover's free space reaching the goal: not cut off, and a later cut starts afresh
+    e, o = _sealed_explorer([look], cycle=6)
+    e._sealed_since = 5
+    o.reachable = o.reachable | e._margin_free[1]
+    assert Explorer._goal_sealed(e, o) is None and e._sealed_since is None
+
+
 def _box_occupancy(boxes, size=(6.0, 4.0)):
     """Occupancy (radius-inflated, no loop margin) of flat well-measured ground with 0.3 m boxes."""
     from pipeline.elevation import ElevationMap
