@@ -57,10 +57,12 @@ Decisions after each plan
     the line (:meth:`Explorer._goal_hemmed`).  So do they when the free ground
     within the arrival tolerance of the goal is cut off from the rover's at the
     plan's margin and only cells beside it could join them (unknown or poorly
-    measured ones), once looks toward the goal made since then from that near
-    had at least half of those cells in view with no measured obstacle on the
-    line, and the cut-off ground lies inside the map: a frontier elsewhere only
-    adds ground that does not touch it (:meth:`Explorer._goal_sealed`).
+    measured ones within the plan's widest margin of it), once looks toward the
+    goal made since then from within the sight distance plus the radius had at
+    least half of those cells in view (within twice that distance, no mapped
+    obstacle on the line; the goal itself when there are none), and the
+    cut-off ground lies inside the map: a frontier elsewhere only adds ground
+    that does not touch it (:meth:`Explorer._goal_sealed`).
   - the rover's cell is cut off from the goal on the optimistic map (mapped
     obstacles enclose the goal): the plan becomes ``no_path`` with that reason
     at once when the planner has no path either, else after
@@ -73,7 +75,9 @@ Decisions after each plan
     being driven to is kept while it stays within that margin of the best.
   - planner ``no_path`` while the optimistic map still connects rover and goal
     (a goal on known ground not yet connected, e.g. on top of a kerb): toward
-    the best frontier candidate.
+    the best frontier candidate, unless the goal's ground is sealed as above
+    (a kerb's top reaching into unmapped ground, or beyond what a look near
+    the goal sees, is not).
 * ``reached``/``auxiliary``: keep the current path while its remainder is free
   in the new occupancy grid and the target has not moved; otherwise adopt the
   new plan (a *replan*).
@@ -851,6 +855,23 @@ def _line_clear(g: GridGeometry, obstacles: np.ndarray, p, goal, stop_m: float) 
     return not obstacles[pi[inside], pj[inside]].any()
 
 
+def _lines_clear(g: GridGeometry, obstacles: np.ndarray, p, targets, stop_m: float) -> np.ndarray:
+    """bool (N,): :func:`_line_clear` from ``p`` to each of ``targets`` (N, 2), all lines sampled at once."""
+    p = np.asarray(p, dtype=np.float64)
+    q = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
+    if len(q) == 0:
+        return np.zeros(0, bool)
+    v = q - p
+    d = np.hypot(v[:, 0], v[:, 1])
+    n = max(2, int(d.max() / (0.5 * g.resolution_m)) + 1)
+    t = np.linspace(0.0, 1.0, n)[None, :] * (np.maximum(d - stop_m, 0.0) / np.maximum(d, 1e-9))[:, None]
+    pi, pj = g.world_to_index(p[None, None, :] + t[..., None] * v[:, None, :])
+    inside = (pi >= 0) & (pi < g.shape[0]) & (pj >= 0) & (pj < g.shape[1])
+    hit = np.zeros(pi.shape, bool)
+    hit[inside] = obstacles[pi[inside], pj[inside]]
+    return ~hit.any(axis=1)
+
+
 def _room_near(g: GridGeometry, obstacles: np.ndarray, xy, within_m: float, need_m: float) -> float:
     """The most clearance (m, cell centre to the nearest ``obstacles`` cell centre) of a map cell whose
     centre lies within ``within_m`` of ``xy`` or that holds it; cells beyond the map count free.  Exact up
@@ -1199,6 +1220,8 @@ class Explorer:
         inflated = getattr(occ, "inflated", None)
         # (before any hole filling: _goal_sealed finds the goal's pocket in it)
         self._margin_free = (occ.geometry, room & ~(occ.occupied if inflated is None else inflated))
+        if margin <= 0 and um <= margin and room[~occ.occupied].all():
+            return occ        # (no margin, and the operating area takes nothing: build_occupancy's grid as it is)
         free = ~occ.occupied & room
         if not free.any():
             free = ~occ.occupied
@@ -1415,14 +1438,19 @@ class Explorer:
         The pocket can join the rover's free space only when a blocked cell around it turns free,
         which needs a raw-occupied cell within the plan's widest margin (``planning.robot_radius_m``
         plus the larger of ``explore.safety_margin_m`` and ``explore.unknown_margin_m``, plus a map
-        cell) of the pocket to be measured free: a well-measured obstacle or step stays, and so does
-        the operating area's edge, so only the unknown and poorly measured ones can.  The pocket is
-        *sealed* when it has been cut off since before a look of the rover's toward the goal, from
-        within ``planning.sight_distance_m`` plus the radius of it, and those looks together had at
-        least half of those cells in the camera's image, no farther than twice that from where it
-        looked, with no well-measured obstacle on the line to them (a closer view did not measure
-        them), and the pocket lies wholly inside the map.  A
-        frontier elsewhere then cannot open it: it only adds ground that does not touch the pocket.
+        cell) of the pocket to be measured free.  The operating area's edge does not move; a
+        well-measured obstacle or step is not expected to (a closer view can still re-measure it,
+        and the no-path steps that follow this verdict give it those views, each replanned); the
+        unknown and poorly measured ones are what a frontier could change.  The pocket is *sealed*
+        when looks of the rover's toward the goal, from within ``planning.sight_distance_m`` plus
+        the radius of it and made since the first cycle of the current run of cycles with it cut
+        off (in practice often the leg's first), together had at least half of those cells in the
+        camera's image, no farther than twice that distance from where it looked, with no mapped
+        obstacle (poorly measured ones included: a wall taller than the camera stays so) on the
+        line to them, so a closer view did not measure them; with no such cells, the goal itself
+        in view so; and the pocket lies wholly inside the map (one reaching its edge borders
+        ground not mapped yet).  A frontier elsewhere then cannot open it: it only adds ground
+        that does not touch the pocket.
         (QA: a random goal 0.26 m from a rock beside a patch of ground hidden from every place the
         rover could look from, field seed 31: the optimistic map kept the goal 0.7-5 m away, and the
         rover toured frontiers for 37 m until the cycle budget ran out.)
@@ -1453,6 +1481,14 @@ class Explorer:
             T[gi, gj] = True
         if (np.asarray(reach, dtype=bool) & T).any():
             return self._unseal()
+        if self._sealed_since is None:
+            self._sealed_since = self.cycle
+        reach_m = self.params.planning.sight_distance_m + r
+        looks = [(x, y, yaw) for x, y, yaw, cyc in self._look_log
+                 if self._sealed_since <= cyc < self.cycle
+                 and math.hypot(self.goal[0] - x, self.goal[1] - y) <= reach_m]
+        if not looks:
+            return None
         lab, _ = ndimage.label(free, structure=FOUR_CONNECTED)
         ids = np.unique(lab[T & free])
         Q = T | np.isin(lab, ids[ids > 0])
@@ -1463,29 +1499,27 @@ class Explorer:
         win = (slice(i0, i1), slice(j0, j1))
         near = ndimage.distance_transform_edt(~Q[win]) * res <= R
         ci, cj = np.nonzero(near & np.asarray(occ.raw, dtype=bool)[win] & np.asarray(unk, dtype=bool)[win])
-        if self._sealed_since is None:
-            self._sealed_since = self.cycle
-        cxy = g.index_to_world(ci + i0, cj + j0).reshape(-1, 2)
-        known = _mapped_obstacles(occ, poor=False)
-        reach_m = self.params.planning.sight_distance_m + r
+        # what a look saw: in its image, within twice reach_m, and no mapped obstacle (poorly measured ones
+        # included: a wall taller than the camera stays so) on the line; with nothing unmeasured about the
+        # pocket, the goal itself
+        cxy = g.index_to_world(ci + i0, cj + j0).reshape(-1, 2) if len(ci) else \
+            np.asarray(self.goal, dtype=np.float64).reshape(1, 2)
+        stop = 1.5 * res if len(ci) else r
+        known = _mapped_obstacles(occ, poor=True)
         seen = np.zeros(len(cxy), bool)
-        looks = 0
-        for x, y, yaw, cyc in self._look_log:
-            if cyc < self._sealed_since or cyc >= self.cycle \
-                    or math.hypot(self.goal[0] - x, self.goal[1] - y) > reach_m:
-                continue
-            looks += 1
-            view = _in_view(self.camera, self.T_body_camera, (x, y, yaw), cxy) \
-                & (np.hypot(cxy[:, 0] - x, cxy[:, 1] - y) <= 2 * reach_m)
-            for k in np.flatnonzero(view & ~seen):
-                seen[k] = _line_clear(g, known, (x, y), cxy[k], 1.5 * res)
-        if looks == 0 or (len(cxy) and seen.mean() < 0.5):
+        for x, y, yaw in looks:
+            k = np.flatnonzero(~seen & _in_view(self.camera, self.T_body_camera, (x, y, yaw), cxy)
+                               & (np.hypot(cxy[:, 0] - x, cxy[:, 1] - y) <= 2 * reach_m))
+            seen[k] = _lines_clear(g, known, (x, y), cxy[k], stop)
+        if seen.mean() < 0.5:
             return None
         gx, gy = self.goal
-        looked = f"{looks} look{'s' if looks > 1 else ''} toward the goal from within {reach_m:.2f} m of it"
-        what = (f"{len(cxy)} unknown or poorly measured map cells beside it, {seen.mean():.0%} of them in view "
-                f"of {looked}, stayed unmeasured" if len(cxy) else
-                f"only well-measured obstacles and steps bound it, and {looked} did not clear them")
+        n_l = len(looks)
+        looked = f"{n_l} look{'s' if n_l > 1 else ''} toward the goal from within {reach_m:.2f} m of it"
+        what = (f"{len(ci)} unknown or poorly measured map cells beside it, {seen.mean():.0%} of them in view "
+                f"of {looked}, stayed unmeasured" if len(ci) else
+                f"only well-measured obstacles, steps or the operating area's edge bound it, and {looked}, "
+                f"with the goal in view, did not clear them")
         return (f"No path: the free ground within {tol:.2f} m of the goal ({gx:.2f}, {gy:.2f}) is cut off from the "
                 f"rover's at the plan's {r + ep.safety_margin_m:.2f} m of room, and only what lies beside it "
                 f"could join them: {what}. A frontier elsewhere cannot help.")

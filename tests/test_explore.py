@@ -541,10 +541,22 @@ def test_a_goal_pocket_is_sealed_only_after_a_close_look_had_what_could_open_it_
     e._sealed_since = 5
     o.raw[29:31, 35:37] = True                                         # a measured block at x 1.75-1.85 on the lines
     assert Explorer._goal_sealed(e, o) is None
-    # only well-measured obstacles bound it: one close look seals it
+    # only well-measured obstacles bound it: one close look with the goal in view seals it
     e, o = _sealed_explorer([look], cycle=6, patch=False)
     e._sealed_since = 5
-    assert "only well-measured obstacles and steps bound it" in (Explorer._goal_sealed(e, o) or "")
+    assert "only well-measured obstacles, steps or the operating area's edge bound it" in \
+        (Explorer._goal_sealed(e, o) or "")
+    e, o = _sealed_explorer([(1.35, 1.5, math.pi, 5)], cycle=6, patch=False)     # looking away
+    e._sealed_since = 5
+    assert Explorer._goal_sealed(e, o) is None
+    # a poorly measured obstacle (yellow: a wall taller than the camera) on the lines hides the patch too
+    from pipeline.terrain import TerrainClass
+    e, o = _sealed_explorer([look], cycle=6)
+    e._sealed_since = 5
+    o.cell_cls = np.full((15, 20), TerrainClass.FREE_GOOD)
+    o.cell_cls[7, 9] = TerrainClass.OCCUPIED_POOR                     # x 1.8-2.0, y 1.4-1.6
+    o.footprint = np.zeros(o.geometry.shape, bool)
+    assert Explorer._goal_sealed(e, o) is None
     # a long pocket (a kerb's top seen from its foot) whose only unknown ground is at its far end, in view
     # but 2.3 m from the look: too far for the look to count
     e, o = _sealed_explorer([look], cycle=6, patch=False, east_x=3.65, east_unknown=True)
@@ -563,6 +575,47 @@ def test_a_goal_pocket_is_sealed_only_after_a_close_look_had_what_could_open_it_
     e._sealed_since = 5
     o.reachable = o.reachable | e._margin_free[1]
     assert Explorer._goal_sealed(e, o) is None and e._sealed_since is None
+
+
+def test_a_goal_pocket_in_a_real_occupancy_grid_is_sealed_through_the_loop_s_margins():
+    """_with_margin then _goal_sealed on build_occupancy's grid of a map: 0.3 m walls box the goal (1.9,
+    1.5) in, with a 0.6 m gap on the west (the plan's 0.33 m needs 0.66 m) and an unmeasured chessboard
+    cell 0.5 m east of the goal.  A look from (1.35, 1.5) seals it; with that cell measured the gap alone
+    does; with a 1.0 m gap and the cell measured the rover reaches the goal."""
+    from pipeline.elevation import ElevationMap
+    from pipeline.occupancy import build_occupancy
+    from pipeline.terrain import build_chessboard
+    p = Params()
+    g = GridGeometry((0.0, 0.0), 0.05, (60, 80))
+
+    def box(x0, x1, y0, y1):
+        return slice(int(round(y0 / 0.05)), int(round(y1 / 0.05))), slice(int(round(x0 / 0.05)),
+                                                                          int(round(x1 / 0.05)))
+
+    def sealed(gap_half: float, patch: bool):
+        z = np.zeros(g.shape, np.float32)
+        ver = np.ones(g.shape, np.float32)
+        for b in ((1.2, 3.0, 2.2, 2.4), (1.2, 3.0, 0.6, 0.8), (2.8, 3.0, 0.6, 2.4),
+                  (1.4, 1.6, 0.8, 1.5 - gap_half), (1.4, 1.6, 1.5 + gap_half, 2.2)):
+            z[box(*b)] = 0.3
+        if patch:
+            z[box(2.4, 2.6, 1.4, 1.6)] = ver[box(2.4, 2.6, 1.4, 1.6)] = np.nan
+        cb = build_chessboard(ElevationMap(geometry=g, height=z, variance=np.full(g.shape, 1e-4, np.float32),
+                                           veridicity=ver), p.terrain)
+        ex = Explorer(_enclosed_world(), (1.9, 1.5), p)
+        ex.pose = (0.5, 1.5, 0.0)
+        m = ex._with_margin(build_occupancy(cb, p, robot_xy=ex.pose[:2]))
+        ex._look_log, ex.cycle = [(1.35, 1.5, 0.0, 5)], 5
+        assert ex._goal_sealed(m) is None                              # (its frame comes next cycle)
+        ex.cycle = 6
+        return ex._goal_sealed(m), bool(m.reachable[30, 38]), bool(ex._margin_free[1][30, 38])
+
+    why, reached, free = sealed(0.3, True)
+    assert not reached and free and "unknown or poorly measured map cells beside it, 100% of them" in why
+    why, reached, free = sealed(0.3, False)
+    assert not reached and free and "only well-measured obstacles" in why
+    why, reached, _ = sealed(0.5, False)
+    assert reached and why is None
 
 
 def _box_occupancy(boxes, size=(6.0, 4.0)):
