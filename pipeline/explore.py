@@ -846,17 +846,12 @@ def _mapped_obstacles(occ, poor: bool) -> np.ndarray:
 def _line_clear(g: GridGeometry, obstacles: np.ndarray, p, goal, stop_m: float) -> bool:
     """True when the straight line from ``p`` toward ``goal``, up to ``stop_m`` before it, crosses no
     ``obstacles`` cell of the map (samples every half cell; off the map counts clear)."""
-    p = np.asarray(p, dtype=np.float64)
-    goal = np.asarray(goal, dtype=np.float64)
-    d = float(np.hypot(*(goal - p)))
-    t = np.linspace(0.0, max(d - stop_m, 0.0) / max(d, 1e-9), max(2, int(d / (0.5 * g.resolution_m)) + 1))
-    pi, pj = g.world_to_index(p[None, :] + t[:, None] * (goal - p)[None, :])
-    inside = (pi >= 0) & (pi < g.shape[0]) & (pj >= 0) & (pj < g.shape[1])
-    return not obstacles[pi[inside], pj[inside]].any()
+    return bool(_lines_clear(g, obstacles, p, goal, stop_m)[0])
 
 
 def _lines_clear(g: GridGeometry, obstacles: np.ndarray, p, targets, stop_m: float) -> np.ndarray:
-    """bool (N,): :func:`_line_clear` from ``p`` to each of ``targets`` (N, 2), all lines sampled at once."""
+    """bool (N,): :func:`_line_clear` from ``p`` to each of ``targets`` (N, 2), all lines sampled at once
+    (as many samples on each as the longest needs)."""
     p = np.asarray(p, dtype=np.float64)
     q = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
     if len(q) == 0:
@@ -864,7 +859,7 @@ def _lines_clear(g: GridGeometry, obstacles: np.ndarray, p, targets, stop_m: flo
     v = q - p
     d = np.hypot(v[:, 0], v[:, 1])
     n = max(2, int(d.max() / (0.5 * g.resolution_m)) + 1)
-    t = np.linspace(0.0, 1.0, n)[None, :] * (np.maximum(d - stop_m, 0.0) / np.maximum(d, 1e-9))[:, None]
+    t = np.linspace(0.0, np.maximum(d - stop_m, 0.0) / np.maximum(d, 1e-9), n, axis=-1)   # (N, n)
     pi, pj = g.world_to_index(p[None, None, :] + t[..., None] * v[:, None, :])
     inside = (pi >= 0) & (pi < g.shape[0]) & (pj >= 0) & (pj < g.shape[1])
     hit = np.zeros(pi.shape, bool)
