@@ -624,6 +624,46 @@ def lowered_cells(cb) -> np.ndarray:
     return low
 
 
+def step_cells(cb) -> np.ndarray:
+    """bool (h, w): occupied chessboard cells (obstacle or too steep, classes 2 and 4) that hold a step
+    between well-measured ground at two levels: along a line through the cell (x, y or a diagonal), the
+    nearest well-measured free cell (class 1) within two cells on either side, its plane extended to
+    this cell's centre, differ by more than ``max_step_m``, and the higher one's ground goes on (the
+    next cell beyond it on the line is well-measured free ground too).
+
+    A kerb, a ramp's side or a ditch's wall seen from both levels: the edge lies in these cells, not
+    in their well-measured neighbours, whatever their veridicity.  A rock or a wall on ground that slopes evenly
+    has the same level on both sides (the planes' extensions meet), and a box's flat top one cell
+    wide does not go on: neither is a step.
+    """
+    h, w = cb.cls.shape
+    cx, cy = cb.geometry.cell_centers()
+    pl = np.asarray(cb.plane, dtype=np.float64)
+    good = (cb.cls == TerrainClass.FREE_GOOD) & np.isfinite(pl).all(axis=-1)
+    P = 3
+    pp = np.pad(np.where(good[..., None], pl, np.nan), ((P, P), (P, P), (0, 0)), constant_values=np.nan)
+    gp = np.pad(good, P, constant_values=False)
+    out = np.zeros((h, w), bool)
+    for di, dj in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        side, goes_on = [], []
+        for sgn in (1, -1):
+            z = np.full((h, w), np.nan)
+            on = np.zeros((h, w), bool)
+            for k in (2, 1):                                   # (the nearer one, when both are ground)
+                si, sj = P + sgn * k * di, P + sgn * k * dj
+                nb = pp[si:si + h, sj:sj + w]
+                zk = nb[..., 0] * cx + nb[..., 1] * cy + nb[..., 2]
+                has = np.isfinite(zk)
+                z = np.where(has, zk, z)
+                on = np.where(has, gp[si + sgn * di:si + sgn * di + h, sj + sgn * dj:sj + sgn * dj + w], on)
+            side.append(z)
+            goes_on.append(on)
+        with np.errstate(invalid="ignore"):
+            d = side[0] - side[1]
+            out |= ((d > float(cb.params.max_step_m)) & goes_on[0]) | ((-d > float(cb.params.max_step_m)) & goes_on[1])
+    return out & np.isin(cb.cls, (TerrainClass.OBSTACLE_GOOD, TerrainClass.OCCUPIED_POOR))
+
+
 def _cell_top(cb):
     """float (h, w): the highest known map-cell height in every chessboard cell (NaN where none)."""
     h, w = cb.cls.shape
@@ -664,15 +704,21 @@ def _cells_on_map(occ, cells: np.ndarray):
     return _up(cells, k)
 
 
-def _lowered_on_cells(occ) -> np.ndarray:
-    """:func:`lowered_cells` of the occupancy's chessboard, on its (extended) cell layer."""
-    low = np.zeros(occ.cell_cls.shape, bool)
+def _on_cell_layer(occ, of_chessboard) -> np.ndarray:
+    """``of_chessboard(cb)`` (bool over the occupancy's chessboard) on its (extended) cell layer; all False
+    when the grid has no chessboard."""
+    out = np.zeros(occ.cell_cls.shape, bool)
     cb = getattr(occ, "chessboard", None)
     if cb is not None:
         di, dj = occ.cell_offset
         h, w = cb.cls.shape
-        low[di:di + h, dj:dj + w] = lowered_cells(cb)
-    return low
+        out[di:di + h, dj:dj + w] = of_chessboard(cb)
+    return out
+
+
+def _lowered_on_cells(occ) -> np.ndarray:
+    """:func:`lowered_cells` of the occupancy's chessboard, on its (extended) cell layer."""
+    return _on_cell_layer(occ, lowered_cells)
 
 
 def roomier_route(plan, occ, pose, *, robot_radius_m: float, margin_m: float, comfort_m: float,
@@ -1206,8 +1252,12 @@ class Explorer:
             if cc is not None:
                 # not poorly measured obstacles (yellow) that stand up from their free neighbours: their
                 # edge is measured by their points; a yellow cell lying lower than them (the end of a
-                # ditch) keeps the margin, its rim is not where its points are (field, seeds 101, 203)
-                upstanding = _cells_on_map(occ, (cc == TerrainClass.OCCUPIED_POOR) & ~_lowered_on_cells(occ))
+                # ditch) keeps the margin, its rim is not where its points are (field, seeds 101, 203), unless
+                # well-measured ground at both levels borders it (a step, :func:`step_cells`: a kerb's cell lies
+                # between its two levels, lowered or not by the noise alone; kerb seed 42, a goal 0.43 m from
+                # the kerb was out of reach at the unknown margin, and the rover toured frontiers for 38 m)
+                upstanding = _cells_on_map(occ, (cc == TerrainClass.OCCUPIED_POOR)
+                                           & (~_lowered_on_cells(occ) | _on_cell_layer(occ, step_cells)))
                 if upstanding is not None:
                     unk &= ~upstanding
             if unk.any():

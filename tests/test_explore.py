@@ -456,6 +456,63 @@ def test_margin_from_a_poorly_measured_drop_is_the_unknown_margin_on_an_extended
     assert bool(m.occupied[i, j]) == (step < 0)
 
 
+@pytest.mark.parametrize("slope", [0.0, 0.25], ids=["level", "sloping"])
+def test_step_cells_are_a_kerb_s_cells_not_a_box_s(slope):
+    """Well-measured ground, level or rising 0.25 m per metre in x, with a 0.12 m kerb inside the
+    chessboard column x 2.0-2.2 (above terrain.max_step_m = 0.08), a 0.3 x 0.3 m box and a 0.4 x 0.4 m
+    box whose middle chessboard cell is its flat top: the kerb's cells hold a step between two levels
+    of ground; the boxes' cells have the same ground level on either side (the small box), or only a
+    top one cell wide on the high side (the large one): no step."""
+    from pipeline.elevation import ElevationMap
+    from pipeline.explore import step_cells
+    from pipeline.terrain import TerrainClass, build_chessboard
+    p = Params()
+    g = GridGeometry((0.0, 0.0), 0.05, (80, 100))                      # 5 x 4 m, chessboard cells of 0.2 m
+    x, y = g.cell_centers()
+    z = np.where(x > 2.1, 0.12, 0.0) + slope * x
+    z[(x > 0.65) & (x < 0.95) & (y > 3.05) & (y < 3.35)] += 0.3        # chessboard cells [15:17, 3:5]
+    z[(x > 0.65) & (x < 1.05) & (y > 0.65) & (y < 1.05)] += 0.3        # [3:6, 3:6], its top [4, 4]
+    cb = build_chessboard(ElevationMap(geometry=g, height=z.astype(np.float32),
+                                       variance=np.full(g.shape, 1e-4, np.float32),
+                                       veridicity=np.ones(g.shape, np.float32)), p.terrain)
+    assert (cb.cls[:, 10] == TerrainClass.OBSTACLE_GOOD).all()
+    assert (cb.cls[15:17, 3:5] == TerrainClass.OBSTACLE_GOOD).all() and cb.cls[4, 4] == TerrainClass.FREE_GOOD
+    expected = np.zeros(cb.cls.shape, bool)
+    expected[:, 10] = True
+    assert np.array_equal(step_cells(cb), expected)
+
+
+@pytest.mark.parametrize("at_x", [2.03, 2.17], ids=["high_cell", "low_cell"])
+def test_a_poorly_measured_kerb_cell_keeps_the_safety_margin_not_the_unknown_margin(at_x):
+    """A 0.12 m kerb inside a column of poorly measured (yellow) chessboard cells, well-measured ground
+    on both sides: its edge lies in those cells, so the loop keeps r + safety_margin_m (0.33 m) from them,
+    not the r + unknown_margin_m (0.45 m) of unseen ground, whether the cell's plane lies above its free
+    neighbours' median (kerb at x = 2.03) or below it (2.17, where the cell counts as lowered, like a
+    ditch's end), which the noise decides on a real kerb (kerb seed 42: a goal 0.43 m from the kerb was
+    out of reach at the unknown margin, and the rover toured frontiers for 38 m)."""
+    from pipeline.elevation import ElevationMap
+    from pipeline.explore import lowered_cells, step_cells
+    from pipeline.occupancy import build_occupancy
+    from pipeline.terrain import TerrainClass, build_chessboard
+    p = Params()
+    g = GridGeometry((0.0, 0.0), 0.05, (80, 100))
+    x, _ = g.cell_centers()
+    ver = np.where((x > 2.0) & (x < 2.2), 0.3, 1.0).astype(np.float32)
+    emap = ElevationMap(geometry=g, height=np.where(x > at_x, 0.12, 0.0).astype(np.float32),
+                        variance=np.full(g.shape, 1e-4, np.float32), veridicity=ver)
+    cb = build_chessboard(emap, p.terrain)
+    assert (cb.cls[:, 10] == TerrainClass.OCCUPIED_POOR).all() and step_cells(cb)[:, 10].all()
+    assert lowered_cells(cb)[:, 10].all() == (at_x > 2.1)
+    occ = build_occupancy(cb, p, robot_xy=(1.0, 1.0))
+    ex = Explorer(dataclasses.replace(_enclosed_world(size=(9.0, 9.0)),
+                                      geometry=GridGeometry((-2.0, -2.0), 0.02, (450, 450))), (1.0, 2.0), p)
+    ex.pose = (1.0, 1.0, 0.0)
+    m = ex._with_margin(occ)
+    for cx, free in ((2.025 - 0.30, False), (2.025 - 0.35, True)):    # from the first yellow map cell
+        i, j = (int(v) for v in occ.geometry.world_to_index(np.array([cx, 1.025])))
+        assert bool(m.reachable[i, j]) == free, cx
+
+
 def test_the_loop_keeps_the_footprint_and_its_margin_inside_the_operating_area():
     """The renderer continues the ground beyond the world's edge, so the map holds free cells there: the
     loop's occupancy keeps the rover's centre the radius plus the safety margin (0.25 + 0.08 m) inside the
