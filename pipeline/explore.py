@@ -1328,12 +1328,21 @@ class Explorer:
                    f"({plan.reason})")
 
     def _roomier(self, plan, prod: _Products):
-        """``plan`` on a roomier route (:func:`roomier_route`) with ``explore.comfort_m``."""
+        """``plan`` on a roomier route (:func:`roomier_route`) with ``explore.comfort_m``, or, where the map
+        has no room for it along the way, with half of it: a passage too narrow for the full comfort (a
+        ramp 0.9 m wide between its side steps) is then driven near its middle instead of along the side
+        the planner's route grazes (kerb seed 42: the rover passed a ramp's side step 0.08 m off the
+        middle, its centre 0.334 m from the step, 4 ground-truth collision steps)."""
         ep = self.params.explore
         old_target = plan.target
-        plan, dec = roomier_route(plan, prod.occupancy, self.pose, robot_radius_m=self.params.planning.robot_radius_m,
-                                  margin_m=ep.safety_margin_m, comfort_m=ep.comfort_m,
-                                  max_detour=ep.comfort_max_detour, planning=self.plan_params.planning)
+        dec = None
+        for c in (ep.comfort_m, 0.5 * ep.comfort_m):
+            plan, dec = roomier_route(plan, prod.occupancy, self.pose,
+                                      robot_radius_m=self.params.planning.robot_radius_m,
+                                      margin_m=ep.safety_margin_m, comfort_m=c, max_detour=ep.comfort_max_detour,
+                                      planning=self.plan_params.planning)
+            if dec is not None:
+                break
         if dec is not None:
             prod.route_decomposition = dec
             ft = self._frontier_target

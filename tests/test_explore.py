@@ -744,6 +744,41 @@ def test_roomier_route_falls_back_to_the_plan_in_a_gap_too_narrow_for_the_comfor
     assert off is base and dec is None
 
 
+def test_the_loop_drives_a_gap_too_narrow_for_the_full_comfort_near_its_middle_with_half_of_it():
+    """A gap between two boxes whose raw cells end at y = 1.625 and start at 2.475 (the lower box's flat
+    top is a step: the ground cells beside it are raw too): its middle, y = 2.05, has 0.40 m of
+    clearance, less than r + safety margin + comfort (0.25 + 0.08 + 0.1 m) but more than with half the
+    comfort (0.38 m).  The planner's route keeps to one side of the gap; the loop's route passes within
+    0.05 m of the middle, where roomier_route with the full comfort alone gives the plan back (kerb
+    seed 42: a ramp 0.9 m wide driven 0.08 m off its middle, 4 ground-truth collision steps)."""
+    from types import SimpleNamespace
+    from pipeline.explore import roomier_route
+    occ, p = _box_occupancy([(2.8, 3.2, 0.0, 1.6), (2.8, 3.2, 2.45, 4.0)])
+    ep = p.explore
+    start, goal = (0.8, 1.75, 0.0), (5.2, 1.75)
+    base = _plan(occ, p, start, goal)
+    assert base.status == "reached"
+
+    def y_in_gap(path):
+        xy = np.asarray(path)[:, :2]
+        return xy[(xy[:, 0] > 2.8) & (xy[:, 0] < 3.2), 1]
+
+    assert np.abs(y_in_gap(base.path) - 2.05).min() > 0.1                 # it keeps to one side
+    full, dec = roomier_route(base, occ, start, robot_radius_m=p.planning.robot_radius_m, margin_m=ep.safety_margin_m,
+                              comfort_m=ep.comfort_m, max_detour=ep.comfort_max_detour, planning=p.planning)
+    assert full is base and dec is None
+    ex = Explorer(_enclosed_world(), goal, p)
+    ex.pose = start
+    prod = SimpleNamespace(occupancy=occ, route_decomposition=None)
+    room = ex._roomier(base, prod)
+    assert room is not base and prod.route_decomposition is not None
+    assert np.abs(y_in_gap(room.path) - 2.05).max() <= 0.05
+    assert "keeping 0.05 m more clearance" in room.reason
+    assert np.allclose(room.path[-1, :2], goal, atol=1e-6)
+    i, j = occ.geometry.world_to_index(room.path[:, :2])
+    assert not occ.occupied[i, j].any()
+
+
 def test_roomier_route_moves_an_auxiliary_point_out_of_the_band_beside_an_obstacle():
     """An auxiliary point at the robot radius from a box moves (at most 1.5 comfort) to where it has the
     comfort clearance, and the route ends there; a goal at the same place does not move."""
