@@ -1253,7 +1253,7 @@ class Explorer:
                 # not poorly measured obstacles (yellow) that stand up from their free neighbours: their
                 # edge is measured by their points; a yellow cell lying lower than them (the end of a
                 # ditch) keeps the margin, its rim is not where its points are (field, seeds 101, 203), unless
-                # well-measured ground at both levels borders it (a step, :func:`step_cells`: a kerb's cell lies
+                # well-measured ground at two levels borders it, the higher going on (a step, :func:`step_cells`: a kerb's cell lies
                 # between its two levels, lowered or not by the noise alone; kerb seed 42, a goal 0.43 m from
                 # the kerb was out of reach at the unknown margin, and the rover toured frontiers for 38 m)
                 upstanding = _cells_on_map(occ, (cc == TerrainClass.OCCUPIED_POOR)
@@ -1328,11 +1328,14 @@ class Explorer:
                    f"({plan.reason})")
 
     def _roomier(self, plan, prod: _Products):
-        """``plan`` on a roomier route (:func:`roomier_route`) with ``explore.comfort_m``, or, where the map
-        has no room for it along the way, with half of it: a passage too narrow for the full comfort (a
-        ramp 0.9 m wide between its side steps) is then driven near its middle instead of along the side
-        the planner's route grazes (kerb seed 42: the rover passed a ramp's side step 0.08 m off the
-        middle, its centre 0.334 m from the step, 4 ground-truth collision steps)."""
+        """``plan`` on a roomier route (:func:`roomier_route`) with ``explore.comfort_m``, or, when that route
+        is refused (a passage on the way too narrow for it, or the route more than
+        ``explore.comfort_max_detour`` longer), on one keeping half of it over the whole route: a passage
+        with room for half the comfort (a ramp between its side steps) is then driven near its middle
+        instead of along the side the planner's route keeps to (kerb seed 42: a ramp with 0.80 m of mapped
+        room, too little for 2 x 0.43 m, was driven 0.1 m off its true middle, the rover's centre
+        0.33-0.36 m from a side step, 4 ground-truth collision steps).  It costs one more decomposition
+        and plan in the cycles where the full comfort is refused."""
         ep = self.params.explore
         old_target = plan.target
         dec = None

@@ -247,8 +247,9 @@ class ExploreParams(_Section):
     safety_margin_m: float = _f(0.08, "the loop maps and plans with planning.robot_radius_m plus this margin "
                                 "(grazing plans), metres", min=0, max=2)
     comfort_m: float = _f(0.1, "where the map has room the loop's route keeps this much more clearance from "
-                          "mapped obstacles and unknown space than safety_margin_m, and half of it where a "
-                          "passage on the way is too narrow for all of it (the same start and target, "
+                          "mapped obstacles and unknown space than safety_margin_m, or half of it over the whole "
+                          "route when that route is refused (a passage too narrow for it, or a detour longer "
+                          "than comfort_max_detour) (the same start and target, "
                           "planned again on the narrower free space; ends within twice this of the rover or "
                           "the target are exempt), metres; 0 disables", min=0, max=2)
     comfort_max_detour: float = _f(0.25, "the roomier route is taken only when it is at most this fraction longer "

@@ -481,6 +481,23 @@ def test_step_cells_are_a_kerb_s_cells_not_a_box_s(slope):
     expected[:, 10] = True
     assert np.array_equal(step_cells(cb), expected)
 
+    def board(height):
+        return build_chessboard(ElevationMap(geometry=g, height=(height + slope * x).astype(np.float32),
+                                             variance=np.full(g.shape, 1e-4, np.float32),
+                                             veridicity=np.ones(g.shape, np.float32)), p.terrain)
+
+    # a 0.2 m rise over x 2.1-2.3 occupies two columns: each finds the other level's ground two cells away
+    wide = board(np.clip((x - 2.1) / 0.2, 0.0, 1.0) * 0.2)
+    occupied = np.isin(wide.cls, (TerrainClass.OBSTACLE_GOOD, TerrainClass.OCCUPIED_POOR))
+    assert occupied[:, 10:12].all() and not occupied[:, :10].any() and not occupied[:, 12:].any()
+    assert np.array_equal(step_cells(wide), occupied)
+    # a kerb along a diagonal: every occupied cell with ground on both sides inside the board
+    diag = board(np.where(x + y > 4.05, 0.12, 0.0))
+    occupied = np.isin(diag.cls, (TerrainClass.OBSTACLE_GOOD, TerrainClass.OCCUPIED_POOR))
+    inner = np.zeros(occupied.shape, bool)
+    inner[2:-2, 2:-2] = True
+    assert occupied[inner].sum() >= 10 and step_cells(diag)[occupied & inner].all()
+
 
 @pytest.mark.parametrize("at_x", [2.03, 2.17], ids=["high_cell", "low_cell"])
 def test_a_poorly_measured_kerb_cell_keeps_the_safety_margin_not_the_unknown_margin(at_x):
