@@ -632,8 +632,8 @@ def step_cells(cb) -> np.ndarray:
     next cell beyond it on the line is well-measured free ground too).
 
     A kerb, a ramp's side or a ditch's wall seen from both levels: the edge lies in these cells, not
-    in their well-measured neighbours, whatever their veridicity.  A rock or a wall on ground that slopes evenly
-    has the same level on both sides (the planes' extensions meet), and a box's flat top one cell
+    in their well-measured neighbours, whatever their veridicity.  A rock or a wall on ground that
+    slopes evenly has the same level on both sides (the planes' extensions meet), and a box's flat top one cell
     wide does not go on: neither is a step.
     """
     h, w = cb.cls.shape
@@ -643,6 +643,7 @@ def step_cells(cb) -> np.ndarray:
     P = 3
     pp = np.pad(np.where(good[..., None], pl, np.nan), ((P, P), (P, P), (0, 0)), constant_values=np.nan)
     gp = np.pad(good, P, constant_values=False)
+    lim = float(cb.params.max_step_m)
     out = np.zeros((h, w), bool)
     for di, dj in ((0, 1), (1, 0), (1, 1), (1, -1)):
         side, goes_on = [], []
@@ -660,7 +661,7 @@ def step_cells(cb) -> np.ndarray:
             goes_on.append(on)
         with np.errstate(invalid="ignore"):
             d = side[0] - side[1]
-            out |= ((d > float(cb.params.max_step_m)) & goes_on[0]) | ((-d > float(cb.params.max_step_m)) & goes_on[1])
+            out |= ((d > lim) & goes_on[0]) | ((-d > lim) & goes_on[1])     # (the higher side goes on)
     return out & np.isin(cb.cls, (TerrainClass.OBSTACLE_GOOD, TerrainClass.OCCUPIED_POOR))
 
 
@@ -1253,9 +1254,9 @@ class Explorer:
                 # not poorly measured obstacles (yellow) that stand up from their free neighbours: their
                 # edge is measured by their points; a yellow cell lying lower than them (the end of a
                 # ditch) keeps the margin, its rim is not where its points are (field, seeds 101, 203), unless
-                # well-measured ground at two levels borders it, the higher going on (a step, :func:`step_cells`: a kerb's cell lies
-                # between its two levels, lowered or not by the noise alone; kerb seed 42, a goal 0.43 m from
-                # the kerb was out of reach at the unknown margin, and the rover toured frontiers for 38 m)
+                # well-measured ground at two levels borders it, the higher going on (a step, :func:`step_cells`:
+                # a kerb's cell lies between its two levels, lowered or not by the noise alone; kerb seed 42, a
+                # goal 0.43 m from the kerb was out of reach at the unknown margin, the rover toured for 38 m)
                 upstanding = _cells_on_map(occ, (cc == TerrainClass.OCCUPIED_POOR)
                                            & (~_lowered_on_cells(occ) | _on_cell_layer(occ, step_cells)))
                 if upstanding is not None:
