@@ -54,7 +54,10 @@ Decisions after each plan
     camera stays poorly measured), once a look toward the goal made since then
     from within ``planning.sight_distance_m`` plus the radius had most of them
     in its field of view, beyond its blind zone, with no measured obstacle on
-    the line (:meth:`Explorer._goal_hemmed`).  So do they when the free ground
+    the line (:meth:`Explorer._goal_hemmed`); until such a look, when the
+    reachable point nearest to the goal lies within that distance less 0.1 m,
+    the loop drives there once and looks toward the goal
+    (:meth:`Explorer._toward_close_look`).  So do they when the free ground
     within the arrival tolerance of the goal is cut off from the rover's at the
     plan's margin and only cells beside it could join them (unknown or poorly
     measured ones within the plan's widest margin of it), once looks toward the
@@ -1049,6 +1052,8 @@ class Explorer:
         self._stuck = 0
         self._look_queue: list[float] = []
         self._approached: list[tuple] = []
+        self._close_looks: list[tuple] = []  # reachable points offered for a close look at a hemmed goal
+        self._close_look_at = None  # the one being driven to: (point, first cycle, last cycle)
         self._approach = None  # the no-path approach being driven: the nearest reachable point it heads for
         self._last_guard = None
         self._look_started = False
@@ -1712,6 +1717,10 @@ class Explorer:
             self._enclosed_run = 0
             return _as_no_path(plan, f"{blocked_by} (planner: {plan.reason})" if plan.reason else blocked_by,
                                goal_blocked="obstacle")
+        close = self._toward_close_look(plan, prod)
+        if close is not None:
+            self._enclosed_run = 0
+            return close
         if ri is None or not np.isfinite(f["d_goal"][ri]):
             self._enclosed_run += 1
             if plan.status != "no_path" and self._enclosed_run < ep.enclosed_cycles:
@@ -1751,6 +1760,63 @@ class Explorer:
                                      "space has been looked at from nearby, and the goal is still not reachable (it "
                                      "is enclosed or out of sight).")
         return self._toward_frontier(plan, prod, best)
+
+    def _toward_close_look(self, plan, prod):
+        """A path to the reachable point nearest to a hemmed goal that no look has yet come close enough to
+        (labelled auxiliary, the rover looks toward the goal at its end), or None.
+
+        The goal is hemmed on the optimistic map (:meth:`_goal_hemmed` found no room within its arrival
+        tolerance, poorly measured obstacles included) but no look since then came from within
+        ``planning.sight_distance_m`` plus the radius, which is what a closer view that measures them
+        again, or the end of the run, needs.  Frontiers elsewhere cannot move those obstacles, and the
+        planner's auxiliary point can be farther away (QA: kerb seed 12, a random goal beside a box that
+        no path reaches: the rover looked from 0.87 m, then toured frontiers to the 150-cycle budget,
+        39.6 m, while the map's nearest reachable point was 0.38 m from the goal).  Offered when that
+        point lies within that distance of the goal and once per point (within 0.3 m): if the look from
+        there does not settle it, the loop steers as before.  (Within that distance less 0.1 m: the
+        rover stops within 0.05 m of a path's end.)
+        """
+        if self._hemmed_since is None or plan.status not in ("auxiliary", "no_path"):
+            return None
+        from pipeline.planning import plan_path
+        occ = prod.occupancy
+        reach = self.params.planning.sight_distance_m + self.params.planning.robot_radius_m
+        near = self._nearest_reachable(occ)
+        if near is None or math.hypot(near[0] - self.goal[0], near[1] - self.goal[1]) > reach - 0.1:
+            return None
+        for x, y, _, cyc in self._look_log:
+            if cyc >= self._hemmed_since and math.hypot(self.goal[0] - x, self.goal[1] - y) <= reach:
+                self._close_look_at = None
+                return None     # looked from close enough since it was hemmed: _goal_hemmed decides
+        cl = self._close_look_at
+        if cl is not None and (math.hypot(near[0] - cl[0][0], near[1] - cl[0][1]) > 0.3 or self.cycle > cl[2]):
+            self._close_look_at = cl = None    # (the nearest reachable point moved, or its cycles are used up)
+        if cl is None and self._near(near, self._close_looks, 0.3):
+            return None         # offered before, and looked from or given up: steer as before
+        target = self._stand_off(occ, near)
+        if math.hypot(target[0] - self.goal[0], target[1] - self.goal[1]) > reach - 0.1:
+            target = near
+        d = math.hypot(near[0] - self.goal[0], near[1] - self.goal[1])
+        was = f"the planner's {plan.status.replace('_', ' ')}: {plan.reason}"
+        if math.hypot(target[0] - self.pose[0], target[1] - self.pose[1]) <= 0.1:
+            p2 = dataclasses.replace(plan, status="auxiliary", target=tuple(target),
+                                     path=np.array([self.pose], dtype=np.float64), length_m=0.0, reason="")
+        else:
+            p2 = plan_path(occ, prod.decomposition, self.pose, target, self.plan_params.planning,
+                           beyond_unknown=False)
+            if p2.status != "reached" or len(p2.path) == 0 or p2.target is None:
+                return None
+        if cl is None:
+            self._close_looks.append(near)
+            n = int(math.ceil(float(p2.length_m) / self.params.explore.capture_every_m)) + 2
+            self._close_look_at = (near, self.cycle, self.cycle + n)
+        self._frontier_target = None
+        tx, ty = p2.target
+        return dataclasses.replace(
+            p2, goal=tuple(self.goal), status="auxiliary",
+            reason=(f"Mapped obstacles (poorly measured ones included) leave the goal no room: toward "
+                    f"({tx:.2f}, {ty:.2f}), by the reachable point nearest to it ({d:.2f} m away), to look at it "
+                    f"from close by (instead of {was}) {p2.reason}").rstrip())
 
     def _toward_frontier(self, plan, prod, best):
         """A path to the frontier cell ``best`` (a reachable known cell), labelled auxiliary."""

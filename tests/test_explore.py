@@ -296,6 +296,21 @@ def test_a_goal_hemmed_in_by_a_wall_the_map_cannot_measure_ends_no_path_after_a_
     assert any(pl["frontier"] == {"goal_blocked": "hemmed"} for pl in ex.plans)
 
 
+def test_a_goal_beside_a_box_no_path_reaches_ends_no_path_after_a_drive_to_its_nearest_reachable_point():
+    """kerb, seed 12, stereo at 320x240: a random goal (scripts/bench_explore.py --goals random) 0.4 m from
+    a box's centre, which no collision-free path reaches.  The box stayed poorly measured (hemmed on the
+    optimistic map) while the planner's auxiliary point was 0.87 m from the goal, too far for the close
+    look that ends such a run, and the loop toured frontiers to the cycle budget, 150 cycles, 39.6 m.  It
+    now drives to the reachable point nearest to the goal (0.38 m from it), looks, measures the box and
+    ends no_path within 60 cycles."""
+    ex = Explorer(make_world("kerb", 12), (7.8704, 2.8395), Params(), camera=HALF, seed=12)
+    s = ex.run()
+    assert s["status"] == "no_path" and s["collisions"] == 0, s["reason"]
+    assert s["cycles"] <= 60 and s["distance_m"] <= 15.0
+    assert any("to look at it from close by" in (pl["plan"].get("reason") or "") for pl in ex.plans)
+    assert math.hypot(ex.pose[0] - 7.8704, ex.pose[1] - 2.8395) <= 0.75
+
+
 def test_an_approach_gives_way_when_the_nearest_reachable_point_moves():
     """kerb, seed 2, the start turned by 180 deg (the 36 turned starts of scripts/bench_explore.py): at the
     cold start the planner has no path and the rover approaches the reachable point nearest to the goal; the
@@ -794,6 +809,59 @@ def test_the_loop_drives_a_gap_too_narrow_for_the_full_comfort_near_its_middle_w
     assert np.allclose(room.path[-1, :2], goal, atol=1e-6)
     i, j = occ.geometry.world_to_index(room.path[:, :2])
     assert not occ.occupied[i, j].any()
+
+
+def test_a_hemmed_goal_no_look_came_close_to_gets_one_drive_to_its_nearest_reachable_point():
+    """Known answers for Explorer._toward_close_look on 0.3 m boxes (5 cm cells, the radius-inflated grid),
+    the goal on the box: x 2.8-3.2, y 1.2-1.6 m, goal (3.0, 1.4): the reachable cells come within 0.526 m
+    of it, within sight distance + radius less 0.1 m (0.65 m).  Hemmed with no look since: an auxiliary
+    path to within 0.65 m of the goal, clear of occupied cells, offered again while it is driven; not once
+    a look came from within 0.75 m, nor a second time after its cycles were used up, nor when the goal is
+    not hemmed, nor on a larger box (x 2.6-3.4, y 0.6-2.2), whose reachable cells come within 0.725 m."""
+    from types import SimpleNamespace
+    from pipeline.decomposition import decompose
+
+    def setting(boxes, goal):
+        occ, p = _box_occupancy(boxes)
+        prod = SimpleNamespace(occupancy=occ, decomposition=decompose(~occ.occupied, occ.geometry))
+        ii, jj = np.nonzero(occ.reachable)
+        xy = occ.geometry.index_to_world(ii, jj)
+        return occ, p, prod, float(np.hypot(xy[:, 0] - goal[0], xy[:, 1] - goal[1]).min())
+
+    goal, start = (3.0, 1.4), (0.5, 1.0, 0.0)
+    occ, p, prod, d_near = setting([(2.8, 3.2, 1.2, 1.6)], goal)
+    assert d_near == pytest.approx(0.5256, abs=1e-3)
+    base = _plan(occ, p, start, goal)
+    assert base.status == "no_path"
+
+    def explorer(hemmed_since=5, cycle=6):
+        ex = Explorer(_enclosed_world(), goal, p)
+        ex.pose, ex._hemmed_since, ex.cycle = start, hemmed_since, cycle
+        return ex
+
+    assert explorer(None)._toward_close_look(base, prod) is None
+    ex = explorer()
+    close = ex._toward_close_look(base, prod)
+    assert close is not None and close.status == "auxiliary" and "to look at it from close by" in close.reason
+    end = close.path[-1, :2]
+    assert d_near - 1e-6 <= math.hypot(end[0] - goal[0], end[1] - goal[1]) <= 0.65
+    i, j = occ.geometry.world_to_index(close.path[:, :2])
+    assert not occ.occupied[i, j].any()
+    ex.cycle = 7
+    again = ex._toward_close_look(base, prod)                      # being driven: offered again
+    assert again is not None and np.allclose(again.target, close.target)
+    ex._look_log.append((3.0, 2.1, -math.pi / 2, 7))               # looked from 0.70 m
+    ex.cycle = 8
+    assert ex._toward_close_look(base, prod) is None
+    late = explorer()
+    assert late._toward_close_look(base, prod) is not None
+    late.cycle = late._close_look_at[2] + 1                        # its cycles used up, no look made
+    assert late._toward_close_look(base, prod) is None
+    big, p2, prod2, d_big = setting([(2.6, 3.4, 0.6, 2.2)], goal)
+    assert d_big == pytest.approx(0.7254, abs=1e-3)
+    ex2 = Explorer(_enclosed_world(), goal, p2)
+    ex2.pose, ex2._hemmed_since, ex2.cycle = start, 5, 6
+    assert ex2._toward_close_look(_plan(big, p2, start, goal), prod2) is None
 
 
 def test_roomier_route_moves_an_auxiliary_point_out_of_the_band_beside_an_obstacle():
