@@ -56,7 +56,9 @@ Decisions after each plan
     in its field of view, beyond its blind zone, with no measured obstacle on
     the line (:meth:`Explorer._goal_hemmed`); until such a look, when the
     reachable point nearest to the goal lies within that distance less 0.1 m,
-    the loop drives there once and looks toward the goal
+    the loop drives once to the reachable cell nearest to the goal within
+    that distance from which such a look would count (else to the stand-off
+    point of the approach below) and looks toward the goal
     (:meth:`Explorer._toward_close_look`).  So do they when the free ground
     within the arrival tolerance of the goal is cut off from the rover's at the
     plan's margin and only cells beside it could join them (unknown or poorly
@@ -1053,7 +1055,7 @@ class Explorer:
         self._look_queue: list[float] = []
         self._approached: list[tuple] = []
         self._close_looks: list[tuple] = []  # reachable points offered for a close look at a hemmed goal
-        self._close_look_at = None  # the one being driven to: (point, first cycle, last cycle)
+        self._close_look_at = None  # the one being driven to: (point, first cycle, last cycle, target)
         self._approach = None  # the no-path approach being driven: the nearest reachable point it heads for
         self._last_guard = None
         self._look_started = False
@@ -1344,6 +1346,7 @@ class Explorer:
         and plan in the cycles where the full comfort is refused."""
         ep = self.params.explore
         old_target = plan.target
+        original = plan
         dec = None
         for c in (ep.comfort_m, 0.5 * ep.comfort_m):
             plan, dec = roomier_route(plan, prod.occupancy, self.pose,
@@ -1352,6 +1355,10 @@ class Explorer:
                                       planning=self.plan_params.planning)
             if dec is not None:
                 break
+        if dec is not None and old_target is not None and plan.target is not None \
+                and self._is_close_target(old_target) \
+                and math.hypot(plan.target[0] - old_target[0], plan.target[1] - old_target[1]) > 1e-6:
+            return original      # a close look's place stays where its look counts (no roomier route)
         if dec is not None:
             prod.route_decomposition = dec
             ft = self._frontier_target
@@ -1459,29 +1466,19 @@ class Explorer:
             return None
         if self._hemmed_since is None:
             self._hemmed_since = self.cycle
-        g = occ.geometry
-        res = g.resolution_m
-        tol = arrival_reach_m(self.params.explore)
-        n = int(math.ceil((plan_r + tol) / res)) + 1
-        gi, gj = (int(v) for v in g.world_to_index(np.asarray(self.goal, dtype=np.float64)))
-        i0, i1, j0, j1 = max(0, gi - n), min(g.shape[0], gi + n + 1), max(0, gj - n), min(g.shape[1], gj + n + 1)
-        ii, jj = np.nonzero(obst[i0:i1, j0:j1])
-        cxy = g.index_to_world(ii + i0, jj + j0).reshape(-1, 2)
-        cxy = cxy[np.hypot(cxy[:, 0] - self.goal[0], cxy[:, 1] - self.goal[1]) <= plan_r + tol]
+        cxy = self._hemming_cells(occ, obst)
         if len(cxy) == 0:
             return None
         known = _mapped_obstacles(occ, poor=False)
-        r = self.params.planning.robot_radius_m
-        reach = self.params.planning.sight_distance_m + r
+        reach = self._close_reach_m()
         goal = np.asarray(self.goal, dtype=np.float64)
+        tol = arrival_reach_m(self.params.explore)
         best = None
         for x, y, yaw, cyc in self._look_log:
             d = math.hypot(goal[0] - x, goal[1] - y)
             if cyc < self._hemmed_since or cyc >= self.cycle or d > reach:
                 continue
-            if _in_view(self.camera, self.T_body_camera, (x, y, yaw), cxy).mean() < 0.5:
-                continue
-            if not _line_clear(g, known, (x, y), goal, r):   # (a well-measured obstacle in between)
+            if not self._look_counts(occ.geometry, known, cxy, (x, y, yaw)):
                 continue
             best = d if best is None else min(best, d)
         if best is None:
@@ -1491,6 +1488,31 @@ class Explorer:
                 f"the goal ({gx:.2f}, {gy:.2f}) the {plan_r:.2f} m of room a plan keeps from them, and a look toward "
                 f"it from {best:.2f} m away, with them in view, did not clear them: no route, even through unknown "
                 f"space, ends there.")
+
+    def _close_reach_m(self) -> float:
+        """How near to the goal a look must come to count for :meth:`_goal_hemmed`: the sight distance
+        plus the radius."""
+        return self.params.planning.sight_distance_m + self.params.planning.robot_radius_m
+
+    def _hemming_cells(self, occ, obst: np.ndarray) -> np.ndarray:
+        """(N, 2) centres of the ``obst`` cells of the occupancy grid within the plan's margin plus the
+        arrival reach of the goal: what leaves it no room."""
+        g = occ.geometry
+        lim = self.plan_params.planning.robot_radius_m + arrival_reach_m(self.params.explore)
+        n = int(math.ceil(lim / g.resolution_m)) + 1
+        gi, gj = (int(v) for v in g.world_to_index(np.asarray(self.goal, dtype=np.float64)))
+        i0, i1, j0, j1 = max(0, gi - n), min(g.shape[0], gi + n + 1), max(0, gj - n), min(g.shape[1], gj + n + 1)
+        ii, jj = np.nonzero(obst[i0:i1, j0:j1])
+        cxy = g.index_to_world(ii + i0, jj + j0).reshape(-1, 2)
+        return cxy[np.hypot(cxy[:, 0] - self.goal[0], cxy[:, 1] - self.goal[1]) <= lim]
+
+    def _look_counts(self, g: GridGeometry, known: np.ndarray, cxy: np.ndarray, pose) -> bool:
+        """Whether a look from ``pose`` (x, y, heading) has most of the hemming cells ``cxy`` in its image
+        (beyond the blind zone, inside the field of view) and no well-measured obstacle (``known``) on the
+        line to the goal: what :meth:`_goal_hemmed` asks of a look (the distance apart)."""
+        if _in_view(self.camera, self.T_body_camera, pose, cxy).mean() < 0.5:
+            return False
+        return _line_clear(g, known, pose[:2], self.goal, self.params.planning.robot_radius_m)
 
     def _goal_sealed(self, occ) -> str | None:
         """Why no frontier can open a way to the goal although the optimistic map still connects them,
@@ -1762,27 +1784,32 @@ class Explorer:
         return self._toward_frontier(plan, prod, best)
 
     def _toward_close_look(self, plan, prod):
-        """A path to the reachable point nearest to a hemmed goal that no look has yet come close enough to
-        (labelled auxiliary, the rover looks toward the goal at its end), or None.
+        """A path to a place near a hemmed goal from which a look toward it counts for
+        :meth:`_goal_hemmed`, when no look has yet come that close (labelled auxiliary; the rover looks
+        toward the goal at its end), or None.
 
-        The goal is hemmed on the optimistic map (:meth:`_goal_hemmed` found no room within its arrival
-        tolerance, poorly measured obstacles included) but no look since then came from within
-        ``planning.sight_distance_m`` plus the radius, which is what a closer view that measures them
-        again, or the end of the run, needs.  Frontiers elsewhere cannot move those obstacles, and the
-        planner's auxiliary point can be farther away (QA: kerb seed 12, a random goal beside a box that
-        no path reaches: the rover looked from 0.87 m, then toured frontiers to the 150-cycle budget,
-        39.6 m, while the map's nearest reachable point was 0.38 m from the goal).  Offered when that
-        point lies within that distance of the goal and once per point (within 0.3 m): if the look from
-        there does not settle it, the loop steers as before.  (Within that distance less 0.1 m: the
-        rover stops within 0.05 m of a path's end.)
+        The goal is hemmed on the optimistic map (no room within its arrival tolerance, poorly measured
+        obstacles included) but no look since then came from within ``planning.sight_distance_m`` plus
+        the radius.  Frontiers elsewhere cannot move those obstacles, and the planner's auxiliary point
+        can be farther away (QA: kerb seed 12, a random goal beside a box that no path reaches: the rover
+        looked from 0.87 m, then toured frontiers to the 150-cycle budget, 39.6 m, while the map's nearest
+        reachable point was 0.38 m from the goal).  Offered when the map's reachable point nearest to the
+        goal lies within that distance less 0.1 m (the rover stops within 0.05 m of a path's end).  The
+        place: the reachable cell nearest to the goal, within that distance less 0.1 m, from which most
+        of the hemming cells lie in the camera's image (beyond its blind zone) with no measured obstacle
+        on the line to the goal, preferring cells with the stand-off's room (:meth:`_stand_off`); where
+        none is, the stand-off point itself (a closer view can still measure the obstacles well).  Each
+        such point (within 0.3 m) is offered for the cycles its path needs and two more; if the look
+        from there does not settle the goal, the loop steers as before.  (It comes before the enclosure
+        test of :meth:`_steer`: a goal both hemmed and enclosed gets its look first.)
         """
         if self._hemmed_since is None or plan.status not in ("auxiliary", "no_path"):
             return None
-        from pipeline.planning import plan_path
         occ = prod.occupancy
-        reach = self.params.planning.sight_distance_m + self.params.planning.robot_radius_m
+        reach = self._close_reach_m()
+        lim = reach - 0.1
         near = self._nearest_reachable(occ)
-        if near is None or math.hypot(near[0] - self.goal[0], near[1] - self.goal[1]) > reach - 0.1:
+        if near is None or math.hypot(near[0] - self.goal[0], near[1] - self.goal[1]) > lim:
             return None
         for x, y, _, cyc in self._look_log:
             if cyc >= self._hemmed_since and math.hypot(self.goal[0] - x, self.goal[1] - y) <= reach:
@@ -1793,30 +1820,77 @@ class Explorer:
             self._close_look_at = cl = None    # (the nearest reachable point moved, or its cycles are used up)
         if cl is None and self._near(near, self._close_looks, 0.3):
             return None         # offered before, and looked from or given up: steer as before
-        target = self._stand_off(occ, near)
-        if math.hypot(target[0] - self.goal[0], target[1] - self.goal[1]) > reach - 0.1:
-            target = near
-        d = math.hypot(near[0] - self.goal[0], near[1] - self.goal[1])
-        was = f"the planner's {plan.status.replace('_', ' ')}: {plan.reason}"
-        if math.hypot(target[0] - self.pose[0], target[1] - self.pose[1]) <= 0.1:
-            p2 = dataclasses.replace(plan, status="auxiliary", target=tuple(target),
-                                     path=np.array([self.pose], dtype=np.float64), length_m=0.0, reason="")
-        else:
+        targets = [cl[3]] if cl is not None else self._close_look_places(occ, near, lim)
+        p2 = None
+        for target in targets:
+            if math.hypot(target[0] - self.pose[0], target[1] - self.pose[1]) <= 0.05:
+                p2 = dataclasses.replace(   # (standing there: a zero-length path, nothing of the plan's)
+                    plan, status="auxiliary", target=tuple(target), path=np.array([self.pose], dtype=np.float64),
+                    length_m=0.0, via_points=np.zeros((0, 2)), polyline=np.zeros((0, 2)), curvature=np.zeros(0),
+                    cell_sequence=[], corridor=[], auxiliary_point=None, goal_blocked=None, reason="")
+                break
+            from pipeline.planning import plan_path
             p2 = plan_path(occ, prod.decomposition, self.pose, target, self.plan_params.planning,
                            beyond_unknown=False)
-            if p2.status != "reached" or len(p2.path) == 0 or p2.target is None:
-                return None
+            if p2.status == "reached" and len(p2.path) and p2.target is not None:
+                break
+            p2 = None
+        if p2 is None:
+            self._close_look_at = None
+            return None
         if cl is None:
             self._close_looks.append(near)
             n = int(math.ceil(float(p2.length_m) / self.params.explore.capture_every_m)) + 2
-            self._close_look_at = (near, self.cycle, self.cycle + n)
+            self._close_look_at = (near, self.cycle, self.cycle + n, tuple(p2.target))
         self._frontier_target = None
         tx, ty = p2.target
+        d = math.hypot(tx - self.goal[0], ty - self.goal[1])
+        was = f"the planner's {plan.status.replace('_', ' ')}: {plan.reason}"
         return dataclasses.replace(
             p2, goal=tuple(self.goal), status="auxiliary",
             reason=(f"Mapped obstacles (poorly measured ones included) leave the goal no room: toward "
-                    f"({tx:.2f}, {ty:.2f}), by the reachable point nearest to it ({d:.2f} m away), to look at it "
-                    f"from close by (instead of {was}) {p2.reason}").rstrip())
+                    f"({tx:.2f}, {ty:.2f}), {d:.2f} m from it, to look at it from close by (instead of {was}) "
+                    f"{p2.reason}").rstrip())
+
+    def _is_close_target(self, target) -> bool:
+        """Whether ``target`` is the place of the close look being driven to (:meth:`_toward_close_look`)."""
+        cl = self._close_look_at
+        return cl is not None and target is not None and math.hypot(target[0] - cl[3][0],
+                                                                     target[1] - cl[3][1]) < 1e-6
+
+    def _close_look_places(self, occ, near, lim: float) -> list[tuple]:
+        """Where :meth:`_toward_close_look` may send the rover, best first (see there)."""
+        g = occ.geometry
+        reach = getattr(occ, "reachable", None)
+        reach = ~np.asarray(occ.occupied, dtype=bool) if reach is None else np.asarray(reach, dtype=bool)
+        res = g.resolution_m
+        n = int(math.ceil(lim / res)) + 1
+        gi, gj = (int(v) for v in g.world_to_index(np.asarray(self.goal, dtype=np.float64)))
+        i0, i1, j0, j1 = max(0, gi - n), min(g.shape[0], gi + n + 1), max(0, gj - n), min(g.shape[1], gj + n + 1)
+        ii, jj = np.nonzero(reach[i0:i1, j0:j1])
+        ii, jj = ii + i0, jj + j0
+        xy = g.index_to_world(ii, jj).reshape(-1, 2)
+        d = np.hypot(xy[:, 0] - self.goal[0], xy[:, 1] - self.goal[1])
+        ok = d <= lim
+        xy, d, ii, jj = xy[ok], d[ok], ii[ok], jj[ok]
+        stand = self._stand_off(occ, near)
+        fallback = [tuple(stand)] if math.hypot(stand[0] - self.goal[0], stand[1] - self.goal[1]) <= lim else []
+        fallback.append(tuple(near))
+        cxy = self._hemming_cells(occ, _mapped_obstacles(occ, poor=True))
+        if len(xy) == 0 or len(cxy) == 0:
+            return list(dict.fromkeys(fallback))
+        ep = self.params.explore
+        clr = getattr(occ, "clearance_m", None)
+        roomy = np.zeros(len(xy), bool) if clr is None else np.asarray(clr)[ii, jj] > (
+            self.params.planning.robot_radius_m + ep.safety_margin_m + max(ep.unknown_margin_m, ep.comfort_m))
+        known = _mapped_obstacles(occ, poor=False)
+        order = np.lexsort((d, ~roomy))          # roomy cells first, each group nearest the goal first
+        for k in order[:400]:
+            x, y = float(xy[k, 0]), float(xy[k, 1])
+            yaw = math.atan2(self.goal[1] - y, self.goal[0] - x)
+            if self._look_counts(g, known, cxy, (x, y, yaw)):
+                return list(dict.fromkeys([(x, y), *fallback]))
+        return list(dict.fromkeys(fallback))
 
     def _toward_frontier(self, plan, prod, best):
         """A path to the frontier cell ``best`` (a reachable known cell), labelled auxiliary."""
@@ -2103,7 +2177,9 @@ class Explorer:
                        and self._plan.target is not None and plan.target is not None
                        and math.hypot(plan.target[0] - self._plan.target[0],
                                       plan.target[1] - self._plan.target[1]) <= ep.retarget_m)
-        keep = same_target and self._path_still_free(prod.occupancy) and not self._look_queue
+        # (a close look's path replaces another whose target lies near: that one looks elsewhere at its end)
+        keep = same_target and self._path_still_free(prod.occupancy) and not self._look_queue \
+            and self._is_close_target(plan.target) == self._is_close_target(self._plan.target)
         adopted = False
         if not keep:
             if len(plan.path) == 0:
@@ -2114,7 +2190,9 @@ class Explorer:
             self._look_queue = []
         # at an auxiliary point already?
         tgt = self._plan.target
-        at_target = tgt is not None and math.hypot(self.pose[0] - tgt[0], self.pose[1] - tgt[1]) <= 0.2
+        # (a close look's place is driven to its end: 0.2 m short, the look may not come near enough)
+        at_target = tgt is not None and math.hypot(self.pose[0] - tgt[0], self.pose[1] - tgt[1]) <= (
+            TRACKER_STOP_M + 0.01 if self._is_close_target(tgt) else 0.2)
         if self._plan.status == "auxiliary" and (at_target or self._tracker.length_m < 0.05):
             return self._at_auxiliary(adopted, prod.occupancy)
         self._stuck = 0

@@ -308,6 +308,8 @@ def test_a_goal_beside_a_box_no_path_reaches_ends_no_path_after_a_drive_to_its_n
     assert s["status"] == "no_path" and s["collisions"] == 0, s["reason"]
     assert s["cycles"] <= 60 and s["distance_m"] <= 15.0
     assert any("to look at it from close by" in (pl["plan"].get("reason") or "") for pl in ex.plans)
+    # the closer view measured the box well: the goal's own cell is a measured obstacle
+    assert "lies on an obstacle the map sees" in s["reason"]
     assert math.hypot(ex.pose[0] - 7.8704, ex.pose[1] - 2.8395) <= 0.75
 
 
@@ -368,6 +370,9 @@ def _hemmed_explorer(occ_wall_x0: float, looks, cycle: int):
         goal=(2.0, 1.5), world=SimpleNamespace(geometry=g), camera=DEFAULT_CAMERA, T_body_camera=DEFAULT_MOUNT,
         _look_log=list(looks), cycle=cycle, _hemmed_since=None)
     ex._goal_room = lambda o, obst: Explorer._goal_room(ex, o, obst)
+    ex._hemming_cells = lambda o, obst: Explorer._hemming_cells(ex, o, obst)
+    ex._look_counts = lambda g_, known, cxy, pose: Explorer._look_counts(ex, g_, known, cxy, pose)
+    ex._close_reach_m = lambda: Explorer._close_reach_m(ex)
     return ex, occ
 
 
@@ -817,7 +822,10 @@ def test_a_hemmed_goal_no_look_came_close_to_gets_one_drive_to_its_nearest_reach
     of it, within sight distance + radius less 0.1 m (0.65 m).  Hemmed with no look since: an auxiliary
     path to within 0.65 m of the goal, clear of occupied cells, offered again while it is driven; not once
     a look came from within 0.75 m, nor a second time after its cycles were used up, nor when the goal is
-    not hemmed, nor on a larger box (x 2.6-3.4, y 0.6-2.2), whose reachable cells come within 0.725 m."""
+    not hemmed, nor on a larger box (x 2.6-3.4, y 0.6-2.2), whose reachable cells come within 0.725 m.
+    Where a look from some reachable cell within 0.65 m counts for _goal_hemmed (a goal beside the box),
+    the path ends at such a cell (checked against a brute force over the cells), the roomier route keeps
+    it, and once there the path has zero length."""
     from types import SimpleNamespace
     from pipeline.decomposition import decompose
 
@@ -834,10 +842,28 @@ def test_a_hemmed_goal_no_look_came_close_to_gets_one_drive_to_its_nearest_reach
     base = _plan(occ, p, start, goal)
     assert base.status == "no_path"
 
-    def explorer(hemmed_since=5, cycle=6):
-        ex = Explorer(_enclosed_world(), goal, p)
+    def explorer(hemmed_since=5, cycle=6, at=None):
+        ex = Explorer(_enclosed_world(), at or goal, p)
         ex.pose, ex._hemmed_since, ex.cycle = start, hemmed_since, cycle
         return ex
+
+    def counting_places(occ, at):
+        """Brute force: the reachable cells within 0.65 m of ``at`` from which a look toward it has most
+        of the hemming cells in view with no measured obstacle on the line."""
+        from pipeline.explore import _in_view, _line_clear, _mapped_obstacles
+        e = explorer(at=at)
+        cxy = e._hemming_cells(occ, _mapped_obstacles(occ, True))
+        known = _mapped_obstacles(occ, False)
+        out = []
+        for i, j in zip(*np.nonzero(occ.reachable)):
+            x, y = occ.geometry.index_to_world(np.array([i]), np.array([j]))[0]
+            if math.hypot(x - at[0], y - at[1]) > 0.65:
+                continue
+            yaw = math.atan2(at[1] - y, at[0] - x)
+            if _in_view(e.camera, e.T_body_camera, (x, y, yaw), cxy).mean() >= 0.5 \
+                    and _line_clear(occ.geometry, known, (x, y), at, p.planning.robot_radius_m):
+                out.append((float(x), float(y)))
+        return out
 
     assert explorer(None)._toward_close_look(base, prod) is None
     ex = explorer()
@@ -847,6 +873,12 @@ def test_a_hemmed_goal_no_look_came_close_to_gets_one_drive_to_its_nearest_reach
     assert d_near - 1e-6 <= math.hypot(end[0] - goal[0], end[1] - goal[1]) <= 0.65
     i, j = occ.geometry.world_to_index(close.path[:, :2])
     assert not occ.occupied[i, j].any()
+    # the goal is on the (well-measured) box, so from no reachable cell within 0.65 m does a look count
+    # for _goal_hemmed (the box lies on every line to it): the place is the stand-off point or the
+    # nearest reachable one, whichever the planner reaches
+    assert counting_places(occ, goal) == []
+    assert min(math.hypot(end[0] - q[0], end[1] - q[1])
+               for q in (ex._stand_off(occ, ex._nearest_reachable(occ)), ex._nearest_reachable(occ))) <= 0.05
     ex.cycle = 7
     again = ex._toward_close_look(base, prod)                      # being driven: offered again
     assert again is not None and np.allclose(again.target, close.target)
@@ -857,6 +889,25 @@ def test_a_hemmed_goal_no_look_came_close_to_gets_one_drive_to_its_nearest_reach
     assert late._toward_close_look(base, prod) is not None
     late.cycle = late._close_look_at[2] + 1                        # its cycles used up, no look made
     assert late._toward_close_look(base, prod) is None
+    # the goal 0.15 m beside the box (the nearest reachable cell 0.18 m from it): from there the box lies
+    # in the camera's blind zone; the place is a cell from which the look counts (0.43 m north of it)
+    beside = (3.0, 1.75)
+    ok = counting_places(occ, beside)
+    assert ok
+    eb = explorer(at=beside)
+    cb = eb._toward_close_look(base, prod)
+    assert cb is not None
+    end_b = tuple(cb.path[-1, :2])
+    assert min(math.hypot(end_b[0] - q[0], end_b[1] - q[1]) for q in ok) <= 0.05
+    assert math.hypot(end_b[0] - beside[0], end_b[1] - beside[1]) > 0.3
+    # the loop's roomier route keeps that place (it would move an auxiliary point out of the band)
+    assert np.allclose(eb._roomier(cb, SimpleNamespace(occupancy=occ, route_decomposition=None)).target,
+                       cb.target)
+    stand = explorer(at=beside)                                    # standing there: a zero-length path
+    stand.pose = (end_b[0], end_b[1], 0.0)
+    here = stand._toward_close_look(base, prod)
+    assert here is not None and len(here.path) == 1 and len(here.via_points) == 0 and here.length_m == 0.0
+    assert np.allclose(here.target, end_b)
     big, p2, prod2, d_big = setting([(2.6, 3.4, 0.6, 2.2)], goal)
     assert d_big == pytest.approx(0.7254, abs=1e-3)
     ex2 = Explorer(_enclosed_world(), goal, p2)
