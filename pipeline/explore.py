@@ -1055,7 +1055,7 @@ class Explorer:
         self._look_queue: list[float] = []
         self._approached: list[tuple] = []
         self._close_looks: list[tuple] = []  # reachable points offered for a close look at a hemmed goal
-        self._close_look_at = None  # the one being driven to: (point, first cycle, last cycle, target)
+        self._close_look_at = None  # the one driven to: (point, first cycle, last cycle, place, look counts)
         self._approach = None  # the no-path approach being driven: the nearest reachable point it heads for
         self._last_guard = None
         self._look_started = False
@@ -1304,6 +1304,8 @@ class Explorer:
         prod.ms["planning"] = _ms(t0)
         t0 = time.perf_counter()
         plan = self._steer(plan, prod)
+        if not self._is_close_target(plan.target):
+            self._close_look_at = None    # (the close look is offered cycle by cycle, or not at all)
         prod.ms["frontier"] = _ms(t0)
         t0 = time.perf_counter()
         plan = self._roomier(plan, prod)
@@ -1795,12 +1797,15 @@ class Explorer:
         looked from 0.87 m, then toured frontiers to the 150-cycle budget, 39.6 m, while the map's nearest
         reachable point was 0.38 m from the goal).  Offered when the map's reachable point nearest to the
         goal lies within that distance less 0.1 m (the rover stops within 0.05 m of a path's end).  The
-        place: the reachable cell nearest to the goal, within that distance less 0.1 m, from which most
-        of the hemming cells lie in the camera's image (beyond its blind zone) with no measured obstacle
-        on the line to the goal, preferring cells with the stand-off's room (:meth:`_stand_off`); where
-        none is, the stand-off point itself (a closer view can still measure the obstacles well).  Each
-        such point (within 0.3 m) is offered for the cycles its path needs and two more; if the look
-        from there does not settle the goal, the loop steers as before.  (It comes before the enclosure
+        place: a reachable cell within that distance less 0.1 m from which most of the hemming cells lie
+        in the camera's image (beyond its blind zone) with no measured obstacle on the line to the goal,
+        the nearest to the goal among those with the stand-off's room (:meth:`_stand_off`), else the
+        nearest (of the 400 nearest candidates); where none is, the stand-off point itself, or the nearest
+        reachable point (a closer view can still measure the obstacles well: kerb seed 12's box was).
+        Each such point (within 0.3 m) is offered for the cycles its first path needs and two more, its
+        place chosen again when the planner no longer reaches it or its look no longer counts; at the
+        place the rover looks toward the goal (:meth:`_look_from_close_place`); if that look does not
+        settle the goal, the loop steers as before.  (It comes before the enclosure
         test of :meth:`_steer`: a goal both hemmed and enclosed gets its look first.)
         """
         if self._hemmed_since is None or plan.status not in ("auxiliary", "no_path"):
@@ -1820,28 +1825,25 @@ class Explorer:
             self._close_look_at = cl = None    # (the nearest reachable point moved, or its cycles are used up)
         if cl is None and self._near(near, self._close_looks, 0.3):
             return None         # offered before, and looked from or given up: steer as before
-        targets = [cl[3]] if cl is not None else self._close_look_places(occ, near, lim)
         p2 = None
-        for target in targets:
-            if math.hypot(target[0] - self.pose[0], target[1] - self.pose[1]) <= 0.05:
-                p2 = dataclasses.replace(   # (standing there: a zero-length path, nothing of the plan's)
-                    plan, status="auxiliary", target=tuple(target), path=np.array([self.pose], dtype=np.float64),
-                    length_m=0.0, via_points=np.zeros((0, 2)), polyline=np.zeros((0, 2)), curvature=np.zeros(0),
-                    cell_sequence=[], corridor=[], auxiliary_point=None, goal_blocked=None, reason="")
-                break
-            from pipeline.planning import plan_path
-            p2 = plan_path(occ, prod.decomposition, self.pose, target, self.plan_params.planning,
-                           beyond_unknown=False)
-            if p2.status == "reached" and len(p2.path) and p2.target is not None:
-                break
-            p2 = None
-        if p2 is None:
-            self._close_look_at = None
-            return None
-        if cl is None:
-            self._close_looks.append(near)
-            n = int(math.ceil(float(p2.length_m) / self.params.explore.capture_every_m)) + 2
-            self._close_look_at = (near, self.cycle, self.cycle + n, tuple(p2.target))
+        if cl is not None:
+            (px, py), cxy = cl[3], self._hemming_cells(occ, _mapped_obstacles(occ, poor=True))
+            yaw = math.atan2(self.goal[1] - py, self.goal[0] - px)
+            if not cl[4] or self._look_counts(occ.geometry, _mapped_obstacles(occ, poor=False), cxy, (px, py, yaw)):
+                p2 = self._plan_close_look(plan, occ, prod, [cl[3]])
+        if p2 is None:      # (the first offer, or the place no longer reached or its look no longer counting)
+            places, counts = self._close_look_places(occ, near, lim)
+            p2 = self._plan_close_look(plan, occ, prod, places)
+            if p2 is None:
+                self._close_look_at = None
+                self._close_looks.append(near)    # (no place is reached: not offered again for this point)
+                return None
+            counts = counts and math.hypot(p2.target[0] - places[0][0], p2.target[1] - places[0][1]) < 1e-6
+            if cl is None:
+                self._close_looks.append(near)
+                n = int(math.ceil(float(p2.length_m) / self.params.explore.capture_every_m)) + 2
+                cl = (near, self.cycle, self.cycle + n)
+            self._close_look_at = (*cl[:3], tuple(p2.target), counts)
         self._frontier_target = None
         tx, ty = p2.target
         d = math.hypot(tx - self.goal[0], ty - self.goal[1])
@@ -1852,14 +1854,34 @@ class Explorer:
                     f"({tx:.2f}, {ty:.2f}), {d:.2f} m from it, to look at it from close by (instead of {was}) "
                     f"{p2.reason}").rstrip())
 
+    def _plan_close_look(self, plan, occ, prod, targets):
+        """The path to the first of ``targets`` the planner reaches (a zero-length one where the rover
+        stands), or None."""
+        p2 = None
+        for target in targets:
+            if math.hypot(target[0] - self.pose[0], target[1] - self.pose[1]) <= 0.05:
+                p2 = dataclasses.replace(   # (standing there: a zero-length path, nothing of the plan's)
+                    plan, status="auxiliary", target=tuple(target), path=np.array([self.pose], dtype=np.float64),
+                    length_m=0.0, via_points=np.zeros((0, 2)), polyline=np.zeros((0, 2)), curvature=np.zeros(0),
+                    cell_sequence=[], corridor=[], auxiliary_point=tuple(target), goal_blocked=None, reason="")
+                break
+            from pipeline.planning import plan_path
+            p2 = plan_path(occ, prod.decomposition, self.pose, target, self.plan_params.planning,
+                           beyond_unknown=False)
+            if p2.status == "reached" and len(p2.path) and p2.target is not None:
+                break
+            p2 = None
+        return p2
+
     def _is_close_target(self, target) -> bool:
         """Whether ``target`` is the place of the close look being driven to (:meth:`_toward_close_look`)."""
         cl = self._close_look_at
         return cl is not None and target is not None and math.hypot(target[0] - cl[3][0],
                                                                      target[1] - cl[3][1]) < 1e-6
 
-    def _close_look_places(self, occ, near, lim: float) -> list[tuple]:
-        """Where :meth:`_toward_close_look` may send the rover, best first (see there)."""
+    def _close_look_places(self, occ, near, lim: float) -> tuple[list[tuple], bool]:
+        """Where :meth:`_toward_close_look` may send the rover, best first (see there), and whether a look
+        from the first counts for :meth:`_goal_hemmed` (else the list is the fallbacks alone)."""
         g = occ.geometry
         reach = getattr(occ, "reachable", None)
         reach = ~np.asarray(occ.occupied, dtype=bool) if reach is None else np.asarray(reach, dtype=bool)
@@ -1878,7 +1900,7 @@ class Explorer:
         fallback.append(tuple(near))
         cxy = self._hemming_cells(occ, _mapped_obstacles(occ, poor=True))
         if len(xy) == 0 or len(cxy) == 0:
-            return list(dict.fromkeys(fallback))
+            return list(dict.fromkeys(fallback)), False
         ep = self.params.explore
         clr = getattr(occ, "clearance_m", None)
         roomy = np.zeros(len(xy), bool) if clr is None else np.asarray(clr)[ii, jj] > (
@@ -1889,8 +1911,8 @@ class Explorer:
             x, y = float(xy[k, 0]), float(xy[k, 1])
             yaw = math.atan2(self.goal[1] - y, self.goal[0] - x)
             if self._look_counts(g, known, cxy, (x, y, yaw)):
-                return list(dict.fromkeys([(x, y), *fallback]))
-        return list(dict.fromkeys(fallback))
+                return list(dict.fromkeys([(x, y), *fallback])), True
+        return list(dict.fromkeys(fallback)), False
 
     def _toward_frontier(self, plan, prod, best):
         """A path to the frontier cell ``best`` (a reachable known cell), labelled auxiliary."""
@@ -2194,10 +2216,14 @@ class Explorer:
         at_target = tgt is not None and math.hypot(self.pose[0] - tgt[0], self.pose[1] - tgt[1]) <= (
             TRACKER_STOP_M + 0.01 if self._is_close_target(tgt) else 0.2)
         if self._plan.status == "auxiliary" and (at_target or self._tracker.length_m < 0.05):
+            if self._is_close_target(tgt):
+                return self._look_from_close_place(), adopted
             return self._at_auxiliary(adopted, prod.occupancy)
         self._stuck = 0
         what = self._drive()
         if what == "end" and self._plan.status == "auxiliary" and not self._at_goal():
+            if self._is_close_target(tgt):
+                return self._look_from_close_place(), adopted
             self._look(self._look_yaw())
             self._record_look()
             return "auxiliary point reached; turned toward the goal", adopted
@@ -2206,6 +2232,14 @@ class Explorer:
             self._path = self._path if self._path is not None else None
             return "stopped: a mapped obstacle ahead", adopted
         return {"end": "path end", "capture": "drove to the next capture"}.get(what, what), adopted
+
+    def _look_from_close_place(self) -> str:
+        """At the place of a close look (:meth:`_toward_close_look`): look toward the goal, and log the look
+        (whatever looks were made near here before: those did not count, or no close look would be
+        offered); the event."""
+        self._look(self._goal_yaw())
+        self._record_look()
+        return "at the close-look place; turned toward the goal"
 
     def _at_auxiliary(self, adopted: bool, occ=None) -> tuple[str, bool]:
         """The rover stands at the proposed auxiliary point: look toward the goal, then around.

@@ -301,8 +301,9 @@ def test_a_goal_beside_a_box_no_path_reaches_ends_no_path_after_a_drive_to_its_n
     a box's centre, which no collision-free path reaches.  The box stayed poorly measured (hemmed on the
     optimistic map) while the planner's auxiliary point was 0.87 m from the goal, too far for the close
     look that ends such a run, and the loop toured frontiers to the cycle budget, 150 cycles, 39.6 m.  It
-    now drives to the reachable point nearest to the goal (0.38 m from it), looks, measures the box and
-    ends no_path within 60 cycles."""
+    now drives to a place 0.63 m from the goal from which a look toward it has most of the box in view
+    (the map's nearest reachable point was 0.38 m from it), looks, and the closer view measures the box
+    well: the run ends no_path within 60 cycles, the goal's own cell a measured obstacle."""
     ex = Explorer(make_world("kerb", 12), (7.8704, 2.8395), Params(), camera=HALF, seed=12)
     s = ex.run()
     assert s["status"] == "no_path" and s["collisions"] == 0, s["reason"]
@@ -854,16 +855,19 @@ def test_a_hemmed_goal_no_look_came_close_to_gets_one_drive_to_its_nearest_reach
         e = explorer(at=at)
         cxy = e._hemming_cells(occ, _mapped_obstacles(occ, True))
         known = _mapped_obstacles(occ, False)
+        band = p.planning.robot_radius_m + p.explore.safety_margin_m + max(p.explore.unknown_margin_m,
+                                                                            p.explore.comfort_m)
         out = []
         for i, j in zip(*np.nonzero(occ.reachable)):
             x, y = occ.geometry.index_to_world(np.array([i]), np.array([j]))[0]
-            if math.hypot(x - at[0], y - at[1]) > 0.65:
+            d = math.hypot(x - at[0], y - at[1])
+            if d > 0.65:
                 continue
             yaw = math.atan2(at[1] - y, at[0] - x)
             if _in_view(e.camera, e.T_body_camera, (x, y, yaw), cxy).mean() >= 0.5 \
                     and _line_clear(occ.geometry, known, (x, y), at, p.planning.robot_radius_m):
-                out.append((float(x), float(y)))
-        return out
+                out.append((not occ.clearance_m[i, j] > band, d, float(x), float(y)))   # roomy first, then nearest
+        return [(x, y) for _, _, x, y in sorted(out)]
 
     assert explorer(None)._toward_close_look(base, prod) is None
     ex = explorer()
@@ -898,16 +902,29 @@ def test_a_hemmed_goal_no_look_came_close_to_gets_one_drive_to_its_nearest_reach
     cb = eb._toward_close_look(base, prod)
     assert cb is not None
     end_b = tuple(cb.path[-1, :2])
-    assert min(math.hypot(end_b[0] - q[0], end_b[1] - q[1]) for q in ok) <= 0.05
+    assert np.allclose(cb.target, ok[0]) and np.allclose(end_b, ok[0], atol=0.05)    # the best of them
     assert math.hypot(end_b[0] - beside[0], end_b[1] - beside[1]) > 0.3
-    # the loop's roomier route keeps that place (it would move an auxiliary point out of the band)
-    assert np.allclose(eb._roomier(cb, SimpleNamespace(occupancy=occ, route_decomposition=None)).target,
-                       cb.target)
     stand = explorer(at=beside)                                    # standing there: a zero-length path
     stand.pose = (end_b[0], end_b[1], 0.0)
     here = stand._toward_close_look(base, prod)
     assert here is not None and len(here.path) == 1 and len(here.via_points) == 0 and here.length_m == 0.0
     assert np.allclose(here.target, end_b)
+    stand._adopt(here)
+    stand._goal_on_obstacle = lambda o, emap: None                # (this test's map has no elevation layer)
+    assert stand._decide(here, SimpleNamespace(occupancy=occ, emap=None))[0].startswith("at the close-look place")
+    x, y, h, _ = stand._look_log[-1]                               # it looked toward the goal from there
+    assert math.hypot(x - end_b[0], y - end_b[1]) < 0.01
+    assert abs(math.remainder(h - math.atan2(beside[1] - y, beside[0] - x), 2 * math.pi)) < math.radians(3)
+    # the loop's roomier route moves an auxiliary point 0.3 m south of the box out of the band beside it, but
+    # not the place of a close look
+    inner = (3.0, 0.85)
+    aux = dataclasses.replace(_plan(occ, p, start, inner), status="auxiliary")
+    free = explorer(at=beside)
+    moved = free._roomier(aux, SimpleNamespace(occupancy=occ, route_decomposition=None))
+    assert not np.allclose(moved.target, inner)
+    free._close_look_at = (inner, 0, 99, inner, False)
+    kept = free._roomier(aux, SimpleNamespace(occupancy=occ, route_decomposition=None))
+    assert np.allclose(kept.target, inner)
     big, p2, prod2, d_big = setting([(2.6, 3.4, 0.6, 2.2)], goal)
     assert d_big == pytest.approx(0.7254, abs=1e-3)
     ex2 = Explorer(_enclosed_world(), goal, p2)
