@@ -56,9 +56,10 @@ Decisions after each plan
     in its field of view, beyond its blind zone, with no measured obstacle on
     the line (:meth:`Explorer._goal_hemmed`); until such a look, when the
     reachable point nearest to the goal lies within that distance less 0.1 m,
-    the loop drives once to the reachable cell nearest to the goal within
-    that distance from which such a look would count (else to the stand-off
-    point of the approach below) and looks toward the goal
+    the loop drives once to a reachable cell within that distance from which
+    such a look would count (the nearest to the goal among those with the
+    stand-off's room, else the nearest; where none is, the stand-off point of
+    the approach below) and looks toward the goal
     (:meth:`Explorer._toward_close_look`).  So do they when the free ground
     within the arrival tolerance of the goal is cut off from the rover's at the
     plan's margin and only cells beside it could join them (unknown or poorly
