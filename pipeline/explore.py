@@ -920,6 +920,20 @@ def _lines_clear(g: GridGeometry, obstacles: np.ndarray, p, targets, stop_m: flo
     return ~hit.any(axis=1)
 
 
+def _cells_within(g: GridGeometry, mask: np.ndarray, xy, radius_m: float):
+    """(rows, cols, centres (N, 2), distances (N,)) of the ``mask`` cells whose centres lie within
+    ``radius_m`` of ``xy`` (only the window around it is searched)."""
+    n = int(math.ceil(radius_m / g.resolution_m)) + 1
+    gi, gj = (int(v) for v in g.world_to_index(np.asarray(xy, dtype=np.float64)))
+    i0, i1, j0, j1 = max(0, gi - n), min(g.shape[0], gi + n + 1), max(0, gj - n), min(g.shape[1], gj + n + 1)
+    ii, jj = np.nonzero(mask[i0:i1, j0:j1])
+    ii, jj = ii + i0, jj + j0
+    cxy = g.index_to_world(ii, jj).reshape(-1, 2)
+    d = np.hypot(cxy[:, 0] - xy[0], cxy[:, 1] - xy[1])
+    ok = d <= radius_m
+    return ii[ok], jj[ok], cxy[ok], d[ok]
+
+
 def _room_near(g: GridGeometry, obstacles: np.ndarray, xy, within_m: float, need_m: float) -> float:
     """The most clearance (m, cell centre to the nearest ``obstacles`` cell centre) of a map cell whose
     centre lies within ``within_m`` of ``xy`` or that holds it; cells beyond the map count free.  Exact up
@@ -1500,14 +1514,8 @@ class Explorer:
     def _hemming_cells(self, occ, obst: np.ndarray) -> np.ndarray:
         """(N, 2) centres of the ``obst`` cells of the occupancy grid within the plan's margin plus the
         arrival reach of the goal: what leaves it no room."""
-        g = occ.geometry
         lim = self.plan_params.planning.robot_radius_m + arrival_reach_m(self.params.explore)
-        n = int(math.ceil(lim / g.resolution_m)) + 1
-        gi, gj = (int(v) for v in g.world_to_index(np.asarray(self.goal, dtype=np.float64)))
-        i0, i1, j0, j1 = max(0, gi - n), min(g.shape[0], gi + n + 1), max(0, gj - n), min(g.shape[1], gj + n + 1)
-        ii, jj = np.nonzero(obst[i0:i1, j0:j1])
-        cxy = g.index_to_world(ii + i0, jj + j0).reshape(-1, 2)
-        return cxy[np.hypot(cxy[:, 0] - self.goal[0], cxy[:, 1] - self.goal[1]) <= lim]
+        return _cells_within(occ.geometry, obst, self.goal, lim)[2]
 
     def _look_counts(self, g: GridGeometry, known: np.ndarray, cxy: np.ndarray, pose) -> bool:
         """Whether a look from ``pose`` (x, y, heading) has most of the hemming cells ``cxy`` in its image
@@ -1886,26 +1894,15 @@ class Explorer:
         g = occ.geometry
         reach = getattr(occ, "reachable", None)
         reach = ~np.asarray(occ.occupied, dtype=bool) if reach is None else np.asarray(reach, dtype=bool)
-        res = g.resolution_m
-        n = int(math.ceil(lim / res)) + 1
-        gi, gj = (int(v) for v in g.world_to_index(np.asarray(self.goal, dtype=np.float64)))
-        i0, i1, j0, j1 = max(0, gi - n), min(g.shape[0], gi + n + 1), max(0, gj - n), min(g.shape[1], gj + n + 1)
-        ii, jj = np.nonzero(reach[i0:i1, j0:j1])
-        ii, jj = ii + i0, jj + j0
-        xy = g.index_to_world(ii, jj).reshape(-1, 2)
-        d = np.hypot(xy[:, 0] - self.goal[0], xy[:, 1] - self.goal[1])
-        ok = d <= lim
-        xy, d, ii, jj = xy[ok], d[ok], ii[ok], jj[ok]
+        ii, jj, xy, d = _cells_within(g, reach, self.goal, lim)
         stand = self._stand_off(occ, near)
         fallback = [tuple(stand)] if math.hypot(stand[0] - self.goal[0], stand[1] - self.goal[1]) <= lim else []
         fallback.append(tuple(near))
         cxy = self._hemming_cells(occ, _mapped_obstacles(occ, poor=True))
         if len(xy) == 0 or len(cxy) == 0:
             return list(dict.fromkeys(fallback)), False
-        ep = self.params.explore
         clr = getattr(occ, "clearance_m", None)
-        roomy = np.zeros(len(xy), bool) if clr is None else np.asarray(clr)[ii, jj] > (
-            self.params.planning.robot_radius_m + ep.safety_margin_m + max(ep.unknown_margin_m, ep.comfort_m))
+        roomy = np.zeros(len(xy), bool) if clr is None else np.asarray(clr)[ii, jj] > self._stand_off_room_m()
         known = _mapped_obstacles(occ, poor=False)
         order = np.lexsort((d, ~roomy))          # roomy cells first, each group nearest the goal first
         for k in order[:400]:
@@ -2480,10 +2477,15 @@ class Explorer:
             return xy
         ep = self.params.explore
         extra = max(ep.unknown_margin_m, ep.comfort_m)
-        band = self.params.planning.robot_radius_m + ep.safety_margin_m + extra
-        room = np.asarray(reach, dtype=bool) & (np.asarray(clr) > band)
+        room = np.asarray(reach, dtype=bool) & (np.asarray(clr) > self._stand_off_room_m())
         moved = _roomier_point(room, occ.geometry, xy, extra + 2.0 * occ.geometry.resolution_m)
         return moved if moved is not None else xy
+
+    def _stand_off_room_m(self) -> float:
+        """The clearance a stand-off point keeps (:meth:`_stand_off`): the plan's margin plus the larger of
+        ``explore.unknown_margin_m`` and ``explore.comfort_m``."""
+        ep = self.params.explore
+        return self.params.planning.robot_radius_m + ep.safety_margin_m + max(ep.unknown_margin_m, ep.comfort_m)
 
     def _nearest_reachable(self, occ):
         """The reachable free map cell nearest to the goal, (x, y), or None."""
