@@ -934,6 +934,13 @@ def _cells_within(g: GridGeometry, mask: np.ndarray, xy, radius_m: float):
     return ii[ok], jj[ok], cxy[ok], d[ok]
 
 
+def _stand_off_room_m(params: Params) -> float:
+    """The clearance a stand-off point keeps (:meth:`Explorer._stand_off`): the plan's margin plus the larger
+    of ``explore.unknown_margin_m`` and ``explore.comfort_m``."""
+    ep = params.explore
+    return params.planning.robot_radius_m + ep.safety_margin_m + max(ep.unknown_margin_m, ep.comfort_m)
+
+
 def _room_near(g: GridGeometry, obstacles: np.ndarray, xy, within_m: float, need_m: float) -> float:
     """The most clearance (m, cell centre to the nearest ``obstacles`` cell centre) of a map cell whose
     centre lies within ``within_m`` of ``xy`` or that holds it; cells beyond the map count free.  Exact up
@@ -1902,7 +1909,8 @@ class Explorer:
         if len(xy) == 0 or len(cxy) == 0:
             return list(dict.fromkeys(fallback)), False
         clr = getattr(occ, "clearance_m", None)
-        roomy = np.zeros(len(xy), bool) if clr is None else np.asarray(clr)[ii, jj] > self._stand_off_room_m()
+        roomy = np.zeros(len(xy), bool) if clr is None else \
+            np.asarray(clr)[ii, jj] > _stand_off_room_m(self.params)
         known = _mapped_obstacles(occ, poor=False)
         order = np.lexsort((d, ~roomy))          # roomy cells first, each group nearest the goal first
         for k in order[:400]:
@@ -2477,15 +2485,10 @@ class Explorer:
             return xy
         ep = self.params.explore
         extra = max(ep.unknown_margin_m, ep.comfort_m)
-        room = np.asarray(reach, dtype=bool) & (np.asarray(clr) > self._stand_off_room_m())
+        room = np.asarray(reach, dtype=bool) & (np.asarray(clr) > _stand_off_room_m(self.params))
         moved = _roomier_point(room, occ.geometry, xy, extra + 2.0 * occ.geometry.resolution_m)
         return moved if moved is not None else xy
 
-    def _stand_off_room_m(self) -> float:
-        """The clearance a stand-off point keeps (:meth:`_stand_off`): the plan's margin plus the larger of
-        ``explore.unknown_margin_m`` and ``explore.comfort_m``."""
-        ep = self.params.explore
-        return self.params.planning.robot_radius_m + ep.safety_margin_m + max(ep.unknown_margin_m, ep.comfort_m)
 
     def _nearest_reachable(self, occ):
         """The reachable free map cell nearest to the goal, (x, y), or None."""
